@@ -1,0 +1,250 @@
+//! Service names, QoS and the per-run domain, defined once for every process.
+use core::fmt::Debug;
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+
+use crate::wire::*;
+
+/// Error type of the port helpers.
+pub type Error = Box<dyn std::error::Error + Send + Sync>;
+
+/// Event id notified on [`names::SENSOR`]'s event service after sensor sample k is published.
+pub const EVENT_TICK: EventId = EventId::new(1);
+/// Event id notified on [`names::SENSOR`]'s event service after a [`RunStatus`] change.
+pub const EVENT_RUN_STATUS: EventId = EventId::new(2);
+/// Event id notified by the controller after command k and by the trajectory after setpoints.
+pub const EVENT_SAMPLE: EventId = EventId::new(3);
+
+/// Service names inside a run's domain. Each topic has a publish-subscribe service and,
+/// where noted, an event service of the same name for wake-ups.
+pub mod names {
+    /// [`super::SensorSample`], plant → controller, logger. Event: tick / run status.
+    pub const SENSOR: &str = "hil/sensor";
+    /// [`super::Setpoint`], trajectory → controller, logger. Event: setpoints published.
+    pub const SETPOINT: &str = "hil/setpoint";
+    /// [`super::Command`], controller → plant, logger. Event: command published.
+    pub const COMMAND: &str = "hil/command";
+    /// [`super::PlantState`], plant → logger (simulation only).
+    pub const PLANT_STATE: &str = "hil/plant_state";
+    /// [`super::Telemetry`], every service → logger.
+    pub const TELEMETRY: &str = "hil/telemetry";
+    /// [`super::RunStatus`], plant → everyone, with history.
+    pub const RUN_STATUS: &str = "hil/run_status";
+}
+
+/// Largest subscriber buffer of the logged topics: 8192 samples = 4.1 s at 2 kHz.
+pub const LOG_BUFFER: usize = 8192;
+/// Buffer of the controller's sensor and command subscribers of the plant.
+pub const LOOP_BUFFER: usize = 8;
+/// Buffer of the controller's setpoint subscriber (must exceed the setpoint lead).
+pub const SETPOINT_BUFFER: usize = 32;
+/// Largest allowed setpoint lead (ticks the trajectory may run ahead of the plant).
+pub const MAX_SETPOINT_LEAD: u64 = 16;
+
+/// QoS of one publish-subscribe service (see the table in `interfaces/README.md`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PubSubQos {
+    /// Service name within the domain.
+    pub name: &'static str,
+    /// Most publishers the service admits.
+    pub max_publishers: usize,
+    /// Most subscribers the service admits.
+    pub max_subscribers: usize,
+    /// Largest buffer a subscriber may ask for.
+    pub subscriber_max_buffer_size: usize,
+    /// Samples kept for late subscribers.
+    pub history_size: usize,
+    /// `true`: always overwrite the oldest sample when a subscriber is full (never block the
+    /// publisher). For the data topics this is `!lossless`, see [`Domain::open`].
+    pub safe_overflow_always: bool,
+}
+
+/// The QoS table of every publish-subscribe service.
+pub const QOS: [PubSubQos; 6] = [
+    PubSubQos { name: names::SENSOR, max_publishers: 1, max_subscribers: 4, subscriber_max_buffer_size: LOG_BUFFER, history_size: 0, safe_overflow_always: false },
+    PubSubQos { name: names::SETPOINT, max_publishers: 1, max_subscribers: 4, subscriber_max_buffer_size: LOG_BUFFER, history_size: 0, safe_overflow_always: false },
+    PubSubQos { name: names::COMMAND, max_publishers: 1, max_subscribers: 4, subscriber_max_buffer_size: LOG_BUFFER, history_size: 0, safe_overflow_always: false },
+    PubSubQos { name: names::PLANT_STATE, max_publishers: 1, max_subscribers: 4, subscriber_max_buffer_size: LOG_BUFFER, history_size: 0, safe_overflow_always: false },
+    PubSubQos { name: names::TELEMETRY, max_publishers: 4, max_subscribers: 4, subscriber_max_buffer_size: LOG_BUFFER, history_size: 0, safe_overflow_always: false },
+    PubSubQos { name: names::RUN_STATUS, max_publishers: 1, max_subscribers: 8, subscriber_max_buffer_size: 4, history_size: 4, safe_overflow_always: true },
+];
+
+/// Most listeners and notifiers of every event service.
+pub const EVENT_MAX_LISTENERS: usize = 8;
+/// Most notifiers of every event service.
+pub const EVENT_MAX_NOTIFIERS: usize = 4;
+
+/// Looks up the QoS row of a service name.
+pub fn qos(name: &str) -> &'static PubSubQos {
+    QOS.iter()
+        .find(|q| q.name == name)
+        .unwrap_or_else(|| panic!("no QoS row for service {name}"))
+}
+
+/// Checks a domain name: 1–64 characters of `[A-Za-z0-9_-]`.
+pub fn validate_domain(domain: &str) -> Result<(), String> {
+    let ok = !domain.is_empty()
+        && domain.len() <= 64
+        && domain
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "domain '{domain}': expected 1 to 64 characters of A-Z, a-z, 0-9, '_' or '-'"
+        ))
+    }
+}
+
+/// The iceoryx2 file prefix of a domain: every shared-memory object of the run is named
+/// `hil_<domain>_…`, so runs in different domains never see each other.
+pub fn domain_prefix(domain: &str) -> String {
+    format!("hil_{domain}_")
+}
+
+/// A process's membership in one run's domain: its iceoryx2 node plus the QoS rules.
+pub struct Domain {
+    node: Node<ipc::Service>,
+    lossless: bool,
+    name: String,
+}
+
+/// Publish-subscribe port factory of payload `T`.
+pub type Topic<T> = publish_subscribe::PortFactory<ipc::Service, T, ()>;
+/// Event port factory.
+pub type EventService = event::PortFactory<ipc::Service>;
+
+impl Domain {
+    /// Joins `domain` as node `node_name`.
+    ///
+    /// `lossless` selects the overflow rule of the data topics: in lockstep every process
+    /// opens them without safe overflow and publishers retry until delivered, so a slow
+    /// logger slows the run down instead of losing samples; in real time publishers never
+    /// block and a full subscriber loses its oldest sample (the logger counts the gap).
+    /// Every process of a domain must agree, otherwise opening fails with a QoS mismatch.
+    pub fn open(domain: &str, node_name: &str, lossless: bool) -> Result<Self, Error> {
+        validate_domain(domain)?;
+        let mut config = Config::global_config().clone();
+        config.global.prefix = FileName::new(domain_prefix(domain).as_bytes())
+            .map_err(|e| format!("domain '{domain}': invalid iceoryx2 prefix: {e:?}"))?;
+        let node = NodeBuilder::new()
+            .name(&NodeName::new(node_name).map_err(|e| format!("node name {node_name}: {e:?}"))?)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| format!("cannot create iceoryx2 node in domain '{domain}': {e:?}"))?;
+        Ok(Self { node, lossless, name: domain.to_string() })
+    }
+
+    /// The domain's name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Whether the data topics are lossless (lockstep) or overwrite (real time).
+    pub fn lossless(&self) -> bool {
+        self.lossless
+    }
+
+    /// The iceoryx2 node (for wait sets and advanced use).
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    /// Opens (or creates) the publish-subscribe service `name` with its QoS row.
+    pub fn topic<T: Debug + Copy + ZeroCopySend + 'static>(&self, name: &str) -> Result<Topic<T>, Error> {
+        let q = qos(name);
+        let safe_overflow = q.safe_overflow_always || !self.lossless;
+        self.node
+            .service_builder(&name.try_into().map_err(|e| format!("service name {name}: {e:?}"))?)
+            .publish_subscribe::<T>()
+            .max_publishers(q.max_publishers)
+            .max_subscribers(q.max_subscribers)
+            .subscriber_max_buffer_size(q.subscriber_max_buffer_size)
+            .subscriber_max_borrowed_samples(2)
+            .history_size(q.history_size)
+            .enable_safe_overflow(safe_overflow)
+            .open_or_create()
+            .map_err(|e| {
+                format!(
+                    "cannot open service '{name}' in domain '{}': {e:?} (do all processes of the domain run in the same mode?)",
+                    self.name
+                )
+                .into()
+            })
+    }
+
+    /// A publisher on `topic`; in lossless domains it retries until delivered.
+    pub fn publisher<T: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        topic: &Topic<T>,
+    ) -> Result<Publisher<ipc::Service, T, ()>, Error> {
+        let strategy = if self.lossless {
+            BackpressureStrategy::RetryUntilDelivered
+        } else {
+            BackpressureStrategy::DiscardData
+        };
+        topic
+            .publisher_builder()
+            .max_loaned_samples(2)
+            .backpressure_strategy(strategy)
+            .create()
+            .map_err(|e| format!("cannot create publisher: {e:?}").into())
+    }
+
+    /// A subscriber on `topic` with the given buffer size (history is requested where the
+    /// service keeps one).
+    pub fn subscriber<T: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        topic: &Topic<T>,
+        name: &str,
+        buffer: usize,
+    ) -> Result<Subscriber<ipc::Service, T, ()>, Error> {
+        let q = qos(name);
+        let mut b = topic.subscriber_builder().buffer_size(buffer.min(q.subscriber_max_buffer_size));
+        if q.history_size > 0 {
+            b = b.history_request(q.history_size);
+        }
+        b.create().map_err(|e| format!("cannot create subscriber on '{name}': {e:?}").into())
+    }
+
+    /// Opens (or creates) the event service `name`.
+    pub fn event(&self, name: &str) -> Result<EventService, Error> {
+        self.node
+            .service_builder(&name.try_into().map_err(|e| format!("service name {name}: {e:?}"))?)
+            .event()
+            .max_listeners(EVENT_MAX_LISTENERS)
+            .max_notifiers(EVENT_MAX_NOTIFIERS)
+            .event_id_max_value(15)
+            .open_or_create()
+            .map_err(|e| format!("cannot open event service '{name}' in domain '{}': {e:?}", self.name).into())
+    }
+}
+
+/// Numbers of connected ports, used by the plant to wait for its peers before tick 0.
+pub fn pubsub_counts<T: Debug + Copy + ZeroCopySend + 'static>(topic: &Topic<T>) -> (usize, usize) {
+    let d = topic.dynamic_config();
+    (d.number_of_publishers(), d.number_of_subscribers())
+}
+
+/// Number of listeners attached to an event service.
+pub fn listener_count(event: &EventService) -> usize {
+    event.dynamic_config().number_of_listeners()
+}
+
+/// Zeroed sensor sample (a convenient base for publishers).
+pub const SENSOR_ZERO: SensorSample = SensorSample {
+    tick: 0,
+    sample_time_ns: 0,
+    position_m: 0.0,
+    p1_pa: 0.0,
+    p2_pa: 0.0,
+    velocity_m_per_s: 0.0,
+    status: 0,
+    reserved: 0,
+    published_mono_ns: 0,
+};

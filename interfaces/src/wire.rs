@@ -1,0 +1,304 @@
+//! Payload types exchanged over iceoryx2 publish-subscribe.
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Status bits of [`SensorSample::status`].
+pub mod sensor_status {
+    /// `velocity_m_per_s` holds a measured velocity; otherwise it is 0 and must be ignored.
+    pub const VELOCITY_VALID: u32 = 1 << 0;
+    /// The piston rests on the lower end stop.
+    pub const END_STOP_LOW: u32 = 1 << 1;
+    /// The piston rests on the upper end stop.
+    pub const END_STOP_HIGH: u32 = 1 << 2;
+    /// The plant has faulted; the valve is held at 0 V and the run is ending.
+    pub const PLANT_FAULT: u32 = 1 << 3;
+}
+
+/// Status bits of [`Setpoint::status`].
+pub mod setpoint_status {
+    /// The trajectory has reached its last sample (the setpoint is held from here on).
+    pub const FINISHED: u32 = 1 << 0;
+}
+
+/// Status bits of [`Command::status`].
+pub mod command_status {
+    /// The control law's output was clipped to the valve's voltage range.
+    pub const SATURATED: u32 = 1 << 0;
+    /// The controller detected a fault (non-finite input or output) and commands 0 V.
+    pub const FAULT_NON_FINITE: u32 = 1 << 1;
+    /// The setpoint for this tick never arrived; the controller commands 0 V.
+    pub const FAULT_SETPOINT_MISSING: u32 = 1 << 2;
+}
+
+/// Status bits of [`PlantState::status`].
+pub mod plant_status {
+    /// The piston rests on the lower end stop.
+    pub const END_STOP_LOW: u32 = 1 << 0;
+    /// The piston rests on the upper end stop.
+    pub const END_STOP_HIGH: u32 = 1 << 1;
+    /// Command k did not arrive by t_k + τ_io; command k−1 was held for the whole period.
+    pub const DEADLINE_MISS: u32 = 1 << 2;
+    /// The plant faulted (non-finite state, command fault, dead peer); valve forced to 0 V.
+    pub const FAULT: u32 = 1 << 3;
+}
+
+/// Sample of the plant's sensors taken at t_k (published by the plant, or a DAQ bridge).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("hil::SensorSample")]
+pub struct SensorSample {
+    /// Tick index k.
+    pub tick: u64,
+    /// Time of validity t_k − t_0 = k·T in nanoseconds of run time.
+    pub sample_time_ns: u64,
+    /// Measured piston position x_p.
+    pub position_m: f64,
+    /// Measured pressure of the forward chamber P1.
+    pub p1_pa: f64,
+    /// Measured pressure of the return chamber P2.
+    pub p2_pa: f64,
+    /// Measured piston velocity; valid only with [`sensor_status::VELOCITY_VALID`].
+    pub velocity_m_per_s: f64,
+    /// [`sensor_status`] bits.
+    pub status: u32,
+    /// Zero.
+    pub reserved: u32,
+    /// CLOCK_MONOTONIC time at which the sample was published (timing only).
+    pub published_mono_ns: u64,
+}
+
+/// Desired motion x_d and its first three derivatives at t_k (published by the trajectory).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("hil::Setpoint")]
+pub struct Setpoint {
+    /// Tick index k this setpoint is valid for.
+    pub tick: u64,
+    /// Time of validity k·T in nanoseconds of run time.
+    pub sample_time_ns: u64,
+    /// x_d.
+    pub position_m: f64,
+    /// ẋ_d.
+    pub velocity_m_per_s: f64,
+    /// ẍ_d.
+    pub acceleration_m_per_s2: f64,
+    /// x_d'''.
+    pub jerk_m_per_s3: f64,
+    /// [`setpoint_status`] bits.
+    pub status: u32,
+    /// Zero.
+    pub reserved: u32,
+    /// CLOCK_MONOTONIC time at which the setpoint was published (timing only).
+    pub published_mono_ns: u64,
+}
+
+/// Valve command answering sensor sample `tick` (published by the controller).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("hil::Command")]
+pub struct Command {
+    /// Tick index k of the sensor sample this command answers.
+    pub tick: u64,
+    /// Servo-valve input voltage u, already limited to the valve's range.
+    pub valve_voltage_v: f64,
+    /// [`command_status`] bits.
+    pub status: u32,
+    /// Zero.
+    pub reserved: u32,
+    /// Time the control law took for this tick (timing only).
+    pub compute_ns: u64,
+    /// CLOCK_MONOTONIC time at which the controller woke for sensor sample k (timing only).
+    pub sensor_received_mono_ns: u64,
+    /// CLOCK_MONOTONIC time at which the command was published (timing only).
+    pub published_mono_ns: u64,
+}
+
+/// The emulated plant's true state at t_k, for the logger (simulation only; a DAQ bridge
+/// does not publish it).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("hil::PlantState")]
+pub struct PlantState {
+    /// Tick index k.
+    pub tick: u64,
+    /// k·T in nanoseconds of run time.
+    pub sample_time_ns: u64,
+    /// True piston position.
+    pub position_m: f64,
+    /// True piston velocity.
+    pub velocity_m_per_s: f64,
+    /// True P1.
+    pub p1_pa: f64,
+    /// True P2.
+    pub p2_pa: f64,
+    /// Valve voltage acting over [t_k + τ_io, t_(k+1)) (command k, or k−1 held on a miss).
+    pub applied_voltage_v: f64,
+    /// [`plant_status`] bits.
+    pub status: u32,
+    /// Zero.
+    pub reserved: u32,
+}
+
+/// Which process a [`Telemetry`] record comes from.
+pub mod service_id {
+    /// The plant (or DAQ bridge): owner of the sample clock.
+    pub const PLANT: u32 = 1;
+    /// The controller.
+    pub const CONTROLLER: u32 = 2;
+    /// The trajectory generator.
+    pub const TRAJECTORY: u32 = 3;
+}
+
+/// Per-tick timing telemetry of one service.
+///
+/// For the plant: `deadline_mono_ns` is t_k, `wake_mono_ns` when it woke for t_k,
+/// `peer_mono_ns` when command k was received (0 on a miss), `compute_ns` the physics
+/// time. For the controller and trajectory: `deadline_mono_ns` is 0 and `peer_mono_ns` is
+/// the stamp of the message that woke them.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("hil::Telemetry")]
+pub struct Telemetry {
+    /// Tick index k.
+    pub tick: u64,
+    /// [`service_id`] of the sender.
+    pub service: u32,
+    /// Sender-specific status bits ([`plant_status`] for the plant).
+    pub status: u32,
+    /// Absolute deadline of this tick (plant in real time), else 0.
+    pub deadline_mono_ns: u64,
+    /// When the service woke for this tick.
+    pub wake_mono_ns: u64,
+    /// See the type's documentation.
+    pub peer_mono_ns: u64,
+    /// When the service finished this tick.
+    pub done_mono_ns: u64,
+    /// Pure computation time of this tick.
+    pub compute_ns: u64,
+    /// Deadline misses counted so far by the sender.
+    pub misses_total: u64,
+}
+
+/// Run phase published by the plant (owner of the clock), kept as history for late joiners.
+pub mod run_phase {
+    /// All peers present; `t0_mono_ns` is the time of tick 0.
+    pub const RUNNING: u32 = 1;
+    /// The run ended; see [`super::RunStatus::reason`].
+    pub const FINISHED: u32 = 2;
+}
+
+/// Why a run ended ([`RunStatus::reason`]).
+pub mod end_reason {
+    /// Not ended.
+    pub const NONE: u32 = 0;
+    /// All ticks of the scenario were run.
+    pub const COMPLETED: u32 = 1;
+    /// Interrupted by the user (SIGINT/SIGTERM).
+    pub const INTERRUPTED: u32 = 2;
+    /// Too many consecutive deadline misses (real time) or the watchdog expired (lockstep).
+    pub const DEAD_PEER: u32 = 3;
+    /// A non-finite value in the plant state or the command.
+    pub const NON_FINITE: u32 = 4;
+}
+
+/// Lifecycle of a run.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("hil::RunStatus")]
+pub struct RunStatus {
+    /// [`run_phase`] value.
+    pub phase: u32,
+    /// [`end_reason`] value.
+    pub reason: u32,
+    /// CLOCK_MONOTONIC time of tick 0.
+    pub t0_mono_ns: u64,
+    /// Sample period T.
+    pub period_ns: u64,
+    /// Number of ticks the run will have (RUNNING) or had (FINISHED).
+    pub ticks: u64,
+    /// Deadline misses of the run so far.
+    pub deadline_misses: u64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use core::mem::{align_of, offset_of, size_of};
+
+    /// These numbers are the tables of `interfaces/README.md`; change both together.
+    #[test]
+    fn layouts_match_the_written_contract() {
+        assert_eq!((size_of::<SensorSample>(), align_of::<SensorSample>()), (64, 8));
+        assert_eq!(offset_of!(SensorSample, tick), 0);
+        assert_eq!(offset_of!(SensorSample, sample_time_ns), 8);
+        assert_eq!(offset_of!(SensorSample, position_m), 16);
+        assert_eq!(offset_of!(SensorSample, p1_pa), 24);
+        assert_eq!(offset_of!(SensorSample, p2_pa), 32);
+        assert_eq!(offset_of!(SensorSample, velocity_m_per_s), 40);
+        assert_eq!(offset_of!(SensorSample, status), 48);
+        assert_eq!(offset_of!(SensorSample, reserved), 52);
+        assert_eq!(offset_of!(SensorSample, published_mono_ns), 56);
+
+        assert_eq!((size_of::<Setpoint>(), align_of::<Setpoint>()), (64, 8));
+        assert_eq!(offset_of!(Setpoint, tick), 0);
+        assert_eq!(offset_of!(Setpoint, sample_time_ns), 8);
+        assert_eq!(offset_of!(Setpoint, position_m), 16);
+        assert_eq!(offset_of!(Setpoint, velocity_m_per_s), 24);
+        assert_eq!(offset_of!(Setpoint, acceleration_m_per_s2), 32);
+        assert_eq!(offset_of!(Setpoint, jerk_m_per_s3), 40);
+        assert_eq!(offset_of!(Setpoint, status), 48);
+        assert_eq!(offset_of!(Setpoint, reserved), 52);
+        assert_eq!(offset_of!(Setpoint, published_mono_ns), 56);
+
+        assert_eq!((size_of::<Command>(), align_of::<Command>()), (48, 8));
+        assert_eq!(offset_of!(Command, tick), 0);
+        assert_eq!(offset_of!(Command, valve_voltage_v), 8);
+        assert_eq!(offset_of!(Command, status), 16);
+        assert_eq!(offset_of!(Command, reserved), 20);
+        assert_eq!(offset_of!(Command, compute_ns), 24);
+        assert_eq!(offset_of!(Command, sensor_received_mono_ns), 32);
+        assert_eq!(offset_of!(Command, published_mono_ns), 40);
+
+        assert_eq!((size_of::<PlantState>(), align_of::<PlantState>()), (64, 8));
+        assert_eq!(offset_of!(PlantState, tick), 0);
+        assert_eq!(offset_of!(PlantState, sample_time_ns), 8);
+        assert_eq!(offset_of!(PlantState, position_m), 16);
+        assert_eq!(offset_of!(PlantState, velocity_m_per_s), 24);
+        assert_eq!(offset_of!(PlantState, p1_pa), 32);
+        assert_eq!(offset_of!(PlantState, p2_pa), 40);
+        assert_eq!(offset_of!(PlantState, applied_voltage_v), 48);
+        assert_eq!(offset_of!(PlantState, status), 56);
+        assert_eq!(offset_of!(PlantState, reserved), 60);
+
+        assert_eq!((size_of::<Telemetry>(), align_of::<Telemetry>()), (64, 8));
+        assert_eq!(offset_of!(Telemetry, tick), 0);
+        assert_eq!(offset_of!(Telemetry, service), 8);
+        assert_eq!(offset_of!(Telemetry, status), 12);
+        assert_eq!(offset_of!(Telemetry, deadline_mono_ns), 16);
+        assert_eq!(offset_of!(Telemetry, wake_mono_ns), 24);
+        assert_eq!(offset_of!(Telemetry, peer_mono_ns), 32);
+        assert_eq!(offset_of!(Telemetry, done_mono_ns), 40);
+        assert_eq!(offset_of!(Telemetry, compute_ns), 48);
+        assert_eq!(offset_of!(Telemetry, misses_total), 56);
+
+        assert_eq!((size_of::<RunStatus>(), align_of::<RunStatus>()), (40, 8));
+        assert_eq!(offset_of!(RunStatus, phase), 0);
+        assert_eq!(offset_of!(RunStatus, reason), 4);
+        assert_eq!(offset_of!(RunStatus, t0_mono_ns), 8);
+        assert_eq!(offset_of!(RunStatus, period_ns), 16);
+        assert_eq!(offset_of!(RunStatus, ticks), 24);
+        assert_eq!(offset_of!(RunStatus, deadline_misses), 32);
+    }
+
+    #[test]
+    fn type_names_match_the_written_contract() {
+        use iceoryx2::prelude::ZeroCopySend;
+        unsafe {
+            assert_eq!(SensorSample::type_name(), "hil::SensorSample");
+            assert_eq!(Setpoint::type_name(), "hil::Setpoint");
+            assert_eq!(Command::type_name(), "hil::Command");
+            assert_eq!(PlantState::type_name(), "hil::PlantState");
+            assert_eq!(Telemetry::type_name(), "hil::Telemetry");
+            assert_eq!(RunStatus::type_name(), "hil::RunStatus");
+        }
+    }
+}

@@ -1,0 +1,460 @@
+//! A scenario is every parameter of one run, as one TOML document. Each component declares
+//! its own parameter block (units in the names, defaults = the paper's); this crate puts
+//! them together, applies `--set key=value` overrides and validates the whole before any
+//! process starts. Every error names the dotted key and the allowed range.
+
+use std::fmt;
+use std::path::Path;
+
+use hil_controller::ControllerParams;
+use hil_model::{check_range, CylinderParams, RangeError};
+use hil_plant::{PlantParams, SensorParams, UncertaintyParams};
+use hil_trajectory::TrajectoryParams;
+use serde::{Deserialize, Serialize};
+
+/// How the plant paces the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Absolute-deadline pacing at T on CLOCK_MONOTONIC.
+    #[default]
+    Realtime,
+    /// The plant advances as soon as command k has arrived (watchdog still applies).
+    Lockstep,
+}
+
+impl Mode {
+    /// Lower-case name as in the TOML.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::Realtime => "realtime",
+            Mode::Lockstep => "lockstep",
+        }
+    }
+}
+
+/// `[run]`
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunParams {
+    /// Pacing mode.
+    pub mode: Mode,
+    /// Length of the run in seconds of run time.
+    pub duration_s: f64,
+}
+
+impl Default for RunParams {
+    fn default() -> Self {
+        Self { mode: Mode::Realtime, duration_s: 10.0 }
+    }
+}
+
+/// `[timing]`: the timing contract of `interfaces/README.md`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TimingParams {
+    /// Sample period T.
+    pub period_us: u32,
+    /// τ_io: command k is applied at t_k + τ_io.
+    pub io_delay_us: u32,
+    /// Ticks the trajectory publishes ahead of the plant's tick.
+    pub setpoint_lead_ticks: u32,
+    /// Real time: this many consecutive deadline misses mean a dead peer (valve to 0 V,
+    /// run aborted).
+    pub max_consecutive_misses: u32,
+    /// Lockstep: longest wait for command k before the peer is declared dead.
+    pub watchdog_ms: u32,
+    /// Longest wait for all peers to appear before tick 0.
+    pub startup_timeout_ms: u32,
+    /// Real time: time between the start announcement and tick 0.
+    pub start_delay_ms: u32,
+}
+
+impl Default for TimingParams {
+    fn default() -> Self {
+        Self {
+            period_us: 500,
+            io_delay_us: 100,
+            setpoint_lead_ticks: 4,
+            max_consecutive_misses: 20,
+            watchdog_ms: 2000,
+            startup_timeout_ms: 10000,
+            start_delay_ms: 50,
+        }
+    }
+}
+
+impl TimingParams {
+    /// T in seconds.
+    pub fn period_s(&self) -> f64 {
+        self.period_us as f64 * 1e-6
+    }
+    /// τ_io in seconds.
+    pub fn io_delay_s(&self) -> f64 {
+        self.io_delay_us as f64 * 1e-6
+    }
+    /// T in nanoseconds.
+    pub fn period_ns(&self) -> u64 {
+        self.period_us as u64 * 1000
+    }
+}
+
+/// `[realtime]`: OS settings of every service (each falls back with one warning).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RealtimeParams {
+    /// SCHED_FIFO priority 1–99 for the plant and controller (the trajectory and logger
+    /// get one less); 0 leaves the default scheduler.
+    pub priority: u32,
+    /// `mlockall(MCL_CURRENT | MCL_FUTURE)` in every service.
+    pub lock_memory: bool,
+    /// CPU of the plant, −1 for no pinning.
+    pub cpu_plant: i32,
+    /// CPU of the controller, −1 for no pinning.
+    pub cpu_controller: i32,
+    /// CPU of the trajectory, −1 for no pinning.
+    pub cpu_trajectory: i32,
+    /// CPU of the logger, −1 for no pinning.
+    pub cpu_logger: i32,
+}
+
+impl Default for RealtimeParams {
+    fn default() -> Self {
+        Self { priority: 0, lock_memory: false, cpu_plant: -1, cpu_controller: -1, cpu_trajectory: -1, cpu_logger: -1 }
+    }
+}
+
+/// `[logger]`
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoggerParams {
+    /// Window of the tracking indices, the last `window_s` of the run; 0 means the
+    /// trajectory's default (the last two periods).
+    pub window_s: f64,
+}
+
+/// A complete scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Scenario {
+    /// Free-form name shown in reports.
+    pub name: String,
+    /// `[run]`
+    pub run: RunParams,
+    /// `[timing]`
+    pub timing: TimingParams,
+    /// `[realtime]`
+    pub realtime: RealtimeParams,
+    /// `[model]`: the nominal model of Table 1 (the controllers' model; the plant's before
+    /// the deviations of `[uncertainty]`).
+    pub model: CylinderParams,
+    /// `[plant]`
+    pub plant: PlantParams,
+    /// `[uncertainty]`
+    pub uncertainty: UncertaintyParams,
+    /// `[sensor]`
+    pub sensor: SensorParams,
+    /// `[controller]`
+    pub controller: ControllerParams,
+    /// `[trajectory]`
+    pub trajectory: TrajectoryParams,
+    /// `[logger]`
+    pub logger: LoggerParams,
+}
+
+impl Default for Scenario {
+    fn default() -> Self {
+        Self {
+            name: "nominal".into(),
+            run: RunParams::default(),
+            timing: TimingParams::default(),
+            realtime: RealtimeParams::default(),
+            model: CylinderParams::default(),
+            plant: PlantParams::default(),
+            uncertainty: UncertaintyParams::default(),
+            sensor: SensorParams::default(),
+            controller: ControllerParams::default(),
+            trajectory: TrajectoryParams::default(),
+            logger: LoggerParams::default(),
+        }
+    }
+}
+
+/// Why a scenario was refused.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ScenarioError {
+    /// The file could not be read.
+    Io(String),
+    /// TOML syntax, an unknown key or a wrong type; `key` is the dotted path.
+    Parse { key: String, message: String },
+    /// Values out of range or inconsistent.
+    Invalid(Vec<RangeError>),
+}
+
+impl fmt::Display for ScenarioError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ScenarioError::Io(m) => write!(f, "{m}"),
+            ScenarioError::Parse { key, message } if key.is_empty() || key == "." => write!(f, "scenario: {message}"),
+            ScenarioError::Parse { key, message } => write!(f, "scenario key '{key}': {message}"),
+            ScenarioError::Invalid(errors) => {
+                for (i, e) in errors.iter().enumerate() {
+                    if i > 0 {
+                        writeln!(f)?;
+                    }
+                    write!(f, "scenario key '{}': {}", e.key, e.message)?;
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+impl std::error::Error for ScenarioError {}
+
+impl Scenario {
+    /// Loads `file` (or the defaults when `None`), applies `overrides` (`key=value` with
+    /// dotted keys, TOML values; a bare word is taken as a string) and validates.
+    pub fn load(file: Option<&Path>, overrides: &[String]) -> Result<Scenario, ScenarioError> {
+        let mut table = match file {
+            Some(p) => {
+                let text = std::fs::read_to_string(p).map_err(|e| ScenarioError::Io(format!("cannot read scenario {}: {e}", p.display())))?;
+                toml::from_str::<toml::Table>(&text)
+                    .map_err(|e| ScenarioError::Parse { key: String::new(), message: format!("{}: {e}", p.display()) })?
+            }
+            None => toml::Table::new(),
+        };
+        for o in overrides {
+            apply_override(&mut table, o)?;
+        }
+        // a trajectory block without `kind` refines the default kind
+        if let Some(toml::Value::Table(t)) = table.get_mut("trajectory") {
+            t.entry("kind").or_insert_with(|| toml::Value::String("arctan_sine".into()));
+        }
+        let defaults = toml::Table::try_from(Scenario::default()).expect("defaults serialise");
+        coerce_integers_to_floats(&mut table, &defaults);
+        let scenario: Scenario = serde_path_to_error::deserialize(toml::Value::Table(table))
+            .map_err(|e| ScenarioError::Parse { key: e.path().to_string(), message: e.inner().to_string() })?;
+        scenario.validate().map_err(ScenarioError::Invalid)?;
+        Ok(scenario)
+    }
+
+    /// The effective scenario as TOML (what `hil scenario` prints and runs record).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("scenario serialises")
+    }
+
+    /// Parses a scenario from TOML text (used by the services to read the launcher's copy).
+    pub fn from_toml(text: &str) -> Result<Scenario, ScenarioError> {
+        let table = toml::from_str::<toml::Table>(text).map_err(|e| ScenarioError::Parse { key: String::new(), message: e.to_string() })?;
+        let s: Scenario = serde_path_to_error::deserialize(toml::Value::Table(table))
+            .map_err(|e| ScenarioError::Parse { key: e.path().to_string(), message: e.inner().to_string() })?;
+        s.validate().map_err(ScenarioError::Invalid)?;
+        Ok(s)
+    }
+
+    /// Number of ticks of the run.
+    pub fn ticks(&self) -> u64 {
+        (self.run.duration_s / self.timing.period_s()).round() as u64
+    }
+
+    /// Window of the tracking indices in seconds.
+    pub fn window_s(&self) -> f64 {
+        if self.logger.window_s > 0.0 {
+            self.logger.window_s
+        } else {
+            self.trajectory.default_window_s().min(self.run.duration_s)
+        }
+    }
+
+    /// Every range and consistency check.
+    pub fn validate(&self) -> Result<(), Vec<RangeError>> {
+        let mut all = Vec::new();
+        let mut section = |prefix: &str, errors: Vec<RangeError>| {
+            all.extend(errors.into_iter().map(|e| RangeError { key: format!("{prefix}.{}", e.key), message: e.message }));
+        };
+        let mut e = Vec::new();
+        check_range(&mut e, "duration_s", self.run.duration_s, 0.001, 86400.0, "s");
+        section("run", e);
+
+        let t = &self.timing;
+        let mut e = Vec::new();
+        let int = |e: &mut Vec<RangeError>, key: &str, v: u32, lo: u32, hi: u32, unit: &str| {
+            if v < lo || v > hi {
+                e.push(RangeError { key: key.into(), message: format!("{v} is out of range: allowed {lo} ..= {hi} {unit}") });
+            }
+        };
+        int(&mut e, "period_us", t.period_us, 50, 100_000, "µs");
+        if t.io_delay_us >= t.period_us {
+            e.push(RangeError {
+                key: "io_delay_us".into(),
+                message: format!("{} is out of range: allowed 0 ..= {} µs (below timing.period_us)", t.io_delay_us, t.period_us.saturating_sub(1)),
+            });
+        }
+        if t.io_delay_us == 0 && self.run.mode == Mode::Realtime {
+            e.push(RangeError {
+                key: "io_delay_us".into(),
+                message: "0 is only allowed in lockstep (run.mode = \"lockstep\"): in real time the controller needs time to answer; allowed 1 ..= period_us − 1".into(),
+            });
+        }
+        int(&mut e, "setpoint_lead_ticks", t.setpoint_lead_ticks, 1, hil_interfaces::MAX_SETPOINT_LEAD as u32, "ticks");
+        int(&mut e, "max_consecutive_misses", t.max_consecutive_misses, 1, 100_000, "ticks");
+        int(&mut e, "watchdog_ms", t.watchdog_ms, 10, 600_000, "ms");
+        int(&mut e, "startup_timeout_ms", t.startup_timeout_ms, 100, 600_000, "ms");
+        int(&mut e, "start_delay_ms", t.start_delay_ms, 1, 10_000, "ms");
+        section("timing", e);
+
+        let r = &self.realtime;
+        let mut e = Vec::new();
+        int(&mut e, "priority", r.priority, 0, 99, "(0 = no SCHED_FIFO)");
+        let ncpu = std::thread::available_parallelism().map(|n| n.get() as i32).unwrap_or(1);
+        for (k, v) in [("cpu_plant", r.cpu_plant), ("cpu_controller", r.cpu_controller), ("cpu_trajectory", r.cpu_trajectory), ("cpu_logger", r.cpu_logger)] {
+            if v < -1 || v >= ncpu.max(1024) {
+                e.push(RangeError { key: k.into(), message: format!("{v} is out of range: allowed -1 (no pinning) or a CPU number") });
+            }
+        }
+        section("realtime", e);
+
+        let mut e = Vec::new();
+        self.model.validate(&mut e);
+        section("model", e);
+        let mut e = Vec::new();
+        self.plant.validate(&self.model, &mut e);
+        section("plant", e);
+        let mut e = Vec::new();
+        self.uncertainty.validate(&mut e);
+        section("uncertainty", e);
+        let mut e = Vec::new();
+        self.sensor.validate(&mut e);
+        section("sensor", e);
+        let mut e = Vec::new();
+        self.controller.validate(self.timing.period_s(), &mut e);
+        section("controller", e);
+        let mut e = Vec::new();
+        self.trajectory.validate((self.plant.stroke_min_m, self.plant.stroke_max_m), &mut e);
+        section("trajectory", e);
+        let mut e = Vec::new();
+        if self.logger.window_s != 0.0 {
+            check_range(&mut e, "window_s", self.logger.window_s, self.timing.period_s(), self.run.duration_s, "s (0 = last two periods, else at most run.duration_s)");
+        }
+        section("logger", e);
+        if all.is_empty() {
+            Ok(())
+        } else {
+            Err(all)
+        }
+    }
+}
+
+/// Applies one `key=value` override to the TOML table.
+fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), ScenarioError> {
+    let (key, raw) = spec.split_once('=').ok_or_else(|| ScenarioError::Parse {
+        key: spec.to_string(),
+        message: "an override is written key=value, e.g. timing.io_delay_us=0".into(),
+    })?;
+    let key = key.trim();
+    let raw = raw.trim();
+    let value = parse_value(raw);
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(ScenarioError::Parse { key: key.into(), message: "empty key segment".into() });
+    }
+    let mut cur = table;
+    for p in &parts[..parts.len() - 1] {
+        let entry = cur.entry(p.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        cur = match entry {
+            toml::Value::Table(t) => t,
+            _ => return Err(ScenarioError::Parse { key: key.into(), message: format!("'{p}' is a value, not a table") }),
+        };
+    }
+    cur.insert(parts[parts.len() - 1].to_string(), value);
+    Ok(())
+}
+
+/// A TOML value from its text; `nan`/`inf` in any case are floats, a bare word a string.
+fn parse_value(raw: &str) -> toml::Value {
+    let lower = raw.to_ascii_lowercase();
+    let candidate = match lower.as_str() {
+        "nan" | "+nan" | "-nan" | "inf" | "+inf" | "-inf" => lower.clone(),
+        _ => raw.to_string(),
+    };
+    match toml::from_str::<toml::Table>(&format!("v = {candidate}")) {
+        Ok(mut t) => t.remove("v").expect("parsed"),
+        Err(_) => toml::Value::String(raw.to_string()),
+    }
+}
+
+/// Integers written where the scenario has a float (`duration_s = 10`) become floats.
+fn coerce_integers_to_floats(table: &mut toml::Table, defaults: &toml::Table) {
+    for (k, v) in table.iter_mut() {
+        match (v, defaults.get(k)) {
+            (toml::Value::Table(t), Some(toml::Value::Table(d))) => coerce_integers_to_floats(t, d),
+            (v @ toml::Value::Integer(_), Some(toml::Value::Float(_))) => {
+                if let toml::Value::Integer(i) = *v {
+                    *v = toml::Value::Float(i as f64);
+                }
+            }
+            _ => {}
+        }
+    }
+    // the trajectory's fields depend on its kind; its floats all end in a unit suffix
+    if let Some(toml::Value::Table(t)) = table.get_mut("trajectory") {
+        for (k, v) in t.iter_mut() {
+            if let toml::Value::Integer(i) = *v {
+                if k.ends_with("_m") || k.ends_with("_hz") || k.ends_with("_s") {
+                    *v = toml::Value::Float(i as f64);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn load(overrides: &[&str]) -> Result<Scenario, ScenarioError> {
+        Scenario::load(None, &overrides.iter().map(|s| s.to_string()).collect::<Vec<_>>())
+    }
+
+    #[test]
+    fn defaults_are_valid_and_round_trip() {
+        let s = load(&[]).unwrap();
+        assert_eq!(s, Scenario::default());
+        assert_eq!(Scenario::from_toml(&s.to_toml()).unwrap(), s);
+        assert_eq!(s.ticks(), 20000);
+        assert_eq!(s.window_s(), 4.0);
+    }
+
+    #[test]
+    fn overrides_apply_with_coercion() {
+        let s = load(&["timing.io_delay_us=0", "run.mode=lockstep", "sensor.ideal=false", "run.duration_s=3", "trajectory.frequency_hz=1"]).unwrap();
+        assert_eq!(s.timing.io_delay_us, 0);
+        assert_eq!(s.run.mode, Mode::Lockstep);
+        assert!(!s.sensor.ideal);
+        assert_eq!(s.run.duration_s, 3.0);
+        assert_eq!(s.trajectory.default_window_s(), 2.0);
+    }
+
+    #[test]
+    fn errors_name_the_key_and_the_range() {
+        let e = load(&["plant.stroke_max_m=0.043"]).unwrap_err().to_string();
+        assert!(e.contains("plant.stroke_max_m") && e.contains("allowed"), "{e}");
+        let e = load(&["timing.io_delay_us=0"]).unwrap_err().to_string();
+        assert!(e.contains("timing.io_delay_us") && e.contains("lockstep"), "{e}");
+        let e = load(&["model.mass_kg=NaN"]).unwrap_err().to_string();
+        assert!(e.contains("model.mass_kg") && e.contains("NaN"), "{e}");
+        let e = load(&["plant.no_such_key=1"]).unwrap_err().to_string();
+        assert!(e.contains("plant") && e.contains("no_such_key"), "{e}");
+        let e = load(&["run.duration_s=abc"]).unwrap_err().to_string();
+        assert!(e.contains("run.duration_s"), "{e}");
+        let e = load(&["run.mode=fast"]).unwrap_err().to_string();
+        assert!(e.contains("run.mode") && e.contains("lockstep"), "{e}");
+        let e = load(&["timing.period_us=500", "timing.io_delay_us=500"]).unwrap_err().to_string();
+        assert!(e.contains("timing.io_delay_us") && e.contains("499"), "{e}");
+        let e = load(&["trajectory.amplitude_m=0.05"]).unwrap_err().to_string();
+        assert!(e.contains("trajectory.amplitude_m"), "{e}");
+        let e = load(&["nokey"]).unwrap_err().to_string();
+        assert!(e.contains("key=value"), "{e}");
+    }
+}

@@ -1,0 +1,91 @@
+//! Controller parameters, with units and defaults in one place.
+use hil_model::{check_range, RangeError};
+use serde::{Deserialize, Serialize};
+
+/// Which control law runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ControllerKind {
+    /// Continuous integral robust control (Section III).
+    #[default]
+    Circ,
+}
+
+/// Gains of CIRC (Section IV.B defaults).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CircGains {
+    /// k_1 in 1/s (eq. 10).
+    pub k1: f64,
+    /// k_2 in 1/s (eq. 12).
+    pub k2: f64,
+    /// k_3 in 1/s (eq. 16).
+    pub k3: f64,
+    /// k_r (eq. 18).
+    pub kr: f64,
+    /// β (eq. 18).
+    pub beta: f64,
+}
+
+impl Default for CircGains {
+    fn default() -> Self {
+        Self { k1: 1800.0, k2: 600.0, k3: 100.0, kr: 1000.0, beta: 80000.0 }
+    }
+}
+
+/// Velocity source of the controllers.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct VelocityParams {
+    /// Use the sensor's velocity when the sample flags it valid; otherwise (or when false)
+    /// estimate it from position.
+    pub use_sensor: bool,
+    /// Cut-off of the first-order low-pass after the backward difference.
+    pub filter_cutoff_hz: f64,
+}
+
+impl Default for VelocityParams {
+    fn default() -> Self {
+        Self { use_sensor: true, filter_cutoff_hz: 1000.0 }
+    }
+}
+
+/// Everything the controller service needs besides the nominal model.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControllerParams {
+    /// The control law.
+    pub kind: ControllerKind,
+    /// CIRC gains (also used by the comparators that share them).
+    pub circ: CircGains,
+    /// Output saturation ±u_max.
+    pub valve_limit_v: f64,
+    /// Velocity measurement or estimation.
+    pub velocity: VelocityParams,
+}
+
+impl Default for ControllerParams {
+    fn default() -> Self {
+        Self {
+            kind: ControllerKind::Circ,
+            circ: CircGains::default(),
+            valve_limit_v: 10.0,
+            velocity: VelocityParams::default(),
+        }
+    }
+}
+
+impl ControllerParams {
+    /// Range checks (keys relative to `controller`).
+    pub fn validate(&self, period_s: f64, errors: &mut Vec<RangeError>) {
+        let g = &self.circ;
+        check_range(errors, "circ.k1", g.k1, 1e-6, 1e6, "1/s");
+        check_range(errors, "circ.k2", g.k2, 1e-6, 1e6, "1/s");
+        check_range(errors, "circ.k3", g.k3, 1e-6, 1e6, "1/s");
+        check_range(errors, "circ.kr", g.kr, 0.0, 1e8, "");
+        check_range(errors, "circ.beta", g.beta, 0.0, 1e10, "");
+        check_range(errors, "valve_limit_v", self.valve_limit_v, 0.1, 100.0, "V");
+        let nyquist = 0.5 / period_s;
+        check_range(errors, "velocity.filter_cutoff_hz", self.velocity.filter_cutoff_hz, 1e-3, nyquist, "Hz (below the Nyquist frequency 1/(2T))");
+    }
+}

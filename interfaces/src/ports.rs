@@ -6,26 +6,30 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
-use crate::wire::*;
 
 /// Error type of the port helpers.
 pub type Error = Box<dyn std::error::Error + Send + Sync>;
 
-/// Event id notified on [`names::SENSOR`]'s event service after sensor sample k is published.
+/// Event id: sensor sample k was published (plant → controller, trajectory, logger).
 pub const EVENT_TICK: EventId = EventId::new(1);
-/// Event id notified on [`names::SENSOR`]'s event service after a [`RunStatus`] change.
+/// Event id: a new [`RunStatus`] was published (plant → everyone).
 pub const EVENT_RUN_STATUS: EventId = EventId::new(2);
-/// Event id notified by the controller after command k and by the trajectory after setpoints.
-pub const EVENT_SAMPLE: EventId = EventId::new(3);
+/// Event id: new setpoints were published (trajectory → controller).
+pub const EVENT_SETPOINT: EventId = EventId::new(3);
+/// Event id: command k was published (controller → plant).
+pub const EVENT_COMMAND: EventId = EventId::new(4);
 
-/// Service names inside a run's domain. Each topic has a publish-subscribe service and,
-/// where noted, an event service of the same name for wake-ups.
+/// Service names inside a run's domain.
+///
+/// Data travels on publish-subscribe services. Wake-ups travel on one event service per
+/// *waiting* process (`hil/wake/<process>`), so every process blocks on exactly one
+/// listener, whoever notifies it; the event id says why it was woken.
 pub mod names {
-    /// [`super::SensorSample`], plant → controller, logger. Event: tick / run status.
+    /// [`super::SensorSample`], plant → controller, logger.
     pub const SENSOR: &str = "hil/sensor";
-    /// [`super::Setpoint`], trajectory → controller, logger. Event: setpoints published.
+    /// [`super::Setpoint`], trajectory → controller, logger.
     pub const SETPOINT: &str = "hil/setpoint";
-    /// [`super::Command`], controller → plant, logger. Event: command published.
+    /// [`super::Command`], controller → plant, logger.
     pub const COMMAND: &str = "hil/command";
     /// [`super::PlantState`], plant → logger (simulation only).
     pub const PLANT_STATE: &str = "hil/plant_state";
@@ -33,6 +37,15 @@ pub mod names {
     pub const TELEMETRY: &str = "hil/telemetry";
     /// [`super::RunStatus`], plant → everyone, with history.
     pub const RUN_STATUS: &str = "hil/run_status";
+    /// Event service the plant waits on (notified with [`super::EVENT_COMMAND`]).
+    pub const WAKE_PLANT: &str = "hil/wake/plant";
+    /// Event service the controller waits on ([`super::EVENT_TICK`], [`super::EVENT_SETPOINT`],
+    /// [`super::EVENT_RUN_STATUS`]).
+    pub const WAKE_CONTROLLER: &str = "hil/wake/controller";
+    /// Event service the trajectory waits on ([`super::EVENT_TICK`], [`super::EVENT_RUN_STATUS`]).
+    pub const WAKE_TRAJECTORY: &str = "hil/wake/trajectory";
+    /// Event service the logger waits on ([`super::EVENT_TICK`], [`super::EVENT_RUN_STATUS`]).
+    pub const WAKE_LOGGER: &str = "hil/wake/logger";
 }
 
 /// Largest subscriber buffer of the logged topics: 8192 samples = 4.1 s at 2 kHz.
@@ -128,6 +141,8 @@ impl Domain {
     /// Every process of a domain must agree, otherwise opening fails with a QoS mismatch.
     pub fn open(domain: &str, node_name: &str, lossless: bool) -> Result<Self, Error> {
         validate_domain(domain)?;
+        // iceoryx2 warns that no config file exists; the defaults are what we want.
+        set_log_level_from_env_or(LogLevel::Error);
         let mut config = Config::global_config().clone();
         config.global.prefix = FileName::new(domain_prefix(domain).as_bytes())
             .map_err(|e| format!("domain '{domain}': invalid iceoryx2 prefix: {e:?}"))?;
@@ -236,15 +251,3 @@ pub fn listener_count(event: &EventService) -> usize {
     event.dynamic_config().number_of_listeners()
 }
 
-/// Zeroed sensor sample (a convenient base for publishers).
-pub const SENSOR_ZERO: SensorSample = SensorSample {
-    tick: 0,
-    sample_time_ns: 0,
-    position_m: 0.0,
-    p1_pa: 0.0,
-    p2_pa: 0.0,
-    velocity_m_per_s: 0.0,
-    status: 0,
-    reserved: 0,
-    published_mono_ns: 0,
-};

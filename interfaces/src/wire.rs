@@ -25,8 +25,6 @@ pub mod command_status {
     pub const SATURATED: u32 = 1 << 0;
     /// The controller detected a fault (non-finite input or output) and commands 0 V.
     pub const FAULT_NON_FINITE: u32 = 1 << 1;
-    /// The setpoint for this tick never arrived; the controller commands 0 V.
-    pub const FAULT_SETPOINT_MISSING: u32 = 1 << 2;
 }
 
 /// Status bits of [`PlantState::status`].

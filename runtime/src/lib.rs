@@ -1,1 +1,207 @@
+//! What every service process needs from the OS: CLOCK_MONOTONIC, absolute-deadline sleeps
+//! (no cumulative drift), optional SCHED_FIFO / CPU pinning / mlockall with one logged
+//! warning when refused, logging and a shutdown flag for SIGINT/SIGTERM.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+/// CLOCK_MONOTONIC in nanoseconds.
+#[inline]
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: valid pointer to a timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (`clock_nanosleep` with
+/// `TIMER_ABSTIME`, restarted on EINTR). Returns at once if the deadline has passed.
+pub fn sleep_until_ns(deadline_ns: u64) {
+    let ts = libc::timespec { tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t, tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long };
+    loop {
+        // SAFETY: valid timespec, null remainder is allowed with TIMER_ABSTIME.
+        let rc = unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
+        if rc != libc::EINTR {
+            break;
+        }
+    }
+}
+
+/// A source of time for the paced loop: the real clock, or a simulated one in tests.
+pub trait Clock {
+    /// Current time in ns.
+    fn now_ns(&mut self) -> u64;
+    /// Blocks until `deadline_ns`.
+    fn sleep_until_ns(&mut self, deadline_ns: u64);
+}
+
+/// The host's CLOCK_MONOTONIC.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct MonotonicClock;
+
+impl Clock for MonotonicClock {
+    fn now_ns(&mut self) -> u64 {
+        monotonic_ns()
+    }
+    fn sleep_until_ns(&mut self, deadline_ns: u64) {
+        sleep_until_ns(deadline_ns)
+    }
+}
+
+/// Absolute-deadline pacing: tick k is due at t_0 + k·T. A late wake-up is measured, never
+/// absorbed into the schedule, so lateness does not accumulate (no drift).
+#[derive(Debug, Clone, Copy)]
+pub struct Pacer {
+    t0_ns: u64,
+    period_ns: u64,
+}
+
+impl Pacer {
+    /// Ticks at `t0_ns + k·period_ns`.
+    pub fn new(t0_ns: u64, period_ns: u64) -> Self {
+        Self { t0_ns, period_ns }
+    }
+
+    /// The deadline t_k.
+    #[inline]
+    pub fn deadline_ns(&self, tick: u64) -> u64 {
+        self.t0_ns + tick * self.period_ns
+    }
+
+    /// Sleeps until t_k and returns (t_k, wake time).
+    pub fn wait_for<C: Clock>(&self, clock: &mut C, tick: u64) -> (u64, u64) {
+        let d = self.deadline_ns(tick);
+        clock.sleep_until_ns(d);
+        (d, clock.now_ns())
+    }
+}
+
+/// Real-time settings of one process.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RtRequest {
+    /// SCHED_FIFO priority, 0 for none.
+    pub priority: u32,
+    /// CPU to pin to, `None` for no pinning.
+    pub cpu: Option<usize>,
+    /// Lock all current and future memory.
+    pub lock_memory: bool,
+}
+
+/// What the OS granted of an [`RtRequest`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RtGranted {
+    /// SCHED_FIFO priority granted (0: none).
+    pub priority: u32,
+    /// CPU pinned to.
+    pub cpu: Option<usize>,
+    /// Memory locked.
+    pub lock_memory: bool,
+}
+
+/// Applies `req` to the calling process, logging one warning for each part the OS refuses.
+pub fn apply_realtime(service: &str, req: RtRequest) -> RtGranted {
+    let mut g = RtGranted::default();
+    if let Some(cpu) = req.cpu {
+        // SAFETY: cpu_set_t is plain data; sched_setaffinity reads it.
+        let ok = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+        };
+        if ok {
+            g.cpu = Some(cpu);
+        } else {
+            tracing::warn!("{service}: pinning to CPU {cpu} refused ({}); running unpinned", std::io::Error::last_os_error());
+        }
+    }
+    if req.priority > 0 {
+        let p = libc::sched_param { sched_priority: req.priority as libc::c_int };
+        // SAFETY: valid sched_param.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) } == 0 {
+            g.priority = req.priority;
+        } else {
+            tracing::warn!(
+                "{service}: SCHED_FIFO priority {} refused ({}); running with the default scheduler",
+                req.priority,
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+    if req.lock_memory {
+        // SAFETY: plain syscall.
+        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
+            g.lock_memory = true;
+        } else {
+            tracing::warn!("{service}: mlockall refused ({}); memory may page", std::io::Error::last_os_error());
+        }
+    }
+    g
+}
+
+/// Installs a SIGINT/SIGTERM handler and returns the flag it raises.
+pub fn shutdown_flag() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let f = flag.clone();
+    if let Err(e) = ctrlc::set_handler(move || f.store(true, Ordering::SeqCst)) {
+        tracing::warn!("cannot install the SIGINT/SIGTERM handler: {e}");
+    }
+    flag
+}
+
+/// Logging to stderr, level from `HIL_LOG` (default `info`).
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_env("HIL_LOG").unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+}
+
+/// Resident set size of this process in bytes (from /proc/self/statm), if readable.
+pub fn resident_bytes() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/statm").ok()?;
+    let pages: u64 = s.split_whitespace().nth(1)?.parse().ok()?;
+    // SAFETY: sysconf is always safe to call.
+    let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) } as u64;
+    Some(pages * page)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A simulated clock: sleeping jumps to the deadline plus a fixed lateness.
+    struct FakeClock {
+        now: u64,
+        lateness: u64,
+    }
+    impl Clock for FakeClock {
+        fn now_ns(&mut self) -> u64 {
+            self.now
+        }
+        fn sleep_until_ns(&mut self, d: u64) {
+            if d > self.now {
+                self.now = d + self.lateness;
+            }
+        }
+    }
+
+    #[test]
+    fn pacing_is_absolute_and_does_not_drift() {
+        let mut c = FakeClock { now: 1_000, lateness: 70_000 };
+        let p = Pacer::new(10_000, 500_000);
+        for k in 0..1000 {
+            let (d, w) = p.wait_for(&mut c, k);
+            assert_eq!(d, 10_000 + k * 500_000);
+            assert_eq!(w - d, 70_000, "lateness stays constant: no drift");
+        }
+    }
+
+    #[test]
+    fn real_sleep_reaches_the_deadline() {
+        let d = monotonic_ns() + 2_000_000;
+        sleep_until_ns(d);
+        assert!(monotonic_ns() >= d);
+        // a past deadline returns at once
+        let before = monotonic_ns();
+        sleep_until_ns(before - 1);
+        assert!(monotonic_ns() - before < 1_000_000_000);
+    }
+}

@@ -1,0 +1,170 @@
+//! The controller process: woken by sensor sample k, it takes setpoint k (published ahead
+//! by the trajectory), runs the control law and publishes command k. It never polls: it
+//! blocks on its one wake-up listener. If setpoint k is not there when sensor k+1 arrives,
+//! tick k is given up (the plant counts the miss) rather than answered with stale data.
+
+use std::process::ExitCode;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use hil_controller::{Controller, Measurement, Reference, VelocityEstimator};
+use hil_interfaces::*;
+use hil_runtime::{apply_realtime, monotonic_ns, shutdown_flag, RtRequest};
+use hil_scenario::{Mode, Scenario, ScenarioArgs};
+
+/// Command line of the controller process.
+#[derive(Debug, Clone, clap::Parser)]
+#[command(name = "hil-controller", about = "Controller process of the HIL stack")]
+pub struct Args {
+    /// iceoryx2 domain of the run.
+    #[arg(long)]
+    pub domain: String,
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+}
+
+/// Entry point shared by `hil-controller` and `hil controller`.
+pub fn main(args: Args) -> ExitCode {
+    let scenario = match args.scenario.load() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match run(&args, &scenario) {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::from(3),
+        Err(e) => {
+            eprintln!("error: controller: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+const RING: usize = SETPOINT_BUFFER;
+
+/// Returns Ok(false) when the plant went silent (dead peer).
+fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
+    let stop = shutdown_flag();
+    let domain = Domain::open(&args.domain, "controller", s.run.mode == Mode::Lockstep)?;
+    let sensor_topic = domain.topic::<SensorSample>(names::SENSOR)?;
+    let setpoint_topic = domain.topic::<Setpoint>(names::SETPOINT)?;
+    let command_topic = domain.topic::<Command>(names::COMMAND)?;
+    let telemetry_topic = domain.topic::<Telemetry>(names::TELEMETRY)?;
+    let status_topic = domain.topic::<RunStatus>(names::RUN_STATUS)?;
+    let wake_me = domain.event(names::WAKE_CONTROLLER)?;
+    let wake_plant = domain.event(names::WAKE_PLANT)?;
+
+    let listener = wake_me.listener_builder().create().map_err(|e| format!("listener: {e:?}"))?;
+    let sensor_sub = domain.subscriber(&sensor_topic, names::SENSOR, LOOP_BUFFER)?;
+    let setpoint_sub = domain.subscriber(&setpoint_topic, names::SETPOINT, SETPOINT_BUFFER)?;
+    let status_sub = domain.subscriber(&status_topic, names::RUN_STATUS, 4)?;
+    let telemetry_pub = domain.publisher(&telemetry_topic)?;
+    let plant_notifier = wake_plant.notifier_builder().create().map_err(|e| format!("notifier: {e:?}"))?;
+    // created last: the plant takes a command publisher as "controller present"
+    let command_pub = domain.publisher(&command_topic)?;
+
+    let granted = apply_realtime(
+        "controller",
+        RtRequest { priority: s.realtime.priority, cpu: usize::try_from(s.realtime.cpu_controller).ok(), lock_memory: s.realtime.lock_memory },
+    );
+    tracing::info!("controller: {:?} in domain {} granted {granted:?}", s.controller.kind, domain.name());
+
+    let period_s = s.timing.period_s();
+    let mut controller = Controller::new(&s.controller, &s.model, period_s);
+    let mut velocity = VelocityEstimator::new(period_s, s.controller.velocity.filter_cutoff_hz);
+    let mut ring: [Option<Setpoint>; RING] = [None; RING];
+    let mut pending: Option<(SensorSample, u64)> = None;
+    let mut given_up = 0u64;
+    let mut answered = 0u64;
+    let mut last_sensor_at = monotonic_ns();
+    let mut running = false;
+    let silence_ns = s.timing.watchdog_ms as u64 * 1_000_000 + if s.run.mode == Mode::Realtime { 1_000_000_000 } else { 0 };
+
+    loop {
+        let _ = listener.timed_wait(|_| {}, Duration::from_millis(100));
+        let woke = monotonic_ns();
+        let mut finished = false;
+        while let Some(st) = status_sub.receive().map_err(|e| format!("status: {e:?}"))? {
+            running |= st.phase == run_phase::RUNNING;
+            finished |= st.phase == run_phase::FINISHED;
+        }
+        while let Some(sp) = setpoint_sub.receive().map_err(|e| format!("setpoint: {e:?}"))? {
+            ring[(sp.tick as usize) % RING] = Some(*sp);
+        }
+        while let Some(sample) = sensor_sub.receive().map_err(|e| format!("sensor: {e:?}"))? {
+            if let Some((old, _)) = pending {
+                if sample.tick > old.tick {
+                    given_up += 1;
+                    tracing::warn!("controller: setpoint {} never arrived; tick given up", old.tick);
+                }
+            }
+            pending = Some((*sample, woke));
+            last_sensor_at = woke;
+        }
+        if let Some((sample, woke_at)) = pending {
+            if let Some(sp) = ring[(sample.tick as usize) % RING].filter(|sp| sp.tick == sample.tick) {
+                let v_est = velocity.update(sample.position_m);
+                let v = if s.controller.velocity.use_sensor && sample.status & sensor_status::VELOCITY_VALID != 0 {
+                    sample.velocity_m_per_s
+                } else {
+                    v_est
+                };
+                let m = Measurement { position_m: sample.position_m, velocity_m_per_s: v, p1_pa: sample.p1_pa, p2_pa: sample.p2_pa };
+                let r = Reference {
+                    position_m: sp.position_m,
+                    velocity_m_per_s: sp.velocity_m_per_s,
+                    acceleration_m_per_s2: sp.acceleration_m_per_s2,
+                    jerk_m_per_s3: sp.jerk_m_per_s3,
+                };
+                let c0 = monotonic_ns();
+                let out = controller.update(&m, &r);
+                let compute = monotonic_ns() - c0;
+                let mut status = 0;
+                if out.saturated {
+                    status |= command_status::SATURATED;
+                }
+                if out.non_finite {
+                    status |= command_status::FAULT_NON_FINITE;
+                    tracing::error!("controller: non-finite input or output at tick {}: commanding 0 V", sample.tick);
+                }
+                let published = monotonic_ns();
+                command_pub
+                    .send_copy(Command {
+                        tick: sample.tick,
+                        valve_voltage_v: out.valve_voltage_v,
+                        status,
+                        reserved: 0,
+                        compute_ns: compute,
+                        sensor_received_mono_ns: woke_at,
+                        published_mono_ns: published,
+                    })
+                    .map_err(|e| format!("command publish: {e:?}"))?;
+                let _ = plant_notifier.notify_with_custom_event_id(EVENT_COMMAND);
+                let _ = telemetry_pub.send_copy(Telemetry {
+                    tick: sample.tick,
+                    service: service_id::CONTROLLER,
+                    status,
+                    deadline_mono_ns: 0,
+                    wake_mono_ns: woke_at,
+                    peer_mono_ns: sample.published_mono_ns,
+                    done_mono_ns: monotonic_ns(),
+                    compute_ns: compute,
+                    misses_total: given_up,
+                });
+                answered += 1;
+                pending = None;
+            }
+        }
+        if finished || stop.load(Ordering::SeqCst) {
+            break;
+        }
+        if running && monotonic_ns() - last_sensor_at > silence_ns {
+            tracing::error!("controller: no sensor sample for {} ms: plant is dead", silence_ns / 1_000_000);
+            return Ok(false);
+        }
+    }
+    tracing::info!("controller: answered {answered} ticks, gave up {given_up}");
+    Ok(true)
+}

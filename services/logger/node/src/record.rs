@@ -1,0 +1,414 @@
+//! Joining samples by tick into rows, `ticks.csv`, and the run summary.
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+
+use hil_interfaces::*;
+use hil_logger::{LatencyStats, Percentiles, RunLength, SequenceTracker, TrackingIndices};
+use hil_scenario::{Mode, Scenario};
+use serde::Serialize;
+
+use crate::Sample;
+
+/// Rows are written once complete, or once this many later plant ticks have been seen.
+const JOIN_WINDOW_TICKS: u64 = 256;
+
+#[derive(Debug, Default, Clone, Copy)]
+struct Partial {
+    sensor: Option<SensorSample>,
+    setpoint: Option<Setpoint>,
+    command: Option<Command>,
+    state: Option<PlantState>,
+    plant_tm: Option<Telemetry>,
+}
+
+impl Partial {
+    fn complete(&self) -> bool {
+        self.sensor.is_some() && self.setpoint.is_some() && self.state.is_some() && self.plant_tm.is_some()
+            && (self.command.is_some() || self.state.is_some_and(|s| s.status & plant_status::DEADLINE_MISS != 0))
+    }
+}
+
+/// One row of `ticks.csv`. Every float is written in the shortest form that reads back
+/// to the same bits, so two runs can be compared bit for bit from their CSV files.
+#[derive(Debug, Serialize)]
+struct Row {
+    tick: u64,
+    t_s: f64,
+    x_d_m: Option<f64>,
+    v_d_m_per_s: Option<f64>,
+    a_d_m_per_s2: Option<f64>,
+    j_d_m_per_s3: Option<f64>,
+    x_m: Option<f64>,
+    v_m_per_s: Option<f64>,
+    x_meas_m: Option<f64>,
+    v_meas_m_per_s: Option<f64>,
+    p1_pa: Option<f64>,
+    p2_pa: Option<f64>,
+    p1_true_pa: Option<f64>,
+    p2_true_pa: Option<f64>,
+    u_v: Option<f64>,
+    u_applied_v: Option<f64>,
+    z1_m: Option<f64>,
+    deadline_miss: u8,
+    sensor_status: Option<u32>,
+    command_status: Option<u32>,
+    plant_status: Option<u32>,
+    wake_lateness_us: Option<f64>,
+    loop_latency_us: Option<f64>,
+    controller_compute_us: Option<f64>,
+}
+
+/// Per-topic sample accounting.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct TopicCounts {
+    /// Samples received.
+    pub received: u64,
+    /// Ticks never received.
+    pub lost: u64,
+}
+
+/// `samples` of the summary.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct SampleCounts {
+    /// Samples lost over all per-tick topics.
+    pub lost: u64,
+    /// Per topic.
+    pub sensor: TopicCounts,
+    /// Per topic.
+    pub setpoint: TopicCounts,
+    /// Per topic.
+    pub command: TopicCounts,
+    /// Per topic.
+    pub plant_state: TopicCounts,
+    /// Plant telemetry.
+    pub plant_telemetry: TopicCounts,
+}
+
+/// `tracking` of the summary.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrackingSummary {
+    /// Window over which the indices are taken: the last `window_s` of the run.
+    pub window_s: f64,
+    /// eq. (31)
+    pub me_mm: Option<f64>,
+    /// eq. (32)
+    pub mu_mm: Option<f64>,
+    /// eq. (33)
+    pub sigma_mm: Option<f64>,
+    /// Samples in the window.
+    pub samples: usize,
+    /// The indices over the whole run.
+    pub whole_run: Option<TrackingIndices>,
+}
+
+/// `timing` of the summary (µs).
+#[derive(Debug, Clone, Serialize)]
+pub struct TimingSummary {
+    /// Commands that missed t_k + τ_io.
+    pub deadline_misses: u64,
+    /// Longest run of consecutive misses.
+    pub max_consecutive_misses: u64,
+    /// Plant wake-up lateness after t_k (real time only).
+    pub wake_lateness_us: Option<Percentiles>,
+    /// Error of the plant's wake-to-wake period against T (real time only).
+    pub period_error_us: Option<Percentiles>,
+    /// Sensor k published → command k received by the plant.
+    pub loop_latency_us: Option<Percentiles>,
+    /// Controller compute time of the control law.
+    pub controller_compute_us: Option<Percentiles>,
+    /// Stage: sensor published → controller woke.
+    pub stage_sensor_to_controller_us: Option<Percentiles>,
+    /// Stage: controller woke → command published.
+    pub stage_controller_us: Option<Percentiles>,
+    /// Stage: command published → plant received.
+    pub stage_command_to_plant_us: Option<Percentiles>,
+    /// Plant physics time per tick.
+    pub plant_compute_us: Option<Percentiles>,
+    /// Ticks per second of wall time over the run.
+    pub ticks_per_s: Option<f64>,
+}
+
+/// Contents of `summary.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// `realtime` or `lockstep`.
+    pub mode: String,
+    /// Ticks the plant ran.
+    pub ticks: u64,
+    /// Ticks the scenario asked for.
+    pub ticks_planned: u64,
+    /// Why the run ended (`completed`, `interrupted`, `dead_peer`, `non_finite`, `unknown`).
+    pub end_reason: String,
+    /// Tracking indices.
+    pub tracking: TrackingSummary,
+    /// Timing figures.
+    pub timing: TimingSummary,
+    /// Sample accounting.
+    pub samples: SampleCounts,
+}
+
+/// Joins samples into rows and accumulates the statistics.
+pub struct TickWriter {
+    csv: csv::Writer<BufWriter<File>>,
+    pending: BTreeMap<u64, Partial>,
+    next_row: u64,
+    newest_plant_tick: Option<u64>,
+    scenario: Scenario,
+    window_start_tick: u64,
+    z1_window: Vec<f64>,
+    z1_all: Vec<f64>,
+    seq: [SequenceTracker; 5],
+    misses: RunLength,
+    lateness: LatencyStats,
+    period_error: LatencyStats,
+    loop_latency: LatencyStats,
+    compute: LatencyStats,
+    stage1: LatencyStats,
+    stage2: LatencyStats,
+    stage3: LatencyStats,
+    plant_compute: LatencyStats,
+    last_wake: Option<u64>,
+    first_wake: Option<u64>,
+    last_done: Option<u64>,
+    finished: Option<RunStatus>,
+    rows: u64,
+}
+
+impl TickWriter {
+    /// Creates `ticks.csv` in `dir`.
+    pub fn create(dir: &Path, s: &Scenario) -> Result<Self, Error> {
+        let path = dir.join("ticks.csv");
+        let file = File::create(&path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+        let ticks = s.ticks();
+        let window_ticks = (s.window_s() / s.timing.period_s()).round() as u64;
+        Ok(Self {
+            csv: csv::Writer::from_writer(BufWriter::with_capacity(1 << 20, file)),
+            pending: BTreeMap::new(),
+            next_row: 0,
+            newest_plant_tick: None,
+            scenario: s.clone(),
+            window_start_tick: ticks.saturating_sub(window_ticks),
+            z1_window: Vec::new(),
+            z1_all: Vec::new(),
+            seq: Default::default(),
+            misses: RunLength::default(),
+            lateness: LatencyStats::default(),
+            period_error: LatencyStats::default(),
+            loop_latency: LatencyStats::default(),
+            compute: LatencyStats::default(),
+            stage1: LatencyStats::default(),
+            stage2: LatencyStats::default(),
+            stage3: LatencyStats::default(),
+            plant_compute: LatencyStats::default(),
+            last_wake: None,
+            first_wake: None,
+            last_done: None,
+            finished: None,
+            rows: 0,
+        })
+    }
+
+    /// Takes one sample.
+    pub fn push(&mut self, sample: Sample) -> Result<(), Error> {
+        // a sample for a row already written is late: it is counted but cannot be joined
+        match sample {
+            Sample::Sensor(x) => {
+                self.seq[0].observe(x.tick);
+                if x.tick >= self.next_row {
+                    self.pending.entry(x.tick).or_default().sensor = Some(x);
+                }
+            }
+            Sample::Setpoint(x) => {
+                self.seq[1].observe(x.tick);
+                if x.tick >= self.next_row {
+                    self.pending.entry(x.tick).or_default().setpoint = Some(x);
+                }
+            }
+            Sample::Command(x) => {
+                self.seq[2].observe(x.tick);
+                if x.tick >= self.next_row {
+                    self.pending.entry(x.tick).or_default().command = Some(x);
+                }
+            }
+            Sample::State(x) => {
+                self.seq[3].observe(x.tick);
+                self.newest_plant_tick = Some(self.newest_plant_tick.map_or(x.tick, |t| t.max(x.tick)));
+                if x.tick >= self.next_row {
+                    self.pending.entry(x.tick).or_default().state = Some(x);
+                }
+            }
+            Sample::Telemetry(x) => {
+                if x.service == service_id::PLANT {
+                    self.seq[4].observe(x.tick);
+                    if x.tick >= self.next_row {
+                        self.pending.entry(x.tick).or_default().plant_tm = Some(x);
+                    }
+                }
+            }
+            Sample::Status(x) => {
+                if x.phase == run_phase::FINISHED {
+                    self.finished = Some(x);
+                }
+            }
+        }
+        self.flush_ready(false)
+    }
+
+    fn flush_ready(&mut self, all: bool) -> Result<(), Error> {
+        while let Some((&tick, p)) = self.pending.first_key_value() {
+            let stale = self.newest_plant_tick.is_some_and(|n| n >= tick + JOIN_WINDOW_TICKS);
+            if !(all || p.complete() || stale) {
+                break;
+            }
+            let p = *p;
+            self.pending.remove(&tick);
+            self.write_row(tick, &p)?;
+            self.next_row = tick + 1;
+        }
+        Ok(())
+    }
+
+    fn write_row(&mut self, tick: u64, p: &Partial) -> Result<(), Error> {
+        let period_ns = self.scenario.timing.period_ns();
+        let miss = p.state.is_some_and(|s| s.status & plant_status::DEADLINE_MISS != 0);
+        self.misses.push(miss);
+        let z1 = match (p.sensor, p.setpoint) {
+            (Some(s), Some(d)) => Some(s.position_m - d.position_m),
+            _ => None,
+        };
+        if let Some(z) = z1 {
+            self.z1_all.push(z);
+            if tick >= self.window_start_tick {
+                self.z1_window.push(z);
+            }
+        }
+        let realtime = self.scenario.run.mode == Mode::Realtime;
+        let mut lateness_us = None;
+        let mut latency_us = None;
+        if let Some(tm) = p.plant_tm {
+            if realtime {
+                let late = tm.wake_mono_ns as i64 - tm.deadline_mono_ns as i64;
+                self.lateness.record_ns(late);
+                lateness_us = Some(late as f64 / 1000.0);
+                if let Some(prev) = self.last_wake {
+                    let err = tm.wake_mono_ns as i64 - prev as i64 - period_ns as i64;
+                    self.period_error.record_ns(err.abs());
+                }
+            }
+            self.last_wake = Some(tm.wake_mono_ns);
+            self.first_wake.get_or_insert(tm.wake_mono_ns);
+            self.last_done = Some(tm.done_mono_ns);
+            self.plant_compute.record_ns(tm.compute_ns as i64);
+            if let (Some(s), true) = (p.sensor, tm.peer_mono_ns != 0) {
+                let l = tm.peer_mono_ns as i64 - s.published_mono_ns as i64;
+                self.loop_latency.record_ns(l);
+                latency_us = Some(l as f64 / 1000.0);
+            }
+        }
+        if let Some(c) = p.command {
+            self.compute.record_ns(c.compute_ns as i64);
+            if let Some(s) = p.sensor {
+                self.stage1.record_ns(c.sensor_received_mono_ns as i64 - s.published_mono_ns as i64);
+            }
+            self.stage2.record_ns(c.published_mono_ns as i64 - c.sensor_received_mono_ns as i64);
+            if let Some(tm) = p.plant_tm.filter(|t| t.peer_mono_ns != 0) {
+                self.stage3.record_ns(tm.peer_mono_ns as i64 - c.published_mono_ns as i64);
+            }
+        }
+        let row = Row {
+            tick,
+            t_s: (tick * period_ns) as f64 * 1e-9,
+            x_d_m: p.setpoint.map(|d| d.position_m),
+            v_d_m_per_s: p.setpoint.map(|d| d.velocity_m_per_s),
+            a_d_m_per_s2: p.setpoint.map(|d| d.acceleration_m_per_s2),
+            j_d_m_per_s3: p.setpoint.map(|d| d.jerk_m_per_s3),
+            x_m: p.state.map(|s| s.position_m),
+            v_m_per_s: p.state.map(|s| s.velocity_m_per_s),
+            x_meas_m: p.sensor.map(|s| s.position_m),
+            v_meas_m_per_s: p.sensor.filter(|s| s.status & sensor_status::VELOCITY_VALID != 0).map(|s| s.velocity_m_per_s),
+            p1_pa: p.sensor.map(|s| s.p1_pa),
+            p2_pa: p.sensor.map(|s| s.p2_pa),
+            p1_true_pa: p.state.map(|s| s.p1_pa),
+            p2_true_pa: p.state.map(|s| s.p2_pa),
+            u_v: p.command.map(|c| c.valve_voltage_v),
+            u_applied_v: p.state.map(|s| s.applied_voltage_v),
+            z1_m: z1,
+            deadline_miss: miss as u8,
+            sensor_status: p.sensor.map(|s| s.status),
+            command_status: p.command.map(|c| c.status),
+            plant_status: p.state.map(|s| s.status),
+            wake_lateness_us: lateness_us,
+            loop_latency_us: latency_us,
+            controller_compute_us: p.command.map(|c| c.compute_ns as f64 / 1000.0),
+        };
+        self.csv.serialize(row).map_err(|e| format!("ticks.csv: {e}"))?;
+        self.rows += 1;
+        Ok(())
+    }
+
+    /// Writes the remaining rows, flushes `ticks.csv` and returns the summary.
+    pub fn finish(mut self) -> Result<Summary, Error> {
+        self.flush_ready(true)?;
+        self.csv.flush().map_err(|e| format!("ticks.csv: {e}"))?;
+        let ticks = self.finished.map_or(self.newest_plant_tick.map_or(0, |t| t + 1), |f| f.ticks);
+        if ticks > 0 {
+            for s in self.seq.iter_mut() {
+                s.close(ticks - 1);
+            }
+        }
+        let c = |s: &SequenceTracker| TopicCounts { received: s.received, lost: s.lost };
+        let samples = SampleCounts {
+            lost: self.seq.iter().map(|s| s.lost).sum(),
+            sensor: c(&self.seq[0]),
+            setpoint: c(&self.seq[1]),
+            command: c(&self.seq[2]),
+            plant_state: c(&self.seq[3]),
+            plant_telemetry: c(&self.seq[4]),
+        };
+        let window = TrackingIndices::of(&self.z1_window);
+        let reason = match self.finished.map(|f| f.reason) {
+            Some(end_reason::COMPLETED) => "completed",
+            Some(end_reason::INTERRUPTED) => "interrupted",
+            Some(end_reason::DEAD_PEER) => "dead_peer",
+            Some(end_reason::NON_FINITE) => "non_finite",
+            _ => "unknown",
+        };
+        let ticks_per_s = match (self.first_wake, self.last_done) {
+            (Some(a), Some(b)) if b > a && ticks > 1 => Some(ticks as f64 / ((b - a) as f64 * 1e-9)),
+            _ => None,
+        };
+        Ok(Summary {
+            scenario: self.scenario.name.clone(),
+            mode: self.scenario.run.mode.as_str().into(),
+            ticks,
+            ticks_planned: self.scenario.ticks(),
+            end_reason: reason.into(),
+            tracking: TrackingSummary {
+                window_s: self.scenario.window_s(),
+                me_mm: window.map(|w| w.me_mm),
+                mu_mm: window.map(|w| w.mu_mm),
+                sigma_mm: window.map(|w| w.sigma_mm),
+                samples: window.map_or(0, |w| w.samples),
+                whole_run: TrackingIndices::of(&self.z1_all),
+            },
+            timing: TimingSummary {
+                deadline_misses: self.misses.total,
+                max_consecutive_misses: self.misses.longest,
+                wake_lateness_us: self.lateness.percentiles_us(),
+                period_error_us: self.period_error.percentiles_us(),
+                loop_latency_us: self.loop_latency.percentiles_us(),
+                controller_compute_us: self.compute.percentiles_us(),
+                stage_sensor_to_controller_us: self.stage1.percentiles_us(),
+                stage_controller_us: self.stage2.percentiles_us(),
+                stage_command_to_plant_us: self.stage3.percentiles_us(),
+                plant_compute_us: self.plant_compute.percentiles_us(),
+                ticks_per_s,
+            },
+            samples,
+        })
+    }
+}

@@ -1,0 +1,232 @@
+//! Starting, supervising and stopping the four service processes of one run.
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode, ExitStatus};
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use hil_scenario::{Scenario, ScenarioArgs};
+
+/// A started service.
+struct Service {
+    name: &'static str,
+    child: Child,
+    status: Option<ExitStatus>,
+}
+
+impl Service {
+    fn poll(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            self.status = self.child.try_wait().ok().flatten();
+        }
+        self.status
+    }
+    fn signal(&mut self, sig: libc::c_int) {
+        if self.status.is_none() {
+            // SAFETY: plain kill(2) on our own child's pid.
+            unsafe { libc::kill(self.child.id() as libc::pid_t, sig) };
+        }
+    }
+    fn wait_for(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let until = Instant::now() + timeout;
+        while Instant::now() < until {
+            if let Some(s) = self.poll() {
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+    fn stop(&mut self) {
+        if self.wait_for(Duration::from_secs(2)).is_none() {
+            self.signal(libc::SIGINT);
+            if self.wait_for(Duration::from_secs(2)).is_none() {
+                let _ = self.child.kill();
+                self.status = self.child.wait().ok();
+            }
+        }
+    }
+}
+
+/// A fresh domain name: never shared by two runs on one host.
+pub fn fresh_domain() -> String {
+    let nanos = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos());
+    format!("run{}x{:x}", std::process::id(), nanos % (1u128 << 48))
+}
+
+fn default_out(s: &Scenario) -> PathBuf {
+    let secs = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let safe: String = s.name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect();
+    PathBuf::from("runs").join(format!("{secs}-{safe}-{}", s.run.mode.as_str()))
+}
+
+/// `hil run`.
+pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>) -> ExitCode {
+    let scenario = match args.load() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let domain = domain.unwrap_or_else(fresh_domain);
+    if let Err(e) = hil_interfaces_check(&domain) {
+        eprintln!("error: {e}");
+        return ExitCode::from(2);
+    }
+    let out = out.unwrap_or_else(|| default_out(&scenario));
+    match launch(&scenario, &out, &domain) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn hil_interfaces_check(domain: &str) -> Result<(), String> {
+    let ok = !domain.is_empty() && domain.len() <= 64 && domain.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if ok {
+        Ok(())
+    } else {
+        Err(format!("--domain '{domain}': expected 1 to 64 characters of A-Z, a-z, 0-9, '_' or '-'"))
+    }
+}
+
+fn launch(s: &Scenario, out: &Path, domain: &str) -> Result<ExitCode, String> {
+    std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+    let scenario_file = out.join("scenario.toml");
+    std::fs::write(&scenario_file, s.to_toml()).map_err(|e| format!("cannot write {}: {e}", scenario_file.display()))?;
+    let exe = std::env::current_exe().map_err(|e| format!("cannot find the hil executable: {e}"))?;
+    let stop = hil_runtime::shutdown_flag();
+    eprintln!(
+        "hil: running '{}' ({}, {} s, {} ticks) in domain {domain}, output {}",
+        s.name,
+        s.run.mode.as_str(),
+        s.run.duration_s,
+        s.ticks(),
+        out.display()
+    );
+
+    let spawn = |name: &'static str, extra: &[&str]| -> Result<Service, String> {
+        let mut cmd = Command::new(&exe);
+        cmd.arg(name).arg("--domain").arg(domain).arg("--scenario").arg(&scenario_file).args(extra);
+        let child = cmd.spawn().map_err(|e| format!("cannot start the {name} process: {e}"))?;
+        Ok(Service { name, child, status: None })
+    };
+    let out_str = out.to_string_lossy().to_string();
+    let mut services = Vec::new();
+    for (name, extra) in [("logger", vec!["--out", out_str.as_str()]), ("controller", vec![]), ("trajectory", vec![]), ("plant", vec![])] {
+        match spawn(name, &extra) {
+            Ok(s) => services.push(s),
+            Err(e) => {
+                for s in services.iter_mut() {
+                    s.stop();
+                }
+                return Err(e);
+            }
+        }
+    }
+
+    // Supervise: the run ends when the plant exits. A service that dies first ends it too.
+    let mut interrupted = false;
+    let mut early_failure: Option<String> = None;
+    loop {
+        if stop.load(Ordering::SeqCst) && !interrupted {
+            interrupted = true;
+            eprintln!("hil: interrupted, stopping the services (the plant's last act is 0 V)");
+            for s in services.iter_mut() {
+                s.signal(libc::SIGINT);
+            }
+        }
+        let plant_done = services[3].poll().is_some();
+        if plant_done {
+            break;
+        }
+        if let Some(dead) = services[..3].iter_mut().find_map(|s| match s.poll() {
+            Some(st) if !st.success() => Some(format!("the {} process failed ({st})", s.name)),
+            _ => None,
+        }) {
+            early_failure = Some(dead);
+            services[3].signal(libc::SIGINT);
+            services[3].wait_for(Duration::from_secs(5));
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let plant_status = services[3].poll();
+    // The logger drains the rest and writes its files; give it time, then stop the others.
+    let logger_status = services[0].wait_for(Duration::from_secs(60)).or_else(|| {
+        services[0].stop();
+        services[0].status
+    });
+    for s in services.iter_mut() {
+        s.stop();
+    }
+    if let Some(e) = early_failure {
+        eprintln!("hil: {e}");
+    }
+    let summary_path = out.join("summary.json");
+    let summary = std::fs::read_to_string(&summary_path).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    match &summary {
+        Some(v) => print_summary(v, out),
+        None => eprintln!("hil: no summary was written ({})", summary_path.display()),
+    }
+    let ok = |st: Option<ExitStatus>| st.is_some_and(|s| s.success());
+    if ok(plant_status) && ok(logger_status) && summary.is_some() && services.iter().all(|s| s.status.is_some_and(|x| x.success())) {
+        Ok(ExitCode::SUCCESS)
+    } else {
+        for s in &services {
+            if !s.status.is_some_and(|x| x.success()) {
+                eprintln!("hil: {} exited with {:?}", s.name, s.status);
+            }
+        }
+        Ok(ExitCode::from(3))
+    }
+}
+
+fn print_summary(v: &serde_json::Value, out: &Path) {
+    let f = |p: &str| v.pointer(p).and_then(|x| x.as_f64());
+    let fmt = |x: Option<f64>, prec: usize| x.map_or("-".to_string(), |x| format!("{x:.prec$}"));
+    println!();
+    println!(
+        "run {}  mode {}  ticks {}/{}  end {}",
+        out.display(),
+        v["mode"].as_str().unwrap_or("?"),
+        v["ticks"],
+        v["ticks_planned"],
+        v["end_reason"].as_str().unwrap_or("?")
+    );
+    println!(
+        "tracking over the last {} s:  ME {} mm   mu {} mm   sigma {} mm",
+        fmt(f("/tracking/window_s"), 3),
+        fmt(f("/tracking/me_mm"), 5),
+        fmt(f("/tracking/mu_mm"), 5),
+        fmt(f("/tracking/sigma_mm"), 5)
+    );
+    println!("{:<34}{:>10}{:>10}{:>10}{:>10}{:>10}", "timing (µs)", "p50", "p99", "p99.9", "max", "avg");
+    for (label, key) in [
+        ("plant wake-up lateness", "wake_lateness_us"),
+        ("plant period error |Δ|", "period_error_us"),
+        ("loop latency sensor→command", "loop_latency_us"),
+        ("  sensor → controller woke", "stage_sensor_to_controller_us"),
+        ("  controller woke → command", "stage_controller_us"),
+        ("  command → plant received", "stage_command_to_plant_us"),
+        ("controller compute", "controller_compute_us"),
+        ("plant physics", "plant_compute_us"),
+    ] {
+        let p = |q: &str| f(&format!("/timing/{key}/{q}"));
+        if p("p50").is_none() {
+            println!("{label:<34}{:>10}", "n/a");
+            continue;
+        }
+        println!("{label:<34}{:>10}{:>10}{:>10}{:>10}{:>10}", fmt(p("p50"), 1), fmt(p("p99"), 1), fmt(p("p999"), 1), fmt(p("max"), 1), fmt(p("avg"), 1));
+    }
+    println!(
+        "deadline misses {} (longest run {})   samples lost {}   ticks/s {}",
+        v["timing"]["deadline_misses"],
+        v["timing"]["max_consecutive_misses"],
+        v["samples"]["lost"],
+        fmt(f("/timing/ticks_per_s"), 0)
+    );
+    println!("files: {}/summary.json, ticks.csv, scenario.toml", out.display());
+}

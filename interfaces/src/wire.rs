@@ -215,6 +215,8 @@ pub struct RunStatus {
     pub ticks: u64,
     /// Deadline misses of the run so far.
     pub deadline_misses: u64,
+    /// Valve voltage the plant holds from now on (FINISHED: always 0 V, the safe state).
+    pub valve_voltage_v: f64,
 }
 
 #[cfg(test)]
@@ -278,13 +280,14 @@ mod tests {
         assert_eq!(offset_of!(Telemetry, compute_ns), 48);
         assert_eq!(offset_of!(Telemetry, misses_total), 56);
 
-        assert_eq!((size_of::<RunStatus>(), align_of::<RunStatus>()), (40, 8));
+        assert_eq!((size_of::<RunStatus>(), align_of::<RunStatus>()), (48, 8));
         assert_eq!(offset_of!(RunStatus, phase), 0);
         assert_eq!(offset_of!(RunStatus, reason), 4);
         assert_eq!(offset_of!(RunStatus, t0_mono_ns), 8);
         assert_eq!(offset_of!(RunStatus, period_ns), 16);
         assert_eq!(offset_of!(RunStatus, ticks), 24);
         assert_eq!(offset_of!(RunStatus, deadline_misses), 32);
+        assert_eq!(offset_of!(RunStatus, valve_voltage_v), 40);
     }
 
     #[test]

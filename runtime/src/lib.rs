@@ -101,6 +101,12 @@ pub struct RtGranted {
 /// Applies `req` to the calling process, logging one warning for each part the OS refuses.
 pub fn apply_realtime(service: &str, req: RtRequest) -> RtGranted {
     let mut g = RtGranted::default();
+    // Linux lets a normal thread's timers fire up to 50 µs late ("timer slack") to batch
+    // wake-ups; a loop paced at 500 µs wants its deadlines exact.
+    // SAFETY: plain prctl on the calling thread.
+    if unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) } != 0 {
+        tracing::warn!("{service}: cannot reduce the timer slack ({})", std::io::Error::last_os_error());
+    }
     if let Some(cpu) = req.cpu {
         // SAFETY: cpu_set_t is plain data; sched_setaffinity reads it.
         let ok = unsafe {

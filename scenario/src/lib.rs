@@ -133,6 +133,15 @@ pub struct LoggerParams {
     pub window_s: f64,
 }
 
+/// `[faults]`: deliberate faults, to exercise the safe-state paths.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct FaultParams {
+    /// The position reading of this tick is NaN (the controller must answer 0 V with a
+    /// fault flag, the plant must stop the run with the valve at 0 V).
+    pub sensor_nan_at_tick: Option<u64>,
+}
+
 /// A complete scenario.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -160,6 +169,8 @@ pub struct Scenario {
     pub trajectory: TrajectoryParams,
     /// `[logger]`
     pub logger: LoggerParams,
+    /// `[faults]`
+    pub faults: FaultParams,
 }
 
 impl Default for Scenario {
@@ -176,6 +187,7 @@ impl Default for Scenario {
             controller: ControllerParams::default(),
             trajectory: TrajectoryParams::default(),
             logger: LoggerParams::default(),
+            faults: FaultParams::default(),
         }
     }
 }

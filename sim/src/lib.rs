@@ -133,3 +133,4 @@ mod tests {
         assert!(me < 1e-5, "ME {me}");
     }
 }
+

@@ -96,8 +96,9 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
         while let Some(sample) = sensor_sub.receive().map_err(|e| format!("sensor: {e:?}"))? {
             if let Some((old, _)) = pending {
                 if sample.tick > old.tick {
+                    // the plant has moved on: answering k now would only be dropped as late
                     given_up += 1;
-                    tracing::warn!("controller: setpoint {} never arrived; tick given up", old.tick);
+                    tracing::debug!("controller: sensor {} superseded by {} before it could be answered; skipped", old.tick, sample.tick);
                 }
             }
             pending = Some((*sample, woke));
@@ -165,6 +166,6 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
             return Ok(false);
         }
     }
-    tracing::info!("controller: answered {answered} ticks, gave up {given_up}");
+    tracing::info!("controller: answered {answered} ticks, skipped {given_up} superseded ones");
     Ok(true)
 }

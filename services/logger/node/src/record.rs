@@ -72,8 +72,12 @@ pub struct TopicCounts {
 /// `samples` of the summary.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct SampleCounts {
-    /// Samples lost over all per-tick topics.
+    /// Samples lost in transport over all per-tick topics (ticks never received, less the
+    /// commands the controller never sent).
     pub lost: u64,
+    /// Ticks the controller skipped because sample k+1 superseded k before it could answer
+    /// (real time, after a late wake-up); those commands were never sent.
+    pub commands_not_sent: u64,
     /// Per topic.
     pub sensor: TopicCounts,
     /// Per topic.
@@ -143,6 +147,9 @@ pub struct Summary {
     pub ticks_planned: u64,
     /// Why the run ended (`completed`, `interrupted`, `dead_peer`, `non_finite`, `unknown`).
     pub end_reason: String,
+    /// Valve voltage the plant announced it holds after the run (0 V: the safe state);
+    /// absent when the plant never announced its end.
+    pub final_valve_voltage_v: Option<f64>,
     /// Tracking indices.
     pub tracking: TrackingSummary,
     /// Timing figures.
@@ -175,6 +182,7 @@ pub struct TickWriter {
     first_wake: Option<u64>,
     last_done: Option<u64>,
     finished: Option<RunStatus>,
+    controller_skipped: u64,
     rows: u64,
 }
 
@@ -208,6 +216,7 @@ impl TickWriter {
             first_wake: None,
             last_done: None,
             finished: None,
+            controller_skipped: 0,
             rows: 0,
         })
     }
@@ -242,6 +251,9 @@ impl TickWriter {
                 }
             }
             Sample::Telemetry(x) => {
+                if x.service == service_id::CONTROLLER {
+                    self.controller_skipped = self.controller_skipped.max(x.misses_total);
+                }
                 if x.service == service_id::PLANT {
                     self.seq[4].observe(x.tick);
                     if x.tick >= self.next_row {
@@ -352,17 +364,23 @@ impl TickWriter {
 
     /// Writes the remaining rows, flushes `ticks.csv` and returns the summary.
     pub fn finish(mut self) -> Result<Summary, Error> {
+        let ticks = self.finished.map_or(self.newest_plant_tick.map_or(0, |t| t + 1), |f| f.ticks);
+        // setpoints the trajectory published ahead of a run that ended early are not ticks
+        self.pending.retain(|&t, _| t < ticks);
         self.flush_ready(true)?;
         self.csv.flush().map_err(|e| format!("ticks.csv: {e}"))?;
-        let ticks = self.finished.map_or(self.newest_plant_tick.map_or(0, |t| t + 1), |f| f.ticks);
         if ticks > 0 {
             for s in self.seq.iter_mut() {
                 s.close(ticks - 1);
             }
         }
+        // commands the controller never sent are not transport losses
+        let not_sent = self.controller_skipped.min(self.seq[2].lost);
+        self.seq[2].lost -= not_sent;
         let c = |s: &SequenceTracker| TopicCounts { received: s.received, lost: s.lost };
         let samples = SampleCounts {
             lost: self.seq.iter().map(|s| s.lost).sum(),
+            commands_not_sent: not_sent,
             sensor: c(&self.seq[0]),
             setpoint: c(&self.seq[1]),
             command: c(&self.seq[2]),
@@ -387,6 +405,7 @@ impl TickWriter {
             ticks,
             ticks_planned: self.scenario.ticks(),
             end_reason: reason.into(),
+            final_valve_voltage_v: self.finished.map(|f| f.valve_voltage_v),
             tracking: TrackingSummary {
                 window_s: self.scenario.window_s(),
                 me_mm: window.map(|w| w.me_mm),

@@ -134,16 +134,16 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
     let tau_ns = s.timing.io_delay_us as u64 * 1000;
     let watchdog_ns = s.timing.watchdog_ms as u64 * 1_000_000;
     let t0 = monotonic_ns() + if lockstep { 0 } else { s.timing.start_delay_ms as u64 * 1_000_000 };
-    let announce = |phase, reason, ticks, misses| -> Result<(), Error> {
+    let announce = |phase, reason, ticks, misses, valve_voltage_v| -> Result<(), Error> {
         status_pub
-            .send_copy(RunStatus { phase, reason, t0_mono_ns: t0, period_ns, ticks, deadline_misses: misses })
+            .send_copy(RunStatus { phase, reason, t0_mono_ns: t0, period_ns, ticks, deadline_misses: misses, valve_voltage_v })
             .map_err(|e| format!("run status: {e:?}"))?;
         for n in [&n_ctrl, &n_traj, &n_log] {
             let _ = n.notify_with_custom_event_id(EVENT_RUN_STATUS);
         }
         Ok(())
     };
-    announce(run_phase::RUNNING, end_reason::NONE, ticks, 0)?;
+    announce(run_phase::RUNNING, end_reason::NONE, ticks, 0, 0.0)?;
 
     let mut plant = Plant::new(&s.model, &s.plant, &s.uncertainty);
     let mut sensors = Sensors::new(&s.sensor);
@@ -162,7 +162,10 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
         }
         let (deadline, wake) = if lockstep { (0, monotonic_ns()) } else { pacer.wait_for(&mut clock, k) };
         let x = plant.state();
-        let r = sensors.read(&x);
+        let mut r = sensors.read(&x);
+        if s.faults.sensor_nan_at_tick == Some(k) {
+            r.position_m = f64::NAN;
+        }
         let stop_bits = plant.end_stop();
         let mut sensor_status = 0;
         if r.velocity_m_per_s.is_some() {
@@ -284,7 +287,7 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
 
     // Last act: the valve to its safe state (0 V). The emulated plant has nothing more to
     // integrate; a DAQ bridge writes 0 V to its output here.
-    announce(run_phase::FINISHED, reason, done, misses)?;
+    announce(run_phase::FINISHED, reason, done, misses, plant.safe_voltage_v())?;
     tracing::info!("plant: {} after {done} ticks, {misses} deadline misses; valve at 0 V", reason_name(reason));
     // Keep the shared memory alive until the subscribers have drained it (they leave on
     // FINISHED), at most 5 s.

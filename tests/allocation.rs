@@ -1,0 +1,73 @@
+//! The per-tick paths of the plant, sensors, controller, velocity estimator and trajectory
+//! allocate nothing: counted with a global allocator that counts this thread's allocations.
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use hil_controller::ControllerParams;
+use hil_model::CylinderParams;
+use hil_plant::{PlantParams, SensorParams, UncertaintyParams};
+use hil_sim::{Sim, SimConfig};
+use hil_trajectory::TrajectoryParams;
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+// SAFETY: forwards to the system allocator; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.with(|c| c.set(c.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> u64 {
+    ALLOCATIONS.with(|c| c.get())
+}
+
+#[test]
+fn the_counter_sees_allocations() {
+    let before = allocations();
+    let v: Vec<u64> = std::hint::black_box(Vec::with_capacity(16));
+    assert!(allocations() > before);
+    drop(v);
+}
+
+#[test]
+fn per_tick_paths_allocate_nothing() {
+    for ideal in [true, false] {
+        let cfg = SimConfig {
+            model: CylinderParams::default(),
+            plant: PlantParams::default(),
+            uncertainty: UncertaintyParams { friction: hil_plant::FrictionParams { enabled: true, ..Default::default() }, leakage_bias_m3_per_s: 2e-7, ..Default::default() },
+            sensor: SensorParams { ideal, ..Default::default() },
+            controller: ControllerParams { velocity: hil_controller::VelocityParams { use_sensor: ideal, ..Default::default() }, ..Default::default() },
+            trajectory: TrajectoryParams::default(),
+            period_s: 500e-6,
+            io_delay_s: 100e-6,
+        };
+        let mut sim = Sim::new(cfg);
+        for _ in 0..10 {
+            sim.step();
+        }
+        let before = allocations();
+        let mut acc = 0.0;
+        for _ in 0..10_000 {
+            acc += sim.step().u_v;
+        }
+        std::hint::black_box(acc);
+        assert_eq!(allocations() - before, 0, "allocations in 10 000 ticks (ideal sensors: {ideal})");
+    }
+}

@@ -1,0 +1,71 @@
+//! Helpers of the process-level tests: every test gets its own iceoryx2 domain and output
+//! folder, so tests run in parallel without seeing each other's services.
+#![allow(dead_code)]
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::atomic::{AtomicU32, Ordering};
+
+pub const HIL: &str = env!("CARGO_BIN_EXE_hil");
+
+static COUNTER: AtomicU32 = AtomicU32::new(0);
+
+/// A domain name no other test (or run) uses.
+pub fn unique_domain(tag: &str) -> String {
+    let n = COUNTER.fetch_add(1, Ordering::SeqCst);
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos();
+    format!("t{tag}_{}_{n}_{nanos:x}", std::process::id())
+}
+
+/// A fresh, empty output folder under the target directory.
+pub fn out_dir(tag: &str) -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(unique_domain(tag));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// `hil run` with a fresh domain into `out`, plus `args`.
+pub fn hil_run(out: &Path, args: &[&str]) -> Output {
+    let domain = unique_domain("run");
+    Command::new(HIL)
+        .args(["run", "--domain", &domain, "--out"])
+        .arg(out)
+        .args(args)
+        .output()
+        .expect("hil runs")
+}
+
+pub fn summary(out: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(out.join("summary.json")).unwrap_or_else(|e| panic!("summary.json in {}: {e}", out.display()));
+    serde_json::from_str(&text).expect("summary.json parses")
+}
+
+/// `ticks.csv` as rows of column → text.
+pub fn ticks(out: &Path) -> Vec<HashMap<String, String>> {
+    let mut r = csv::Reader::from_path(out.join("ticks.csv")).expect("ticks.csv");
+    let headers = r.headers().unwrap().clone();
+    r.records()
+        .map(|rec| {
+            let rec = rec.unwrap();
+            headers.iter().zip(rec.iter()).map(|(h, v)| (h.to_string(), v.to_string())).collect()
+        })
+        .collect()
+}
+
+/// The columns that come from the sensor, setpoint and command streams and the plant's
+/// true state: identical bit for bit between runs of the same scenario (floats are written
+/// in shortest round-trip form, so equal text means equal bits).
+pub const DETERMINISTIC: [&str; 19] = [
+    "tick", "t_s", "x_d_m", "v_d_m_per_s", "a_d_m_per_s2", "j_d_m_per_s3", "x_m", "v_m_per_s", "x_meas_m",
+    "v_meas_m_per_s", "p1_pa", "p2_pa", "p1_true_pa", "p2_true_pa", "u_v", "u_applied_v", "z1_m", "sensor_status",
+    "command_status",
+];
+
+pub fn f(row: &HashMap<String, String>, col: &str) -> f64 {
+    row[col].parse().unwrap_or_else(|_| panic!("column {col} = '{}'", row[col]))
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).to_string()
+}

@@ -49,13 +49,27 @@ impl Service {
 
 /// A fresh domain name: never shared by two runs on one host.
 pub fn fresh_domain() -> String {
-    let nanos = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos());
+    let nanos = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
     format!("run{}x{:x}", std::process::id(), nanos % (1u128 << 48))
 }
 
 fn default_out(s: &Scenario) -> PathBuf {
-    let secs = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    let safe: String = s.name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect();
+    let secs = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let safe: String = s
+        .name
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
     PathBuf::from("runs").join(format!("{secs}-{safe}-{}", s.run.mode.as_str()))
 }
 
@@ -84,19 +98,27 @@ pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>) ->
 }
 
 fn hil_interfaces_check(domain: &str) -> Result<(), String> {
-    let ok = !domain.is_empty() && domain.len() <= 64 && domain.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    let ok = !domain.is_empty()
+        && domain.len() <= 64
+        && domain
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
     if ok {
         Ok(())
     } else {
-        Err(format!("--domain '{domain}': expected 1 to 64 characters of A-Z, a-z, 0-9, '_' or '-'"))
+        Err(format!(
+            "--domain '{domain}': expected 1 to 64 characters of A-Z, a-z, 0-9, '_' or '-'"
+        ))
     }
 }
 
 fn launch(s: &Scenario, out: &Path, domain: &str) -> Result<ExitCode, String> {
     std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
     let scenario_file = out.join("scenario.toml");
-    std::fs::write(&scenario_file, s.to_toml()).map_err(|e| format!("cannot write {}: {e}", scenario_file.display()))?;
-    let exe = std::env::current_exe().map_err(|e| format!("cannot find the hil executable: {e}"))?;
+    std::fs::write(&scenario_file, s.to_toml())
+        .map_err(|e| format!("cannot write {}: {e}", scenario_file.display()))?;
+    let exe =
+        std::env::current_exe().map_err(|e| format!("cannot find the hil executable: {e}"))?;
     let stop = hil_runtime::shutdown_flag();
     eprintln!(
         "hil: running '{}' ({}, {} s, {} ticks) in domain {domain}, output {}",
@@ -109,13 +131,29 @@ fn launch(s: &Scenario, out: &Path, domain: &str) -> Result<ExitCode, String> {
 
     let spawn = |name: &'static str, extra: &[&str]| -> Result<Service, String> {
         let mut cmd = Command::new(&exe);
-        cmd.arg(name).arg("--domain").arg(domain).arg("--scenario").arg(&scenario_file).args(extra);
-        let child = cmd.spawn().map_err(|e| format!("cannot start the {name} process: {e}"))?;
-        Ok(Service { name, child, status: None })
+        cmd.arg(name)
+            .arg("--domain")
+            .arg(domain)
+            .arg("--scenario")
+            .arg(&scenario_file)
+            .args(extra);
+        let child = cmd
+            .spawn()
+            .map_err(|e| format!("cannot start the {name} process: {e}"))?;
+        Ok(Service {
+            name,
+            child,
+            status: None,
+        })
     };
     let out_str = out.to_string_lossy().to_string();
     let mut services = Vec::new();
-    for (name, extra) in [("logger", vec!["--out", out_str.as_str()]), ("controller", vec![]), ("trajectory", vec![]), ("plant", vec![])] {
+    for (name, extra) in [
+        ("logger", vec!["--out", out_str.as_str()]),
+        ("controller", vec![]),
+        ("trajectory", vec![]),
+        ("plant", vec![]),
+    ] {
         match spawn(name, &extra) {
             Ok(s) => services.push(s),
             Err(e) => {
@@ -166,13 +204,21 @@ fn launch(s: &Scenario, out: &Path, domain: &str) -> Result<ExitCode, String> {
         eprintln!("hil: {e}");
     }
     let summary_path = out.join("summary.json");
-    let summary = std::fs::read_to_string(&summary_path).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    let summary = std::fs::read_to_string(&summary_path)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
     match &summary {
         Some(v) => print_summary(v, out),
         None => eprintln!("hil: no summary was written ({})", summary_path.display()),
     }
     let ok = |st: Option<ExitStatus>| st.is_some_and(|s| s.success());
-    if ok(plant_status) && ok(logger_status) && summary.is_some() && services.iter().all(|s| s.status.is_some_and(|x| x.success())) {
+    if ok(plant_status)
+        && ok(logger_status)
+        && summary.is_some()
+        && services
+            .iter()
+            .all(|s| s.status.is_some_and(|x| x.success()))
+    {
         Ok(ExitCode::SUCCESS)
     } else {
         for s in &services {
@@ -203,12 +249,18 @@ fn print_summary(v: &serde_json::Value, out: &Path) {
         fmt(f("/tracking/mu_mm"), 5),
         fmt(f("/tracking/sigma_mm"), 5)
     );
-    println!("{:<34}{:>10}{:>10}{:>10}{:>10}{:>10}", "timing (µs)", "p50", "p99", "p99.9", "max", "avg");
+    println!(
+        "{:<34}{:>10}{:>10}{:>10}{:>10}{:>10}",
+        "timing (µs)", "p50", "p99", "p99.9", "max", "avg"
+    );
     for (label, key) in [
         ("plant wake-up lateness", "wake_lateness_us"),
         ("plant period error |Δ|", "period_error_us"),
         ("loop latency sensor→command", "loop_latency_us"),
-        ("  sensor → controller woke", "stage_sensor_to_controller_us"),
+        (
+            "  sensor → controller woke",
+            "stage_sensor_to_controller_us",
+        ),
         ("  controller woke → command", "stage_controller_us"),
         ("  command → plant received", "stage_command_to_plant_us"),
         ("controller compute", "controller_compute_us"),
@@ -219,7 +271,14 @@ fn print_summary(v: &serde_json::Value, out: &Path) {
             println!("{label:<34}{:>10}", "n/a");
             continue;
         }
-        println!("{label:<34}{:>10}{:>10}{:>10}{:>10}{:>10}", fmt(p("p50"), 1), fmt(p("p99"), 1), fmt(p("p999"), 1), fmt(p("max"), 1), fmt(p("avg"), 1));
+        println!(
+            "{label:<34}{:>10}{:>10}{:>10}{:>10}{:>10}",
+            fmt(p("p50"), 1),
+            fmt(p("p99"), 1),
+            fmt(p("p999"), 1),
+            fmt(p("max"), 1),
+            fmt(p("avg"), 1)
+        );
     }
     println!(
         "deadline misses {} (longest run {})   samples lost {}   ticks/s {}",
@@ -228,5 +287,8 @@ fn print_summary(v: &serde_json::Value, out: &Path) {
         v["samples"]["lost"],
         fmt(f("/timing/ticks_per_s"), 0)
     );
-    println!("files: {}/summary.json, ticks.csv, scenario.toml", out.display());
+    println!(
+        "files: {}/summary.json, ticks.csv, scenario.toml",
+        out.display()
+    );
 }

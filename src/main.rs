@@ -14,7 +14,11 @@ use clap::{Parser, Subcommand};
 use hil_scenario::ScenarioArgs;
 
 #[derive(Debug, Parser)]
-#[command(name = "hil", version, about = "Electro-hydraulic servo HIL stack: CIRC on an emulated cylinder over iceoryx2")]
+#[command(
+    name = "hil",
+    version,
+    about = "Electro-hydraulic servo HIL stack: CIRC on an emulated cylinder over iceoryx2"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -51,7 +55,11 @@ enum Command {
 fn main() -> ExitCode {
     hil_runtime::init_logging();
     match Cli::parse().command {
-        Command::Run { scenario, out, domain } => launch::run(&scenario, out, domain),
+        Command::Run {
+            scenario,
+            out,
+            domain,
+        } => launch::run(&scenario, out, domain),
         Command::Scenario { scenario } => match scenario.load() {
             Ok(s) => {
                 print!("{}", s.to_toml());

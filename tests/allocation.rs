@@ -51,9 +51,25 @@ fn per_tick_paths_allocate_nothing() {
         let cfg = SimConfig {
             model: CylinderParams::default(),
             plant: PlantParams::default(),
-            uncertainty: UncertaintyParams { friction: hil_plant::FrictionParams { enabled: true, ..Default::default() }, leakage_bias_m3_per_s: 2e-7, ..Default::default() },
-            sensor: SensorParams { ideal, ..Default::default() },
-            controller: ControllerParams { velocity: hil_controller::VelocityParams { use_sensor: ideal, ..Default::default() }, ..Default::default() },
+            uncertainty: UncertaintyParams {
+                friction: hil_plant::FrictionParams {
+                    enabled: true,
+                    ..Default::default()
+                },
+                leakage_bias_m3_per_s: 2e-7,
+                ..Default::default()
+            },
+            sensor: SensorParams {
+                ideal,
+                ..Default::default()
+            },
+            controller: ControllerParams {
+                velocity: hil_controller::VelocityParams {
+                    use_sensor: ideal,
+                    ..Default::default()
+                },
+                ..Default::default()
+            },
             trajectory: TrajectoryParams::default(),
             period_s: 500e-6,
             io_delay_s: 100e-6,
@@ -68,6 +84,10 @@ fn per_tick_paths_allocate_nothing() {
             acc += sim.step().u_v;
         }
         std::hint::black_box(acc);
-        assert_eq!(allocations() - before, 0, "allocations in 10 000 ticks (ideal sensors: {ideal})");
+        assert_eq!(
+            allocations() - before,
+            0,
+            "allocations in 10 000 ticks (ideal sensors: {ideal})"
+        );
     }
 }

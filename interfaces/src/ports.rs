@@ -6,7 +6,6 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
-
 /// Error type of the port helpers.
 pub type Error = Box<dyn std::error::Error + Send + Sync>;
 
@@ -77,12 +76,54 @@ pub struct PubSubQos {
 
 /// The QoS table of every publish-subscribe service.
 pub const QOS: [PubSubQos; 6] = [
-    PubSubQos { name: names::SENSOR, max_publishers: 1, max_subscribers: 4, subscriber_max_buffer_size: LOG_BUFFER, history_size: 0, safe_overflow_always: false },
-    PubSubQos { name: names::SETPOINT, max_publishers: 1, max_subscribers: 4, subscriber_max_buffer_size: LOG_BUFFER, history_size: 0, safe_overflow_always: false },
-    PubSubQos { name: names::COMMAND, max_publishers: 1, max_subscribers: 4, subscriber_max_buffer_size: LOG_BUFFER, history_size: 0, safe_overflow_always: false },
-    PubSubQos { name: names::PLANT_STATE, max_publishers: 1, max_subscribers: 4, subscriber_max_buffer_size: LOG_BUFFER, history_size: 0, safe_overflow_always: false },
-    PubSubQos { name: names::TELEMETRY, max_publishers: 4, max_subscribers: 4, subscriber_max_buffer_size: LOG_BUFFER, history_size: 0, safe_overflow_always: false },
-    PubSubQos { name: names::RUN_STATUS, max_publishers: 1, max_subscribers: 8, subscriber_max_buffer_size: 4, history_size: 4, safe_overflow_always: true },
+    PubSubQos {
+        name: names::SENSOR,
+        max_publishers: 1,
+        max_subscribers: 4,
+        subscriber_max_buffer_size: LOG_BUFFER,
+        history_size: 0,
+        safe_overflow_always: false,
+    },
+    PubSubQos {
+        name: names::SETPOINT,
+        max_publishers: 1,
+        max_subscribers: 4,
+        subscriber_max_buffer_size: LOG_BUFFER,
+        history_size: 0,
+        safe_overflow_always: false,
+    },
+    PubSubQos {
+        name: names::COMMAND,
+        max_publishers: 1,
+        max_subscribers: 4,
+        subscriber_max_buffer_size: LOG_BUFFER,
+        history_size: 0,
+        safe_overflow_always: false,
+    },
+    PubSubQos {
+        name: names::PLANT_STATE,
+        max_publishers: 1,
+        max_subscribers: 4,
+        subscriber_max_buffer_size: LOG_BUFFER,
+        history_size: 0,
+        safe_overflow_always: false,
+    },
+    PubSubQos {
+        name: names::TELEMETRY,
+        max_publishers: 4,
+        max_subscribers: 4,
+        subscriber_max_buffer_size: LOG_BUFFER,
+        history_size: 0,
+        safe_overflow_always: false,
+    },
+    PubSubQos {
+        name: names::RUN_STATUS,
+        max_publishers: 1,
+        max_subscribers: 8,
+        subscriber_max_buffer_size: 4,
+        history_size: 4,
+        safe_overflow_always: true,
+    },
 ];
 
 /// Most listeners and notifiers of every event service.
@@ -152,7 +193,11 @@ impl Domain {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| format!("cannot create iceoryx2 node in domain '{domain}': {e:?}"))?;
-        Ok(Self { node, lossless, name: domain.to_string() })
+        Ok(Self {
+            node,
+            lossless,
+            name: domain.to_string(),
+        })
     }
 
     /// The domain's name.
@@ -171,7 +216,10 @@ impl Domain {
     }
 
     /// Opens (or creates) the publish-subscribe service `name` with its QoS row.
-    pub fn topic<T: Debug + Copy + ZeroCopySend + 'static>(&self, name: &str) -> Result<Topic<T>, Error> {
+    pub fn topic<T: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        name: &str,
+    ) -> Result<Topic<T>, Error> {
         let q = qos(name);
         let safe_overflow = q.safe_overflow_always || !self.lossless;
         self.node
@@ -220,23 +268,36 @@ impl Domain {
         buffer: usize,
     ) -> Result<Subscriber<ipc::Service, T, ()>, Error> {
         let q = qos(name);
-        let mut b = topic.subscriber_builder().buffer_size(buffer.min(q.subscriber_max_buffer_size));
+        let mut b = topic
+            .subscriber_builder()
+            .buffer_size(buffer.min(q.subscriber_max_buffer_size));
         if q.history_size > 0 {
             b = b.history_request(q.history_size);
         }
-        b.create().map_err(|e| format!("cannot create subscriber on '{name}': {e:?}").into())
+        b.create()
+            .map_err(|e| format!("cannot create subscriber on '{name}': {e:?}").into())
     }
 
     /// Opens (or creates) the event service `name`.
     pub fn event(&self, name: &str) -> Result<EventService, Error> {
         self.node
-            .service_builder(&name.try_into().map_err(|e| format!("service name {name}: {e:?}"))?)
+            .service_builder(
+                &name
+                    .try_into()
+                    .map_err(|e| format!("service name {name}: {e:?}"))?,
+            )
             .event()
             .max_listeners(EVENT_MAX_LISTENERS)
             .max_notifiers(EVENT_MAX_NOTIFIERS)
             .event_id_max_value(15)
             .open_or_create()
-            .map_err(|e| format!("cannot open event service '{name}' in domain '{}': {e:?}", self.name).into())
+            .map_err(|e| {
+                format!(
+                    "cannot open event service '{name}' in domain '{}': {e:?}",
+                    self.name
+                )
+                .into()
+            })
     }
 }
 
@@ -250,4 +311,3 @@ pub fn pubsub_counts<T: Debug + Copy + ZeroCopySend + 'static>(topic: &Topic<T>)
 pub fn listener_count(event: &EventService) -> usize {
     event.dynamic_config().number_of_listeners()
 }
-

@@ -8,7 +8,10 @@ use std::sync::Arc;
 /// CLOCK_MONOTONIC in nanoseconds.
 #[inline]
 pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: valid pointer to a timespec; CLOCK_MONOTONIC always exists on Linux.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
@@ -17,10 +20,20 @@ pub fn monotonic_ns() -> u64 {
 /// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (`clock_nanosleep` with
 /// `TIMER_ABSTIME`, restarted on EINTR). Returns at once if the deadline has passed.
 pub fn sleep_until_ns(deadline_ns: u64) {
-    let ts = libc::timespec { tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t, tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long };
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
     loop {
         // SAFETY: valid timespec, null remainder is allowed with TIMER_ABSTIME.
-        let rc = unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
+        let rc = unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &ts,
+                std::ptr::null_mut(),
+            )
+        };
         if rc != libc::EINTR {
             break;
         }
@@ -105,7 +118,10 @@ pub fn apply_realtime(service: &str, req: RtRequest) -> RtGranted {
     // wake-ups; a loop paced at 500 µs wants its deadlines exact.
     // SAFETY: plain prctl on the calling thread.
     if unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) } != 0 {
-        tracing::warn!("{service}: cannot reduce the timer slack ({})", std::io::Error::last_os_error());
+        tracing::warn!(
+            "{service}: cannot reduce the timer slack ({})",
+            std::io::Error::last_os_error()
+        );
     }
     if let Some(cpu) = req.cpu {
         // SAFETY: cpu_set_t is plain data; sched_setaffinity reads it.
@@ -117,11 +133,16 @@ pub fn apply_realtime(service: &str, req: RtRequest) -> RtGranted {
         if ok {
             g.cpu = Some(cpu);
         } else {
-            tracing::warn!("{service}: pinning to CPU {cpu} refused ({}); running unpinned", std::io::Error::last_os_error());
+            tracing::warn!(
+                "{service}: pinning to CPU {cpu} refused ({}); running unpinned",
+                std::io::Error::last_os_error()
+            );
         }
     }
     if req.priority > 0 {
-        let p = libc::sched_param { sched_priority: req.priority as libc::c_int };
+        let p = libc::sched_param {
+            sched_priority: req.priority as libc::c_int,
+        };
         // SAFETY: valid sched_param.
         if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) } == 0 {
             g.priority = req.priority;
@@ -138,7 +159,10 @@ pub fn apply_realtime(service: &str, req: RtRequest) -> RtGranted {
         if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
             g.lock_memory = true;
         } else {
-            tracing::warn!("{service}: mlockall refused ({}); memory may page", std::io::Error::last_os_error());
+            tracing::warn!(
+                "{service}: mlockall refused ({}); memory may page",
+                std::io::Error::last_os_error()
+            );
         }
     }
     g
@@ -156,8 +180,13 @@ pub fn shutdown_flag() -> Arc<AtomicBool> {
 
 /// Logging to stderr, level from `HIL_LOG` (default `info`).
 pub fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_env("HIL_LOG").unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+    let filter = tracing_subscriber::EnvFilter::try_from_env("HIL_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
 }
 
 /// Resident set size of this process in bytes (from /proc/self/statm), if readable.
@@ -191,7 +220,10 @@ mod tests {
 
     #[test]
     fn pacing_is_absolute_and_does_not_drift() {
-        let mut c = FakeClock { now: 1_000, lateness: 70_000 };
+        let mut c = FakeClock {
+            now: 1_000,
+            lateness: 70_000,
+        };
         let p = Pacer::new(10_000, 500_000);
         for k in 0..1000 {
             let (d, w) = p.wait_for(&mut c, k);

@@ -45,7 +45,10 @@ pub struct RunParams {
 
 impl Default for RunParams {
     fn default() -> Self {
-        Self { mode: Mode::Realtime, duration_s: 10.0 }
+        Self {
+            mode: Mode::Realtime,
+            duration_s: 10.0,
+        }
     }
 }
 
@@ -120,7 +123,14 @@ pub struct RealtimeParams {
 
 impl Default for RealtimeParams {
     fn default() -> Self {
-        Self { priority: 0, lock_memory: false, cpu_plant: -1, cpu_controller: -1, cpu_trajectory: -1, cpu_logger: -1 }
+        Self {
+            priority: 0,
+            lock_memory: false,
+            cpu_plant: -1,
+            cpu_controller: -1,
+            cpu_trajectory: -1,
+            cpu_logger: -1,
+        }
     }
 }
 
@@ -207,7 +217,9 @@ impl fmt::Display for ScenarioError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             ScenarioError::Io(m) => write!(f, "{m}"),
-            ScenarioError::Parse { key, message } if key.is_empty() || key == "." => write!(f, "scenario: {message}"),
+            ScenarioError::Parse { key, message } if key.is_empty() || key == "." => {
+                write!(f, "scenario: {message}")
+            }
             ScenarioError::Parse { key, message } => write!(f, "scenario key '{key}': {message}"),
             ScenarioError::Invalid(errors) => {
                 for (i, e) in errors.iter().enumerate() {
@@ -230,9 +242,13 @@ impl Scenario {
     pub fn load(file: Option<&Path>, overrides: &[String]) -> Result<Scenario, ScenarioError> {
         let mut table = match file {
             Some(p) => {
-                let text = std::fs::read_to_string(p).map_err(|e| ScenarioError::Io(format!("cannot read scenario {}: {e}", p.display())))?;
-                toml::from_str::<toml::Table>(&text)
-                    .map_err(|e| ScenarioError::Parse { key: String::new(), message: format!("{}: {e}", p.display()) })?
+                let text = std::fs::read_to_string(p).map_err(|e| {
+                    ScenarioError::Io(format!("cannot read scenario {}: {e}", p.display()))
+                })?;
+                toml::from_str::<toml::Table>(&text).map_err(|e| ScenarioError::Parse {
+                    key: String::new(),
+                    message: format!("{}: {e}", p.display()),
+                })?
             }
             None => toml::Table::new(),
         };
@@ -241,12 +257,16 @@ impl Scenario {
         }
         // a trajectory block without `kind` refines the default kind
         if let Some(toml::Value::Table(t)) = table.get_mut("trajectory") {
-            t.entry("kind").or_insert_with(|| toml::Value::String("arctan_sine".into()));
+            t.entry("kind")
+                .or_insert_with(|| toml::Value::String("arctan_sine".into()));
         }
         let defaults = toml::Table::try_from(Scenario::default()).expect("defaults serialise");
         coerce_integers_to_floats(&mut table, &defaults);
         let scenario: Scenario = serde_path_to_error::deserialize(toml::Value::Table(table))
-            .map_err(|e| ScenarioError::Parse { key: e.path().to_string(), message: e.inner().to_string() })?;
+            .map_err(|e| ScenarioError::Parse {
+                key: e.path().to_string(),
+                message: e.inner().to_string(),
+            })?;
         scenario.validate().map_err(ScenarioError::Invalid)?;
         Ok(scenario)
     }
@@ -258,9 +278,17 @@ impl Scenario {
 
     /// Parses a scenario from TOML text (used by the services to read the launcher's copy).
     pub fn from_toml(text: &str) -> Result<Scenario, ScenarioError> {
-        let table = toml::from_str::<toml::Table>(text).map_err(|e| ScenarioError::Parse { key: String::new(), message: e.to_string() })?;
-        let s: Scenario = serde_path_to_error::deserialize(toml::Value::Table(table))
-            .map_err(|e| ScenarioError::Parse { key: e.path().to_string(), message: e.inner().to_string() })?;
+        let table = toml::from_str::<toml::Table>(text).map_err(|e| ScenarioError::Parse {
+            key: String::new(),
+            message: e.to_string(),
+        })?;
+        let s: Scenario =
+            serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
+                ScenarioError::Parse {
+                    key: e.path().to_string(),
+                    message: e.inner().to_string(),
+                }
+            })?;
         s.validate().map_err(ScenarioError::Invalid)?;
         Ok(s)
     }
@@ -283,24 +311,41 @@ impl Scenario {
     pub fn validate(&self) -> Result<(), Vec<RangeError>> {
         let mut all = Vec::new();
         let mut section = |prefix: &str, errors: Vec<RangeError>| {
-            all.extend(errors.into_iter().map(|e| RangeError { key: format!("{prefix}.{}", e.key), message: e.message }));
+            all.extend(errors.into_iter().map(|e| RangeError {
+                key: format!("{prefix}.{}", e.key),
+                message: e.message,
+            }));
         };
         let mut e = Vec::new();
-        check_range(&mut e, "duration_s", self.run.duration_s, 0.001, 86400.0, "s");
+        check_range(
+            &mut e,
+            "duration_s",
+            self.run.duration_s,
+            0.001,
+            86400.0,
+            "s",
+        );
         section("run", e);
 
         let t = &self.timing;
         let mut e = Vec::new();
         let int = |e: &mut Vec<RangeError>, key: &str, v: u32, lo: u32, hi: u32, unit: &str| {
             if v < lo || v > hi {
-                e.push(RangeError { key: key.into(), message: format!("{v} is out of range: allowed {lo} ..= {hi} {unit}") });
+                e.push(RangeError {
+                    key: key.into(),
+                    message: format!("{v} is out of range: allowed {lo} ..= {hi} {unit}"),
+                });
             }
         };
         int(&mut e, "period_us", t.period_us, 50, 100_000, "µs");
         if t.io_delay_us >= t.period_us {
             e.push(RangeError {
                 key: "io_delay_us".into(),
-                message: format!("{} is out of range: allowed 0 ..= {} µs (below timing.period_us)", t.io_delay_us, t.period_us.saturating_sub(1)),
+                message: format!(
+                    "{} is out of range: allowed 0 ..= {} µs (below timing.period_us)",
+                    t.io_delay_us,
+                    t.period_us.saturating_sub(1)
+                ),
             });
         }
         if t.io_delay_us == 0 && self.run.mode == Mode::Realtime {
@@ -309,20 +354,53 @@ impl Scenario {
                 message: "0 is only allowed in lockstep (run.mode = \"lockstep\"): in real time the controller needs time to answer; allowed 1 ..= period_us − 1".into(),
             });
         }
-        int(&mut e, "setpoint_lead_ticks", t.setpoint_lead_ticks, 1, hil_interfaces::MAX_SETPOINT_LEAD as u32, "ticks");
-        int(&mut e, "max_consecutive_misses", t.max_consecutive_misses, 1, 100_000, "ticks");
+        int(
+            &mut e,
+            "setpoint_lead_ticks",
+            t.setpoint_lead_ticks,
+            1,
+            hil_interfaces::MAX_SETPOINT_LEAD as u32,
+            "ticks",
+        );
+        int(
+            &mut e,
+            "max_consecutive_misses",
+            t.max_consecutive_misses,
+            1,
+            100_000,
+            "ticks",
+        );
         int(&mut e, "watchdog_ms", t.watchdog_ms, 10, 600_000, "ms");
-        int(&mut e, "startup_timeout_ms", t.startup_timeout_ms, 100, 600_000, "ms");
+        int(
+            &mut e,
+            "startup_timeout_ms",
+            t.startup_timeout_ms,
+            100,
+            600_000,
+            "ms",
+        );
         int(&mut e, "start_delay_ms", t.start_delay_ms, 1, 10_000, "ms");
         section("timing", e);
 
         let r = &self.realtime;
         let mut e = Vec::new();
         int(&mut e, "priority", r.priority, 0, 99, "(0 = no SCHED_FIFO)");
-        let ncpu = std::thread::available_parallelism().map(|n| n.get() as i32).unwrap_or(1);
-        for (k, v) in [("cpu_plant", r.cpu_plant), ("cpu_controller", r.cpu_controller), ("cpu_trajectory", r.cpu_trajectory), ("cpu_logger", r.cpu_logger)] {
+        let ncpu = std::thread::available_parallelism()
+            .map(|n| n.get() as i32)
+            .unwrap_or(1);
+        for (k, v) in [
+            ("cpu_plant", r.cpu_plant),
+            ("cpu_controller", r.cpu_controller),
+            ("cpu_trajectory", r.cpu_trajectory),
+            ("cpu_logger", r.cpu_logger),
+        ] {
             if v < -1 || v >= ncpu.max(1024) {
-                e.push(RangeError { key: k.into(), message: format!("{v} is out of range: allowed -1 (no pinning) or a CPU number") });
+                e.push(RangeError {
+                    key: k.into(),
+                    message: format!(
+                        "{v} is out of range: allowed -1 (no pinning) or a CPU number"
+                    ),
+                });
             }
         }
         section("realtime", e);
@@ -343,11 +421,19 @@ impl Scenario {
         self.controller.validate(self.timing.period_s(), &mut e);
         section("controller", e);
         let mut e = Vec::new();
-        self.trajectory.validate((self.plant.stroke_min_m, self.plant.stroke_max_m), &mut e);
+        self.trajectory
+            .validate((self.plant.stroke_min_m, self.plant.stroke_max_m), &mut e);
         section("trajectory", e);
         let mut e = Vec::new();
         if self.logger.window_s != 0.0 {
-            check_range(&mut e, "window_s", self.logger.window_s, self.timing.period_s(), self.run.duration_s, "s (0 = last two periods, else at most run.duration_s)");
+            check_range(
+                &mut e,
+                "window_s",
+                self.logger.window_s,
+                self.timing.period_s(),
+                self.run.duration_s,
+                "s (0 = last two periods, else at most run.duration_s)",
+            );
         }
         section("logger", e);
         if all.is_empty() {
@@ -369,14 +455,24 @@ fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), ScenarioErr
     let value = parse_value(raw);
     let parts: Vec<&str> = key.split('.').collect();
     if parts.iter().any(|p| p.is_empty()) {
-        return Err(ScenarioError::Parse { key: key.into(), message: "empty key segment".into() });
+        return Err(ScenarioError::Parse {
+            key: key.into(),
+            message: "empty key segment".into(),
+        });
     }
     let mut cur = table;
     for p in &parts[..parts.len() - 1] {
-        let entry = cur.entry(p.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        let entry = cur
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
         cur = match entry {
             toml::Value::Table(t) => t,
-            _ => return Err(ScenarioError::Parse { key: key.into(), message: format!("'{p}' is a value, not a table") }),
+            _ => {
+                return Err(ScenarioError::Parse {
+                    key: key.into(),
+                    message: format!("'{p}' is a value, not a table"),
+                })
+            }
         };
     }
     cur.insert(parts[parts.len() - 1].to_string(), value);
@@ -426,7 +522,10 @@ mod tests {
     use super::*;
 
     fn load(overrides: &[&str]) -> Result<Scenario, ScenarioError> {
-        Scenario::load(None, &overrides.iter().map(|s| s.to_string()).collect::<Vec<_>>())
+        Scenario::load(
+            None,
+            &overrides.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
+        )
     }
 
     #[test]
@@ -440,7 +539,14 @@ mod tests {
 
     #[test]
     fn overrides_apply_with_coercion() {
-        let s = load(&["timing.io_delay_us=0", "run.mode=lockstep", "sensor.ideal=false", "run.duration_s=3", "trajectory.frequency_hz=1"]).unwrap();
+        let s = load(&[
+            "timing.io_delay_us=0",
+            "run.mode=lockstep",
+            "sensor.ideal=false",
+            "run.duration_s=3",
+            "trajectory.frequency_hz=1",
+        ])
+        .unwrap();
         assert_eq!(s.timing.io_delay_us, 0);
         assert_eq!(s.run.mode, Mode::Lockstep);
         assert!(!s.sensor.ideal);
@@ -451,9 +557,15 @@ mod tests {
     #[test]
     fn errors_name_the_key_and_the_range() {
         let e = load(&["plant.stroke_max_m=0.043"]).unwrap_err().to_string();
-        assert!(e.contains("plant.stroke_max_m") && e.contains("allowed"), "{e}");
+        assert!(
+            e.contains("plant.stroke_max_m") && e.contains("allowed"),
+            "{e}"
+        );
         let e = load(&["timing.io_delay_us=0"]).unwrap_err().to_string();
-        assert!(e.contains("timing.io_delay_us") && e.contains("lockstep"), "{e}");
+        assert!(
+            e.contains("timing.io_delay_us") && e.contains("lockstep"),
+            "{e}"
+        );
         let e = load(&["model.mass_kg=NaN"]).unwrap_err().to_string();
         assert!(e.contains("model.mass_kg") && e.contains("NaN"), "{e}");
         let e = load(&["plant.no_such_key=1"]).unwrap_err().to_string();
@@ -462,9 +574,13 @@ mod tests {
         assert!(e.contains("run.duration_s"), "{e}");
         let e = load(&["run.mode=fast"]).unwrap_err().to_string();
         assert!(e.contains("run.mode") && e.contains("lockstep"), "{e}");
-        let e = load(&["timing.period_us=500", "timing.io_delay_us=500"]).unwrap_err().to_string();
+        let e = load(&["timing.period_us=500", "timing.io_delay_us=500"])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("timing.io_delay_us") && e.contains("499"), "{e}");
-        let e = load(&["trajectory.amplitude_m=0.05"]).unwrap_err().to_string();
+        let e = load(&["trajectory.amplitude_m=0.05"])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("trajectory.amplitude_m"), "{e}");
         let e = load(&["nokey"]).unwrap_err().to_string();
         assert!(e.contains("key=value"), "{e}");

@@ -4,7 +4,7 @@
 
 use hil_controller::{Controller, ControllerParams, Measurement, Reference, VelocityEstimator};
 use hil_model::CylinderParams;
-use hil_plant::{Plant, PlantParams, Sensors, SensorParams, UncertaintyParams};
+use hil_plant::{Plant, PlantParams, SensorParams, Sensors, UncertaintyParams};
 use hil_trajectory::{Generator, TrajectoryParams};
 
 /// Everything one in-process run needs.
@@ -60,7 +60,10 @@ impl Sim {
             plant: Plant::new(&cfg.model, &cfg.plant, &cfg.uncertainty),
             sensors: Sensors::new(&cfg.sensor),
             controller: Controller::new(&cfg.controller, &cfg.model, cfg.period_s),
-            velocity: VelocityEstimator::new(cfg.period_s, cfg.controller.velocity.filter_cutoff_hz),
+            velocity: VelocityEstimator::new(
+                cfg.period_s,
+                cfg.controller.velocity.filter_cutoff_hz,
+            ),
             generator: cfg.trajectory.generator(),
             u_prev: 0.0,
             tick: 0,
@@ -79,7 +82,12 @@ impl Sim {
         };
         let sp = self.generator.sample(self.tick, self.cfg.period_s);
         let out = self.controller.update(
-            &Measurement { position_m: r.position_m, velocity_m_per_s: v, p1_pa: r.p1_pa, p2_pa: r.p2_pa },
+            &Measurement {
+                position_m: r.position_m,
+                velocity_m_per_s: v,
+                p1_pa: r.p1_pa,
+                p2_pa: r.p2_pa,
+            },
             &Reference {
                 position_m: sp.position_m,
                 velocity_m_per_s: sp.velocity_m_per_s,
@@ -88,10 +96,16 @@ impl Sim {
             },
         );
         let u = out.valve_voltage_v;
-        self.plant.tick(self.u_prev, u, self.cfg.period_s, self.cfg.io_delay_s);
+        self.plant
+            .tick(self.u_prev, u, self.cfg.period_s, self.cfg.io_delay_s);
         self.u_prev = u;
         self.tick += 1;
-        SimTick { x_d_m: sp.position_m, x_meas_m: r.position_m, x_m: x_true, u_v: u }
+        SimTick {
+            x_d_m: sp.position_m,
+            x_meas_m: r.position_m,
+            x_m: x_true,
+            u_v: u,
+        }
     }
 }
 
@@ -133,4 +147,3 @@ mod tests {
         assert!(me < 1e-5, "ME {me}");
     }
 }
-

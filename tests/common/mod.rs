@@ -14,7 +14,10 @@ static COUNTER: AtomicU32 = AtomicU32::new(0);
 /// A domain name no other test (or run) uses.
 pub fn unique_domain(tag: &str) -> String {
     let n = COUNTER.fetch_add(1, Ordering::SeqCst);
-    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos();
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .subsec_nanos();
     format!("t{tag}_{}_{n}_{nanos:x}", std::process::id())
 }
 
@@ -37,7 +40,8 @@ pub fn hil_run(out: &Path, args: &[&str]) -> Output {
 }
 
 pub fn summary(out: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(out.join("summary.json")).unwrap_or_else(|e| panic!("summary.json in {}: {e}", out.display()));
+    let text = std::fs::read_to_string(out.join("summary.json"))
+        .unwrap_or_else(|e| panic!("summary.json in {}: {e}", out.display()));
     serde_json::from_str(&text).expect("summary.json parses")
 }
 
@@ -48,7 +52,11 @@ pub fn ticks(out: &Path) -> Vec<HashMap<String, String>> {
     r.records()
         .map(|rec| {
             let rec = rec.unwrap();
-            headers.iter().zip(rec.iter()).map(|(h, v)| (h.to_string(), v.to_string())).collect()
+            headers
+                .iter()
+                .zip(rec.iter())
+                .map(|(h, v)| (h.to_string(), v.to_string()))
+                .collect()
         })
         .collect()
 }
@@ -57,13 +65,31 @@ pub fn ticks(out: &Path) -> Vec<HashMap<String, String>> {
 /// true state: identical bit for bit between runs of the same scenario (floats are written
 /// in shortest round-trip form, so equal text means equal bits).
 pub const DETERMINISTIC: [&str; 19] = [
-    "tick", "t_s", "x_d_m", "v_d_m_per_s", "a_d_m_per_s2", "j_d_m_per_s3", "x_m", "v_m_per_s", "x_meas_m",
-    "v_meas_m_per_s", "p1_pa", "p2_pa", "p1_true_pa", "p2_true_pa", "u_v", "u_applied_v", "z1_m", "sensor_status",
+    "tick",
+    "t_s",
+    "x_d_m",
+    "v_d_m_per_s",
+    "a_d_m_per_s2",
+    "j_d_m_per_s3",
+    "x_m",
+    "v_m_per_s",
+    "x_meas_m",
+    "v_meas_m_per_s",
+    "p1_pa",
+    "p2_pa",
+    "p1_true_pa",
+    "p2_true_pa",
+    "u_v",
+    "u_applied_v",
+    "z1_m",
+    "sensor_status",
     "command_status",
 ];
 
 pub fn f(row: &HashMap<String, String>, col: &str) -> f64 {
-    row[col].parse().unwrap_or_else(|_| panic!("column {col} = '{}'", row[col]))
+    row[col]
+        .parse()
+        .unwrap_or_else(|_| panic!("column {col} = '{}'", row[col]))
 }
 
 pub fn stderr(o: &Output) -> String {

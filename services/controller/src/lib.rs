@@ -58,9 +58,18 @@ pub enum Controller {
 impl Controller {
     /// Builds the controller the parameters select, with the nominal model `model` and
     /// sample period `period_s`.
-    pub fn new(params: &ControllerParams, model: &hil_model::CylinderParams, period_s: f64) -> Self {
+    pub fn new(
+        params: &ControllerParams,
+        model: &hil_model::CylinderParams,
+        period_s: f64,
+    ) -> Self {
         match params.kind {
-            ControllerKind::Circ => Controller::Circ(Circ::new(params.circ, *model, params.valve_limit_v, period_s)),
+            ControllerKind::Circ => Controller::Circ(Circ::new(
+                params.circ,
+                *model,
+                params.valve_limit_v,
+                period_s,
+            )),
         }
     }
 
@@ -76,8 +85,16 @@ impl Controller {
 #[inline]
 pub fn limit_output(u: f64, limit: f64) -> Output {
     if !u.is_finite() {
-        return Output { valve_voltage_v: 0.0, saturated: false, non_finite: true };
+        return Output {
+            valve_voltage_v: 0.0,
+            saturated: false,
+            non_finite: true,
+        };
     }
     let c = u.clamp(-limit, limit);
-    Output { valve_voltage_v: c, saturated: c != u, non_finite: false }
+    Output {
+        valve_voltage_v: c,
+        saturated: c != u,
+        non_finite: false,
+    }
 }

@@ -29,7 +29,13 @@ pub struct CircGains {
 
 impl Default for CircGains {
     fn default() -> Self {
-        Self { k1: 1800.0, k2: 600.0, k3: 100.0, kr: 1000.0, beta: 80000.0 }
+        Self {
+            k1: 1800.0,
+            k2: 600.0,
+            k3: 100.0,
+            kr: 1000.0,
+            beta: 80000.0,
+        }
     }
 }
 
@@ -46,7 +52,10 @@ pub struct VelocityParams {
 
 impl Default for VelocityParams {
     fn default() -> Self {
-        Self { use_sensor: true, filter_cutoff_hz: 1000.0 }
+        Self {
+            use_sensor: true,
+            filter_cutoff_hz: 1000.0,
+        }
     }
 }
 
@@ -86,6 +95,13 @@ impl ControllerParams {
         check_range(errors, "circ.beta", g.beta, 0.0, 1e10, "");
         check_range(errors, "valve_limit_v", self.valve_limit_v, 0.1, 100.0, "V");
         let nyquist = 0.5 / period_s;
-        check_range(errors, "velocity.filter_cutoff_hz", self.velocity.filter_cutoff_hz, 1e-3, nyquist, "Hz (below the Nyquist frequency 1/(2T))");
+        check_range(
+            errors,
+            "velocity.filter_cutoff_hz",
+            self.velocity.filter_cutoff_hz,
+            1e-3,
+            nyquist,
+            "Hz (below the Nyquist frequency 1/(2T))",
+        );
     }
 }

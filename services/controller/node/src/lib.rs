@@ -56,20 +56,34 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
     let wake_me = domain.event(names::WAKE_CONTROLLER)?;
     let wake_plant = domain.event(names::WAKE_PLANT)?;
 
-    let listener = wake_me.listener_builder().create().map_err(|e| format!("listener: {e:?}"))?;
+    let listener = wake_me
+        .listener_builder()
+        .create()
+        .map_err(|e| format!("listener: {e:?}"))?;
     let sensor_sub = domain.subscriber(&sensor_topic, names::SENSOR, LOOP_BUFFER)?;
     let setpoint_sub = domain.subscriber(&setpoint_topic, names::SETPOINT, SETPOINT_BUFFER)?;
     let status_sub = domain.subscriber(&status_topic, names::RUN_STATUS, 4)?;
     let telemetry_pub = domain.publisher(&telemetry_topic)?;
-    let plant_notifier = wake_plant.notifier_builder().create().map_err(|e| format!("notifier: {e:?}"))?;
+    let plant_notifier = wake_plant
+        .notifier_builder()
+        .create()
+        .map_err(|e| format!("notifier: {e:?}"))?;
     // created last: the plant takes a command publisher as "controller present"
     let command_pub = domain.publisher(&command_topic)?;
 
     let granted = apply_realtime(
         "controller",
-        RtRequest { priority: s.realtime.priority, cpu: usize::try_from(s.realtime.cpu_controller).ok(), lock_memory: s.realtime.lock_memory },
+        RtRequest {
+            priority: s.realtime.priority,
+            cpu: usize::try_from(s.realtime.cpu_controller).ok(),
+            lock_memory: s.realtime.lock_memory,
+        },
     );
-    tracing::info!("controller: {:?} in domain {} granted {granted:?}", s.controller.kind, domain.name());
+    tracing::info!(
+        "controller: {:?} in domain {} granted {granted:?}",
+        s.controller.kind,
+        domain.name()
+    );
 
     let period_s = s.timing.period_s();
     let mut controller = Controller::new(&s.controller, &s.model, period_s);
@@ -80,7 +94,12 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
     let mut answered = 0u64;
     let mut last_sensor_at = monotonic_ns();
     let mut running = false;
-    let silence_ns = s.timing.watchdog_ms as u64 * 1_000_000 + if s.run.mode == Mode::Realtime { 1_000_000_000 } else { 0 };
+    let silence_ns = s.timing.watchdog_ms as u64 * 1_000_000
+        + if s.run.mode == Mode::Realtime {
+            1_000_000_000
+        } else {
+            0
+        };
 
     loop {
         let _ = listener.timed_wait(|_| {}, Duration::from_millis(100));
@@ -90,7 +109,10 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
             running |= st.phase == run_phase::RUNNING;
             finished |= st.phase == run_phase::FINISHED;
         }
-        while let Some(sp) = setpoint_sub.receive().map_err(|e| format!("setpoint: {e:?}"))? {
+        while let Some(sp) = setpoint_sub
+            .receive()
+            .map_err(|e| format!("setpoint: {e:?}"))?
+        {
             ring[(sp.tick as usize) % RING] = Some(*sp);
         }
         while let Some(sample) = sensor_sub.receive().map_err(|e| format!("sensor: {e:?}"))? {
@@ -105,14 +127,23 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
             last_sensor_at = woke;
         }
         if let Some((sample, woke_at)) = pending {
-            if let Some(sp) = ring[(sample.tick as usize) % RING].filter(|sp| sp.tick == sample.tick) {
+            if let Some(sp) =
+                ring[(sample.tick as usize) % RING].filter(|sp| sp.tick == sample.tick)
+            {
                 let v_est = velocity.update(sample.position_m);
-                let v = if s.controller.velocity.use_sensor && sample.status & sensor_status::VELOCITY_VALID != 0 {
+                let v = if s.controller.velocity.use_sensor
+                    && sample.status & sensor_status::VELOCITY_VALID != 0
+                {
                     sample.velocity_m_per_s
                 } else {
                     v_est
                 };
-                let m = Measurement { position_m: sample.position_m, velocity_m_per_s: v, p1_pa: sample.p1_pa, p2_pa: sample.p2_pa };
+                let m = Measurement {
+                    position_m: sample.position_m,
+                    velocity_m_per_s: v,
+                    p1_pa: sample.p1_pa,
+                    p2_pa: sample.p2_pa,
+                };
                 let r = Reference {
                     position_m: sp.position_m,
                     velocity_m_per_s: sp.velocity_m_per_s,
@@ -128,7 +159,10 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
                 }
                 if out.non_finite {
                     status |= command_status::FAULT_NON_FINITE;
-                    tracing::error!("controller: non-finite input or output at tick {}: commanding 0 V", sample.tick);
+                    tracing::error!(
+                        "controller: non-finite input or output at tick {}: commanding 0 V",
+                        sample.tick
+                    );
                 }
                 let published = monotonic_ns();
                 command_pub
@@ -162,7 +196,10 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
             break;
         }
         if running && monotonic_ns() - last_sensor_at > silence_ns {
-            tracing::error!("controller: no sensor sample for {} ms: plant is dead", silence_ns / 1_000_000);
+            tracing::error!(
+                "controller: no sensor sample for {} ms: plant is dead",
+                silence_ns / 1_000_000
+            );
             return Ok(false);
         }
     }

@@ -11,8 +11,8 @@ use serde::Serialize;
 
 use crate::Sample;
 
-/// Rows are written once complete, or once this many later plant ticks have been seen.
-const JOIN_WINDOW_TICKS: u64 = 256;
+/// Most rows held back waiting for samples (a dead publisher must not grow memory).
+const MAX_PENDING_ROWS: usize = 65_536;
 
 #[derive(Debug, Default, Clone, Copy)]
 struct Partial {
@@ -24,9 +24,20 @@ struct Partial {
 }
 
 impl Partial {
-    fn complete(&self) -> bool {
-        self.sensor.is_some() && self.setpoint.is_some() && self.state.is_some() && self.plant_tm.is_some()
-            && (self.command.is_some() || self.state.is_some_and(|s| s.status & plant_status::DEADLINE_MISS != 0))
+    /// Whether row `tick` can be written: each topic delivers its ticks in order, so a
+    /// sample that is missing while its topic has already delivered a later tick will
+    /// never come (a late command still arrives before the next one and lands in its row).
+    fn is_final(&self, tick: u64, newest: &[Option<u64>; 5]) -> bool {
+        let have = [
+            self.sensor.is_some(),
+            self.setpoint.is_some(),
+            self.command.is_some(),
+            self.state.is_some(),
+            self.plant_tm.is_some(),
+        ];
+        have.iter()
+            .zip(newest)
+            .all(|(&h, n)| h || n.is_some_and(|n| n > tick))
     }
 }
 
@@ -164,6 +175,8 @@ pub struct TickWriter {
     pending: BTreeMap<u64, Partial>,
     next_row: u64,
     newest_plant_tick: Option<u64>,
+    /// Newest tick received per topic (sensor, setpoint, command, state, plant telemetry).
+    newest: [Option<u64>; 5],
     scenario: Scenario,
     window_start_tick: u64,
     z1_window: Vec<f64>,
@@ -190,7 +203,8 @@ impl TickWriter {
     /// Creates `ticks.csv` in `dir`.
     pub fn create(dir: &Path, s: &Scenario) -> Result<Self, Error> {
         let path = dir.join("ticks.csv");
-        let file = File::create(&path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+        let file =
+            File::create(&path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
         let ticks = s.ticks();
         let window_ticks = (s.window_s() / s.timing.period_s()).round() as u64;
         Ok(Self {
@@ -198,6 +212,7 @@ impl TickWriter {
             pending: BTreeMap::new(),
             next_row: 0,
             newest_plant_tick: None,
+            newest: [None; 5],
             scenario: s.clone(),
             window_start_tick: ticks.saturating_sub(window_ticks),
             z1_window: Vec::new(),
@@ -226,26 +241,27 @@ impl TickWriter {
         // a sample for a row already written is late: it is counted but cannot be joined
         match sample {
             Sample::Sensor(x) => {
-                self.seq[0].observe(x.tick);
+                self.note(0, x.tick);
                 if x.tick >= self.next_row {
                     self.pending.entry(x.tick).or_default().sensor = Some(x);
                 }
             }
             Sample::Setpoint(x) => {
-                self.seq[1].observe(x.tick);
+                self.note(1, x.tick);
                 if x.tick >= self.next_row {
                     self.pending.entry(x.tick).or_default().setpoint = Some(x);
                 }
             }
             Sample::Command(x) => {
-                self.seq[2].observe(x.tick);
+                self.note(2, x.tick);
                 if x.tick >= self.next_row {
                     self.pending.entry(x.tick).or_default().command = Some(x);
                 }
             }
             Sample::State(x) => {
-                self.seq[3].observe(x.tick);
-                self.newest_plant_tick = Some(self.newest_plant_tick.map_or(x.tick, |t| t.max(x.tick)));
+                self.note(3, x.tick);
+                self.newest_plant_tick =
+                    Some(self.newest_plant_tick.map_or(x.tick, |t| t.max(x.tick)));
                 if x.tick >= self.next_row {
                     self.pending.entry(x.tick).or_default().state = Some(x);
                 }
@@ -255,7 +271,7 @@ impl TickWriter {
                     self.controller_skipped = self.controller_skipped.max(x.misses_total);
                 }
                 if x.service == service_id::PLANT {
-                    self.seq[4].observe(x.tick);
+                    self.note(4, x.tick);
                     if x.tick >= self.next_row {
                         self.pending.entry(x.tick).or_default().plant_tm = Some(x);
                     }
@@ -270,10 +286,14 @@ impl TickWriter {
         self.flush_ready(false)
     }
 
+    fn note(&mut self, topic: usize, tick: u64) {
+        self.seq[topic].observe(tick);
+        self.newest[topic] = Some(self.newest[topic].map_or(tick, |t| t.max(tick)));
+    }
+
     fn flush_ready(&mut self, all: bool) -> Result<(), Error> {
         while let Some((&tick, p)) = self.pending.first_key_value() {
-            let stale = self.newest_plant_tick.is_some_and(|n| n >= tick + JOIN_WINDOW_TICKS);
-            if !(all || p.complete() || stale) {
+            if !(all || p.is_final(tick, &self.newest) || self.pending.len() > MAX_PENDING_ROWS) {
                 break;
             }
             let p = *p;
@@ -286,7 +306,9 @@ impl TickWriter {
 
     fn write_row(&mut self, tick: u64, p: &Partial) -> Result<(), Error> {
         let period_ns = self.scenario.timing.period_ns();
-        let miss = p.state.is_some_and(|s| s.status & plant_status::DEADLINE_MISS != 0);
+        let miss = p
+            .state
+            .is_some_and(|s| s.status & plant_status::DEADLINE_MISS != 0);
         self.misses.push(miss);
         let z1 = match (p.sensor, p.setpoint) {
             (Some(s), Some(d)) => Some(s.position_m - d.position_m),
@@ -324,11 +346,14 @@ impl TickWriter {
         if let Some(c) = p.command {
             self.compute.record_ns(c.compute_ns as i64);
             if let Some(s) = p.sensor {
-                self.stage1.record_ns(c.sensor_received_mono_ns as i64 - s.published_mono_ns as i64);
+                self.stage1
+                    .record_ns(c.sensor_received_mono_ns as i64 - s.published_mono_ns as i64);
             }
-            self.stage2.record_ns(c.published_mono_ns as i64 - c.sensor_received_mono_ns as i64);
+            self.stage2
+                .record_ns(c.published_mono_ns as i64 - c.sensor_received_mono_ns as i64);
             if let Some(tm) = p.plant_tm.filter(|t| t.peer_mono_ns != 0) {
-                self.stage3.record_ns(tm.peer_mono_ns as i64 - c.published_mono_ns as i64);
+                self.stage3
+                    .record_ns(tm.peer_mono_ns as i64 - c.published_mono_ns as i64);
             }
         }
         let row = Row {
@@ -341,7 +366,10 @@ impl TickWriter {
             x_m: p.state.map(|s| s.position_m),
             v_m_per_s: p.state.map(|s| s.velocity_m_per_s),
             x_meas_m: p.sensor.map(|s| s.position_m),
-            v_meas_m_per_s: p.sensor.filter(|s| s.status & sensor_status::VELOCITY_VALID != 0).map(|s| s.velocity_m_per_s),
+            v_meas_m_per_s: p
+                .sensor
+                .filter(|s| s.status & sensor_status::VELOCITY_VALID != 0)
+                .map(|s| s.velocity_m_per_s),
             p1_pa: p.sensor.map(|s| s.p1_pa),
             p2_pa: p.sensor.map(|s| s.p2_pa),
             p1_true_pa: p.state.map(|s| s.p1_pa),
@@ -357,14 +385,18 @@ impl TickWriter {
             loop_latency_us: latency_us,
             controller_compute_us: p.command.map(|c| c.compute_ns as f64 / 1000.0),
         };
-        self.csv.serialize(row).map_err(|e| format!("ticks.csv: {e}"))?;
+        self.csv
+            .serialize(row)
+            .map_err(|e| format!("ticks.csv: {e}"))?;
         self.rows += 1;
         Ok(())
     }
 
     /// Writes the remaining rows, flushes `ticks.csv` and returns the summary.
     pub fn finish(mut self) -> Result<Summary, Error> {
-        let ticks = self.finished.map_or(self.newest_plant_tick.map_or(0, |t| t + 1), |f| f.ticks);
+        let ticks = self
+            .finished
+            .map_or(self.newest_plant_tick.map_or(0, |t| t + 1), |f| f.ticks);
         // setpoints the trajectory published ahead of a run that ended early are not ticks
         self.pending.retain(|&t, _| t < ticks);
         self.flush_ready(true)?;
@@ -377,7 +409,10 @@ impl TickWriter {
         // commands the controller never sent are not transport losses
         let not_sent = self.controller_skipped.min(self.seq[2].lost);
         self.seq[2].lost -= not_sent;
-        let c = |s: &SequenceTracker| TopicCounts { received: s.received, lost: s.lost };
+        let c = |s: &SequenceTracker| TopicCounts {
+            received: s.received,
+            lost: s.lost,
+        };
         let samples = SampleCounts {
             lost: self.seq.iter().map(|s| s.lost).sum(),
             commands_not_sent: not_sent,
@@ -396,7 +431,9 @@ impl TickWriter {
             _ => "unknown",
         };
         let ticks_per_s = match (self.first_wake, self.last_done) {
-            (Some(a), Some(b)) if b > a && ticks > 1 => Some(ticks as f64 / ((b - a) as f64 * 1e-9)),
+            (Some(a), Some(b)) if b > a && ticks > 1 => {
+                Some(ticks as f64 / ((b - a) as f64 * 1e-9))
+            }
             _ => None,
         };
         Ok(Summary {
@@ -429,5 +466,146 @@ impl TickWriter {
             },
             samples,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sensor(tick: u64) -> Sample {
+        Sample::Sensor(SensorSample {
+            tick,
+            sample_time_ns: tick * 500_000,
+            position_m: 0.001 * tick as f64,
+            p1_pa: 5e6,
+            p2_pa: 5e6,
+            velocity_m_per_s: 0.0,
+            status: 0,
+            reserved: 0,
+            published_mono_ns: 1000 + tick,
+        })
+    }
+    fn setpoint(tick: u64) -> Sample {
+        Sample::Setpoint(Setpoint {
+            tick,
+            sample_time_ns: 0,
+            position_m: 0.0,
+            velocity_m_per_s: 0.0,
+            acceleration_m_per_s2: 0.0,
+            jerk_m_per_s3: 0.0,
+            status: 0,
+            reserved: 0,
+            published_mono_ns: 0,
+        })
+    }
+    fn command(tick: u64) -> Sample {
+        Sample::Command(Command {
+            tick,
+            valve_voltage_v: tick as f64,
+            status: 0,
+            reserved: 0,
+            compute_ns: 100,
+            sensor_received_mono_ns: 1100 + tick,
+            published_mono_ns: 1200 + tick,
+        })
+    }
+    fn state(tick: u64, miss: bool) -> [Sample; 2] {
+        let status = if miss { plant_status::DEADLINE_MISS } else { 0 };
+        [
+            Sample::State(PlantState {
+                tick,
+                sample_time_ns: 0,
+                position_m: 0.0,
+                velocity_m_per_s: 0.0,
+                p1_pa: 0.0,
+                p2_pa: 0.0,
+                applied_voltage_v: 0.0,
+                status,
+                reserved: 0,
+            }),
+            Sample::Telemetry(Telemetry {
+                tick,
+                service: service_id::PLANT,
+                status,
+                deadline_mono_ns: 0,
+                wake_mono_ns: 900 + tick,
+                peer_mono_ns: if miss { 0 } else { 1300 + tick },
+                done_mono_ns: 1400 + tick,
+                compute_ns: 10,
+                misses_total: 0,
+            }),
+        ]
+    }
+
+    #[test]
+    fn a_late_command_still_lands_in_its_row_and_skips_are_not_losses() {
+        let dir = std::env::temp_dir().join(format!("hil-join-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let s = Scenario {
+            run: hil_scenario::RunParams {
+                mode: Mode::Lockstep,
+                duration_s: 0.002,
+            },
+            ..Default::default()
+        };
+        let mut w = TickWriter::create(&dir, &s).unwrap();
+        // tick 1 is missed by the plant; its command arrives after the plant's ticks 2 and 3;
+        // the command of tick 2 is never sent (skipped by the controller).
+        let mut order = vec![
+            setpoint(0),
+            setpoint(1),
+            setpoint(2),
+            setpoint(3),
+            sensor(0),
+            command(0),
+        ];
+        order.extend(state(0, false));
+        order.push(sensor(1));
+        order.extend(state(1, true));
+        order.push(sensor(2));
+        order.extend(state(2, true));
+        order.push(sensor(3));
+        order.extend(state(3, false));
+        order.push(command(1));
+        order.push(command(3));
+        order.push(Sample::Telemetry(Telemetry {
+            tick: 3,
+            service: service_id::CONTROLLER,
+            status: 0,
+            deadline_mono_ns: 0,
+            wake_mono_ns: 0,
+            peer_mono_ns: 0,
+            done_mono_ns: 0,
+            compute_ns: 0,
+            misses_total: 1,
+        }));
+        for x in order {
+            w.push(x).unwrap();
+        }
+        let summary = w.finish().unwrap();
+        let text = std::fs::read_to_string(dir.join("ticks.csv")).unwrap();
+        let rows: Vec<Vec<&str>> = text
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').collect())
+            .collect();
+        let u_col = text
+            .lines()
+            .next()
+            .unwrap()
+            .split(',')
+            .position(|h| h == "u_v")
+            .unwrap();
+        assert_eq!(rows.len(), 4);
+        assert_eq!(rows[1][u_col], "1.0", "late command joined");
+        assert_eq!(rows[2][u_col], "", "skipped command absent");
+        assert_eq!(rows[3][u_col], "3.0");
+        assert_eq!(summary.samples.lost, 0);
+        assert_eq!(summary.samples.commands_not_sent, 1);
+        assert_eq!(summary.timing.deadline_misses, 2);
+        assert_eq!(summary.timing.max_consecutive_misses, 2);
+        assert_eq!(summary.ticks, 4);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

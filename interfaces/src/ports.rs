@@ -17,6 +17,9 @@ pub const EVENT_RUN_STATUS: EventId = EventId::new(2);
 pub const EVENT_SETPOINT: EventId = EventId::new(3);
 /// Event id: command k was published (controller → plant).
 pub const EVENT_COMMAND: EventId = EventId::new(4);
+/// Event id: a pre-roll slot before tick 0 (plant → controller, and its answer back).
+/// Nothing is published; it keeps the wake-up path warm so tick 0 is as fast as any.
+pub const EVENT_PREROLL: EventId = EventId::new(5);
 
 /// Service names inside a run's domain.
 ///
@@ -298,6 +301,15 @@ impl Domain {
                 )
                 .into()
             })
+    }
+}
+
+/// Establishes every connection of `ports` now. iceoryx2 connects ports lazily on their
+/// first send or receive, which costs a few hundred µs; every service calls this when the
+/// run is announced, so tick 0 is as fast as any other.
+pub fn warm_up(ports: &[&dyn iceoryx2::port::update_connections::UpdateConnections]) {
+    for p in ports {
+        let _ = p.update_connections();
     }
 }
 

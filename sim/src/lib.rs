@@ -2,6 +2,8 @@
 //! contract as the multi-process stack (sensor at t_k, command k applied at t_k + τ_io),
 //! without IPC. It is the stack's compute limit and a quick way to try gains.
 
+pub mod linear;
+
 use hil_controller::{Controller, ControllerParams, Measurement, Reference, VelocityEstimator};
 use hil_model::CylinderParams;
 use hil_plant::{Plant, PlantParams, SensorParams, Sensors, UncertaintyParams};

@@ -34,9 +34,25 @@ pub struct CircTerms {
     pub output: Output,
 }
 
-/// CIRC with its integral state.
+/// Which member of the backstepping family of Section IV.B runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Variant {
+    /// CIRC: u = u_a + u_s1 + u_s2 (eqs 16, 18).
+    Circ,
+    /// FLC: u = u_a + u_s1 (no integral robust term; same gains).
+    Flc,
+    /// RFC: u = u_s1 + u_s2 (no model compensation u_a), both divided by the constant
+    /// nominal g_1 at mid-stroke with u > 0 and P_1 = P_2 = P_s/2 instead of g_1(u, x_3).
+    /// The error variables z_1, z_2, z_3 are those of CIRC (α_2 keeps its b·x_2 term: it
+    /// is part of the error definition of eq. 12, not a compensation in u).
+    Rfc,
+}
+
+/// CIRC (or FLC/RFC) with its integral state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Circ {
+    variant: Variant,
+    g1_fixed: f64,
     gains: CircGains,
     model: CylinderParams,
     valve_limit_v: f64,
@@ -50,7 +66,22 @@ pub struct Circ {
 impl Circ {
     /// A controller with gains `gains`, nominal model `model`, output limit and period T.
     pub fn new(gains: CircGains, model: CylinderParams, valve_limit_v: f64, period_s: f64) -> Self {
+        Self::with_variant(Variant::Circ, gains, model, valve_limit_v, period_s)
+    }
+
+    /// A member of the family: CIRC, FLC or RFC.
+    pub fn with_variant(
+        variant: Variant,
+        gains: CircGains,
+        model: CylinderParams,
+        valve_limit_v: f64,
+        period_s: f64,
+    ) -> Self {
+        let mid = 0.5 * (model.supply_pressure_pa + model.return_pressure_pa);
+        let g1_fixed = model.g1(true, 0.0, mid, mid);
         Self {
+            variant,
+            g1_fixed,
             gains,
             model,
             valve_limit_v,
@@ -58,6 +89,22 @@ impl Circ {
             z2_initial: None,
             integral: 0.0,
         }
+    }
+
+    /// The constant g_1 RFC divides by.
+    pub fn g1_fixed(&self) -> f64 {
+        self.g1_fixed
+    }
+
+    /// (∫ term of eq. 18, z_2(0)) — for linearisation.
+    pub fn memory(&self) -> [f64; 2] {
+        [self.integral, self.z2_initial.unwrap_or(0.0)]
+    }
+
+    /// Sets the memory returned by [`Circ::memory`] (z_2(0) counts as taken).
+    pub fn set_memory(&mut self, m: [f64; 2]) {
+        self.integral = m[0];
+        self.z2_initial = Some(m[1]);
     }
 
     /// One step at tick k. The integral term uses the samples 0..k−1 (left rectangle rule),
@@ -93,17 +140,30 @@ impl Circ {
         let z2_0 = *self.z2_initial.get_or_insert(z2);
         let g2 = c.g2(x1, x2);
         let g3 = c.g3(x1, x3);
-        // Numerator of u = (g2 + g3 + α̇2c − k3·z3 − [kr(z2 − z2(0)) + ∫…]) / g1; since g1 > 0
-        // the sign of u is the sign of the numerator, which selects χ1, χ2 of eq. (7).
-        let robust = kr * (z2 - z2_0) + self.integral;
-        let numerator = g2 + g3 + alpha2_dot_c - k3 * z3 - robust;
-        let g1 = c.g1(numerator >= 0.0, x1, m.p1_pa, m.p2_pa).max(G1_FLOOR);
-        let u_a = (g2 + g3 + alpha2_dot_c) / g1;
+        let compensation = match self.variant {
+            Variant::Rfc => 0.0,
+            _ => g2 + g3 + alpha2_dot_c,
+        };
+        // kr(z2 − z2(0)) + ∫[kr·k2·z2 + β·sign z2] of eq. (18)
+        let robust = match self.variant {
+            Variant::Flc => 0.0,
+            _ => kr * (z2 - z2_0) + self.integral,
+        };
+        // u = (compensation − k3·z3 − robust)/g1; since g1 > 0 the sign of u is the sign of
+        // the numerator, which selects χ1, χ2 of eq. (7).
+        let numerator = compensation - k3 * z3 - robust;
+        let g1 = match self.variant {
+            Variant::Rfc => self.g1_fixed,
+            _ => c.g1(numerator >= 0.0, x1, m.p1_pa, m.p2_pa).max(G1_FLOOR),
+        };
+        let u_a = compensation / g1;
         let u_s1 = -k3 * z3 / g1;
         let u_s2 = -robust / g1;
         let u = u_a + u_s1 + u_s2;
 
-        self.integral += self.period_s * (kr * k2 * z2 + beta * signum0(z2));
+        if self.variant != Variant::Flc {
+            self.integral += self.period_s * (kr * k2 * z2 + beta * signum0(z2));
+        }
         let output = limit_output(u, self.valve_limit_v);
         CircTerms {
             z1,
@@ -262,6 +322,63 @@ mod tests {
             "{} vs {num}",
             t.alpha2_dot_c
         );
+    }
+
+    #[test]
+    fn flc_and_rfc_are_the_documented_parts_of_circ() {
+        let g = CircGains::default();
+        let p = CylinderParams::default();
+        let m = Measurement {
+            position_m: 0.002,
+            velocity_m_per_s: 0.01,
+            p1_pa: 5.2e6,
+            p2_pa: 4.9e6,
+        };
+        let r = Reference {
+            position_m: 0.0021,
+            velocity_m_per_s: 0.012,
+            acceleration_m_per_s2: 0.1,
+            jerk_m_per_s3: 0.5,
+        };
+        let m2 = Measurement {
+            position_m: 0.00203,
+            ..m
+        };
+        let (mut circ, mut flc, mut rfc) = (
+            Circ::with_variant(Variant::Circ, g, p, 10.0, T),
+            Circ::with_variant(Variant::Flc, g, p, 10.0, T),
+            Circ::with_variant(Variant::Rfc, g, p, 10.0, T),
+        );
+        let (c1, f1, r1) = (circ.update(&m, &r), flc.update(&m, &r), rfc.update(&m, &r));
+        // first tick: u_s2 = 0 for all, so FLC = CIRC and RFC = −k3·z3/g1(mid-stroke)
+        assert_eq!(f1.u_unsaturated, c1.u_unsaturated);
+        let g1_mid = p.area_m2 * 700e6 * 1.1969e-8 * (2.0 * 5e6f64.sqrt() / 3.98e-5) / 30.0;
+        assert!((rfc.g1_fixed() - g1_mid).abs() < 1e-9 * g1_mid);
+        assert!(
+            (r1.u_unsaturated - (-100.0 * c1.z3 / g1_mid)).abs()
+                < 1e-12 * r1.u_unsaturated.abs().max(1.0)
+        );
+        assert_eq!(r1.u_a, 0.0);
+        // second tick: FLC has no robust term; CIRC's and RFC's robust terms are equal before division
+        let (c2, f2, r2) = (
+            circ.update(&m2, &r),
+            flc.update(&m2, &r),
+            rfc.update(&m2, &r),
+        );
+        assert_eq!(f2.u_s2, 0.0);
+        assert!(
+            (f2.u_unsaturated - (c2.u_a + c2.u_s1) * c2.g1 / f2.g1).abs() < 1e-9,
+            "{f2:?} {c2:?}"
+        );
+        let robust =
+            1000.0 * (c2.z2 - c1.z2) + T * (1000.0 * 600.0 * c1.z2 + 80000.0 * c1.z2.signum());
+        assert!(
+            (r2.u_s2 - (-robust / g1_mid)).abs() < 1e-12,
+            "{} vs {}",
+            r2.u_s2,
+            -robust / g1_mid
+        );
+        assert!((c2.u_s2 - (-robust / c2.g1)).abs() < 1e-12);
     }
 
     #[test]

@@ -4,10 +4,12 @@
 
 pub mod circ;
 pub mod params;
+pub mod pi;
 pub mod velocity;
 
 pub use circ::*;
 pub use params::*;
+pub use pi::*;
 pub use velocity::*;
 
 /// What a controller measures at tick k.
@@ -51,8 +53,10 @@ pub struct Output {
 /// static dispatch in the per-tick path).
 #[derive(Debug, Clone)]
 pub enum Controller {
-    /// Continuous integral robust control, eqs (10)–(18).
+    /// CIRC, FLC or RFC: the backstepping family of eqs (10)–(18).
     Circ(Circ),
+    /// PI or VFPI.
+    Pi(Pi),
 }
 
 impl Controller {
@@ -63,13 +67,23 @@ impl Controller {
         model: &hil_model::CylinderParams,
         period_s: f64,
     ) -> Self {
+        let (g, u_max) = (params.circ, params.valve_limit_v);
         match params.kind {
-            ControllerKind::Circ => Controller::Circ(Circ::new(
-                params.circ,
+            ControllerKind::Circ => Controller::Circ(Circ::with_variant(
+                Variant::Circ,
+                g,
                 *model,
-                params.valve_limit_v,
+                u_max,
                 period_s,
             )),
+            ControllerKind::Flc => {
+                Controller::Circ(Circ::with_variant(Variant::Flc, g, *model, u_max, period_s))
+            }
+            ControllerKind::Rfc => {
+                Controller::Circ(Circ::with_variant(Variant::Rfc, g, *model, u_max, period_s))
+            }
+            ControllerKind::Pi => Controller::Pi(Pi::new(params.pi, false, u_max, period_s)),
+            ControllerKind::Vfpi => Controller::Pi(Pi::new(params.pi, true, u_max, period_s)),
         }
     }
 
@@ -77,6 +91,23 @@ impl Controller {
     pub fn update(&mut self, m: &Measurement, r: &Reference) -> Output {
         match self {
             Controller::Circ(c) => c.update(m, r).output,
+            Controller::Pi(p) => p.update(m, r).1,
+        }
+    }
+
+    /// The controller's memory (integral states), for linearisation.
+    pub fn memory(&self) -> [f64; 2] {
+        match self {
+            Controller::Circ(c) => c.memory(),
+            Controller::Pi(p) => [p.integral(), 0.0],
+        }
+    }
+
+    /// Sets the memory returned by [`Controller::memory`].
+    pub fn set_memory(&mut self, m: [f64; 2]) {
+        match self {
+            Controller::Circ(c) => c.set_memory(m),
+            Controller::Pi(p) => p.set_integral(m[0]),
         }
     }
 }

@@ -2,13 +2,77 @@
 use hil_model::{check_range, RangeError};
 use serde::{Deserialize, Serialize};
 
-/// Which control law runs.
+/// Which control law runs (Section IV.B).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum ControllerKind {
-    /// Continuous integral robust control (Section III).
+    /// Continuous integral robust control (Section III): u = u_a + u_s1 + u_s2.
     #[default]
     Circ,
+    /// Feedback linearisation: CIRC without the integral robust term, u = u_a + u_s1.
+    Flc,
+    /// Linear robust feedback without model compensation: u = u_s1 + u_s2 with the
+    /// divisor g_1 fixed at its nominal mid-stroke value.
+    Rfc,
+    /// u = −(k_p·z_1 + k_i·∫z_1 dt).
+    Pi,
+    /// PI plus velocity feed-forward k_f·ẋ_d (eq. 30).
+    Vfpi,
+}
+
+impl ControllerKind {
+    /// All kinds, in the paper's table order.
+    pub const ALL: [ControllerKind; 5] = [
+        ControllerKind::Rfc,
+        ControllerKind::Pi,
+        ControllerKind::Flc,
+        ControllerKind::Vfpi,
+        ControllerKind::Circ,
+    ];
+
+    /// Upper-case name as in the paper.
+    pub fn label(self) -> &'static str {
+        match self {
+            ControllerKind::Circ => "CIRC",
+            ControllerKind::Flc => "FLC",
+            ControllerKind::Rfc => "RFC",
+            ControllerKind::Pi => "PI",
+            ControllerKind::Vfpi => "VFPI",
+        }
+    }
+
+    /// Lower-case name as in the TOML.
+    pub fn key(self) -> &'static str {
+        match self {
+            ControllerKind::Circ => "circ",
+            ControllerKind::Flc => "flc",
+            ControllerKind::Rfc => "rfc",
+            ControllerKind::Pi => "pi",
+            ControllerKind::Vfpi => "vfpi",
+        }
+    }
+}
+
+/// Gains of PI and VFPI (Section IV.B defaults).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PiGains {
+    /// k_p in V/m.
+    pub kp_v_per_m: f64,
+    /// k_i in V/(m·s).
+    pub ki_v_per_m_s: f64,
+    /// k_f in V·s/m, used by VFPI only (eq. 30).
+    pub kf_v_s_per_m: f64,
+}
+
+impl Default for PiGains {
+    fn default() -> Self {
+        Self {
+            kp_v_per_m: 8000.0,
+            ki_v_per_m_s: 2000.0,
+            kf_v_s_per_m: 28.0,
+        }
+    }
 }
 
 /// Gains of CIRC (Section IV.B defaults).
@@ -65,8 +129,10 @@ impl Default for VelocityParams {
 pub struct ControllerParams {
     /// The control law.
     pub kind: ControllerKind,
-    /// CIRC gains (also used by the comparators that share them).
+    /// CIRC gains (also used by FLC and RFC, as in the paper).
     pub circ: CircGains,
+    /// PI and VFPI gains.
+    pub pi: PiGains,
     /// Output saturation ±u_max.
     pub valve_limit_v: f64,
     /// Velocity measurement or estimation.
@@ -78,6 +144,7 @@ impl Default for ControllerParams {
         Self {
             kind: ControllerKind::Circ,
             circ: CircGains::default(),
+            pi: PiGains::default(),
             valve_limit_v: 10.0,
             velocity: VelocityParams::default(),
         }
@@ -93,6 +160,23 @@ impl ControllerParams {
         check_range(errors, "circ.k3", g.k3, 1e-6, 1e6, "1/s");
         check_range(errors, "circ.kr", g.kr, 0.0, 1e8, "");
         check_range(errors, "circ.beta", g.beta, 0.0, 1e10, "");
+        check_range(errors, "pi.kp_v_per_m", self.pi.kp_v_per_m, 0.0, 1e8, "V/m");
+        check_range(
+            errors,
+            "pi.ki_v_per_m_s",
+            self.pi.ki_v_per_m_s,
+            0.0,
+            1e10,
+            "V/(m·s)",
+        );
+        check_range(
+            errors,
+            "pi.kf_v_s_per_m",
+            self.pi.kf_v_s_per_m,
+            -1e6,
+            1e6,
+            "V·s/m",
+        );
         check_range(errors, "valve_limit_v", self.valve_limit_v, 0.1, 100.0, "V");
         let nyquist = 0.5 / period_s;
         check_range(

@@ -25,6 +25,17 @@ impl VelocityEstimator {
         self.a
     }
 
+    /// (last position, filtered velocity), for linearisation.
+    pub fn state(&self) -> [f64; 2] {
+        [self.last_position_m.unwrap_or(0.0), self.filtered_m_per_s]
+    }
+
+    /// Sets the state returned by [`VelocityEstimator::state`] (a position counts as seen).
+    pub fn set_state(&mut self, s: [f64; 2]) {
+        self.last_position_m = Some(s[0]);
+        self.filtered_m_per_s = s[1];
+    }
+
     /// Feeds position x_k and returns the estimate at k (0 at the first sample).
     #[inline]
     pub fn update(&mut self, position_m: f64) -> f64 {

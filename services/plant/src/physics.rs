@@ -55,6 +55,11 @@ impl Plant {
         self.state
     }
 
+    /// Replaces the state (for linearisation and experiments).
+    pub fn set_state(&mut self, s: StateVec) {
+        self.state = s;
+    }
+
     /// The true cylinder parameters in use.
     pub fn cylinder(&self) -> &CylinderParams {
         &self.cyl

@@ -102,10 +102,38 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
         };
 
     loop {
-        let _ = listener.timed_wait(|_| {}, Duration::from_millis(100));
+        let mut preroll = false;
+        let _ = listener.timed_wait(
+            |e| preroll |= e.id == EVENT_PREROLL,
+            Duration::from_millis(100),
+        );
         let woke = monotonic_ns();
+        if preroll {
+            // rehearse the tick's path without data: the law on a throw-away copy, and the
+            // notification back to the plant
+            let mut rehearsal = controller.clone();
+            std::hint::black_box(rehearsal.update(
+                &Measurement {
+                    position_m: 0.0,
+                    velocity_m_per_s: 0.0,
+                    p1_pa: 5e6,
+                    p2_pa: 5e6,
+                },
+                &Reference::default(),
+            ));
+            let _ = plant_notifier.notify_with_custom_event_id(EVENT_PREROLL);
+        }
         let mut finished = false;
         while let Some(st) = status_sub.receive().map_err(|e| format!("status: {e:?}"))? {
+            if st.phase == run_phase::RUNNING && !running {
+                warm_up(&[
+                    &sensor_sub,
+                    &setpoint_sub,
+                    &command_pub,
+                    &telemetry_pub,
+                    &plant_notifier,
+                ]);
+            }
             running |= st.phase == run_phase::RUNNING;
             finished |= st.phase == run_phase::FINISHED;
         }

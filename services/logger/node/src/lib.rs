@@ -152,6 +152,9 @@ fn receive(args: &Args, s: &Scenario, tx: Sender<Sample>) -> Result<(), Error> {
         drain!(state, State);
         drain!(telemetry, Telemetry);
         while let Some(x) = status.receive().map_err(|e| format!("receive: {e:?}"))? {
+            if x.phase == run_phase::RUNNING {
+                warm_up(&[&sensor, &setpoint, &command, &state, &telemetry]);
+            }
             if x.phase == run_phase::FINISHED {
                 finished_at.get_or_insert(monotonic_ns());
             }

@@ -151,6 +151,16 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
         std::thread::sleep(Duration::from_millis(2));
     }
 
+    warm_up(&[
+        &sensor_pub,
+        &state_pub,
+        &telemetry_pub,
+        &status_pub,
+        &command_sub,
+        &n_ctrl,
+        &n_traj,
+        &n_log,
+    ]);
     let ticks = s.ticks();
     let period_ns = s.timing.period_ns();
     let (period_s, tau_s) = (s.timing.period_s(), s.timing.io_delay_s());
@@ -185,6 +195,32 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
     let mut sensors = Sensors::new(&s.sensor);
     let pacer = Pacer::new(t0, period_ns);
     let mut clock = MonotonicClock;
+    if !lockstep {
+        // Pre-roll: empty ticks on the real schedule up to t0, each waking the controller
+        // and waiting for its answer, with a throw-away physics step: at tick 0 every
+        // process is already in its periodic rhythm with warm caches.
+        let slots = (s.timing.start_delay_ms as u64 * 1_000_000 / period_ns).saturating_sub(1);
+        let preroll = Pacer::new(t0 - slots * period_ns, period_ns);
+        for i in 0..slots {
+            let (d, _) = preroll.wait_for(&mut clock, i);
+            for n in [&n_ctrl, &n_traj, &n_log] {
+                let _ = n.notify_with_custom_event_id(EVENT_PREROLL);
+            }
+            let mut rehearsal = plant.clone();
+            rehearsal.tick(0.0, 0.0, period_s, tau_s);
+            std::hint::black_box(rehearsal.state());
+            let due = d + tau_ns;
+            let now = monotonic_ns();
+            if now < due {
+                let _ = listener.timed_wait(|_| {}, Duration::from_nanos(due - now));
+            }
+            while command_sub
+                .receive()
+                .map_err(|e| format!("command receive: {e:?}"))?
+                .is_some()
+            {}
+        }
+    }
     let mut u_prev = 0.0;
     let mut misses = 0u64;
     let mut consecutive = 0u32;

@@ -85,6 +85,7 @@ fn run(args: &Args, s: &Scenario) -> Result<(), Error> {
         let mut finished = false;
         while let Some(st) = status_sub.receive().map_err(|e| format!("status: {e:?}"))? {
             if st.phase == run_phase::RUNNING {
+                warm_up(&[&sensor_sub, &setpoint_pub, &telemetry_pub, &notifier]);
                 horizon = Some(horizon.unwrap_or(0).max(lead));
             }
             finished |= st.phase == run_phase::FINISHED;

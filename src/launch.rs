@@ -1,6 +1,7 @@
 //! Starting, supervising and stopping the four service processes of one run.
+use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitCode, ExitStatus};
+use std::process::{Child, Command, ExitCode, ExitStatus, Stdio};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -47,34 +48,31 @@ impl Service {
     }
 }
 
+/// How a run went.
+pub struct Outcome {
+    /// Every service exited cleanly and the logger wrote its summary.
+    pub ok: bool,
+    /// `summary.json`, if written.
+    pub summary: Option<serde_json::Value>,
+}
+
 /// A fresh domain name: never shared by two runs on one host.
 pub fn fresh_domain() -> String {
-    let nanos = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos());
-    format!("run{}x{:x}", std::process::id(), nanos % (1u128 << 48))
+    use std::sync::atomic::AtomicU32;
+    static N: AtomicU32 = AtomicU32::new(0);
+    let nanos = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos());
+    format!("run{}x{:x}n{}", std::process::id(), nanos % (1u128 << 48), N.fetch_add(1, Ordering::SeqCst))
 }
 
 fn default_out(s: &Scenario) -> PathBuf {
-    let secs = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
-    let safe: String = s
-        .name
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
+    let secs = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let safe: String =
+        s.name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect();
     PathBuf::from("runs").join(format!("{secs}-{safe}-{}", s.run.mode.as_str()))
 }
 
 /// `hil run`.
-pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>) -> ExitCode {
+pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, force: bool) -> ExitCode {
     let scenario = match args.load() {
         Ok(s) => s,
         Err(e) => {
@@ -82,14 +80,34 @@ pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>) ->
             return ExitCode::from(2);
         }
     };
+    match crate::gains::preflight(&scenario, force) {
+        Ok(c) => eprintln!("hil: {}", crate::gains::one_line(&c)),
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    }
     let domain = domain.unwrap_or_else(fresh_domain);
     if let Err(e) = hil_interfaces_check(&domain) {
         eprintln!("error: {e}");
         return ExitCode::from(2);
     }
     let out = out.unwrap_or_else(|| default_out(&scenario));
-    match launch(&scenario, &out, &domain) {
-        Ok(code) => code,
+    match launch(&scenario, &out, &domain, false) {
+        Ok(outcome) => {
+            if let Some(v) = &outcome.summary {
+                print_summary(v, &out);
+                match crate::report::write_run_report(&out, v, &scenario.to_toml()) {
+                    Ok(()) => println!("report: {}", out.join("report.html").display()),
+                    Err(e) => eprintln!("hil: cannot write report.html: {e}"),
+                }
+            }
+            if outcome.ok {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(3)
+            }
+        }
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::from(1)
@@ -100,60 +118,53 @@ pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>) ->
 fn hil_interfaces_check(domain: &str) -> Result<(), String> {
     let ok = !domain.is_empty()
         && domain.len() <= 64
-        && domain
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+        && domain.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
     if ok {
         Ok(())
     } else {
-        Err(format!(
-            "--domain '{domain}': expected 1 to 64 characters of A-Z, a-z, 0-9, '_' or '-'"
-        ))
+        Err(format!("--domain '{domain}': expected 1 to 64 characters of A-Z, a-z, 0-9, '_' or '-'"))
     }
 }
 
-fn launch(s: &Scenario, out: &Path, domain: &str) -> Result<ExitCode, String> {
+/// Runs one scenario through the four processes in `domain`, writing into `out`. With
+/// `quiet`, the services' output goes to `out/services.log` instead of the terminal.
+pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> Result<Outcome, String> {
     std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
     let scenario_file = out.join("scenario.toml");
     std::fs::write(&scenario_file, s.to_toml())
         .map_err(|e| format!("cannot write {}: {e}", scenario_file.display()))?;
-    let exe =
-        std::env::current_exe().map_err(|e| format!("cannot find the hil executable: {e}"))?;
+    let exe = std::env::current_exe().map_err(|e| format!("cannot find the hil executable: {e}"))?;
     let stop = hil_runtime::shutdown_flag();
-    eprintln!(
-        "hil: running '{}' ({}, {} s, {} ticks) in domain {domain}, output {}",
-        s.name,
-        s.run.mode.as_str(),
-        s.run.duration_s,
-        s.ticks(),
-        out.display()
-    );
+    let log = if quiet {
+        Some(File::create(out.join("services.log")).map_err(|e| format!("services.log: {e}"))?)
+    } else {
+        eprintln!(
+            "hil: running '{}' ({}, {} s, {} ticks) in domain {domain}, output {}",
+            s.name,
+            s.run.mode.as_str(),
+            s.run.duration_s,
+            s.ticks(),
+            out.display()
+        );
+        None
+    };
 
     let spawn = |name: &'static str, extra: &[&str]| -> Result<Service, String> {
         let mut cmd = Command::new(&exe);
-        cmd.arg(name)
-            .arg("--domain")
-            .arg(domain)
-            .arg("--scenario")
-            .arg(&scenario_file)
-            .args(extra);
-        let child = cmd
-            .spawn()
-            .map_err(|e| format!("cannot start the {name} process: {e}"))?;
-        Ok(Service {
-            name,
-            child,
-            status: None,
-        })
+        cmd.arg(name).arg("--domain").arg(domain).arg("--scenario").arg(&scenario_file).args(extra);
+        if let Some(f) = &log {
+            let f2 = f.try_clone().map_err(|e| e.to_string())?;
+            let f3 = f.try_clone().map_err(|e| e.to_string())?;
+            cmd.stdout(Stdio::from(f2)).stderr(Stdio::from(f3));
+        }
+        let child = cmd.spawn().map_err(|e| format!("cannot start the {name} process: {e}"))?;
+        Ok(Service { name, child, status: None })
     };
     let out_str = out.to_string_lossy().to_string();
     let mut services = Vec::new();
-    for (name, extra) in [
-        ("logger", vec!["--out", out_str.as_str()]),
-        ("controller", vec![]),
-        ("trajectory", vec![]),
-        ("plant", vec![]),
-    ] {
+    for (name, extra) in
+        [("logger", vec!["--out", out_str.as_str()]), ("controller", vec![]), ("trajectory", vec![]), ("plant", vec![])]
+    {
         match spawn(name, &extra) {
             Ok(s) => services.push(s),
             Err(e) => {
@@ -171,13 +182,14 @@ fn launch(s: &Scenario, out: &Path, domain: &str) -> Result<ExitCode, String> {
     loop {
         if stop.load(Ordering::SeqCst) && !interrupted {
             interrupted = true;
-            eprintln!("hil: interrupted, stopping the services (the plant's last act is 0 V)");
+            if !quiet {
+                eprintln!("hil: interrupted, stopping the services (the plant's last act is 0 V)");
+            }
             for s in services.iter_mut() {
                 s.signal(libc::SIGINT);
             }
         }
-        let plant_done = services[3].poll().is_some();
-        if plant_done {
+        if services[3].poll().is_some() {
             break;
         }
         if let Some(dead) = services[..3].iter_mut().find_map(|s| match s.poll() {
@@ -191,43 +203,30 @@ fn launch(s: &Scenario, out: &Path, domain: &str) -> Result<ExitCode, String> {
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    let plant_status = services[3].poll();
     // The logger drains the rest and writes its files; give it time, then stop the others.
-    let logger_status = services[0].wait_for(Duration::from_secs(60)).or_else(|| {
+    if services[0].wait_for(Duration::from_secs(60)).is_none() {
         services[0].stop();
-        services[0].status
-    });
+    }
     for s in services.iter_mut() {
         s.stop();
     }
-    if let Some(e) = early_failure {
+    if let Some(e) = &early_failure {
         eprintln!("hil: {e}");
     }
     let summary_path = out.join("summary.json");
-    let summary = std::fs::read_to_string(&summary_path)
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
-    match &summary {
-        Some(v) => print_summary(v, out),
-        None => eprintln!("hil: no summary was written ({})", summary_path.display()),
+    let summary = std::fs::read_to_string(&summary_path).ok().and_then(|t| serde_json::from_str(&t).ok());
+    if summary.is_none() {
+        eprintln!("hil: no summary was written ({})", summary_path.display());
     }
-    let ok = |st: Option<ExitStatus>| st.is_some_and(|s| s.success());
-    if ok(plant_status)
-        && ok(logger_status)
-        && summary.is_some()
-        && services
-            .iter()
-            .all(|s| s.status.is_some_and(|x| x.success()))
-    {
-        Ok(ExitCode::SUCCESS)
-    } else {
+    let all_ok = services.iter().all(|s| s.status.is_some_and(|x| x.success()));
+    if !all_ok && !quiet {
         for s in &services {
             if !s.status.is_some_and(|x| x.success()) {
                 eprintln!("hil: {} exited with {:?}", s.name, s.status);
             }
         }
-        Ok(ExitCode::from(3))
     }
+    Ok(Outcome { ok: all_ok && summary.is_some(), summary })
 }
 
 fn print_summary(v: &serde_json::Value, out: &Path) {
@@ -249,18 +248,12 @@ fn print_summary(v: &serde_json::Value, out: &Path) {
         fmt(f("/tracking/mu_mm"), 5),
         fmt(f("/tracking/sigma_mm"), 5)
     );
-    println!(
-        "{:<34}{:>10}{:>10}{:>10}{:>10}{:>10}",
-        "timing (µs)", "p50", "p99", "p99.9", "max", "avg"
-    );
+    println!("{:<34}{:>10}{:>10}{:>10}{:>10}{:>10}", "timing (µs)", "p50", "p99", "p99.9", "max", "avg");
     for (label, key) in [
         ("plant wake-up lateness", "wake_lateness_us"),
         ("plant period error |Δ|", "period_error_us"),
         ("loop latency sensor→command", "loop_latency_us"),
-        (
-            "  sensor → controller woke",
-            "stage_sensor_to_controller_us",
-        ),
+        ("  sensor → controller woke", "stage_sensor_to_controller_us"),
         ("  controller woke → command", "stage_controller_us"),
         ("  command → plant received", "stage_command_to_plant_us"),
         ("controller compute", "controller_compute_us"),
@@ -287,8 +280,5 @@ fn print_summary(v: &serde_json::Value, out: &Path) {
         v["samples"]["lost"],
         fmt(f("/timing/ticks_per_s"), 0)
     );
-    println!(
-        "files: {}/summary.json, ticks.csv, scenario.toml",
-        out.display()
-    );
+    println!("files: {}/summary.json, ticks.csv, scenario.toml, report.html", out.display());
 }

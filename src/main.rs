@@ -5,7 +5,10 @@
 //! trajectory|plant`, so a `cargo run` always has them built), waits for the run, and prints
 //! the summary the logger wrote. `hil scenario` prints the effective scenario as TOML.
 
+mod compare;
+mod gains;
 mod launch;
+mod report;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -36,6 +39,37 @@ enum Command {
         /// iceoryx2 domain to use (default: a fresh one per run).
         #[arg(long)]
         domain: Option<String>,
+        /// Run even if the gain check predicts an unstable sampled loop.
+        #[arg(long)]
+        force: bool,
+    },
+    /// Rerun the paper's comparison: 5 controllers × 3 trajectories, Tables 2–4 side by side.
+    Compare {
+        #[command(flatten)]
+        scenario: ScenarioArgs,
+        /// Run lengths of the 0.5 Hz, 1 Hz and 0.1 Hz trajectories in s (default 10,8,20).
+        #[arg(long, value_delimiter = ',')]
+        durations: Option<Vec<f64>>,
+        /// Runs at a time (default: the number of CPUs).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Output folder (default: runs/compare-<id>).
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Run even if a gain check predicts an unstable sampled loop.
+        #[arg(long)]
+        force: bool,
+    },
+    /// Check the gains: Theorem 1 (Λ of eq. 29, β of eq. 26) and the sampled-data loop.
+    CheckGains {
+        #[command(flatten)]
+        scenario: ScenarioArgs,
+        /// δ1,δ2,δ3 of Assumption 2, to check β against eq. (26).
+        #[arg(long, value_delimiter = ',', value_name = "D1,D2,D3")]
+        delta: Option<Vec<f64>>,
+        /// Check all five controllers on this scenario.
+        #[arg(long)]
+        all: bool,
     },
     /// Print the effective scenario (defaults, file and overrides) as TOML.
     Scenario {
@@ -52,14 +86,47 @@ enum Command {
     Logger(hil_logger_node::Args),
 }
 
+fn check_gains(args: &ScenarioArgs, delta: Option<Vec<f64>>, all: bool) -> ExitCode {
+    let s = match args.load() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let delta = match delta.as_deref() {
+        Some([a, b, c]) if [a, b, c].iter().all(|v| v.is_finite() && **v >= 0.0) => Some([*a, *b, *c]),
+        Some(d) => {
+            eprintln!("error: --delta: expected three non-negative numbers δ1,δ2,δ3, got {d:?}");
+            return ExitCode::from(2);
+        }
+        None => None,
+    };
+    let kinds = if all { hil_controller::ControllerKind::ALL.to_vec() } else { vec![s.controller.kind] };
+    let mut stable = true;
+    for k in kinds {
+        let mut sk = s.clone();
+        sk.controller.kind = k;
+        let c = gains::check_scenario(&sk, delta);
+        gains::print_report(&sk, &c);
+        stable &= c.stable() && c.lambda_positive_definite != Some(false);
+    }
+    if stable {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    }
+}
+
 fn main() -> ExitCode {
     hil_runtime::init_logging();
     match Cli::parse().command {
-        Command::Run {
-            scenario,
-            out,
-            domain,
-        } => launch::run(&scenario, out, domain),
+        Command::Run { scenario, out, domain, force } => launch::run(&scenario, out, domain, force),
+        Command::Compare { scenario, durations, jobs, out, force } => {
+            let durations = durations.unwrap_or_else(|| compare::PROFILES.iter().map(|p| p.duration_s).collect());
+            compare::run(&scenario, &durations, jobs, out, force)
+        }
+        Command::CheckGains { scenario, delta, all } => check_gains(&scenario, delta, all),
         Command::Scenario { scenario } => match scenario.load() {
             Ok(s) => {
                 print!("{}", s.to_toml());

@@ -52,22 +52,13 @@ fn per_tick_paths_allocate_nothing() {
             model: CylinderParams::default(),
             plant: PlantParams::default(),
             uncertainty: UncertaintyParams {
-                friction: hil_plant::FrictionParams {
-                    enabled: true,
-                    ..Default::default()
-                },
+                friction: hil_plant::FrictionParams { enabled: true, ..Default::default() },
                 leakage_bias_m3_per_s: 2e-7,
                 ..Default::default()
             },
-            sensor: SensorParams {
-                ideal,
-                ..Default::default()
-            },
+            sensor: SensorParams { ideal, ..Default::default() },
             controller: ControllerParams {
-                velocity: hil_controller::VelocityParams {
-                    use_sensor: ideal,
-                    ..Default::default()
-                },
+                velocity: hil_controller::VelocityParams { use_sensor: ideal, ..Default::default() },
                 ..Default::default()
             },
             trajectory: TrajectoryParams::default(),
@@ -84,10 +75,6 @@ fn per_tick_paths_allocate_nothing() {
             acc += sim.step().u_v;
         }
         std::hint::black_box(acc);
-        assert_eq!(
-            allocations() - before,
-            0,
-            "allocations in 10 000 ticks (ideal sensors: {ideal})"
-        );
+        assert_eq!(allocations() - before, 0, "allocations in 10 000 ticks (ideal sensors: {ideal})");
     }
 }

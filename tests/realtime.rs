@@ -14,9 +14,7 @@ static SERIAL: Mutex<()> = Mutex::new(());
 /// First tick at which the real-time run departed from the lockstep schedule: a deadline
 /// miss at the plant or a tick the controller skipped (no command).
 fn first_departure(rows: &[std::collections::HashMap<String, String>]) -> usize {
-    rows.iter()
-        .position(|r| r["deadline_miss"] == "1" || r["u_v"].is_empty())
-        .unwrap_or(rows.len())
+    rows.iter().position(|r| r["deadline_miss"] == "1" || r["u_v"].is_empty()).unwrap_or(rows.len())
 }
 
 #[test]
@@ -24,14 +22,7 @@ fn realtime_without_misses_is_bit_identical_to_lockstep() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     // τ_io = 300 µs leaves the loop room on a loaded machine and is still well inside the
     // stable range (the sampled loop degrades from about 400 µs on).
-    let common = [
-        "--duration",
-        "2",
-        "--set",
-        "timing.io_delay_us=300",
-        "--set",
-        "sensor.ideal=false",
-    ];
+    let common = ["--duration", "2", "--set", "timing.io_delay_us=300", "--set", "sensor.ideal=false"];
     let lock = out_dir("bitL");
     let o = hil_run(&lock, &[&["--mode", "lockstep"][..], &common[..]].concat());
     assert!(o.status.success(), "{}", stderr(&o));
@@ -50,23 +41,13 @@ fn realtime_without_misses_is_bit_identical_to_lockstep() {
         let n = first_departure(&rrows);
         for (i, (a, b)) in lrows.iter().zip(&rrows).take(n).enumerate() {
             for c in DETERMINISTIC {
-                assert_eq!(
-                    a[c], b[c],
-                    "attempt {attempt}: tick {i} column {c} differs before any miss"
-                );
+                assert_eq!(a[c], b[c], "attempt {attempt}: tick {i} column {c} differs before any miss");
             }
         }
         if n < rrows.len() {
             // after a miss the streams must differ (the held command changes the physics)
-            let differs = lrows
-                .iter()
-                .zip(&rrows)
-                .skip(n)
-                .any(|(a, b)| a["x_m"] != b["x_m"]);
-            assert!(
-                differs,
-                "a miss at tick {n} left no trace in the plant state"
-            );
+            let differs = lrows.iter().zip(&rrows).skip(n).any(|(a, b)| a["x_m"] != b["x_m"]);
+            assert!(differs, "a miss at tick {n} left no trace in the plant state");
         } else {
             assert!(o.status.success(), "{}", stderr(&o));
         }
@@ -80,10 +61,7 @@ fn realtime_without_misses_is_bit_identical_to_lockstep() {
             break;
         }
     }
-    assert!(
-        best >= 1000,
-        "no real-time run kept 1000 ticks without a miss (best {best}); the machine is overloaded"
-    );
+    assert!(best >= 1000, "no real-time run kept 1000 ticks without a miss (best {best}); the machine is overloaded");
 }
 
 #[test]
@@ -106,10 +84,7 @@ fn ctrl_c_stops_every_service_cleanly_and_keeps_the_record() {
         if let Some(s) = child.try_wait().unwrap() {
             break s;
         }
-        assert!(
-            t.elapsed() < Duration::from_secs(20),
-            "hil did not stop after SIGINT"
-        );
+        assert!(t.elapsed() < Duration::from_secs(20), "hil did not stop after SIGINT");
         std::thread::sleep(Duration::from_millis(20));
     };
     assert!(status.success(), "exit {status}");
@@ -118,10 +93,6 @@ fn ctrl_c_stops_every_service_cleanly_and_keeps_the_record() {
     assert_eq!(s["final_valve_voltage_v"], 0.0);
     let n = s["ticks"].as_u64().unwrap();
     assert!(n > 500 && n < 120_000, "{n} ticks");
-    assert_eq!(
-        ticks(&out).len() as u64,
-        n,
-        "every tick run is in ticks.csv"
-    );
+    assert_eq!(ticks(&out).len() as u64, n, "every tick run is in ticks.csv");
     assert_eq!(s["samples"]["lost"], 0, "{}", s["samples"]);
 }

@@ -136,24 +136,18 @@ pub const EVENT_MAX_NOTIFIERS: usize = 4;
 
 /// Looks up the QoS row of a service name.
 pub fn qos(name: &str) -> &'static PubSubQos {
-    QOS.iter()
-        .find(|q| q.name == name)
-        .unwrap_or_else(|| panic!("no QoS row for service {name}"))
+    QOS.iter().find(|q| q.name == name).unwrap_or_else(|| panic!("no QoS row for service {name}"))
 }
 
 /// Checks a domain name: 1–64 characters of `[A-Za-z0-9_-]`.
 pub fn validate_domain(domain: &str) -> Result<(), String> {
     let ok = !domain.is_empty()
         && domain.len() <= 64
-        && domain
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+        && domain.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
     if ok {
         Ok(())
     } else {
-        Err(format!(
-            "domain '{domain}': expected 1 to 64 characters of A-Z, a-z, 0-9, '_' or '-'"
-        ))
+        Err(format!("domain '{domain}': expected 1 to 64 characters of A-Z, a-z, 0-9, '_' or '-'"))
     }
 }
 
@@ -196,11 +190,7 @@ impl Domain {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| format!("cannot create iceoryx2 node in domain '{domain}': {e:?}"))?;
-        Ok(Self {
-            node,
-            lossless,
-            name: domain.to_string(),
-        })
+        Ok(Self { node, lossless, name: domain.to_string() })
     }
 
     /// The domain's name.
@@ -219,10 +209,7 @@ impl Domain {
     }
 
     /// Opens (or creates) the publish-subscribe service `name` with its QoS row.
-    pub fn topic<T: Debug + Copy + ZeroCopySend + 'static>(
-        &self,
-        name: &str,
-    ) -> Result<Topic<T>, Error> {
+    pub fn topic<T: Debug + Copy + ZeroCopySend + 'static>(&self, name: &str) -> Result<Topic<T>, Error> {
         let q = qos(name);
         let safe_overflow = q.safe_overflow_always || !self.lossless;
         self.node
@@ -249,11 +236,8 @@ impl Domain {
         &self,
         topic: &Topic<T>,
     ) -> Result<Publisher<ipc::Service, T, ()>, Error> {
-        let strategy = if self.lossless {
-            BackpressureStrategy::RetryUntilDelivered
-        } else {
-            BackpressureStrategy::DiscardData
-        };
+        let strategy =
+            if self.lossless { BackpressureStrategy::RetryUntilDelivered } else { BackpressureStrategy::DiscardData };
         topic
             .publisher_builder()
             .max_loaned_samples(2)
@@ -271,36 +255,23 @@ impl Domain {
         buffer: usize,
     ) -> Result<Subscriber<ipc::Service, T, ()>, Error> {
         let q = qos(name);
-        let mut b = topic
-            .subscriber_builder()
-            .buffer_size(buffer.min(q.subscriber_max_buffer_size));
+        let mut b = topic.subscriber_builder().buffer_size(buffer.min(q.subscriber_max_buffer_size));
         if q.history_size > 0 {
             b = b.history_request(q.history_size);
         }
-        b.create()
-            .map_err(|e| format!("cannot create subscriber on '{name}': {e:?}").into())
+        b.create().map_err(|e| format!("cannot create subscriber on '{name}': {e:?}").into())
     }
 
     /// Opens (or creates) the event service `name`.
     pub fn event(&self, name: &str) -> Result<EventService, Error> {
         self.node
-            .service_builder(
-                &name
-                    .try_into()
-                    .map_err(|e| format!("service name {name}: {e:?}"))?,
-            )
+            .service_builder(&name.try_into().map_err(|e| format!("service name {name}: {e:?}"))?)
             .event()
             .max_listeners(EVENT_MAX_LISTENERS)
             .max_notifiers(EVENT_MAX_NOTIFIERS)
             .event_id_max_value(15)
             .open_or_create()
-            .map_err(|e| {
-                format!(
-                    "cannot open event service '{name}' in domain '{}': {e:?}",
-                    self.name
-                )
-                .into()
-            })
+            .map_err(|e| format!("cannot open event service '{name}' in domain '{}': {e:?}", self.name).into())
     }
 }
 

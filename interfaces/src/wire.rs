@@ -227,10 +227,7 @@ mod tests {
     /// These numbers are the tables of `interfaces/README.md`; change both together.
     #[test]
     fn layouts_match_the_written_contract() {
-        assert_eq!(
-            (size_of::<SensorSample>(), align_of::<SensorSample>()),
-            (64, 8)
-        );
+        assert_eq!((size_of::<SensorSample>(), align_of::<SensorSample>()), (64, 8));
         assert_eq!(offset_of!(SensorSample, tick), 0);
         assert_eq!(offset_of!(SensorSample, sample_time_ns), 8);
         assert_eq!(offset_of!(SensorSample, position_m), 16);

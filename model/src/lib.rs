@@ -75,30 +75,9 @@ impl CylinderParams {
     pub fn validate(&self, errors: &mut Vec<RangeError>) {
         check_range(errors, "mass_kg", self.mass_kg, 1e-3, 1e5, "kg");
         check_range(errors, "area_m2", self.area_m2, 1e-7, 1.0, "m²");
-        check_range(
-            errors,
-            "viscous_friction_n_s_per_m",
-            self.viscous_friction_n_s_per_m,
-            0.0,
-            1e7,
-            "N·s/m",
-        );
-        check_range(
-            errors,
-            "leakage_m3_per_s_pa",
-            self.leakage_m3_per_s_pa,
-            0.0,
-            1e-9,
-            "m³/(s·Pa)",
-        );
-        check_range(
-            errors,
-            "bulk_modulus_pa",
-            self.bulk_modulus_pa,
-            1e6,
-            1e10,
-            "Pa",
-        );
+        check_range(errors, "viscous_friction_n_s_per_m", self.viscous_friction_n_s_per_m, 0.0, 1e7, "N·s/m");
+        check_range(errors, "leakage_m3_per_s_pa", self.leakage_m3_per_s_pa, 0.0, 1e-9, "m³/(s·Pa)");
+        check_range(errors, "bulk_modulus_pa", self.bulk_modulus_pa, 1e6, 1e10, "Pa");
         check_range(
             errors,
             "flow_gain_m3_per_s_v_sqrt_pa",
@@ -109,22 +88,8 @@ impl CylinderParams {
         );
         check_range(errors, "v01_m3", self.v01_m3, 1e-8, 1.0, "m³");
         check_range(errors, "v02_m3", self.v02_m3, 1e-8, 1.0, "m³");
-        check_range(
-            errors,
-            "supply_pressure_pa",
-            self.supply_pressure_pa,
-            1e5,
-            1e8,
-            "Pa",
-        );
-        check_range(
-            errors,
-            "return_pressure_pa",
-            self.return_pressure_pa,
-            0.0,
-            1e7,
-            "Pa",
-        );
+        check_range(errors, "supply_pressure_pa", self.supply_pressure_pa, 1e5, 1e8, "Pa");
+        check_range(errors, "return_pressure_pa", self.return_pressure_pa, 0.0, 1e7, "Pa");
         if self.return_pressure_pa >= self.supply_pressure_pa {
             errors.push(RangeError {
                 key: "return_pressure_pa".into(),
@@ -139,10 +104,7 @@ impl CylinderParams {
     /// V_1 = V_01 + A·x_p and V_2 = V_02 − A·x_p (eq. 2).
     #[inline]
     pub fn volumes_m3(&self, position_m: f64) -> (f64, f64) {
-        (
-            self.v01_m3 + self.area_m2 * position_m,
-            self.v02_m3 - self.area_m2 * position_m,
-        )
+        (self.v01_m3 + self.area_m2 * position_m, self.v02_m3 - self.area_m2 * position_m)
     }
 
     /// Position at which chamber 1 (`lower`) or chamber 2 would have zero volume.
@@ -174,15 +136,9 @@ impl CylinderParams {
         let (ps, pr) = (self.supply_pressure_pa, self.return_pressure_pa);
         let kt = self.flow_gain_m3_per_s_v_sqrt_pa;
         if u_v >= 0.0 {
-            (
-                kt * u_v * signed_sqrt(ps - p1_pa),
-                kt * u_v * signed_sqrt(p2_pa - pr),
-            )
+            (kt * u_v * signed_sqrt(ps - p1_pa), kt * u_v * signed_sqrt(p2_pa - pr))
         } else {
-            (
-                kt * u_v * signed_sqrt(p1_pa - pr),
-                kt * u_v * signed_sqrt(ps - p2_pa),
-            )
+            (kt * u_v * signed_sqrt(p1_pa - pr), kt * u_v * signed_sqrt(ps - p2_pa))
         }
     }
 
@@ -203,23 +159,14 @@ impl CylinderParams {
     pub fn g1(&self, opening_positive: bool, position_m: f64, p1_pa: f64, p2_pa: f64) -> f64 {
         let (v1, v2) = self.volumes_m3(position_m);
         let (c1, c2) = self.chi(opening_positive, p1_pa, p2_pa);
-        self.area_m2
-            * self.bulk_modulus_pa
-            * self.flow_gain_m3_per_s_v_sqrt_pa
-            * (c1 / v1 + c2 / v2)
-            / self.mass_kg
+        self.area_m2 * self.bulk_modulus_pa * self.flow_gain_m3_per_s_v_sqrt_pa * (c1 / v1 + c2 / v2) / self.mass_kg
     }
 
     /// g_2(x_2) of eq. (6).
     #[inline]
     pub fn g2(&self, position_m: f64, velocity_m_per_s: f64) -> f64 {
         let (v1, v2) = self.volumes_m3(position_m);
-        self.bulk_modulus_pa
-            * self.area_m2
-            * self.area_m2
-            * (1.0 / v1 + 1.0 / v2)
-            * velocity_m_per_s
-            / self.mass_kg
+        self.bulk_modulus_pa * self.area_m2 * self.area_m2 * (1.0 / v1 + 1.0 / v2) * velocity_m_per_s / self.mass_kg
     }
 
     /// g_3(x_3) of eq. (6).
@@ -232,9 +179,7 @@ impl CylinderParams {
     /// The largest piston speed the valve can sustain at full opening with the load
     /// pressure at zero: k_t·u_max·√(P_s/2)/A.
     pub fn max_velocity_m_per_s(&self, u_max_v: f64) -> f64 {
-        self.flow_gain_m3_per_s_v_sqrt_pa
-            * u_max_v
-            * (0.5 * (self.supply_pressure_pa - self.return_pressure_pa)).sqrt()
+        self.flow_gain_m3_per_s_v_sqrt_pa * u_max_v * (0.5 * (self.supply_pressure_pa - self.return_pressure_pa)).sqrt()
             / self.area_m2
     }
 }
@@ -302,10 +247,7 @@ mod tests {
     fn square_roots_never_see_negative_arguments() {
         let p = CylinderParams::default();
         let (q1, _) = p.valve_flows_m3_per_s(1.0, 12e6, 1e6);
-        assert!(
-            q1 < 0.0 && q1.is_finite(),
-            "reverse flow above supply: {q1}"
-        );
+        assert!(q1 < 0.0 && q1.is_finite(), "reverse flow above supply: {q1}");
         let (c1, c2) = p.chi(true, 12e6, -1e5);
         assert_eq!((c1, c2), (0.0, 0.0));
         assert!(p.g1(false, 0.0, -1.0, 11e6) == 0.0);
@@ -313,10 +255,7 @@ mod tests {
 
     #[test]
     fn validation_names_the_field_and_range() {
-        let mut p = CylinderParams {
-            mass_kg: f64::NAN,
-            ..Default::default()
-        };
+        let mut p = CylinderParams { mass_kg: f64::NAN, ..Default::default() };
         p.return_pressure_pa = 20e6;
         let mut e = Vec::new();
         p.validate(&mut e);

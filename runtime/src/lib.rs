@@ -8,10 +8,7 @@ use std::sync::Arc;
 /// CLOCK_MONOTONIC in nanoseconds.
 #[inline]
 pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
     // SAFETY: valid pointer to a timespec; CLOCK_MONOTONIC always exists on Linux.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
@@ -26,14 +23,8 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     };
     loop {
         // SAFETY: valid timespec, null remainder is allowed with TIMER_ABSTIME.
-        let rc = unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &ts,
-                std::ptr::null_mut(),
-            )
-        };
+        let rc =
+            unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
         if rc != libc::EINTR {
             break;
         }
@@ -118,10 +109,7 @@ pub fn apply_realtime(service: &str, req: RtRequest) -> RtGranted {
     // wake-ups; a loop paced at 500 µs wants its deadlines exact.
     // SAFETY: plain prctl on the calling thread.
     if unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) } != 0 {
-        tracing::warn!(
-            "{service}: cannot reduce the timer slack ({})",
-            std::io::Error::last_os_error()
-        );
+        tracing::warn!("{service}: cannot reduce the timer slack ({})", std::io::Error::last_os_error());
     }
     if let Some(cpu) = req.cpu {
         // SAFETY: cpu_set_t is plain data; sched_setaffinity reads it.
@@ -140,9 +128,7 @@ pub fn apply_realtime(service: &str, req: RtRequest) -> RtGranted {
         }
     }
     if req.priority > 0 {
-        let p = libc::sched_param {
-            sched_priority: req.priority as libc::c_int,
-        };
+        let p = libc::sched_param { sched_priority: req.priority as libc::c_int };
         // SAFETY: valid sched_param.
         if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) } == 0 {
             g.priority = req.priority;
@@ -159,34 +145,33 @@ pub fn apply_realtime(service: &str, req: RtRequest) -> RtGranted {
         if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
             g.lock_memory = true;
         } else {
-            tracing::warn!(
-                "{service}: mlockall refused ({}); memory may page",
-                std::io::Error::last_os_error()
-            );
+            tracing::warn!("{service}: mlockall refused ({}); memory may page", std::io::Error::last_os_error());
         }
     }
     g
 }
 
-/// Installs a SIGINT/SIGTERM handler and returns the flag it raises.
+/// The process's SIGINT/SIGTERM flag: the handler is installed on the first call, later
+/// calls return the same flag.
 pub fn shutdown_flag() -> Arc<AtomicBool> {
-    let flag = Arc::new(AtomicBool::new(false));
-    let f = flag.clone();
-    if let Err(e) = ctrlc::set_handler(move || f.store(true, Ordering::SeqCst)) {
-        tracing::warn!("cannot install the SIGINT/SIGTERM handler: {e}");
-    }
-    flag
+    static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
+    FLAG.get_or_init(|| {
+        let flag = Arc::new(AtomicBool::new(false));
+        let f = flag.clone();
+        if let Err(e) = ctrlc::set_handler(move || f.store(true, Ordering::SeqCst)) {
+            tracing::warn!("cannot install the SIGINT/SIGTERM handler: {e}");
+        }
+        flag
+    })
+    .clone()
 }
 
 /// Logging to stderr, level from `HIL_LOG` (default `info`).
 pub fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_env("HIL_LOG")
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .try_init();
+    let _ =
+        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
 }
 
 /// Resident set size of this process in bytes (from /proc/self/statm), if readable.
@@ -220,10 +205,7 @@ mod tests {
 
     #[test]
     fn pacing_is_absolute_and_does_not_drift() {
-        let mut c = FakeClock {
-            now: 1_000,
-            lateness: 70_000,
-        };
+        let mut c = FakeClock { now: 1_000, lateness: 70_000 };
         let p = Pacer::new(10_000, 500_000);
         for k in 0..1000 {
             let (d, w) = p.wait_for(&mut c, k);

@@ -45,10 +45,7 @@ pub struct RunParams {
 
 impl Default for RunParams {
     fn default() -> Self {
-        Self {
-            mode: Mode::Realtime,
-            duration_s: 10.0,
-        }
+        Self { mode: Mode::Realtime, duration_s: 10.0 }
     }
 }
 
@@ -123,14 +120,7 @@ pub struct RealtimeParams {
 
 impl Default for RealtimeParams {
     fn default() -> Self {
-        Self {
-            priority: 0,
-            lock_memory: false,
-            cpu_plant: -1,
-            cpu_controller: -1,
-            cpu_trajectory: -1,
-            cpu_logger: -1,
-        }
+        Self { priority: 0, lock_memory: false, cpu_plant: -1, cpu_controller: -1, cpu_trajectory: -1, cpu_logger: -1 }
     }
 }
 
@@ -240,16 +230,21 @@ impl Scenario {
     /// Loads `file` (or the defaults when `None`), applies `overrides` (`key=value` with
     /// dotted keys, TOML values; a bare word is taken as a string) and validates.
     pub fn load(file: Option<&Path>, overrides: &[String]) -> Result<Scenario, ScenarioError> {
-        let mut table = match file {
+        match file {
             Some(p) => {
-                let text = std::fs::read_to_string(p).map_err(|e| {
-                    ScenarioError::Io(format!("cannot read scenario {}: {e}", p.display()))
-                })?;
-                toml::from_str::<toml::Table>(&text).map_err(|e| ScenarioError::Parse {
-                    key: String::new(),
-                    message: format!("{}: {e}", p.display()),
-                })?
+                let text = std::fs::read_to_string(p)
+                    .map_err(|e| ScenarioError::Io(format!("cannot read scenario {}: {e}", p.display())))?;
+                Self::load_text(Some((&text, &p.display().to_string())), overrides)
             }
+            None => Self::load_text(None, overrides),
+        }
+    }
+
+    /// As [`Scenario::load`], from TOML text (`(text, where it came from)`).
+    pub fn load_text(text: Option<(&str, &str)>, overrides: &[String]) -> Result<Scenario, ScenarioError> {
+        let mut table = match text {
+            Some((text, origin)) => toml::from_str::<toml::Table>(text)
+                .map_err(|e| ScenarioError::Parse { key: String::new(), message: format!("{origin}: {e}") })?,
             None => toml::Table::new(),
         };
         for o in overrides {
@@ -257,16 +252,12 @@ impl Scenario {
         }
         // a trajectory block without `kind` refines the default kind
         if let Some(toml::Value::Table(t)) = table.get_mut("trajectory") {
-            t.entry("kind")
-                .or_insert_with(|| toml::Value::String("arctan_sine".into()));
+            t.entry("kind").or_insert_with(|| toml::Value::String("arctan_sine".into()));
         }
         let defaults = toml::Table::try_from(Scenario::default()).expect("defaults serialise");
         coerce_integers_to_floats(&mut table, &defaults);
         let scenario: Scenario = serde_path_to_error::deserialize(toml::Value::Table(table))
-            .map_err(|e| ScenarioError::Parse {
-                key: e.path().to_string(),
-                message: e.inner().to_string(),
-            })?;
+            .map_err(|e| ScenarioError::Parse { key: e.path().to_string(), message: e.inner().to_string() })?;
         scenario.validate().map_err(ScenarioError::Invalid)?;
         Ok(scenario)
     }
@@ -278,17 +269,10 @@ impl Scenario {
 
     /// Parses a scenario from TOML text (used by the services to read the launcher's copy).
     pub fn from_toml(text: &str) -> Result<Scenario, ScenarioError> {
-        let table = toml::from_str::<toml::Table>(text).map_err(|e| ScenarioError::Parse {
-            key: String::new(),
-            message: e.to_string(),
-        })?;
-        let s: Scenario =
-            serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
-                ScenarioError::Parse {
-                    key: e.path().to_string(),
-                    message: e.inner().to_string(),
-                }
-            })?;
+        let table = toml::from_str::<toml::Table>(text)
+            .map_err(|e| ScenarioError::Parse { key: String::new(), message: e.to_string() })?;
+        let s: Scenario = serde_path_to_error::deserialize(toml::Value::Table(table))
+            .map_err(|e| ScenarioError::Parse { key: e.path().to_string(), message: e.inner().to_string() })?;
         s.validate().map_err(ScenarioError::Invalid)?;
         Ok(s)
     }
@@ -311,20 +295,12 @@ impl Scenario {
     pub fn validate(&self) -> Result<(), Vec<RangeError>> {
         let mut all = Vec::new();
         let mut section = |prefix: &str, errors: Vec<RangeError>| {
-            all.extend(errors.into_iter().map(|e| RangeError {
-                key: format!("{prefix}.{}", e.key),
-                message: e.message,
-            }));
+            all.extend(
+                errors.into_iter().map(|e| RangeError { key: format!("{prefix}.{}", e.key), message: e.message }),
+            );
         };
         let mut e = Vec::new();
-        check_range(
-            &mut e,
-            "duration_s",
-            self.run.duration_s,
-            0.001,
-            86400.0,
-            "s",
-        );
+        check_range(&mut e, "duration_s", self.run.duration_s, 0.001, 86400.0, "s");
         section("run", e);
 
         let t = &self.timing;
@@ -354,40 +330,17 @@ impl Scenario {
                 message: "0 is only allowed in lockstep (run.mode = \"lockstep\"): in real time the controller needs time to answer; allowed 1 ..= period_us − 1".into(),
             });
         }
-        int(
-            &mut e,
-            "setpoint_lead_ticks",
-            t.setpoint_lead_ticks,
-            1,
-            hil_interfaces::MAX_SETPOINT_LEAD as u32,
-            "ticks",
-        );
-        int(
-            &mut e,
-            "max_consecutive_misses",
-            t.max_consecutive_misses,
-            1,
-            100_000,
-            "ticks",
-        );
+        int(&mut e, "setpoint_lead_ticks", t.setpoint_lead_ticks, 1, hil_interfaces::MAX_SETPOINT_LEAD as u32, "ticks");
+        int(&mut e, "max_consecutive_misses", t.max_consecutive_misses, 1, 100_000, "ticks");
         int(&mut e, "watchdog_ms", t.watchdog_ms, 10, 600_000, "ms");
-        int(
-            &mut e,
-            "startup_timeout_ms",
-            t.startup_timeout_ms,
-            100,
-            600_000,
-            "ms",
-        );
+        int(&mut e, "startup_timeout_ms", t.startup_timeout_ms, 100, 600_000, "ms");
         int(&mut e, "start_delay_ms", t.start_delay_ms, 1, 10_000, "ms");
         section("timing", e);
 
         let r = &self.realtime;
         let mut e = Vec::new();
         int(&mut e, "priority", r.priority, 0, 99, "(0 = no SCHED_FIFO)");
-        let ncpu = std::thread::available_parallelism()
-            .map(|n| n.get() as i32)
-            .unwrap_or(1);
+        let ncpu = std::thread::available_parallelism().map(|n| n.get() as i32).unwrap_or(1);
         for (k, v) in [
             ("cpu_plant", r.cpu_plant),
             ("cpu_controller", r.cpu_controller),
@@ -397,9 +350,7 @@ impl Scenario {
             if v < -1 || v >= ncpu.max(1024) {
                 e.push(RangeError {
                     key: k.into(),
-                    message: format!(
-                        "{v} is out of range: allowed -1 (no pinning) or a CPU number"
-                    ),
+                    message: format!("{v} is out of range: allowed -1 (no pinning) or a CPU number"),
                 });
             }
         }
@@ -421,8 +372,7 @@ impl Scenario {
         self.controller.validate(self.timing.period_s(), &mut e);
         section("controller", e);
         let mut e = Vec::new();
-        self.trajectory
-            .validate((self.plant.stroke_min_m, self.plant.stroke_max_m), &mut e);
+        self.trajectory.validate((self.plant.stroke_min_m, self.plant.stroke_max_m), &mut e);
         section("trajectory", e);
         let mut e = Vec::new();
         if self.logger.window_s != 0.0 {
@@ -455,23 +405,15 @@ fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), ScenarioErr
     let value = parse_value(raw);
     let parts: Vec<&str> = key.split('.').collect();
     if parts.iter().any(|p| p.is_empty()) {
-        return Err(ScenarioError::Parse {
-            key: key.into(),
-            message: "empty key segment".into(),
-        });
+        return Err(ScenarioError::Parse { key: key.into(), message: "empty key segment".into() });
     }
     let mut cur = table;
     for p in &parts[..parts.len() - 1] {
-        let entry = cur
-            .entry(p.to_string())
-            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        let entry = cur.entry(p.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
         cur = match entry {
             toml::Value::Table(t) => t,
             _ => {
-                return Err(ScenarioError::Parse {
-                    key: key.into(),
-                    message: format!("'{p}' is a value, not a table"),
-                })
+                return Err(ScenarioError::Parse { key: key.into(), message: format!("'{p}' is a value, not a table") })
             }
         };
     }
@@ -522,10 +464,7 @@ mod tests {
     use super::*;
 
     fn load(overrides: &[&str]) -> Result<Scenario, ScenarioError> {
-        Scenario::load(
-            None,
-            &overrides.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
-        )
+        Scenario::load(None, &overrides.iter().map(|s| s.to_string()).collect::<Vec<_>>())
     }
 
     #[test]
@@ -557,15 +496,9 @@ mod tests {
     #[test]
     fn errors_name_the_key_and_the_range() {
         let e = load(&["plant.stroke_max_m=0.043"]).unwrap_err().to_string();
-        assert!(
-            e.contains("plant.stroke_max_m") && e.contains("allowed"),
-            "{e}"
-        );
+        assert!(e.contains("plant.stroke_max_m") && e.contains("allowed"), "{e}");
         let e = load(&["timing.io_delay_us=0"]).unwrap_err().to_string();
-        assert!(
-            e.contains("timing.io_delay_us") && e.contains("lockstep"),
-            "{e}"
-        );
+        assert!(e.contains("timing.io_delay_us") && e.contains("lockstep"), "{e}");
         let e = load(&["model.mass_kg=NaN"]).unwrap_err().to_string();
         assert!(e.contains("model.mass_kg") && e.contains("NaN"), "{e}");
         let e = load(&["plant.no_such_key=1"]).unwrap_err().to_string();
@@ -574,13 +507,9 @@ mod tests {
         assert!(e.contains("run.duration_s"), "{e}");
         let e = load(&["run.mode=fast"]).unwrap_err().to_string();
         assert!(e.contains("run.mode") && e.contains("lockstep"), "{e}");
-        let e = load(&["timing.period_us=500", "timing.io_delay_us=500"])
-            .unwrap_err()
-            .to_string();
+        let e = load(&["timing.period_us=500", "timing.io_delay_us=500"]).unwrap_err().to_string();
         assert!(e.contains("timing.io_delay_us") && e.contains("499"), "{e}");
-        let e = load(&["trajectory.amplitude_m=0.05"])
-            .unwrap_err()
-            .to_string();
+        let e = load(&["trajectory.amplitude_m=0.05"]).unwrap_err().to_string();
         assert!(e.contains("trajectory.amplitude_m"), "{e}");
         let e = load(&["nokey"]).unwrap_err().to_string();
         assert!(e.contains("key=value"), "{e}");

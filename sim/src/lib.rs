@@ -62,10 +62,7 @@ impl Sim {
             plant: Plant::new(&cfg.model, &cfg.plant, &cfg.uncertainty),
             sensors: Sensors::new(&cfg.sensor),
             controller: Controller::new(&cfg.controller, &cfg.model, cfg.period_s),
-            velocity: VelocityEstimator::new(
-                cfg.period_s,
-                cfg.controller.velocity.filter_cutoff_hz,
-            ),
+            velocity: VelocityEstimator::new(cfg.period_s, cfg.controller.velocity.filter_cutoff_hz),
             generator: cfg.trajectory.generator(),
             u_prev: 0.0,
             tick: 0,
@@ -84,12 +81,7 @@ impl Sim {
         };
         let sp = self.generator.sample(self.tick, self.cfg.period_s);
         let out = self.controller.update(
-            &Measurement {
-                position_m: r.position_m,
-                velocity_m_per_s: v,
-                p1_pa: r.p1_pa,
-                p2_pa: r.p2_pa,
-            },
+            &Measurement { position_m: r.position_m, velocity_m_per_s: v, p1_pa: r.p1_pa, p2_pa: r.p2_pa },
             &Reference {
                 position_m: sp.position_m,
                 velocity_m_per_s: sp.velocity_m_per_s,
@@ -98,16 +90,10 @@ impl Sim {
             },
         );
         let u = out.valve_voltage_v;
-        self.plant
-            .tick(self.u_prev, u, self.cfg.period_s, self.cfg.io_delay_s);
+        self.plant.tick(self.u_prev, u, self.cfg.period_s, self.cfg.io_delay_s);
         self.u_prev = u;
         self.tick += 1;
-        SimTick {
-            x_d_m: sp.position_m,
-            x_meas_m: r.position_m,
-            x_m: x_true,
-            u_v: u,
-        }
+        SimTick { x_d_m: sp.position_m, x_meas_m: r.position_m, x_m: x_true, u_v: u }
     }
 }
 

@@ -13,9 +13,7 @@
 //!   not an exponential mode);
 //! * sensor quantisation and noise: the measurement is the true state.
 
-use hil_controller::{
-    Controller, ControllerKind, ControllerParams, Measurement, Reference, VelocityEstimator,
-};
+use hil_controller::{Controller, ControllerKind, ControllerParams, Measurement, Reference, VelocityEstimator};
 use hil_model::CylinderParams;
 use hil_plant::{Plant, PlantParams, SensorParams, UncertaintyParams};
 use nalgebra::{DMatrix, Matrix3, SymmetricEigen};
@@ -52,23 +50,13 @@ fn step(spec: &LoopSpec, controller_params: &ControllerParams, s: &[f64; N]) -> 
     let (p1, p2) = (pm + 0.5 * s[2], pm - 0.5 * s[2]);
     let mut plant = Plant::new(&spec.model, &spec.plant, &spec.uncertainty);
     plant.set_state([s[0], s[1], p1, p2]);
-    let mut est =
-        VelocityEstimator::new(spec.period_s, controller_params.velocity.filter_cutoff_hz);
+    let mut est = VelocityEstimator::new(spec.period_s, controller_params.velocity.filter_cutoff_hz);
     est.set_state([s[4], s[5]]);
     let mut ctrl = Controller::new(controller_params, &spec.model, spec.period_s);
     ctrl.set_memory([s[6], 0.0]);
     let v_est = est.update(s[0]);
-    let v = if controller_params.velocity.use_sensor && spec.sensor.ideal {
-        s[1]
-    } else {
-        v_est
-    };
-    let m = Measurement {
-        position_m: s[0],
-        velocity_m_per_s: v,
-        p1_pa: p1,
-        p2_pa: p2,
-    };
+    let v = if controller_params.velocity.use_sensor && spec.sensor.ideal { s[1] } else { v_est };
+    let m = Measurement { position_m: s[0], velocity_m_per_s: v, p1_pa: p1, p2_pa: p2 };
     let u = ctrl.update(&m, &Reference::default()).valve_voltage_v;
     plant.tick(s[3], u, spec.period_s, spec.io_delay_s);
     let x = plant.state();
@@ -76,29 +64,25 @@ fn step(spec: &LoopSpec, controller_params: &ControllerParams, s: &[f64; N]) -> 
     [x[0], x[1], x[2] - x[3], u, e[0], e[1], ctrl.memory()[0]]
 }
 
-/// Jacobian of one tick at mid-stroke for the given controller parameters.
+/// Jacobian of one tick at mid-stroke for the given controller parameters. FLC has no
+/// integral, so that state is left out for it (it would be a constant: eigenvalue 1).
 pub fn jacobian(spec: &LoopSpec, controller_params: &ControllerParams) -> DMatrix<f64> {
     let mut params = *controller_params;
     params.circ.beta = 0.0; // the relay term is not linearisable (see the module docs)
-    let s0 = [0.0; N];
-    let scale = [
-        1e-4,
-        1e-3,
-        1e-3 * spec.model.supply_pressure_pa,
-        1e-2,
-        1e-4,
-        1e-3,
-        1e-6,
-    ];
-    let mut j = DMatrix::zeros(N, N);
-    for c in 0..N {
-        let h = 1e-4 * scale[c];
-        let (mut a, mut b) = (s0, s0);
-        a[c] += h;
-        b[c] -= h;
+    let states: Vec<usize> = match params.kind {
+        ControllerKind::Flc => (0..N - 1).collect(),
+        _ => (0..N).collect(),
+    };
+    let scale = [1e-4, 1e-3, 1e-3 * spec.model.supply_pressure_pa, 1e-2, 1e-4, 1e-3, 1e-6];
+    let mut j = DMatrix::zeros(states.len(), states.len());
+    for (c, &sc) in states.iter().enumerate() {
+        let h = 1e-4 * scale[sc];
+        let (mut a, mut b) = ([0.0; N], [0.0; N]);
+        a[sc] += h;
+        b[sc] -= h;
         let (fa, fb) = (step(spec, &params, &a), step(spec, &params, &b));
-        for r in 0..N {
-            j[(r, c)] = (fa[r] - fb[r]) / (2.0 * h);
+        for (r, &sr) in states.iter().enumerate() {
+            j[(r, c)] = (fa[sr] - fb[sr]) / (2.0 * h);
         }
     }
     j
@@ -106,10 +90,7 @@ pub fn jacobian(spec: &LoopSpec, controller_params: &ControllerParams) -> DMatri
 
 /// Largest eigenvalue modulus of a square matrix.
 pub fn spectral_radius(m: &DMatrix<f64>) -> f64 {
-    m.complex_eigenvalues()
-        .iter()
-        .map(|z| z.norm())
-        .fold(0.0, f64::max)
+    m.complex_eigenvalues().iter().map(|z| z.norm()).fold(0.0, f64::max)
 }
 
 /// Eigenvalues of Λ (eq. 29), ascending.
@@ -176,10 +157,7 @@ impl GainCheck {
 /// Runs the whole check for `spec`; `delta` are δ_1…δ_3 of Assumption 2 if known.
 pub fn check(spec: &LoopSpec, delta: Option<[f64; 3]>) -> GainCheck {
     let p = spec.controller;
-    let family = matches!(
-        p.kind,
-        ControllerKind::Circ | ControllerKind::Flc | ControllerKind::Rfc
-    );
+    let family = matches!(p.kind, ControllerKind::Circ | ControllerKind::Flc | ControllerKind::Rfc);
     let rho = |s: f64| spectral_radius(&jacobian(spec, &scaled(&p, s)));
     let rho1 = rho(1.0);
     let (mut max_scale, mut min_scale) = (None, None);
@@ -193,9 +171,7 @@ pub fn check(spec: &LoopSpec, delta: Option<[f64; 3]>) -> GainCheck {
         lambda_eigenvalues: lambda,
         lambda_positive_definite: lambda.map(|e| e[0] > 0.0),
         beta: (family && delta.is_some()).then_some(p.circ.beta),
-        beta_required: delta
-            .filter(|_| family)
-            .map(|d| beta_bound(p.circ.k2, p.circ.k3, d)),
+        beta_required: delta.filter(|_| family).map(|d| beta_bound(p.circ.k2, p.circ.k3, d)),
         spectral_radius: rho1,
         max_gain_scale: max_scale,
         min_gain_scale: min_scale,
@@ -237,10 +213,7 @@ mod tests {
             plant: PlantParams::default(),
             uncertainty: UncertaintyParams::default(),
             sensor: SensorParams::default(),
-            controller: ControllerParams {
-                kind,
-                ..Default::default()
-            },
+            controller: ControllerParams { kind, ..Default::default() },
             period_s: 500e-6,
             io_delay_s,
         }
@@ -256,11 +229,7 @@ mod tests {
         }
         // and a gain set that is not positive definite
         assert!(lambda_eigenvalues(0.2, 0.2, 0.2)[0] < 0.0);
-        assert!(
-            (beta_bound(600.0, 100.0, [1.0, 2.0, 3.0]) - (1.0 + (3.0 + 700.0 * 2.0) / 60000.0))
-                .abs()
-                < 1e-15
-        );
+        assert!((beta_bound(600.0, 100.0, [1.0, 2.0, 3.0]) - (1.0 + (3.0 + 700.0 * 2.0) / 60000.0)).abs() < 1e-15);
     }
 
     /// With zero gains the loop is the open plant under a ZOH: its modes must be
@@ -272,14 +241,8 @@ mod tests {
         s.controller.pi.ki_v_per_m_s = 0.0;
         let j = jacobian(&s, &s.controller);
         let c = CylinderParams::default();
-        let (a, m, b, ct, be, v0) = (
-            c.area_m2,
-            c.mass_kg,
-            c.viscous_friction_n_s_per_m,
-            c.leakage_m3_per_s_pa,
-            c.bulk_modulus_pa,
-            c.v01_m3,
-        );
+        let (a, m, b, ct, be, v0) =
+            (c.area_m2, c.mass_kg, c.viscous_friction_n_s_per_m, c.leakage_m3_per_s_pa, c.bulk_modulus_pa, c.v01_m3);
         // [x, ẋ, P_L] with V_1 = V_2 = V_0 at mid-stroke
         #[rustfmt::skip]
         let cont = Matrix3::new(
@@ -287,24 +250,15 @@ mod tests {
             0.0, -b / m, a / m,
             0.0, -2.0 * be * a / v0, -2.0 * be * ct / v0,
         );
-        let expected: Vec<_> = cont
-            .complex_eigenvalues()
-            .iter()
-            .map(|l| (l * 500e-6).exp())
-            .collect();
+        let expected: Vec<_> = cont.complex_eigenvalues().iter().map(|l| (l * 500e-6).exp()).collect();
         let got = j.complex_eigenvalues();
         for e in &expected {
-            let nearest = got
-                .iter()
-                .map(|g| (g - e).norm())
-                .fold(f64::INFINITY, f64::min);
+            let nearest = got.iter().map(|g| (g - e).norm()).fold(f64::INFINITY, f64::min);
             assert!(nearest < 1e-6, "mode {e} not found in {got:?}");
         }
         // the hydraulic resonance is in there: |λ| < 1 (damped by B), arg ≈ ω_h·T
         let wh = (2.0 * be * a * a / (v0 * m)).sqrt();
-        assert!(expected
-            .iter()
-            .any(|e| (e.arg().abs() - wh * 500e-6).abs() < 0.01 * wh * 500e-6));
+        assert!(expected.iter().any(|e| (e.arg().abs() - wh * 500e-6).abs() < 0.01 * wh * 500e-6));
     }
 
     #[test]
@@ -315,10 +269,7 @@ mod tests {
         let late = check(&spec(ControllerKind::Circ, 499e-6), None);
         println!(
             "CIRC ρ at τ=100 µs {:.5}, at 499 µs {:.5}; scale {:?}..{:?}",
-            stable.spectral_radius,
-            late.spectral_radius,
-            stable.min_gain_scale,
-            stable.max_gain_scale
+            stable.spectral_radius, late.spectral_radius, stable.min_gain_scale, stable.max_gain_scale
         );
         assert!(!late.stable(), "{late:?}");
     }

@@ -14,10 +14,7 @@ static COUNTER: AtomicU32 = AtomicU32::new(0);
 /// A domain name no other test (or run) uses.
 pub fn unique_domain(tag: &str) -> String {
     let n = COUNTER.fetch_add(1, Ordering::SeqCst);
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .subsec_nanos();
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos();
     format!("t{tag}_{}_{n}_{nanos:x}", std::process::id())
 }
 
@@ -31,12 +28,7 @@ pub fn out_dir(tag: &str) -> PathBuf {
 /// `hil run` with a fresh domain into `out`, plus `args`.
 pub fn hil_run(out: &Path, args: &[&str]) -> Output {
     let domain = unique_domain("run");
-    Command::new(HIL)
-        .args(["run", "--domain", &domain, "--out"])
-        .arg(out)
-        .args(args)
-        .output()
-        .expect("hil runs")
+    Command::new(HIL).args(["run", "--domain", &domain, "--out"]).arg(out).args(args).output().expect("hil runs")
 }
 
 pub fn summary(out: &Path) -> serde_json::Value {
@@ -52,11 +44,7 @@ pub fn ticks(out: &Path) -> Vec<HashMap<String, String>> {
     r.records()
         .map(|rec| {
             let rec = rec.unwrap();
-            headers
-                .iter()
-                .zip(rec.iter())
-                .map(|(h, v)| (h.to_string(), v.to_string()))
-                .collect()
+            headers.iter().zip(rec.iter()).map(|(h, v)| (h.to_string(), v.to_string())).collect()
         })
         .collect()
 }
@@ -87,9 +75,7 @@ pub const DETERMINISTIC: [&str; 19] = [
 ];
 
 pub fn f(row: &HashMap<String, String>, col: &str) -> f64 {
-    row[col]
-        .parse()
-        .unwrap_or_else(|_| panic!("column {col} = '{}'", row[col]))
+    row[col].parse().unwrap_or_else(|_| panic!("column {col} = '{}'", row[col]))
 }
 
 pub fn stderr(o: &Output) -> String {

@@ -79,16 +79,7 @@ impl Circ {
     ) -> Self {
         let mid = 0.5 * (model.supply_pressure_pa + model.return_pressure_pa);
         let g1_fixed = model.g1(true, 0.0, mid, mid);
-        Self {
-            variant,
-            g1_fixed,
-            gains,
-            model,
-            valve_limit_v,
-            period_s,
-            z2_initial: None,
-            integral: 0.0,
-        }
+        Self { variant, g1_fixed, gains, model, valve_limit_v, period_s, z2_initial: None, integral: 0.0 }
     }
 
     /// The constant g_1 RFC divides by.
@@ -110,13 +101,7 @@ impl Circ {
     /// One step at tick k. The integral term uses the samples 0..k−1 (left rectangle rule),
     /// so u_s2(0) = 0 as eq. (18) gives at t = 0.
     pub fn update(&mut self, m: &Measurement, r: &Reference) -> CircTerms {
-        let CircGains {
-            k1,
-            k2,
-            k3,
-            kr,
-            beta,
-        } = self.gains;
+        let CircGains { k1, k2, k3, kr, beta } = self.gains;
         let c = &self.model;
         let b = c.b();
         let (x1, x2) = (m.position_m, m.velocity_m_per_s);
@@ -132,10 +117,9 @@ impl Circ {
         let z3 = x3 - alpha2;
         // eq. (15): α_2 = (b − k1 − k2)·x2 + ẍd + (k1 + k2)·ẋd − k1k2·x1 + k1k2·xd, so
         // ∂α2/∂t = xd''' + (k1+k2)ẍd + k1k2ẋd, ∂α2/∂x1 = −k1k2, ∂α2/∂x2 = b − k1 − k2.
-        let alpha2_dot_c =
-            r.jerk_m_per_s3 + (k1 + k2) * r.acceleration_m_per_s2 + k1 * k2 * r.velocity_m_per_s
-                - k1 * k2 * x2
-                + (b - k1 - k2) * (x3 - b * x2);
+        let alpha2_dot_c = r.jerk_m_per_s3 + (k1 + k2) * r.acceleration_m_per_s2 + k1 * k2 * r.velocity_m_per_s
+            - k1 * k2 * x2
+            + (b - k1 - k2) * (x3 - b * x2);
 
         let z2_0 = *self.z2_initial.get_or_insert(z2);
         let g2 = c.g2(x1, x2);
@@ -165,18 +149,7 @@ impl Circ {
             self.integral += self.period_s * (kr * k2 * z2 + beta * signum0(z2));
         }
         let output = limit_output(u, self.valve_limit_v);
-        CircTerms {
-            z1,
-            z2,
-            z3,
-            alpha2_dot_c,
-            g1,
-            u_a,
-            u_s1,
-            u_s2,
-            u_unsaturated: u,
-            output,
-        }
+        CircTerms { z1, z2, z3, alpha2_dot_c, g1, u_a, u_s1, u_s2, u_unsaturated: u, output }
     }
 
     /// The current value of the integral of eq. (18).
@@ -212,18 +185,9 @@ mod tests {
     #[test]
     fn first_two_steps_match_a_hand_computation() {
         let mut c = circ();
-        let m = Measurement {
-            position_m: 0.001,
-            velocity_m_per_s: 0.02,
-            p1_pa: 5.5e6,
-            p2_pa: 4.6e6,
-        };
-        let r = Reference {
-            position_m: 0.0012,
-            velocity_m_per_s: 0.025,
-            acceleration_m_per_s2: 0.3,
-            jerk_m_per_s3: -2.0,
-        };
+        let m = Measurement { position_m: 0.001, velocity_m_per_s: 0.02, p1_pa: 5.5e6, p2_pa: 4.6e6 };
+        let r =
+            Reference { position_m: 0.0012, velocity_m_per_s: 0.025, acceleration_m_per_s2: 0.3, jerk_m_per_s3: -2.0 };
         let p = CylinderParams::default();
         let (k1, k2, k3, kr, beta) = (1800.0, 600.0, 100.0, 1000.0, 80000.0);
         let b = 4000.0 / 30.0;
@@ -232,8 +196,7 @@ mod tests {
         let z2 = 0.02 - (0.025 - k1 * z1);
         let alpha2 = b * 0.02 + 0.3 - k1 * (0.02 - 0.025) - k2 * z2;
         let z3 = x3 - alpha2;
-        let a2c = -2.0 + (k1 + k2) * 0.3 + k1 * k2 * 0.025 - k1 * k2 * 0.02
-            + (b - k1 - k2) * (x3 - b * 0.02);
+        let a2c = -2.0 + (k1 + k2) * 0.3 + k1 * k2 * 0.025 - k1 * k2 * 0.02 + (b - k1 - k2) * (x3 - b * 0.02);
         let v1 = 3.98e-5 + p.area_m2 * 0.001;
         let v2 = 3.98e-5 - p.area_m2 * 0.001;
         let g2 = 700e6 * p.area_m2 * p.area_m2 * (1.0 / v1 + 1.0 / v2) * 0.02 / 30.0;
@@ -247,32 +210,18 @@ mod tests {
         let g1 = p.area_m2 * 700e6 * 1.1969e-8 * (c1 / v1 + c2 / v2) / 30.0;
         let t = c.update(&m, &r);
         let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1e-9);
-        assert!(
-            close(t.z1, z1) && close(t.z2, z2) && close(t.z3, z3),
-            "{t:?}"
-        );
+        assert!(close(t.z1, z1) && close(t.z2, z2) && close(t.z3, z3), "{t:?}");
         assert!(close(t.alpha2_dot_c, a2c), "{} vs {a2c}", t.alpha2_dot_c);
         assert!(close(t.g1, g1));
         assert_eq!(t.u_s2, 0.0);
-        assert!(
-            close(t.u_unsaturated, num / g1),
-            "{} vs {}",
-            t.u_unsaturated,
-            num / g1
-        );
+        assert!(close(t.u_unsaturated, num / g1), "{} vs {}", t.u_unsaturated, num / g1);
         // second step: integral holds T·(kr·k2·z2(0) + β·sign z2(0)), and kr(z2 − z2(0)) enters
         let integral = T * (kr * k2 * z2 + beta * z2.signum());
         assert!(close(c.integral(), integral));
-        let m2 = Measurement {
-            position_m: 0.00101,
-            ..m
-        };
+        let m2 = Measurement { position_m: 0.00101, ..m };
         let t2 = c.update(&m2, &r);
         let z2b = 0.02 - (0.025 - k1 * (0.00101 - 0.0012));
-        assert!(
-            close(t2.u_s2, -(kr * (z2b - z2) + integral) / t2.g1),
-            "{t2:?}"
-        );
+        assert!(close(t2.u_s2, -(kr * (z2b - z2) + integral) / t2.g1), "{t2:?}");
     }
 
     /// The known part α̇2c plus ∂α2/∂x2·D is the true derivative of α2 along (6): check it
@@ -283,11 +232,7 @@ mod tests {
         let g = CircGains::default();
         let b = p.b();
         let alpha2 = |t: f64, x1: f64, x2: f64| {
-            let (xd, vd, ad) = (
-                (3.0 * t).sin() * 0.01,
-                (3.0 * t).cos() * 0.03,
-                -(3.0 * t).sin() * 0.09,
-            );
+            let (xd, vd, ad) = ((3.0 * t).sin() * 0.01, (3.0 * t).cos() * 0.03, -(3.0 * t).sin() * 0.09);
             let z1 = x1 - xd;
             let z2 = x2 - (vd - g.k1 * z1);
             b * x2 + ad - g.k1 * (x2 - vd) - g.k2 * z2
@@ -297,9 +242,8 @@ mod tests {
         let (t0, h) = (0.3, 1e-6);
         let (x1, x2) = (0.004, 0.05);
         let x2dot = x3(t0) - b * x2;
-        let num = (alpha2(t0 + h, x1 + h * x2, x2 + h * x2dot)
-            - alpha2(t0 - h, x1 - h * x2, x2 - h * x2dot))
-            / (2.0 * h);
+        let num =
+            (alpha2(t0 + h, x1 + h * x2, x2 + h * x2dot) - alpha2(t0 - h, x1 - h * x2, x2 - h * x2dot)) / (2.0 * h);
         let mut c = Circ::new(g, p, 10.0, T);
         let r = Reference {
             position_m: (3.0 * t0).sin() * 0.01,
@@ -309,41 +253,20 @@ mod tests {
         };
         let dp = x3(t0) * p.mass_kg / p.area_m2;
         let t = c.update(
-            &Measurement {
-                position_m: x1,
-                velocity_m_per_s: x2,
-                p1_pa: 5e6 + dp / 2.0,
-                p2_pa: 5e6 - dp / 2.0,
-            },
+            &Measurement { position_m: x1, velocity_m_per_s: x2, p1_pa: 5e6 + dp / 2.0, p2_pa: 5e6 - dp / 2.0 },
             &r,
         );
-        assert!(
-            (t.alpha2_dot_c - num).abs() < 1e-4 * num.abs(),
-            "{} vs {num}",
-            t.alpha2_dot_c
-        );
+        assert!((t.alpha2_dot_c - num).abs() < 1e-4 * num.abs(), "{} vs {num}", t.alpha2_dot_c);
     }
 
     #[test]
     fn flc_and_rfc_are_the_documented_parts_of_circ() {
         let g = CircGains::default();
         let p = CylinderParams::default();
-        let m = Measurement {
-            position_m: 0.002,
-            velocity_m_per_s: 0.01,
-            p1_pa: 5.2e6,
-            p2_pa: 4.9e6,
-        };
-        let r = Reference {
-            position_m: 0.0021,
-            velocity_m_per_s: 0.012,
-            acceleration_m_per_s2: 0.1,
-            jerk_m_per_s3: 0.5,
-        };
-        let m2 = Measurement {
-            position_m: 0.00203,
-            ..m
-        };
+        let m = Measurement { position_m: 0.002, velocity_m_per_s: 0.01, p1_pa: 5.2e6, p2_pa: 4.9e6 };
+        let r =
+            Reference { position_m: 0.0021, velocity_m_per_s: 0.012, acceleration_m_per_s2: 0.1, jerk_m_per_s3: 0.5 };
+        let m2 = Measurement { position_m: 0.00203, ..m };
         let (mut circ, mut flc, mut rfc) = (
             Circ::with_variant(Variant::Circ, g, p, 10.0, T),
             Circ::with_variant(Variant::Flc, g, p, 10.0, T),
@@ -354,30 +277,14 @@ mod tests {
         assert_eq!(f1.u_unsaturated, c1.u_unsaturated);
         let g1_mid = p.area_m2 * 700e6 * 1.1969e-8 * (2.0 * 5e6f64.sqrt() / 3.98e-5) / 30.0;
         assert!((rfc.g1_fixed() - g1_mid).abs() < 1e-9 * g1_mid);
-        assert!(
-            (r1.u_unsaturated - (-100.0 * c1.z3 / g1_mid)).abs()
-                < 1e-12 * r1.u_unsaturated.abs().max(1.0)
-        );
+        assert!((r1.u_unsaturated - (-100.0 * c1.z3 / g1_mid)).abs() < 1e-12 * r1.u_unsaturated.abs().max(1.0));
         assert_eq!(r1.u_a, 0.0);
         // second tick: FLC has no robust term; CIRC's and RFC's robust terms are equal before division
-        let (c2, f2, r2) = (
-            circ.update(&m2, &r),
-            flc.update(&m2, &r),
-            rfc.update(&m2, &r),
-        );
+        let (c2, f2, r2) = (circ.update(&m2, &r), flc.update(&m2, &r), rfc.update(&m2, &r));
         assert_eq!(f2.u_s2, 0.0);
-        assert!(
-            (f2.u_unsaturated - (c2.u_a + c2.u_s1) * c2.g1 / f2.g1).abs() < 1e-9,
-            "{f2:?} {c2:?}"
-        );
-        let robust =
-            1000.0 * (c2.z2 - c1.z2) + T * (1000.0 * 600.0 * c1.z2 + 80000.0 * c1.z2.signum());
-        assert!(
-            (r2.u_s2 - (-robust / g1_mid)).abs() < 1e-12,
-            "{} vs {}",
-            r2.u_s2,
-            -robust / g1_mid
-        );
+        assert!((f2.u_unsaturated - (c2.u_a + c2.u_s1) * c2.g1 / f2.g1).abs() < 1e-9, "{f2:?} {c2:?}");
+        let robust = 1000.0 * (c2.z2 - c1.z2) + T * (1000.0 * 600.0 * c1.z2 + 80000.0 * c1.z2.signum());
+        assert!((r2.u_s2 - (-robust / g1_mid)).abs() < 1e-12, "{} vs {}", r2.u_s2, -robust / g1_mid);
         assert!((c2.u_s2 - (-robust / c2.g1)).abs() < 1e-12);
     }
 
@@ -385,25 +292,9 @@ mod tests {
     fn output_saturates_and_rejects_nan() {
         let mut c = circ();
         let r = Reference::default();
-        let t = c.update(
-            &Measurement {
-                position_m: 0.02,
-                velocity_m_per_s: 0.0,
-                p1_pa: 5e6,
-                p2_pa: 5e6,
-            },
-            &r,
-        );
+        let t = c.update(&Measurement { position_m: 0.02, velocity_m_per_s: 0.0, p1_pa: 5e6, p2_pa: 5e6 }, &r);
         assert!(t.u_unsaturated < -10.0 && t.output.valve_voltage_v == -10.0 && t.output.saturated);
-        let t = c.update(
-            &Measurement {
-                position_m: f64::NAN,
-                velocity_m_per_s: 0.0,
-                p1_pa: 5e6,
-                p2_pa: 5e6,
-            },
-            &r,
-        );
+        let t = c.update(&Measurement { position_m: f64::NAN, velocity_m_per_s: 0.0, p1_pa: 5e6, p2_pa: 5e6 }, &r);
         assert!(t.output.non_finite && t.output.valve_voltage_v == 0.0);
     }
 }

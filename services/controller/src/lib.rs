@@ -62,26 +62,12 @@ pub enum Controller {
 impl Controller {
     /// Builds the controller the parameters select, with the nominal model `model` and
     /// sample period `period_s`.
-    pub fn new(
-        params: &ControllerParams,
-        model: &hil_model::CylinderParams,
-        period_s: f64,
-    ) -> Self {
+    pub fn new(params: &ControllerParams, model: &hil_model::CylinderParams, period_s: f64) -> Self {
         let (g, u_max) = (params.circ, params.valve_limit_v);
         match params.kind {
-            ControllerKind::Circ => Controller::Circ(Circ::with_variant(
-                Variant::Circ,
-                g,
-                *model,
-                u_max,
-                period_s,
-            )),
-            ControllerKind::Flc => {
-                Controller::Circ(Circ::with_variant(Variant::Flc, g, *model, u_max, period_s))
-            }
-            ControllerKind::Rfc => {
-                Controller::Circ(Circ::with_variant(Variant::Rfc, g, *model, u_max, period_s))
-            }
+            ControllerKind::Circ => Controller::Circ(Circ::with_variant(Variant::Circ, g, *model, u_max, period_s)),
+            ControllerKind::Flc => Controller::Circ(Circ::with_variant(Variant::Flc, g, *model, u_max, period_s)),
+            ControllerKind::Rfc => Controller::Circ(Circ::with_variant(Variant::Rfc, g, *model, u_max, period_s)),
             ControllerKind::Pi => Controller::Pi(Pi::new(params.pi, false, u_max, period_s)),
             ControllerKind::Vfpi => Controller::Pi(Pi::new(params.pi, true, u_max, period_s)),
         }
@@ -116,16 +102,8 @@ impl Controller {
 #[inline]
 pub fn limit_output(u: f64, limit: f64) -> Output {
     if !u.is_finite() {
-        return Output {
-            valve_voltage_v: 0.0,
-            saturated: false,
-            non_finite: true,
-        };
+        return Output { valve_voltage_v: 0.0, saturated: false, non_finite: true };
     }
     let c = u.clamp(-limit, limit);
-    Output {
-        valve_voltage_v: c,
-        saturated: c != u,
-        non_finite: false,
-    }
+    Output { valve_voltage_v: c, saturated: c != u, non_finite: false }
 }

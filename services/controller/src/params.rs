@@ -22,13 +22,8 @@ pub enum ControllerKind {
 
 impl ControllerKind {
     /// All kinds, in the paper's table order.
-    pub const ALL: [ControllerKind; 5] = [
-        ControllerKind::Rfc,
-        ControllerKind::Pi,
-        ControllerKind::Flc,
-        ControllerKind::Vfpi,
-        ControllerKind::Circ,
-    ];
+    pub const ALL: [ControllerKind; 5] =
+        [ControllerKind::Rfc, ControllerKind::Pi, ControllerKind::Flc, ControllerKind::Vfpi, ControllerKind::Circ];
 
     /// Upper-case name as in the paper.
     pub fn label(self) -> &'static str {
@@ -67,11 +62,7 @@ pub struct PiGains {
 
 impl Default for PiGains {
     fn default() -> Self {
-        Self {
-            kp_v_per_m: 8000.0,
-            ki_v_per_m_s: 2000.0,
-            kf_v_s_per_m: 28.0,
-        }
+        Self { kp_v_per_m: 8000.0, ki_v_per_m_s: 2000.0, kf_v_s_per_m: 28.0 }
     }
 }
 
@@ -93,13 +84,7 @@ pub struct CircGains {
 
 impl Default for CircGains {
     fn default() -> Self {
-        Self {
-            k1: 1800.0,
-            k2: 600.0,
-            k3: 100.0,
-            kr: 1000.0,
-            beta: 80000.0,
-        }
+        Self { k1: 1800.0, k2: 600.0, k3: 100.0, kr: 1000.0, beta: 80000.0 }
     }
 }
 
@@ -116,10 +101,7 @@ pub struct VelocityParams {
 
 impl Default for VelocityParams {
     fn default() -> Self {
-        Self {
-            use_sensor: true,
-            filter_cutoff_hz: 1000.0,
-        }
+        Self { use_sensor: true, filter_cutoff_hz: 1000.0 }
     }
 }
 
@@ -161,22 +143,8 @@ impl ControllerParams {
         check_range(errors, "circ.kr", g.kr, 0.0, 1e8, "");
         check_range(errors, "circ.beta", g.beta, 0.0, 1e10, "");
         check_range(errors, "pi.kp_v_per_m", self.pi.kp_v_per_m, 0.0, 1e8, "V/m");
-        check_range(
-            errors,
-            "pi.ki_v_per_m_s",
-            self.pi.ki_v_per_m_s,
-            0.0,
-            1e10,
-            "V/(m·s)",
-        );
-        check_range(
-            errors,
-            "pi.kf_v_s_per_m",
-            self.pi.kf_v_s_per_m,
-            -1e6,
-            1e6,
-            "V·s/m",
-        );
+        check_range(errors, "pi.ki_v_per_m_s", self.pi.ki_v_per_m_s, 0.0, 1e10, "V/(m·s)");
+        check_range(errors, "pi.kf_v_s_per_m", self.pi.kf_v_s_per_m, -1e6, 1e6, "V·s/m");
         check_range(errors, "valve_limit_v", self.valve_limit_v, 0.1, 100.0, "V");
         let nyquist = 0.5 / period_s;
         check_range(

@@ -20,13 +20,7 @@ pub struct Pi {
 impl Pi {
     /// PI (`feed_forward = false`) or VFPI (`true`).
     pub fn new(gains: PiGains, feed_forward: bool, valve_limit_v: f64, period_s: f64) -> Self {
-        Self {
-            gains,
-            feed_forward,
-            valve_limit_v,
-            period_s,
-            integral: 0.0,
-        }
+        Self { gains, feed_forward, valve_limit_v, period_s, integral: 0.0 }
     }
 
     /// One step at tick k (the integral holds the samples 0..k−1).
@@ -59,18 +53,8 @@ mod tests {
     fn pi_and_vfpi_match_hand_computation() {
         let t = 500e-6;
         let g = PiGains::default();
-        let m = |x: f64| Measurement {
-            position_m: x,
-            velocity_m_per_s: 0.0,
-            p1_pa: 5e6,
-            p2_pa: 5e6,
-        };
-        let r = Reference {
-            position_m: 0.001,
-            velocity_m_per_s: 0.05,
-            acceleration_m_per_s2: 0.0,
-            jerk_m_per_s3: 0.0,
-        };
+        let m = |x: f64| Measurement { position_m: x, velocity_m_per_s: 0.0, p1_pa: 5e6, p2_pa: 5e6 };
+        let r = Reference { position_m: 0.001, velocity_m_per_s: 0.05, acceleration_m_per_s2: 0.0, jerk_m_per_s3: 0.0 };
         let (mut pi, mut vfpi) = (Pi::new(g, false, 10.0, t), Pi::new(g, true, 10.0, t));
         // tick 0: z1 = −0.0002 → u = −8000·(−0.0002) = 1.6 V; VFPI adds 28·0.05 = 1.4 V
         let (u, _) = pi.update(&m(0.0008), &r);

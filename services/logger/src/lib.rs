@@ -27,12 +27,7 @@ impl TrackingIndices {
         let me = errors_m.iter().fold(0.0f64, |m, z| m.max(z.abs()));
         let mu = errors_m.iter().map(|z| z.abs()).sum::<f64>() / n;
         let var = errors_m.iter().map(|z| (z.abs() - mu).powi(2)).sum::<f64>() / n;
-        Some(Self {
-            me_mm: me * 1e3,
-            mu_mm: mu * 1e3,
-            sigma_mm: var.sqrt() * 1e3,
-            samples: errors_m.len(),
-        })
+        Some(Self { me_mm: me * 1e3, mu_mm: mu * 1e3, sigma_mm: var.sqrt() * 1e3, samples: errors_m.len() })
     }
 }
 
@@ -66,10 +61,7 @@ pub struct LatencyStats {
 
 impl Default for LatencyStats {
     fn default() -> Self {
-        Self {
-            hist: Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid bounds"),
-            negatives: 0,
-        }
+        Self { hist: Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid bounds"), negatives: 0 }
     }
 }
 
@@ -210,12 +202,7 @@ mod tests {
         }
         l.record_ns(-5);
         let p = l.percentiles_us().unwrap();
-        assert!(
-            (p.p50 - 500.0).abs() < 1.0
-                && (p.p99 - 990.0).abs() < 1.0
-                && (p.max - 1000.0).abs() < 1.0,
-            "{p:?}"
-        );
+        assert!((p.p50 - 500.0).abs() < 1.0 && (p.p99 - 990.0).abs() < 1.0 && (p.max - 1000.0).abs() < 1.0, "{p:?}");
         assert_eq!(l.negatives(), 1);
         assert_eq!(p.count, 1001);
     }

@@ -46,29 +46,12 @@ impl PlantParams {
         let (zero_lo, zero_hi) = model.zero_volume_positions_m();
         let lo_limit = zero_lo * (1.0 - MIN_CHAMBER_VOLUME_FRACTION);
         let hi_limit = zero_hi * (1.0 - MIN_CHAMBER_VOLUME_FRACTION);
-        check_range(
-            errors,
-            "stroke_min_m",
-            self.stroke_min_m,
-            lo_limit,
-            0.0,
-            "m (chamber 1 keeps ≥ 5 % of V01)",
-        );
-        check_range(
-            errors,
-            "stroke_max_m",
-            self.stroke_max_m,
-            0.0,
-            hi_limit,
-            "m (chamber 2 keeps ≥ 5 % of V02)",
-        );
+        check_range(errors, "stroke_min_m", self.stroke_min_m, lo_limit, 0.0, "m (chamber 1 keeps ≥ 5 % of V01)");
+        check_range(errors, "stroke_max_m", self.stroke_max_m, 0.0, hi_limit, "m (chamber 2 keeps ≥ 5 % of V02)");
         if self.stroke_min_m >= self.stroke_max_m {
             errors.push(RangeError {
                 key: "stroke_min_m".into(),
-                message: format!(
-                    "{} must be below stroke_max_m ({})",
-                    self.stroke_min_m, self.stroke_max_m
-                ),
+                message: format!("{} must be below stroke_max_m ({})", self.stroke_min_m, self.stroke_max_m),
             });
         }
         check_range(errors, "valve_limit_v", self.valve_limit_v, 0.1, 100.0, "V");
@@ -141,8 +124,7 @@ impl FrictionParams {
             return 0.0;
         }
         let r = v / self.stribeck_velocity_m_per_s;
-        -(self.coulomb_n + (self.static_n - self.coulomb_n) * (-r * r).exp())
-            * (v / self.tanh_velocity_m_per_s).tanh()
+        -(self.coulomb_n + (self.static_n - self.coulomb_n) * (-r * r).exp()) * (v / self.tanh_velocity_m_per_s).tanh()
     }
 }
 
@@ -165,64 +147,21 @@ pub struct UncertaintyParams {
 impl UncertaintyParams {
     /// Range checks.
     pub fn validate(&self, errors: &mut Vec<RangeError>) {
-        check_range(
-            errors,
-            "viscous_friction_deviation",
-            self.viscous_friction_deviation,
-            -0.9,
-            10.0,
-            "(fraction)",
-        );
-        check_range(
-            errors,
-            "bulk_modulus_deviation",
-            self.bulk_modulus_deviation,
-            -0.9,
-            10.0,
-            "(fraction)",
-        );
-        check_range(
-            errors,
-            "leakage_extra_m3_per_s_pa",
-            self.leakage_extra_m3_per_s_pa,
-            0.0,
-            1e-9,
-            "m³/(s·Pa)",
-        );
-        check_range(
-            errors,
-            "leakage_bias_m3_per_s",
-            self.leakage_bias_m3_per_s,
-            -1e-4,
-            1e-4,
-            "m³/s",
-        );
+        check_range(errors, "viscous_friction_deviation", self.viscous_friction_deviation, -0.9, 10.0, "(fraction)");
+        check_range(errors, "bulk_modulus_deviation", self.bulk_modulus_deviation, -0.9, 10.0, "(fraction)");
+        check_range(errors, "leakage_extra_m3_per_s_pa", self.leakage_extra_m3_per_s_pa, 0.0, 1e-9, "m³/(s·Pa)");
+        check_range(errors, "leakage_bias_m3_per_s", self.leakage_bias_m3_per_s, -1e-4, 1e-4, "m³/s");
         let f = &self.friction;
         check_range(errors, "friction.coulomb_n", f.coulomb_n, 0.0, 1e5, "N");
         check_range(errors, "friction.static_n", f.static_n, 0.0, 1e5, "N");
-        check_range(
-            errors,
-            "friction.stribeck_velocity_m_per_s",
-            f.stribeck_velocity_m_per_s,
-            1e-6,
-            10.0,
-            "m/s",
-        );
-        check_range(
-            errors,
-            "friction.tanh_velocity_m_per_s",
-            f.tanh_velocity_m_per_s,
-            1e-6,
-            1.0,
-            "m/s",
-        );
+        check_range(errors, "friction.stribeck_velocity_m_per_s", f.stribeck_velocity_m_per_s, 1e-6, 10.0, "m/s");
+        check_range(errors, "friction.tanh_velocity_m_per_s", f.tanh_velocity_m_per_s, 1e-6, 1.0, "m/s");
     }
 
     /// The true cylinder parameters given the nominal ones.
     pub fn true_cylinder(&self, nominal: &CylinderParams) -> CylinderParams {
         CylinderParams {
-            viscous_friction_n_s_per_m: nominal.viscous_friction_n_s_per_m
-                * (1.0 + self.viscous_friction_deviation),
+            viscous_friction_n_s_per_m: nominal.viscous_friction_n_s_per_m * (1.0 + self.viscous_friction_deviation),
             bulk_modulus_pa: nominal.bulk_modulus_pa * (1.0 + self.bulk_modulus_deviation),
             ..*nominal
         }
@@ -264,30 +203,9 @@ impl Default for SensorParams {
 impl SensorParams {
     /// Range checks.
     pub fn validate(&self, errors: &mut Vec<RangeError>) {
-        check_range(
-            errors,
-            "position_resolution_m",
-            self.position_resolution_m,
-            1e-12,
-            1e-3,
-            "m",
-        );
-        check_range(
-            errors,
-            "pressure_noise_std_pa",
-            self.pressure_noise_std_pa,
-            0.0,
-            1e6,
-            "Pa",
-        );
-        check_range(
-            errors,
-            "pressure_range_pa",
-            self.pressure_range_pa,
-            1e5,
-            1e9,
-            "Pa",
-        );
+        check_range(errors, "position_resolution_m", self.position_resolution_m, 1e-12, 1e-3, "m");
+        check_range(errors, "pressure_noise_std_pa", self.pressure_noise_std_pa, 0.0, 1e6, "Pa");
+        check_range(errors, "pressure_range_pa", self.pressure_range_pa, 1e5, 1e9, "Pa");
         if !(2..=32).contains(&self.pressure_bits) {
             errors.push(RangeError {
                 key: "pressure_bits".into(),

@@ -27,11 +27,7 @@ pub struct Plant {
 
 impl Plant {
     /// A plant whose true parameters are `nominal` with `uncertainty` applied.
-    pub fn new(
-        nominal: &CylinderParams,
-        params: &PlantParams,
-        uncertainty: &UncertaintyParams,
-    ) -> Self {
+    pub fn new(nominal: &CylinderParams, params: &PlantParams, uncertainty: &UncertaintyParams) -> Self {
         Self {
             cyl: uncertainty.true_cylinder(nominal),
             friction: uncertainty.friction,
@@ -40,12 +36,7 @@ impl Plant {
             stroke: (params.stroke_min_m, params.stroke_max_m),
             valve_limit_v: params.valve_limit_v,
             substeps: params.substeps,
-            state: [
-                params.initial_position_m,
-                0.0,
-                params.initial_p1_pa,
-                params.initial_p2_pa,
-            ],
+            state: [params.initial_position_m, 0.0, params.initial_p1_pa, params.initial_p2_pa],
             end_stop: 0,
         }
     }
@@ -97,13 +88,10 @@ impl Plant {
         let qe = -self.leak_extra * pl + self.leak_bias;
         let ct = c.leakage_m3_per_s_pa;
         // eq. (1), with F_f = B·ẋ_p and F_d the unmodelled friction
-        let mut a = (pl * c.area_m2 - c.viscous_friction_n_s_per_m * v + self.friction.force_n(v))
-            / c.mass_kg;
+        let mut a = (pl * c.area_m2 - c.viscous_friction_n_s_per_m * v + self.friction.force_n(v)) / c.mass_kg;
         let mut dx = v;
         // An end stop is a rigid, inelastic wall: it cancels any motion and force into it.
-        if (x <= self.stroke.0 && v <= 0.0 && a < 0.0)
-            || (x >= self.stroke.1 && v >= 0.0 && a > 0.0)
-        {
+        if (x <= self.stroke.0 && v <= 0.0 && a < 0.0) || (x >= self.stroke.1 && v >= 0.0 && a > 0.0) {
             a = 0.0;
             if v == 0.0 {
                 dx = 0.0;
@@ -196,12 +184,7 @@ pub fn segment_steps(substeps: u32, period_s: f64, io_delay_s: f64) -> (u32, u32
 
 #[inline]
 fn axpy(s: &StateVec, h: f64, k: &StateVec) -> StateVec {
-    [
-        s[0] + h * k[0],
-        s[1] + h * k[1],
-        s[2] + h * k[2],
-        s[3] + h * k[3],
-    ]
+    [s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3]]
 }
 
 #[cfg(test)]
@@ -211,11 +194,7 @@ mod tests {
     const T: f64 = 500e-6;
 
     fn nominal() -> Plant {
-        Plant::new(
-            &CylinderParams::default(),
-            &PlantParams::default(),
-            &UncertaintyParams::default(),
-        )
+        Plant::new(&CylinderParams::default(), &PlantParams::default(), &UncertaintyParams::default())
     }
 
     /// Relative error of RK4 at the default 8 sub-steps against a reference at 1024
@@ -224,10 +203,7 @@ mod tests {
         let mk = |n: u32| {
             Plant::new(
                 &CylinderParams::default(),
-                &PlantParams {
-                    substeps: n,
-                    ..Default::default()
-                },
+                &PlantParams { substeps: n, ..Default::default() },
                 &UncertaintyParams::default(),
             )
         };
@@ -241,11 +217,7 @@ mod tests {
             ex = ex.max((a[0] - b[0]).abs() / b[0].abs().max(1e-3));
             ep = ep.max((a[2] - b[2]).abs().max((a[3] - b[3]).abs()) / 5e6);
         }
-        assert!(
-            r.end_stop() == 0 && r.state()[0].abs() > 1e-3,
-            "{:?}",
-            r.state()
-        );
+        assert!(r.end_stop() == 0 && r.state()[0].abs() > 1e-3, "{:?}", r.state());
         (ex, ep)
     }
 
@@ -256,13 +228,8 @@ mod tests {
         assert!(ex < 1e-5 && ep < 1e-5, "position {ex:e}, pressure {ep:e}");
         // and the error shrinks with the step like a 4th-order method should (≥ 8× per halving)
         let (ex16, ep16) = open_loop_error(0.5, 16);
-        println!(
-            "open-loop relative error at 16 sub-steps: position {ex16:.3e}, pressure {ep16:.3e}"
-        );
-        assert!(
-            ex16 < ex / 8.0 && ep16 < ep / 8.0,
-            "{ex16:e} vs {ex:e}, {ep16:e} vs {ep:e}"
-        );
+        println!("open-loop relative error at 16 sub-steps: position {ex16:.3e}, pressure {ep16:.3e}");
+        assert!(ex16 < ex / 8.0 && ep16 < ep / 8.0, "{ex16:e} vs {ex:e}, {ep16:e} vs {ep:e}");
     }
 
     #[test]
@@ -277,13 +244,9 @@ mod tests {
         let c = CylinderParams::default();
         let (q1, _) = c.valve_flows_m3_per_s(u, p1, p2);
         let (v1, _) = c.volumes_m3(x);
-        let dp1 =
-            c.bulk_modulus_pa / v1 * (-c.area_m2 * v - c.leakage_m3_per_s_pa * (p1 - p2) + q1);
+        let dp1 = c.bulk_modulus_pa / v1 * (-c.area_m2 * v - c.leakage_m3_per_s_pa * (p1 - p2) + q1);
         assert!(dp1.abs() < 1e3, "P1 not settled: {dp1} Pa/s");
-        assert!(
-            ((p1 - p2) * c.area_m2 - 4000.0 * v).abs() < 1.0,
-            "force balance {p1} {p2} {v}"
-        );
+        assert!(((p1 - p2) * c.area_m2 - 4000.0 * v).abs() < 1.0, "force balance {p1} {p2} {v}");
         assert!(v > 0.0);
     }
 
@@ -340,45 +303,24 @@ mod tests {
         };
         let base = run(UncertaintyParams::default());
         let variants = [
+            UncertaintyParams { viscous_friction_deviation: 0.1, ..Default::default() },
+            UncertaintyParams { bulk_modulus_deviation: -0.15, ..Default::default() },
             UncertaintyParams {
-                viscous_friction_deviation: 0.1,
+                friction: FrictionParams { enabled: true, ..Default::default() },
                 ..Default::default()
             },
-            UncertaintyParams {
-                bulk_modulus_deviation: -0.15,
-                ..Default::default()
-            },
-            UncertaintyParams {
-                friction: FrictionParams {
-                    enabled: true,
-                    ..Default::default()
-                },
-                ..Default::default()
-            },
-            UncertaintyParams {
-                leakage_extra_m3_per_s_pa: 2e-12,
-                ..Default::default()
-            },
-            UncertaintyParams {
-                leakage_bias_m3_per_s: 2e-7,
-                ..Default::default()
-            },
+            UncertaintyParams { leakage_extra_m3_per_s_pa: 2e-12, ..Default::default() },
+            UncertaintyParams { leakage_bias_m3_per_s: 2e-7, ..Default::default() },
         ];
         for v in variants {
             let s = run(v);
-            assert!(
-                (s[0] - base[0]).abs() > 1e-9 || (s[2] - base[2]).abs() > 1.0,
-                "{v:?} had no effect"
-            );
+            assert!((s[0] - base[0]).abs() > 1e-9 || (s[2] - base[2]).abs() > 1.0, "{v:?} had no effect");
         }
     }
 
     #[test]
     fn friction_follows_the_stribeck_curve() {
-        let f = FrictionParams {
-            enabled: true,
-            ..Default::default()
-        };
+        let f = FrictionParams { enabled: true, ..Default::default() };
         assert_eq!(f.force_n(0.0), 0.0);
         // well above v_t and v_s: Coulomb level, opposing motion
         assert!((f.force_n(0.5) + 50.0).abs() < 1e-6);

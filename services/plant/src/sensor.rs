@@ -42,12 +42,7 @@ impl Sensors {
     /// Samples the true state.
     pub fn read(&mut self, s: &StateVec) -> Reading {
         if self.params.ideal {
-            return Reading {
-                position_m: s[0],
-                p1_pa: s[2],
-                p2_pa: s[3],
-                velocity_m_per_s: Some(s[1]),
-            };
+            return Reading { position_m: s[0], p1_pa: s[2], p2_pa: s[3], velocity_m_per_s: Some(s[1]) };
         }
         let res = self.params.position_resolution_m;
         let p1 = s[2] + self.noise.sample(&mut self.rng);
@@ -75,23 +70,12 @@ mod tests {
     fn ideal_passes_the_truth() {
         let mut s = Sensors::new(&SensorParams::default());
         let r = s.read(&[0.0123456789, 0.05, 5e6, 4e6]);
-        assert_eq!(
-            r,
-            Reading {
-                position_m: 0.0123456789,
-                p1_pa: 5e6,
-                p2_pa: 4e6,
-                velocity_m_per_s: Some(0.05)
-            }
-        );
+        assert_eq!(r, Reading { position_m: 0.0123456789, p1_pa: 5e6, p2_pa: 4e6, velocity_m_per_s: Some(0.05) });
     }
 
     #[test]
     fn realistic_quantises_and_adds_seeded_noise() {
-        let p = SensorParams {
-            ideal: false,
-            ..Default::default()
-        };
+        let p = SensorParams { ideal: false, ..Default::default() };
         let (mut a, mut b) = (Sensors::new(&p), Sensors::new(&p));
         let lsb = 20e6 / 65535.0;
         let mut sum = 0.0;
@@ -99,11 +83,7 @@ mod tests {
         let n = 20000;
         for _ in 0..n {
             let ra = a.read(&[0.01234567, 0.0, 5e6, 5e6]);
-            assert_eq!(
-                ra,
-                b.read(&[0.01234567, 0.0, 5e6, 5e6]),
-                "same seed, same noise"
-            );
+            assert_eq!(ra, b.read(&[0.01234567, 0.0, 5e6, 5e6]), "same seed, same noise");
             assert!((ra.position_m - 0.0123457).abs() < 1e-12);
             assert!(ra.velocity_m_per_s.is_none());
             let code = ra.p1_pa / lsb;

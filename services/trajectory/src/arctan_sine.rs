@@ -14,10 +14,7 @@ pub struct ArctanSine {
 impl ArctanSine {
     /// Amplitude `amplitude_m`, frequency `frequency_hz`.
     pub fn new(amplitude_m: f64, frequency_hz: f64) -> Self {
-        Self {
-            gain: amplitude_m / core::f64::consts::FRAC_PI_4,
-            omega: 2.0 * core::f64::consts::PI * frequency_hz,
-        }
+        Self { gain: amplitude_m / core::f64::consts::FRAC_PI_4, omega: 2.0 * core::f64::consts::PI * frequency_hz }
     }
 
     /// The setpoint at time `t_s` (t ≥ 0).
@@ -30,8 +27,7 @@ impl ArctanSine {
         let f1 = w * c / g;
         let f2 = -w * w * s / g - 2.0 * w * w * s * c * c / (g * g);
         let w3 = w * w * w;
-        let f3 = -w3 * c / g + 2.0 * w3 * s * s * c / (g * g)
-            - 2.0 * w3 * (c * c * c - 2.0 * s * s * c) / (g * g)
+        let f3 = -w3 * c / g + 2.0 * w3 * s * s * c / (g * g) - 2.0 * w3 * (c * c * c - 2.0 * s * s * c) / (g * g)
             + 8.0 * w3 * s * s * c * c * c / (g * g * g);
         // h = 1 − e^(−t) and its derivatives
         let e = (-t_s).exp();
@@ -60,10 +56,7 @@ mod tests {
                 let t = 0.05 + i as f64 * 0.0517 / f;
                 let (m, q) = (p.at(t - h), p.at(t + h));
                 let x = p.at(t);
-                let scale = |v: f64| {
-                    v.abs()
-                        .max(1e-3 * a * (2.0 * core::f64::consts::PI * f).powi(3))
-                };
+                let scale = |v: f64| v.abs().max(1e-3 * a * (2.0 * core::f64::consts::PI * f).powi(3));
                 let d1 = (q.position_m - m.position_m) / (2.0 * h);
                 let d2 = (q.velocity_m_per_s - m.velocity_m_per_s) / (2.0 * h);
                 let d3 = (q.acceleration_m_per_s2 - m.acceleration_m_per_s2) / (2.0 * h);
@@ -77,11 +70,7 @@ mod tests {
                     "a at t={t}: {d2} vs {}",
                     x.acceleration_m_per_s2
                 );
-                assert!(
-                    (d3 - x.jerk_m_per_s3).abs() < 1e-5 * scale(d3),
-                    "j at t={t}: {d3} vs {}",
-                    x.jerk_m_per_s3
-                );
+                assert!((d3 - x.jerk_m_per_s3).abs() < 1e-5 * scale(d3), "j at t={t}: {d3} vs {}", x.jerk_m_per_s3);
             }
         }
     }
@@ -94,9 +83,6 @@ mod tests {
         assert_eq!(s0.velocity_m_per_s, 0.0);
         // peak of a later period: sin = 1 at t = 0.5 + 2n s
         let peak = p.at(10.5).position_m;
-        assert!(
-            (peak - 0.02 * (1.0 - (-10.5f64).exp())).abs() < 1e-12,
-            "{peak}"
-        );
+        assert!((peak - 0.02 * (1.0 - (-10.5f64).exp())).abs() < 1e-12, "{peak}");
     }
 }

@@ -48,10 +48,7 @@ fn default_frequency() -> f64 {
 
 impl Default for TrajectoryParams {
     fn default() -> Self {
-        TrajectoryParams::ArctanSine {
-            amplitude_m: default_amplitude(),
-            frequency_hz: default_frequency(),
-        }
+        TrajectoryParams::ArctanSine { amplitude_m: default_amplitude(), frequency_hz: default_frequency() }
     }
 }
 
@@ -62,19 +59,9 @@ impl TrajectoryParams {
     /// Range checks against the stroke [`stroke_min_m`, `stroke_max_m`].
     pub fn validate(&self, stroke: (f64, f64), errors: &mut Vec<RangeError>) {
         match *self {
-            TrajectoryParams::ArctanSine {
-                amplitude_m,
-                frequency_hz,
-            } => {
+            TrajectoryParams::ArctanSine { amplitude_m, frequency_hz } => {
                 let reach = stroke.0.abs().min(stroke.1.abs());
-                hil_model::check_range(
-                    errors,
-                    "amplitude_m",
-                    amplitude_m,
-                    0.0,
-                    reach,
-                    "m (inside the stroke)",
-                );
+                hil_model::check_range(errors, "amplitude_m", amplitude_m, 0.0, reach, "m (inside the stroke)");
                 hil_model::check_range(errors, "frequency_hz", frequency_hz, 1e-3, 50.0, "Hz");
             }
         }
@@ -91,10 +78,9 @@ impl TrajectoryParams {
     /// A generator for this trajectory.
     pub fn generator(&self) -> Generator {
         match *self {
-            TrajectoryParams::ArctanSine {
-                amplitude_m,
-                frequency_hz,
-            } => Generator::ArctanSine(ArctanSine::new(amplitude_m, frequency_hz)),
+            TrajectoryParams::ArctanSine { amplitude_m, frequency_hz } => {
+                Generator::ArctanSine(ArctanSine::new(amplitude_m, frequency_hz))
+            }
         }
     }
 }

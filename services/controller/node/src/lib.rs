@@ -56,18 +56,12 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
     let wake_me = domain.event(names::WAKE_CONTROLLER)?;
     let wake_plant = domain.event(names::WAKE_PLANT)?;
 
-    let listener = wake_me
-        .listener_builder()
-        .create()
-        .map_err(|e| format!("listener: {e:?}"))?;
+    let listener = wake_me.listener_builder().create().map_err(|e| format!("listener: {e:?}"))?;
     let sensor_sub = domain.subscriber(&sensor_topic, names::SENSOR, LOOP_BUFFER)?;
     let setpoint_sub = domain.subscriber(&setpoint_topic, names::SETPOINT, SETPOINT_BUFFER)?;
     let status_sub = domain.subscriber(&status_topic, names::RUN_STATUS, 4)?;
     let telemetry_pub = domain.publisher(&telemetry_topic)?;
-    let plant_notifier = wake_plant
-        .notifier_builder()
-        .create()
-        .map_err(|e| format!("notifier: {e:?}"))?;
+    let plant_notifier = wake_plant.notifier_builder().create().map_err(|e| format!("notifier: {e:?}"))?;
     // created last: the plant takes a command publisher as "controller present"
     let command_pub = domain.publisher(&command_topic)?;
 
@@ -79,11 +73,7 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
             lock_memory: s.realtime.lock_memory,
         },
     );
-    tracing::info!(
-        "controller: {:?} in domain {} granted {granted:?}",
-        s.controller.kind,
-        domain.name()
-    );
+    tracing::info!("controller: {:?} in domain {} granted {granted:?}", s.controller.kind, domain.name());
 
     let period_s = s.timing.period_s();
     let mut controller = Controller::new(&s.controller, &s.model, period_s);
@@ -94,31 +84,19 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
     let mut answered = 0u64;
     let mut last_sensor_at = monotonic_ns();
     let mut running = false;
-    let silence_ns = s.timing.watchdog_ms as u64 * 1_000_000
-        + if s.run.mode == Mode::Realtime {
-            1_000_000_000
-        } else {
-            0
-        };
+    let silence_ns =
+        s.timing.watchdog_ms as u64 * 1_000_000 + if s.run.mode == Mode::Realtime { 1_000_000_000 } else { 0 };
 
     loop {
         let mut preroll = false;
-        let _ = listener.timed_wait(
-            |e| preroll |= e.id == EVENT_PREROLL,
-            Duration::from_millis(100),
-        );
+        let _ = listener.timed_wait(|e| preroll |= e.id == EVENT_PREROLL, Duration::from_millis(100));
         let woke = monotonic_ns();
         if preroll {
             // rehearse the tick's path without data: the law on a throw-away copy, and the
             // notification back to the plant
             let mut rehearsal = controller.clone();
             std::hint::black_box(rehearsal.update(
-                &Measurement {
-                    position_m: 0.0,
-                    velocity_m_per_s: 0.0,
-                    p1_pa: 5e6,
-                    p2_pa: 5e6,
-                },
+                &Measurement { position_m: 0.0, velocity_m_per_s: 0.0, p1_pa: 5e6, p2_pa: 5e6 },
                 &Reference::default(),
             ));
             let _ = plant_notifier.notify_with_custom_event_id(EVENT_PREROLL);
@@ -126,21 +104,12 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
         let mut finished = false;
         while let Some(st) = status_sub.receive().map_err(|e| format!("status: {e:?}"))? {
             if st.phase == run_phase::RUNNING && !running {
-                warm_up(&[
-                    &sensor_sub,
-                    &setpoint_sub,
-                    &command_pub,
-                    &telemetry_pub,
-                    &plant_notifier,
-                ]);
+                warm_up(&[&sensor_sub, &setpoint_sub, &command_pub, &telemetry_pub, &plant_notifier]);
             }
             running |= st.phase == run_phase::RUNNING;
             finished |= st.phase == run_phase::FINISHED;
         }
-        while let Some(sp) = setpoint_sub
-            .receive()
-            .map_err(|e| format!("setpoint: {e:?}"))?
-        {
+        while let Some(sp) = setpoint_sub.receive().map_err(|e| format!("setpoint: {e:?}"))? {
             ring[(sp.tick as usize) % RING] = Some(*sp);
         }
         while let Some(sample) = sensor_sub.receive().map_err(|e| format!("sensor: {e:?}"))? {
@@ -148,20 +117,20 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
                 if sample.tick > old.tick {
                     // the plant has moved on: answering k now would only be dropped as late
                     given_up += 1;
-                    tracing::debug!("controller: sensor {} superseded by {} before it could be answered; skipped", old.tick, sample.tick);
+                    tracing::debug!(
+                        "controller: sensor {} superseded by {} before it could be answered; skipped",
+                        old.tick,
+                        sample.tick
+                    );
                 }
             }
             pending = Some((*sample, woke));
             last_sensor_at = woke;
         }
         if let Some((sample, woke_at)) = pending {
-            if let Some(sp) =
-                ring[(sample.tick as usize) % RING].filter(|sp| sp.tick == sample.tick)
-            {
+            if let Some(sp) = ring[(sample.tick as usize) % RING].filter(|sp| sp.tick == sample.tick) {
                 let v_est = velocity.update(sample.position_m);
-                let v = if s.controller.velocity.use_sensor
-                    && sample.status & sensor_status::VELOCITY_VALID != 0
-                {
+                let v = if s.controller.velocity.use_sensor && sample.status & sensor_status::VELOCITY_VALID != 0 {
                     sample.velocity_m_per_s
                 } else {
                     v_est
@@ -187,10 +156,7 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
                 }
                 if out.non_finite {
                     status |= command_status::FAULT_NON_FINITE;
-                    tracing::error!(
-                        "controller: non-finite input or output at tick {}: commanding 0 V",
-                        sample.tick
-                    );
+                    tracing::error!("controller: non-finite input or output at tick {}: commanding 0 V", sample.tick);
                 }
                 let published = monotonic_ns();
                 command_pub
@@ -224,10 +190,7 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
             break;
         }
         if running && monotonic_ns() - last_sensor_at > silence_ns {
-            tracing::error!(
-                "controller: no sensor sample for {} ms: plant is dead",
-                silence_ns / 1_000_000
-            );
+            tracing::error!("controller: no sensor sample for {} ms: plant is dead", silence_ns / 1_000_000);
             return Ok(false);
         }
     }

@@ -68,8 +68,7 @@ pub fn main(args: Args) -> ExitCode {
 }
 
 fn run(args: &Args, s: &Scenario) -> Result<(), Error> {
-    std::fs::create_dir_all(&args.out)
-        .map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out).map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
     let writer = TickWriter::create(&args.out, s)?;
     let (tx, rx) = unbounded::<Sample>();
     let out = args.out.clone();
@@ -91,12 +90,7 @@ fn write_all(mut writer: TickWriter, rx: Receiver<Sample>, out: PathBuf) -> Resu
     let path = out.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(&summary)? + "\n")
         .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
-    tracing::info!(
-        "logger: wrote {} ({} ticks, {} samples lost)",
-        path.display(),
-        summary.ticks,
-        summary.samples.lost
-    );
+    tracing::info!("logger: wrote {} ({} ticks, {} samples lost)", path.display(), summary.ticks, summary.samples.lost);
     Ok(())
 }
 
@@ -116,10 +110,7 @@ fn receive(args: &Args, s: &Scenario, tx: Sender<Sample>) -> Result<(), Error> {
     let telemetry = domain.subscriber(&t_telemetry, names::TELEMETRY, LOG_BUFFER)?;
     let status = domain.subscriber(&t_status, names::RUN_STATUS, 4)?;
     // created last: the plant takes (listener, plant-state subscriber) as "logger present"
-    let listener = wake
-        .listener_builder()
-        .create()
-        .map_err(|e| format!("listener: {e:?}"))?;
+    let listener = wake.listener_builder().create().map_err(|e| format!("listener: {e:?}"))?;
     let state = domain.subscriber(&t_state, names::PLANT_STATE, LOG_BUFFER)?;
     apply_realtime(
         "logger",
@@ -168,13 +159,8 @@ fn receive(args: &Args, s: &Scenario, tx: Sender<Sample>) -> Result<(), Error> {
             }
         }
         // interrupted: wait for the plant's FINISHED (it stops within a tick), at most 2 s
-        if stop.load(Ordering::SeqCst)
-            && finished_at.is_none()
-            && now - *stop_at.get_or_insert(now) > 2_000_000_000
-        {
-            tracing::warn!(
-                "logger: interrupted without the plant's end of run; writing what was received"
-            );
+        if stop.load(Ordering::SeqCst) && finished_at.is_none() && now - *stop_at.get_or_insert(now) > 2_000_000_000 {
+            tracing::warn!("logger: interrupted without the plant's end of run; writing what was received");
             break;
         }
     }

@@ -35,9 +35,7 @@ impl Partial {
             self.state.is_some(),
             self.plant_tm.is_some(),
         ];
-        have.iter()
-            .zip(newest)
-            .all(|(&h, n)| h || n.is_some_and(|n| n > tick))
+        have.iter().zip(newest).all(|(&h, n)| h || n.is_some_and(|n| n > tick))
     }
 }
 
@@ -203,8 +201,7 @@ impl TickWriter {
     /// Creates `ticks.csv` in `dir`.
     pub fn create(dir: &Path, s: &Scenario) -> Result<Self, Error> {
         let path = dir.join("ticks.csv");
-        let file =
-            File::create(&path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+        let file = File::create(&path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
         let ticks = s.ticks();
         let window_ticks = (s.window_s() / s.timing.period_s()).round() as u64;
         Ok(Self {
@@ -260,8 +257,7 @@ impl TickWriter {
             }
             Sample::State(x) => {
                 self.note(3, x.tick);
-                self.newest_plant_tick =
-                    Some(self.newest_plant_tick.map_or(x.tick, |t| t.max(x.tick)));
+                self.newest_plant_tick = Some(self.newest_plant_tick.map_or(x.tick, |t| t.max(x.tick)));
                 if x.tick >= self.next_row {
                     self.pending.entry(x.tick).or_default().state = Some(x);
                 }
@@ -306,9 +302,7 @@ impl TickWriter {
 
     fn write_row(&mut self, tick: u64, p: &Partial) -> Result<(), Error> {
         let period_ns = self.scenario.timing.period_ns();
-        let miss = p
-            .state
-            .is_some_and(|s| s.status & plant_status::DEADLINE_MISS != 0);
+        let miss = p.state.is_some_and(|s| s.status & plant_status::DEADLINE_MISS != 0);
         self.misses.push(miss);
         let z1 = match (p.sensor, p.setpoint) {
             (Some(s), Some(d)) => Some(s.position_m - d.position_m),
@@ -346,14 +340,11 @@ impl TickWriter {
         if let Some(c) = p.command {
             self.compute.record_ns(c.compute_ns as i64);
             if let Some(s) = p.sensor {
-                self.stage1
-                    .record_ns(c.sensor_received_mono_ns as i64 - s.published_mono_ns as i64);
+                self.stage1.record_ns(c.sensor_received_mono_ns as i64 - s.published_mono_ns as i64);
             }
-            self.stage2
-                .record_ns(c.published_mono_ns as i64 - c.sensor_received_mono_ns as i64);
+            self.stage2.record_ns(c.published_mono_ns as i64 - c.sensor_received_mono_ns as i64);
             if let Some(tm) = p.plant_tm.filter(|t| t.peer_mono_ns != 0) {
-                self.stage3
-                    .record_ns(tm.peer_mono_ns as i64 - c.published_mono_ns as i64);
+                self.stage3.record_ns(tm.peer_mono_ns as i64 - c.published_mono_ns as i64);
             }
         }
         let row = Row {
@@ -385,18 +376,14 @@ impl TickWriter {
             loop_latency_us: latency_us,
             controller_compute_us: p.command.map(|c| c.compute_ns as f64 / 1000.0),
         };
-        self.csv
-            .serialize(row)
-            .map_err(|e| format!("ticks.csv: {e}"))?;
+        self.csv.serialize(row).map_err(|e| format!("ticks.csv: {e}"))?;
         self.rows += 1;
         Ok(())
     }
 
     /// Writes the remaining rows, flushes `ticks.csv` and returns the summary.
     pub fn finish(mut self) -> Result<Summary, Error> {
-        let ticks = self
-            .finished
-            .map_or(self.newest_plant_tick.map_or(0, |t| t + 1), |f| f.ticks);
+        let ticks = self.finished.map_or(self.newest_plant_tick.map_or(0, |t| t + 1), |f| f.ticks);
         // setpoints the trajectory published ahead of a run that ended early are not ticks
         self.pending.retain(|&t, _| t < ticks);
         self.flush_ready(true)?;
@@ -409,10 +396,7 @@ impl TickWriter {
         // commands the controller never sent are not transport losses
         let not_sent = self.controller_skipped.min(self.seq[2].lost);
         self.seq[2].lost -= not_sent;
-        let c = |s: &SequenceTracker| TopicCounts {
-            received: s.received,
-            lost: s.lost,
-        };
+        let c = |s: &SequenceTracker| TopicCounts { received: s.received, lost: s.lost };
         let samples = SampleCounts {
             lost: self.seq.iter().map(|s| s.lost).sum(),
             commands_not_sent: not_sent,
@@ -431,9 +415,7 @@ impl TickWriter {
             _ => "unknown",
         };
         let ticks_per_s = match (self.first_wake, self.last_done) {
-            (Some(a), Some(b)) if b > a && ticks > 1 => {
-                Some(ticks as f64 / ((b - a) as f64 * 1e-9))
-            }
+            (Some(a), Some(b)) if b > a && ticks > 1 => Some(ticks as f64 / ((b - a) as f64 * 1e-9)),
             _ => None,
         };
         Ok(Summary {
@@ -542,24 +524,12 @@ mod tests {
     fn a_late_command_still_lands_in_its_row_and_skips_are_not_losses() {
         let dir = std::env::temp_dir().join(format!("hil-join-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let s = Scenario {
-            run: hil_scenario::RunParams {
-                mode: Mode::Lockstep,
-                duration_s: 0.002,
-            },
-            ..Default::default()
-        };
+        let s =
+            Scenario { run: hil_scenario::RunParams { mode: Mode::Lockstep, duration_s: 0.002 }, ..Default::default() };
         let mut w = TickWriter::create(&dir, &s).unwrap();
         // tick 1 is missed by the plant; its command arrives after the plant's ticks 2 and 3;
         // the command of tick 2 is never sent (skipped by the controller).
-        let mut order = vec![
-            setpoint(0),
-            setpoint(1),
-            setpoint(2),
-            setpoint(3),
-            sensor(0),
-            command(0),
-        ];
+        let mut order = vec![setpoint(0), setpoint(1), setpoint(2), setpoint(3), sensor(0), command(0)];
         order.extend(state(0, false));
         order.push(sensor(1));
         order.extend(state(1, true));
@@ -585,18 +555,8 @@ mod tests {
         }
         let summary = w.finish().unwrap();
         let text = std::fs::read_to_string(dir.join("ticks.csv")).unwrap();
-        let rows: Vec<Vec<&str>> = text
-            .lines()
-            .skip(1)
-            .map(|l| l.split(',').collect())
-            .collect();
-        let u_col = text
-            .lines()
-            .next()
-            .unwrap()
-            .split(',')
-            .position(|h| h == "u_v")
-            .unwrap();
+        let rows: Vec<Vec<&str>> = text.lines().skip(1).map(|l| l.split(',').collect()).collect();
+        let u_col = text.lines().next().unwrap().split(',').position(|h| h == "u_v").unwrap();
         assert_eq!(rows.len(), 4);
         assert_eq!(rows[1][u_col], "1.0", "late command joined");
         assert_eq!(rows[2][u_col], "", "skipped command absent");

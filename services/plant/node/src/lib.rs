@@ -16,10 +16,7 @@ use hil_scenario::{Mode, Scenario, ScenarioArgs};
 
 /// Command line of the plant process.
 #[derive(Debug, Clone, clap::Parser)]
-#[command(
-    name = "hil-plant",
-    about = "Plant process of the HIL stack (emulated cylinder and servo valve)"
-)]
+#[command(name = "hil-plant", about = "Plant process of the HIL stack (emulated cylinder and servo valve)")]
 pub struct Args {
     /// iceoryx2 domain of the run (1–64 of A-Z a-z 0-9 _ -).
     #[arg(long)]
@@ -81,24 +78,13 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
     let wake_logger = domain.event(names::WAKE_LOGGER)?;
 
     let command_sub = domain.subscriber(&command_topic, names::COMMAND, LOOP_BUFFER)?;
-    let listener = wake_plant
-        .listener_builder()
-        .create()
-        .map_err(|e| format!("listener: {e:?}"))?;
+    let listener = wake_plant.listener_builder().create().map_err(|e| format!("listener: {e:?}"))?;
     let sensor_pub = domain.publisher(&sensor_topic)?;
     let state_pub = domain.publisher(&state_topic)?;
     let telemetry_pub = domain.publisher(&telemetry_topic)?;
     let status_pub = domain.publisher(&status_topic)?;
-    let notify = |e: &EventService| {
-        e.notifier_builder()
-            .create()
-            .map_err(|e| format!("notifier: {e:?}"))
-    };
-    let (n_ctrl, n_traj, n_log) = (
-        notify(&wake_controller)?,
-        notify(&wake_trajectory)?,
-        notify(&wake_logger)?,
-    );
+    let notify = |e: &EventService| e.notifier_builder().create().map_err(|e| format!("notifier: {e:?}"));
+    let (n_ctrl, n_traj, n_log) = (notify(&wake_controller)?, notify(&wake_trajectory)?, notify(&wake_logger)?);
 
     let granted = apply_realtime(
         "plant",
@@ -108,11 +94,7 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
             lock_memory: s.realtime.lock_memory,
         },
     );
-    tracing::info!(
-        "plant: domain {} mode {} granted {granted:?}",
-        domain.name(),
-        s.run.mode.as_str()
-    );
+    tracing::info!("plant: domain {} mode {} granted {granted:?}", domain.name(), s.run.mode.as_str());
 
     // Peers: a controller (command publisher + its wake listener), a trajectory (setpoint
     // publisher + listener) and, unless told otherwise, a logger (listener + subscriber).
@@ -121,8 +103,7 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
     loop {
         let ctrl = pubsub_counts(&command_topic).0 >= 1 && listener_count(&wake_controller) >= 1;
         let traj = pubsub_counts(&setpoint_topic).0 >= 1 && listener_count(&wake_trajectory) >= 1;
-        let log = args.no_logger
-            || (listener_count(&wake_logger) >= 1 && pubsub_counts(&state_topic).1 >= 1);
+        let log = args.no_logger || (listener_count(&wake_logger) >= 1 && pubsub_counts(&state_topic).1 >= 1);
         if ctrl && traj && log {
             break;
         }
@@ -151,27 +132,13 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
         std::thread::sleep(Duration::from_millis(2));
     }
 
-    warm_up(&[
-        &sensor_pub,
-        &state_pub,
-        &telemetry_pub,
-        &status_pub,
-        &command_sub,
-        &n_ctrl,
-        &n_traj,
-        &n_log,
-    ]);
+    warm_up(&[&sensor_pub, &state_pub, &telemetry_pub, &status_pub, &command_sub, &n_ctrl, &n_traj, &n_log]);
     let ticks = s.ticks();
     let period_ns = s.timing.period_ns();
     let (period_s, tau_s) = (s.timing.period_s(), s.timing.io_delay_s());
     let tau_ns = s.timing.io_delay_us as u64 * 1000;
     let watchdog_ns = s.timing.watchdog_ms as u64 * 1_000_000;
-    let t0 = monotonic_ns()
-        + if lockstep {
-            0
-        } else {
-            s.timing.start_delay_ms as u64 * 1_000_000
-        };
+    let t0 = monotonic_ns() + if lockstep { 0 } else { s.timing.start_delay_ms as u64 * 1_000_000 };
     let announce = |phase, reason, ticks, misses, valve_voltage_v| -> Result<(), Error> {
         status_pub
             .send_copy(RunStatus {
@@ -214,11 +181,7 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
             if now < due {
                 let _ = listener.timed_wait(|_| {}, Duration::from_nanos(due - now));
             }
-            while command_sub
-                .receive()
-                .map_err(|e| format!("command receive: {e:?}"))?
-                .is_some()
-            {}
+            while command_sub.receive().map_err(|e| format!("command receive: {e:?}"))?.is_some() {}
         }
     }
     let mut u_prev = 0.0;
@@ -232,11 +195,7 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
             reason = end_reason::INTERRUPTED;
             break;
         }
-        let (deadline, wake) = if lockstep {
-            (0, monotonic_ns())
-        } else {
-            pacer.wait_for(&mut clock, k)
-        };
+        let (deadline, wake) = if lockstep { (0, monotonic_ns()) } else { pacer.wait_for(&mut clock, k) };
         let x = plant.state();
         let mut r = sensors.read(&x);
         if s.faults.sensor_nan_at_tick == Some(k) {
@@ -277,18 +236,11 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
         let mut compute = monotonic_ns() - c0;
 
         // Command k: until t_k + τ_io in real time, until it arrives (watchdog) in lockstep.
-        let due = if lockstep {
-            monotonic_ns() + watchdog_ns
-        } else {
-            deadline + tau_ns
-        };
+        let due = if lockstep { monotonic_ns() + watchdog_ns } else { deadline + tau_ns };
         let mut command = None;
         let mut received_at = 0;
         'wait: loop {
-            while let Some(c) = command_sub
-                .receive()
-                .map_err(|e| format!("command receive: {e:?}"))?
-            {
+            while let Some(c) = command_sub.receive().map_err(|e| format!("command receive: {e:?}"))? {
                 if c.tick == k {
                     command = Some(*c);
                     received_at = monotonic_ns();
@@ -305,10 +257,7 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
 
         let mut status = stop_bits_to_plant(stop_bits);
         let u_k = match command {
-            Some(c)
-                if c.status & command_status::FAULT_NON_FINITE != 0
-                    || !c.valve_voltage_v.is_finite() =>
-            {
+            Some(c) if c.status & command_status::FAULT_NON_FINITE != 0 || !c.valve_voltage_v.is_finite() => {
                 status |= plant_status::FAULT;
                 reason = end_reason::NON_FINITE;
                 plant.safe_voltage_v()
@@ -366,33 +315,19 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
         u_prev = u_k;
         done = k + 1;
         if status & plant_status::FAULT != 0 {
-            tracing::error!(
-                "plant: fault at tick {k}: valve forced to 0 V ({})",
-                reason_name(reason)
-            );
+            tracing::error!("plant: fault at tick {k}: valve forced to 0 V ({})", reason_name(reason));
             break;
         }
     }
 
     // Last act: the valve to its safe state (0 V). The emulated plant has nothing more to
     // integrate; a DAQ bridge writes 0 V to its output here.
-    announce(
-        run_phase::FINISHED,
-        reason,
-        done,
-        misses,
-        plant.safe_voltage_v(),
-    )?;
-    tracing::info!(
-        "plant: {} after {done} ticks, {misses} deadline misses; valve at 0 V",
-        reason_name(reason)
-    );
+    announce(run_phase::FINISHED, reason, done, misses, plant.safe_voltage_v())?;
+    tracing::info!("plant: {} after {done} ticks, {misses} deadline misses; valve at 0 V", reason_name(reason));
     // Keep the shared memory alive until the subscribers have drained it (they leave on
     // FINISHED), at most 5 s.
     let until = monotonic_ns() + 5_000_000_000;
-    while monotonic_ns() < until
-        && (pubsub_counts(&state_topic).1 > 0 || pubsub_counts(&sensor_topic).1 > 0)
-    {
+    while monotonic_ns() < until && (pubsub_counts(&state_topic).1 > 0 || pubsub_counts(&sensor_topic).1 > 0) {
         std::thread::sleep(Duration::from_millis(5));
     }
     Ok(reason)

@@ -49,17 +49,11 @@ fn run(args: &Args, s: &Scenario) -> Result<(), Error> {
     let wake_me = domain.event(names::WAKE_TRAJECTORY)?;
     let wake_controller = domain.event(names::WAKE_CONTROLLER)?;
 
-    let listener = wake_me
-        .listener_builder()
-        .create()
-        .map_err(|e| format!("listener: {e:?}"))?;
+    let listener = wake_me.listener_builder().create().map_err(|e| format!("listener: {e:?}"))?;
     let sensor_sub = domain.subscriber(&sensor_topic, names::SENSOR, LOOP_BUFFER)?;
     let status_sub = domain.subscriber(&status_topic, names::RUN_STATUS, 4)?;
     let telemetry_pub = domain.publisher(&telemetry_topic)?;
-    let notifier = wake_controller
-        .notifier_builder()
-        .create()
-        .map_err(|e| format!("notifier: {e:?}"))?;
+    let notifier = wake_controller.notifier_builder().create().map_err(|e| format!("notifier: {e:?}"))?;
     let setpoint_pub = domain.publisher(&setpoint_topic)?;
 
     apply_realtime(
@@ -112,11 +106,7 @@ fn run(args: &Args, s: &Scenario) -> Result<(), Error> {
                             velocity_m_per_s: x.velocity_m_per_s,
                             acceleration_m_per_s2: x.acceleration_m_per_s2,
                             jerk_m_per_s3: x.jerk_m_per_s3,
-                            status: if next + 1 == ticks {
-                                setpoint_status::FINISHED
-                            } else {
-                                0
-                            },
+                            status: if next + 1 == ticks { setpoint_status::FINISHED } else { 0 },
                             reserved: 0,
                             published_mono_ns: monotonic_ns(),
                         })

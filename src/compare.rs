@@ -1,0 +1,464 @@
+//! `hil compare`: the paper's Section IV comparison — five controllers on the three
+//! trajectories — through the real four-process stack in lockstep, beside Tables 2–4.
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+use hil_controller::ControllerKind;
+use hil_scenario::{Mode, Scenario, ScenarioArgs};
+use hil_trajectory::TrajectoryParams;
+use serde::Serialize;
+
+use crate::report::{esc, line_chart, page, read_ticks, Series, TickRow};
+
+/// The `realistic` preset, compiled in so `hil compare` works from any directory.
+pub const REALISTIC: &str = include_str!("../scenarios/realistic.toml");
+
+/// One of the paper's trajectories with its table.
+pub struct Profile {
+    /// Short key (folder name).
+    pub key: &'static str,
+    /// The paper's table.
+    pub table: &'static str,
+    /// Amplitude.
+    pub amplitude_m: f64,
+    /// Frequency.
+    pub frequency_hz: f64,
+    /// Periods in the paper's window.
+    pub window_periods: f64,
+    /// Default run length.
+    pub duration_s: f64,
+    /// The paper's (ME, μ, σ) in mm, in the order of [`ControllerKind::ALL`]: RFC, PI, FLC, VFPI, CIRC.
+    pub paper: [[f64; 3]; 5],
+}
+
+/// Tables 2, 3 and 4 of the paper.
+pub const PROFILES: [Profile; 3] = [
+    Profile {
+        key: "20mm-0.5Hz",
+        table: "Table 2",
+        amplitude_m: 0.02,
+        frequency_hz: 0.5,
+        window_periods: 2.0,
+        duration_s: 10.0,
+        paper: [
+            [0.6356, 0.3120, 0.1744],
+            [0.4667, 0.2362, 0.1394],
+            [0.1942, 0.0584, 0.0483],
+            [0.1122, 0.0481, 0.0269],
+            [0.0582, 0.0169, 0.0114],
+        ],
+    },
+    Profile {
+        key: "20mm-1Hz",
+        table: "Table 3",
+        amplitude_m: 0.02,
+        frequency_hz: 1.0,
+        window_periods: 2.0,
+        duration_s: 8.0,
+        paper: [
+            [1.4281, 0.6152, 0.3890],
+            [1.1132, 0.4958, 0.3299],
+            [0.4634, 0.1438, 0.1126],
+            [0.2465, 0.0725, 0.0534],
+            [0.1969, 0.0625, 0.0382],
+        ],
+    },
+    Profile {
+        key: "10mm-0.1Hz",
+        table: "Table 4",
+        amplitude_m: 0.01,
+        frequency_hz: 0.1,
+        window_periods: 1.0,
+        duration_s: 20.0,
+        paper: [
+            [0.1434, 0.0660, 0.0467],
+            [0.0241, 0.0155, 0.0053],
+            [0.0513, 0.0348, 0.0105],
+            [0.0096, 0.0028, 0.0017],
+            [0.0084, 0.0006, 0.0008],
+        ],
+    },
+];
+
+/// One cell of the comparison.
+#[derive(Debug, Clone, Serialize)]
+pub struct Cell {
+    /// Controller.
+    pub controller: String,
+    /// Our indices (mm).
+    pub me_mm: Option<f64>,
+    /// μ.
+    pub mu_mm: Option<f64>,
+    /// σ.
+    pub sigma_mm: Option<f64>,
+    /// Our rank per index (1 = smallest).
+    pub rank: [usize; 3],
+    /// The paper's indices.
+    pub paper_mm: [f64; 3],
+    /// The paper's rank per index.
+    pub paper_rank: [usize; 3],
+    /// How the run ended.
+    pub end_reason: String,
+    /// Samples lost.
+    pub samples_lost: Option<u64>,
+    /// Run folder.
+    pub out_dir: String,
+    /// The effective scenario of the run.
+    pub scenario: String,
+}
+
+/// One table.
+#[derive(Debug, Clone, Serialize)]
+pub struct TableResult {
+    /// Profile key.
+    pub profile: String,
+    /// The paper's table.
+    pub table: String,
+    /// Amplitude.
+    pub amplitude_m: f64,
+    /// Frequency.
+    pub frequency_hz: f64,
+    /// Run length.
+    pub duration_s: f64,
+    /// Window of the indices (last … s).
+    pub window_s: f64,
+    /// Cells in the paper's row order.
+    pub cells: Vec<Cell>,
+    /// Columns (ME, μ, σ) whose complete ranking equals the paper's.
+    pub ranking_matches_paper: [bool; 3],
+    /// Columns whose best controller is the paper's best.
+    pub best_matches_paper: [bool; 3],
+}
+
+/// `compare.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct CompareResult {
+    /// The base scenario every run derives from.
+    pub base_scenario: String,
+    /// Tables 2–4.
+    pub tables: Vec<TableResult>,
+}
+
+/// (completed cleanly, summary.json) of one run.
+type RunResult = (bool, Option<serde_json::Value>);
+
+fn ranks(values: &[Option<f64>]) -> Vec<usize> {
+    values
+        .iter()
+        .map(|v| match v {
+            Some(x) => 1 + values.iter().filter(|o| o.is_some_and(|y| y < *x)).count(),
+            None => values.len(),
+        })
+        .collect()
+}
+
+/// The scenario of one cell.
+pub fn cell_scenario(base: &Scenario, p: &Profile, kind: ControllerKind, duration_s: f64) -> Scenario {
+    let mut s = base.clone();
+    s.name = format!("{}-{}-{}", base.name, p.key, kind.key());
+    s.run.mode = Mode::Lockstep;
+    s.run.duration_s = duration_s;
+    s.controller.kind = kind;
+    s.trajectory = TrajectoryParams::ArctanSine { amplitude_m: p.amplitude_m, frequency_hz: p.frequency_hz };
+    s.logger.window_s = p.window_periods / p.frequency_hz;
+    s
+}
+
+/// `hil compare`.
+pub fn run(args: &ScenarioArgs, durations: &[f64], jobs: Option<usize>, out: Option<PathBuf>, force: bool) -> ExitCode {
+    match compare(args, durations, jobs, out, force) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn compare(
+    args: &ScenarioArgs,
+    durations: &[f64],
+    jobs: Option<usize>,
+    out: Option<PathBuf>,
+    force: bool,
+) -> Result<ExitCode, String> {
+    if args.mode.as_deref() == Some("realtime") {
+        return Err(
+            "--mode: compare always runs in lockstep (the comparison must not depend on this machine's timing)".into(),
+        );
+    }
+    if args.duration.is_some() {
+        return Err("--duration: compare takes --durations A,B,C (one per trajectory; default 10,8,20)".into());
+    }
+    if durations.len() != 3 || durations.iter().any(|d| !d.is_finite() || *d <= 0.0) {
+        return Err(format!("--durations: expected three positive run lengths in s, got {durations:?}"));
+    }
+    let base = match &args.scenario {
+        Some(_) => args.load(),
+        None => Scenario::load_text(Some((REALISTIC, "the built-in realistic preset")), &args.set),
+    }
+    .map_err(|e| e.to_string())?;
+
+    // Every run's scenario is validated and gain-checked before any process starts.
+    let mut work = Vec::new();
+    let out = out.unwrap_or_else(|| PathBuf::from("runs").join(format!("compare-{}", crate::launch::fresh_domain())));
+    for (pi, p) in PROFILES.iter().enumerate() {
+        for (ki, kind) in ControllerKind::ALL.iter().enumerate() {
+            let s = cell_scenario(&base, p, *kind, durations[pi]);
+            s.validate().map_err(|e| {
+                e.iter()
+                    .map(|x| format!("{} ({}): scenario key '{}': {}", p.key, kind.label(), x.key, x.message))
+                    .collect::<Vec<_>>()
+                    .join("\n")
+            })?;
+            crate::gains::preflight(&s, force).map_err(|e| format!("{} with {}: {e}", p.key, kind.label()))?;
+            work.push((pi, ki, s, out.join(p.key).join(kind.key())));
+        }
+    }
+    let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).clamp(1, 16);
+    eprintln!(
+        "hil: comparing {} controllers on {} trajectories ({} runs, {jobs} at a time, lockstep) into {}",
+        ControllerKind::ALL.len(),
+        PROFILES.len(),
+        work.len(),
+        out.display()
+    );
+    let bar = indicatif::ProgressBar::new(work.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} runs  {elapsed_precise}  {msg}")
+            .expect("valid template"),
+    );
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<RunResult>>> = Mutex::new(vec![None; work.len()]);
+    let stop = hil_runtime::shutdown_flag();
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::SeqCst);
+                if i >= work.len() || stop.load(Ordering::SeqCst) {
+                    break;
+                }
+                let (_, _, s, dir) = &work[i];
+                bar.set_message(s.name.clone());
+                let r = crate::launch::launch(s, dir, &crate::launch::fresh_domain(), true);
+                let r = match r {
+                    Ok(o) => (o.ok, o.summary),
+                    Err(e) => {
+                        bar.println(format!("{}: {e}", s.name));
+                        (false, None)
+                    }
+                };
+                results.lock().unwrap()[i] = Some(r);
+                bar.inc(1);
+            });
+        }
+    });
+    bar.finish_and_clear();
+    let results = results.into_inner().unwrap();
+
+    let mut tables = Vec::new();
+    let mut failures = 0;
+    for (pi, p) in PROFILES.iter().enumerate() {
+        let idx: Vec<usize> = (0..work.len()).filter(|&i| work[i].0 == pi).collect();
+        let get = |i: usize, k: &str| {
+            results[i].as_ref().and_then(|(_, s)| s.as_ref()).and_then(|s| s["tracking"][k].as_f64())
+        };
+        let cols: Vec<Vec<Option<f64>>> =
+            ["me_mm", "mu_mm", "sigma_mm"].iter().map(|k| idx.iter().map(|&i| get(i, k)).collect()).collect();
+        let our_ranks: Vec<Vec<usize>> = cols.iter().map(|c| ranks(c)).collect();
+        let paper_ranks: Vec<Vec<usize>> =
+            (0..3).map(|c| ranks(&p.paper.iter().map(|row| Some(row[c])).collect::<Vec<_>>())).collect();
+        let mut cells = Vec::new();
+        for (row, &i) in idx.iter().enumerate() {
+            let (ok, summary) = results[i].clone().unwrap_or((false, None));
+            if !ok {
+                failures += 1;
+            }
+            let (_, ki, s, dir) = &work[i];
+            cells.push(Cell {
+                controller: ControllerKind::ALL[*ki].label().into(),
+                me_mm: cols[0][row],
+                mu_mm: cols[1][row],
+                sigma_mm: cols[2][row],
+                rank: [our_ranks[0][row], our_ranks[1][row], our_ranks[2][row]],
+                paper_mm: p.paper[row],
+                paper_rank: [paper_ranks[0][row], paper_ranks[1][row], paper_ranks[2][row]],
+                end_reason: summary
+                    .as_ref()
+                    .and_then(|v| v["end_reason"].as_str().map(String::from))
+                    .unwrap_or("failed".into()),
+                samples_lost: summary.as_ref().and_then(|v| v["samples"]["lost"].as_u64()),
+                out_dir: dir.display().to_string(),
+                scenario: s.to_toml(),
+            });
+        }
+        let best = |ranks: &Vec<usize>| ranks.iter().position(|&r| r == 1);
+        tables.push(TableResult {
+            profile: p.key.into(),
+            table: p.table.into(),
+            amplitude_m: p.amplitude_m,
+            frequency_hz: p.frequency_hz,
+            duration_s: durations[pi],
+            window_s: p.window_periods / p.frequency_hz,
+            ranking_matches_paper: [0, 1, 2].map(|c| our_ranks[c] == paper_ranks[c]),
+            best_matches_paper: [0, 1, 2].map(|c| best(&our_ranks[c]) == best(&paper_ranks[c])),
+            cells,
+        });
+    }
+    let result = CompareResult { base_scenario: base.to_toml(), tables };
+    for t in &result.tables {
+        print_table(t);
+    }
+    std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let json = out.join("compare.json");
+    std::fs::write(&json, serde_json::to_string_pretty(&result).map_err(|e| e.to_string())? + "\n")
+        .map_err(|e| format!("{}: {e}", json.display()))?;
+    let html = out.join("report.html");
+    std::fs::write(&html, compare_report(&result)?).map_err(|e| format!("{}: {e}", html.display()))?;
+    println!("files: {}, {}", json.display(), html.display());
+    if failures > 0 {
+        eprintln!("hil: {failures} of {} runs did not complete; see services.log in their folders", work.len());
+        return Ok(ExitCode::from(3));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn fmt(v: Option<f64>) -> String {
+    v.map_or("failed".into(), |x| format!("{x:.4}"))
+}
+
+fn print_table(t: &TableResult) {
+    println!();
+    println!(
+        "{} — {} mm {} Hz, indices over the last {} s of {} s, in mm: ours [rank] (paper [rank])",
+        t.table,
+        t.amplitude_m * 1e3,
+        t.frequency_hz,
+        t.window_s,
+        t.duration_s
+    );
+    println!("{:<6}{:>26}{:>26}{:>26}", "", "ME", "μ", "σ");
+    for c in &t.cells {
+        let col = |i: usize, v: Option<f64>| {
+            format!("{} [{}] ({:.4} [{}])", fmt(v), c.rank[i], c.paper_mm[i], c.paper_rank[i])
+        };
+        println!("{:<6}{:>26}{:>26}{:>26}", c.controller, col(0, c.me_mm), col(1, c.mu_mm), col(2, c.sigma_mm));
+    }
+    let yes = |b: bool| if b { "same" } else { "differs" };
+    println!(
+        "ranking vs paper: ME {}, μ {}, σ {} (best: ME {}, μ {}, σ {})",
+        yes(t.ranking_matches_paper[0]),
+        yes(t.ranking_matches_paper[1]),
+        yes(t.ranking_matches_paper[2]),
+        yes(t.best_matches_paper[0]),
+        yes(t.best_matches_paper[1]),
+        yes(t.best_matches_paper[2])
+    );
+}
+
+fn compare_report(r: &CompareResult) -> Result<String, String> {
+    let mut body = String::from(
+        "<p>Five controllers on the emulated rig, each run through the four-process stack in lockstep. \
+Indices of eqs (31)–(33) over the paper's windows; the paper's experimental values and ranks in grey.</p>",
+    );
+    for t in &r.tables {
+        body += &format!(
+            "<h2>{} — {} mm, {} Hz</h2><p>last {} s of a {} s run</p><table><tr><th>controller</th><th>ME [mm]</th><th>μ [mm]</th><th>σ [mm]</th></tr>",
+            esc(&t.table),
+            t.amplitude_m * 1e3,
+            t.frequency_hz,
+            t.window_s,
+            t.duration_s
+        );
+        for c in &t.cells {
+            body += &format!("<tr><td>{}</td>", esc(&c.controller));
+            for (i, v) in [c.me_mm, c.mu_mm, c.sigma_mm].into_iter().enumerate() {
+                body += &format!(
+                    "<td>{} <span class=\"rank\">#{}</span><br><span class=\"paper\">{:.4} #{}</span></td>",
+                    fmt(v),
+                    c.rank[i],
+                    c.paper_mm[i],
+                    c.paper_rank[i]
+                );
+            }
+            body += "</tr>";
+        }
+        body += "</table>";
+        let rows: Vec<(String, Vec<TickRow>)> = t
+            .cells
+            .iter()
+            .map(|c| (c.controller.clone(), read_ticks(Path::new(&c.out_dir)).unwrap_or_default()))
+            .collect();
+        if let Some((_, circ)) = rows.iter().find(|(n, _)| n == "CIRC") {
+            body += &line_chart(
+                &format!("Position tracking of CIRC, {} mm {} Hz", t.amplitude_m * 1e3, t.frequency_hz),
+                "t [s]",
+                "position [mm]",
+                &[
+                    Series::from_rows("desired x_d", circ, |r| r.x_d_m.map(|v| v * 1e3)),
+                    Series::from_rows("actual x", circ, |r| r.x_m.map(|v| v * 1e3)),
+                ],
+            )?;
+        }
+        let errors = |from: f64| -> Vec<Series> {
+            rows.iter()
+                .map(|(n, rs)| {
+                    let tail: Vec<TickRow> = rs.iter().filter(|r| r.t_s >= from).cloned().collect();
+                    Series::from_rows(n, &tail, |r| r.z1_m.map(|v| v * 1e3))
+                })
+                .collect()
+        };
+        body += &line_chart("Tracking errors, whole run", "t [s]", "z1 [mm]", &errors(0.0))?;
+        body += &line_chart(
+            &format!("Tracking errors, last {} s", t.window_s),
+            "t [s]",
+            "z1 [mm]",
+            &errors(t.duration_s - t.window_s),
+        )?;
+        if let Some((_, circ)) = rows.iter().find(|(n, _)| n == "CIRC") {
+            body += &line_chart("Control input of CIRC", "t [s]", "u [V]", &[Series::from_rows("u", circ, |r| r.u_v)])?;
+        }
+    }
+    body += &format!("<h2>Base scenario</h2><pre>{}</pre>", esc(&r.base_scenario));
+    Ok(page("CIRC, FLC, RFC, PI and VFPI on the emulated rig (paper Tables 2–4)", &body))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ranks_count_strictly_smaller_values() {
+        assert_eq!(ranks(&[Some(3.0), Some(1.0), Some(2.0), None, Some(1.0)]), vec![4, 1, 3, 5, 1]);
+    }
+
+    #[test]
+    fn the_paper_rankings_are_encoded_as_printed() {
+        // Table 2: CIRC best everywhere, RFC worst
+        let me: Vec<_> = PROFILES[0].paper.iter().map(|r| Some(r[0])).collect();
+        assert_eq!(ranks(&me), vec![5, 4, 3, 2, 1]);
+        // Table 4: PI beats FLC on ME (0.0241 < 0.0513)
+        let me: Vec<_> = PROFILES[2].paper.iter().map(|r| Some(r[0])).collect();
+        assert_eq!(ranks(&me), vec![5, 3, 4, 2, 1]);
+    }
+
+    #[test]
+    fn the_realistic_preset_applies_exactly_the_listed_values() {
+        let s = Scenario::load_text(Some((REALISTIC, "preset")), &[]).unwrap();
+        let u = s.uncertainty;
+        assert_eq!((u.viscous_friction_deviation, u.bulk_modulus_deviation), (0.1, -0.15));
+        assert_eq!((u.friction.enabled, u.friction.coulomb_n, u.friction.static_n), (true, 50.0, 75.0));
+        assert_eq!((u.friction.stribeck_velocity_m_per_s, u.friction.tanh_velocity_m_per_s), (0.01, 1e-3));
+        assert_eq!((u.leakage_extra_m3_per_s_pa, u.leakage_bias_m3_per_s), (2e-12, 2e-7));
+        assert!(!s.sensor.ideal);
+        assert_eq!((s.sensor.position_resolution_m, s.sensor.pressure_noise_std_pa), (1e-7, 2000.0));
+        assert_eq!((s.sensor.pressure_bits, s.sensor.pressure_range_pa), (16, 20e6));
+        assert!(!s.controller.velocity.use_sensor);
+        assert_eq!(s.controller.velocity.filter_cutoff_hz, 1000.0);
+        assert_eq!(s.timing.io_delay_us, 100);
+        // and the controllers keep the nominal Table 1 model
+        assert_eq!(s.model, hil_model::CylinderParams::default());
+    }
+}

@@ -9,6 +9,7 @@ mod compare;
 mod gains;
 mod launch;
 mod report;
+mod target;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -76,6 +77,8 @@ enum Command {
         #[command(flatten)]
         scenario: ScenarioArgs,
     },
+    /// Send a new target to the trajectory of a running Ruckig scenario.
+    Target(target::Args),
     /// The plant process (see `hil-plant --help`).
     Plant(hil_plant_node::Args),
     /// The controller process.
@@ -137,6 +140,7 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
+        Command::Target(a) => target::run(&a),
         Command::Plant(a) => hil_plant_node::main(a),
         Command::Controller(a) => hil_controller_node::main(a),
         Command::Trajectory(a) => hil_trajectory_node::main(a),

@@ -45,9 +45,24 @@ fn the_counter_sees_allocations() {
     drop(v);
 }
 
+/// The point-to-point program of `scenarios/point-to-point.toml`.
+fn point_to_point() -> TrajectoryParams {
+    use hil_trajectory::{RuckigParams, Waypoint};
+    let w = |p: f64| Waypoint { position_m: p, velocity_m_per_s: 0.0, acceleration_m_per_s2: 0.0, dwell_s: 0.05 };
+    TrajectoryParams::Ruckig(RuckigParams {
+        start_position_m: 0.0,
+        max_velocity_m_per_s: 0.1,
+        max_acceleration_m_per_s2: 1.0,
+        max_jerk_m_per_s3: 50.0,
+        waypoints: vec![w(0.02), w(-0.01), w(0.0)],
+    })
+}
+
 #[test]
 fn per_tick_paths_allocate_nothing() {
-    for ideal in [true, false] {
+    for (ideal, trajectory) in
+        [(true, TrajectoryParams::default()), (false, TrajectoryParams::default()), (true, point_to_point())]
+    {
         let cfg = SimConfig {
             model: CylinderParams::default(),
             plant: PlantParams::default(),
@@ -61,7 +76,7 @@ fn per_tick_paths_allocate_nothing() {
                 velocity: hil_controller::VelocityParams { use_sensor: ideal, ..Default::default() },
                 ..Default::default()
             },
-            trajectory: TrajectoryParams::default(),
+            trajectory: trajectory.clone(),
             period_s: 500e-6,
             io_delay_s: 100e-6,
         };
@@ -75,6 +90,6 @@ fn per_tick_paths_allocate_nothing() {
             acc += sim.step().u_v;
         }
         std::hint::black_box(acc);
-        assert_eq!(allocations() - before, 0, "allocations in 10 000 ticks (ideal sensors: {ideal})");
+        assert_eq!(allocations() - before, 0, "allocations in 10 000 ticks (ideal sensors: {ideal}, {trajectory:?})");
     }
 }

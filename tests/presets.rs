@@ -10,7 +10,7 @@ fn config(s: &Scenario) -> SimConfig {
         uncertainty: s.uncertainty,
         sensor: s.sensor,
         controller: s.controller,
-        trajectory: s.trajectory,
+        trajectory: s.trajectory.clone(),
         period_s: s.timing.period_s(),
         io_delay_s: s.timing.io_delay_s(),
     }

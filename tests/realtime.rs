@@ -96,3 +96,53 @@ fn ctrl_c_stops_every_service_cleanly_and_keeps_the_record() {
     assert_eq!(ticks(&out).len() as u64, n, "every tick run is in ticks.csv");
     assert_eq!(s["samples"]["lost"], 0, "{}", s["samples"]);
 }
+
+#[test]
+fn retargeting_a_running_ruckig_scenario_across_processes() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = out_dir("retarget");
+    let domain = unique_domain("retarget");
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/point-to-point.toml");
+    let mut run = Command::new(HIL)
+        .args(["run", "--scenario", scenario, "--duration", "3", "--domain", &domain, "--out"])
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1000));
+    let target = |args: &[&str]| Command::new(HIL).args(["target", "--domain", &domain]).args(args).output().unwrap();
+    // refused: outside the stroke, and a zero limit; the motion continues
+    let o = target(&["0.1"]);
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    assert!(stderr(&o).contains("stroke"), "{}", stderr(&o));
+    let o = target(&["0.01", "--limits", "0,1,1"]);
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    assert!(stderr(&o).contains("max_velocity_m_per_s"), "{}", stderr(&o));
+    // accepted
+    let o = target(&["0.015"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("accepted"));
+    let status = run.wait().unwrap();
+    assert!(status.success(), "{status}");
+    let rows = ticks(&out);
+    assert_eq!(rows.len(), 6000);
+    let last = rows.last().unwrap();
+    assert_eq!(f(last, "x_d_m"), 0.015, "the retarget replaced the program");
+    assert_eq!(f(last, "v_d_m_per_s"), 0.0);
+    // continuous in position, velocity and acceleration at every tick, and within the limits
+    let (t, vmax, amax, jmax) = (500e-6, 0.1, 1.0, 50.0);
+    for w in rows.windows(2) {
+        let d = |c: &str| (f(&w[1], c) - f(&w[0], c)).abs();
+        assert!(d("x_d_m") <= vmax * t * (1.0 + 1e-9), "x_d jumps at tick {}", w[1]["tick"]);
+        assert!(d("v_d_m_per_s") <= amax * t * (1.0 + 1e-9), "v_d jumps at tick {}", w[1]["tick"]);
+        assert!(d("a_d_m_per_s2") <= jmax * t * (1.0 + 1e-9) + 1e-12, "a_d jumps at tick {}", w[1]["tick"]);
+        assert!(f(&w[1], "v_d_m_per_s").abs() <= vmax * (1.0 + 1e-9));
+        assert!(f(&w[1], "j_d_m_per_s3").abs() <= jmax * (1.0 + 1e-9));
+    }
+    // the first waypoint was reached before the retarget
+    assert!(rows.iter().any(|r| f(r, "x_d_m") == 0.02));
+    // no trajectory listening: a clear error
+    let o = target(&["0.01"]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+}

@@ -17,6 +17,8 @@ pub const EVENT_RUN_STATUS: EventId = EventId::new(2);
 pub const EVENT_SETPOINT: EventId = EventId::new(3);
 /// Event id: command k was published (controller → plant).
 pub const EVENT_COMMAND: EventId = EventId::new(4);
+/// Event id: a target request was published (any tool → trajectory).
+pub const EVENT_TARGET: EventId = EventId::new(6);
 /// Event id: a pre-roll slot before tick 0 (plant → controller, and its answer back).
 /// Nothing is published; it keeps the wake-up path warm so tick 0 is as fast as any.
 pub const EVENT_PREROLL: EventId = EventId::new(5);
@@ -39,6 +41,10 @@ pub mod names {
     pub const TELEMETRY: &str = "hil/telemetry";
     /// [`super::RunStatus`], plant → everyone, with history.
     pub const RUN_STATUS: &str = "hil/run_status";
+    /// [`super::TargetRequest`], any tool → trajectory.
+    pub const TARGET: &str = "hil/target";
+    /// [`super::TargetAck`], trajectory → the requesting tool.
+    pub const TARGET_ACK: &str = "hil/target_ack";
     /// Event service the plant waits on (notified with [`super::EVENT_COMMAND`]).
     pub const WAKE_PLANT: &str = "hil/wake/plant";
     /// Event service the controller waits on ([`super::EVENT_TICK`], [`super::EVENT_SETPOINT`],
@@ -78,7 +84,7 @@ pub struct PubSubQos {
 }
 
 /// The QoS table of every publish-subscribe service.
-pub const QOS: [PubSubQos; 6] = [
+pub const QOS: [PubSubQos; 8] = [
     PubSubQos {
         name: names::SENSOR,
         max_publishers: 1,
@@ -125,6 +131,22 @@ pub const QOS: [PubSubQos; 6] = [
         max_subscribers: 8,
         subscriber_max_buffer_size: 4,
         history_size: 4,
+        safe_overflow_always: true,
+    },
+    PubSubQos {
+        name: names::TARGET,
+        max_publishers: 4,
+        max_subscribers: 2,
+        subscriber_max_buffer_size: 16,
+        history_size: 0,
+        safe_overflow_always: true,
+    },
+    PubSubQos {
+        name: names::TARGET_ACK,
+        max_publishers: 1,
+        max_subscribers: 4,
+        subscriber_max_buffer_size: 16,
+        history_size: 0,
         safe_overflow_always: true,
     },
 ];

@@ -219,6 +219,73 @@ pub struct RunStatus {
     pub valve_voltage_v: f64,
 }
 
+/// Bits of [`TargetRequest::flags`].
+pub mod target_flags {
+    /// The three limits of the request replace the current ones.
+    pub const LIMITS_VALID: u32 = 1 << 0;
+}
+
+/// An on-line change of the trajectory's target (Ruckig trajectories only), from any tool
+/// (`hil target`). Answered by a [`TargetAck`] with the same `request_id`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("hil::TargetRequest")]
+pub struct TargetRequest {
+    /// Chosen by the sender, echoed in the answer.
+    pub request_id: u64,
+    /// New target position, reached at rest.
+    pub position_m: f64,
+    /// New v_max (with `LIMITS_VALID`).
+    pub max_velocity_m_per_s: f64,
+    /// New a_max (with `LIMITS_VALID`).
+    pub max_acceleration_m_per_s2: f64,
+    /// New j_max (with `LIMITS_VALID`).
+    pub max_jerk_m_per_s3: f64,
+    /// [`target_flags`] bits.
+    pub flags: u32,
+    /// Zero.
+    pub reserved: u32,
+}
+
+/// Length of [`TargetAck::reason`].
+pub const TARGET_REASON_LEN: usize = 112;
+
+/// The trajectory's answer to a [`TargetRequest`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("hil::TargetAck")]
+pub struct TargetAck {
+    /// `request_id` of the request.
+    pub request_id: u64,
+    /// First setpoint tick generated towards the new target (accepted only).
+    pub effective_tick: u64,
+    /// 1 accepted, 0 refused.
+    pub accepted: u32,
+    /// Bytes of `reason` in use.
+    pub reason_len: u32,
+    /// Why it was refused (UTF-8, not terminated).
+    pub reason: [u8; TARGET_REASON_LEN],
+}
+
+impl TargetAck {
+    /// An answer with `reason` cut to fit (at a character boundary).
+    pub fn new(request_id: u64, effective_tick: u64, accepted: bool, reason: &str) -> Self {
+        let mut end = reason.len().min(TARGET_REASON_LEN);
+        while !reason.is_char_boundary(end) {
+            end -= 1;
+        }
+        let mut buf = [0u8; TARGET_REASON_LEN];
+        buf[..end].copy_from_slice(&reason.as_bytes()[..end]);
+        Self { request_id, effective_tick, accepted: accepted as u32, reason_len: end as u32, reason: buf }
+    }
+
+    /// The reason as text.
+    pub fn reason(&self) -> &str {
+        let n = (self.reason_len as usize).min(TARGET_REASON_LEN);
+        core::str::from_utf8(&self.reason[..n]).unwrap_or("")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -291,6 +358,26 @@ mod tests {
     }
 
     #[test]
+    fn target_layouts_match_the_written_contract() {
+        assert_eq!((size_of::<TargetRequest>(), align_of::<TargetRequest>()), (48, 8));
+        assert_eq!(offset_of!(TargetRequest, request_id), 0);
+        assert_eq!(offset_of!(TargetRequest, position_m), 8);
+        assert_eq!(offset_of!(TargetRequest, max_velocity_m_per_s), 16);
+        assert_eq!(offset_of!(TargetRequest, max_acceleration_m_per_s2), 24);
+        assert_eq!(offset_of!(TargetRequest, max_jerk_m_per_s3), 32);
+        assert_eq!(offset_of!(TargetRequest, flags), 40);
+        assert_eq!(offset_of!(TargetRequest, reserved), 44);
+        assert_eq!((size_of::<TargetAck>(), align_of::<TargetAck>()), (136, 8));
+        assert_eq!(offset_of!(TargetAck, request_id), 0);
+        assert_eq!(offset_of!(TargetAck, effective_tick), 8);
+        assert_eq!(offset_of!(TargetAck, accepted), 16);
+        assert_eq!(offset_of!(TargetAck, reason_len), 20);
+        assert_eq!(offset_of!(TargetAck, reason), 24);
+        let a = TargetAck::new(7, 0, false, &"é".repeat(100));
+        assert_eq!(a.reason().chars().count(), 56, "cut at a character boundary");
+    }
+
+    #[test]
     fn type_names_match_the_written_contract() {
         use iceoryx2::prelude::ZeroCopySend;
         unsafe {
@@ -300,6 +387,8 @@ mod tests {
             assert_eq!(PlantState::type_name(), "hil::PlantState");
             assert_eq!(Telemetry::type_name(), "hil::Telemetry");
             assert_eq!(RunStatus::type_name(), "hil::RunStatus");
+            assert_eq!(TargetRequest::type_name(), "hil::TargetRequest");
+            assert_eq!(TargetAck::type_name(), "hil::TargetAck");
         }
     }
 }

@@ -291,6 +291,15 @@ impl Scenario {
         }
     }
 
+    /// The stroke and the valve's speed limit, for the trajectory.
+    pub fn motion_bounds(&self) -> hil_trajectory::MotionBounds {
+        hil_trajectory::MotionBounds {
+            stroke_min_m: self.plant.stroke_min_m,
+            stroke_max_m: self.plant.stroke_max_m,
+            valve_velocity_limit_m_per_s: self.model.max_velocity_m_per_s(self.plant.valve_limit_v),
+        }
+    }
+
     /// Every range and consistency check.
     pub fn validate(&self) -> Result<(), Vec<RangeError>> {
         let mut all = Vec::new();
@@ -372,7 +381,7 @@ impl Scenario {
         self.controller.validate(self.timing.period_s(), &mut e);
         section("controller", e);
         let mut e = Vec::new();
-        self.trajectory.validate((self.plant.stroke_min_m, self.plant.stroke_max_m), &mut e);
+        self.trajectory.validate(&self.motion_bounds(), &mut e);
         section("trajectory", e);
         let mut e = Vec::new();
         if self.logger.window_s != 0.0 {

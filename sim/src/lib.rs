@@ -10,7 +10,7 @@ use hil_plant::{Plant, PlantParams, SensorParams, Sensors, UncertaintyParams};
 use hil_trajectory::{Generator, TrajectoryParams};
 
 /// Everything one in-process run needs.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct SimConfig {
     /// Nominal model (the controller's), also the plant's base.
     pub model: CylinderParams,
@@ -63,7 +63,14 @@ impl Sim {
             sensors: Sensors::new(&cfg.sensor),
             controller: Controller::new(&cfg.controller, &cfg.model, cfg.period_s),
             velocity: VelocityEstimator::new(cfg.period_s, cfg.controller.velocity.filter_cutoff_hz),
-            generator: cfg.trajectory.generator(),
+            generator: cfg.trajectory.generator(
+                cfg.period_s,
+                &hil_trajectory::MotionBounds {
+                    stroke_min_m: cfg.plant.stroke_min_m,
+                    stroke_max_m: cfg.plant.stroke_max_m,
+                    valve_velocity_limit_m_per_s: cfg.model.max_velocity_m_per_s(cfg.plant.valve_limit_v),
+                },
+            ),
             u_prev: 0.0,
             tick: 0,
             cfg,
@@ -79,7 +86,7 @@ impl Sim {
             Some(v) if self.cfg.controller.velocity.use_sensor => v,
             _ => v_est,
         };
-        let sp = self.generator.sample(self.tick, self.cfg.period_s);
+        let sp = self.generator.sample(self.tick);
         let out = self.controller.update(
             &Measurement { position_m: r.position_m, velocity_m_per_s: v, p1_pa: r.p1_pa, p2_pa: r.p2_pa },
             &Reference {
@@ -115,9 +122,8 @@ mod tests {
     }
 
     fn max_error_last_two_periods(cfg: SimConfig, seconds: f64) -> f64 {
+        let (n, window) = ((seconds / cfg.period_s) as usize, (4.0 / cfg.period_s) as usize);
         let mut sim = Sim::new(cfg);
-        let n = (seconds / cfg.period_s) as usize;
-        let window = (4.0 / cfg.period_s) as usize;
         let mut me = 0.0f64;
         for k in 0..n {
             let t = sim.step();

@@ -49,6 +49,10 @@ fn run(args: &Args, s: &Scenario) -> Result<(), Error> {
     let wake_me = domain.event(names::WAKE_TRAJECTORY)?;
     let wake_controller = domain.event(names::WAKE_CONTROLLER)?;
 
+    let target_topic = domain.topic::<TargetRequest>(names::TARGET)?;
+    let ack_topic = domain.topic::<TargetAck>(names::TARGET_ACK)?;
+    let target_sub = domain.subscriber(&target_topic, names::TARGET, 16)?;
+    let ack_pub = domain.publisher(&ack_topic)?;
     let listener = wake_me.listener_builder().create().map_err(|e| format!("listener: {e:?}"))?;
     let sensor_sub = domain.subscriber(&sensor_topic, names::SENSOR, LOOP_BUFFER)?;
     let status_sub = domain.subscriber(&status_topic, names::RUN_STATUS, 4)?;
@@ -69,7 +73,8 @@ fn run(args: &Args, s: &Scenario) -> Result<(), Error> {
     let period_ns = s.timing.period_ns();
     let lead = s.timing.setpoint_lead_ticks as u64;
     let ticks = s.ticks();
-    let mut generator = s.trajectory.generator();
+    let bounds = s.motion_bounds();
+    let mut generator = s.trajectory.generator(period_s, &bounds);
     let mut next = 0u64;
     let mut horizon: Option<u64> = None;
 
@@ -84,6 +89,32 @@ fn run(args: &Args, s: &Scenario) -> Result<(), Error> {
             }
             finished |= st.phase == run_phase::FINISHED;
         }
+        while let Some(req) = target_sub.receive().map_err(|e| format!("target: {e:?}"))? {
+            let limits = (req.flags & target_flags::LIMITS_VALID != 0).then_some([
+                req.max_velocity_m_per_s,
+                req.max_acceleration_m_per_s2,
+                req.max_jerk_m_per_s3,
+            ]);
+            let r = hil_trajectory::Retarget { position_m: req.position_m, limits };
+            let ack = match generator.retarget(&r, &bounds) {
+                Ok(()) => {
+                    tracing::info!(
+                        "trajectory: retarget {} to {} m (limits {limits:?}) from tick {next}",
+                        req.request_id,
+                        req.position_m
+                    );
+                    TargetAck::new(req.request_id, next, true, "")
+                }
+                Err(why) => {
+                    tracing::warn!(
+                        "trajectory: retarget {} refused: {why}; the current motion continues",
+                        req.request_id
+                    );
+                    TargetAck::new(req.request_id, 0, false, &why)
+                }
+            };
+            let _ = ack_pub.send_copy(ack);
+        }
         let mut latest = None;
         while let Some(sample) = sensor_sub.receive().map_err(|e| format!("sensor: {e:?}"))? {
             latest = Some(sample.tick);
@@ -97,7 +128,7 @@ fn run(args: &Args, s: &Scenario) -> Result<(), Error> {
                 let first = next;
                 let c0 = monotonic_ns();
                 while next <= last {
-                    let x = generator.sample(next, period_s);
+                    let x = generator.sample(next);
                     setpoint_pub
                         .send_copy(Setpoint {
                             tick: next,

@@ -1,0 +1,84 @@
+//! `hil target --domain NAME POSITION_M [--limits V,A,J]`: on-line retargeting.
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use hil_interfaces::*;
+
+/// Command line of `hil target`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// Domain of the running scenario.
+    #[arg(long)]
+    pub domain: String,
+    /// New target position in m (reached at rest).
+    #[arg(allow_negative_numbers = true)]
+    pub position_m: f64,
+    /// New limits v_max, a_max, j_max in m/s, m/s², m/s³ (default: keep the current ones).
+    #[arg(long, value_delimiter = ',', value_name = "V,A,J")]
+    pub limits: Option<Vec<f64>>,
+    /// How long to wait for the trajectory's answer, in ms.
+    #[arg(long, default_value_t = 2000)]
+    pub timeout_ms: u64,
+}
+
+/// Sends the request and reports the answer: exit 0 accepted, 3 refused, 1 no answer.
+pub fn run(a: &Args) -> ExitCode {
+    match send(a) {
+        Ok(ack) if ack.accepted == 1 => {
+            println!("accepted: moving to {} m from setpoint tick {}", a.position_m, ack.effective_tick);
+            ExitCode::SUCCESS
+        }
+        Ok(ack) => {
+            eprintln!("refused: {}", ack.reason());
+            ExitCode::from(3)
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn send(a: &Args) -> Result<TargetAck, Error> {
+    let limits = match a.limits.as_deref() {
+        None => None,
+        Some([v, acc, j]) => Some([*v, *acc, *j]),
+        Some(other) => return Err(format!("--limits: expected V,A,J (three numbers), got {other:?}").into()),
+    };
+    let domain = Domain::open(&a.domain, "target", false)?;
+    let requests = domain.topic::<TargetRequest>(names::TARGET)?;
+    let acks = domain.topic::<TargetAck>(names::TARGET_ACK)?;
+    let ack_sub = domain.subscriber(&acks, names::TARGET_ACK, 16)?;
+    let publisher = domain.publisher(&requests)?;
+    let wake = domain.event(names::WAKE_TRAJECTORY)?;
+    let notifier = wake.notifier_builder().create().map_err(|e| format!("notifier: {e:?}"))?;
+    if pubsub_counts(&requests).1 == 0 {
+        return Err(format!("no trajectory is listening for targets in domain '{}'", a.domain).into());
+    }
+    warm_up(&[&publisher, &ack_sub]);
+    let request_id =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(1, |d| d.as_nanos() as u64);
+    let [v, acc, j] = limits.unwrap_or([0.0; 3]);
+    publisher
+        .send_copy(TargetRequest {
+            request_id,
+            position_m: a.position_m,
+            max_velocity_m_per_s: v,
+            max_acceleration_m_per_s2: acc,
+            max_jerk_m_per_s3: j,
+            flags: if limits.is_some() { target_flags::LIMITS_VALID } else { 0 },
+            reserved: 0,
+        })
+        .map_err(|e| format!("send: {e:?}"))?;
+    let _ = notifier.notify_with_custom_event_id(EVENT_TARGET);
+    let until = Instant::now() + Duration::from_millis(a.timeout_ms);
+    while Instant::now() < until {
+        while let Some(ack) = ack_sub.receive().map_err(|e| format!("receive: {e:?}"))? {
+            if ack.request_id == request_id {
+                return Ok(*ack);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    Err(format!("no answer from the trajectory in domain '{}' within {} ms", a.domain, a.timeout_ms).into())
+}

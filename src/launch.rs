@@ -185,7 +185,8 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> Result<Out
             if !quiet {
                 eprintln!("hil: interrupted, stopping the services (the plant's last act is 0 V)");
             }
-            for s in services.iter_mut() {
+            // the plant first: it stops at a tick boundary, then the others drain and leave
+            for s in services.iter_mut().rev() {
                 s.signal(libc::SIGINT);
             }
         }

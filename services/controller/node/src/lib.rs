@@ -194,6 +194,22 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
             return Ok(false);
         }
     }
-    tracing::info!("controller: answered {answered} ticks, skipped {given_up} superseded ones");
+    // A sample still pending at the end (interrupted mid-tick) was never answered: it is
+    // reported with the skipped ones, in a last telemetry record.
+    if let Some((sample, woke_at)) = pending {
+        given_up += 1;
+        let _ = telemetry_pub.send_copy(Telemetry {
+            tick: sample.tick,
+            service: service_id::CONTROLLER,
+            status: 0,
+            deadline_mono_ns: 0,
+            wake_mono_ns: woke_at,
+            peer_mono_ns: sample.published_mono_ns,
+            done_mono_ns: monotonic_ns(),
+            compute_ns: 0,
+            misses_total: given_up,
+        });
+    }
+    tracing::info!("controller: answered {answered} ticks, skipped {given_up} (superseded or pending at the end)");
     Ok(true)
 }

@@ -255,6 +255,11 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
             let _ = listener.timed_wait(|_| {}, Duration::from_nanos((due - now).min(100_000_000)));
         }
 
+        if command.is_none() && stop.load(Ordering::SeqCst) {
+            // interrupted while waiting: tick k is not completed and not counted
+            reason = end_reason::INTERRUPTED;
+            break;
+        }
         let mut status = stop_bits_to_plant(stop_bits);
         let u_k = match command {
             Some(c) if c.status & command_status::FAULT_NON_FINITE != 0 || !c.valve_voltage_v.is_finite() => {

@@ -121,6 +121,10 @@ fn check_gains(args: &ScenarioArgs, delta: Option<Vec<f64>>, all: bool) -> ExitC
     }
 }
 
+/// Counts allocations, so the services can report those of their tick loops.
+#[global_allocator]
+static ALLOCATOR: hil_runtime::CountingAllocator = hil_runtime::CountingAllocator;
+
 fn main() -> ExitCode {
     hil_runtime::init_logging();
     match Cli::parse().command {

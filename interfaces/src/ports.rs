@@ -6,6 +6,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
+use crate::wire::ServiceInfo;
+
 /// Error type of the port helpers.
 pub type Error = Box<dyn std::error::Error + Send + Sync>;
 
@@ -41,6 +43,8 @@ pub mod names {
     pub const TELEMETRY: &str = "hil/telemetry";
     /// [`super::RunStatus`], plant → everyone, with history.
     pub const RUN_STATUS: &str = "hil/run_status";
+    /// [`super::ServiceInfo`], plant, controller, trajectory → logger, at the end of a run.
+    pub const SERVICE_INFO: &str = "hil/service_info";
     /// [`super::TargetRequest`], any tool → trajectory.
     pub const TARGET: &str = "hil/target";
     /// [`super::TargetAck`], trajectory → the requesting tool.
@@ -84,7 +88,7 @@ pub struct PubSubQos {
 }
 
 /// The QoS table of every publish-subscribe service.
-pub const QOS: [PubSubQos; 8] = [
+pub const QOS: [PubSubQos; 9] = [
     PubSubQos {
         name: names::SENSOR,
         max_publishers: 1,
@@ -144,6 +148,14 @@ pub const QOS: [PubSubQos; 8] = [
     PubSubQos {
         name: names::TARGET_ACK,
         max_publishers: 1,
+        max_subscribers: 4,
+        subscriber_max_buffer_size: 16,
+        history_size: 0,
+        safe_overflow_always: true,
+    },
+    PubSubQos {
+        name: names::SERVICE_INFO,
+        max_publishers: 4,
         max_subscribers: 4,
         subscriber_max_buffer_size: 16,
         history_size: 0,
@@ -303,6 +315,31 @@ impl Domain {
 pub fn warm_up(ports: &[&dyn iceoryx2::port::update_connections::UpdateConnections]) {
     for p in ports {
         let _ = p.update_connections();
+    }
+}
+
+/// The [`ServiceInfo`] of this process. `granted` is (SCHED_FIFO priority, CPU, mlockall)
+/// as granted, `start`/`end` are (allocations so far, resident bytes) at the start and end of
+/// the measured loop, `loop_ticks` its length.
+pub fn service_info(
+    service: u32,
+    granted: (u32, Option<usize>, bool),
+    start: (Option<u64>, Option<u64>),
+    end: (Option<u64>, Option<u64>),
+    loop_ticks: u64,
+) -> ServiceInfo {
+    let counted = start.0.is_some() && end.0.is_some();
+    ServiceInfo {
+        service,
+        pid: std::process::id(),
+        priority: granted.0,
+        cpu: granted.1.map_or(-1, |c| c as i32),
+        lock_memory: granted.2 as u32,
+        allocations_counted: counted as u32,
+        loop_ticks,
+        loop_allocations: if counted { end.0.unwrap_or(0).saturating_sub(start.0.unwrap_or(0)) } else { 0 },
+        resident_bytes_start: start.1.unwrap_or(0),
+        resident_bytes_end: end.1.unwrap_or(0),
     }
 }
 

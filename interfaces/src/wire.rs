@@ -37,6 +37,9 @@ pub mod plant_status {
     pub const DEADLINE_MISS: u32 = 1 << 2;
     /// The plant faulted (non-finite state, command fault, dead peer); valve forced to 0 V.
     pub const FAULT: u32 = 1 << 3;
+    /// With `DEADLINE_MISS`: the plant itself woke so late that it published sensor k
+    /// after t_k + τ_io — the deadline was unreachable, the miss is not the peer's.
+    pub const PLANT_LATE: u32 = 1 << 4;
 }
 
 /// Sample of the plant's sensors taken at t_k (published by the plant, or a DAQ bridge).
@@ -219,6 +222,34 @@ pub struct RunStatus {
     pub valve_voltage_v: f64,
 }
 
+/// What a service was granted and what its tick loop cost, published once when the loop
+/// ends (plant, controller, trajectory), for the logger's summary and `hil bench`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("hil::ServiceInfo")]
+pub struct ServiceInfo {
+    /// [`service_id`] of the sender.
+    pub service: u32,
+    /// Process id.
+    pub pid: u32,
+    /// SCHED_FIFO priority granted (0: none).
+    pub priority: u32,
+    /// CPU pinned to, −1 for none.
+    pub cpu: i32,
+    /// 1 if mlockall was granted.
+    pub lock_memory: u32,
+    /// 1 if the process counts its allocations (else `loop_allocations` is 0 and meaningless).
+    pub allocations_counted: u32,
+    /// Ticks of the loop after start-up (tick 0 excluded).
+    pub loop_ticks: u64,
+    /// Heap allocations made during those ticks, by any code in the process.
+    pub loop_allocations: u64,
+    /// Resident set size when tick 0 was done.
+    pub resident_bytes_start: u64,
+    /// Resident set size at the end of the loop.
+    pub resident_bytes_end: u64,
+}
+
 /// Bits of [`TargetRequest::flags`].
 pub mod target_flags {
     /// The three limits of the request replace the current ones.
@@ -290,6 +321,7 @@ impl TargetAck {
 mod tests {
     use super::*;
     use core::mem::{align_of, offset_of, size_of};
+    use iceoryx2::prelude::ZeroCopySend;
 
     /// These numbers are the tables of `interfaces/README.md`; change both together.
     #[test]
@@ -358,6 +390,22 @@ mod tests {
     }
 
     #[test]
+    fn service_info_layout_matches_the_written_contract() {
+        assert_eq!((size_of::<ServiceInfo>(), align_of::<ServiceInfo>()), (56, 8));
+        assert_eq!(offset_of!(ServiceInfo, service), 0);
+        assert_eq!(offset_of!(ServiceInfo, pid), 4);
+        assert_eq!(offset_of!(ServiceInfo, priority), 8);
+        assert_eq!(offset_of!(ServiceInfo, cpu), 12);
+        assert_eq!(offset_of!(ServiceInfo, lock_memory), 16);
+        assert_eq!(offset_of!(ServiceInfo, allocations_counted), 20);
+        assert_eq!(offset_of!(ServiceInfo, loop_ticks), 24);
+        assert_eq!(offset_of!(ServiceInfo, loop_allocations), 32);
+        assert_eq!(offset_of!(ServiceInfo, resident_bytes_start), 40);
+        assert_eq!(offset_of!(ServiceInfo, resident_bytes_end), 48);
+        unsafe { assert_eq!(<ServiceInfo as ZeroCopySend>::type_name(), "hil::ServiceInfo") };
+    }
+
+    #[test]
     fn target_layouts_match_the_written_contract() {
         assert_eq!((size_of::<TargetRequest>(), align_of::<TargetRequest>()), (48, 8));
         assert_eq!(offset_of!(TargetRequest, request_id), 0);
@@ -379,7 +427,6 @@ mod tests {
 
     #[test]
     fn type_names_match_the_written_contract() {
-        use iceoryx2::prelude::ZeroCopySend;
         unsafe {
             assert_eq!(SensorSample::type_name(), "hil::SensorSample");
             assert_eq!(Setpoint::type_name(), "hil::Setpoint");

@@ -225,3 +225,48 @@ mod tests {
         assert!(monotonic_ns() - before < 1_000_000_000);
     }
 }
+
+/// A global allocator that counts allocations (process-wide, relaxed atomics) and forwards
+/// to the system allocator. Every binary of the stack installs it, so services can report
+/// how many allocations their tick loop made.
+pub struct CountingAllocator;
+
+static ALLOCATIONS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+static COUNTING: AtomicBool = AtomicBool::new(false);
+
+// SAFETY: forwards every call to the system allocator unchanged; only counts.
+unsafe impl std::alloc::GlobalAlloc for CountingAllocator {
+    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        COUNTING.store(true, Ordering::Relaxed);
+        unsafe { std::alloc::System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+        unsafe { std::alloc::System.dealloc(ptr, layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: std::alloc::Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { std::alloc::System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { std::alloc::System.realloc(ptr, layout, new_size) }
+    }
+}
+
+/// Allocations so far in this process, or `None` when [`CountingAllocator`] is not installed.
+pub fn allocations() -> Option<u64> {
+    COUNTING.load(Ordering::Relaxed).then(|| ALLOCATIONS.load(Ordering::Relaxed))
+}
+
+/// (allocations so far, resident bytes) of this process, each when available.
+pub fn usage_snapshot() -> (Option<u64>, Option<u64>) {
+    (allocations(), resident_bytes())
+}
+
+impl RtGranted {
+    /// (priority, CPU, mlockall) as plain values.
+    pub fn as_tuple(&self) -> (u32, Option<usize>, bool) {
+        (self.priority, self.cpu, self.lock_memory)
+    }
+}

@@ -61,6 +61,8 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
     let setpoint_sub = domain.subscriber(&setpoint_topic, names::SETPOINT, SETPOINT_BUFFER)?;
     let status_sub = domain.subscriber(&status_topic, names::RUN_STATUS, 4)?;
     let telemetry_pub = domain.publisher(&telemetry_topic)?;
+    let info_topic = domain.topic::<ServiceInfo>(names::SERVICE_INFO)?;
+    let info_pub = domain.publisher(&info_topic)?;
     let plant_notifier = wake_plant.notifier_builder().create().map_err(|e| format!("notifier: {e:?}"))?;
     // created last: the plant takes a command publisher as "controller present"
     let command_pub = domain.publisher(&command_topic)?;
@@ -82,6 +84,7 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
     let mut pending: Option<(SensorSample, u64)> = None;
     let mut given_up = 0u64;
     let mut answered = 0u64;
+    let mut usage_start = (None, None);
     let mut last_sensor_at = monotonic_ns();
     let mut running = false;
     let silence_ns =
@@ -183,6 +186,9 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
                     misses_total: given_up,
                 });
                 answered += 1;
+                if answered == 1 {
+                    usage_start = hil_runtime::usage_snapshot();
+                }
                 pending = None;
             }
         }
@@ -210,6 +216,14 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
             misses_total: given_up,
         });
     }
+    let info = service_info(
+        service_id::CONTROLLER,
+        granted.as_tuple(),
+        usage_start,
+        hil_runtime::usage_snapshot(),
+        answered.saturating_sub(1),
+    );
+    let _ = info_pub.send_copy(info);
     tracing::info!("controller: answered {answered} ticks, skipped {given_up} (superseded or pending at the end)");
     Ok(true)
 }

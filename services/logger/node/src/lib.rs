@@ -47,6 +47,8 @@ pub enum Sample {
     Telemetry(Telemetry),
     /// Run status.
     Status(RunStatus),
+    /// A service's end-of-loop report.
+    Info(ServiceInfo),
 }
 
 /// Entry point shared by `hil-logger` and `hil logger`.
@@ -109,6 +111,8 @@ fn receive(args: &Args, s: &Scenario, tx: Sender<Sample>) -> Result<(), Error> {
     let command = domain.subscriber(&t_command, names::COMMAND, LOG_BUFFER)?;
     let telemetry = domain.subscriber(&t_telemetry, names::TELEMETRY, LOG_BUFFER)?;
     let status = domain.subscriber(&t_status, names::RUN_STATUS, 4)?;
+    let t_info = domain.topic::<ServiceInfo>(names::SERVICE_INFO)?;
+    let info = domain.subscriber(&t_info, names::SERVICE_INFO, 16)?;
     // created last: the plant takes (listener, plant-state subscriber) as "logger present"
     let listener = wake.listener_builder().create().map_err(|e| format!("listener: {e:?}"))?;
     let state = domain.subscriber(&t_state, names::PLANT_STATE, LOG_BUFFER)?;
@@ -142,6 +146,7 @@ fn receive(args: &Args, s: &Scenario, tx: Sender<Sample>) -> Result<(), Error> {
         drain!(command, Command);
         drain!(state, State);
         drain!(telemetry, Telemetry);
+        drain!(info, Info);
         while let Some(x) = status.receive().map_err(|e| format!("receive: {e:?}"))? {
             if x.phase == run_phase::RUNNING {
                 warm_up(&[&sensor, &setpoint, &command, &state, &telemetry]);

@@ -1,6 +1,10 @@
 //! `hil-logger --domain NAME --out DIR [--scenario FILE]`: the logger process alone.
 use clap::Parser;
 
+/// Counts allocations, so the services can report those of their tick loops.
+#[global_allocator]
+static ALLOCATOR: hil_runtime::CountingAllocator = hil_runtime::CountingAllocator;
+
 fn main() -> std::process::ExitCode {
     hil_runtime::init_logging();
     hil_logger_node::main(hil_logger_node::Args::parse())

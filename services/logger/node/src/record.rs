@@ -123,6 +123,9 @@ pub struct TimingSummary {
     pub deadline_misses: u64,
     /// Longest run of consecutive misses.
     pub max_consecutive_misses: u64,
+    /// Misses the plant caused itself: it woke so late that it published sensor k after
+    /// t_k + τ_io (those do not count towards the dead-peer limit).
+    pub misses_plant_late: u64,
     /// Plant wake-up lateness after t_k (real time only).
     pub wake_lateness_us: Option<Percentiles>,
     /// Error of the plant's wake-to-wake period against T (real time only).
@@ -165,6 +168,58 @@ pub struct Summary {
     pub timing: TimingSummary,
     /// Sample accounting.
     pub samples: SampleCounts,
+    /// What each service was granted and what its tick loop cost.
+    pub services: Vec<ServiceReport>,
+}
+
+/// One service's end-of-run report.
+#[derive(Debug, Clone, Serialize)]
+pub struct ServiceReport {
+    /// `plant`, `controller`, `trajectory` or `logger`.
+    pub service: String,
+    /// Process id.
+    pub pid: u32,
+    /// SCHED_FIFO priority granted.
+    pub priority: u32,
+    /// CPU pinned to, if any.
+    pub cpu: Option<u32>,
+    /// mlockall granted.
+    pub lock_memory: bool,
+    /// Ticks of the measured loop (after tick 0).
+    pub loop_ticks: u64,
+    /// Heap allocations in those ticks (any code in the process), if counted.
+    pub loop_allocations: Option<u64>,
+    /// Per tick.
+    pub allocations_per_tick: Option<f64>,
+    /// Resident memory after tick 0.
+    pub resident_mib_start: f64,
+    /// Resident memory at the end.
+    pub resident_mib_end: f64,
+}
+
+impl ServiceReport {
+    fn of(i: &ServiceInfo) -> Self {
+        let name = match i.service {
+            service_id::PLANT => "plant",
+            service_id::CONTROLLER => "controller",
+            service_id::TRAJECTORY => "trajectory",
+            _ => "unknown",
+        };
+        let counted = i.allocations_counted == 1;
+        Self {
+            service: name.into(),
+            pid: i.pid,
+            priority: i.priority,
+            cpu: u32::try_from(i.cpu).ok(),
+            lock_memory: i.lock_memory == 1,
+            loop_ticks: i.loop_ticks,
+            loop_allocations: counted.then_some(i.loop_allocations),
+            allocations_per_tick: (counted && i.loop_ticks > 0)
+                .then(|| i.loop_allocations as f64 / i.loop_ticks as f64),
+            resident_mib_start: i.resident_bytes_start as f64 / 1048576.0,
+            resident_mib_end: i.resident_bytes_end as f64 / 1048576.0,
+        }
+    }
 }
 
 /// Joins samples into rows and accumulates the statistics.
@@ -194,6 +249,8 @@ pub struct TickWriter {
     last_done: Option<u64>,
     finished: Option<RunStatus>,
     controller_skipped: u64,
+    plant_late: u64,
+    infos: Vec<ServiceInfo>,
     rows: u64,
 }
 
@@ -229,6 +286,8 @@ impl TickWriter {
             last_done: None,
             finished: None,
             controller_skipped: 0,
+            plant_late: 0,
+            infos: Vec::new(),
             rows: 0,
         })
     }
@@ -273,6 +332,7 @@ impl TickWriter {
                     }
                 }
             }
+            Sample::Info(x) => self.infos.push(x),
             Sample::Status(x) => {
                 if x.phase == run_phase::FINISHED {
                     self.finished = Some(x);
@@ -303,6 +363,7 @@ impl TickWriter {
     fn write_row(&mut self, tick: u64, p: &Partial) -> Result<(), Error> {
         let period_ns = self.scenario.timing.period_ns();
         let miss = p.state.is_some_and(|s| s.status & plant_status::DEADLINE_MISS != 0);
+        self.plant_late += p.state.is_some_and(|s| s.status & plant_status::PLANT_LATE != 0) as u64;
         self.misses.push(miss);
         let z1 = match (p.sensor, p.setpoint) {
             (Some(s), Some(d)) => Some(s.position_m - d.position_m),
@@ -436,6 +497,7 @@ impl TickWriter {
             timing: TimingSummary {
                 deadline_misses: self.misses.total,
                 max_consecutive_misses: self.misses.longest,
+                misses_plant_late: self.plant_late,
                 wake_lateness_us: self.lateness.percentiles_us(),
                 period_error_us: self.period_error.percentiles_us(),
                 loop_latency_us: self.loop_latency.percentiles_us(),
@@ -447,6 +509,24 @@ impl TickWriter {
                 ticks_per_s,
             },
             samples,
+            services: {
+                let mut v: Vec<ServiceReport> = self.infos.iter().map(ServiceReport::of).collect();
+                v.sort_by_key(|r| r.service.clone());
+                let rss = hil_runtime::resident_bytes().unwrap_or(0) as f64 / 1048576.0;
+                v.push(ServiceReport {
+                    service: "logger".into(),
+                    pid: std::process::id(),
+                    priority: 0,
+                    cpu: None,
+                    lock_memory: false,
+                    loop_ticks: self.rows,
+                    loop_allocations: None,
+                    allocations_per_tick: None,
+                    resident_mib_start: rss,
+                    resident_mib_end: rss,
+                });
+                v
+            },
         })
     }
 }

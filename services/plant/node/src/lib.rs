@@ -83,6 +83,8 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
     let state_pub = domain.publisher(&state_topic)?;
     let telemetry_pub = domain.publisher(&telemetry_topic)?;
     let status_pub = domain.publisher(&status_topic)?;
+    let info_topic = domain.topic::<ServiceInfo>(names::SERVICE_INFO)?;
+    let info_pub = domain.publisher(&info_topic)?;
     let notify = |e: &EventService| e.notifier_builder().create().map_err(|e| format!("notifier: {e:?}"));
     let (n_ctrl, n_traj, n_log) = (notify(&wake_controller)?, notify(&wake_trajectory)?, notify(&wake_logger)?);
 
@@ -189,6 +191,7 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
     let mut consecutive = 0u32;
     let mut reason = end_reason::COMPLETED;
     let mut done = 0u64;
+    let mut usage_start = (None, None);
 
     for k in 0..ticks {
         if stop.load(Ordering::SeqCst) {
@@ -273,8 +276,14 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
             }
             None => {
                 misses += 1;
-                consecutive += 1;
                 status |= plant_status::DEADLINE_MISS;
+                // A miss the plant caused itself (it published after the deadline) says
+                // nothing about the peer: only the others count towards "dead peer".
+                if !lockstep && published >= deadline + tau_ns {
+                    status |= plant_status::PLANT_LATE;
+                } else {
+                    consecutive += 1;
+                }
                 if lockstep || consecutive >= s.timing.max_consecutive_misses {
                     status |= plant_status::FAULT;
                     reason = end_reason::DEAD_PEER;
@@ -319,6 +328,9 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
             .map_err(|e| format!("telemetry publish: {e:?}"))?;
         u_prev = u_k;
         done = k + 1;
+        if k == 0 {
+            usage_start = hil_runtime::usage_snapshot();
+        }
         if status & plant_status::FAULT != 0 {
             tracing::error!("plant: fault at tick {k}: valve forced to 0 V ({})", reason_name(reason));
             break;
@@ -327,6 +339,14 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
 
     // Last act: the valve to its safe state (0 V). The emulated plant has nothing more to
     // integrate; a DAQ bridge writes 0 V to its output here.
+    let info = service_info(
+        service_id::PLANT,
+        granted.as_tuple(),
+        usage_start,
+        hil_runtime::usage_snapshot(),
+        done.saturating_sub(1),
+    );
+    let _ = info_pub.send_copy(info);
     announce(run_phase::FINISHED, reason, done, misses, plant.safe_voltage_v())?;
     tracing::info!("plant: {} after {done} ticks, {misses} deadline misses; valve at 0 V", reason_name(reason));
     // Keep the shared memory alive until the subscribers have drained it (they leave on

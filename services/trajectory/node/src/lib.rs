@@ -60,7 +60,9 @@ fn run(args: &Args, s: &Scenario) -> Result<(), Error> {
     let notifier = wake_controller.notifier_builder().create().map_err(|e| format!("notifier: {e:?}"))?;
     let setpoint_pub = domain.publisher(&setpoint_topic)?;
 
-    apply_realtime(
+    let info_topic = domain.topic::<ServiceInfo>(names::SERVICE_INFO)?;
+    let info_pub = domain.publisher(&info_topic)?;
+    let granted = apply_realtime(
         "trajectory",
         RtRequest {
             priority: s.realtime.priority.saturating_sub(1),
@@ -76,6 +78,8 @@ fn run(args: &Args, s: &Scenario) -> Result<(), Error> {
     let bounds = s.motion_bounds();
     let mut generator = s.trajectory.generator(period_s, &bounds);
     let mut next = 0u64;
+    let mut usage_start = (None, None);
+    let mut batches = 0u64;
     let mut horizon: Option<u64> = None;
 
     loop {
@@ -145,6 +149,10 @@ fn run(args: &Args, s: &Scenario) -> Result<(), Error> {
                     next += 1;
                 }
                 let compute = monotonic_ns() - c0;
+                batches += 1;
+                if batches == 1 {
+                    usage_start = hil_runtime::usage_snapshot();
+                }
                 let _ = notifier.notify_with_custom_event_id(EVENT_SETPOINT);
                 let _ = telemetry_pub.send_copy(Telemetry {
                     tick: first,
@@ -163,6 +171,16 @@ fn run(args: &Args, s: &Scenario) -> Result<(), Error> {
             break;
         }
     }
+    // loop ticks: the setpoints generated after the first batch
+    let first_batch = s.timing.setpoint_lead_ticks as u64 + 1;
+    let info = service_info(
+        service_id::TRAJECTORY,
+        granted.as_tuple(),
+        usage_start,
+        hil_runtime::usage_snapshot(),
+        next.saturating_sub(first_batch),
+    );
+    let _ = info_pub.send_copy(info);
     tracing::info!("trajectory: published {next} setpoints");
     Ok(())
 }

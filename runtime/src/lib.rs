@@ -183,49 +183,6 @@ pub fn resident_bytes() -> Option<u64> {
     Some(pages * page)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A simulated clock: sleeping jumps to the deadline plus a fixed lateness.
-    struct FakeClock {
-        now: u64,
-        lateness: u64,
-    }
-    impl Clock for FakeClock {
-        fn now_ns(&mut self) -> u64 {
-            self.now
-        }
-        fn sleep_until_ns(&mut self, d: u64) {
-            if d > self.now {
-                self.now = d + self.lateness;
-            }
-        }
-    }
-
-    #[test]
-    fn pacing_is_absolute_and_does_not_drift() {
-        let mut c = FakeClock { now: 1_000, lateness: 70_000 };
-        let p = Pacer::new(10_000, 500_000);
-        for k in 0..1000 {
-            let (d, w) = p.wait_for(&mut c, k);
-            assert_eq!(d, 10_000 + k * 500_000);
-            assert_eq!(w - d, 70_000, "lateness stays constant: no drift");
-        }
-    }
-
-    #[test]
-    fn real_sleep_reaches_the_deadline() {
-        let d = monotonic_ns() + 2_000_000;
-        sleep_until_ns(d);
-        assert!(monotonic_ns() >= d);
-        // a past deadline returns at once
-        let before = monotonic_ns();
-        sleep_until_ns(before - 1);
-        assert!(monotonic_ns() - before < 1_000_000_000);
-    }
-}
-
 /// A global allocator that counts allocations (process-wide, relaxed atomics) and forwards
 /// to the system allocator. Every binary of the stack installs it, so services can report
 /// how many allocations their tick loop made.
@@ -268,5 +225,48 @@ impl RtGranted {
     /// (priority, CPU, mlockall) as plain values.
     pub fn as_tuple(&self) -> (u32, Option<usize>, bool) {
         (self.priority, self.cpu, self.lock_memory)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A simulated clock: sleeping jumps to the deadline plus a fixed lateness.
+    struct FakeClock {
+        now: u64,
+        lateness: u64,
+    }
+    impl Clock for FakeClock {
+        fn now_ns(&mut self) -> u64 {
+            self.now
+        }
+        fn sleep_until_ns(&mut self, d: u64) {
+            if d > self.now {
+                self.now = d + self.lateness;
+            }
+        }
+    }
+
+    #[test]
+    fn pacing_is_absolute_and_does_not_drift() {
+        let mut c = FakeClock { now: 1_000, lateness: 70_000 };
+        let p = Pacer::new(10_000, 500_000);
+        for k in 0..1000 {
+            let (d, w) = p.wait_for(&mut c, k);
+            assert_eq!(d, 10_000 + k * 500_000);
+            assert_eq!(w - d, 70_000, "lateness stays constant: no drift");
+        }
+    }
+
+    #[test]
+    fn real_sleep_reaches_the_deadline() {
+        let d = monotonic_ns() + 2_000_000;
+        sleep_until_ns(d);
+        assert!(monotonic_ns() >= d);
+        // a past deadline returns at once
+        let before = monotonic_ns();
+        sleep_until_ns(before - 1);
+        assert!(monotonic_ns() - before < 1_000_000_000);
     }
 }

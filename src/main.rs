@@ -5,6 +5,7 @@
 //! trajectory|plant`, so a `cargo run` always has them built), waits for the run, and prints
 //! the summary the logger wrote. `hil scenario` prints the effective scenario as TOML.
 
+mod bench;
 mod compare;
 mod gains;
 mod launch;
@@ -77,6 +78,11 @@ enum Command {
         #[command(flatten)]
         scenario: ScenarioArgs,
     },
+    /// Latency and jitter of the loop beside same-run baselines (timer, IPC, compute).
+    Bench(bench::Args),
+    /// The answering side of the bench's IPC baseline.
+    #[command(hide = true)]
+    BenchPeer(bench::PeerArgs),
     /// Send a new target to the trajectory of a running Ruckig scenario.
     Target(target::Args),
     /// The plant process (see `hil-plant --help`).
@@ -145,6 +151,8 @@ fn main() -> ExitCode {
             }
         },
         Command::Target(a) => target::run(&a),
+        Command::Bench(a) => bench::run(&a),
+        Command::BenchPeer(a) => bench::peer(&a),
         Command::Plant(a) => hil_plant_node::main(a),
         Command::Controller(a) => hil_controller_node::main(a),
         Command::Trajectory(a) => hil_trajectory_node::main(a),

@@ -157,3 +157,45 @@ fn retargeting_a_running_ruckig_scenario_across_processes() {
     let o = target(&["0.01"]);
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
 }
+
+#[test]
+fn bench_measures_every_figure_beside_its_baseline() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = out_dir("bench");
+    let o = Command::new(HIL)
+        .args(["bench", "--seconds", "0.5", "--ticks", "4000", "--pin", "split", "--wait", "spin", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("timer baseline") && text.contains("IPC baseline") && text.contains("compute limit"),
+        "{text}"
+    );
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
+    let figures = v["figures"].as_array().unwrap();
+    assert_eq!(figures.len(), 11);
+    for f in &figures[..9] {
+        let p = &f["us"];
+        assert!(p["count"].as_u64().unwrap() > 100, "{f}");
+        assert!(
+            p["min"].as_f64().unwrap() <= p["p50"].as_f64().unwrap()
+                && p["p50"].as_f64().unwrap() <= p["max"].as_f64().unwrap(),
+            "{f}"
+        );
+    }
+    assert!(v["compute_ticks_per_s"].as_f64().unwrap() > v["lockstep_ticks_per_s"].as_f64().unwrap());
+    assert_eq!(v["ratios"].as_array().unwrap().len(), 7);
+    assert!(v["ratios"].as_array().unwrap().iter().all(|r| r["value"].is_number()), "{}", v["ratios"]);
+    // every service reported its granted placement (split: plant and controller on CPU 0)
+    let svcs = v["services_realtime"].as_array().unwrap();
+    let cpu = |name: &str| svcs.iter().find(|s| s["service"] == name).map(|s| s["cpu"].clone());
+    assert_eq!(cpu("plant"), Some(serde_json::json!(0)));
+    assert_eq!(cpu("controller"), Some(serde_json::json!(0)));
+    assert_eq!(cpu("trajectory"), Some(serde_json::json!(1)));
+    let csv = std::fs::read_to_string(out.join("bench.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 12);
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert_eq!(html.matches("<svg").count(), 2);
+}

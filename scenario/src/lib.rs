@@ -68,6 +68,23 @@ pub struct TimingParams {
     pub startup_timeout_ms: u32,
     /// Real time: time between the start announcement and tick 0.
     pub start_delay_ms: u32,
+    /// How the controller waits for sensor sample k: `block` on its iceoryx2 listener, or
+    /// `spin` — block until `spin_us` before the sample is due, then poll for at most
+    /// 2·`spin_us`, then block again. Never an unbounded spin.
+    pub controller_wait: WaitStrategy,
+    /// Half-width of the spin window of `controller_wait = "spin"`.
+    pub spin_us: u32,
+}
+
+/// See [`TimingParams::controller_wait`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum WaitStrategy {
+    /// Block on the listener.
+    #[default]
+    Block,
+    /// Bounded spin around the expected arrival, then block.
+    Spin,
 }
 
 impl Default for TimingParams {
@@ -80,6 +97,8 @@ impl Default for TimingParams {
             watchdog_ms: 2000,
             startup_timeout_ms: 10000,
             start_delay_ms: 50,
+            controller_wait: WaitStrategy::Block,
+            spin_us: 50,
         }
     }
 }
@@ -344,6 +363,7 @@ impl Scenario {
         int(&mut e, "watchdog_ms", t.watchdog_ms, 10, 600_000, "ms");
         int(&mut e, "startup_timeout_ms", t.startup_timeout_ms, 100, 600_000, "ms");
         int(&mut e, "start_delay_ms", t.start_delay_ms, 1, 10_000, "ms");
+        int(&mut e, "spin_us", t.spin_us, 1, t.period_us / 2, "µs (at most half of timing.period_us)");
         section("timing", e);
 
         let r = &self.realtime;

@@ -10,7 +10,7 @@ use std::time::Duration;
 use hil_controller::{Controller, Measurement, Reference, VelocityEstimator};
 use hil_interfaces::*;
 use hil_runtime::{apply_realtime, monotonic_ns, shutdown_flag, RtRequest};
-use hil_scenario::{Mode, Scenario, ScenarioArgs};
+use hil_scenario::{Mode, Scenario, ScenarioArgs, WaitStrategy};
 
 /// Command line of the controller process.
 #[derive(Debug, Clone, clap::Parser)]
@@ -43,6 +43,21 @@ pub fn main(args: Args) -> ExitCode {
 }
 
 const RING: usize = SETPOINT_BUFFER;
+
+/// The spin window (open, close) for sensor sample `next_tick`, if the scenario asks for
+/// spinning: around its due time t0 + k·T in real time, right after the last answer in
+/// lockstep (where the next sample follows the command at once).
+fn spin_window(s: &Scenario, t0_mono_ns: u64, next_tick: u64, last_answer_at: u64) -> Option<(u64, u64)> {
+    if s.timing.controller_wait != WaitStrategy::Spin || t0_mono_ns == 0 {
+        return None;
+    }
+    let spin = s.timing.spin_us as u64 * 1000;
+    let open = match s.run.mode {
+        Mode::Realtime => (t0_mono_ns + next_tick * s.timing.period_ns()).saturating_sub(spin),
+        Mode::Lockstep => last_answer_at,
+    };
+    Some((open, open + 2 * spin))
+}
 
 /// Returns Ok(false) when the plant went silent (dead peer).
 fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
@@ -83,6 +98,8 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
     let mut ring: [Option<Setpoint>; RING] = [None; RING];
     let mut pending: Option<(SensorSample, u64)> = None;
     let mut given_up = 0u64;
+    let mut seen_upto = 0u64;
+    let (mut t0_mono_ns, mut next_tick, mut last_answer_at) = (0u64, 0u64, 0u64);
     let mut answered = 0u64;
     let mut usage_start = (None, None);
     let mut last_sensor_at = monotonic_ns();
@@ -92,7 +109,23 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
 
     loop {
         let mut preroll = false;
-        let _ = listener.timed_wait(|e| preroll |= e.id == EVENT_PREROLL, Duration::from_millis(100));
+        match spin_window(s, t0_mono_ns, next_tick, last_answer_at) {
+            // bounded spin-then-block: block until the window opens, then poll the sensor
+            // subscriber until the sample is there or the window closes
+            Some((open, close)) if running => {
+                let now = monotonic_ns();
+                if now < open {
+                    let _ = listener.timed_wait(|e| preroll |= e.id == EVENT_PREROLL, Duration::from_nanos(open - now));
+                }
+                while !sensor_sub.has_samples().unwrap_or(true) && monotonic_ns() < close {
+                    std::hint::spin_loop();
+                }
+                let _ = listener.try_wait(|e| preroll |= e.id == EVENT_PREROLL);
+            }
+            _ => {
+                let _ = listener.timed_wait(|e| preroll |= e.id == EVENT_PREROLL, Duration::from_millis(100));
+            }
+        }
         let woke = monotonic_ns();
         if preroll {
             // rehearse the tick's path without data: the law on a throw-away copy, and the
@@ -106,6 +139,9 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
         }
         let mut finished = false;
         while let Some(st) = status_sub.receive().map_err(|e| format!("status: {e:?}"))? {
+            if st.phase == run_phase::RUNNING {
+                t0_mono_ns = st.t0_mono_ns;
+            }
             if st.phase == run_phase::RUNNING && !running {
                 warm_up(&[&sensor_sub, &setpoint_sub, &command_pub, &telemetry_pub, &plant_notifier]);
             }
@@ -116,6 +152,12 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
             ring[(sp.tick as usize) % RING] = Some(*sp);
         }
         while let Some(sample) = sensor_sub.receive().map_err(|e| format!("sensor: {e:?}"))? {
+            // ticks overwritten in our buffer before we woke (a stall longer than the buffer)
+            // were never seen: they are skipped too
+            if sample.tick > seen_upto {
+                given_up += sample.tick - seen_upto;
+            }
+            seen_upto = seen_upto.max(sample.tick + 1);
             if let Some((old, _)) = pending {
                 if sample.tick > old.tick {
                     // the plant has moved on: answering k now would only be dropped as late
@@ -186,6 +228,8 @@ fn run(args: &Args, s: &Scenario) -> Result<bool, Error> {
                     misses_total: given_up,
                 });
                 answered += 1;
+                next_tick = sample.tick + 1;
+                last_answer_at = monotonic_ns();
                 if answered == 1 {
                     usage_start = hil_runtime::usage_snapshot();
                 }

@@ -230,9 +230,9 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
                 published_mono_ns: published,
             })
             .map_err(|e| format!("sensor publish: {e:?}"))?;
-        for n in [&n_ctrl, &n_traj, &n_log] {
-            let _ = n.notify_with_custom_event_id(EVENT_TICK);
-        }
+        // Only the controller is on the critical path: the trajectory and the logger are
+        // woken once command k is in (or missed), so their wake-ups do not compete with it.
+        let _ = n_ctrl.notify_with_custom_event_id(EVENT_TICK);
 
         let c0 = monotonic_ns();
         plant.tick_first_segment(u_prev, period_s, tau_s);
@@ -262,6 +262,9 @@ fn run(args: &Args, s: &Scenario) -> Result<u32, Error> {
             // interrupted while waiting: tick k is not completed and not counted
             reason = end_reason::INTERRUPTED;
             break;
+        }
+        for n in [&n_traj, &n_log] {
+            let _ = n.notify_with_custom_event_id(EVENT_TICK);
         }
         let mut status = stop_bits_to_plant(stop_bits);
         let u_k = match command {

@@ -584,7 +584,7 @@ fn print_result(r: &BenchResult) {
         r.ipc_unanswered,
         r.stack_deadline_misses.map_or("n/a".into(), |m| m.to_string())
     );
-    println!("{:<50}{:>12}{:>10}  {}", "ratio / figure", "measured", "target", "");
+    println!("{:<50}{:>12}{:>10}", "ratio / figure", "measured", "target");
     for q in &r.ratios {
         let v = q.value.map_or("n/a".into(), |v| if v >= 1000.0 { format!("{v:.0}") } else { format!("{v:.3}") });
         let met = match q.met {

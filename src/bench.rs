@@ -532,17 +532,7 @@ fn peer_loop(a: &PeerArgs) -> Result<(), Error> {
 fn compute_limit(ticks: u64, rt: RtRequest) -> f64 {
     std::thread::spawn(move || {
         apply_realtime("bench compute", rt);
-        let s = Scenario::default();
-        let cfg = hil_sim::SimConfig {
-            model: s.model,
-            plant: s.plant,
-            uncertainty: s.uncertainty,
-            sensor: s.sensor,
-            controller: s.controller,
-            trajectory: s.trajectory.clone(),
-            period_s: s.timing.period_s(),
-            io_delay_s: s.timing.io_delay_s(),
-        };
+        let cfg = Scenario::default().sim_config();
         let mut sim = hil_sim::Sim::new(cfg);
         let t0 = monotonic_ns();
         let mut acc = 0.0;

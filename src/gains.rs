@@ -1,23 +1,10 @@
 //! `hil check-gains` and the check every run passes before it starts.
 use hil_scenario::Scenario;
-use hil_sim::linear::{check, GainCheck, LoopSpec};
-
-/// The loop a scenario describes.
-pub fn spec_of(s: &Scenario) -> LoopSpec {
-    LoopSpec {
-        model: s.model,
-        plant: s.plant,
-        uncertainty: s.uncertainty,
-        sensor: s.sensor,
-        controller: s.controller,
-        period_s: s.timing.period_s(),
-        io_delay_s: s.timing.io_delay_s(),
-    }
-}
+use hil_sim::linear::{check, GainCheck};
 
 /// The check for a scenario.
 pub fn check_scenario(s: &Scenario, delta: Option<[f64; 3]>) -> GainCheck {
-    check(&spec_of(s), delta)
+    check(&s.loop_spec(), delta)
 }
 
 /// One line for the start of a run.

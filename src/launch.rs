@@ -73,12 +73,9 @@ fn default_out(s: &Scenario) -> PathBuf {
 
 /// `hil run`.
 pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, force: bool) -> ExitCode {
-    let scenario = match args.load() {
+    let scenario = match args.load_or_report() {
         Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
+        Err(code) => return code,
     };
     match crate::gains::preflight(&scenario, force) {
         Ok(c) => eprintln!("hil: {}", crate::gains::one_line(&c)),
@@ -88,7 +85,7 @@ pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, fo
         }
     }
     let domain = domain.unwrap_or_else(fresh_domain);
-    if let Err(e) = hil_interfaces_check(&domain) {
+    if let Err(e) = hil_interfaces::validate_domain(&domain) {
         eprintln!("error: {e}");
         return ExitCode::from(2);
     }
@@ -112,17 +109,6 @@ pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, fo
             eprintln!("error: {e}");
             ExitCode::from(1)
         }
-    }
-}
-
-fn hil_interfaces_check(domain: &str) -> Result<(), String> {
-    let ok = !domain.is_empty()
-        && domain.len() <= 64
-        && domain.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
-    if ok {
-        Ok(())
-    } else {
-        Err(format!("--domain '{domain}': expected 1 to 64 characters of A-Z, a-z, 0-9, '_' or '-'"))
     }
 }
 

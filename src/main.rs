@@ -96,12 +96,9 @@ enum Command {
 }
 
 fn check_gains(args: &ScenarioArgs, delta: Option<Vec<f64>>, all: bool) -> ExitCode {
-    let s = match args.load() {
+    let s = match args.load_or_report() {
         Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
+        Err(code) => return code,
     };
     let delta = match delta.as_deref() {
         Some([a, b, c]) if [a, b, c].iter().all(|v| v.is_finite() && **v >= 0.0) => Some([*a, *b, *c]),
@@ -140,15 +137,12 @@ fn main() -> ExitCode {
             compare::run(&scenario, &durations, jobs, out, force)
         }
         Command::CheckGains { scenario, delta, all } => check_gains(&scenario, delta, all),
-        Command::Scenario { scenario } => match scenario.load() {
+        Command::Scenario { scenario } => match scenario.load_or_report() {
             Ok(s) => {
                 print!("{}", s.to_toml());
                 ExitCode::SUCCESS
             }
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::from(2)
-            }
+            Err(code) => code,
         },
         Command::Target(a) => target::run(&a),
         Command::Bench(a) => bench::run(&a),

@@ -1,23 +1,10 @@
 //! The `realistic` preset file really applies every uncertainty it lists: each one taken
 //! alone from the file into the nominal scenario changes the closed-loop response.
 use hil_scenario::Scenario;
-use hil_sim::{Sim, SimConfig};
-
-fn config(s: &Scenario) -> SimConfig {
-    SimConfig {
-        model: s.model,
-        plant: s.plant,
-        uncertainty: s.uncertainty,
-        sensor: s.sensor,
-        controller: s.controller,
-        trajectory: s.trajectory.clone(),
-        period_s: s.timing.period_s(),
-        io_delay_s: s.timing.io_delay_s(),
-    }
-}
+use hil_sim::Sim;
 
 fn response(s: &Scenario) -> Vec<(f64, f64)> {
-    let mut sim = Sim::new(config(s));
+    let mut sim = Sim::new(s.sim_config());
     (0..2000).map(|_| sim.step()).map(|t| (t.x_m, t.u_v)).collect()
 }
 

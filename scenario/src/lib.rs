@@ -310,6 +310,33 @@ impl Scenario {
         }
     }
 
+    /// The in-process loop of this scenario (same cores, no IPC).
+    pub fn sim_config(&self) -> hil_sim::SimConfig {
+        hil_sim::SimConfig {
+            model: self.model,
+            plant: self.plant,
+            uncertainty: self.uncertainty,
+            sensor: self.sensor,
+            controller: self.controller,
+            trajectory: self.trajectory.clone(),
+            period_s: self.timing.period_s(),
+            io_delay_s: self.timing.io_delay_s(),
+        }
+    }
+
+    /// The sampled loop of this scenario, for the gain check.
+    pub fn loop_spec(&self) -> hil_sim::linear::LoopSpec {
+        hil_sim::linear::LoopSpec {
+            model: self.model,
+            plant: self.plant,
+            uncertainty: self.uncertainty,
+            sensor: self.sensor,
+            controller: self.controller,
+            period_s: self.timing.period_s(),
+            io_delay_s: self.timing.io_delay_s(),
+        }
+    }
+
     /// The stroke and the valve's speed limit, for the trajectory.
     pub fn motion_bounds(&self) -> hil_trajectory::MotionBounds {
         hil_trajectory::MotionBounds {
@@ -563,6 +590,15 @@ pub struct ScenarioArgs {
 }
 
 impl ScenarioArgs {
+    /// As [`ScenarioArgs::load`] for a command line: a refused scenario is printed as
+    /// `error: …` and becomes exit code 2.
+    pub fn load_or_report(&self) -> Result<Scenario, std::process::ExitCode> {
+        self.load().map_err(|e| {
+            eprintln!("error: {e}");
+            std::process::ExitCode::from(2)
+        })
+    }
+
     /// Loads and validates the scenario these arguments select.
     pub fn load(&self) -> Result<Scenario, ScenarioError> {
         let mut sets = self.set.clone();

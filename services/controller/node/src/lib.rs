@@ -25,12 +25,9 @@ pub struct Args {
 
 /// Entry point shared by `hil-controller` and `hil controller`.
 pub fn main(args: Args) -> ExitCode {
-    let scenario = match args.scenario.load() {
+    let scenario = match args.scenario.load_or_report() {
         Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
+        Err(code) => return code,
     };
     match run(&args, &scenario) {
         Ok(true) => ExitCode::SUCCESS,

@@ -287,3 +287,24 @@ fn compare_reproduces_the_three_tables_across_processes() {
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert_eq!(html.matches("<svg").count(), 12);
 }
+
+#[test]
+fn the_point_to_point_preset_runs_with_every_controller() {
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/point-to-point.toml");
+    let mut me = std::collections::HashMap::new();
+    for kind in ["circ", "flc", "rfc", "pi", "vfpi"] {
+        let out = out_dir("p2p");
+        let set = format!("controller.kind={kind}");
+        let o = hil_run(&out, &["--scenario", scenario, "--mode", "lockstep", "--duration", "2", "--set", &set]);
+        assert!(o.status.success(), "{kind}: {}", stderr(&o));
+        let s = summary(&out);
+        assert_eq!(s["end_reason"], "completed", "{kind}");
+        assert_eq!(s["samples"]["lost"], 0, "{kind}");
+        // the moves are in the record: the first waypoint is reached by the setpoint
+        assert!(ticks(&out).iter().any(|r| f(r, "x_d_m") == 0.02), "{kind}");
+        me.insert(kind, s["tracking"]["me_mm"].as_f64().unwrap());
+    }
+    // CIRC tracks the moves best on the realistic plant
+    let circ = me["circ"];
+    assert!(me.values().all(|&v| v >= circ), "{me:?}");
+}

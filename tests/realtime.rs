@@ -81,7 +81,17 @@ fn ctrl_c_stops_every_service_cleanly_and_keeps_the_record() {
     let out = out_dir("sigint");
     let domain = unique_domain("sigint");
     let mut child = Command::new(HIL)
-        .args(["run", "--domain", &domain, "--duration", "60", "--out"])
+        // a host stall must not end the run as "dead peer": this test is about Ctrl-C
+        .args([
+            "run",
+            "--domain",
+            &domain,
+            "--duration",
+            "60",
+            "--set",
+            "timing.max_consecutive_misses=100000",
+            "--out",
+        ])
         .arg(&out)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -115,7 +125,8 @@ fn retargeting_a_running_ruckig_scenario_across_processes() {
     let domain = unique_domain("retarget");
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/point-to-point.toml");
     let mut run = Command::new(HIL)
-        .args(["run", "--scenario", scenario, "--duration", "3", "--domain", &domain, "--out"])
+        .args(["run", "--scenario", scenario, "--duration", "3", "--domain", &domain])
+        .args(["--set", "timing.max_consecutive_misses=100000", "--out"])
         .arg(&out)
         .stdout(Stdio::null())
         .stderr(Stdio::null())

@@ -11,6 +11,13 @@ use serde::Serialize;
 
 use crate::Sample;
 
+/// Topic indices of the per-topic accounting (`seq`, `newest`).
+const SENSOR: usize = 0;
+const SETPOINT: usize = 1;
+const COMMAND: usize = 2;
+const STATE: usize = 3;
+const PLANT_TELEMETRY: usize = 4;
+
 /// Most rows held back waiting for samples (a dead publisher must not grow memory).
 const MAX_PENDING_ROWS: usize = 65_536;
 
@@ -227,7 +234,6 @@ pub struct TickWriter {
     csv: csv::Writer<BufWriter<File>>,
     pending: BTreeMap<u64, Partial>,
     next_row: u64,
-    newest_plant_tick: Option<u64>,
     /// Newest tick received per topic (sensor, setpoint, command, state, plant telemetry).
     newest: [Option<u64>; 5],
     scenario: Scenario,
@@ -265,7 +271,6 @@ impl TickWriter {
             csv: csv::Writer::from_writer(BufWriter::with_capacity(1 << 20, file)),
             pending: BTreeMap::new(),
             next_row: 0,
-            newest_plant_tick: None,
             newest: [None; 5],
             scenario: s.clone(),
             window_start_tick: ticks.saturating_sub(window_ticks),
@@ -294,42 +299,17 @@ impl TickWriter {
 
     /// Takes one sample.
     pub fn push(&mut self, sample: Sample) -> Result<(), Error> {
-        // a sample for a row already written is late: it is counted but cannot be joined
         match sample {
-            Sample::Sensor(x) => {
-                self.note(0, x.tick);
-                if x.tick >= self.next_row {
-                    self.pending.entry(x.tick).or_default().sensor = Some(x);
-                }
-            }
-            Sample::Setpoint(x) => {
-                self.note(1, x.tick);
-                if x.tick >= self.next_row {
-                    self.pending.entry(x.tick).or_default().setpoint = Some(x);
-                }
-            }
-            Sample::Command(x) => {
-                self.note(2, x.tick);
-                if x.tick >= self.next_row {
-                    self.pending.entry(x.tick).or_default().command = Some(x);
-                }
-            }
-            Sample::State(x) => {
-                self.note(3, x.tick);
-                self.newest_plant_tick = Some(self.newest_plant_tick.map_or(x.tick, |t| t.max(x.tick)));
-                if x.tick >= self.next_row {
-                    self.pending.entry(x.tick).or_default().state = Some(x);
-                }
-            }
+            Sample::Sensor(x) => self.join(SENSOR, x.tick, |p| p.sensor = Some(x)),
+            Sample::Setpoint(x) => self.join(SETPOINT, x.tick, |p| p.setpoint = Some(x)),
+            Sample::Command(x) => self.join(COMMAND, x.tick, |p| p.command = Some(x)),
+            Sample::State(x) => self.join(STATE, x.tick, |p| p.state = Some(x)),
             Sample::Telemetry(x) => {
                 if x.service == service_id::CONTROLLER {
                     self.controller_skipped = self.controller_skipped.max(x.misses_total);
                 }
                 if x.service == service_id::PLANT {
-                    self.note(4, x.tick);
-                    if x.tick >= self.next_row {
-                        self.pending.entry(x.tick).or_default().plant_tm = Some(x);
-                    }
+                    self.join(PLANT_TELEMETRY, x.tick, |p| p.plant_tm = Some(x));
                 }
             }
             Sample::Info(x) => self.infos.push(x),
@@ -342,9 +322,14 @@ impl TickWriter {
         self.flush_ready(false)
     }
 
-    fn note(&mut self, topic: usize, tick: u64) {
+    /// Accounts for a sample of `topic` at `tick` and stores it in its row with `set`. A
+    /// sample for a row already written is late: it is counted but cannot be joined.
+    fn join(&mut self, topic: usize, tick: u64, set: impl FnOnce(&mut Partial)) {
         self.seq[topic].observe(tick);
         self.newest[topic] = Some(self.newest[topic].map_or(tick, |t| t.max(tick)));
+        if tick >= self.next_row {
+            set(self.pending.entry(tick).or_default());
+        }
     }
 
     fn flush_ready(&mut self, all: bool) -> Result<(), Error> {
@@ -444,7 +429,7 @@ impl TickWriter {
 
     /// Writes the remaining rows, flushes `ticks.csv` and returns the summary.
     pub fn finish(mut self) -> Result<Summary, Error> {
-        let ticks = self.finished.map_or(self.newest_plant_tick.map_or(0, |t| t + 1), |f| f.ticks);
+        let ticks = self.finished.map_or(self.newest[STATE].map_or(0, |t| t + 1), |f| f.ticks);
         // setpoints the trajectory published ahead of a run that ended early are not ticks
         self.pending.retain(|&t, _| t < ticks);
         self.flush_ready(true)?;
@@ -455,17 +440,17 @@ impl TickWriter {
             }
         }
         // commands the controller never sent are not transport losses
-        let not_sent = self.controller_skipped.min(self.seq[2].lost);
-        self.seq[2].lost -= not_sent;
+        let not_sent = self.controller_skipped.min(self.seq[COMMAND].lost);
+        self.seq[COMMAND].lost -= not_sent;
         let c = |s: &SequenceTracker| TopicCounts { received: s.received, lost: s.lost };
         let samples = SampleCounts {
             lost: self.seq.iter().map(|s| s.lost).sum(),
             commands_not_sent: not_sent,
-            sensor: c(&self.seq[0]),
-            setpoint: c(&self.seq[1]),
-            command: c(&self.seq[2]),
-            plant_state: c(&self.seq[3]),
-            plant_telemetry: c(&self.seq[4]),
+            sensor: c(&self.seq[SENSOR]),
+            setpoint: c(&self.seq[SETPOINT]),
+            command: c(&self.seq[COMMAND]),
+            plant_state: c(&self.seq[STATE]),
+            plant_telemetry: c(&self.seq[PLANT_TELEMETRY]),
         };
         let window = TrackingIndices::of(&self.z1_window);
         let reason = match self.finished.map(|f| f.reason) {

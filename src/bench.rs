@@ -167,13 +167,7 @@ fn stats(values_us: &[f64]) -> Option<Percentiles> {
 
 /// `hil bench`.
 pub fn run(a: &Args) -> ExitCode {
-    match bench(a) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(1)
-        }
-    }
+    hil_runtime::exit_code("bench", bench(a).map(|()| ExitCode::SUCCESS))
 }
 
 fn bench(a: &Args) -> Result<(), String> {
@@ -406,17 +400,7 @@ fn ping(domain: &str, n: u64, rt: RtRequest) -> Result<(Vec<f64>, u64), Error> {
         let due = t0 + k * PERIOD_NS;
         sleep_until_ns(due);
         let published = monotonic_ns();
-        let s = SensorSample {
-            tick: k,
-            sample_time_ns: 0,
-            position_m: 0.0,
-            p1_pa: 0.0,
-            p2_pa: 0.0,
-            velocity_m_per_s: 0.0,
-            status: 0,
-            reserved: 0,
-            published_mono_ns: published,
-        };
+        let s = SensorSample::bare(k, published);
         publ.send_copy(s).map_err(|e| format!("{e:?}"))?;
         let _ = notifier.notify_with_custom_event_id(EVENT_TICK);
         let deadline = published + 5_000_000;
@@ -442,17 +426,7 @@ fn ping(domain: &str, n: u64, rt: RtRequest) -> Result<(Vec<f64>, u64), Error> {
             }
         }
     }
-    let stop = SensorSample {
-        tick: STOP_TICK,
-        sample_time_ns: 0,
-        position_m: 0.0,
-        p1_pa: 0.0,
-        p2_pa: 0.0,
-        velocity_m_per_s: 0.0,
-        status: 0,
-        reserved: 0,
-        published_mono_ns: monotonic_ns(),
-    };
+    let stop = SensorSample::bare(STOP_TICK, monotonic_ns());
     let _ = publ.send_copy(stop);
     let _ = notifier.notify_with_custom_event_id(EVENT_TICK);
     Ok((rtt, unanswered))
@@ -460,13 +434,7 @@ fn ping(domain: &str, n: u64, rt: RtRequest) -> Result<(Vec<f64>, u64), Error> {
 
 /// `hil bench-peer`: answers every sensor-sized sample with a command-sized one.
 pub fn peer(a: &PeerArgs) -> ExitCode {
-    match peer_loop(a) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: bench peer: {e}");
-            ExitCode::from(1)
-        }
-    }
+    hil_runtime::exit_code("bench peer", peer_loop(a).map(|()| ExitCode::SUCCESS))
 }
 
 fn peer_loop(a: &PeerArgs) -> Result<(), Error> {

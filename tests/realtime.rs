@@ -40,10 +40,10 @@ fn realtime_without_misses_is_bit_identical_to_lockstep() {
     assert_eq!(lrows.len(), 4000);
 
     // A shared machine (a VM: wake-up spikes of up to ~2 ms here) may cause a miss early;
-    // try up to five real-time runs for a clean prefix of at least 200 ticks (100 ms), and
-    // always compare whatever prefix each run had.
+    // try up to ten real-time runs (about 2.5 s each) for a clean prefix of at least 200
+    // ticks (100 ms), and always compare whatever prefix each run had.
     let mut best = 0;
-    for attempt in 0..5 {
+    for attempt in 0..10 {
         let rt = out_dir("bitR");
         let o = hil_run(&rt, &[&["--mode", "realtime"][..], &common[..]].concat());
         let s = summary(&rt);

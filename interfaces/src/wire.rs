@@ -67,6 +67,24 @@ pub struct SensorSample {
     pub published_mono_ns: u64,
 }
 
+impl SensorSample {
+    /// A sample that carries only its tick and publish stamp (every reading 0, status 0),
+    /// as the benchmark's IPC baseline sends.
+    pub const fn bare(tick: u64, published_mono_ns: u64) -> Self {
+        Self {
+            tick,
+            sample_time_ns: 0,
+            position_m: 0.0,
+            p1_pa: 0.0,
+            p2_pa: 0.0,
+            velocity_m_per_s: 0.0,
+            status: 0,
+            reserved: 0,
+            published_mono_ns,
+        }
+    }
+}
+
 /// Desired motion x_d and its first three derivatives at t_k (published by the trajectory).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]

@@ -31,17 +31,7 @@ fn probe() {
     let e = d.event(names::WAKE_CONTROLLER).unwrap();
     let l = e.listener_builder().create().unwrap();
     let n = e.notifier_builder().create().unwrap();
-    let s = SensorSample {
-        tick: 0,
-        sample_time_ns: 0,
-        position_m: 0.0,
-        p1_pa: 0.0,
-        p2_pa: 0.0,
-        velocity_m_per_s: 0.0,
-        status: 0,
-        reserved: 0,
-        published_mono_ns: 0,
-    };
+    let s = SensorSample::bare(0, 0);
     for _ in 0..10 {
         publ.send_copy(s).unwrap();
         let _ = sub.receive().unwrap();

@@ -166,6 +166,15 @@ pub fn shutdown_flag() -> Arc<AtomicBool> {
     .clone()
 }
 
+/// The exit code of a command: `Ok(code)` as it is; an error is printed as
+/// `error: <context>: …` and gives exit code 1.
+pub fn exit_code<E: std::fmt::Display>(context: &str, r: Result<std::process::ExitCode, E>) -> std::process::ExitCode {
+    r.unwrap_or_else(|e| {
+        eprintln!("error: {context}: {e}");
+        std::process::ExitCode::from(1)
+    })
+}
+
 /// Logging to stderr, level from `HIL_LOG` (default `info`).
 pub fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_env("HIL_LOG")

@@ -590,6 +590,19 @@ pub struct ScenarioArgs {
 }
 
 impl ScenarioArgs {
+    /// The shape of every service's `main`: load the scenario (refused: exit 2), run
+    /// `body` with it, and report an error as `error: <service>: …` with exit 1.
+    pub fn run_service<E: std::fmt::Display>(
+        &self,
+        service: &str,
+        body: impl FnOnce(&Scenario) -> Result<std::process::ExitCode, E>,
+    ) -> std::process::ExitCode {
+        match self.load_or_report() {
+            Ok(s) => hil_runtime::exit_code(service, body(&s)),
+            Err(code) => code,
+        }
+    }
+
     /// As [`ScenarioArgs::load`] for a command line: a refused scenario is printed as
     /// `error: …` and becomes exit code 2.
     pub fn load_or_report(&self) -> Result<Scenario, std::process::ExitCode> {

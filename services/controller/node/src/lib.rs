@@ -25,18 +25,10 @@ pub struct Args {
 
 /// Entry point shared by `hil-controller` and `hil controller`.
 pub fn main(args: Args) -> ExitCode {
-    let scenario = match args.scenario.load_or_report() {
-        Ok(s) => s,
-        Err(code) => return code,
-    };
-    match run(&args, &scenario) {
-        Ok(true) => ExitCode::SUCCESS,
-        Ok(false) => ExitCode::from(3),
-        Err(e) => {
-            eprintln!("error: controller: {e}");
-            ExitCode::from(1)
-        }
-    }
+    // Ok(false): the plant went silent (dead peer)
+    args.scenario.run_service("controller", |s| {
+        run(&args, s).map(|alive| if alive { ExitCode::SUCCESS } else { ExitCode::from(3) })
+    })
 }
 
 const RING: usize = SETPOINT_BUFFER;

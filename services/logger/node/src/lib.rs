@@ -53,17 +53,7 @@ pub enum Sample {
 
 /// Entry point shared by `hil-logger` and `hil logger`.
 pub fn main(args: Args) -> ExitCode {
-    let scenario = match args.scenario.load_or_report() {
-        Ok(s) => s,
-        Err(code) => return code,
-    };
-    match run(&args, &scenario) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: logger: {e}");
-            ExitCode::from(1)
-        }
-    }
+    args.scenario.run_service("logger", |s| run(&args, s).map(|()| ExitCode::SUCCESS))
 }
 
 fn run(args: &Args, s: &Scenario) -> Result<(), Error> {

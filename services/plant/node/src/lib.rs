@@ -30,21 +30,15 @@ pub struct Args {
 
 /// Entry point shared by `hil-plant` and `hil plant`.
 pub fn main(args: Args) -> ExitCode {
-    let scenario = match args.scenario.load_or_report() {
-        Ok(s) => s,
-        Err(code) => return code,
-    };
-    match run(&args, &scenario) {
-        Ok(end_reason::COMPLETED) | Ok(end_reason::INTERRUPTED) => ExitCode::SUCCESS,
-        Ok(reason) => {
-            tracing::error!("plant: run aborted ({})", reason_name(reason));
-            ExitCode::from(3)
-        }
-        Err(e) => {
-            eprintln!("error: plant: {e}");
-            ExitCode::from(1)
-        }
-    }
+    args.scenario.run_service("plant", |s| {
+        run(&args, s).map(|reason| match reason {
+            end_reason::COMPLETED | end_reason::INTERRUPTED => ExitCode::SUCCESS,
+            reason => {
+                tracing::error!("plant: run aborted ({})", reason_name(reason));
+                ExitCode::from(3)
+            }
+        })
+    })
 }
 
 /// Human name of an [`end_reason`].

@@ -23,17 +23,7 @@ pub struct Args {
 
 /// Entry point shared by `hil-trajectory` and `hil trajectory`.
 pub fn main(args: Args) -> ExitCode {
-    let scenario = match args.scenario.load_or_report() {
-        Ok(s) => s,
-        Err(code) => return code,
-    };
-    match run(&args, &scenario) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: trajectory: {e}");
-            ExitCode::from(1)
-        }
-    }
+    args.scenario.run_service("trajectory", |s| run(&args, s).map(|()| ExitCode::SUCCESS))
 }
 
 fn run(args: &Args, s: &Scenario) -> Result<(), Error> {

@@ -19,6 +19,8 @@ use serde::Serialize;
 
 use crate::report::{esc, line_chart, page, Series};
 
+type Error = Box<dyn std::error::Error + Send + Sync>;
+
 /// Pinning layouts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -376,22 +378,18 @@ fn ipc_baseline(
 fn ping(domain: &str, n: u64, rt: RtRequest) -> Result<(Vec<f64>, u64), Error> {
     apply_realtime("bench ping", rt);
     let d = Domain::open(domain, "ping", false)?;
-    let sensor = d.topic::<SensorSample>(names::SENSOR)?;
-    let command = d.topic::<Command>(names::COMMAND)?;
-    let wake_peer = d.event(names::WAKE_CONTROLLER)?;
-    let wake_me = d.event(names::WAKE_PLANT)?;
-    let sub = d.subscriber(&command, names::COMMAND, LOOP_BUFFER)?;
-    let listener = wake_me.listener_builder().create().map_err(|e| format!("{e:?}"))?;
-    let publ = d.publisher(&sensor)?;
-    let notifier = wake_peer.notifier_builder().create().map_err(|e| format!("{e:?}"))?;
+    let sub = d.subscriber(&topic::COMMAND, LOOP_BUFFER)?;
+    let waker = d.waker(ServiceId::Plant)?;
+    let publ = d.publisher(&topic::SENSOR)?.notifying(d.notifier(ServiceId::Controller, WakeReason::Tick)?);
+    let (commands, wake_peer) = (d.topic(&topic::COMMAND)?, d.event(ServiceId::Controller)?);
     let until = monotonic_ns() + 10_000_000_000;
-    while !(pubsub_counts(&command).0 >= 1 && listener_count(&wake_peer) >= 1) {
+    while !(pubsub_counts(&commands).0 >= 1 && listener_count(&wake_peer) >= 1) {
         if monotonic_ns() > until {
             return Err("the IPC peer did not appear within 10 s".into());
         }
         std::thread::sleep(Duration::from_millis(2));
     }
-    warm_up(&[&publ, &sub, &notifier]);
+    warm_up(&[&publ, &sub]);
     let warm = 100;
     let t0 = monotonic_ns() + 10_000_000;
     let mut rtt = Vec::with_capacity(n as usize);
@@ -400,13 +398,11 @@ fn ping(domain: &str, n: u64, rt: RtRequest) -> Result<(Vec<f64>, u64), Error> {
         let due = t0 + k * PERIOD_NS;
         sleep_until_ns(due);
         let published = monotonic_ns();
-        let s = SensorSample::bare(k, published);
-        publ.send_copy(s).map_err(|e| format!("{e:?}"))?;
-        let _ = notifier.notify_with_custom_event_id(EVENT_TICK);
+        publ.send(SensorSample::bare(k, published))?;
         let deadline = published + 5_000_000;
         let mut answered = false;
         'wait: loop {
-            while let Some(c) = sub.receive().map_err(|e| format!("{e:?}"))? {
+            while let Some(c) = sub.next()? {
                 if c.tick == k {
                     answered = true;
                     break 'wait;
@@ -416,7 +412,7 @@ fn ping(domain: &str, n: u64, rt: RtRequest) -> Result<(Vec<f64>, u64), Error> {
             if now >= deadline {
                 break;
             }
-            let _ = listener.timed_wait(|_| {}, Duration::from_nanos(deadline - now));
+            waker.wait(Duration::from_nanos(deadline - now));
         }
         if k >= warm {
             if answered {
@@ -426,9 +422,7 @@ fn ping(domain: &str, n: u64, rt: RtRequest) -> Result<(Vec<f64>, u64), Error> {
             }
         }
     }
-    let stop = SensorSample::bare(STOP_TICK, monotonic_ns());
-    let _ = publ.send_copy(stop);
-    let _ = notifier.notify_with_custom_event_id(EVENT_TICK);
+    let _ = publ.send(SensorSample::bare(STOP_TICK, monotonic_ns()));
     Ok((rtt, unanswered))
 }
 
@@ -443,14 +437,9 @@ fn peer_loop(a: &PeerArgs) -> Result<(), Error> {
         RtRequest { priority: a.priority, cpu: usize::try_from(a.cpu).ok(), lock_memory: a.priority > 0 },
     );
     let d = Domain::open(&a.domain, "pong", false)?;
-    let sensor = d.topic::<SensorSample>(names::SENSOR)?;
-    let command = d.topic::<Command>(names::COMMAND)?;
-    let wake_me = d.event(names::WAKE_CONTROLLER)?;
-    let wake_ping = d.event(names::WAKE_PLANT)?;
-    let listener = wake_me.listener_builder().create().map_err(|e| format!("{e:?}"))?;
-    let sub = d.subscriber(&sensor, names::SENSOR, LOOP_BUFFER)?;
-    let notifier = wake_ping.notifier_builder().create().map_err(|e| format!("{e:?}"))?;
-    let publ = d.publisher(&command)?;
+    let waker = d.waker(ServiceId::Controller)?;
+    let sub = d.subscriber(&topic::SENSOR, LOOP_BUFFER)?;
+    let publ = d.publisher(&topic::COMMAND)?.notifying(d.notifier(ServiceId::Plant, WakeReason::Command)?);
     let spin = a.spin_us as u64 * 1000;
     let period = a.period_us as u64 * 1000;
     let mut expected: Option<u64> = None;
@@ -462,23 +451,23 @@ fn peer_loop(a: &PeerArgs) -> Result<(), Error> {
                 let open = due.saturating_sub(spin);
                 let now = monotonic_ns();
                 if now < open {
-                    let _ = listener.timed_wait(|_| {}, Duration::from_nanos(open - now));
+                    waker.wait(Duration::from_nanos(open - now));
                 }
-                while !sub.has_samples().unwrap_or(true) && monotonic_ns() < open + 2 * spin {
+                while !sub.has_samples() && monotonic_ns() < open + 2 * spin {
                     std::hint::spin_loop();
                 }
-                let _ = listener.try_wait(|_| {});
+                waker.poll();
             }
             _ => {
-                let _ = listener.timed_wait(|_| {}, Duration::from_millis(100));
+                waker.wait(Duration::from_millis(100));
             }
         }
-        while let Some(s) = sub.receive().map_err(|e| format!("{e:?}"))? {
+        while let Some(s) = sub.next()? {
             if s.tick == STOP_TICK {
                 return Ok(());
             }
             let woke = monotonic_ns();
-            publ.send_copy(Command {
+            publ.send(Command {
                 tick: s.tick,
                 valve_voltage_v: 0.0,
                 status: 0,
@@ -486,9 +475,7 @@ fn peer_loop(a: &PeerArgs) -> Result<(), Error> {
                 compute_ns: 0,
                 sensor_received_mono_ns: woke,
                 published_mono_ns: monotonic_ns(),
-            })
-            .map_err(|e| format!("{e:?}"))?;
-            let _ = notifier.notify_with_custom_event_id(EVENT_COMMAND);
+            })?;
             expected = Some(s.published_mono_ns + period);
         }
         if monotonic_ns() > idle_until {
@@ -500,7 +487,7 @@ fn peer_loop(a: &PeerArgs) -> Result<(), Error> {
 fn compute_limit(ticks: u64, rt: RtRequest) -> f64 {
     std::thread::spawn(move || {
         apply_realtime("bench compute", rt);
-        let cfg = Scenario::default().sim_config();
+        let cfg = hil_sim::SimConfig::from(&Scenario::default());
         let mut sim = hil_sim::Sim::new(cfg);
         let t0 = monotonic_ns();
         let mut acc = 0.0;

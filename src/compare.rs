@@ -6,7 +6,8 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 use hil_controller::ControllerKind;
-use hil_scenario::{Mode, Scenario, ScenarioArgs};
+use hil_node::ScenarioArgs;
+use hil_scenario::{Mode, Scenario};
 use hil_trajectory::TrajectoryParams;
 use serde::Serialize;
 

@@ -4,7 +4,7 @@ use hil_sim::linear::{check, GainCheck};
 
 /// The check for a scenario.
 pub fn check_scenario(s: &Scenario, delta: Option<[f64; 3]>) -> GainCheck {
-    check(&s.loop_spec(), delta)
+    check(&hil_sim::linear::LoopSpec::from(s), delta)
 }
 
 /// One line for the start of a run.

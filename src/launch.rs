@@ -5,7 +5,8 @@ use std::process::{Child, Command, ExitCode, ExitStatus, Stdio};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use hil_scenario::{Scenario, ScenarioArgs};
+use hil_node::ScenarioArgs;
+use hil_scenario::Scenario;
 
 /// A started service.
 struct Service {

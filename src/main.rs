@@ -16,7 +16,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use hil_scenario::ScenarioArgs;
+use hil_node::ScenarioArgs;
 
 #[derive(Debug, Parser)]
 #[command(

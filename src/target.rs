@@ -4,6 +4,8 @@ use std::time::{Duration, Instant};
 
 use hil_interfaces::*;
 
+type Error = Box<dyn std::error::Error + Send + Sync>;
+
 /// Command line of `hil target`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
@@ -46,36 +48,30 @@ fn send(a: &Args) -> Result<TargetAck, Error> {
         Some(other) => return Err(format!("--limits: expected V,A,J (three numbers), got {other:?}").into()),
     };
     let domain = Domain::open(&a.domain, "target", false)?;
-    let requests = domain.topic::<TargetRequest>(names::TARGET)?;
-    let acks = domain.topic::<TargetAck>(names::TARGET_ACK)?;
-    let ack_sub = domain.subscriber(&acks, names::TARGET_ACK, 16)?;
-    let publisher = domain.publisher(&requests)?;
-    let wake = domain.event(names::WAKE_TRAJECTORY)?;
-    let notifier = wake.notifier_builder().create().map_err(|e| format!("notifier: {e:?}"))?;
-    if pubsub_counts(&requests).1 == 0 {
+    let ack_sub = domain.subscriber(&topic::TARGET_ACK, 16)?;
+    let publisher =
+        domain.publisher(&topic::TARGET)?.notifying(domain.notifier(ServiceId::Trajectory, WakeReason::Target)?);
+    if pubsub_counts(&domain.topic(&topic::TARGET)?).1 == 0 {
         return Err(format!("no trajectory is listening for targets in domain '{}'", a.domain).into());
     }
     warm_up(&[&publisher, &ack_sub]);
     let request_id =
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(1, |d| d.as_nanos() as u64);
     let [v, acc, j] = limits.unwrap_or([0.0; 3]);
-    publisher
-        .send_copy(TargetRequest {
-            request_id,
-            position_m: a.position_m,
-            max_velocity_m_per_s: v,
-            max_acceleration_m_per_s2: acc,
-            max_jerk_m_per_s3: j,
-            flags: if limits.is_some() { target_flags::LIMITS_VALID } else { 0 },
-            reserved: 0,
-        })
-        .map_err(|e| format!("send: {e:?}"))?;
-    let _ = notifier.notify_with_custom_event_id(EVENT_TARGET);
+    publisher.send(TargetRequest {
+        request_id,
+        position_m: a.position_m,
+        max_velocity_m_per_s: v,
+        max_acceleration_m_per_s2: acc,
+        max_jerk_m_per_s3: j,
+        flags: if limits.is_some() { target_flags::LIMITS_VALID } else { 0 },
+        reserved: 0,
+    })?;
     let until = Instant::now() + Duration::from_millis(a.timeout_ms);
     while Instant::now() < until {
-        while let Some(ack) = ack_sub.receive().map_err(|e| format!("receive: {e:?}"))? {
+        while let Some(ack) = ack_sub.next()? {
             if ack.request_id == request_id {
-                return Ok(*ack);
+                return Ok(ack);
             }
         }
         std::thread::sleep(Duration::from_millis(2));

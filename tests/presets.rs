@@ -4,7 +4,7 @@ use hil_scenario::Scenario;
 use hil_sim::Sim;
 
 fn response(s: &Scenario) -> Vec<(f64, f64)> {
-    let mut sim = Sim::new(s.sim_config());
+    let mut sim = Sim::new(hil_sim::SimConfig::from(s));
     (0..2000).map(|_| sim.step()).map(|t| (t.x_m, t.u_v)).collect()
 }
 

@@ -1,37 +1,73 @@
-//! Service names, QoS and the per-run domain, defined once for every process.
+//! Services of a run, defined once for every process: each topic ties its name, payload type
+//! and QoS together ([`TopicSpec`]), each waiting process has one wake-up event service
+//! ([`ServiceId::wake_service`]) and the reason it was woken is an enum ([`WakeReason`]).
 use core::fmt::Debug;
+use core::marker::PhantomData;
+use core::time::Duration;
 
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
-use crate::wire::ServiceInfo;
+use crate::wire::*;
 
-/// Error type of the port helpers.
-pub type Error = Box<dyn std::error::Error + Send + Sync>;
-
-/// Event id: sensor sample k was published (plant → controller, trajectory, logger).
-pub const EVENT_TICK: EventId = EventId::new(1);
-/// Event id: a new [`RunStatus`] was published (plant → everyone).
-pub const EVENT_RUN_STATUS: EventId = EventId::new(2);
-/// Event id: new setpoints were published (trajectory → controller).
-pub const EVENT_SETPOINT: EventId = EventId::new(3);
-/// Event id: command k was published (controller → plant).
-pub const EVENT_COMMAND: EventId = EventId::new(4);
-/// Event id: a target request was published (any tool → trajectory).
-pub const EVENT_TARGET: EventId = EventId::new(6);
-/// Event id: a pre-roll slot before tick 0 (plant → controller, and its answer back).
-/// Nothing is published; it keeps the wake-up path warm so tick 0 is as fast as any.
-pub const EVENT_PREROLL: EventId = EventId::new(5);
+/// What went wrong while joining a domain or using its ports.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The domain name is not usable.
+    #[error("domain '{0}': expected 1 to 64 characters of A-Z, a-z, 0-9, '_' or '-'")]
+    DomainName(String),
+    /// The iceoryx2 node could not be created.
+    #[error("cannot join domain '{domain}': {detail}")]
+    Node {
+        /// Domain.
+        domain: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// A service could not be opened or created.
+    #[error("cannot open service '{service}' in domain '{domain}': {detail}")]
+    Service {
+        /// Service name.
+        service: &'static str,
+        /// Domain.
+        domain: String,
+        /// iceoryx2's error and a hint.
+        detail: String,
+    },
+    /// A port (publisher, subscriber, listener, notifier) could not be created.
+    #[error("cannot create a {port} on '{service}': {detail}")]
+    Port {
+        /// Kind of port.
+        port: &'static str,
+        /// Service name.
+        service: &'static str,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// Sending or receiving failed at run time.
+    #[error("{op} on '{service}' failed: {detail}")]
+    Transfer {
+        /// `send` or `receive`.
+        op: &'static str,
+        /// Service name.
+        service: &'static str,
+        /// iceoryx2's error.
+        detail: String,
+    },
+}
 
 /// Service names inside a run's domain.
 ///
-/// Data travels on publish-subscribe services. Wake-ups travel on one event service per
-/// *waiting* process (`hil/wake/<process>`), so every process blocks on exactly one
-/// listener, whoever notifies it; the event id says why it was woken.
+/// Data travels on publish-subscribe services ([`topic`]). Wake-ups travel on one event
+/// service per *waiting* process (`hil/wake/<process>`), so every process blocks on exactly
+/// one listener, whoever notifies it; the [`WakeReason`] says why it was woken.
 pub mod names {
-    /// [`super::SensorSample`], plant → controller, logger.
+    /// [`super::SensorSample`], plant → controller, trajectory, logger.
     pub const SENSOR: &str = "hil/sensor";
     /// [`super::Setpoint`], trajectory → controller, logger.
     pub const SETPOINT: &str = "hil/setpoint";
@@ -45,19 +81,85 @@ pub mod names {
     pub const RUN_STATUS: &str = "hil/run_status";
     /// [`super::ServiceInfo`], plant, controller, trajectory → logger, at the end of a run.
     pub const SERVICE_INFO: &str = "hil/service_info";
+    /// [`super::Ready`], every service → the plant, once its ports exist (start-up barrier).
+    pub const READY: &str = "hil/ready";
     /// [`super::TargetRequest`], any tool → trajectory.
     pub const TARGET: &str = "hil/target";
     /// [`super::TargetAck`], trajectory → the requesting tool.
     pub const TARGET_ACK: &str = "hil/target_ack";
-    /// Event service the plant waits on (notified with [`super::EVENT_COMMAND`]).
+    /// Event service the plant waits on.
     pub const WAKE_PLANT: &str = "hil/wake/plant";
-    /// Event service the controller waits on ([`super::EVENT_TICK`], [`super::EVENT_SETPOINT`],
-    /// [`super::EVENT_RUN_STATUS`]).
+    /// Event service the controller waits on.
     pub const WAKE_CONTROLLER: &str = "hil/wake/controller";
-    /// Event service the trajectory waits on ([`super::EVENT_TICK`], [`super::EVENT_RUN_STATUS`]).
+    /// Event service the trajectory waits on.
     pub const WAKE_TRAJECTORY: &str = "hil/wake/trajectory";
-    /// Event service the logger waits on ([`super::EVENT_TICK`], [`super::EVENT_RUN_STATUS`]).
+    /// Event service the logger waits on.
     pub const WAKE_LOGGER: &str = "hil/wake/logger";
+}
+
+/// Why a process was woken: the event id of its notification. The values are wire values
+/// (a process in another language notifies with them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum WakeReason {
+    /// Sensor sample k was published (plant → controller; plant → trajectory and logger
+    /// once command k is in or missed).
+    Tick = 1,
+    /// A new [`RunStatus`] was published (plant → everyone).
+    RunStatus = 2,
+    /// New setpoints were published (trajectory → controller).
+    Setpoint = 3,
+    /// Command k was published (controller → plant).
+    Command = 4,
+    /// A pre-roll slot before tick 0 (plant → everyone, and the controller's answer back).
+    /// Nothing is published; it keeps the wake-up path warm so tick 0 is as fast as any.
+    Preroll = 5,
+    /// A target request was published (any tool → trajectory).
+    Target = 6,
+    /// A service announced [`Ready`] (any service → plant).
+    Ready = 7,
+}
+
+impl WakeReason {
+    /// Every reason, in id order.
+    pub const ALL: [WakeReason; 7] = [
+        WakeReason::Tick,
+        WakeReason::RunStatus,
+        WakeReason::Setpoint,
+        WakeReason::Command,
+        WakeReason::Preroll,
+        WakeReason::Target,
+        WakeReason::Ready,
+    ];
+
+    /// The iceoryx2 event id.
+    pub const fn id(self) -> EventId {
+        EventId::new(self as usize)
+    }
+
+    /// The reason of an event id, `None` for an id this contract does not define.
+    pub fn from_id(id: EventId) -> Option<Self> {
+        Self::ALL.into_iter().find(|r| r.id() == id)
+    }
+}
+
+/// The set of reasons a wait returned with (several notifications may be merged).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Wakes(u32);
+
+impl Wakes {
+    /// Adds a reason.
+    pub fn insert(&mut self, r: WakeReason) {
+        self.0 |= 1 << r as u32;
+    }
+    /// Whether `r` is in the set.
+    pub fn contains(self, r: WakeReason) -> bool {
+        self.0 & (1 << r as u32) != 0
+    }
+    /// Whether anything woke the process (else the wait timed out).
+    pub fn any(self) -> bool {
+        self.0 != 0
+    }
 }
 
 /// Largest subscriber buffer of the logged topics: 8192 samples = 4.1 s at 2 kHz.
@@ -87,101 +189,105 @@ pub struct PubSubQos {
     pub safe_overflow_always: bool,
 }
 
-/// The QoS table of every publish-subscribe service.
-pub const QOS: [PubSubQos; 9] = [
+/// A publish-subscribe service: its name, QoS and payload type, declared once, so a port
+/// can only be opened with the payload its service carries.
+pub struct TopicSpec<T> {
+    /// Name and QoS.
+    pub qos: PubSubQos,
+    payload: PhantomData<fn() -> T>,
+}
+
+impl<T> TopicSpec<T> {
+    const fn new(qos: PubSubQos) -> Self {
+        Self { qos, payload: PhantomData }
+    }
+    /// The service name.
+    pub const fn name(&self) -> &'static str {
+        self.qos.name
+    }
+}
+
+const fn data(name: &'static str, max_publishers: usize) -> PubSubQos {
     PubSubQos {
-        name: names::SENSOR,
-        max_publishers: 1,
+        name,
+        max_publishers,
         max_subscribers: 4,
         subscriber_max_buffer_size: LOG_BUFFER,
         history_size: 0,
         safe_overflow_always: false,
-    },
+    }
+}
+
+const fn control(
+    name: &'static str,
+    max_publishers: usize,
+    max_subscribers: usize,
+    buffer: usize,
+    history: usize,
+) -> PubSubQos {
     PubSubQos {
-        name: names::SETPOINT,
-        max_publishers: 1,
-        max_subscribers: 4,
-        subscriber_max_buffer_size: LOG_BUFFER,
-        history_size: 0,
-        safe_overflow_always: false,
-    },
-    PubSubQos {
-        name: names::COMMAND,
-        max_publishers: 1,
-        max_subscribers: 4,
-        subscriber_max_buffer_size: LOG_BUFFER,
-        history_size: 0,
-        safe_overflow_always: false,
-    },
-    PubSubQos {
-        name: names::PLANT_STATE,
-        max_publishers: 1,
-        max_subscribers: 4,
-        subscriber_max_buffer_size: LOG_BUFFER,
-        history_size: 0,
-        safe_overflow_always: false,
-    },
-    PubSubQos {
-        name: names::TELEMETRY,
-        max_publishers: 4,
-        max_subscribers: 4,
-        subscriber_max_buffer_size: LOG_BUFFER,
-        history_size: 0,
-        safe_overflow_always: false,
-    },
-    PubSubQos {
-        name: names::RUN_STATUS,
-        max_publishers: 1,
-        max_subscribers: 8,
-        subscriber_max_buffer_size: 4,
-        history_size: 4,
+        name,
+        max_publishers,
+        max_subscribers,
+        subscriber_max_buffer_size: buffer,
+        history_size: history,
         safe_overflow_always: true,
-    },
-    PubSubQos {
-        name: names::TARGET,
-        max_publishers: 4,
-        max_subscribers: 2,
-        subscriber_max_buffer_size: 16,
-        history_size: 0,
-        safe_overflow_always: true,
-    },
-    PubSubQos {
-        name: names::TARGET_ACK,
-        max_publishers: 1,
-        max_subscribers: 4,
-        subscriber_max_buffer_size: 16,
-        history_size: 0,
-        safe_overflow_always: true,
-    },
-    PubSubQos {
-        name: names::SERVICE_INFO,
-        max_publishers: 4,
-        max_subscribers: 4,
-        subscriber_max_buffer_size: 16,
-        history_size: 0,
-        safe_overflow_always: true,
-    },
+    }
+}
+
+/// Every publish-subscribe service of a run.
+pub mod topic {
+    use super::*;
+    /// Sensor samples.
+    pub const SENSOR: TopicSpec<SensorSample> = TopicSpec::new(data(names::SENSOR, 1));
+    /// Setpoints.
+    pub const SETPOINT: TopicSpec<Setpoint> = TopicSpec::new(data(names::SETPOINT, 1));
+    /// Valve commands.
+    pub const COMMAND: TopicSpec<Command> = TopicSpec::new(data(names::COMMAND, 1));
+    /// The emulated plant's true state.
+    pub const PLANT_STATE: TopicSpec<PlantState> = TopicSpec::new(data(names::PLANT_STATE, 1));
+    /// Per-tick timing of every service.
+    pub const TELEMETRY: TopicSpec<Telemetry> = TopicSpec::new(data(names::TELEMETRY, 4));
+    /// Run lifecycle, with history for late joiners.
+    pub const RUN_STATUS: TopicSpec<RunStatus> = TopicSpec::new(control(names::RUN_STATUS, 1, 8, 4, 4));
+    /// Start-up barrier: one sample per service, kept as history.
+    pub const READY: TopicSpec<Ready> = TopicSpec::new(control(names::READY, 4, 4, 4, 1));
+    /// Target requests.
+    pub const TARGET: TopicSpec<TargetRequest> = TopicSpec::new(control(names::TARGET, 4, 2, 16, 0));
+    /// Target answers.
+    pub const TARGET_ACK: TopicSpec<TargetAck> = TopicSpec::new(control(names::TARGET_ACK, 1, 4, 16, 0));
+    /// End-of-loop reports.
+    pub const SERVICE_INFO: TopicSpec<ServiceInfo> = TopicSpec::new(control(names::SERVICE_INFO, 4, 4, 16, 0));
+}
+
+/// The QoS table of every publish-subscribe service (the table of `interfaces/README.md`).
+pub const QOS: [PubSubQos; 10] = [
+    topic::SENSOR.qos,
+    topic::SETPOINT.qos,
+    topic::COMMAND.qos,
+    topic::PLANT_STATE.qos,
+    topic::TELEMETRY.qos,
+    topic::RUN_STATUS.qos,
+    topic::READY.qos,
+    topic::TARGET.qos,
+    topic::TARGET_ACK.qos,
+    topic::SERVICE_INFO.qos,
 ];
 
 /// Most listeners and notifiers of every event service.
 pub const EVENT_MAX_LISTENERS: usize = 8;
 /// Most notifiers of every event service.
-pub const EVENT_MAX_NOTIFIERS: usize = 4;
-
-/// Looks up the QoS row of a service name.
-pub fn qos(name: &str) -> &'static PubSubQos {
-    QOS.iter().find(|q| q.name == name).unwrap_or_else(|| panic!("no QoS row for service {name}"))
-}
+pub const EVENT_MAX_NOTIFIERS: usize = 8;
 
 /// Checks a domain name: 1–64 characters of `[A-Za-z0-9_-]`.
-pub fn validate_domain(domain: &str) -> Result<(), String> {
+pub fn validate_domain(domain: &str) -> Result<(), Error> {
     let ok = !domain.is_empty()
         && domain.len() <= 64
         && domain.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
     if ok {
         Ok(())
     } else {
-        Err(format!("domain '{domain}': expected 1 to 64 characters of A-Z, a-z, 0-9, '_' or '-'"))
+        Err(Error::DomainName(domain.into()))
     }
 }
 
@@ -198,10 +304,14 @@ pub struct Domain {
     name: String,
 }
 
-/// Publish-subscribe port factory of payload `T`.
-pub type Topic<T> = publish_subscribe::PortFactory<ipc::Service, T, ()>;
-/// Event port factory.
+/// Publish-subscribe service of payload `T`, for its connection counts.
+pub type PubSubService<T> = publish_subscribe::PortFactory<ipc::Service, T, ()>;
+/// Event service.
 pub type EventService = event::PortFactory<ipc::Service>;
+
+fn detail(e: impl Debug) -> String {
+    format!("{e:?}")
+}
 
 impl Domain {
     /// Joins `domain` as node `node_name`.
@@ -215,15 +325,15 @@ impl Domain {
         validate_domain(domain)?;
         // iceoryx2 warns that no config file exists; the defaults are what we want.
         set_log_level_from_env_or(LogLevel::Error);
+        let fail = |detail| Error::Node { domain: domain.into(), detail };
         let mut config = Config::global_config().clone();
-        config.global.prefix = FileName::new(domain_prefix(domain).as_bytes())
-            .map_err(|e| format!("domain '{domain}': invalid iceoryx2 prefix: {e:?}"))?;
+        config.global.prefix = FileName::new(domain_prefix(domain).as_bytes()).map_err(|e| fail(detail(e)))?;
         let node = NodeBuilder::new()
-            .name(&NodeName::new(node_name).map_err(|e| format!("node name {node_name}: {e:?}"))?)
+            .name(&NodeName::new(node_name).map_err(|e| fail(detail(e)))?)
             .config(&config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
-            .map_err(|e| format!("cannot create iceoryx2 node in domain '{domain}': {e:?}"))?;
+            .map_err(|e| fail(detail(e)))?;
         Ok(Self { node, lossless, name: domain.to_string() })
     }
 
@@ -242,12 +352,19 @@ impl Domain {
         &self.node
     }
 
-    /// Opens (or creates) the publish-subscribe service `name` with its QoS row.
-    pub fn topic<T: Debug + Copy + ZeroCopySend + 'static>(&self, name: &str) -> Result<Topic<T>, Error> {
-        let q = qos(name);
+    fn service_name(&self, name: &'static str) -> Result<ServiceName, Error> {
+        name.try_into().map_err(|e| Error::Service { service: name, domain: self.name.clone(), detail: detail(e) })
+    }
+
+    /// Opens (or creates) the publish-subscribe service of `spec` with its QoS.
+    pub fn topic<T: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        spec: &TopicSpec<T>,
+    ) -> Result<PubSubService<T>, Error> {
+        let q = &spec.qos;
         let safe_overflow = q.safe_overflow_always || !self.lossless;
         self.node
-            .service_builder(&name.try_into().map_err(|e| format!("service name {name}: {e:?}"))?)
+            .service_builder(&self.service_name(q.name)?)
             .publish_subscribe::<T>()
             .max_publishers(q.max_publishers)
             .max_subscribers(q.max_subscribers)
@@ -256,65 +373,236 @@ impl Domain {
             .history_size(q.history_size)
             .enable_safe_overflow(safe_overflow)
             .open_or_create()
-            .map_err(|e| {
-                format!(
-                    "cannot open service '{name}' in domain '{}': {e:?} (do all processes of the domain run in the same mode?)",
-                    self.name
-                )
-                .into()
+            .map_err(|e| Error::Service {
+                service: q.name,
+                domain: self.name.clone(),
+                detail: format!("{e:?} (do all processes of the domain run in the same mode?)"),
             })
     }
 
-    /// A publisher on `topic`; in lossless domains it retries until delivered.
-    pub fn publisher<T: Debug + Copy + ZeroCopySend + 'static>(
-        &self,
-        topic: &Topic<T>,
-    ) -> Result<Publisher<ipc::Service, T, ()>, Error> {
+    /// A publisher on `spec`; in lossless domains it retries until delivered.
+    pub fn publisher<T: Debug + Copy + ZeroCopySend + 'static>(&self, spec: &TopicSpec<T>) -> Result<Outbox<T>, Error> {
         let strategy =
             if self.lossless { BackpressureStrategy::RetryUntilDelivered } else { BackpressureStrategy::DiscardData };
-        topic
+        let publisher = self
+            .topic(spec)?
             .publisher_builder()
             .max_loaned_samples(2)
             .backpressure_strategy(strategy)
             .create()
-            .map_err(|e| format!("cannot create publisher: {e:?}").into())
+            .map_err(|e| Error::Port { port: "publisher", service: spec.name(), detail: detail(e) })?;
+        Ok(Outbox { publisher, service: spec.name(), notify: Vec::new() })
     }
 
-    /// A subscriber on `topic` with the given buffer size (history is requested where the
+    /// A subscriber on `spec` with the given buffer size (history is requested where the
     /// service keeps one).
     pub fn subscriber<T: Debug + Copy + ZeroCopySend + 'static>(
         &self,
-        topic: &Topic<T>,
-        name: &str,
+        spec: &TopicSpec<T>,
         buffer: usize,
-    ) -> Result<Subscriber<ipc::Service, T, ()>, Error> {
-        let q = qos(name);
-        let mut b = topic.subscriber_builder().buffer_size(buffer.min(q.subscriber_max_buffer_size));
+    ) -> Result<Inbox<T>, Error> {
+        let q = &spec.qos;
+        let service = self.topic(spec)?;
+        let mut b = service.subscriber_builder().buffer_size(buffer.min(q.subscriber_max_buffer_size));
         if q.history_size > 0 {
             b = b.history_request(q.history_size);
         }
-        b.create().map_err(|e| format!("cannot create subscriber on '{name}': {e:?}").into())
+        let subscriber =
+            b.create().map_err(|e| Error::Port { port: "subscriber", service: spec.name(), detail: detail(e) })?;
+        Ok(Inbox { subscriber, service: spec.name() })
     }
 
-    /// Opens (or creates) the event service `name`.
-    pub fn event(&self, name: &str) -> Result<EventService, Error> {
+    /// Opens (or creates) the wake-up event service of `service`.
+    pub fn event(&self, service: ServiceId) -> Result<EventService, Error> {
+        let name = service.wake_service();
         self.node
-            .service_builder(&name.try_into().map_err(|e| format!("service name {name}: {e:?}"))?)
+            .service_builder(&self.service_name(name)?)
             .event()
             .max_listeners(EVENT_MAX_LISTENERS)
             .max_notifiers(EVENT_MAX_NOTIFIERS)
             .event_id_max_value(15)
             .open_or_create()
-            .map_err(|e| format!("cannot open event service '{name}' in domain '{}': {e:?}", self.name).into())
+            .map_err(|e| Error::Service { service: name, domain: self.name.clone(), detail: detail(e) })
+    }
+
+    /// The listener `service` blocks on.
+    pub fn waker(&self, service: ServiceId) -> Result<Waker, Error> {
+        let listener = self.event(service)?.listener_builder().create().map_err(|e| Error::Port {
+            port: "listener",
+            service: service.wake_service(),
+            detail: detail(e),
+        })?;
+        Ok(Waker { listener })
+    }
+
+    /// A notifier that wakes `service` with `reason`.
+    pub fn notifier(&self, service: ServiceId, reason: WakeReason) -> Result<Notify, Error> {
+        let notifier = self.event(service)?.notifier_builder().create().map_err(|e| Error::Port {
+            port: "notifier",
+            service: service.wake_service(),
+            detail: detail(e),
+        })?;
+        Ok(Notify { notifier, reason })
     }
 }
 
-/// Establishes every connection of `ports` now. iceoryx2 connects ports lazily on their
-/// first send or receive, which costs a few hundred µs; every service calls this when the
-/// run is announced, so tick 0 is as fast as any other.
-pub fn warm_up(ports: &[&dyn iceoryx2::port::update_connections::UpdateConnections]) {
+/// A port that connects to its peers now rather than lazily on first use.
+pub trait Warm {
+    /// Establishes every connection of the port. iceoryx2 connects lazily on the first send
+    /// or receive, which costs a few hundred µs; every service warms its ports when the run
+    /// is announced, so tick 0 is as fast as any other.
+    fn warm(&self);
+}
+
+/// Wakes one process for one reason. Notifications only say "look": lost or merged ones
+/// lose no data, so a failed notification is not an error.
+pub struct Notify {
+    notifier: Notifier<ipc::Service>,
+    reason: WakeReason,
+}
+
+impl Notify {
+    /// Sends the notification.
+    #[inline]
+    pub fn notify(&self) {
+        let _ = self.notifier.notify_with_custom_event_id(self.reason.id());
+    }
+    /// Sends the notification with another reason.
+    #[inline]
+    pub fn notify_with(&self, reason: WakeReason) {
+        let _ = self.notifier.notify_with_custom_event_id(reason.id());
+    }
+}
+
+impl Warm for Notify {
+    fn warm(&self) {
+        let _ = self.notifier.update_connections();
+    }
+}
+
+/// The one listener a process blocks on.
+pub struct Waker {
+    listener: Listener<ipc::Service>,
+}
+
+impl Waker {
+    /// Blocks until notified or `timeout`; returns the reasons (empty on time-out).
+    #[inline]
+    pub fn wait(&self, timeout: Duration) -> Wakes {
+        let mut w = Wakes::default();
+        let _ = self.listener.timed_wait(
+            |e| {
+                if let Some(r) = WakeReason::from_id(e.id) {
+                    w.insert(r)
+                }
+            },
+            timeout,
+        );
+        w
+    }
+    /// The reasons pending now, without blocking.
+    #[inline]
+    pub fn poll(&self) -> Wakes {
+        let mut w = Wakes::default();
+        let _ = self.listener.try_wait(|e| {
+            if let Some(r) = WakeReason::from_id(e.id) {
+                w.insert(r)
+            }
+        });
+        w
+    }
+}
+
+/// A publisher with the notifications that follow each sample: one `send()` publishes and
+/// wakes the readers.
+pub struct Outbox<T: Debug + Copy + ZeroCopySend + 'static> {
+    publisher: Publisher<ipc::Service, T, ()>,
+    service: &'static str,
+    notify: Vec<Notify>,
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Outbox<T> {
+    /// Adds a reader to wake after every [`Outbox::send`].
+    pub fn notifying(mut self, n: Notify) -> Self {
+        self.notify.push(n);
+        self
+    }
+    /// Publishes `x` without waking anyone.
+    #[inline]
+    pub fn publish(&self, x: T) -> Result<(), Error> {
+        self.publisher.send_copy(x).map(|_| ()).map_err(|e| Error::Transfer {
+            op: "send",
+            service: self.service,
+            detail: detail(e),
+        })
+    }
+    /// Publishes `x` and wakes every reader.
+    #[inline]
+    pub fn send(&self, x: T) -> Result<(), Error> {
+        self.publish(x)?;
+        self.send_notifications();
+        Ok(())
+    }
+    /// Wakes every reader (after a batch of [`Outbox::publish`]).
+    #[inline]
+    pub fn send_notifications(&self) {
+        for n in &self.notify {
+            n.notify();
+        }
+    }
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Warm for Outbox<T> {
+    fn warm(&self) {
+        let _ = self.publisher.update_connections();
+        for n in &self.notify {
+            n.warm();
+        }
+    }
+}
+
+/// A subscriber of payload `T` (payloads are small and `Copy`: they are copied out).
+pub struct Inbox<T: Debug + Copy + ZeroCopySend + 'static> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    service: &'static str,
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
+    /// The next sample, if any.
+    #[inline]
+    pub fn next(&self) -> Result<Option<T>, Error> {
+        match self.subscriber.receive() {
+            Ok(s) => Ok(s.map(|s| *s)),
+            Err(e) => Err(Error::Transfer { op: "receive", service: self.service, detail: detail(e) }),
+        }
+    }
+    /// Hands every waiting sample to `f`; returns how many there were.
+    #[inline]
+    pub fn drain(&self, mut f: impl FnMut(T)) -> Result<usize, Error> {
+        let mut n = 0;
+        while let Some(x) = self.next()? {
+            f(x);
+            n += 1;
+        }
+        Ok(n)
+    }
+    /// Whether a sample is waiting (for bounded spinning).
+    #[inline]
+    pub fn has_samples(&self) -> bool {
+        self.subscriber.has_samples().unwrap_or(true)
+    }
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Warm for Inbox<T> {
+    fn warm(&self) {
+        let _ = self.subscriber.update_connections();
+    }
+}
+
+/// Warms every port of a process (see [`Warm`]).
+pub fn warm_up(ports: &[&dyn Warm]) {
     for p in ports {
-        let _ = p.update_connections();
+        p.warm();
     }
 }
 
@@ -322,7 +610,7 @@ pub fn warm_up(ports: &[&dyn iceoryx2::port::update_connections::UpdateConnectio
 /// as granted, `start`/`end` are (allocations so far, resident bytes) at the start and end of
 /// the measured loop, `loop_ticks` its length.
 pub fn service_info(
-    service: u32,
+    service: ServiceId,
     granted: (u32, Option<usize>, bool),
     start: (Option<u64>, Option<u64>),
     end: (Option<u64>, Option<u64>),
@@ -330,7 +618,7 @@ pub fn service_info(
 ) -> ServiceInfo {
     let counted = start.0.is_some() && end.0.is_some();
     ServiceInfo {
-        service,
+        service: service as u32,
         pid: std::process::id(),
         priority: granted.0,
         cpu: granted.1.map_or(-1, |c| c as i32),
@@ -343,13 +631,41 @@ pub fn service_info(
     }
 }
 
-/// Numbers of connected ports, used by the plant to wait for its peers before tick 0.
-pub fn pubsub_counts<T: Debug + Copy + ZeroCopySend + 'static>(topic: &Topic<T>) -> (usize, usize) {
-    let d = topic.dynamic_config();
+/// Numbers of connected (publishers, subscribers) of a service.
+pub fn pubsub_counts<T: Debug + Copy + ZeroCopySend + 'static>(service: &PubSubService<T>) -> (usize, usize) {
+    let d = service.dynamic_config();
     (d.number_of_publishers(), d.number_of_subscribers())
 }
 
 /// Number of listeners attached to an event service.
 pub fn listener_count(event: &EventService) -> usize {
     event.dynamic_config().number_of_listeners()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wake_reasons_round_trip_their_wire_ids() {
+        for (i, r) in WakeReason::ALL.iter().enumerate() {
+            assert_eq!(r.id(), EventId::new(i + 1), "ids run 1, 2, 3, … in declaration order");
+            assert_eq!(WakeReason::from_id(r.id()), Some(*r));
+        }
+        assert_eq!(WakeReason::from_id(EventId::new(15)), None);
+        let mut w = Wakes::default();
+        assert!(!w.any());
+        w.insert(WakeReason::Preroll);
+        assert!(w.contains(WakeReason::Preroll) && !w.contains(WakeReason::Tick));
+    }
+
+    #[test]
+    fn every_topic_has_one_qos_row() {
+        let mut names: Vec<_> = QOS.iter().map(|q| q.name).collect();
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), QOS.len());
+        assert!(validate_domain("ok_1-2").is_ok());
+        assert!(validate_domain("no/slash").is_err() && validate_domain("").is_err());
+    }
 }

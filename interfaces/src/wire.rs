@@ -1,4 +1,5 @@
 //! Payload types exchanged over iceoryx2 publish-subscribe.
+use hil_model::EndStop;
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Status bits of [`SensorSample::status`].
@@ -11,6 +12,15 @@ pub mod sensor_status {
     pub const END_STOP_HIGH: u32 = 1 << 2;
     /// The plant has faulted; the valve is held at 0 V and the run is ending.
     pub const PLANT_FAULT: u32 = 1 << 3;
+
+    /// The end-stop bits of `stop`.
+    pub const fn of_end_stop(stop: super::EndStop) -> u32 {
+        match stop {
+            super::EndStop::Free => 0,
+            super::EndStop::Lower => END_STOP_LOW,
+            super::EndStop::Upper => END_STOP_HIGH,
+        }
+    }
 }
 
 /// Status bits of [`Setpoint::status`].
@@ -40,6 +50,15 @@ pub mod plant_status {
     /// With `DEADLINE_MISS`: the plant itself woke so late that it published sensor k
     /// after t_k + τ_io — the deadline was unreachable, the miss is not the peer's.
     pub const PLANT_LATE: u32 = 1 << 4;
+
+    /// The end-stop bits of `stop`.
+    pub const fn of_end_stop(stop: super::EndStop) -> u32 {
+        match stop {
+            super::EndStop::Free => 0,
+            super::EndStop::Lower => END_STOP_LOW,
+            super::EndStop::Upper => END_STOP_HIGH,
+        }
+    }
 }
 
 /// Sample of the plant's sensors taken at t_k (published by the plant, or a DAQ bridge).
@@ -157,14 +176,49 @@ pub struct PlantState {
     pub reserved: u32,
 }
 
-/// Which process a [`Telemetry`] record comes from.
-pub mod service_id {
+/// The processes of a run. The discriminant is the wire value of `Telemetry::service`,
+/// `ServiceInfo::service` and `Ready::service`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[repr(u32)]
+pub enum ServiceId {
     /// The plant (or DAQ bridge): owner of the sample clock.
-    pub const PLANT: u32 = 1;
+    Plant = 1,
     /// The controller.
-    pub const CONTROLLER: u32 = 2;
+    Controller = 2,
     /// The trajectory generator.
-    pub const TRAJECTORY: u32 = 3;
+    Trajectory = 3,
+    /// The logger.
+    Logger = 4,
+}
+
+impl ServiceId {
+    /// Every service.
+    pub const ALL: [ServiceId; 4] = [ServiceId::Plant, ServiceId::Controller, ServiceId::Trajectory, ServiceId::Logger];
+
+    /// Lower-case name, as in process names, node names and reports.
+    pub const fn name(self) -> &'static str {
+        match self {
+            ServiceId::Plant => "plant",
+            ServiceId::Controller => "controller",
+            ServiceId::Trajectory => "trajectory",
+            ServiceId::Logger => "logger",
+        }
+    }
+
+    /// The event service this process blocks on.
+    pub const fn wake_service(self) -> &'static str {
+        match self {
+            ServiceId::Plant => crate::names::WAKE_PLANT,
+            ServiceId::Controller => crate::names::WAKE_CONTROLLER,
+            ServiceId::Trajectory => crate::names::WAKE_TRAJECTORY,
+            ServiceId::Logger => crate::names::WAKE_LOGGER,
+        }
+    }
+
+    /// The service of a wire value.
+    pub fn from_wire(v: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|s| *s as u32 == v)
+    }
 }
 
 /// Per-tick timing telemetry of one service.
@@ -179,7 +233,7 @@ pub mod service_id {
 pub struct Telemetry {
     /// Tick index k.
     pub tick: u64,
-    /// [`service_id`] of the sender.
+    /// [`ServiceId`] of the sender.
     pub service: u32,
     /// Sender-specific status bits ([`plant_status`] for the plant).
     pub status: u32,
@@ -198,25 +252,67 @@ pub struct Telemetry {
 }
 
 /// Run phase published by the plant (owner of the clock), kept as history for late joiners.
-pub mod run_phase {
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum RunPhase {
     /// All peers present; `t0_mono_ns` is the time of tick 0.
-    pub const RUNNING: u32 = 1;
-    /// The run ended; see [`super::RunStatus::reason`].
-    pub const FINISHED: u32 = 2;
+    Running = 1,
+    /// The run ended; see [`RunStatus::reason`].
+    Finished = 2,
 }
 
-/// Why a run ended ([`RunStatus::reason`]).
-pub mod end_reason {
+/// Why a run ended ([`RunStatus::reason`] on the wire).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum EndReason {
     /// Not ended.
-    pub const NONE: u32 = 0;
+    None = 0,
     /// All ticks of the scenario were run.
-    pub const COMPLETED: u32 = 1;
+    Completed = 1,
     /// Interrupted by the user (SIGINT/SIGTERM).
-    pub const INTERRUPTED: u32 = 2;
+    Interrupted = 2,
     /// Too many consecutive deadline misses (real time) or the watchdog expired (lockstep).
-    pub const DEAD_PEER: u32 = 3;
+    DeadPeer = 3,
     /// A non-finite value in the plant state or the command.
-    pub const NON_FINITE: u32 = 4;
+    NonFinite = 4,
+}
+
+impl EndReason {
+    /// Every reason, in wire order.
+    pub const ALL: [EndReason; 5] =
+        [EndReason::None, EndReason::Completed, EndReason::Interrupted, EndReason::DeadPeer, EndReason::NonFinite];
+
+    /// The key written to `summary.json` (`end_reason`).
+    pub const fn key(self) -> &'static str {
+        match self {
+            EndReason::None => "none",
+            EndReason::Completed => "completed",
+            EndReason::Interrupted => "interrupted",
+            EndReason::DeadPeer => "dead_peer",
+            EndReason::NonFinite => "non_finite",
+        }
+    }
+
+    /// A sentence for logs.
+    pub const fn describe(self) -> &'static str {
+        match self {
+            EndReason::None => "not ended",
+            EndReason::Completed => "completed",
+            EndReason::Interrupted => "interrupted",
+            EndReason::DeadPeer => "dead peer (command missing)",
+            EndReason::NonFinite => "non-finite value or controller fault",
+        }
+    }
+
+    /// Whether the run ended as asked (all ticks, or stopped by the user).
+    pub const fn is_clean(self) -> bool {
+        matches!(self, EndReason::Completed | EndReason::Interrupted)
+    }
+
+    /// The reason of a wire value.
+    pub fn from_wire(v: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|r| *r as u32 == v)
+    }
 }
 
 /// Lifecycle of a run.
@@ -224,9 +320,9 @@ pub mod end_reason {
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("hil::RunStatus")]
 pub struct RunStatus {
-    /// [`run_phase`] value.
+    /// [`RunPhase`] value.
     pub phase: u32,
-    /// [`end_reason`] value.
+    /// [`EndReason`] value.
     pub reason: u32,
     /// CLOCK_MONOTONIC time of tick 0.
     pub t0_mono_ns: u64,
@@ -240,13 +336,43 @@ pub struct RunStatus {
     pub valve_voltage_v: f64,
 }
 
+impl RunStatus {
+    /// The phase, `None` for a value this contract does not define.
+    pub fn phase(&self) -> Option<RunPhase> {
+        match self.phase {
+            1 => Some(RunPhase::Running),
+            2 => Some(RunPhase::Finished),
+            _ => None,
+        }
+    }
+    /// The end reason, `None` for a value this contract does not define.
+    pub fn end_reason(&self) -> Option<EndReason> {
+        EndReason::from_wire(self.reason)
+    }
+}
+
+/// A service's announcement that all its ports exist: the start-up barrier. The plant
+/// starts the run once every peer it needs has published one (kept as history, so order
+/// does not matter).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("hil::Ready")]
+pub struct Ready {
+    /// [`ServiceId`] of the sender.
+    pub service: u32,
+    /// Process id.
+    pub pid: u32,
+    /// CLOCK_MONOTONIC time at which the service became ready (timing only).
+    pub published_mono_ns: u64,
+}
+
 /// What a service was granted and what its tick loop cost, published once when the loop
 /// ends (plant, controller, trajectory), for the logger's summary and `hil bench`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("hil::ServiceInfo")]
 pub struct ServiceInfo {
-    /// [`service_id`] of the sender.
+    /// [`ServiceId`] of the sender.
     pub service: u32,
     /// Process id.
     pub pid: u32,
@@ -424,6 +550,27 @@ mod tests {
     }
 
     #[test]
+    fn ready_layout_and_enums_match_the_written_contract() {
+        assert_eq!((size_of::<Ready>(), align_of::<Ready>()), (16, 8));
+        assert_eq!(offset_of!(Ready, service), 0);
+        assert_eq!(offset_of!(Ready, pid), 4);
+        assert_eq!(offset_of!(Ready, published_mono_ns), 8);
+        let wire: Vec<u32> = ServiceId::ALL.iter().map(|s| *s as u32).collect();
+        assert_eq!(wire, [1, 2, 3, 4]);
+        for s in ServiceId::ALL {
+            assert_eq!(ServiceId::from_wire(s as u32), Some(s));
+        }
+        for (i, r) in EndReason::ALL.iter().enumerate() {
+            assert_eq!(*r as u32, i as u32);
+            assert_eq!(EndReason::from_wire(i as u32), Some(*r));
+        }
+        assert_eq!(EndReason::from_wire(99), None);
+        assert_eq!(sensor_status::of_end_stop(EndStop::Upper), sensor_status::END_STOP_HIGH);
+        assert_eq!(plant_status::of_end_stop(EndStop::Lower), plant_status::END_STOP_LOW);
+        assert_eq!(plant_status::of_end_stop(EndStop::Free) | sensor_status::of_end_stop(EndStop::Free), 0);
+    }
+
+    #[test]
     fn target_layouts_match_the_written_contract() {
         assert_eq!((size_of::<TargetRequest>(), align_of::<TargetRequest>()), (48, 8));
         assert_eq!(offset_of!(TargetRequest, request_id), 0);
@@ -454,6 +601,7 @@ mod tests {
             assert_eq!(RunStatus::type_name(), "hil::RunStatus");
             assert_eq!(TargetRequest::type_name(), "hil::TargetRequest");
             assert_eq!(TargetAck::type_name(), "hil::TargetAck");
+            assert_eq!(Ready::type_name(), "hil::Ready");
         }
     }
 }

@@ -25,18 +25,16 @@ static A: Counting = Counting;
 #[test]
 fn probe() {
     let d = Domain::open(&format!("probe{}", std::process::id()), "probe", false).unwrap();
-    let t = d.topic::<SensorSample>(names::SENSOR).unwrap();
-    let sub = d.subscriber(&t, names::SENSOR, 8).unwrap();
-    let publ = d.publisher(&t).unwrap();
-    let e = d.event(names::WAKE_CONTROLLER).unwrap();
-    let l = e.listener_builder().create().unwrap();
-    let n = e.notifier_builder().create().unwrap();
+    let sub = d.subscriber(&topic::SENSOR, 8).unwrap();
+    let publ = d.publisher(&topic::SENSOR).unwrap();
+    let l = d.waker(ServiceId::Controller).unwrap();
+    let n = d.notifier(ServiceId::Controller, WakeReason::Tick).unwrap();
     let s = SensorSample::bare(0, 0);
     for _ in 0..10 {
-        publ.send_copy(s).unwrap();
-        let _ = sub.receive().unwrap();
-        n.notify_with_custom_event_id(EVENT_TICK).unwrap();
-        let _ = l.timed_wait(|_| {}, Duration::from_millis(1));
+        publ.publish(s).unwrap();
+        let _ = sub.next().unwrap();
+        n.notify();
+        let _ = l.wait(Duration::from_millis(1));
     }
     let count = |name: &str, f: &mut dyn FnMut()| -> f64 {
         let b = N.load(Ordering::Relaxed);
@@ -48,43 +46,33 @@ fn probe() {
         per
     };
     assert!(
-        count("send_copy", &mut || {
-            publ.send_copy(s).unwrap();
+        count("publish", &mut || {
+            publ.publish(s).unwrap();
         }) <= 1.0
     );
     assert!(
-        count("loan_uninit + write_payload + send", &mut || {
-            publ.loan_uninit().unwrap().write_payload(s).send().unwrap();
-        }) <= 1.0
-    );
-    assert!(
-        count("send + receive", &mut || {
-            publ.send_copy(s).unwrap();
-            let _ = sub.receive().unwrap();
+        count("publish + next", &mut || {
+            publ.publish(s).unwrap();
+            let _ = sub.next().unwrap();
         }) <= 1.0
     );
     assert_eq!(
-        count("receive (empty)", &mut || {
-            let _ = sub.receive().unwrap();
+        count("next (empty)", &mut || {
+            let _ = sub.next().unwrap();
+        }),
+        0.0
+    );
+    assert_eq!(count("notify", &mut || n.notify()), 0.0);
+    assert_eq!(
+        count("notify + wait", &mut || {
+            n.notify();
+            let _ = l.wait(Duration::from_millis(1));
         }),
         0.0
     );
     assert_eq!(
-        count("notify", &mut || {
-            n.notify_with_custom_event_id(EVENT_TICK).unwrap();
-        }),
-        0.0
-    );
-    assert_eq!(
-        count("notify + timed_wait", &mut || {
-            n.notify_with_custom_event_id(EVENT_TICK).unwrap();
-            let _ = l.timed_wait(|_| {}, Duration::from_millis(1));
-        }),
-        0.0
-    );
-    assert_eq!(
-        count("timed_wait (timeout 10 µs)", &mut || {
-            let _ = l.timed_wait(|_| {}, Duration::from_micros(10));
+        count("wait (timeout 10 µs)", &mut || {
+            let _ = l.wait(Duration::from_micros(10));
         }),
         0.0
     );

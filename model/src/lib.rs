@@ -50,6 +50,19 @@ impl Default for CylinderParams {
     }
 }
 
+/// Where the piston rests: the one encoding of the end stops (the wire formats derive
+/// their status bits from it, see `hil_interfaces`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum EndStop {
+    /// Between the stops.
+    #[default]
+    Free,
+    /// On the lower stop (`plant.stroke_min_m`).
+    Lower,
+    /// On the upper stop (`plant.stroke_max_m`).
+    Upper,
+}
+
 /// A violated range of a parameter: the dotted key (relative to the parameter block) and a
 /// human sentence naming the allowed range.
 #[derive(Debug, Clone, PartialEq)]

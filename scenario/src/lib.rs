@@ -310,33 +310,6 @@ impl Scenario {
         }
     }
 
-    /// The in-process loop of this scenario (same cores, no IPC).
-    pub fn sim_config(&self) -> hil_sim::SimConfig {
-        hil_sim::SimConfig {
-            model: self.model,
-            plant: self.plant,
-            uncertainty: self.uncertainty,
-            sensor: self.sensor,
-            controller: self.controller,
-            trajectory: self.trajectory.clone(),
-            period_s: self.timing.period_s(),
-            io_delay_s: self.timing.io_delay_s(),
-        }
-    }
-
-    /// The sampled loop of this scenario, for the gain check.
-    pub fn loop_spec(&self) -> hil_sim::linear::LoopSpec {
-        hil_sim::linear::LoopSpec {
-            model: self.model,
-            plant: self.plant,
-            uncertainty: self.uncertainty,
-            sensor: self.sensor,
-            controller: self.controller,
-            period_s: self.timing.period_s(),
-            io_delay_s: self.timing.io_delay_s(),
-        }
-    }
-
     /// The stroke and the valve's speed limit, for the trajectory.
     pub fn motion_bounds(&self) -> hil_trajectory::MotionBounds {
         hil_trajectory::MotionBounds {
@@ -569,58 +542,5 @@ mod tests {
         assert!(e.contains("trajectory.amplitude_m"), "{e}");
         let e = load(&["nokey"]).unwrap_err().to_string();
         assert!(e.contains("key=value"), "{e}");
-    }
-}
-
-/// Command-line selection of a scenario, shared by the launcher and every service binary.
-#[derive(Debug, Clone, Default, clap::Args)]
-pub struct ScenarioArgs {
-    /// Scenario TOML file (default: the built-in `nominal` scenario).
-    #[arg(long, value_name = "FILE.toml")]
-    pub scenario: Option<std::path::PathBuf>,
-    /// Pacing mode, overrides `run.mode`.
-    #[arg(long, value_parser = ["realtime", "lockstep"])]
-    pub mode: Option<String>,
-    /// Run length in seconds, overrides `run.duration_s`.
-    #[arg(long, value_name = "S")]
-    pub duration: Option<String>,
-    /// Override one value: dotted key of the scenario TOML, e.g. `timing.io_delay_us=0`.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub set: Vec<String>,
-}
-
-impl ScenarioArgs {
-    /// The shape of every service's `main`: load the scenario (refused: exit 2), run
-    /// `body` with it, and report an error as `error: <service>: …` with exit 1.
-    pub fn run_service<E: std::fmt::Display>(
-        &self,
-        service: &str,
-        body: impl FnOnce(&Scenario) -> Result<std::process::ExitCode, E>,
-    ) -> std::process::ExitCode {
-        match self.load_or_report() {
-            Ok(s) => hil_runtime::exit_code(service, body(&s)),
-            Err(code) => code,
-        }
-    }
-
-    /// As [`ScenarioArgs::load`] for a command line: a refused scenario is printed as
-    /// `error: …` and becomes exit code 2.
-    pub fn load_or_report(&self) -> Result<Scenario, std::process::ExitCode> {
-        self.load().map_err(|e| {
-            eprintln!("error: {e}");
-            std::process::ExitCode::from(2)
-        })
-    }
-
-    /// Loads and validates the scenario these arguments select.
-    pub fn load(&self) -> Result<Scenario, ScenarioError> {
-        let mut sets = self.set.clone();
-        if let Some(m) = &self.mode {
-            sets.push(format!("run.mode=\"{m}\""));
-        }
-        if let Some(d) = &self.duration {
-            sets.push(format!("run.duration_s={d}"));
-        }
-        Scenario::load(self.scenario.as_deref(), &sets)
     }
 }

@@ -1,13 +1,18 @@
 //! The plant, controller and trajectory cores stepped in one thread under the same timing
 //! contract as the multi-process stack (sensor at t_k, command k applied at t_k + τ_io),
-//! without IPC. It is the stack's compute limit and a quick way to try gains.
+//! without IPC. It drives the very cycle cores the processes drive ([`PlantCycle`],
+//! [`ControllerCycle`]), so a lockstep run through the processes and a `Sim` of the same
+//! scenario compute the same ticks. It is the stack's compute limit and a quick way to try
+//! gains.
 
 pub mod linear;
 
-use hil_controller::{Controller, ControllerParams, Measurement, Reference, VelocityEstimator};
+use hil_controller::{ControllerCycle, ControllerParams};
+use hil_interfaces::EndReason;
 use hil_model::CylinderParams;
-use hil_plant::{Plant, PlantParams, SensorParams, Sensors, UncertaintyParams};
-use hil_trajectory::{Generator, TrajectoryParams};
+use hil_plant::{Arrival, CycleConfig, PlantCycle, PlantParams, SensorParams, UncertaintyParams};
+use hil_scenario::Scenario;
+use hil_trajectory::{Generator, SetpointPlan, TrajectoryParams};
 
 /// Everything one in-process run needs.
 #[derive(Debug, Clone)]
@@ -30,6 +35,35 @@ pub struct SimConfig {
     pub io_delay_s: f64,
 }
 
+impl From<&Scenario> for SimConfig {
+    fn from(s: &Scenario) -> Self {
+        Self {
+            model: s.model,
+            plant: s.plant,
+            uncertainty: s.uncertainty,
+            sensor: s.sensor,
+            controller: s.controller,
+            trajectory: s.trajectory.clone(),
+            period_s: s.timing.period_s(),
+            io_delay_s: s.timing.io_delay_s(),
+        }
+    }
+}
+
+impl From<&Scenario> for linear::LoopSpec {
+    fn from(s: &Scenario) -> Self {
+        Self {
+            model: s.model,
+            plant: s.plant,
+            uncertainty: s.uncertainty,
+            sensor: s.sensor,
+            controller: s.controller,
+            period_s: s.timing.period_s(),
+            io_delay_s: s.timing.io_delay_s(),
+        }
+    }
+}
+
 /// One tick's record.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SimTick {
@@ -41,66 +75,63 @@ pub struct SimTick {
     pub x_m: f64,
     /// Command k.
     pub u_v: f64,
+    /// Set when this tick faulted (the valve is at 0 V from here on).
+    pub end: Option<EndReason>,
 }
 
 /// The loop state.
 pub struct Sim {
-    cfg: SimConfig,
-    plant: Plant,
-    sensors: Sensors,
-    controller: Controller,
-    velocity: VelocityEstimator,
+    plant: PlantCycle,
+    controller: ControllerCycle,
     generator: Generator,
-    u_prev: f64,
+    plan: SetpointPlan,
+    period_ns: u64,
     tick: u64,
 }
 
 impl Sim {
     /// A loop at tick 0.
     pub fn new(cfg: SimConfig) -> Self {
+        let bounds = hil_trajectory::MotionBounds {
+            stroke_min_m: cfg.plant.stroke_min_m,
+            stroke_max_m: cfg.plant.stroke_max_m,
+            valve_velocity_limit_m_per_s: cfg.model.max_velocity_m_per_s(cfg.plant.valve_limit_v),
+        };
+        let cycle = CycleConfig {
+            period_s: cfg.period_s,
+            io_delay_s: cfg.io_delay_s,
+            lockstep: true,
+            max_consecutive_misses: 1,
+            sensor_nan_at_tick: None,
+        };
         Self {
-            plant: Plant::new(&cfg.model, &cfg.plant, &cfg.uncertainty),
-            sensors: Sensors::new(&cfg.sensor),
-            controller: Controller::new(&cfg.controller, &cfg.model, cfg.period_s),
-            velocity: VelocityEstimator::new(cfg.period_s, cfg.controller.velocity.filter_cutoff_hz),
-            generator: cfg.trajectory.generator(
-                cfg.period_s,
-                &hil_trajectory::MotionBounds {
-                    stroke_min_m: cfg.plant.stroke_min_m,
-                    stroke_max_m: cfg.plant.stroke_max_m,
-                    valve_velocity_limit_m_per_s: cfg.model.max_velocity_m_per_s(cfg.plant.valve_limit_v),
-                },
-            ),
-            u_prev: 0.0,
+            plant: PlantCycle::new(&cfg.model, &cfg.plant, &cfg.uncertainty, &cfg.sensor, cycle),
+            controller: ControllerCycle::new(&cfg.controller, &cfg.model, cfg.period_s),
+            generator: cfg.trajectory.generator(cfg.period_s, &bounds),
+            plan: SetpointPlan::new(0, u64::MAX),
+            period_ns: (cfg.period_s * 1e9).round() as u64,
             tick: 0,
-            cfg,
         }
     }
 
-    /// Runs tick k: sample, control, apply over the period.
+    /// Runs tick k: sample, control, apply over the period — the processes' order.
     pub fn step(&mut self) -> SimTick {
-        let x_true = self.plant.state()[0];
-        let r = self.sensors.read(&self.plant.state());
-        let v_est = self.velocity.update(r.position_m);
-        let v = match r.velocity_m_per_s {
-            Some(v) if self.cfg.controller.velocity.use_sensor => v,
-            _ => v_est,
-        };
-        let sp = self.generator.sample(self.tick);
-        let out = self.controller.update(
-            &Measurement { position_m: r.position_m, velocity_m_per_s: v, p1_pa: r.p1_pa, p2_pa: r.p2_pa },
-            &Reference {
-                position_m: sp.position_m,
-                velocity_m_per_s: sp.velocity_m_per_s,
-                acceleration_m_per_s2: sp.acceleration_m_per_s2,
-                jerk_m_per_s3: sp.jerk_m_per_s3,
-            },
-        );
-        let u = out.valve_voltage_v;
-        self.plant.tick(self.u_prev, u, self.cfg.period_s, self.cfg.io_delay_s);
-        self.u_prev = u;
+        let k = self.tick;
+        let sensor = self.plant.sample(k);
+        let x = self.generator.sample(k);
+        self.controller.on_setpoint(self.plan.setpoint(k, &x, self.period_ns));
+        self.controller.on_sensor(sensor, 0);
+        let command = self.controller.answer().expect("setpoint k was given before sample k");
+        self.plant.first_segment();
+        let r = self.plant.complete(&Arrival::Command(command));
         self.tick += 1;
-        SimTick { x_d_m: sp.position_m, x_meas_m: r.position_m, x_m: x_true, u_v: u }
+        SimTick {
+            x_d_m: x.position_m,
+            x_meas_m: sensor.position_m,
+            x_m: r.state.position_m,
+            u_v: command.valve_voltage_v,
+            end: r.end,
+        }
     }
 }
 

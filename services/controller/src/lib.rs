@@ -1,13 +1,16 @@
 //! Motion controllers of the electro-hydraulic cylinder. [`Circ`] is the continuous integral
 //! robust controller of Section III (eqs 10–18). All control code is pure: no I/O, clocks,
-//! locks or allocation per tick; [`service`] is the iceoryx2 shell.
+//! locks or allocation per tick; [`ControllerCycle`] is the controller's side of a tick,
+//! driven by the process shell and by the in-process loop.
 
 pub mod circ;
+pub mod cycle;
 pub mod params;
 pub mod pi;
 pub mod velocity;
 
 pub use circ::*;
+pub use cycle::*;
 pub use params::*;
 pub use pi::*;
 pub use velocity::*;

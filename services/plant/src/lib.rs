@@ -1,12 +1,14 @@
 //! Emulated electro-hydraulic plant: the cylinder of eqs (1)–(5) driven through a servo
 //! valve, stepped by fixed-step RK4, with the modelling uncertainties and sensor model of a
-//! scenario. [`Plant`] is pure and deterministic; [`service`] is the iceoryx2 shell that owns
-//! the sample clock.
+//! scenario. [`Plant`] is pure and deterministic; [`PlantCycle`] is one tick of the clock
+//! owner (apply / hold / fault), driven by the process shell and by the in-process loop.
 
+pub mod cycle;
 pub mod params;
 pub mod physics;
 pub mod sensor;
 
+pub use cycle::*;
 pub use params::*;
 pub use physics::*;
 pub use sensor::*;

@@ -1,15 +1,10 @@
 //! The plant's state equations (1)–(5) and their fixed-step RK4 integration.
-use hil_model::CylinderParams;
+use hil_model::{CylinderParams, EndStop};
 
 use crate::params::{FrictionParams, PlantParams, UncertaintyParams};
 
 /// State [x_p, ẋ_p, P_1, P_2] in m, m/s, Pa, Pa.
 pub type StateVec = [f64; 4];
-
-/// End-stop bits of [`Plant::end_stop`].
-pub const AT_LOWER_STOP: u32 = 1;
-/// See [`AT_LOWER_STOP`].
-pub const AT_UPPER_STOP: u32 = 2;
 
 /// The emulated cylinder with its servo valve.
 #[derive(Debug, Clone)]
@@ -22,7 +17,7 @@ pub struct Plant {
     valve_limit_v: f64,
     substeps: u32,
     state: StateVec,
-    end_stop: u32,
+    end_stop: EndStop,
 }
 
 impl Plant {
@@ -37,7 +32,7 @@ impl Plant {
             valve_limit_v: params.valve_limit_v,
             substeps: params.substeps,
             state: [params.initial_position_m, 0.0, params.initial_p1_pa, params.initial_p2_pa],
-            end_stop: 0,
+            end_stop: EndStop::Free,
         }
     }
 
@@ -56,8 +51,8 @@ impl Plant {
         &self.cyl
     }
 
-    /// [`AT_LOWER_STOP`] / [`AT_UPPER_STOP`] after the last step.
-    pub fn end_stop(&self) -> u32 {
+    /// Where the piston rests after the last step.
+    pub fn end_stop(&self) -> EndStop {
         self.end_stop
     }
 
@@ -108,19 +103,19 @@ impl Plant {
     #[inline]
     fn apply_end_stops(&mut self) {
         let s = &mut self.state;
-        self.end_stop = 0;
+        self.end_stop = EndStop::Free;
         if s[0] <= self.stroke.0 {
             s[0] = self.stroke.0;
             if s[1] < 0.0 {
                 s[1] = 0.0;
             }
-            self.end_stop = AT_LOWER_STOP;
+            self.end_stop = EndStop::Lower;
         } else if s[0] >= self.stroke.1 {
             s[0] = self.stroke.1;
             if s[1] > 0.0 {
                 s[1] = 0.0;
             }
-            self.end_stop = AT_UPPER_STOP;
+            self.end_stop = EndStop::Upper;
         }
     }
 
@@ -217,7 +212,7 @@ mod tests {
             ex = ex.max((a[0] - b[0]).abs() / b[0].abs().max(1e-3));
             ep = ep.max((a[2] - b[2]).abs().max((a[3] - b[3]).abs()) / 5e6);
         }
-        assert!(r.end_stop() == 0 && r.state()[0].abs() > 1e-3, "{:?}", r.state());
+        assert!(r.end_stop() == EndStop::Free && r.state()[0].abs() > 1e-3, "{:?}", r.state());
         (ex, ep)
     }
 
@@ -259,14 +254,14 @@ mod tests {
         let s = p.state();
         assert_eq!(s[0], 0.04);
         assert_eq!(s[1], 0.0);
-        assert_eq!(p.end_stop(), AT_UPPER_STOP);
+        assert_eq!(p.end_stop(), EndStop::Upper);
         // pressing against the stop builds up pressure towards P_s in chamber 1
         assert!(s[2] > 9e6, "{s:?}");
         // and reversing leaves the stop
         for _ in 0..200 {
             p.tick(-5.0, -5.0, T, 0.0);
         }
-        assert!(p.state()[0] < 0.04 && p.end_stop() == 0);
+        assert!(p.state()[0] < 0.04 && p.end_stop() == EndStop::Free);
     }
 
     #[test]

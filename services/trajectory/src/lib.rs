@@ -6,9 +6,11 @@
 //! controller receives at a jerk switch.
 
 pub mod arctan_sine;
+pub mod cycle;
 pub mod ruckig;
 
 pub use arctan_sine::*;
+pub use cycle::*;
 pub use ruckig::*;
 
 use hil_model::{check_range, RangeError};

@@ -11,6 +11,8 @@ use serde::Serialize;
 
 use crate::Sample;
 
+type Error = Box<dyn std::error::Error + Send + Sync>;
+
 /// Topic indices of the per-topic accounting (`seq`, `newest`).
 const SENSOR: usize = 0;
 const SETPOINT: usize = 1;
@@ -206,12 +208,7 @@ pub struct ServiceReport {
 
 impl ServiceReport {
     fn of(i: &ServiceInfo) -> Self {
-        let name = match i.service {
-            service_id::PLANT => "plant",
-            service_id::CONTROLLER => "controller",
-            service_id::TRAJECTORY => "trajectory",
-            _ => "unknown",
-        };
+        let name = ServiceId::from_wire(i.service).map_or("unknown", ServiceId::name);
         let counted = i.allocations_counted == 1;
         Self {
             service: name.into(),
@@ -305,16 +302,16 @@ impl TickWriter {
             Sample::Command(x) => self.join(COMMAND, x.tick, |p| p.command = Some(x)),
             Sample::State(x) => self.join(STATE, x.tick, |p| p.state = Some(x)),
             Sample::Telemetry(x) => {
-                if x.service == service_id::CONTROLLER {
+                if x.service == ServiceId::Controller as u32 {
                     self.controller_skipped = self.controller_skipped.max(x.misses_total);
                 }
-                if x.service == service_id::PLANT {
+                if x.service == ServiceId::Plant as u32 {
                     self.join(PLANT_TELEMETRY, x.tick, |p| p.plant_tm = Some(x));
                 }
             }
             Sample::Info(x) => self.infos.push(x),
             Sample::Status(x) => {
-                if x.phase == run_phase::FINISHED {
+                if x.phase() == Some(RunPhase::Finished) {
                     self.finished = Some(x);
                 }
             }
@@ -453,11 +450,8 @@ impl TickWriter {
             plant_telemetry: c(&self.seq[PLANT_TELEMETRY]),
         };
         let window = TrackingIndices::of(&self.z1_window);
-        let reason = match self.finished.map(|f| f.reason) {
-            Some(end_reason::COMPLETED) => "completed",
-            Some(end_reason::INTERRUPTED) => "interrupted",
-            Some(end_reason::DEAD_PEER) => "dead_peer",
-            Some(end_reason::NON_FINITE) => "non_finite",
+        let reason = match self.finished.and_then(|f| f.end_reason()) {
+            Some(r) if r != EndReason::None => r.key(),
             _ => "unknown",
         };
         let ticks_per_s = match (self.first_wake, self.last_done) {
@@ -573,7 +567,7 @@ mod tests {
             }),
             Sample::Telemetry(Telemetry {
                 tick,
-                service: service_id::PLANT,
+                service: ServiceId::Plant as u32,
                 status,
                 deadline_mono_ns: 0,
                 wake_mono_ns: 900 + tick,
@@ -606,7 +600,7 @@ mod tests {
         order.push(command(3));
         order.push(Sample::Telemetry(Telemetry {
             tick: 3,
-            service: service_id::CONTROLLER,
+            service: ServiceId::Controller as u32,
             status: 0,
             deadline_mono_ns: 0,
             wake_mono_ns: 0,

@@ -1,0 +1,212 @@
+//! The loop of the clock owner (the plant, or a DAQ bridge in its place): start-up barrier,
+//! RUNNING, pre-roll, then per tick — pace to t_k, sample and publish, wait for command k
+//! until t_k + τ_io (real time) or its arrival (lockstep, watchdog), judge it, finish the
+//! period, publish the state and timing — and at the end the safe state and FINISHED.
+//! What a tick *decides* lives in the task ([`ClockTask`], e.g. `hil_plant::PlantCycle`);
+//! this loop only moves samples and reads the clock.
+use std::time::Duration;
+
+use hil_interfaces::*;
+use hil_plant::{Arrival, PlantCycle, TickResult};
+use hil_runtime::{monotonic_ns, MonotonicClock, Pacer};
+use hil_scenario::Mode;
+
+use crate::{Barrier, Error, Node};
+
+/// The decisions of one tick of the clock owner (pure; see `hil_plant::PlantCycle`).
+pub trait ClockTask {
+    /// Reads the sensors at t_k (`published_mono_ns` is stamped by the loop).
+    fn sample(&mut self, k: u64) -> SensorSample;
+    /// [t_k, t_k + τ_io) with command k−1.
+    fn first_segment(&mut self);
+    /// Judges command k and finishes the period.
+    fn complete(&mut self, arrival: &Arrival) -> TickResult;
+    /// A throw-away step for the pre-roll.
+    fn rehearse(&self);
+    /// Deadline misses so far.
+    fn misses(&self) -> u64;
+    /// The valve voltage of the safe state.
+    fn safe_voltage_v(&self) -> f64;
+}
+
+impl ClockTask for PlantCycle {
+    fn sample(&mut self, k: u64) -> SensorSample {
+        PlantCycle::sample(self, k)
+    }
+    fn first_segment(&mut self) {
+        PlantCycle::first_segment(self)
+    }
+    fn complete(&mut self, arrival: &Arrival) -> TickResult {
+        PlantCycle::complete(self, arrival)
+    }
+    fn rehearse(&self) {
+        PlantCycle::rehearse(self)
+    }
+    fn misses(&self) -> u64 {
+        PlantCycle::misses(self)
+    }
+    fn safe_voltage_v(&self) -> f64 {
+        PlantCycle::safe_voltage_v(self)
+    }
+}
+
+enum Awaited {
+    Command(Command, u64),
+    Missed,
+    Interrupted,
+}
+
+/// Runs the clock owner's loop with `task` until the run ends; returns why it ended.
+/// `peers` are the services the run needs before tick 0 (the start-up barrier).
+pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[ServiceId]) -> Result<EndReason, Error> {
+    let d = &node.domain;
+    let commands = d.subscriber(&topic::COMMAND, LOOP_BUFFER)?;
+    let waker = d.waker(ServiceId::Plant)?;
+    let mut barrier = Barrier::new(d)?;
+    let sensor = d.publisher(&topic::SENSOR)?;
+    let state = d.publisher(&topic::PLANT_STATE)?;
+    let telemetry = d.publisher(&topic::TELEMETRY)?;
+    let status = d.publisher(&topic::RUN_STATUS)?;
+    let controller = d.notifier(ServiceId::Controller, WakeReason::Tick)?;
+    // The trajectory and the logger are woken once command k is in (or missed): they are
+    // not on the critical path, so their wake-ups do not compete with the controller's.
+    let followers =
+        [d.notifier(ServiceId::Trajectory, WakeReason::Tick)?, d.notifier(ServiceId::Logger, WakeReason::Tick)?];
+    node.ready()?;
+    if !barrier.wait(node, &waker, peers)? {
+        return Ok(EndReason::Interrupted);
+    }
+    warm_up(&[&sensor, &state, &telemetry, &status, &commands, &controller, &followers[0], &followers[1]]);
+
+    let s = &node.scenario;
+    let lockstep = s.run.mode == Mode::Lockstep;
+    let ticks = s.ticks();
+    let period_ns = s.timing.period_ns();
+    let tau_ns = s.timing.io_delay_us as u64 * 1000;
+    let watchdog_ns = s.timing.watchdog_ms as u64 * 1_000_000;
+    let t0 = monotonic_ns() + if lockstep { 0 } else { s.timing.start_delay_ms as u64 * 1_000_000 };
+    let everyone = [&controller, &followers[0], &followers[1]];
+    let announce = |phase: RunPhase, reason: EndReason, ticks, misses, valve_voltage_v| -> Result<(), Error> {
+        let st = RunStatus {
+            phase: phase as u32,
+            reason: reason as u32,
+            t0_mono_ns: t0,
+            period_ns,
+            ticks,
+            deadline_misses: misses,
+            valve_voltage_v,
+        };
+        status.publish(st)?;
+        everyone.iter().for_each(|n| n.notify_with(WakeReason::RunStatus));
+        Ok(())
+    };
+    announce(RunPhase::Running, EndReason::None, ticks, 0, 0.0)?;
+
+    let mut clock = MonotonicClock;
+    if !lockstep {
+        // Pre-roll: empty slots on the real schedule up to t0, each waking every service and
+        // waiting for the controller's answer, with a throw-away step: at tick 0 every
+        // process is already in its periodic rhythm with warm caches.
+        let slots = (s.timing.start_delay_ms as u64 * 1_000_000 / period_ns).saturating_sub(1);
+        let preroll = Pacer::new(t0 - slots * period_ns, period_ns);
+        for i in 0..slots {
+            let (deadline, _) = preroll.wait_for(&mut clock, i);
+            everyone.iter().for_each(|n| n.notify_with(WakeReason::Preroll));
+            task.rehearse();
+            let now = monotonic_ns();
+            if now < deadline + tau_ns {
+                waker.wait(Duration::from_nanos(deadline + tau_ns - now));
+            }
+            commands.drain(|_| {})?;
+        }
+    }
+
+    let pacer = Pacer::new(t0, period_ns);
+    let mut reason = EndReason::Completed;
+    let mut done = 0u64;
+    let mut usage_start = (None, None);
+    for k in 0..ticks {
+        if node.stopping() {
+            reason = EndReason::Interrupted;
+            break;
+        }
+        let (deadline, wake) = if lockstep { (0, monotonic_ns()) } else { pacer.wait_for(&mut clock, k) };
+        let mut sample = task.sample(k);
+        let published = monotonic_ns();
+        sample.published_mono_ns = published;
+        sensor.publish(sample)?;
+        controller.notify();
+        let c0 = monotonic_ns();
+        task.first_segment();
+        let mut compute = monotonic_ns() - c0;
+
+        let due = if lockstep { monotonic_ns() + watchdog_ns } else { deadline + tau_ns };
+        let (arrival, received_at) = match await_command(node, &commands, &waker, k, due)? {
+            Awaited::Command(c, at) => (Arrival::Command(c), at),
+            Awaited::Missed => (Arrival::Missed { plant_late: !lockstep && published >= deadline + tau_ns }, 0),
+            // interrupted while waiting: tick k is not completed and not counted
+            Awaited::Interrupted => {
+                reason = EndReason::Interrupted;
+                break;
+            }
+        };
+        followers.iter().for_each(Notify::notify);
+        let c1 = monotonic_ns();
+        let r = task.complete(&arrival);
+        compute += monotonic_ns() - c1;
+        state.publish(r.state)?;
+        telemetry.publish(Telemetry {
+            tick: k,
+            service: ServiceId::Plant as u32,
+            status: r.state.status,
+            deadline_mono_ns: deadline,
+            wake_mono_ns: wake,
+            peer_mono_ns: received_at,
+            done_mono_ns: monotonic_ns(),
+            compute_ns: compute,
+            misses_total: task.misses(),
+        })?;
+        done = k + 1;
+        if k == 0 {
+            usage_start = hil_runtime::usage_snapshot();
+        }
+        if let Some(end) = r.end {
+            tracing::error!("plant: fault at tick {k}: valve forced to 0 V ({})", end.describe());
+            reason = end;
+            break;
+        }
+    }
+
+    // Last act: the valve to its safe state (0 V), announced with the end of the run.
+    node.report(done.saturating_sub(1), usage_start);
+    announce(RunPhase::Finished, reason, done, task.misses(), task.safe_voltage_v())?;
+    tracing::info!("plant: {} after {done} ticks, {} deadline misses; valve at 0 V", reason.describe(), task.misses());
+    // Keep the shared memory alive until the subscribers have drained it (they leave on
+    // FINISHED), at most 5 s.
+    let (sensors, states) = (node.domain.topic(&topic::SENSOR)?, node.domain.topic(&topic::PLANT_STATE)?);
+    let until = monotonic_ns() + 5_000_000_000;
+    while monotonic_ns() < until && (pubsub_counts(&states).1 > 0 || pubsub_counts(&sensors).1 > 0) {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(reason)
+}
+
+/// Command k: until `due`, or until a stop signal. Older commands are late answers to ticks
+/// already counted as missed: dropped.
+fn await_command(node: &Node, commands: &Inbox<Command>, waker: &Waker, k: u64, due: u64) -> Result<Awaited, Error> {
+    loop {
+        while let Some(c) = commands.next()? {
+            if c.tick == k {
+                return Ok(Awaited::Command(c, monotonic_ns()));
+            }
+        }
+        if node.stopping() {
+            return Ok(Awaited::Interrupted);
+        }
+        let now = monotonic_ns();
+        if now >= due {
+            return Ok(Awaited::Missed);
+        }
+        waker.wait(Duration::from_nanos((due - now).min(100_000_000)));
+    }
+}

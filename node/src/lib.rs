@@ -1,0 +1,371 @@
+//! The harness every service process runs in, so the service crates only say what they do
+//! per wake-up (copper-rs style: the runtime owns the loop, a task implements
+//! [`Woken::on_wake`]):
+//!
+//! * [`NodeArgs`] / [`ScenarioArgs`]: the command line every service shares, and
+//!   [`run_service`], the one shape of a service's `main` (exit 2 refused input, 1 error,
+//!   3 the run ended by a fault);
+//! * [`Node`]: the process's membership in a run — its domain, scenario, real-time settings
+//!   (one rule for all services, [`rt_request`]) and its end-of-loop report;
+//! * the lifecycle: an explicit start-up barrier (every service announces [`Ready`] once
+//!   its ports exist; the clock owner waits for the peers it needs, [`Barrier`]) instead of
+//!   counting ports, and the run status ([`RunWatch`]: RUNNING / FINISHED);
+//! * [`run_woken`]: the loop of a service woken by others (controller, trajectory,
+//!   logger): wait, drain the run status, warm the ports on RUNNING, hand the wake-up to
+//!   the task, and end on FINISHED, on a stop signal, on a start-up time-out (naming the
+//!   peer) or when the plant falls silent;
+//! * [`run_clock_owner`]: the loop of the clock owner (the plant) around a [`ClockTask`].
+
+mod args;
+mod clock;
+
+pub use args::*;
+pub use clock::*;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use hil_interfaces::*;
+use hil_runtime::{apply_realtime, monotonic_ns, shutdown_flag, RtGranted, RtRequest};
+use hil_scenario::{Mode, RealtimeParams, Scenario};
+
+/// What can end a service with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A port could not be opened or used.
+    #[error(transparent)]
+    Port(#[from] hil_interfaces::Error),
+    /// A peer did not show up in time.
+    #[error("domain '{domain}': still waiting after {ms} ms (timing.startup_timeout_ms) for {waiting_for}")]
+    Startup {
+        /// Domain.
+        domain: String,
+        /// The time-out.
+        ms: u32,
+        /// Who is missing.
+        waiting_for: String,
+    },
+    /// The service's own work failed (e.g. the record could not be written).
+    #[error("{0}")]
+    Service(String),
+}
+
+/// The real-time request of a service: SCHED_FIFO `realtime.priority` for the loop's two
+/// processes (plant, controller), one less for the trajectory and logger; the CPU of
+/// `realtime.cpu_<service>` (−1: none); `mlockall` for all but the logger, whose record
+/// buffers grow with the run.
+pub fn rt_request(id: ServiceId, r: &RealtimeParams) -> RtRequest {
+    let (priority, cpu, lock_memory) = match id {
+        ServiceId::Plant => (r.priority, r.cpu_plant, r.lock_memory),
+        ServiceId::Controller => (r.priority, r.cpu_controller, r.lock_memory),
+        ServiceId::Trajectory => (r.priority.saturating_sub(1), r.cpu_trajectory, r.lock_memory),
+        ServiceId::Logger => (r.priority.saturating_sub(1), r.cpu_logger, false),
+    };
+    RtRequest { priority, cpu: usize::try_from(cpu).ok(), lock_memory }
+}
+
+/// One process's membership in a run.
+pub struct Node {
+    /// Which service this is.
+    pub id: ServiceId,
+    /// The run's domain.
+    pub domain: Domain,
+    /// The run's scenario.
+    pub scenario: Scenario,
+    stop: Arc<AtomicBool>,
+    granted: RtGranted,
+    ready: Option<Outbox<Ready>>,
+    info: Option<Outbox<ServiceInfo>>,
+}
+
+impl Node {
+    /// Joins `domain` as service `id`. The data topics are lossless in lockstep.
+    pub fn join(id: ServiceId, domain: &str, scenario: &Scenario) -> Result<Self, Error> {
+        let stop = shutdown_flag();
+        let domain = Domain::open(domain, id.name(), scenario.run.mode == Mode::Lockstep)?;
+        Ok(Self {
+            id,
+            domain,
+            scenario: scenario.clone(),
+            stop,
+            granted: RtGranted::default(),
+            ready: None,
+            info: None,
+        })
+    }
+
+    /// Whether SIGINT or SIGTERM asked the process to stop.
+    #[inline]
+    pub fn stopping(&self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+
+    /// Call once every port exists: applies the real-time settings, then announces
+    /// [`Ready`] and wakes the plant. Peers that join later still see it (history).
+    pub fn ready(&mut self) -> Result<(), Error> {
+        if self.id != ServiceId::Logger {
+            self.info = Some(self.domain.publisher(&topic::SERVICE_INFO)?);
+        }
+        let req = rt_request(self.id, &self.scenario.realtime);
+        self.granted = apply_realtime(self.id.name(), req);
+        tracing::info!(
+            "{}: domain {} mode {} granted {:?}",
+            self.id.name(),
+            self.domain.name(),
+            self.scenario.run.mode.as_str(),
+            self.granted
+        );
+        let outbox =
+            self.domain.publisher(&topic::READY)?.notifying(self.domain.notifier(ServiceId::Plant, WakeReason::Ready)?);
+        outbox.send(Ready { service: self.id as u32, pid: std::process::id(), published_mono_ns: monotonic_ns() })?;
+        self.ready = Some(outbox);
+        Ok(())
+    }
+
+    /// Delivers the [`Ready`] announcement to subscribers that joined since: iceoryx2 hands
+    /// a publisher's history to a new subscriber only when that publisher next updates its
+    /// connections, so a service waiting for RUNNING calls this while it waits.
+    pub fn refresh_ready(&self) {
+        if let Some(r) = &self.ready {
+            r.warm();
+        }
+    }
+
+    /// What the OS granted of the real-time request.
+    pub fn granted(&self) -> RtGranted {
+        self.granted
+    }
+
+    /// Publishes this service's [`ServiceInfo`] for the logger (best effort): the
+    /// measured loop ran `loop_ticks` ticks from `usage_start` (a
+    /// `hil_runtime::usage_snapshot()` taken after its first tick) to now.
+    pub fn report(&self, loop_ticks: u64, usage_start: (Option<u64>, Option<u64>)) {
+        let info =
+            service_info(self.id, self.granted.as_tuple(), usage_start, hil_runtime::usage_snapshot(), loop_ticks);
+        if let Some(p) = &self.info {
+            let _ = p.publish(info);
+        }
+    }
+
+    /// `timing.startup_timeout_ms` in ns.
+    pub fn startup_timeout_ns(&self) -> u64 {
+        self.scenario.timing.startup_timeout_ms as u64 * 1_000_000
+    }
+}
+
+/// The start-up barrier seen from the clock owner: who has announced [`Ready`].
+pub struct Barrier {
+    inbox: Inbox<Ready>,
+    seen: Vec<ServiceId>,
+}
+
+impl Barrier {
+    /// Subscribes to the announcements (create it with the other ports, before waiting).
+    pub fn new(domain: &Domain) -> Result<Self, Error> {
+        Ok(Self { inbox: domain.subscriber(&topic::READY, 8)?, seen: Vec::new() })
+    }
+
+    /// Takes the announcements that arrived; returns the services of `peers` still missing.
+    pub fn missing(&mut self, peers: &[ServiceId]) -> Result<Vec<ServiceId>, Error> {
+        let seen = &mut self.seen;
+        self.inbox.drain(|r| {
+            if let Some(s) = ServiceId::from_wire(r.service) {
+                if !seen.contains(&s) {
+                    seen.push(s);
+                }
+            }
+        })?;
+        Ok(peers.iter().copied().filter(|p| !self.seen.contains(p)).collect())
+    }
+
+    /// Waits until every one of `peers` is ready: `Ok(true)`, or `Ok(false)` when a stop
+    /// signal came first; after `timing.startup_timeout_ms` an error names the missing.
+    pub fn wait(&mut self, node: &Node, waker: &Waker, peers: &[ServiceId]) -> Result<bool, Error> {
+        let until = monotonic_ns() + node.startup_timeout_ns();
+        loop {
+            let missing = self.missing(peers)?;
+            if missing.is_empty() {
+                return Ok(true);
+            }
+            if node.stopping() {
+                return Ok(false);
+            }
+            if monotonic_ns() > until {
+                let names: Vec<&str> = missing.iter().map(|s| s.name()).collect();
+                return Err(Error::Startup {
+                    domain: node.domain.name().into(),
+                    ms: node.scenario.timing.startup_timeout_ms,
+                    waiting_for: names.join(", "),
+                });
+            }
+            waker.wait(Duration::from_millis(20));
+        }
+    }
+}
+
+/// The run's lifecycle as the plant announces it on `hil/run_status`.
+pub struct RunWatch {
+    inbox: Inbox<RunStatus>,
+    /// The RUNNING announcement, once seen.
+    pub running: Option<RunStatus>,
+    /// The FINISHED announcement, once seen.
+    pub finished: Option<RunStatus>,
+}
+
+impl RunWatch {
+    /// Subscribes (with history: a late joiner sees the current phase).
+    pub fn new(domain: &Domain) -> Result<Self, Error> {
+        Ok(Self { inbox: domain.subscriber(&topic::RUN_STATUS, 4)?, running: None, finished: None })
+    }
+
+    /// Takes new announcements; `true` when RUNNING was seen for the first time.
+    pub fn poll(&mut self) -> Result<bool, Error> {
+        let was_running = self.running.is_some();
+        let (running, finished) = (&mut self.running, &mut self.finished);
+        self.inbox.drain(|st| match st.phase() {
+            Some(RunPhase::Running) => *running = Some(st),
+            Some(RunPhase::Finished) => *finished = Some(st),
+            None => {}
+        })?;
+        Ok(!was_running && self.running.is_some())
+    }
+}
+
+/// How a woken service waits for its next wake-up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WaitPlan {
+    /// Block on the listener.
+    Block,
+    /// Block until `open_ns`, then poll [`Woken::sample_waiting`] until `close_ns`, then
+    /// take what the listener has: a bounded spin, never an unbounded one.
+    SpinWindow {
+        /// When polling starts (CLOCK_MONOTONIC).
+        open_ns: u64,
+        /// When it stops.
+        close_ns: u64,
+    },
+}
+
+/// What a wake-up hands to the task.
+pub struct Cx<'a> {
+    /// When the wait returned.
+    pub now_ns: u64,
+    /// Why the process was woken (empty: a time-out).
+    pub wakes: Wakes,
+    /// The run's phase.
+    pub run: &'a RunWatch,
+    /// A stop signal arrived.
+    pub stopping: bool,
+}
+
+impl Cx<'_> {
+    /// The run is over for a service that has nothing left to drain: FINISHED or a stop.
+    pub fn over(&self) -> bool {
+        self.run.finished.is_some() || self.stopping
+    }
+}
+
+/// Whether the task wants more wake-ups.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    /// Keep going.
+    Continue,
+    /// Done: leave the loop.
+    Done,
+}
+
+/// How the loop of a woken service ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Ended {
+    /// The task was done (normally: after the plant's FINISHED).
+    Done,
+    /// The plant published no tick for `silence_ms` while the run was on: it is dead.
+    PlantSilent {
+        /// How long it was silent.
+        silence_ms: u64,
+    },
+}
+
+/// A service woken by others: the harness owns its loop ([`run_woken`]).
+pub trait Woken {
+    /// Establishes every connection of the task's ports (called once, on RUNNING).
+    fn warm(&self);
+    /// One wake-up: drain the inputs, act, and say whether to go on.
+    fn on_wake(&mut self, cx: &Cx) -> Result<Flow, Error>;
+    /// How to wait for the next wake-up.
+    fn wait_plan(&self, _run: &RunWatch) -> WaitPlan {
+        WaitPlan::Block
+    }
+    /// For [`WaitPlan::SpinWindow`]: whether the awaited sample is there.
+    fn sample_waiting(&self) -> bool {
+        true
+    }
+    /// Longest block on the listener (the loop also checks stop signals and time-outs).
+    fn poll_interval(&self) -> Duration {
+        Duration::from_millis(100)
+    }
+}
+
+/// The loop of a woken service. Call it once the task's ports exist: it subscribes to the
+/// run status, announces [`Ready`], and runs until the task is done. Before RUNNING it
+/// gives up after `timing.startup_timeout_ms` naming the plant; once running, a plant that
+/// publishes no tick for `timing.watchdog_ms` (plus 1 s in real time) is dead.
+pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Result<Ended, Error> {
+    let mut run = RunWatch::new(&node.domain)?;
+    node.ready()?;
+    let t = &node.scenario.timing;
+    let silence_ns =
+        t.watchdog_ms as u64 * 1_000_000 + if node.scenario.run.mode == Mode::Realtime { 1_000_000_000 } else { 0 };
+    let started = monotonic_ns();
+    let mut last_tick = started;
+    loop {
+        let wakes = match task.wait_plan(&run) {
+            WaitPlan::SpinWindow { open_ns, close_ns } if run.running.is_some() => {
+                let now = monotonic_ns();
+                let mut w =
+                    if now < open_ns { waker.wait(Duration::from_nanos(open_ns - now)) } else { Wakes::default() };
+                while !task.sample_waiting() && monotonic_ns() < close_ns {
+                    std::hint::spin_loop();
+                }
+                let p = waker.poll();
+                for r in WakeReason::ALL {
+                    if p.contains(r) {
+                        w.insert(r);
+                    }
+                }
+                w
+            }
+            // before RUNNING: keep the Ready announcement reaching a plant that starts later
+            _ if run.running.is_none() => {
+                node.refresh_ready();
+                waker.wait(Duration::from_millis(2))
+            }
+            _ => waker.wait(task.poll_interval()),
+        };
+        let now = monotonic_ns();
+        if run.poll()? {
+            task.warm();
+            last_tick = now;
+        }
+        if wakes.contains(WakeReason::Tick) {
+            last_tick = now;
+        }
+        let cx = Cx { now_ns: now, wakes, run: &run, stopping: node.stopping() };
+        if task.on_wake(&cx)? == Flow::Done {
+            return Ok(Ended::Done);
+        }
+        if run.running.is_none() && !cx.stopping && now - started > node.startup_timeout_ns() {
+            return Err(Error::Startup {
+                domain: node.domain.name().into(),
+                ms: t.startup_timeout_ms,
+                waiting_for: "the plant to announce RUNNING".into(),
+            });
+        }
+        if run.running.is_some() && run.finished.is_none() && now - last_tick > silence_ns {
+            let silence_ms = (now - last_tick) / 1_000_000;
+            tracing::error!("{}: no tick from the plant for {silence_ms} ms: the plant is dead", node.id.name());
+            return Ok(Ended::PlantSilent { silence_ms });
+        }
+    }
+}

@@ -1,0 +1,259 @@
+//! The controller's side of a tick as pure bookkeeping: setpoints arrive ahead into a ring,
+//! sensor sample k wakes the controller, and command k is computed once both are there.
+//! If sample k+1 arrives before k could be answered, k is skipped (the plant has already
+//! counted it as missed). No I/O, no clock, no allocation: the process shell and the
+//! in-process loop (`hil-sim`) drive the same code.
+use hil_interfaces::{command_status, sensor_status, Command, SensorSample, Setpoint, SETPOINT_BUFFER};
+use hil_model::CylinderParams;
+
+use crate::{Controller, ControllerParams, Measurement, Reference, VelocityEstimator};
+
+const RING: usize = SETPOINT_BUFFER;
+
+/// The velocity the law uses: the sensor's when it flags one valid and the scenario asks
+/// for it (`controller.velocity.use_sensor`), else the controller's own estimate. The one
+/// place this rule lives (the gain check's linearisation uses it too).
+#[inline]
+pub fn use_measured_velocity(use_sensor: bool, sensor_status_bits: u32) -> bool {
+    use_sensor && sensor_status_bits & sensor_status::VELOCITY_VALID != 0
+}
+
+/// What [`ControllerCycle::on_sensor`] found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SensorNews {
+    /// Ticks given up because a later sample superseded them, or were never seen.
+    pub skipped: u64,
+}
+
+/// Setpoint ring, pending sample, skip accounting and the velocity source around a
+/// [`Controller`].
+#[derive(Debug, Clone)]
+pub struct ControllerCycle {
+    controller: Controller,
+    velocity: VelocityEstimator,
+    use_sensor_velocity: bool,
+    ring: [Option<Setpoint>; RING],
+    pending: Option<(SensorSample, u64)>,
+    seen_upto: u64,
+    skipped: u64,
+    answered: u64,
+    estimated: u64,
+}
+
+impl ControllerCycle {
+    /// A controller at tick 0.
+    pub fn new(params: &ControllerParams, model: &CylinderParams, period_s: f64) -> Self {
+        Self {
+            controller: Controller::new(params, model, period_s),
+            velocity: VelocityEstimator::new(period_s, params.velocity.filter_cutoff_hz),
+            use_sensor_velocity: params.velocity.use_sensor,
+            ring: [None; RING],
+            pending: None,
+            seen_upto: 0,
+            skipped: 0,
+            answered: 0,
+            estimated: 0,
+        }
+    }
+
+    /// Stores a setpoint (published ahead by the trajectory).
+    #[inline]
+    pub fn on_setpoint(&mut self, sp: Setpoint) {
+        self.ring[(sp.tick as usize) % RING] = Some(sp);
+    }
+
+    /// Takes sensor sample `s`, received at `woke_ns` (host time, for the command's stamp).
+    pub fn on_sensor(&mut self, s: SensorSample, woke_ns: u64) -> SensorNews {
+        let before = self.skipped;
+        // ticks overwritten in the buffer before we woke were never seen: skipped too
+        if s.tick > self.seen_upto {
+            self.skipped += s.tick - self.seen_upto;
+        }
+        self.seen_upto = self.seen_upto.max(s.tick + 1);
+        if let Some((old, _)) = self.pending {
+            if s.tick > old.tick {
+                // the plant has moved on: answering k now would only be dropped as late
+                self.skipped += 1;
+            }
+        }
+        self.pending = Some((s, woke_ns));
+        SensorNews { skipped: self.skipped - before }
+    }
+
+    /// Command k, once sample k and setpoint k are both there; `None` while waiting for the
+    /// setpoint. The host-time fields are left for the caller, except
+    /// `sensor_received_mono_ns` (the `woke_ns` of the sample).
+    pub fn answer(&mut self) -> Option<Command> {
+        let (s, woke_ns) = self.pending?;
+        let sp = self.ring[(s.tick as usize) % RING].filter(|sp| sp.tick == s.tick)?;
+        let v_est = self.velocity.update(s.position_m);
+        let v = if use_measured_velocity(self.use_sensor_velocity, s.status) {
+            s.velocity_m_per_s
+        } else {
+            self.estimated += 1;
+            v_est
+        };
+        let m = Measurement { position_m: s.position_m, velocity_m_per_s: v, p1_pa: s.p1_pa, p2_pa: s.p2_pa };
+        let r = Reference {
+            position_m: sp.position_m,
+            velocity_m_per_s: sp.velocity_m_per_s,
+            acceleration_m_per_s2: sp.acceleration_m_per_s2,
+            jerk_m_per_s3: sp.jerk_m_per_s3,
+        };
+        let out = self.controller.update(&m, &r);
+        let mut status = 0;
+        if out.saturated {
+            status |= command_status::SATURATED;
+        }
+        if out.non_finite {
+            status |= command_status::FAULT_NON_FINITE;
+        }
+        self.pending = None;
+        self.answered += 1;
+        Some(Command {
+            tick: s.tick,
+            valve_voltage_v: out.valve_voltage_v,
+            status,
+            reserved: 0,
+            compute_ns: 0,
+            sensor_received_mono_ns: woke_ns,
+            published_mono_ns: 0,
+        })
+    }
+
+    /// Ends the run: a sample still pending was never answered and counts as skipped.
+    pub fn finish(&mut self) -> Option<(SensorSample, u64)> {
+        let p = self.pending.take();
+        self.skipped += p.is_some() as u64;
+        p
+    }
+
+    /// The law once on a throw-away copy (the pre-roll's rehearsal: warm caches, no effect).
+    pub fn rehearse(&self) {
+        let mut c = self.controller.clone();
+        std::hint::black_box(c.update(
+            &Measurement { position_m: 0.0, velocity_m_per_s: 0.0, p1_pa: 5e6, p2_pa: 5e6 },
+            &Reference::default(),
+        ));
+    }
+
+    /// Ticks skipped so far.
+    pub fn skipped(&self) -> u64 {
+        self.skipped
+    }
+    /// Commands computed so far.
+    pub fn answered(&self) -> u64 {
+        self.answered
+    }
+    /// Commands computed with the controller's own velocity estimate although the scenario
+    /// asked for the sensor's (`use_sensor`, but the samples carry no `VELOCITY_VALID`).
+    pub fn velocity_fallbacks(&self) -> u64 {
+        if self.use_sensor_velocity {
+            self.estimated
+        } else {
+            0
+        }
+    }
+    /// The sample waiting to be answered and when it was received, if any.
+    pub fn pending(&self) -> Option<(SensorSample, u64)> {
+        self.pending
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sensor(k: u64, status: u32) -> SensorSample {
+        SensorSample {
+            tick: k,
+            sample_time_ns: k * 500_000,
+            position_m: 1e-4 * k as f64,
+            p1_pa: 5e6,
+            p2_pa: 5e6,
+            velocity_m_per_s: 0.01,
+            status,
+            reserved: 0,
+            published_mono_ns: 0,
+        }
+    }
+    fn setpoint(k: u64) -> Setpoint {
+        Setpoint {
+            tick: k,
+            sample_time_ns: k * 500_000,
+            position_m: 0.0,
+            velocity_m_per_s: 0.0,
+            acceleration_m_per_s2: 0.0,
+            jerk_m_per_s3: 0.0,
+            status: 0,
+            reserved: 0,
+            published_mono_ns: 0,
+        }
+    }
+    fn cycle() -> ControllerCycle {
+        ControllerCycle::new(&ControllerParams::default(), &CylinderParams::default(), 500e-6)
+    }
+
+    #[test]
+    fn a_sample_is_answered_once_its_setpoint_is_there() {
+        let mut c = cycle();
+        c.on_sensor(sensor(0, sensor_status::VELOCITY_VALID), 77);
+        assert_eq!(c.answer(), None, "no setpoint yet");
+        assert_eq!(c.pending().map(|p| p.0.tick), Some(0));
+        c.on_setpoint(setpoint(0));
+        let cmd = c.answer().unwrap();
+        assert_eq!((cmd.tick, cmd.sensor_received_mono_ns), (0, 77));
+        assert_eq!(c.answer(), None, "answered once");
+        assert_eq!((c.answered(), c.skipped()), (1, 0));
+    }
+
+    #[test]
+    fn a_superseded_sample_is_skipped_not_answered_late() {
+        let mut c = cycle();
+        c.on_sensor(sensor(0, 0), 0);
+        assert_eq!(c.on_sensor(sensor(1, 0), 0).skipped, 1);
+        c.on_setpoint(setpoint(0));
+        assert_eq!(c.answer(), None, "setpoint 0 does not answer sample 1");
+        c.on_setpoint(setpoint(1));
+        assert_eq!(c.answer().unwrap().tick, 1);
+        // samples never seen (overwritten in the buffer) are skipped too
+        assert_eq!(c.on_sensor(sensor(5, 0), 0).skipped, 3);
+        assert_eq!(c.skipped(), 4);
+        assert!(c.finish().is_some());
+        assert_eq!(c.skipped(), 5, "pending at the end");
+    }
+
+    #[test]
+    fn a_stale_setpoint_in_the_ring_is_not_used() {
+        let mut c = cycle();
+        c.on_setpoint(setpoint(0));
+        c.on_sensor(sensor(RING as u64, 0), 0);
+        assert_eq!(c.answer(), None, "slot holds tick 0, not tick RING");
+    }
+
+    #[test]
+    fn the_velocity_source_follows_the_sensor_flag() {
+        assert!(use_measured_velocity(true, sensor_status::VELOCITY_VALID));
+        assert!(!use_measured_velocity(true, 0));
+        assert!(!use_measured_velocity(false, sensor_status::VELOCITY_VALID));
+        let mut c = cycle();
+        for k in 0..3 {
+            c.on_setpoint(setpoint(k));
+            c.on_sensor(sensor(k, if k == 1 { sensor_status::VELOCITY_VALID } else { 0 }), 0);
+            c.answer().unwrap();
+        }
+        assert_eq!(c.velocity_fallbacks(), 2);
+    }
+
+    #[test]
+    fn a_non_finite_reading_is_answered_with_0v_and_flagged() {
+        let mut c = cycle();
+        c.on_setpoint(setpoint(0));
+        let mut s = sensor(0, 0);
+        s.position_m = f64::NAN;
+        c.on_sensor(s, 0);
+        let cmd = c.answer().unwrap();
+        assert_eq!(cmd.valve_voltage_v, 0.0);
+        assert_ne!(cmd.status & command_status::FAULT_NON_FINITE, 0);
+    }
+}

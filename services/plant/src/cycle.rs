@@ -1,0 +1,399 @@
+//! One tick of the clock owner as pure decisions: sample at t_k, integrate [t_k, t_k + τ_io)
+//! with command k−1, then — once command k has arrived or its deadline passed — apply,
+//! hold (a miss) or fault, and integrate the rest of the period. No I/O, no clock, no
+//! allocation: the process shell and the in-process loop (`hil-sim`) drive the same code,
+//! which is what makes their streams bit-identical.
+use hil_interfaces::{plant_status, sensor_status, Command, EndReason, PlantState, SensorSample};
+use hil_model::CylinderParams;
+
+use crate::params::{PlantParams, SensorParams, UncertaintyParams};
+use crate::physics::{Plant, StateVec};
+use crate::sensor::Sensors;
+
+/// How command k turned out.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Arrival {
+    /// Command k arrived in time.
+    Command(Command),
+    /// It did not arrive by t_k + τ_io (real time) or within the watchdog (lockstep).
+    /// `plant_late`: the plant itself published sensor k after t_k + τ_io, so the deadline
+    /// was unreachable and the miss is not the peer's.
+    Missed {
+        /// See the variant.
+        plant_late: bool,
+    },
+}
+
+/// What the plant does over [t_k + τ_io, t_(k+1)).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Verdict {
+    /// Apply command k.
+    Apply(f64),
+    /// Hold command k−1 (a deadline miss).
+    Hold,
+    /// Drive the valve to its safe state and end the run.
+    Fault(EndReason),
+}
+
+/// The miss / hold / fault / dead-peer rules of the timing contract (`interfaces/README.md`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MissRules {
+    lockstep: bool,
+    max_consecutive: u32,
+    consecutive: u32,
+    misses: u64,
+}
+
+impl MissRules {
+    /// Rules for a run; `max_consecutive` is `timing.max_consecutive_misses` (real time).
+    pub fn new(lockstep: bool, max_consecutive: u32) -> Self {
+        Self { lockstep, max_consecutive, consecutive: 0, misses: 0 }
+    }
+
+    /// Judges command k. Returns the verdict and the [`plant_status`] bits it sets.
+    ///
+    /// * A command flagged `FAULT_NON_FINITE` or with a non-finite voltage: fault.
+    /// * A miss holds k−1 and is counted. In lockstep the watchdog already waited for it:
+    ///   the peer is dead. In real time `max_consecutive` misses in a row are a dead peer,
+    ///   but a miss the plant caused itself (`plant_late`) does not count towards that.
+    pub fn judge(&mut self, arrival: &Arrival) -> (Verdict, u32) {
+        match *arrival {
+            Arrival::Command(c) => {
+                if c.status & hil_interfaces::command_status::FAULT_NON_FINITE != 0 || !c.valve_voltage_v.is_finite() {
+                    (Verdict::Fault(EndReason::NonFinite), plant_status::FAULT)
+                } else {
+                    self.consecutive = 0;
+                    (Verdict::Apply(c.valve_voltage_v), 0)
+                }
+            }
+            Arrival::Missed { plant_late } => {
+                self.misses += 1;
+                let mut status = plant_status::DEADLINE_MISS;
+                if !self.lockstep && plant_late {
+                    status |= plant_status::PLANT_LATE;
+                } else {
+                    self.consecutive += 1;
+                }
+                if self.lockstep || self.consecutive >= self.max_consecutive {
+                    (Verdict::Fault(EndReason::DeadPeer), status | plant_status::FAULT)
+                } else {
+                    (Verdict::Hold, status)
+                }
+            }
+        }
+    }
+
+    /// Misses so far.
+    pub fn misses(&self) -> u64 {
+        self.misses
+    }
+}
+
+/// The timing and fault settings of a [`PlantCycle`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleConfig {
+    /// T.
+    pub period_s: f64,
+    /// τ_io.
+    pub io_delay_s: f64,
+    /// Lockstep (a miss is a dead peer) or real time.
+    pub lockstep: bool,
+    /// `timing.max_consecutive_misses`.
+    pub max_consecutive_misses: u32,
+    /// `faults.sensor_nan_at_tick`: the position reading of this tick is NaN.
+    pub sensor_nan_at_tick: Option<u64>,
+}
+
+/// The result of a completed tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickResult {
+    /// The true state at t_k and what was applied (for the logger).
+    pub state: PlantState,
+    /// Set when this tick ends the run (the valve is at 0 V from here on).
+    pub end: Option<EndReason>,
+}
+
+/// The emulated plant's side of one tick, in the order the timing contract prescribes.
+#[derive(Debug, Clone)]
+pub struct PlantCycle {
+    plant: Plant,
+    sensors: Sensors,
+    rules: MissRules,
+    cfg: CycleConfig,
+    period_ns: u64,
+    u_prev: f64,
+    tick: u64,
+    at_sample: (StateVec, u32),
+}
+
+impl PlantCycle {
+    /// The plant at rest at tick 0.
+    pub fn new(
+        model: &CylinderParams,
+        plant: &PlantParams,
+        uncertainty: &UncertaintyParams,
+        sensor: &SensorParams,
+        cfg: CycleConfig,
+    ) -> Self {
+        Self {
+            plant: Plant::new(model, plant, uncertainty),
+            sensors: Sensors::new(sensor),
+            rules: MissRules::new(cfg.lockstep, cfg.max_consecutive_misses),
+            period_ns: (cfg.period_s * 1e9).round() as u64,
+            cfg,
+            u_prev: 0.0,
+            tick: 0,
+            at_sample: ([0.0; 4], 0),
+        }
+    }
+
+    /// t_k: reads the sensors for tick `k`. `published_mono_ns` is left 0 for the caller.
+    pub fn sample(&mut self, k: u64) -> SensorSample {
+        let x = self.plant.state();
+        let mut r = self.sensors.read(&x);
+        if self.cfg.sensor_nan_at_tick == Some(k) {
+            r.position_m = f64::NAN;
+        }
+        let stop = self.plant.end_stop();
+        self.tick = k;
+        self.at_sample = (x, plant_status::of_end_stop(stop));
+        let mut status = sensor_status::of_end_stop(stop);
+        if r.velocity_m_per_s.is_some() {
+            status |= sensor_status::VELOCITY_VALID;
+        }
+        SensorSample {
+            tick: k,
+            sample_time_ns: k * self.period_ns,
+            position_m: r.position_m,
+            p1_pa: r.p1_pa,
+            p2_pa: r.p2_pa,
+            velocity_m_per_s: r.velocity_m_per_s.unwrap_or(0.0),
+            status,
+            reserved: 0,
+            published_mono_ns: 0,
+        }
+    }
+
+    /// [t_k, t_k + τ_io): command k−1 still acts.
+    pub fn first_segment(&mut self) {
+        self.plant.tick_first_segment(self.u_prev, self.cfg.period_s, self.cfg.io_delay_s);
+    }
+
+    /// Judges command k, integrates [t_k + τ_io, t_(k+1)) with what was decided and reports
+    /// the tick. A non-finite plant state after the step is a fault too.
+    pub fn complete(&mut self, arrival: &Arrival) -> TickResult {
+        let (verdict, mut status) = self.rules.judge(arrival);
+        status |= self.at_sample.1;
+        let (u_k, mut end) = match verdict {
+            Verdict::Apply(u) => (self.plant.saturate(u), None),
+            Verdict::Hold => (self.u_prev, None),
+            Verdict::Fault(reason) => (self.plant.safe_voltage_v(), Some(reason)),
+        };
+        self.plant.tick_second_segment(u_k, self.cfg.period_s, self.cfg.io_delay_s);
+        if !self.plant.is_finite() {
+            status |= plant_status::FAULT;
+            end = end.or(Some(EndReason::NonFinite));
+        }
+        self.u_prev = u_k;
+        let x = self.at_sample.0;
+        let k = self.tick;
+        TickResult {
+            state: PlantState {
+                tick: k,
+                sample_time_ns: k * self.period_ns,
+                position_m: x[0],
+                velocity_m_per_s: x[1],
+                p1_pa: x[2],
+                p2_pa: x[3],
+                applied_voltage_v: u_k,
+                status,
+                reserved: 0,
+            },
+            end,
+        }
+    }
+
+    /// A throw-away step on a copy (the pre-roll's rehearsal: warm caches, no effect).
+    pub fn rehearse(&self) {
+        let mut p = self.plant.clone();
+        p.tick(0.0, 0.0, self.cfg.period_s, self.cfg.io_delay_s);
+        std::hint::black_box(p.state());
+    }
+
+    /// Deadline misses so far.
+    pub fn misses(&self) -> u64 {
+        self.rules.misses()
+    }
+
+    /// The valve voltage of the safe state (0 V: the spool centred).
+    pub fn safe_voltage_v(&self) -> f64 {
+        self.plant.safe_voltage_v()
+    }
+
+    /// The emulated plant.
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hil_interfaces::command_status;
+
+    fn cmd(k: u64, u: f64, status: u32) -> Arrival {
+        Arrival::Command(Command {
+            tick: k,
+            valve_voltage_v: u,
+            status,
+            reserved: 0,
+            compute_ns: 0,
+            sensor_received_mono_ns: 0,
+            published_mono_ns: 0,
+        })
+    }
+    const MISS: Arrival = Arrival::Missed { plant_late: false };
+    const LATE: Arrival = Arrival::Missed { plant_late: true };
+
+    #[test]
+    fn a_command_in_time_is_applied_and_resets_the_miss_count() {
+        let mut r = MissRules::new(false, 3);
+        assert_eq!(r.judge(&MISS), (Verdict::Hold, plant_status::DEADLINE_MISS));
+        assert_eq!(r.judge(&MISS).0, Verdict::Hold);
+        assert_eq!(r.judge(&cmd(2, 1.5, 0)), (Verdict::Apply(1.5), 0));
+        // two more misses do not reach 3 in a row
+        assert_eq!(r.judge(&MISS).0, Verdict::Hold);
+        assert_eq!(r.judge(&MISS).0, Verdict::Hold);
+        assert_eq!(r.misses(), 4);
+    }
+
+    #[test]
+    fn consecutive_misses_are_a_dead_peer_in_real_time() {
+        let mut r = MissRules::new(false, 3);
+        r.judge(&MISS);
+        r.judge(&MISS);
+        let (v, s) = r.judge(&MISS);
+        assert_eq!(v, Verdict::Fault(EndReason::DeadPeer));
+        assert_eq!(s, plant_status::DEADLINE_MISS | plant_status::FAULT);
+    }
+
+    #[test]
+    fn misses_the_plant_caused_do_not_count_towards_a_dead_peer() {
+        let mut r = MissRules::new(false, 2);
+        for _ in 0..10 {
+            assert_eq!(r.judge(&LATE), (Verdict::Hold, plant_status::DEADLINE_MISS | plant_status::PLANT_LATE));
+        }
+        assert_eq!(r.judge(&MISS).0, Verdict::Hold);
+        assert_eq!(r.judge(&MISS).0, Verdict::Fault(EndReason::DeadPeer));
+        assert_eq!(r.misses(), 12);
+    }
+
+    #[test]
+    fn in_lockstep_one_miss_is_a_dead_peer_and_lateness_does_not_exist() {
+        let mut r = MissRules::new(true, 100);
+        let (v, s) = r.judge(&LATE);
+        assert_eq!(v, Verdict::Fault(EndReason::DeadPeer));
+        assert_eq!(s & plant_status::PLANT_LATE, 0);
+    }
+
+    #[test]
+    fn a_faulted_or_non_finite_command_is_a_fault() {
+        let mut r = MissRules::new(false, 3);
+        assert_eq!(r.judge(&cmd(0, 0.0, command_status::FAULT_NON_FINITE)).0, Verdict::Fault(EndReason::NonFinite));
+        for u in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            assert_eq!(r.judge(&cmd(0, u, 0)), (Verdict::Fault(EndReason::NonFinite), plant_status::FAULT));
+        }
+        // saturation is not a fault
+        assert_eq!(r.judge(&cmd(0, 1e9, command_status::SATURATED)).0, Verdict::Apply(1e9));
+    }
+
+    fn cycle(cfg: CycleConfig) -> PlantCycle {
+        PlantCycle::new(
+            &CylinderParams::default(),
+            &PlantParams::default(),
+            &UncertaintyParams::default(),
+            &SensorParams::default(),
+            cfg,
+        )
+    }
+    const CFG: CycleConfig = CycleConfig {
+        period_s: 500e-6,
+        io_delay_s: 100e-6,
+        lockstep: false,
+        max_consecutive_misses: 20,
+        sensor_nan_at_tick: None,
+    };
+
+    #[test]
+    fn the_cycle_is_the_plants_tick_with_the_held_command_on_a_miss() {
+        let mut c = cycle(CFG);
+        let mut reference =
+            Plant::new(&CylinderParams::default(), &PlantParams::default(), &UncertaintyParams::default());
+        let mut u_prev = 0.0;
+        for k in 0..200u64 {
+            let s = c.sample(k);
+            assert_eq!((s.tick, s.sample_time_ns), (k, k * 500_000));
+            assert_eq!(s.position_m, reference.state()[0]);
+            c.first_segment();
+            let miss = k % 7 == 3;
+            let u = (k as f64 * 0.01).sin();
+            let r = c.complete(&if miss { MISS } else { cmd(k, u, 0) });
+            let u_k = if miss { u_prev } else { u };
+            reference.tick(u_prev, u_k, 500e-6, 100e-6);
+            u_prev = u_k;
+            assert_eq!(r.state.applied_voltage_v, u_k);
+            assert_eq!(r.state.status & plant_status::DEADLINE_MISS != 0, miss);
+            assert_eq!(r.end, None);
+        }
+        assert_eq!(c.plant().state(), reference.state(), "bit for bit");
+        assert_eq!(c.misses(), (0..200).filter(|k| k % 7 == 3).count() as u64);
+    }
+
+    #[test]
+    fn a_fault_applies_the_safe_voltage_and_ends_the_run() {
+        let mut c = cycle(CycleConfig { max_consecutive_misses: 2, ..CFG });
+        c.sample(0);
+        c.first_segment();
+        assert_eq!(c.complete(&cmd(0, 3.0, 0)).end, None);
+        c.sample(1);
+        c.first_segment();
+        assert_eq!(c.complete(&MISS).state.applied_voltage_v, 3.0, "held");
+        c.sample(2);
+        c.first_segment();
+        let r = c.complete(&MISS);
+        assert_eq!(r.end, Some(EndReason::DeadPeer));
+        assert_eq!(r.state.applied_voltage_v, 0.0);
+        assert_ne!(r.state.status & plant_status::FAULT, 0);
+    }
+
+    #[test]
+    fn an_injected_nan_reading_reaches_the_sample() {
+        let mut c = cycle(CycleConfig { sensor_nan_at_tick: Some(1), ..CFG });
+        assert!(c.sample(0).position_m.is_finite());
+        c.first_segment();
+        c.complete(&cmd(0, 0.0, 0));
+        assert!(c.sample(1).position_m.is_nan());
+    }
+
+    #[test]
+    fn the_end_stop_is_reported_in_both_encodings() {
+        let plant = PlantParams { initial_position_m: 0.039, ..PlantParams::default() };
+        let mut c = PlantCycle::new(
+            &CylinderParams::default(),
+            &plant,
+            &UncertaintyParams::default(),
+            &SensorParams::default(),
+            CFG,
+        );
+        let mut seen = false;
+        for k in 0..400 {
+            let s = c.sample(k);
+            c.first_segment();
+            let r = c.complete(&cmd(k, 5.0, 0));
+            let high = s.status & sensor_status::END_STOP_HIGH != 0;
+            assert_eq!(high, r.state.status & plant_status::END_STOP_HIGH != 0);
+            seen |= high;
+        }
+        assert!(seen, "the piston reached the upper stop");
+    }
+}

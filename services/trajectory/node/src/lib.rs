@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use hil_interfaces::*;
 use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, Woken};
 use hil_runtime::monotonic_ns;
-use hil_trajectory::{Generator, MotionBounds, Retarget, SetpointPlan};
+use hil_trajectory::{batch_telemetry, retarget, Generator, MotionBounds, SetpointPlan};
 
 /// Command line of the trajectory process.
 #[derive(Debug, Clone, clap::Parser)]
@@ -61,31 +61,6 @@ struct Task {
     usage_start: (Option<u64>, Option<u64>),
 }
 
-impl Task {
-    fn retarget(&mut self, req: &TargetRequest) -> TargetAck {
-        let limits = (req.flags & target_flags::LIMITS_VALID != 0).then_some([
-            req.max_velocity_m_per_s,
-            req.max_acceleration_m_per_s2,
-            req.max_jerk_m_per_s3,
-        ]);
-        let from = self.plan.next_tick();
-        match self.generator.retarget(&Retarget { position_m: req.position_m, limits }, &self.bounds) {
-            Ok(()) => {
-                tracing::info!(
-                    "trajectory: retarget {} to {} m (limits {limits:?}) from tick {from}",
-                    req.request_id,
-                    req.position_m
-                );
-                TargetAck::new(req.request_id, from, true, "")
-            }
-            Err(why) => {
-                tracing::warn!("trajectory: retarget {} refused: {why}; the current motion continues", req.request_id);
-                TargetAck::new(req.request_id, 0, false, &why)
-            }
-        }
-    }
-}
-
 impl Woken for Task {
     fn warm(&self) {
         warm_up(&[&self.sensors, &self.setpoints, &self.telemetry]);
@@ -96,7 +71,20 @@ impl Woken for Task {
             self.plan.on_running();
         }
         while let Some(req) = self.targets.next()? {
-            let ack = self.retarget(&req);
+            let ack = retarget(&mut self.generator, &req, &self.bounds, self.plan.next_tick());
+            match ack.accepted {
+                1 => tracing::info!(
+                    "trajectory: retarget {} to {} m from tick {}",
+                    req.request_id,
+                    req.position_m,
+                    ack.effective_tick
+                ),
+                _ => tracing::warn!(
+                    "trajectory: retarget {} refused: {}; the motion continues",
+                    req.request_id,
+                    ack.reason()
+                ),
+            }
             let _ = self.acks.publish(ack);
         }
         let plan = &mut self.plan;
@@ -116,17 +104,7 @@ impl Woken for Task {
             if self.batches == 1 {
                 self.usage_start = hil_runtime::usage_snapshot();
             }
-            let _ = self.telemetry.publish(Telemetry {
-                tick: first,
-                service: ServiceId::Trajectory as u32,
-                status: 0,
-                deadline_mono_ns: 0,
-                wake_mono_ns: cx.now_ns,
-                peer_mono_ns: 0,
-                done_mono_ns: monotonic_ns(),
-                compute_ns,
-                misses_total: 0,
-            });
+            let _ = self.telemetry.publish(batch_telemetry(first, cx.now_ns, compute_ns, monotonic_ns()));
         }
         Ok(if cx.over() { Flow::Done } else { Flow::Continue })
     }

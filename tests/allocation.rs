@@ -55,6 +55,7 @@ fn point_to_point() -> TrajectoryParams {
         max_acceleration_m_per_s2: 1.0,
         max_jerk_m_per_s3: 50.0,
         waypoints: vec![w(0.02), w(-0.01), w(0.0)],
+        smoothing_s: hil_trajectory::DEFAULT_SMOOTHING_S,
     })
 }
 

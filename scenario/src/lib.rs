@@ -428,7 +428,7 @@ impl Scenario {
         self.controller.validate(self.timing.period_s(), &mut e);
         section("controller", e);
         let mut e = Vec::new();
-        self.trajectory.validate(&self.motion_bounds(), &mut e);
+        self.trajectory.validate(&self.motion_bounds(), self.timing.period_s(), &mut e);
         section("trajectory", e);
         let mut e = Vec::new();
         if self.logger.window_s != 0.0 {

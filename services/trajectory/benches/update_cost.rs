@@ -18,6 +18,7 @@ fn point_to_point(dwell_s: f64) -> TrajectoryParams {
         max_acceleration_m_per_s2: 1.0,
         max_jerk_m_per_s3: 50.0,
         waypoints: (0..400).map(|i| w(if i % 2 == 0 { 0.02 } else { -0.01 })).collect(),
+        smoothing_s: DEFAULT_SMOOTHING_S,
     })
 }
 

@@ -2,11 +2,12 @@
 //!
 //! CIRC needs x_d continuously differentiable up to third order (Assumption 1). The
 //! arctan-sine profiles of the paper are smooth with analytic derivatives. The jerk-limited
-//! Ruckig moves have bounded, piecewise-constant jerk: see [`ruckig`] for what the
-//! controller receives at a jerk switch.
+//! Ruckig moves have bounded, piecewise-constant jerk; by default they are box-filtered over
+//! `smoothing_s` into a jerk-continuous setpoint ([`smoothing`]), see [`ruckig`].
 
 pub mod arctan_sine;
 pub mod ruckig;
+pub mod smoothing;
 
 pub use arctan_sine::*;
 pub use ruckig::*;
@@ -72,15 +73,15 @@ pub struct MotionBounds {
 }
 
 impl TrajectoryParams {
-    /// Range checks (keys relative to `trajectory`).
-    pub fn validate(&self, bounds: &MotionBounds, errors: &mut Vec<RangeError>) {
+    /// Range checks (keys relative to `trajectory`), for sample period `period_s`.
+    pub fn validate(&self, bounds: &MotionBounds, period_s: f64, errors: &mut Vec<RangeError>) {
         match self {
             TrajectoryParams::ArctanSine { amplitude_m, frequency_hz } => {
                 let reach = bounds.stroke_min_m.abs().min(bounds.stroke_max_m.abs());
                 check_range(errors, "amplitude_m", *amplitude_m, 0.0, reach, "m (inside the stroke)");
                 check_range(errors, "frequency_hz", *frequency_hz, 1e-3, 50.0, "Hz");
             }
-            TrajectoryParams::Ruckig(r) => r.validate(bounds, errors),
+            TrajectoryParams::Ruckig(r) => r.validate(bounds, period_s, errors),
         }
     }
 

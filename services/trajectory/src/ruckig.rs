@@ -2,23 +2,32 @@
 //! with Ruckig's control cycle equal to the sample period T: setpoint k is the state at
 //! exactly t = k·T (tick 0 is the start state).
 //!
-//! **Jerk.** A Ruckig profile has bounded, piecewise-constant jerk, so x_d''' is not
-//! continuous as Assumption 1 asks: it steps at the profile's switch instants. The
-//! setpoint carries the jerk of the profile segment that contains t = k·T (Ruckig's own
-//! sampling), so at a switch the controller sees x_d''' jump between two consecutive ticks
-//! by at most 2·j_max, and CIRC's feed-forward α̇_2c jumps with it (by 100 m/s³ / g_1 ≈ 3.5 mV
-//! of valve voltage at j_max = 50 m/s³). Position, velocity and acceleration stay continuous.
+//! **Jerk and Assumption 1.** A Ruckig profile has bounded, piecewise-constant jerk, so its
+//! x''' is not continuous as Assumption 1 asks: it steps at the profile's switch instants,
+//! by up to 2·j_max between two ticks, and CIRC's feed-forward α̇_2c steps with it.
+//! `smoothing_s` = τ_s > 0 (default 4 ms) therefore sends the box-filtered motion
+//! x_s = (1/τ_s)·∫_{t−τ_s}^{t} x instead, which is C³ with snap bounded by 2·j_max/τ_s and
+//! keeps every limit; see [`crate::smoothing`] for the construction and its proof. The
+//! raw motion x is then followed in continuous time: a move that follows an arrival without
+//! a dwell starts at the arrival instant (not at the next tick), so x stays C² through
+//! waypoints, and a retarget starts from the raw state, so the box spans the switch and
+//! x_s … x_s''' never jump. With τ_s = 0 the setpoints are Ruckig's own samples, as before:
+//! x''' then jumps by up to 2·j_max (by 2·j_max/g_1 ≈ 3.5 mV of valve voltage at
+//! j_max = 50 m/s³); position, velocity and acceleration stay continuous.
 //!
 //! **Retargeting.** A valid [`Retarget`] replaces the rest of the program: a new move from
-//! the current setpoint state (position, velocity, acceleration) to the new target, then
+//! the current raw state (position, velocity, acceleration) to the new target, then
 //! hold. An invalid one is refused and the motion continues. New limits are refused unless
 //! the current state can stay within them: |a| ≤ a_max and v + a·|a|/(2·j_max) within
-//! ±v_max (the velocity reached while the acceleration is brought to zero).
+//! ±v_max (the velocity reached while the acceleration is brought to zero). With smoothing,
+//! the setpoint mixes the old and the new motion for τ_s: it keeps the larger of the old and
+//! new limits for τ_s after the retarget, and the new ones from then on.
 
 use hil_model::{check_range, RangeError};
 use rsruckig::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::smoothing::BoxSmoother;
 use crate::{MotionBounds, SetpointState};
 
 /// One waypoint of a Ruckig program.
@@ -54,6 +63,26 @@ pub struct RuckigParams {
     /// The program, in order.
     #[serde(default)]
     pub waypoints: Vec<Waypoint>,
+    /// τ_s: width of the box filter that makes the setpoint jerk-continuous (Assumption 1);
+    /// a whole number of sample periods, at most 0.1 s; 0 sends raw Ruckig samples.
+    #[serde(default = "default_smoothing_s")]
+    pub smoothing_s: f64,
+}
+
+/// The default τ_s: 8 periods at T = 500 µs; snap ≤ 2·j_max/τ_s = 25 000 m/s⁴ at j_max = 50 m/s³.
+pub const DEFAULT_SMOOTHING_S: f64 = 0.004;
+
+/// The largest τ_s: 200 periods at T = 500 µs (the box delays a move by up to τ_s).
+pub const MAX_SMOOTHING_S: f64 = 0.1;
+
+fn default_smoothing_s() -> f64 {
+    DEFAULT_SMOOTHING_S
+}
+
+/// τ_s / T when it is a whole number (to 1e-9), else `None`.
+fn whole_periods(smoothing_s: f64, period_s: f64) -> Option<usize> {
+    let n = smoothing_s / period_s;
+    ((n - n.round()).abs() <= 1e-9 * n.max(1.0)).then_some(n.round() as usize)
 }
 
 /// An on-line change of target (and optionally of limits).
@@ -79,9 +108,22 @@ fn check_limits(errors: &mut Vec<RangeError>, prefix: &str, l: [f64; 3], v_valve
 }
 
 impl RuckigParams {
-    /// Range checks (keys relative to `trajectory`).
-    pub fn validate(&self, b: &MotionBounds, errors: &mut Vec<RangeError>) {
+    /// Range checks (keys relative to `trajectory`), for sample period `period_s`.
+    pub fn validate(&self, b: &MotionBounds, period_s: f64, errors: &mut Vec<RangeError>) {
         check_limits(errors, "", self.limits(), b.valve_velocity_limit_m_per_s);
+        let tau = self.smoothing_s;
+        check_range(errors, "smoothing_s", tau, 0.0, MAX_SMOOTHING_S, "s (0 = raw Ruckig)");
+        if (0.0..=MAX_SMOOTHING_S).contains(&tau) && period_s > 0.0 && whole_periods(tau, period_s).is_none() {
+            let n = (tau / period_s).floor();
+            errors.push(RangeError {
+                key: "smoothing_s".into(),
+                message: format!(
+                    "{tau} is not a whole number of sample periods: allowed 0 ..= {MAX_SMOOTHING_S} s in steps of timing.period_us (T = {period_s} s), e.g. {} or {} s",
+                    n * period_s,
+                    (n + 1.0) * period_s
+                ),
+            });
+        }
         let inside = |e: &mut Vec<RangeError>, k: &str, x: f64| {
             check_range(e, k, x, b.stroke_min_m, b.stroke_max_m, "m (inside the stroke)")
         };
@@ -145,6 +187,16 @@ enum Phase {
 
 const RETARGET: usize = usize::MAX;
 
+/// The continuous-time state of the smoothed path (τ_s > 0).
+#[derive(Debug, Clone)]
+struct Smoothing {
+    filter: BoxSmoother,
+    /// Start of the current move, in seconds since tick 0 (an arrival instant or a tick).
+    move_start_s: f64,
+    /// Whether the current move's profile has been computed.
+    planned: bool,
+}
+
 /// The on-line generator.
 pub struct RuckigGenerator {
     otg: Ruckig<1, ThrowErrorHandler>,
@@ -154,24 +206,40 @@ pub struct RuckigGenerator {
     retarget: Option<Retarget>,
     period_s: f64,
     phase: Phase,
-    state: SetpointState,
+    /// The raw Ruckig state at the last tick: where a new move or a retarget starts from.
+    raw: SetpointState,
+    /// The last setpoint sent: `raw`, or its box-filtered value when smoothing.
+    sent: SetpointState,
+    smoothing: Option<Smoothing>,
     next_tick: u64,
 }
 
 impl core::fmt::Debug for RuckigGenerator {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("RuckigGenerator").field("phase", &self.phase).field("state", &self.state).finish()
+        f.debug_struct("RuckigGenerator")
+            .field("phase", &self.phase)
+            .field("raw", &self.raw)
+            .field("sent", &self.sent)
+            .field("smoothing_s", &self.smoothing.as_ref().map(|s| s.filter.width_s()))
+            .finish()
     }
 }
 
 impl RuckigGenerator {
-    /// A generator at tick 0 (validated parameters).
+    /// A generator at tick 0 (validated parameters; a `smoothing_s` that is not a whole
+    /// number of periods is rounded to one).
     pub fn new(p: &RuckigParams, period_s: f64) -> Self {
         let mut input = InputParameter::new(None);
         input.current_position[0] = p.start_position_m;
         input.max_velocity[0] = p.max_velocity_m_per_s;
         input.max_acceleration[0] = p.max_acceleration_m_per_s2;
         input.max_jerk[0] = p.max_jerk_m_per_s3;
+        let periods = if p.smoothing_s > 0.0 {
+            whole_periods(p.smoothing_s, period_s).unwrap_or((p.smoothing_s / period_s).round() as usize)
+        } else {
+            0
+        };
+        let start = SetpointState { position_m: p.start_position_m, ..Default::default() };
         Self {
             otg: Ruckig::new(None, period_s),
             input,
@@ -180,14 +248,20 @@ impl RuckigGenerator {
             retarget: None,
             period_s,
             phase: Phase::Start,
-            state: SetpointState { position_m: p.start_position_m, ..Default::default() },
+            raw: start,
+            sent: start,
+            smoothing: (periods > 0).then(|| Smoothing {
+                filter: BoxSmoother::new(periods, period_s, p.start_position_m),
+                move_start_s: 0.0,
+                planned: false,
+            }),
             next_tick: 0,
         }
     }
 
     /// The last generated setpoint.
     pub fn state(&self) -> SetpointState {
-        self.state
+        self.sent
     }
 
     /// Applies the stroke to Ruckig's position limits.
@@ -197,9 +271,9 @@ impl RuckigGenerator {
     }
 
     fn aim(&mut self, target: f64, v: f64, a: f64) {
-        self.input.current_position[0] = self.state.position_m;
-        self.input.current_velocity[0] = self.state.velocity_m_per_s;
-        self.input.current_acceleration[0] = self.state.acceleration_m_per_s2;
+        self.input.current_position[0] = self.raw.position_m;
+        self.input.current_velocity[0] = self.raw.velocity_m_per_s;
+        self.input.current_acceleration[0] = self.raw.acceleration_m_per_s2;
         self.input.target_position[0] = target;
         self.input.target_velocity[0] = v;
         self.input.target_acceleration[0] = a;
@@ -216,33 +290,36 @@ impl RuckigGenerator {
     }
 
     fn hold(&mut self) {
-        self.state.velocity_m_per_s = 0.0;
-        self.state.acceleration_m_per_s2 = 0.0;
-        self.state.jerk_m_per_s3 = 0.0;
+        self.raw.velocity_m_per_s = 0.0;
+        self.raw.acceleration_m_per_s2 = 0.0;
+        self.raw.jerk_m_per_s3 = 0.0;
     }
 
     /// Setpoint of tick `tick` (which must be the next one).
     pub fn next(&mut self, tick: u64) -> SetpointState {
         debug_assert_eq!(tick, self.next_tick, "a Ruckig generator is sampled at consecutive ticks");
         self.next_tick = tick + 1;
+        if self.smoothing.is_some() {
+            return self.next_smoothed(tick);
+        }
         match self.phase {
             Phase::Start => {
                 self.start_waypoint(0);
-                return self.state;
+                return self.raw;
             }
             Phase::Dwelling(i, until) => {
                 if tick < until {
-                    return self.state;
+                    return self.raw;
                 }
                 self.start_waypoint(i + 1);
             }
-            Phase::Done => return self.state,
+            Phase::Done => return self.raw,
             Phase::Moving(_) => {}
         }
         if let Phase::Moving(i) = self.phase {
             match self.otg.update(&self.input, &mut self.output) {
                 Ok(result) => {
-                    self.state = SetpointState {
+                    self.raw = SetpointState {
                         position_m: self.output.new_position[0],
                         velocity_m_per_s: self.output.new_velocity[0],
                         acceleration_m_per_s2: self.output.new_acceleration[0],
@@ -260,22 +337,152 @@ impl RuckigGenerator {
                 }
             }
         }
-        self.state
+        self.sent = self.raw;
+        self.raw
+    }
+
+    /// Makes the current move start at `t_s` (seconds since tick 0) on the smoothed path.
+    fn begin_move_at(&mut self, t_s: f64) {
+        if let Some(s) = &mut self.smoothing {
+            s.move_start_s = t_s;
+            s.planned = false;
+        }
+    }
+
+    /// Tick `tick` of the smoothed path: advances the raw motion in continuous time over
+    /// [t_{k−1}, t_k], integrating x exactly, and feeds the box filter.
+    fn next_smoothed(&mut self, tick: u64) -> SetpointState {
+        if tick == 0 {
+            if self.phase == Phase::Start {
+                self.start_waypoint(0);
+                self.begin_move_at(0.0);
+            }
+            self.sent = self.smoothing.as_ref().map_or(self.raw, |s| s.filter.output());
+            return self.sent;
+        }
+        let t1 = tick as f64 * self.period_s;
+        let mut t0 = (tick - 1) as f64 * self.period_s;
+        let mut integral = 0.0;
+        let mut moved = false;
+        // each pass ends the period or completes a move, so this bounds zero-length moves
+        for _ in 0..self.waypoints.len() + 2 {
+            match self.phase {
+                Phase::Start | Phase::Done => break,
+                Phase::Dwelling(i, until) => {
+                    if tick < until {
+                        break;
+                    }
+                    self.start_waypoint(i + 1);
+                    self.begin_move_at(t0);
+                }
+                Phase::Moving(i) => {
+                    let Some(s) = &mut self.smoothing else { break };
+                    if !s.planned {
+                        if self.otg.calculate(&self.input, &mut self.output.trajectory).is_err() {
+                            // cannot happen for validated inputs; hold still rather than move wrongly
+                            self.hold();
+                            self.phase = Phase::Done;
+                            break;
+                        }
+                        s.planned = true;
+                    }
+                    let start_s = s.move_start_s;
+                    let duration_s = self.output.trajectory.get_duration();
+                    moved = true;
+                    if t1 - start_s <= duration_s {
+                        // as Ruckig: still moving while t ≤ its duration
+                        integral += self.move_integral(t0 - start_s, t1 - start_s);
+                        self.raw = self.move_state(t1 - start_s);
+                        t0 = t1;
+                        break;
+                    }
+                    integral += self.move_integral(t0 - start_s, duration_s);
+                    let end_s = start_s + duration_s;
+                    t0 = end_s.max(t0);
+                    self.arrive(i, tick);
+                    if let Phase::Moving(_) = self.phase {
+                        // no dwell: the next move starts at the arrival instant
+                        self.begin_move_at(end_s);
+                    }
+                }
+            }
+        }
+        // the rest of the period holds still (after an arrival at rest, dwelling or done)
+        let mean_m = if moved {
+            (integral + self.raw.position_m * (t1 - t0).max(0.0)) / self.period_s
+        } else {
+            self.raw.position_m
+        };
+        let raw = self.raw;
+        self.sent = self.smoothing.as_mut().map_or(raw, |s| s.filter.push(&raw, mean_m));
+        self.sent
+    }
+
+    /// The raw state of the current move `local_s` after its start (Ruckig's own evaluation).
+    fn move_state(&self, local_s: f64) -> SetpointState {
+        let mut out = self.raw;
+        let mut section = 0;
+        self.output.trajectory.state_to_integrate_from(local_s, &mut section, |_, t, p, v, a, j| {
+            out = SetpointState {
+                position_m: p + t * (v + t * (a / 2.0 + t * j / 6.0)),
+                velocity_m_per_s: v + t * (a + t * j / 2.0),
+                acceleration_m_per_s2: a + t * j,
+                jerk_m_per_s3: j,
+            };
+        });
+        out
+    }
+
+    /// ∫ x over [from_s, to_s] of the current move (times since its start): split at the
+    /// profile's phase boundaries, Simpson's rule on each piece, which is one cubic, so the
+    /// integral is exact up to rounding.
+    fn move_integral(&self, from_s: f64, to_s: f64) -> f64 {
+        if to_s <= from_s {
+            return 0.0;
+        }
+        let p = &self.output.trajectory.profiles[0][0];
+        let mut cuts = [f64::INFINITY; 9];
+        let pre_s = p.brake.duration;
+        let mut n = 0;
+        if pre_s > 0.0 {
+            cuts[0] = p.brake.t[0];
+            cuts[1] = pre_s;
+            n = 2;
+        }
+        for t in p.t_sum {
+            cuts[n] = pre_s + t;
+            n += 1;
+        }
+        let x = |t: f64| self.move_state(t).position_m;
+        let mut a = from_s;
+        let mut sum = 0.0;
+        for &c in cuts[..n].iter().chain(core::iter::once(&to_s)) {
+            if c <= a {
+                continue;
+            }
+            let b = c.min(to_s);
+            sum += (b - a) / 6.0 * (x(a) + 4.0 * x(0.5 * (a + b)) + x(b));
+            a = b;
+            if a >= to_s {
+                break;
+            }
+        }
+        sum
     }
 
     fn arrive(&mut self, i: usize, tick: u64) {
         let (target, v, a, dwell) = if i == RETARGET {
-            (self.retarget.map_or(self.state.position_m, |r| r.position_m), 0.0, 0.0, 0.0)
+            (self.retarget.map_or(self.raw.position_m, |r| r.position_m), 0.0, 0.0, 0.0)
         } else {
             let w = self.waypoints[i];
             (w.position_m, w.velocity_m_per_s, w.acceleration_m_per_s2, w.dwell_s)
         };
         // Ruckig ends exactly on the target state; make it bit-exact
-        self.state.position_m = target;
-        self.state.velocity_m_per_s = v;
-        self.state.acceleration_m_per_s2 = a;
+        self.raw.position_m = target;
+        self.raw.velocity_m_per_s = v;
+        self.raw.acceleration_m_per_s2 = a;
         if v == 0.0 && a == 0.0 {
-            self.state.jerk_m_per_s3 = 0.0;
+            self.raw.jerk_m_per_s3 = 0.0;
         }
         if i == RETARGET {
             self.phase = Phase::Done;
@@ -286,7 +493,7 @@ impl RuckigGenerator {
         }
     }
 
-    /// Validates and applies a retarget from the current setpoint state.
+    /// Validates and applies a retarget from the current raw state (that of the last tick).
     pub fn retarget(&mut self, r: &Retarget, b: &MotionBounds) -> Result<(), String> {
         let mut errors = Vec::new();
         check_range(&mut errors, "position_m", r.position_m, b.stroke_min_m, b.stroke_max_m, "m (inside the stroke)");
@@ -300,7 +507,7 @@ impl RuckigGenerator {
             // The new limits must hold from this tick on: |a| within a_max, and the velocity
             // reached while the acceleration is brought to zero at j_max, v + a·|a|/(2·j_max),
             // within v_max. Otherwise no profile can stay inside them.
-            let (v, acc) = (self.state.velocity_m_per_s, self.state.acceleration_m_per_s2);
+            let (v, acc) = (self.raw.velocity_m_per_s, self.raw.acceleration_m_per_s2);
             let v_peak = v + acc * acc.abs() / (2.0 * l[2]);
             if acc.abs() > l[1] || v.abs() > l[0] || v_peak.abs() > l[0] {
                 return Err(format!(
@@ -314,6 +521,8 @@ impl RuckigGenerator {
         self.retarget = Some(*r);
         self.aim(r.position_m, 0.0, 0.0);
         self.phase = Phase::Moving(RETARGET);
+        // the raw state is that of tick next_tick − 1: the new move starts there
+        self.begin_move_at(self.next_tick.saturating_sub(1) as f64 * self.period_s);
         Ok(())
     }
 }
@@ -338,6 +547,7 @@ mod tests {
                 Waypoint { position_m: -0.01, velocity_m_per_s: 0.0, acceleration_m_per_s2: 0.0, dwell_s: 0.5 },
                 Waypoint { position_m: 0.0, velocity_m_per_s: 0.0, acceleration_m_per_s2: 0.0, dwell_s: 0.0 },
             ],
+            smoothing_s: 0.0,
         }
     }
 
@@ -372,7 +582,7 @@ mod tests {
     fn the_preset_respects_limits_reaches_waypoints_and_dwells() {
         let p = preset();
         let mut e = Vec::new();
-        p.validate(&BOUNDS, &mut e);
+        p.validate(&BOUNDS, T, &mut e);
         assert!(e.is_empty(), "{e:?}");
         let mut g = RuckigGenerator::new(&p, T);
         let s = run(&mut g, 0, 6000);
@@ -425,7 +635,7 @@ mod tests {
         p.max_jerk_m_per_s3 = 0.0;
         p.max_velocity_m_per_s = 0.4;
         let mut e = Vec::new();
-        p.validate(&BOUNDS, &mut e);
+        p.validate(&BOUNDS, T, &mut e);
         let keys: Vec<_> = e.iter().map(|x| x.key.as_str()).collect();
         assert!(
             keys.contains(&"waypoints[1].position_m")

@@ -567,6 +567,17 @@ mod tests {
         assert!(e.contains("timing.io_delay_us") && e.contains("499"), "{e}");
         let e = load(&["trajectory.amplitude_m=0.05"]).unwrap_err().to_string();
         assert!(e.contains("trajectory.amplitude_m"), "{e}");
+        let p2p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/point-to-point.toml");
+        let ruckig = |o: &[&str]| Scenario::load(Some(&p2p), &o.iter().map(|s| s.to_string()).collect::<Vec<_>>());
+        match ruckig(&[]).unwrap().trajectory {
+            TrajectoryParams::Ruckig(r) => assert_eq!(r.smoothing_s, hil_trajectory::DEFAULT_SMOOTHING_S),
+            t => panic!("{t:?}"),
+        }
+        ruckig(&["trajectory.smoothing_s=0"]).unwrap();
+        let e = ruckig(&["trajectory.smoothing_s=0.2"]).unwrap_err().to_string();
+        assert!(e.contains("trajectory.smoothing_s") && e.contains("0 ..= 0.1"), "{e}");
+        let e = ruckig(&["timing.period_us=300"]).unwrap_err().to_string();
+        assert!(e.contains("trajectory.smoothing_s") && e.contains("whole number"), "{e}");
         let e = load(&["nokey"]).unwrap_err().to_string();
         assert!(e.contains("key=value"), "{e}");
     }

@@ -119,8 +119,8 @@ impl RuckigParams {
                 key: "smoothing_s".into(),
                 message: format!(
                     "{tau} is not a whole number of sample periods: allowed 0 ..= {MAX_SMOOTHING_S} s in steps of timing.period_us (T = {period_s} s), e.g. {} or {} s",
-                    n * period_s,
-                    (n + 1.0) * period_s
+                    (n * period_s * 1e9).round() / 1e9,
+                    ((n + 1.0) * period_s * 1e9).round() / 1e9
                 ),
             });
         }
@@ -626,6 +626,27 @@ mod tests {
         s.extend(run(&mut g, 100, 6000));
         assert_continuous_and_limited(&s[100..], slow);
         assert_eq!(s.last().unwrap().position_m, -0.02);
+    }
+
+    #[test]
+    fn smoothing_is_a_whole_number_of_periods_up_to_a_tenth_of_a_second() {
+        let refused = |tau: f64, period_s: f64| {
+            let mut e = Vec::new();
+            RuckigParams { smoothing_s: tau, ..preset() }.validate(&BOUNDS, period_s, &mut e);
+            e.into_iter().find(|e| e.key == "smoothing_s").map(|e| e.message)
+        };
+        for ok in [0.0, T, DEFAULT_SMOOTHING_S, 0.1] {
+            assert_eq!(refused(ok, T), None, "{ok}");
+        }
+        for (bad, says) in [(-0.001, "0 ..= 0.1"), (0.2, "0 ..= 0.1"), (f64::NAN, "NaN"), (0.0013, "whole number")] {
+            let m = refused(bad, T).unwrap_or_else(|| panic!("{bad} accepted"));
+            assert!(m.contains(says), "{bad}: {m}");
+        }
+        assert!(
+            refused(DEFAULT_SMOOTHING_S, 300e-6).unwrap().contains("0.0039 or 0.0042"),
+            "{:?}",
+            refused(0.004, 300e-6)
+        );
     }
 
     #[test]

@@ -1,0 +1,69 @@
+//! The smoothed Ruckig path allocates nothing per tick, replans, fly-by waypoints and
+//! retargets included (its ring is allocated at construction).
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use hil_trajectory::*;
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+// SAFETY: forwards to the system allocator; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.with(|c| c.set(c.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> u64 {
+    ALLOCATIONS.with(|c| c.get())
+}
+
+#[test]
+fn the_smoothed_path_allocates_nothing_per_tick() {
+    const BOUNDS: MotionBounds =
+        MotionBounds { stroke_min_m: -0.04, stroke_max_m: 0.04, valve_velocity_limit_m_per_s: 0.2958 };
+    let w = |x: f64, v: f64, dwell_s: f64| Waypoint {
+        position_m: x,
+        velocity_m_per_s: v,
+        acceleration_m_per_s2: 0.0,
+        dwell_s,
+    };
+    for smoothing_s in [DEFAULT_SMOOTHING_S, MAX_SMOOTHING_S] {
+        let p = TrajectoryParams::Ruckig(RuckigParams {
+            start_position_m: 0.0,
+            max_velocity_m_per_s: 0.1,
+            max_acceleration_m_per_s2: 1.0,
+            max_jerk_m_per_s3: 50.0,
+            waypoints: vec![w(0.01, 0.05, 0.0), w(0.02, 0.0, 0.05), w(-0.01, 0.0, 0.0), w(0.0, 0.0, 0.0)],
+            smoothing_s,
+        });
+        let mut g = p.generator(500e-6, &BOUNDS);
+        g.sample(0);
+        let before = allocations();
+        let mut acc = 0.0;
+        for k in 1..20_000u64 {
+            acc += g.sample(k).jerk_m_per_s3;
+            if k > 8000 && k % 700 == 0 {
+                let x = if (k / 700) % 2 == 0 { 0.015 } else { -0.005 };
+                g.retarget(&Retarget { position_m: x, limits: None }, &BOUNDS).unwrap();
+            }
+        }
+        std::hint::black_box(acc);
+        assert_eq!(allocations() - before, 0, "allocations in 20 000 ticks (smoothing_s = {smoothing_s})");
+    }
+}

@@ -10,7 +10,7 @@ const T: f64 = 500e-6;
 const BOUNDS: MotionBounds =
     MotionBounds { stroke_min_m: -0.04, stroke_max_m: 0.04, valve_velocity_limit_m_per_s: 0.2958 };
 
-fn point_to_point(dwell_s: f64) -> TrajectoryParams {
+fn point_to_point(dwell_s: f64, smoothing_s: f64) -> TrajectoryParams {
     let w = |p: f64| Waypoint { position_m: p, velocity_m_per_s: 0.0, acceleration_m_per_s2: 0.0, dwell_s };
     TrajectoryParams::Ruckig(RuckigParams {
         start_position_m: 0.0,
@@ -18,7 +18,7 @@ fn point_to_point(dwell_s: f64) -> TrajectoryParams {
         max_acceleration_m_per_s2: 1.0,
         max_jerk_m_per_s3: 50.0,
         waypoints: (0..400).map(|i| w(if i % 2 == 0 { 0.02 } else { -0.01 })).collect(),
-        smoothing_s: DEFAULT_SMOOTHING_S,
+        smoothing_s,
     })
 }
 
@@ -42,7 +42,7 @@ fn ns_per_sample(p: &TrajectoryParams, n: u64, rounds: usize) -> f64 {
 fn ns_per_replan(n: usize) -> f64 {
     let mut best = f64::INFINITY;
     for _ in 0..n {
-        let p = point_to_point(0.0);
+        let p = point_to_point(0.0, 0.0);
         let mut g = p.generator(T, &BOUNDS);
         g.sample(0); // start state: arms the first move
         let t0 = Instant::now();
@@ -55,14 +55,18 @@ fn ns_per_replan(n: usize) -> f64 {
 fn main() {
     let n = 400_000; // 200 s of ticks
     let arctan = ns_per_sample(&TrajectoryParams::default(), n, 5);
-    let moving = ns_per_sample(&point_to_point(0.0), n, 5); // always moving, a replan every ~600 ticks
-    let dwelling = ns_per_sample(&point_to_point(0.5), n, 5); // about half the time holding
+    let moving = ns_per_sample(&point_to_point(0.0, 0.0), n, 5); // always moving, a replan every ~600 ticks
+    let dwelling = ns_per_sample(&point_to_point(0.5, 0.0), n, 5); // about half the time holding
+    let smoothed = ns_per_sample(&point_to_point(0.0, DEFAULT_SMOOTHING_S), n, 5);
+    let smoothed_max = ns_per_sample(&point_to_point(0.0, MAX_SMOOTHING_S), n, 5);
     let replan = ns_per_replan(2000);
     println!("setpoint generation, ns per tick (best of 5 × {n} ticks):");
     println!("  arctan-sine (baseline)          {arctan:8.1}");
     println!("  ruckig, moving all the time     {moving:8.1}   ({:.1} × baseline)", moving / arctan);
     println!("  ruckig, moves with 0.5 s dwells {dwelling:8.1}   ({:.1} × baseline)", dwelling / arctan);
     println!("  ruckig, the update that replans {replan:8.1}   ({:.1} × baseline)", replan / arctan);
+    println!("  ruckig moving, smoothed 4 ms    {smoothed:8.1}   ({:.1} × baseline)", smoothed / arctan);
+    println!("  ruckig moving, smoothed 0.1 s   {smoothed_max:8.1}   ({:.1} × baseline)", smoothed_max / arctan);
     println!(
         "  budget per tick at 2 kHz       {:8.1}   (ruckig moving uses {:.4} % of it)",
         T * 1e9,

@@ -4,7 +4,8 @@
 //!
 //! **Jerk and Assumption 1.** A Ruckig profile has bounded, piecewise-constant jerk, so its
 //! x''' is not continuous as Assumption 1 asks: it steps at the profile's switch instants,
-//! by up to 2·j_max between two ticks, and CIRC's feed-forward α̇_2c steps with it.
+//! by up to 2·j_max between two ticks, and CIRC's feed-forward α̇_2c (eq. 15, in u_a of
+//! eq. 16) steps with it.
 //! `smoothing_s` = τ_s > 0 (default 4 ms) therefore sends the box-filtered motion
 //! x_s = (1/τ_s)·∫_{t−τ_s}^{t} x instead, which is C³ with snap bounded by 2·j_max/τ_s and
 //! keeps every limit; see [`crate::smoothing`] for the construction and its proof. The

@@ -13,7 +13,8 @@
 //! * every limit still holds: v_s, a_s, j_s are window means of v, a, j, so
 //!   |v_s| ≤ v_max, |a_s| ≤ a_max, |j_s| ≤ j_max, and x_s stays inside the stroke.
 //! * between two ticks x_s''' changes by at most 2·j_max·T/τ_s (two jerk-bounded changes of
-//!   a over one period, divided by τ_s) instead of stepping by up to 2·j_max.
+//!   a over one period, divided by τ_s) instead of stepping by up to 2·j_max, so CIRC's
+//!   feed-forward α̇_2c (eq. 15) and with it u (eq. 16) no longer step.
 //! * a target reached at rest at t_f is reached by x_s at t_f + τ_s, and then held exactly.
 //!
 //! **Exactness at the ticks.** With τ_s a whole number N of periods, t − τ_s is a tick, so

@@ -379,8 +379,13 @@ impl RuckigGenerator {
                 Phase::Moving(i) => {
                     let Some(s) = &mut self.smoothing else { break };
                     if !s.planned {
-                        if self.otg.calculate(&self.input, &mut self.output.trajectory).is_err() {
-                            // cannot happen for validated inputs; hold still rather than move wrongly
+                        if !matches!(
+                            self.otg.calculate(&self.input, &mut self.output.trajectory),
+                            Ok(RuckigResult::Working)
+                        ) {
+                            // no profile (e.g. one that would leave the stroke): hold still
+                            // rather than move wrongly; x_d and ẋ_d stay continuous, ẍ_d and
+                            // x_d''' step once by the raw v/τ_s and a/τ_s
                             self.hold();
                             self.phase = Phase::Done;
                             break;

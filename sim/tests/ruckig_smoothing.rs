@@ -24,7 +24,7 @@ fn run(overrides: &[&str]) -> Figures {
     let s = Scenario::load(Some(&file), &overrides.iter().map(|o| o.to_string()).collect::<Vec<_>>()).unwrap();
     let n = s.ticks() as usize;
     let window = (s.window_s() / s.timing.period_s()).round() as usize;
-    let mut sim = Sim::new(s.sim_config());
+    let mut sim = Sim::new(hil_sim::SimConfig::from(&s));
     let (mut z, mut u) = (Vec::with_capacity(n), Vec::with_capacity(n));
     for _ in 0..n {
         let t = sim.step();

@@ -16,6 +16,7 @@ use hil_interfaces::*;
 use hil_runtime::{apply_realtime, monotonic_ns, shutdown_flag, RtRequest};
 use hil_scenario::{Mode, Scenario, ScenarioArgs};
 
+pub use hil_logger::Sample;
 pub use record::{Summary, TickWriter};
 
 /// Command line of the logger process.
@@ -30,25 +31,6 @@ pub struct Args {
     pub out: PathBuf,
     #[command(flatten)]
     pub scenario: ScenarioArgs,
-}
-
-/// One received sample of any topic.
-#[derive(Debug, Clone, Copy)]
-pub enum Sample {
-    /// Sensor sample.
-    Sensor(SensorSample),
-    /// Setpoint.
-    Setpoint(Setpoint),
-    /// Command.
-    Command(Command),
-    /// Plant truth.
-    State(PlantState),
-    /// Telemetry.
-    Telemetry(Telemetry),
-    /// Run status.
-    Status(RunStatus),
-    /// A service's end-of-loop report.
-    Info(ServiceInfo),
 }
 
 /// Entry point shared by `hil-logger` and `hil logger`.

@@ -1,0 +1,190 @@
+//! `summary.json`: what a run measured. Serialised by the logger, read back (typed) by the
+//! launcher, `hil compare` and `hil bench`; field names are the file's format.
+use hil_interfaces::{end_reason, service_id, ServiceInfo};
+use serde::{Deserialize, Serialize};
+
+use crate::record::LoggerProcess;
+use crate::stats::{Percentiles, TrackingIndices};
+
+/// Per-topic sample accounting.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TopicCounts {
+    /// Samples received.
+    pub received: u64,
+    /// Ticks never received.
+    pub lost: u64,
+}
+
+/// `samples` of the summary.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SampleCounts {
+    /// Samples lost in transport over all per-tick topics (ticks never received, less the
+    /// commands the controller never sent).
+    pub lost: u64,
+    /// Ticks the controller skipped because sample k+1 superseded k before it could answer
+    /// (real time, after a late wake-up); those commands were never sent.
+    pub commands_not_sent: u64,
+    /// Per topic.
+    pub sensor: TopicCounts,
+    /// Per topic.
+    pub setpoint: TopicCounts,
+    /// Per topic.
+    pub command: TopicCounts,
+    /// Per topic.
+    pub plant_state: TopicCounts,
+    /// Plant telemetry.
+    pub plant_telemetry: TopicCounts,
+}
+
+/// `tracking` of the summary.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrackingSummary {
+    /// Window over which the indices are taken: the last `window_s` of the run.
+    pub window_s: f64,
+    /// eq. (31)
+    pub me_mm: Option<f64>,
+    /// eq. (32)
+    pub mu_mm: Option<f64>,
+    /// eq. (33)
+    pub sigma_mm: Option<f64>,
+    /// Samples in the window.
+    pub samples: usize,
+    /// The indices over the whole run.
+    pub whole_run: Option<TrackingIndices>,
+}
+
+/// `timing` of the summary (µs).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TimingSummary {
+    /// Commands that missed t_k + τ_io.
+    pub deadline_misses: u64,
+    /// Longest run of consecutive misses.
+    pub max_consecutive_misses: u64,
+    /// Misses the plant caused itself: it woke so late that it published sensor k after
+    /// t_k + τ_io (those do not count towards the dead-peer limit).
+    pub misses_plant_late: u64,
+    /// Plant wake-up lateness after t_k (real time only).
+    pub wake_lateness_us: Option<Percentiles>,
+    /// Error of the plant's wake-to-wake period against T (real time only).
+    pub period_error_us: Option<Percentiles>,
+    /// Sensor k published → command k received by the plant.
+    pub loop_latency_us: Option<Percentiles>,
+    /// Controller compute time of the control law.
+    pub controller_compute_us: Option<Percentiles>,
+    /// Stage: sensor published → controller woke.
+    pub stage_sensor_to_controller_us: Option<Percentiles>,
+    /// Stage: controller woke → command published.
+    pub stage_controller_us: Option<Percentiles>,
+    /// Stage: command published → plant received.
+    pub stage_command_to_plant_us: Option<Percentiles>,
+    /// Plant physics time per tick.
+    pub plant_compute_us: Option<Percentiles>,
+    /// Ticks per second of wall time over the run.
+    pub ticks_per_s: Option<f64>,
+}
+
+/// Contents of `summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// `realtime` or `lockstep`.
+    pub mode: String,
+    /// Ticks the plant ran.
+    pub ticks: u64,
+    /// Ticks the scenario asked for.
+    pub ticks_planned: u64,
+    /// Why the run ended (`completed`, `interrupted`, `dead_peer`, `non_finite`, `unknown`).
+    pub end_reason: String,
+    /// Valve voltage the plant announced it holds after the run (0 V: the safe state);
+    /// absent when the plant never announced its end.
+    pub final_valve_voltage_v: Option<f64>,
+    /// Tracking indices.
+    pub tracking: TrackingSummary,
+    /// Timing figures.
+    pub timing: TimingSummary,
+    /// Sample accounting.
+    pub samples: SampleCounts,
+    /// What each service was granted and what its tick loop cost.
+    pub services: Vec<ServiceReport>,
+}
+
+/// One service's end-of-run report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ServiceReport {
+    /// `plant`, `controller`, `trajectory` or `logger`.
+    pub service: String,
+    /// Process id.
+    pub pid: u32,
+    /// SCHED_FIFO priority granted.
+    pub priority: u32,
+    /// CPU pinned to, if any.
+    pub cpu: Option<u32>,
+    /// mlockall granted.
+    pub lock_memory: bool,
+    /// Ticks of the measured loop (after tick 0).
+    pub loop_ticks: u64,
+    /// Heap allocations in those ticks (any code in the process), if counted.
+    pub loop_allocations: Option<u64>,
+    /// Per tick.
+    pub allocations_per_tick: Option<f64>,
+    /// Resident memory after tick 0.
+    pub resident_mib_start: f64,
+    /// Resident memory at the end.
+    pub resident_mib_end: f64,
+}
+
+impl ServiceReport {
+    /// The line of a peer, from its end-of-loop report.
+    pub fn of(i: &ServiceInfo) -> Self {
+        let name = match i.service {
+            service_id::PLANT => "plant",
+            service_id::CONTROLLER => "controller",
+            service_id::TRAJECTORY => "trajectory",
+            _ => "unknown",
+        };
+        let counted = i.allocations_counted == 1;
+        Self {
+            service: name.into(),
+            pid: i.pid,
+            priority: i.priority,
+            cpu: u32::try_from(i.cpu).ok(),
+            lock_memory: i.lock_memory == 1,
+            loop_ticks: i.loop_ticks,
+            loop_allocations: counted.then_some(i.loop_allocations),
+            allocations_per_tick: (counted && i.loop_ticks > 0)
+                .then(|| i.loop_allocations as f64 / i.loop_ticks as f64),
+            resident_mib_start: i.resident_bytes_start as f64 / 1048576.0,
+            resident_mib_end: i.resident_bytes_end as f64 / 1048576.0,
+        }
+    }
+
+    /// The logger's own line: it has no tick loop of its own, `loop_ticks` counts the rows
+    /// it wrote.
+    pub fn logger(process: LoggerProcess, rows: u64) -> Self {
+        let rss = process.resident_bytes.unwrap_or(0) as f64 / 1048576.0;
+        Self {
+            service: "logger".into(),
+            pid: process.pid,
+            priority: 0,
+            cpu: None,
+            lock_memory: false,
+            loop_ticks: rows,
+            loop_allocations: None,
+            allocations_per_tick: None,
+            resident_mib_start: rss,
+            resident_mib_end: rss,
+        }
+    }
+}
+
+/// `end_reason` of the summary for the plant's `RunStatus::reason` (`None`: never announced).
+pub fn end_reason_name(reason: Option<u32>) -> &'static str {
+    match reason {
+        Some(end_reason::COMPLETED) => "completed",
+        Some(end_reason::INTERRUPTED) => "interrupted",
+        Some(end_reason::DEAD_PEER) => "dead_peer",
+        Some(end_reason::NON_FINITE) => "non_finite",
+        _ => "unknown",
+    }
+}

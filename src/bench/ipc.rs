@@ -1,0 +1,167 @@
+//! The IPC baseline: this process (placed like the plant) pings `hil bench-peer` (placed like
+//! the controller) with a sensor-sized sample and waits for a command-sized answer.
+use std::process::{ExitCode, Stdio};
+use std::time::Duration;
+
+use hil_interfaces::*;
+use hil_runtime::{apply_realtime, monotonic_ns, sleep_until_ns, RtRequest};
+
+use super::{PeerArgs, PERIOD_NS};
+
+/// Tick of the sample that ends the peer.
+const STOP_TICK: u64 = u64::MAX;
+
+/// The pinging side (this process, placed like the plant) against `hil bench-peer` (placed
+/// like the controller), over the stack's own services in a fresh domain.
+pub fn ipc_baseline(
+    n: u64,
+    rt: RtRequest,
+    peer_cpu: Option<usize>,
+    priority: u32,
+    spin_us: u32,
+) -> Result<(Vec<f64>, u64), String> {
+    let domain = crate::launch::fresh_domain();
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let mut peer = std::process::Command::new(exe)
+        .args([
+            "bench-peer",
+            "--domain",
+            &domain,
+            "--priority",
+            &priority.to_string(),
+            "--spin-us",
+            &spin_us.to_string(),
+        ])
+        .args(["--cpu", &peer_cpu.map_or(-1, |c| c as i32).to_string()])
+        .stdout(Stdio::null())
+        .spawn()
+        .map_err(|e| format!("cannot start the IPC peer: {e}"))?;
+    let result = std::thread::spawn(move || ping(&domain, n, rt)).join().map_err(|_| "ping thread panicked")?;
+    let _ = peer.kill();
+    let _ = peer.wait();
+    result.map_err(|e| e.to_string())
+}
+
+fn ping(domain: &str, n: u64, rt: RtRequest) -> Result<(Vec<f64>, u64), Error> {
+    apply_realtime("bench ping", rt);
+    let d = Domain::open(domain, "ping", false)?;
+    let sensor = d.topic::<SensorSample>(names::SENSOR)?;
+    let command = d.topic::<Command>(names::COMMAND)?;
+    let wake_peer = d.event(names::WAKE_CONTROLLER)?;
+    let wake_me = d.event(names::WAKE_PLANT)?;
+    let sub = d.subscriber(&command, names::COMMAND, LOOP_BUFFER)?;
+    let listener = wake_me.listener_builder().create().map_err(|e| format!("{e:?}"))?;
+    let publ = d.publisher(&sensor)?;
+    let notifier = wake_peer.notifier_builder().create().map_err(|e| format!("{e:?}"))?;
+    let until = monotonic_ns() + 10_000_000_000;
+    while !(pubsub_counts(&command).0 >= 1 && listener_count(&wake_peer) >= 1) {
+        if monotonic_ns() > until {
+            return Err("the IPC peer did not appear within 10 s".into());
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    warm_up(&[&publ, &sub, &notifier]);
+    let warm = 100;
+    let t0 = monotonic_ns() + 10_000_000;
+    let mut rtt = Vec::with_capacity(n as usize);
+    let mut unanswered = 0;
+    for k in 0..n + warm {
+        let due = t0 + k * PERIOD_NS;
+        sleep_until_ns(due);
+        let published = monotonic_ns();
+        let s = SensorSample::bare(k, published);
+        publ.send_copy(s).map_err(|e| format!("{e:?}"))?;
+        let _ = notifier.notify_with_custom_event_id(EVENT_TICK);
+        let deadline = published + 5_000_000;
+        let mut answered = false;
+        'wait: loop {
+            while let Some(c) = sub.receive().map_err(|e| format!("{e:?}"))? {
+                if c.tick == k {
+                    answered = true;
+                    break 'wait;
+                }
+            }
+            let now = monotonic_ns();
+            if now >= deadline {
+                break;
+            }
+            let _ = listener.timed_wait(|_| {}, Duration::from_nanos(deadline - now));
+        }
+        if k >= warm {
+            if answered {
+                rtt.push((monotonic_ns() - published) as f64 / 1000.0);
+            } else {
+                unanswered += 1;
+            }
+        }
+    }
+    let stop = SensorSample::bare(STOP_TICK, monotonic_ns());
+    let _ = publ.send_copy(stop);
+    let _ = notifier.notify_with_custom_event_id(EVENT_TICK);
+    Ok((rtt, unanswered))
+}
+
+/// `hil bench-peer`: answers every sensor-sized sample with a command-sized one.
+pub fn peer(a: &PeerArgs) -> ExitCode {
+    hil_runtime::exit_code("bench peer", peer_loop(a).map(|()| ExitCode::SUCCESS))
+}
+
+fn peer_loop(a: &PeerArgs) -> Result<(), Error> {
+    apply_realtime(
+        "bench peer",
+        RtRequest { priority: a.priority, cpu: usize::try_from(a.cpu).ok(), lock_memory: a.priority > 0 },
+    );
+    let d = Domain::open(&a.domain, "pong", false)?;
+    let sensor = d.topic::<SensorSample>(names::SENSOR)?;
+    let command = d.topic::<Command>(names::COMMAND)?;
+    let wake_me = d.event(names::WAKE_CONTROLLER)?;
+    let wake_ping = d.event(names::WAKE_PLANT)?;
+    let listener = wake_me.listener_builder().create().map_err(|e| format!("{e:?}"))?;
+    let sub = d.subscriber(&sensor, names::SENSOR, LOOP_BUFFER)?;
+    let notifier = wake_ping.notifier_builder().create().map_err(|e| format!("{e:?}"))?;
+    let publ = d.publisher(&command)?;
+    let spin = a.spin_us as u64 * 1000;
+    let period = a.period_us as u64 * 1000;
+    let mut expected: Option<u64> = None;
+    let idle_until = monotonic_ns() + 60_000_000_000;
+    loop {
+        match expected {
+            // the same bounded spin-then-block as the controller's
+            Some(due) if spin > 0 => {
+                let open = due.saturating_sub(spin);
+                let now = monotonic_ns();
+                if now < open {
+                    let _ = listener.timed_wait(|_| {}, Duration::from_nanos(open - now));
+                }
+                while !sub.has_samples().unwrap_or(true) && monotonic_ns() < open + 2 * spin {
+                    std::hint::spin_loop();
+                }
+                let _ = listener.try_wait(|_| {});
+            }
+            _ => {
+                let _ = listener.timed_wait(|_| {}, Duration::from_millis(100));
+            }
+        }
+        while let Some(s) = sub.receive().map_err(|e| format!("{e:?}"))? {
+            if s.tick == STOP_TICK {
+                return Ok(());
+            }
+            let woke = monotonic_ns();
+            publ.send_copy(Command {
+                tick: s.tick,
+                valve_voltage_v: 0.0,
+                status: 0,
+                reserved: 0,
+                compute_ns: 0,
+                sensor_received_mono_ns: woke,
+                published_mono_ns: monotonic_ns(),
+            })
+            .map_err(|e| format!("{e:?}"))?;
+            let _ = notifier.notify_with_custom_event_id(EVENT_COMMAND);
+            expected = Some(s.published_mono_ns + period);
+        }
+        if monotonic_ns() > idle_until {
+            return Err("no stop sample within 60 s".into());
+        }
+    }
+}

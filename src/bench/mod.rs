@@ -1,0 +1,274 @@
+//! `hil bench`: latency and jitter of the control loop beside baselines measured in the same
+//! run, with the same priority, pinning and wait strategy.
+//!
+//! 1. timer baseline — a bare loop on absolute 2 kHz deadlines: this host's wake-up limit;
+//! 2. IPC baseline — two bare processes ping-ponging a sensor-sized and a command-sized
+//!    sample over the stack's own services and wake-up events;
+//! 3. the four-process stack in real time;
+//! 4. the stack in lockstep;
+//! 5. the compute limit — the same cores stepped in one thread without IPC.
+//!
+//! This module holds the command line and the orchestration; the baselines and the report
+//! live in the submodules.
+mod ipc;
+mod report;
+mod timer;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use hil_logger::{LatencyStats, Percentiles};
+use hil_runtime::RtRequest;
+use hil_scenario::{Mode, Scenario, WaitStrategy};
+use serde::Serialize;
+
+pub use ipc::peer;
+use report::{BenchResult, Figure, Ratio};
+
+/// Pinning layouts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Pin {
+    /// No pinning.
+    None,
+    /// Every process on CPU 0.
+    One,
+    /// Plant and controller on CPU 0, trajectory and logger on CPU 1.
+    Split,
+}
+
+/// Wait strategy of the controller (and of the IPC baseline's answering side).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Wait {
+    /// Block on the iceoryx2 listener.
+    Block,
+    /// Bounded spin around the expected arrival, then block.
+    Spin,
+}
+
+/// Command line of `hil bench`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// Length of each real-time measurement (timer, IPC, stack) in seconds.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Ticks of the lockstep and compute-limit measurements.
+    #[arg(long, default_value_t = 100_000)]
+    pub ticks: u64,
+    /// Pinning of every measured process.
+    #[arg(long, value_enum, default_value_t = Pin::None)]
+    pub pin: Pin,
+    /// SCHED_FIFO priority (0: the default scheduler); with a priority, memory is locked too.
+    #[arg(long, default_value_t = 0)]
+    pub priority: u32,
+    /// Wait strategy of the controller.
+    #[arg(long, value_enum, default_value_t = Wait::Block)]
+    pub wait: Wait,
+    /// Half-width of the spin window with `--wait spin`, in µs.
+    #[arg(long, default_value_t = 50)]
+    pub spin_us: u32,
+    /// Output folder (default: runs/bench-<id>).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+/// The answering side of the IPC baseline (a separate process).
+#[derive(Debug, Clone, clap::Args)]
+pub struct PeerArgs {
+    /// Domain of the baseline.
+    #[arg(long)]
+    pub domain: String,
+    /// CPU, −1 for none.
+    #[arg(long, default_value_t = -1, allow_negative_numbers = true)]
+    pub cpu: i32,
+    /// SCHED_FIFO priority.
+    #[arg(long, default_value_t = 0)]
+    pub priority: u32,
+    /// Spin window half-width in µs; 0 blocks.
+    #[arg(long, default_value_t = 0)]
+    pub spin_us: u32,
+    /// Period of the pinging side in µs (for the spin window).
+    #[arg(long, default_value_t = 500)]
+    pub period_us: u32,
+}
+
+/// T of every baseline: the stack's default 2 kHz.
+const PERIOD_NS: u64 = 500_000;
+
+fn layout(pin: Pin) -> [Option<usize>; 4] {
+    match pin {
+        Pin::None => [None; 4],
+        Pin::One => [Some(0); 4],
+        Pin::Split => [Some(0), Some(0), Some(1), Some(1)],
+    }
+}
+
+fn stats(values_us: &[f64]) -> Option<Percentiles> {
+    let mut s = LatencyStats::default();
+    for v in values_us {
+        s.record_ns((v * 1000.0).round() as i64);
+    }
+    s.percentiles_us()
+}
+
+/// `hil bench`.
+pub fn run(a: &Args) -> ExitCode {
+    hil_runtime::exit_code("bench", bench(a).map(|()| ExitCode::SUCCESS))
+}
+
+fn bench(a: &Args) -> Result<(), String> {
+    if !(a.seconds.is_finite() && (0.1..=3600.0).contains(&a.seconds)) {
+        return Err(format!("--seconds {}: allowed 0.1 ..= 3600", a.seconds));
+    }
+    if !(1000..=100_000_000).contains(&a.ticks) {
+        return Err(format!("--ticks {}: allowed 1000 ..= 100000000", a.ticks));
+    }
+    if a.priority > 99 {
+        return Err(format!("--priority {}: allowed 0 ..= 99", a.priority));
+    }
+    if !(1..=250).contains(&a.spin_us) {
+        return Err(format!("--spin-us {}: allowed 1 ..= 250", a.spin_us));
+    }
+    let ncpu = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if a.pin == Pin::Split && ncpu < 2 {
+        return Err("--pin split needs two CPUs".into());
+    }
+    let cpus = layout(a.pin);
+    let lock = a.priority > 0;
+    let out =
+        a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("bench-{}", crate::launch::fresh_domain())));
+    std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let n = (a.seconds * 1e9 / PERIOD_NS as f64).round() as u64;
+    eprintln!(
+        "hil bench: pin {:?}, priority {}, wait {:?}, {} s per real-time stage, {} ticks lockstep/compute, into {}",
+        a.pin,
+        a.priority,
+        a.wait,
+        a.seconds,
+        a.ticks,
+        out.display()
+    );
+
+    eprintln!("[1/5] timer baseline");
+    let rt_plant = RtRequest { priority: a.priority, cpu: cpus[0], lock_memory: lock };
+    let (timer, granted) = timer::timer_baseline(n, rt_plant);
+
+    eprintln!("[2/5] IPC baseline");
+    let spin = if a.wait == Wait::Spin { a.spin_us } else { 0 };
+    let (rtt, unanswered) = ipc::ipc_baseline(n, rt_plant, cpus[1], a.priority, spin)?;
+
+    let mut base = Scenario::default();
+    base.realtime.priority = a.priority;
+    base.realtime.lock_memory = lock;
+    let as_i = |c: Option<usize>| c.map_or(-1, |c| c as i32);
+    base.realtime.cpu_plant = as_i(cpus[0]);
+    base.realtime.cpu_controller = as_i(cpus[1]);
+    base.realtime.cpu_trajectory = as_i(cpus[2]);
+    base.realtime.cpu_logger = as_i(cpus[3]);
+    base.timing.controller_wait = if a.wait == Wait::Spin { WaitStrategy::Spin } else { WaitStrategy::Block };
+    base.timing.spin_us = a.spin_us;
+
+    eprintln!("[3/5] stack, real time");
+    let mut rt = base.clone();
+    rt.name = "bench-realtime".into();
+    rt.run.mode = Mode::Realtime;
+    rt.run.duration_s = a.seconds;
+    let rt_dir = out.join("realtime");
+    let rt_out = crate::launch::launch(&rt, &rt_dir, &crate::launch::fresh_domain(), true)?;
+    let rt_sum = rt_out.summary.unwrap_or(serde_json::Value::Null);
+
+    eprintln!("[4/5] stack, lockstep");
+    let mut ls = base.clone();
+    ls.name = "bench-lockstep".into();
+    ls.run.mode = Mode::Lockstep;
+    ls.run.duration_s = a.ticks as f64 * PERIOD_NS as f64 * 1e-9;
+    let ls_out = crate::launch::launch(&ls, &out.join("lockstep"), &crate::launch::fresh_domain(), true)?;
+    let ls_sum = ls_out.summary.unwrap_or(serde_json::Value::Null);
+
+    eprintln!("[5/5] compute limit");
+    let compute_tps = timer::compute_limit(a.ticks, rt_plant);
+
+    let pct = |v: &serde_json::Value, key: &str| -> Option<Percentiles> {
+        let p = &v["timing"][key];
+        let g = |k: &str| p[k].as_f64();
+        Some(Percentiles {
+            avg: g("avg")?,
+            min: g("min")?,
+            p50: g("p50")?,
+            p95: g("p95")?,
+            p99: g("p99")?,
+            p999: g("p999")?,
+            max: g("max")?,
+            count: p["count"].as_u64()?,
+        })
+    };
+    let single = |us: f64| Percentiles { avg: us, min: us, p50: us, p95: us, p99: us, p999: us, max: us, count: 1 };
+    let ls_tps = ls_sum["timing"]["ticks_per_s"].as_f64();
+    let figures = vec![
+        Figure { name: "timer baseline: wake-up lateness".into(), us: stats(&timer) },
+        Figure { name: "IPC baseline: round trip 64 B → 48 B".into(), us: stats(&rtt) },
+        Figure { name: "stack RT: plant wake-up lateness".into(), us: pct(&rt_sum, "wake_lateness_us") },
+        Figure { name: "stack RT: loop latency sensor→command".into(), us: pct(&rt_sum, "loop_latency_us") },
+        Figure {
+            name: "stack RT:   sensor → controller woke".into(),
+            us: pct(&rt_sum, "stage_sensor_to_controller_us"),
+        },
+        Figure { name: "stack RT:   controller woke → command".into(), us: pct(&rt_sum, "stage_controller_us") },
+        Figure { name: "stack RT:   command → plant received".into(), us: pct(&rt_sum, "stage_command_to_plant_us") },
+        Figure { name: "stack RT: controller compute".into(), us: pct(&rt_sum, "controller_compute_us") },
+        Figure { name: "stack RT: plant physics".into(), us: pct(&rt_sum, "plant_compute_us") },
+        Figure { name: "stack lockstep: wall time per tick".into(), us: ls_tps.map(|t| single(1e6 / t)) },
+        Figure { name: "compute limit: wall time per tick".into(), us: Some(single(1e6 / compute_tps)) },
+    ];
+    let p = |i: usize| figures[i].us;
+    let ratio = |name: &str, v: Option<f64>, target: &str, ok: &dyn Fn(f64) -> bool| Ratio {
+        name: name.into(),
+        value: v,
+        target: target.into(),
+        met: v.map(ok),
+    };
+    let allocs = |svc: &str| -> Option<f64> {
+        rt_sum["services"].as_array()?.iter().find(|s| s["service"] == svc)?["allocations_per_tick"].as_f64()
+    };
+    let ratios = vec![
+        ratio(
+            "stack wake-up lateness p99 / timer baseline p99",
+            p(2).zip(p(0)).map(|(s, t)| s.p99 / t.p99),
+            "≤ 1.5",
+            &|r| r <= 1.5,
+        ),
+        ratio(
+            "stack loop latency p50 / IPC round trip p50",
+            p(3).zip(p(1)).map(|(s, t)| s.p50 / t.p50),
+            "≤ 1.5",
+            &|r| r <= 1.5,
+        ),
+        ratio("lockstep ticks per second", ls_tps, "≥ 100000", &|t| t >= 100_000.0),
+        ratio("lockstep / compute limit", ls_tps.map(|t| t / compute_tps), "≥ 0.25", &|r| r >= 0.25),
+        ratio("plant heap allocations per tick", allocs("plant"), "0", &|v| v == 0.0),
+        ratio("controller heap allocations per tick", allocs("controller"), "0", &|v| v == 0.0),
+        ratio("trajectory heap allocations per tick", allocs("trajectory"), "0", &|v| v == 0.0),
+    ];
+    let result = BenchResult {
+        pin: a.pin,
+        priority: a.priority,
+        wait: a.wait,
+        spin_us: a.spin_us,
+        seconds: a.seconds,
+        ticks: a.ticks,
+        baseline_granted: granted,
+        figures,
+        lockstep_ticks_per_s: ls_tps,
+        compute_ticks_per_s: compute_tps,
+        lockstep_ipc_us_per_tick: ls_tps.map(|t| 1e6 / t - 1e6 / compute_tps),
+        ipc_unanswered: unanswered,
+        stack_deadline_misses: rt_sum["timing"]["deadline_misses"].as_u64(),
+        ratios,
+        services_realtime: rt_sum["services"].clone(),
+        services_lockstep: ls_sum["services"].clone(),
+    };
+    report::print_result(&result);
+    report::write_files(&out, &result, &timer, &rtt, &rt_dir)?;
+    Ok(())
+}

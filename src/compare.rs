@@ -6,6 +6,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 use hil_controller::ControllerKind;
+use hil_logger::{Summary, TrackingSummary};
 use hil_scenario::{Mode, Scenario, ScenarioArgs};
 use hil_trajectory::TrajectoryParams;
 use serde::Serialize;
@@ -142,7 +143,10 @@ pub struct CompareResult {
 }
 
 /// (completed cleanly, summary.json) of one run.
-type RunResult = (bool, Option<serde_json::Value>);
+type RunResult = (bool, Option<Summary>);
+
+/// The three columns of a table, eqs (31)–(33): the window's indices of a summary.
+const INDICES: [fn(&TrackingSummary) -> Option<f64>; 3] = [|t| t.me_mm, |t| t.mu_mm, |t| t.sigma_mm];
 
 fn ranks(values: &[Option<f64>]) -> Vec<usize> {
     values
@@ -262,11 +266,11 @@ fn compare(
     let mut failures = 0;
     for (pi, p) in PROFILES.iter().enumerate() {
         let idx: Vec<usize> = (0..work.len()).filter(|&i| work[i].0 == pi).collect();
-        let get = |i: usize, k: &str| {
-            results[i].as_ref().and_then(|(_, s)| s.as_ref()).and_then(|s| s["tracking"][k].as_f64())
-        };
-        let cols: Vec<Vec<Option<f64>>> =
-            ["me_mm", "mu_mm", "sigma_mm"].iter().map(|k| idx.iter().map(|&i| get(i, k)).collect()).collect();
+        let summary = |i: usize| results[i].as_ref().and_then(|(_, s)| s.as_ref());
+        let cols: Vec<Vec<Option<f64>>> = INDICES
+            .iter()
+            .map(|index| idx.iter().map(|&i| summary(i).and_then(|s| index(&s.tracking))).collect())
+            .collect();
         let our_ranks: Vec<Vec<usize>> = cols.iter().map(|c| ranks(c)).collect();
         let paper_ranks: Vec<Vec<usize>> =
             (0..3).map(|c| ranks(&p.paper.iter().map(|row| Some(row[c])).collect::<Vec<_>>())).collect();
@@ -285,11 +289,8 @@ fn compare(
                 rank: [our_ranks[0][row], our_ranks[1][row], our_ranks[2][row]],
                 paper_mm: p.paper[row],
                 paper_rank: [paper_ranks[0][row], paper_ranks[1][row], paper_ranks[2][row]],
-                end_reason: summary
-                    .as_ref()
-                    .and_then(|v| v["end_reason"].as_str().map(String::from))
-                    .unwrap_or("failed".into()),
-                samples_lost: summary.as_ref().and_then(|v| v["samples"]["lost"].as_u64()),
+                end_reason: summary.as_ref().map_or("failed".into(), |v| v.end_reason.clone()),
+                samples_lost: summary.as_ref().map(|v| v.samples.lost),
                 out_dir: dir.display().to_string(),
                 scenario: s.to_toml(),
             });

@@ -5,6 +5,7 @@ use std::process::{Child, Command, ExitCode, ExitStatus, Stdio};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use hil_logger::{Percentiles, Summary};
 use hil_scenario::{Scenario, ScenarioArgs};
 
 /// A started service.
@@ -53,7 +54,7 @@ pub struct Outcome {
     /// Every service exited cleanly and the logger wrote its summary.
     pub ok: bool,
     /// `summary.json`, if written.
-    pub summary: Option<serde_json::Value>,
+    pub summary: Option<Summary>,
 }
 
 /// A fresh domain name: never shared by two runs on one host.
@@ -92,9 +93,9 @@ pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, fo
     let out = out.unwrap_or_else(|| default_out(&scenario));
     match launch(&scenario, &out, &domain, false) {
         Ok(outcome) => {
-            if let Some(v) = &outcome.summary {
-                print_summary(v, &out);
-                match crate::report::write_run_report(&out, v, &scenario.to_toml()) {
+            if let Some(summary) = &outcome.summary {
+                print_summary(summary, &out);
+                match crate::report::write_run_report(&out, summary, &scenario.to_toml()) {
                     Ok(()) => println!("report: {}", out.join("report.html").display()),
                     Err(e) => eprintln!("hil: cannot write report.html: {e}"),
                 }
@@ -201,10 +202,19 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> Result<Out
         eprintln!("hil: {e}");
     }
     let summary_path = out.join("summary.json");
-    let summary = std::fs::read_to_string(&summary_path).ok().and_then(|t| serde_json::from_str(&t).ok());
-    if summary.is_none() {
-        eprintln!("hil: no summary was written ({})", summary_path.display());
-    }
+    let summary = match std::fs::read_to_string(&summary_path) {
+        Ok(text) => match serde_json::from_str::<Summary>(&text) {
+            Ok(summary) => Some(summary),
+            Err(e) => {
+                eprintln!("hil: {} does not read back: {e}", summary_path.display());
+                None
+            }
+        },
+        Err(_) => {
+            eprintln!("hil: no summary was written ({})", summary_path.display());
+            None
+        }
+    };
     let all_ok = services.iter().all(|s| s.status.is_some_and(|x| x.success()));
     if !all_ok && !quiet {
         for s in &services {
@@ -216,56 +226,50 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> Result<Out
     Ok(Outcome { ok: all_ok && summary.is_some(), summary })
 }
 
-fn print_summary(v: &serde_json::Value, out: &Path) {
-    let f = |p: &str| v.pointer(p).and_then(|x| x.as_f64());
+fn print_summary(v: &Summary, out: &Path) {
     let fmt = |x: Option<f64>, prec: usize| x.map_or("-".to_string(), |x| format!("{x:.prec$}"));
     println!();
-    println!(
-        "run {}  mode {}  ticks {}/{}  end {}",
-        out.display(),
-        v["mode"].as_str().unwrap_or("?"),
-        v["ticks"],
-        v["ticks_planned"],
-        v["end_reason"].as_str().unwrap_or("?")
-    );
+    println!("run {}  mode {}  ticks {}/{}  end {}", out.display(), v.mode, v.ticks, v.ticks_planned, v.end_reason);
+    let t = &v.tracking;
     println!(
         "tracking over the last {} s:  ME {} mm   mu {} mm   sigma {} mm",
-        fmt(f("/tracking/window_s"), 3),
-        fmt(f("/tracking/me_mm"), 5),
-        fmt(f("/tracking/mu_mm"), 5),
-        fmt(f("/tracking/sigma_mm"), 5)
+        fmt(Some(t.window_s), 3),
+        fmt(t.me_mm, 5),
+        fmt(t.mu_mm, 5),
+        fmt(t.sigma_mm, 5)
     );
     println!("{:<34}{:>10}{:>10}{:>10}{:>10}{:>10}", "timing (µs)", "p50", "p99", "p99.9", "max", "avg");
-    for (label, key) in [
-        ("plant wake-up lateness", "wake_lateness_us"),
-        ("plant period error |Δ|", "period_error_us"),
-        ("loop latency sensor→command", "loop_latency_us"),
-        ("  sensor → controller woke", "stage_sensor_to_controller_us"),
-        ("  controller woke → command", "stage_controller_us"),
-        ("  command → plant received", "stage_command_to_plant_us"),
-        ("controller compute", "controller_compute_us"),
-        ("plant physics", "plant_compute_us"),
-    ] {
-        let p = |q: &str| f(&format!("/timing/{key}/{q}"));
-        if p("p50").is_none() {
+    let tm = &v.timing;
+    let rows: [(&str, Option<Percentiles>); 8] = [
+        ("plant wake-up lateness", tm.wake_lateness_us),
+        ("plant period error |Δ|", tm.period_error_us),
+        ("loop latency sensor→command", tm.loop_latency_us),
+        ("  sensor → controller woke", tm.stage_sensor_to_controller_us),
+        ("  controller woke → command", tm.stage_controller_us),
+        ("  command → plant received", tm.stage_command_to_plant_us),
+        ("controller compute", tm.controller_compute_us),
+        ("plant physics", tm.plant_compute_us),
+    ];
+    for (label, p) in rows {
+        let Some(p) = p else {
             println!("{label:<34}{:>10}", "n/a");
             continue;
-        }
+        };
         println!(
             "{label:<34}{:>10}{:>10}{:>10}{:>10}{:>10}",
-            fmt(p("p50"), 1),
-            fmt(p("p99"), 1),
-            fmt(p("p999"), 1),
-            fmt(p("max"), 1),
-            fmt(p("avg"), 1)
+            fmt(Some(p.p50), 1),
+            fmt(Some(p.p99), 1),
+            fmt(Some(p.p999), 1),
+            fmt(Some(p.max), 1),
+            fmt(Some(p.avg), 1)
         );
     }
     println!(
         "deadline misses {} (longest run {})   samples lost {}   ticks/s {}",
-        v["timing"]["deadline_misses"],
-        v["timing"]["max_consecutive_misses"],
-        v["samples"]["lost"],
-        fmt(f("/timing/ticks_per_s"), 0)
+        tm.deadline_misses,
+        tm.max_consecutive_misses,
+        v.samples.lost,
+        fmt(tm.ticks_per_s, 0)
     );
     println!("files: {}/summary.json, ticks.csv, scenario.toml, report.html", out.display());
 }

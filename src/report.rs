@@ -3,6 +3,7 @@
 use std::path::Path;
 use std::sync::Once;
 
+use hil_logger::Summary;
 use plotters::prelude::*;
 use serde::Deserialize;
 
@@ -199,24 +200,24 @@ pub fn run_figures(rows: &[TickRow]) -> Result<String, String> {
 }
 
 /// `report.html` of a single run.
-pub fn write_run_report(dir: &Path, summary: &serde_json::Value, scenario_toml: &str) -> Result<(), String> {
+pub fn write_run_report(dir: &Path, summary: &Summary, scenario_toml: &str) -> Result<(), String> {
     let rows = read_ticks(dir)?;
-    let f = |p: &str| summary.pointer(p).and_then(|v| v.as_f64()).map_or("–".into(), |v| format!("{v:.5}"));
+    let f = |v: Option<f64>| v.map_or("–".into(), |v| format!("{v:.5}"));
+    let t = &summary.tracking;
     let mut body = format!(
         "<p>mode {} · {} ticks · end: {}</p><table><tr><th>window</th><th>ME [mm]</th><th>μ [mm]</th><th>σ [mm]</th></tr>\
 <tr><td>last {} s</td><td>{}</td><td>{}</td><td>{}</td></tr></table>",
-        esc(summary["mode"].as_str().unwrap_or("?")),
-        summary["ticks"],
-        esc(summary["end_reason"].as_str().unwrap_or("?")),
-        f("/tracking/window_s"),
-        f("/tracking/me_mm"),
-        f("/tracking/mu_mm"),
-        f("/tracking/sigma_mm")
+        esc(&summary.mode),
+        summary.ticks,
+        esc(&summary.end_reason),
+        f(Some(t.window_s)),
+        f(t.me_mm),
+        f(t.mu_mm),
+        f(t.sigma_mm)
     );
     body += &run_figures(&rows)?;
     body += &format!("<h2>Scenario</h2><pre>{}</pre>", esc(scenario_toml));
-    let name = summary["scenario"].as_str().unwrap_or("run");
-    std::fs::write(dir.join("report.html"), page(&format!("HIL run: {name}"), &body))
+    std::fs::write(dir.join("report.html"), page(&format!("HIL run: {}", summary.scenario), &body))
         .map_err(|e| format!("report.html: {e}"))
 }
 

@@ -17,13 +17,19 @@ mod timer;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use hil_logger::{LatencyStats, Percentiles};
+use hil_logger::{LatencyStats, Percentiles, TimingSummary};
 use hil_runtime::RtRequest;
 use hil_scenario::{Mode, Scenario, WaitStrategy};
 use serde::Serialize;
 
 pub use ipc::peer;
-use report::{BenchResult, Figure, Ratio};
+use report::{figure, BenchResult, Figure, Ratio};
+
+/// Figures the ratios pick by name.
+const TIMER: &str = "timer baseline: wake-up lateness";
+const IPC: &str = "IPC baseline: round trip 64 B → 48 B";
+const RT_WAKE: &str = "stack RT: plant wake-up lateness";
+const RT_LOOP: &str = "stack RT: loop latency sensor→command";
 
 /// Pinning layouts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
@@ -176,7 +182,7 @@ fn bench(a: &Args) -> Result<(), String> {
     rt.run.duration_s = a.seconds;
     let rt_dir = out.join("realtime");
     let rt_out = crate::launch::launch(&rt, &rt_dir, &crate::launch::fresh_domain(), true)?;
-    let rt_sum = rt_out.summary.unwrap_or(serde_json::Value::Null);
+    let rt_sum = rt_out.summary;
 
     eprintln!("[4/5] stack, lockstep");
     let mut ls = base.clone();
@@ -184,44 +190,30 @@ fn bench(a: &Args) -> Result<(), String> {
     ls.run.mode = Mode::Lockstep;
     ls.run.duration_s = a.ticks as f64 * PERIOD_NS as f64 * 1e-9;
     let ls_out = crate::launch::launch(&ls, &out.join("lockstep"), &crate::launch::fresh_domain(), true)?;
-    let ls_sum = ls_out.summary.unwrap_or(serde_json::Value::Null);
+    let ls_sum = ls_out.summary;
 
     eprintln!("[5/5] compute limit");
     let compute_tps = timer::compute_limit(a.ticks, rt_plant);
 
-    let pct = |v: &serde_json::Value, key: &str| -> Option<Percentiles> {
-        let p = &v["timing"][key];
-        let g = |k: &str| p[k].as_f64();
-        Some(Percentiles {
-            avg: g("avg")?,
-            min: g("min")?,
-            p50: g("p50")?,
-            p95: g("p95")?,
-            p99: g("p99")?,
-            p999: g("p999")?,
-            max: g("max")?,
-            count: p["count"].as_u64()?,
-        })
-    };
+    let rt_timing = rt_sum.as_ref().map(|s| &s.timing);
+    let rt_fig = |pick: fn(&TimingSummary) -> Option<Percentiles>| rt_timing.and_then(pick);
     let single = |us: f64| Percentiles { avg: us, min: us, p50: us, p95: us, p99: us, p999: us, max: us, count: 1 };
-    let ls_tps = ls_sum["timing"]["ticks_per_s"].as_f64();
+    let ls_tps = ls_sum.as_ref().and_then(|s| s.timing.ticks_per_s);
+    let fig = |name: &str, us: Option<Percentiles>| Figure { name: name.into(), us };
     let figures = vec![
-        Figure { name: "timer baseline: wake-up lateness".into(), us: stats(&timer) },
-        Figure { name: "IPC baseline: round trip 64 B → 48 B".into(), us: stats(&rtt) },
-        Figure { name: "stack RT: plant wake-up lateness".into(), us: pct(&rt_sum, "wake_lateness_us") },
-        Figure { name: "stack RT: loop latency sensor→command".into(), us: pct(&rt_sum, "loop_latency_us") },
-        Figure {
-            name: "stack RT:   sensor → controller woke".into(),
-            us: pct(&rt_sum, "stage_sensor_to_controller_us"),
-        },
-        Figure { name: "stack RT:   controller woke → command".into(), us: pct(&rt_sum, "stage_controller_us") },
-        Figure { name: "stack RT:   command → plant received".into(), us: pct(&rt_sum, "stage_command_to_plant_us") },
-        Figure { name: "stack RT: controller compute".into(), us: pct(&rt_sum, "controller_compute_us") },
-        Figure { name: "stack RT: plant physics".into(), us: pct(&rt_sum, "plant_compute_us") },
-        Figure { name: "stack lockstep: wall time per tick".into(), us: ls_tps.map(|t| single(1e6 / t)) },
-        Figure { name: "compute limit: wall time per tick".into(), us: Some(single(1e6 / compute_tps)) },
+        fig(TIMER, stats(&timer)),
+        fig(IPC, stats(&rtt)),
+        fig(RT_WAKE, rt_fig(|t| t.wake_lateness_us)),
+        fig(RT_LOOP, rt_fig(|t| t.loop_latency_us)),
+        fig("stack RT:   sensor → controller woke", rt_fig(|t| t.stage_sensor_to_controller_us)),
+        fig("stack RT:   controller woke → command", rt_fig(|t| t.stage_controller_us)),
+        fig("stack RT:   command → plant received", rt_fig(|t| t.stage_command_to_plant_us)),
+        fig("stack RT: controller compute", rt_fig(|t| t.controller_compute_us)),
+        fig("stack RT: plant physics", rt_fig(|t| t.plant_compute_us)),
+        fig("stack lockstep: wall time per tick", ls_tps.map(|t| single(1e6 / t))),
+        fig("compute limit: wall time per tick", Some(single(1e6 / compute_tps))),
     ];
-    let p = |i: usize| figures[i].us;
+    let p = |name: &str| figure(&figures, name);
     let ratio = |name: &str, v: Option<f64>, target: &str, ok: &dyn Fn(f64) -> bool| Ratio {
         name: name.into(),
         value: v,
@@ -229,18 +221,18 @@ fn bench(a: &Args) -> Result<(), String> {
         met: v.map(ok),
     };
     let allocs = |svc: &str| -> Option<f64> {
-        rt_sum["services"].as_array()?.iter().find(|s| s["service"] == svc)?["allocations_per_tick"].as_f64()
+        rt_sum.as_ref()?.services.iter().find(|s| s.service == svc)?.allocations_per_tick
     };
     let ratios = vec![
         ratio(
             "stack wake-up lateness p99 / timer baseline p99",
-            p(2).zip(p(0)).map(|(s, t)| s.p99 / t.p99),
+            p(RT_WAKE).zip(p(TIMER)).map(|(s, t)| s.p99 / t.p99),
             "≤ 1.5",
             &|r| r <= 1.5,
         ),
         ratio(
             "stack loop latency p50 / IPC round trip p50",
-            p(3).zip(p(1)).map(|(s, t)| s.p50 / t.p50),
+            p(RT_LOOP).zip(p(IPC)).map(|(s, t)| s.p50 / t.p50),
             "≤ 1.5",
             &|r| r <= 1.5,
         ),
@@ -263,10 +255,10 @@ fn bench(a: &Args) -> Result<(), String> {
         compute_ticks_per_s: compute_tps,
         lockstep_ipc_us_per_tick: ls_tps.map(|t| 1e6 / t - 1e6 / compute_tps),
         ipc_unanswered: unanswered,
-        stack_deadline_misses: rt_sum["timing"]["deadline_misses"].as_u64(),
+        stack_deadline_misses: rt_timing.map(|t| t.deadline_misses),
         ratios,
-        services_realtime: rt_sum["services"].clone(),
-        services_lockstep: ls_sum["services"].clone(),
+        services_realtime: rt_sum.map(|s| s.services),
+        services_lockstep: ls_sum.map(|s| s.services),
     };
     report::print_result(&result);
     report::write_files(&out, &result, &timer, &rtt, &rt_dir)?;

@@ -1,7 +1,7 @@
 //! The bench's result: the printed table, `bench.json`, `bench.csv` and `report.html`.
 use std::path::Path;
 
-use hil_logger::Percentiles;
+use hil_logger::{Percentiles, ServiceReport};
 use serde::Serialize;
 
 use super::{Pin, Wait};
@@ -61,9 +61,21 @@ pub struct BenchResult {
     /// Ratios against the targets.
     pub ratios: Vec<Ratio>,
     /// The services of the real-time run (granted settings, allocations, RSS).
-    pub services_realtime: serde_json::Value,
+    #[serde(serialize_with = "as_json_value")]
+    pub services_realtime: Option<Vec<ServiceReport>>,
     /// The services of the lockstep run.
-    pub services_lockstep: serde_json::Value,
+    #[serde(serialize_with = "as_json_value")]
+    pub services_lockstep: Option<Vec<ServiceReport>>,
+}
+
+/// Through a JSON value, so the keys keep the alphabetical order bench.json always had.
+fn as_json_value<S: serde::Serializer>(v: &Option<Vec<ServiceReport>>, s: S) -> Result<S::Ok, S::Error> {
+    serde_json::to_value(v).map_err(serde::ser::Error::custom)?.serialize(s)
+}
+
+/// The distribution of the figure called `name`.
+pub fn figure(figures: &[Figure], name: &str) -> Option<Percentiles> {
+    figures.iter().find(|f| f.name == name).and_then(|f| f.us)
 }
 
 pub fn print_result(r: &BenchResult) {
@@ -104,18 +116,17 @@ pub fn print_result(r: &BenchResult) {
         };
         println!("{:<50}{:>12}{:>10}  {met}", q.name, v, q.target);
     }
-    if let Some(svcs) = r.services_realtime.as_array() {
-        for s in svcs {
-            println!(
-                "  {:<11} priority {} cpu {} mlockall {}  RSS {:.1} MiB  allocations/tick {}",
-                s["service"].as_str().unwrap_or("?"),
-                s["priority"],
-                s["cpu"],
-                s["lock_memory"],
-                s["resident_mib_end"].as_f64().unwrap_or(0.0),
-                s["allocations_per_tick"].as_f64().map_or("n/a".into(), |v| format!("{v:.3}"))
-            );
-        }
+    for s in r.services_realtime.iter().flatten() {
+        println!(
+            "  {:<11} priority {} cpu {} mlockall {}  RSS {:.1} MiB  allocations/tick {}",
+            s.service,
+            s.priority,
+            // as the JSON value reads
+            s.cpu.map_or("null".into(), |c| c.to_string()),
+            s.lock_memory,
+            s.resident_mib_end,
+            s.allocations_per_tick.map_or("n/a".into(), |v| format!("{v:.3}"))
+        );
     }
 }
 

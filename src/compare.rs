@@ -5,12 +5,14 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
+use anyhow::{anyhow, Context};
 use hil_controller::ControllerKind;
 use hil_logger::{Summary, TrackingSummary};
 use hil_scenario::{Mode, Scenario, ScenarioArgs};
 use hil_trajectory::TrajectoryParams;
 use serde::Serialize;
 
+use crate::exit::invalid;
 use crate::report::{esc, line_chart, page, read_ticks, Series, TickRow};
 
 /// The `realistic` preset, compiled in so `hil compare` works from any directory.
@@ -145,7 +147,7 @@ pub struct CompareResult {
 /// (completed cleanly, summary.json) of one run.
 type RunResult = (bool, Option<Summary>);
 
-/// The three columns of a table, eqs (31)–(33): the window's indices of a summary.
+/// The three columns of a table, eqs (31)–(33), as the window's indices of a summary.
 const INDICES: [fn(&TrackingSummary) -> Option<f64>; 3] = [|t| t.me_mm, |t| t.mu_mm, |t| t.sigma_mm];
 
 fn ranks(values: &[Option<f64>]) -> Vec<usize> {
@@ -170,40 +172,31 @@ pub fn cell_scenario(base: &Scenario, p: &Profile, kind: ControllerKind, duratio
     s
 }
 
-/// `hil compare`.
-pub fn run(args: &ScenarioArgs, durations: &[f64], jobs: Option<usize>, out: Option<PathBuf>, force: bool) -> ExitCode {
-    match compare(args, durations, jobs, out, force) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(2)
-        }
-    }
-}
-
-fn compare(
+/// `hil compare`: 0 all runs completed, 2 refused before any run, 3 a run failed, 1 the
+/// results could not be written.
+pub fn run(
     args: &ScenarioArgs,
     durations: &[f64],
     jobs: Option<usize>,
     out: Option<PathBuf>,
     force: bool,
-) -> Result<ExitCode, String> {
+) -> anyhow::Result<ExitCode> {
     if args.mode.as_deref() == Some("realtime") {
-        return Err(
-            "--mode: compare always runs in lockstep (the comparison must not depend on this machine's timing)".into(),
-        );
+        return Err(invalid(
+            "--mode: compare always runs in lockstep (the comparison must not depend on this machine's timing)",
+        ));
     }
     if args.duration.is_some() {
-        return Err("--duration: compare takes --durations A,B,C (one per trajectory; default 10,8,20)".into());
+        return Err(invalid("--duration: compare takes --durations A,B,C (one per trajectory; default 10,8,20)"));
     }
     if durations.len() != 3 || durations.iter().any(|d| !d.is_finite() || *d <= 0.0) {
-        return Err(format!("--durations: expected three positive run lengths in s, got {durations:?}"));
+        return Err(invalid(format!("--durations: expected three positive run lengths in s, got {durations:?}")));
     }
     let base = match &args.scenario {
         Some(_) => args.load(),
         None => Scenario::load_text(Some((REALISTIC, "the built-in realistic preset")), &args.set),
     }
-    .map_err(|e| e.to_string())?;
+    .map_err(|e| invalid(e.to_string()))?;
 
     // Every run's scenario is validated and gain-checked before any process starts.
     let mut work = Vec::new();
@@ -212,12 +205,14 @@ fn compare(
         for (ki, kind) in ControllerKind::ALL.iter().enumerate() {
             let s = cell_scenario(&base, p, *kind, durations[pi]);
             s.validate().map_err(|e| {
-                e.iter()
-                    .map(|x| format!("{} ({}): scenario key '{}': {}", p.key, kind.label(), x.key, x.message))
-                    .collect::<Vec<_>>()
-                    .join("\n")
+                invalid(
+                    e.iter()
+                        .map(|x| format!("{} ({}): scenario key '{}': {}", p.key, kind.label(), x.key, x.message))
+                        .collect::<Vec<_>>()
+                        .join("\n"),
+                )
             })?;
-            crate::gains::preflight(&s, force).map_err(|e| format!("{} with {}: {e}", p.key, kind.label()))?;
+            crate::gains::preflight(&s, force).map_err(|e| invalid(format!("{} with {}: {e}", p.key, kind.label())))?;
             work.push((pi, ki, s, out.join(p.key).join(kind.key())));
         }
     }
@@ -250,7 +245,7 @@ fn compare(
                 let r = match r {
                     Ok(o) => (o.ok, o.summary),
                     Err(e) => {
-                        bar.println(format!("{}: {e}", s.name));
+                        bar.println(format!("{}: {e:#}", s.name));
                         (false, None)
                     }
                 };
@@ -312,12 +307,12 @@ fn compare(
     for t in &result.tables {
         print_table(t);
     }
-    std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
+    std::fs::create_dir_all(&out).with_context(|| out.display().to_string())?;
     let json = out.join("compare.json");
-    std::fs::write(&json, serde_json::to_string_pretty(&result).map_err(|e| e.to_string())? + "\n")
-        .map_err(|e| format!("{}: {e}", json.display()))?;
+    std::fs::write(&json, serde_json::to_string_pretty(&result)? + "\n").with_context(|| json.display().to_string())?;
     let html = out.join("report.html");
-    std::fs::write(&html, compare_report(&result)?).map_err(|e| format!("{}: {e}", html.display()))?;
+    std::fs::write(&html, compare_report(&result).map_err(|e| anyhow!(e))?)
+        .with_context(|| html.display().to_string())?;
     println!("files: {}, {}", json.display(), html.display());
     if failures > 0 {
         eprintln!("hil: {failures} of {} runs did not complete; see services.log in their folders", work.len());

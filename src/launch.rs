@@ -5,8 +5,11 @@ use std::process::{Child, Command, ExitCode, ExitStatus, Stdio};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use anyhow::Context;
 use hil_logger::{Percentiles, Summary};
 use hil_scenario::{Scenario, ScenarioArgs};
+
+use crate::exit::invalid;
 
 /// A started service.
 struct Service {
@@ -72,58 +75,35 @@ fn default_out(s: &Scenario) -> PathBuf {
     PathBuf::from("runs").join(format!("{secs}-{safe}-{}", s.run.mode.as_str()))
 }
 
-/// `hil run`.
-pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, force: bool) -> ExitCode {
-    let scenario = match args.load_or_report() {
-        Ok(s) => s,
-        Err(code) => return code,
-    };
-    match crate::gains::preflight(&scenario, force) {
-        Ok(c) => eprintln!("hil: {}", crate::gains::one_line(&c)),
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
-    }
+/// `hil run`: 0 completed, 2 refused before start, 3 the run failed, 1 it could not be run.
+pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, force: bool) -> anyhow::Result<ExitCode> {
+    let scenario = args.load().map_err(|e| invalid(e.to_string()))?;
+    let check = crate::gains::preflight(&scenario, force).map_err(invalid)?;
+    eprintln!("hil: {}", crate::gains::one_line(&check));
     let domain = domain.unwrap_or_else(fresh_domain);
-    if let Err(e) = hil_interfaces::validate_domain(&domain) {
-        eprintln!("error: {e}");
-        return ExitCode::from(2);
-    }
+    hil_interfaces::validate_domain(&domain).map_err(|e| invalid(e.to_string()))?;
     let out = out.unwrap_or_else(|| default_out(&scenario));
-    match launch(&scenario, &out, &domain, false) {
-        Ok(outcome) => {
-            if let Some(summary) = &outcome.summary {
-                print_summary(summary, &out);
-                match crate::report::write_run_report(&out, summary, &scenario.to_toml()) {
-                    Ok(()) => println!("report: {}", out.join("report.html").display()),
-                    Err(e) => eprintln!("hil: cannot write report.html: {e}"),
-                }
-            }
-            if outcome.ok {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(3)
-            }
-        }
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(1)
+    let outcome = launch(&scenario, &out, &domain, false)?;
+    if let Some(summary) = &outcome.summary {
+        print_summary(summary, &out);
+        match crate::report::write_run_report(&out, summary, &scenario.to_toml()) {
+            Ok(()) => println!("report: {}", out.join("report.html").display()),
+            Err(e) => eprintln!("hil: cannot write report.html: {e}"),
         }
     }
+    Ok(if outcome.ok { ExitCode::SUCCESS } else { ExitCode::from(3) })
 }
 
 /// Runs one scenario through the four processes in `domain`, writing into `out`. With
 /// `quiet`, the services' output goes to `out/services.log` instead of the terminal.
-pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> Result<Outcome, String> {
-    std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Result<Outcome> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let scenario_file = out.join("scenario.toml");
-    std::fs::write(&scenario_file, s.to_toml())
-        .map_err(|e| format!("cannot write {}: {e}", scenario_file.display()))?;
-    let exe = std::env::current_exe().map_err(|e| format!("cannot find the hil executable: {e}"))?;
+    std::fs::write(&scenario_file, s.to_toml()).with_context(|| format!("cannot write {}", scenario_file.display()))?;
+    let exe = std::env::current_exe().context("cannot find the hil executable")?;
     let stop = hil_runtime::shutdown_flag();
     let log = if quiet {
-        Some(File::create(out.join("services.log")).map_err(|e| format!("services.log: {e}"))?)
+        Some(File::create(out.join("services.log")).context("services.log")?)
     } else {
         eprintln!(
             "hil: running '{}' ({}, {} s, {} ticks) in domain {domain}, output {}",
@@ -136,15 +116,15 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> Result<Out
         None
     };
 
-    let spawn = |name: &'static str, extra: &[&str]| -> Result<Service, String> {
+    let spawn = |name: &'static str, extra: &[&str]| -> anyhow::Result<Service> {
         let mut cmd = Command::new(&exe);
         cmd.arg(name).arg("--domain").arg(domain).arg("--scenario").arg(&scenario_file).args(extra);
         if let Some(f) = &log {
-            let f2 = f.try_clone().map_err(|e| e.to_string())?;
-            let f3 = f.try_clone().map_err(|e| e.to_string())?;
+            let f2 = f.try_clone()?;
+            let f3 = f.try_clone()?;
             cmd.stdout(Stdio::from(f2)).stderr(Stdio::from(f3));
         }
-        let child = cmd.spawn().map_err(|e| format!("cannot start the {name} process: {e}"))?;
+        let child = cmd.spawn().with_context(|| format!("cannot start the {name} process"))?;
         Ok(Service { name, child, status: None })
     };
     let out_str = out.to_string_lossy().to_string();

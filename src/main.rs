@@ -7,6 +7,7 @@
 
 mod bench;
 mod compare;
+mod exit;
 mod gains;
 mod launch;
 mod report;
@@ -131,10 +132,10 @@ static ALLOCATOR: hil_runtime::CountingAllocator = hil_runtime::CountingAllocato
 fn main() -> ExitCode {
     hil_runtime::init_logging();
     match Cli::parse().command {
-        Command::Run { scenario, out, domain, force } => launch::run(&scenario, out, domain, force),
+        Command::Run { scenario, out, domain, force } => exit::code(None, launch::run(&scenario, out, domain, force)),
         Command::Compare { scenario, durations, jobs, out, force } => {
             let durations = durations.unwrap_or_else(|| compare::PROFILES.iter().map(|p| p.duration_s).collect());
-            compare::run(&scenario, &durations, jobs, out, force)
+            exit::code(None, compare::run(&scenario, &durations, jobs, out, force))
         }
         Command::CheckGains { scenario, delta, all } => check_gains(&scenario, delta, all),
         Command::Scenario { scenario } => match scenario.load_or_report() {
@@ -144,8 +145,8 @@ fn main() -> ExitCode {
             }
             Err(code) => code,
         },
-        Command::Target(a) => target::run(&a),
-        Command::Bench(a) => bench::run(&a),
+        Command::Target(a) => exit::code(None, target::run(&a)),
+        Command::Bench(a) => exit::code(Some("bench"), bench::run(&a)),
         Command::BenchPeer(a) => bench::peer(&a),
         Command::Plant(a) => hil_plant_node::main(a),
         Command::Controller(a) => hil_controller_node::main(a),

@@ -2,7 +2,10 @@
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
+use anyhow::anyhow;
 use hil_interfaces::*;
+
+use crate::exit::invalid;
 
 /// Command line of `hil target`.
 #[derive(Debug, Clone, clap::Args)]
@@ -21,30 +24,25 @@ pub struct Args {
     pub timeout_ms: u64,
 }
 
-/// Sends the request and reports the answer: exit 0 accepted, 3 refused, 1 no answer.
-pub fn run(a: &Args) -> ExitCode {
-    match send(a) {
-        Ok(ack) if ack.accepted == 1 => {
-            println!("accepted: moving to {} m from setpoint tick {}", a.position_m, ack.effective_tick);
-            ExitCode::SUCCESS
-        }
-        Ok(ack) => {
-            eprintln!("refused: {}", ack.reason());
-            ExitCode::from(3)
-        }
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(1)
-        }
-    }
-}
-
-fn send(a: &Args) -> Result<TargetAck, Error> {
+/// Sends the request and reports the answer: exit 0 accepted, 3 refused, 2 malformed
+/// limits, 1 no answer.
+pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let limits = match a.limits.as_deref() {
         None => None,
         Some([v, acc, j]) => Some([*v, *acc, *j]),
-        Some(other) => return Err(format!("--limits: expected V,A,J (three numbers), got {other:?}").into()),
+        Some(other) => return Err(invalid(format!("--limits: expected V,A,J (three numbers), got {other:?}"))),
     };
+    let ack = send(a, limits).map_err(|e| anyhow!(e))?;
+    if ack.accepted == 1 {
+        println!("accepted: moving to {} m from setpoint tick {}", a.position_m, ack.effective_tick);
+        Ok(ExitCode::SUCCESS)
+    } else {
+        eprintln!("refused: {}", ack.reason());
+        Ok(ExitCode::from(3))
+    }
+}
+
+fn send(a: &Args, limits: Option<[f64; 3]>) -> Result<TargetAck, Error> {
     let domain = Domain::open(&a.domain, "target", false)?;
     let requests = domain.topic::<TargetRequest>(names::TARGET)?;
     let acks = domain.topic::<TargetAck>(names::TARGET_ACK)?;

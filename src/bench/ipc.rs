@@ -3,6 +3,7 @@
 use std::process::{ExitCode, Stdio};
 use std::time::Duration;
 
+use anyhow::{anyhow, Context};
 use hil_interfaces::*;
 use hil_runtime::{apply_realtime, monotonic_ns, sleep_until_ns, RtRequest};
 
@@ -19,9 +20,9 @@ pub fn ipc_baseline(
     peer_cpu: Option<usize>,
     priority: u32,
     spin_us: u32,
-) -> Result<(Vec<f64>, u64), String> {
+) -> anyhow::Result<(Vec<f64>, u64)> {
     let domain = crate::launch::fresh_domain();
-    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let exe = std::env::current_exe()?;
     let mut peer = std::process::Command::new(exe)
         .args([
             "bench-peer",
@@ -35,11 +36,12 @@ pub fn ipc_baseline(
         .args(["--cpu", &peer_cpu.map_or(-1, |c| c as i32).to_string()])
         .stdout(Stdio::null())
         .spawn()
-        .map_err(|e| format!("cannot start the IPC peer: {e}"))?;
-    let result = std::thread::spawn(move || ping(&domain, n, rt)).join().map_err(|_| "ping thread panicked")?;
+        .context("cannot start the IPC peer")?;
+    let result =
+        std::thread::spawn(move || ping(&domain, n, rt)).join().map_err(|_| anyhow!("ping thread panicked"))?;
     let _ = peer.kill();
     let _ = peer.wait();
-    result.map_err(|e| e.to_string())
+    result.map_err(|e| anyhow!(e))
 }
 
 fn ping(domain: &str, n: u64, rt: RtRequest) -> Result<(Vec<f64>, u64), Error> {

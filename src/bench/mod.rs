@@ -17,6 +17,7 @@ mod timer;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use anyhow::Context;
 use hil_logger::{LatencyStats, Percentiles, TimingSummary};
 use hil_runtime::RtRequest;
 use hil_scenario::{Mode, Scenario, WaitStrategy};
@@ -24,6 +25,8 @@ use serde::Serialize;
 
 pub use ipc::peer;
 use report::{figure, BenchResult, Figure, Ratio};
+
+use crate::exit::invalid;
 
 /// Figures the ratios pick by name.
 const TIMER: &str = "timer baseline: wake-up lateness";
@@ -119,32 +122,28 @@ fn stats(values_us: &[f64]) -> Option<Percentiles> {
 }
 
 /// `hil bench`.
-pub fn run(a: &Args) -> ExitCode {
-    hil_runtime::exit_code("bench", bench(a).map(|()| ExitCode::SUCCESS))
-}
-
-fn bench(a: &Args) -> Result<(), String> {
+pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     if !(a.seconds.is_finite() && (0.1..=3600.0).contains(&a.seconds)) {
-        return Err(format!("--seconds {}: allowed 0.1 ..= 3600", a.seconds));
+        return Err(invalid(format!("--seconds {}: allowed 0.1 ..= 3600", a.seconds)));
     }
     if !(1000..=100_000_000).contains(&a.ticks) {
-        return Err(format!("--ticks {}: allowed 1000 ..= 100000000", a.ticks));
+        return Err(invalid(format!("--ticks {}: allowed 1000 ..= 100000000", a.ticks)));
     }
     if a.priority > 99 {
-        return Err(format!("--priority {}: allowed 0 ..= 99", a.priority));
+        return Err(invalid(format!("--priority {}: allowed 0 ..= 99", a.priority)));
     }
     if !(1..=250).contains(&a.spin_us) {
-        return Err(format!("--spin-us {}: allowed 1 ..= 250", a.spin_us));
+        return Err(invalid(format!("--spin-us {}: allowed 1 ..= 250", a.spin_us)));
     }
     let ncpu = std::thread::available_parallelism().map_or(1, |n| n.get());
     if a.pin == Pin::Split && ncpu < 2 {
-        return Err("--pin split needs two CPUs".into());
+        return Err(invalid("--pin split needs two CPUs"));
     }
     let cpus = layout(a.pin);
     let lock = a.priority > 0;
     let out =
         a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("bench-{}", crate::launch::fresh_domain())));
-    std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
+    std::fs::create_dir_all(&out).with_context(|| out.display().to_string())?;
     let n = (a.seconds * 1e9 / PERIOD_NS as f64).round() as u64;
     eprintln!(
         "hil bench: pin {:?}, priority {}, wait {:?}, {} s per real-time stage, {} ticks lockstep/compute, into {}",
@@ -262,5 +261,5 @@ fn bench(a: &Args) -> Result<(), String> {
     };
     report::print_result(&result);
     report::write_files(&out, &result, &timer, &rtt, &rt_dir)?;
-    Ok(())
+    Ok(ExitCode::SUCCESS)
 }

@@ -1,6 +1,7 @@
 //! The bench's result: the printed table, `bench.json`, `bench.csv` and `report.html`.
 use std::path::Path;
 
+use anyhow::{anyhow, Context};
 use hil_logger::{Percentiles, ServiceReport};
 use serde::Serialize;
 
@@ -145,12 +146,10 @@ fn column(dir: &Path, col: &str) -> Vec<f64> {
     r.records().filter_map(|x| x.ok()).filter_map(|x| x.get(i).and_then(|v| v.parse().ok())).collect()
 }
 
-pub fn write_files(out: &Path, r: &BenchResult, timer: &[f64], rtt: &[f64], rt_dir: &Path) -> Result<(), String> {
-    std::fs::write(out.join("bench.json"), serde_json::to_string_pretty(r).map_err(|e| e.to_string())? + "\n")
-        .map_err(|e| format!("bench.json: {e}"))?;
-    let mut w = csv::Writer::from_path(out.join("bench.csv")).map_err(|e| format!("bench.csv: {e}"))?;
-    w.write_record(["figure", "avg_us", "p50_us", "p95_us", "p99_us", "p999_us", "min_us", "max_us", "count"])
-        .map_err(|e| e.to_string())?;
+pub fn write_files(out: &Path, r: &BenchResult, timer: &[f64], rtt: &[f64], rt_dir: &Path) -> anyhow::Result<()> {
+    std::fs::write(out.join("bench.json"), serde_json::to_string_pretty(r)? + "\n").context("bench.json")?;
+    let mut w = csv::Writer::from_path(out.join("bench.csv")).context("bench.csv")?;
+    w.write_record(["figure", "avg_us", "p50_us", "p95_us", "p99_us", "p999_us", "min_us", "max_us", "count"])?;
     for f in &r.figures {
         let p = f.us;
         let c = |g: fn(&Percentiles) -> f64| p.map_or(String::new(), |p| g(&p).to_string());
@@ -164,10 +163,9 @@ pub fn write_files(out: &Path, r: &BenchResult, timer: &[f64], rtt: &[f64], rt_d
             c(|p| p.min),
             c(|p| p.max),
             p.map_or(String::new(), |p| p.count.to_string()),
-        ])
-        .map_err(|e| e.to_string())?;
+        ])?;
     }
-    w.flush().map_err(|e| e.to_string())?;
+    w.flush()?;
     let mut body = format!(
         "<p>pin {:?}, priority {}, wait {:?}, {} s per real-time stage, {} ticks lockstep/compute.</p><table><tr><th>figure (µs)</th><th>avg</th><th>p50</th><th>p95</th><th>p99</th><th>p99.9</th><th>min</th><th>max</th></tr>",
         r.pin, r.priority, r.wait, r.seconds, r.ticks
@@ -204,14 +202,16 @@ pub fn write_files(out: &Path, r: &BenchResult, timer: &[f64], rtt: &[f64], rt_d
         "lateness [µs]",
         "log10 P(lateness > x)",
         &[exceedance("timer baseline", timer), exceedance("stack plant", &column(rt_dir, "wake_lateness_us"))],
-    )?;
+    )
+    .map_err(|e| anyhow!(e))?;
     body += &line_chart(
         "Round trip: IPC baseline vs the stack's sensor→command latency",
         "latency [µs]",
         "log10 P(latency > x)",
         &[exceedance("IPC baseline", rtt), exceedance("stack loop latency", &column(rt_dir, "loop_latency_us"))],
-    )?;
-    std::fs::write(out.join("report.html"), page("hil bench", &body)).map_err(|e| format!("report.html: {e}"))?;
+    )
+    .map_err(|e| anyhow!(e))?;
+    std::fs::write(out.join("report.html"), page("hil bench", &body)).context("report.html")?;
     println!("files: {}/bench.json, bench.csv, report.html", out.display());
     Ok(())
 }

@@ -50,14 +50,14 @@ impl TickTopic {
     pub const ALL: [TickTopic; 5] =
         [TickTopic::Sensor, TickTopic::Setpoint, TickTopic::Command, TickTopic::PlantState, TickTopic::PlantTelemetry];
 
-    /// The topic of a sample, `None` for those that are not part of a row.
-    pub fn of(sample: &Sample) -> Option<TickTopic> {
+    /// The topic and tick of a sample, `None` for those that are not part of a row.
+    pub fn of(sample: &Sample) -> Option<(TickTopic, u64)> {
         match sample {
-            Sample::Sensor(_) => Some(TickTopic::Sensor),
-            Sample::Setpoint(_) => Some(TickTopic::Setpoint),
-            Sample::Command(_) => Some(TickTopic::Command),
-            Sample::State(_) => Some(TickTopic::PlantState),
-            Sample::Telemetry(t) if t.service == service_id::PLANT => Some(TickTopic::PlantTelemetry),
+            Sample::Sensor(x) => Some((TickTopic::Sensor, x.tick)),
+            Sample::Setpoint(x) => Some((TickTopic::Setpoint, x.tick)),
+            Sample::Command(x) => Some((TickTopic::Command, x.tick)),
+            Sample::State(x) => Some((TickTopic::PlantState, x.tick)),
+            Sample::Telemetry(x) if x.service == service_id::PLANT => Some((TickTopic::PlantTelemetry, x.tick)),
             _ => None,
         }
     }
@@ -148,15 +148,7 @@ impl Join {
     /// and service infos do not). A sample for a row already released is late: it is
     /// counted but cannot be joined.
     pub fn push(&mut self, sample: &Sample) -> bool {
-        let Some(topic) = TickTopic::of(sample) else { return false };
-        let tick = match *sample {
-            Sample::Sensor(x) => x.tick,
-            Sample::Setpoint(x) => x.tick,
-            Sample::Command(x) => x.tick,
-            Sample::State(x) => x.tick,
-            Sample::Telemetry(x) => x.tick,
-            Sample::Status(_) | Sample::Info(_) => unreachable!("not a joined topic"),
-        };
+        let Some((topic, tick)) = TickTopic::of(sample) else { return false };
         let i = topic as usize;
         self.seq[i].observe(tick);
         self.newest[i] = Some(self.newest[i].map_or(tick, |t| t.max(tick)));

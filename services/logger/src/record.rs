@@ -398,10 +398,10 @@ plant_status,wake_lateness_us,loop_latency_us,controller_compute_us"
     fn the_end_of_run_counts_the_missing_tail_and_drops_setpoints_ahead() {
         // the plant ran 4 ticks; the trajectory published 2 ahead; the last sensor, state and
         // telemetry never arrived
-        let mut samples: Vec<Sample> = whole(4)
-            .into_iter()
-            .filter(|s| !matches!(TickTopic::of(s), Some(TickTopic::Sensor | TickTopic::PlantState | TickTopic::PlantTelemetry) if tick_of(s) == 3))
-            .collect();
+        let never = |s: &Sample| {
+            matches!(TickTopic::of(s), Some((TickTopic::Sensor | TickTopic::PlantState | TickTopic::PlantTelemetry, 3)))
+        };
+        let mut samples: Vec<Sample> = whole(4).into_iter().filter(|s| !never(s)).collect();
         samples.extend([setpoint(4), setpoint(5), finished(4)]);
         let (s, rows) = run(spec(4, false), Vec::new(), samples);
         assert_eq!(rows.iter().map(|r| r.tick).collect::<Vec<_>>(), [0, 1, 2, 3]);
@@ -409,17 +409,6 @@ plant_status,wake_lateness_us,loop_latency_us,controller_compute_us"
         assert_eq!((s.samples.sensor.lost, s.samples.plant_state.lost, s.samples.plant_telemetry.lost), (1, 1, 1));
         assert_eq!((s.samples.setpoint.received, s.samples.setpoint.lost), (6, 0));
         assert_eq!(s.samples.lost, 3);
-    }
-
-    fn tick_of(s: &Sample) -> u64 {
-        match s {
-            Sample::Sensor(x) => x.tick,
-            Sample::Setpoint(x) => x.tick,
-            Sample::Command(x) => x.tick,
-            Sample::State(x) => x.tick,
-            Sample::Telemetry(x) => x.tick,
-            _ => u64::MAX,
-        }
     }
 
     #[test]

@@ -5,12 +5,15 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
+use anyhow::{anyhow, Context};
 use hil_controller::ControllerKind;
+use hil_logger::{Summary, TrackingSummary};
 use hil_node::ScenarioArgs;
 use hil_scenario::{Mode, Scenario};
 use hil_trajectory::TrajectoryParams;
 use serde::Serialize;
 
+use crate::exit::invalid;
 use crate::report::{esc, line_chart, page, read_ticks, Series, TickRow};
 
 /// The `realistic` preset, compiled in so `hil compare` works from any directory.
@@ -143,7 +146,10 @@ pub struct CompareResult {
 }
 
 /// (completed cleanly, summary.json) of one run.
-type RunResult = (bool, Option<serde_json::Value>);
+type RunResult = (bool, Option<Summary>);
+
+/// The three columns of a table, eqs (31)–(33), as the window's indices of a summary.
+const INDICES: [fn(&TrackingSummary) -> Option<f64>; 3] = [|t| t.me_mm, |t| t.mu_mm, |t| t.sigma_mm];
 
 fn ranks(values: &[Option<f64>]) -> Vec<usize> {
     values
@@ -167,40 +173,31 @@ pub fn cell_scenario(base: &Scenario, p: &Profile, kind: ControllerKind, duratio
     s
 }
 
-/// `hil compare`.
-pub fn run(args: &ScenarioArgs, durations: &[f64], jobs: Option<usize>, out: Option<PathBuf>, force: bool) -> ExitCode {
-    match compare(args, durations, jobs, out, force) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(2)
-        }
-    }
-}
-
-fn compare(
+/// `hil compare`: 0 all runs completed, 2 refused before any run, 3 a run failed, 1 the
+/// results could not be written.
+pub fn run(
     args: &ScenarioArgs,
     durations: &[f64],
     jobs: Option<usize>,
     out: Option<PathBuf>,
     force: bool,
-) -> Result<ExitCode, String> {
+) -> anyhow::Result<ExitCode> {
     if args.mode.as_deref() == Some("realtime") {
-        return Err(
-            "--mode: compare always runs in lockstep (the comparison must not depend on this machine's timing)".into(),
-        );
+        return Err(invalid(
+            "--mode: compare always runs in lockstep (the comparison must not depend on this machine's timing)",
+        ));
     }
     if args.duration.is_some() {
-        return Err("--duration: compare takes --durations A,B,C (one per trajectory; default 10,8,20)".into());
+        return Err(invalid("--duration: compare takes --durations A,B,C (one per trajectory; default 10,8,20)"));
     }
     if durations.len() != 3 || durations.iter().any(|d| !d.is_finite() || *d <= 0.0) {
-        return Err(format!("--durations: expected three positive run lengths in s, got {durations:?}"));
+        return Err(invalid(format!("--durations: expected three positive run lengths in s, got {durations:?}")));
     }
     let base = match &args.scenario {
         Some(_) => args.load(),
         None => Scenario::load_text(Some((REALISTIC, "the built-in realistic preset")), &args.set),
     }
-    .map_err(|e| e.to_string())?;
+    .map_err(|e| invalid(e.to_string()))?;
 
     // Every run's scenario is validated and gain-checked before any process starts.
     let mut work = Vec::new();
@@ -209,12 +206,14 @@ fn compare(
         for (ki, kind) in ControllerKind::ALL.iter().enumerate() {
             let s = cell_scenario(&base, p, *kind, durations[pi]);
             s.validate().map_err(|e| {
-                e.iter()
-                    .map(|x| format!("{} ({}): scenario key '{}': {}", p.key, kind.label(), x.key, x.message))
-                    .collect::<Vec<_>>()
-                    .join("\n")
+                invalid(
+                    e.iter()
+                        .map(|x| format!("{} ({}): scenario key '{}': {}", p.key, kind.label(), x.key, x.message))
+                        .collect::<Vec<_>>()
+                        .join("\n"),
+                )
             })?;
-            crate::gains::preflight(&s, force).map_err(|e| format!("{} with {}: {e}", p.key, kind.label()))?;
+            crate::gains::preflight(&s, force).map_err(|e| invalid(format!("{} with {}: {e}", p.key, kind.label())))?;
             work.push((pi, ki, s, out.join(p.key).join(kind.key())));
         }
     }
@@ -247,7 +246,7 @@ fn compare(
                 let r = match r {
                     Ok(o) => (o.ok, o.summary),
                     Err(e) => {
-                        bar.println(format!("{}: {e}", s.name));
+                        bar.println(format!("{}: {e:#}", s.name));
                         (false, None)
                     }
                 };
@@ -263,11 +262,11 @@ fn compare(
     let mut failures = 0;
     for (pi, p) in PROFILES.iter().enumerate() {
         let idx: Vec<usize> = (0..work.len()).filter(|&i| work[i].0 == pi).collect();
-        let get = |i: usize, k: &str| {
-            results[i].as_ref().and_then(|(_, s)| s.as_ref()).and_then(|s| s["tracking"][k].as_f64())
-        };
-        let cols: Vec<Vec<Option<f64>>> =
-            ["me_mm", "mu_mm", "sigma_mm"].iter().map(|k| idx.iter().map(|&i| get(i, k)).collect()).collect();
+        let summary = |i: usize| results[i].as_ref().and_then(|(_, s)| s.as_ref());
+        let cols: Vec<Vec<Option<f64>>> = INDICES
+            .iter()
+            .map(|index| idx.iter().map(|&i| summary(i).and_then(|s| index(&s.tracking))).collect())
+            .collect();
         let our_ranks: Vec<Vec<usize>> = cols.iter().map(|c| ranks(c)).collect();
         let paper_ranks: Vec<Vec<usize>> =
             (0..3).map(|c| ranks(&p.paper.iter().map(|row| Some(row[c])).collect::<Vec<_>>())).collect();
@@ -286,11 +285,8 @@ fn compare(
                 rank: [our_ranks[0][row], our_ranks[1][row], our_ranks[2][row]],
                 paper_mm: p.paper[row],
                 paper_rank: [paper_ranks[0][row], paper_ranks[1][row], paper_ranks[2][row]],
-                end_reason: summary
-                    .as_ref()
-                    .and_then(|v| v["end_reason"].as_str().map(String::from))
-                    .unwrap_or("failed".into()),
-                samples_lost: summary.as_ref().and_then(|v| v["samples"]["lost"].as_u64()),
+                end_reason: summary.as_ref().map_or("failed".into(), |v| v.end_reason.clone()),
+                samples_lost: summary.as_ref().map(|v| v.samples.lost),
                 out_dir: dir.display().to_string(),
                 scenario: s.to_toml(),
             });
@@ -312,12 +308,12 @@ fn compare(
     for t in &result.tables {
         print_table(t);
     }
-    std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
+    std::fs::create_dir_all(&out).with_context(|| out.display().to_string())?;
     let json = out.join("compare.json");
-    std::fs::write(&json, serde_json::to_string_pretty(&result).map_err(|e| e.to_string())? + "\n")
-        .map_err(|e| format!("{}: {e}", json.display()))?;
+    std::fs::write(&json, serde_json::to_string_pretty(&result)? + "\n").with_context(|| json.display().to_string())?;
     let html = out.join("report.html");
-    std::fs::write(&html, compare_report(&result)?).map_err(|e| format!("{}: {e}", html.display()))?;
+    std::fs::write(&html, compare_report(&result).map_err(|e| anyhow!(e))?)
+        .with_context(|| html.display().to_string())?;
     println!("files: {}, {}", json.display(), html.display());
     if failures > 0 {
         eprintln!("hil: {failures} of {} runs did not complete; see services.log in their folders", work.len());

@@ -14,6 +14,7 @@ use crossbeam::channel::{unbounded, Receiver, Sender};
 use hil_interfaces::*;
 use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, Woken};
 
+pub use hil_logger::Sample;
 pub use record::{Summary, TickWriter};
 
 /// Command line of the logger process.
@@ -25,25 +26,6 @@ pub struct Args {
     /// Output folder (created if missing): ticks.csv and summary.json.
     #[arg(long)]
     pub out: PathBuf,
-}
-
-/// One received sample of any topic.
-#[derive(Debug, Clone, Copy)]
-pub enum Sample {
-    /// Sensor sample.
-    Sensor(SensorSample),
-    /// Setpoint.
-    Setpoint(Setpoint),
-    /// Command.
-    Command(Command),
-    /// Plant truth.
-    State(PlantState),
-    /// Telemetry.
-    Telemetry(Telemetry),
-    /// Run status.
-    Status(RunStatus),
-    /// A service's end-of-loop report.
-    Info(ServiceInfo),
 }
 
 /// Entry point shared by `hil-logger` and `hil logger`.

@@ -1,0 +1,265 @@
+//! `hil bench`: latency and jitter of the control loop beside baselines measured in the same
+//! run, with the same priority, pinning and wait strategy.
+//!
+//! 1. timer baseline — a bare loop on absolute 2 kHz deadlines: this host's wake-up limit;
+//! 2. IPC baseline — two bare processes ping-ponging a sensor-sized and a command-sized
+//!    sample over the stack's own services and wake-up events;
+//! 3. the four-process stack in real time;
+//! 4. the stack in lockstep;
+//! 5. the compute limit — the same cores stepped in one thread without IPC.
+//!
+//! This module holds the command line and the orchestration; the baselines and the report
+//! live in the submodules.
+mod ipc;
+mod report;
+mod timer;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use hil_logger::{LatencyStats, Percentiles, TimingSummary};
+use hil_runtime::RtRequest;
+use hil_scenario::{Mode, Scenario, WaitStrategy};
+use serde::Serialize;
+
+pub use ipc::peer;
+use report::{figure, BenchResult, Figure, Ratio};
+
+use crate::exit::invalid;
+
+/// Figures the ratios pick by name.
+const TIMER: &str = "timer baseline: wake-up lateness";
+const IPC: &str = "IPC baseline: round trip 64 B → 48 B";
+const RT_WAKE: &str = "stack RT: plant wake-up lateness";
+const RT_LOOP: &str = "stack RT: loop latency sensor→command";
+
+/// Pinning layouts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Pin {
+    /// No pinning.
+    None,
+    /// Every process on CPU 0.
+    One,
+    /// Plant and controller on CPU 0, trajectory and logger on CPU 1.
+    Split,
+}
+
+/// Wait strategy of the controller (and of the IPC baseline's answering side).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Wait {
+    /// Block on the iceoryx2 listener.
+    Block,
+    /// Bounded spin around the expected arrival, then block.
+    Spin,
+}
+
+/// Command line of `hil bench`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// Length of each real-time measurement (timer, IPC, stack) in seconds.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Ticks of the lockstep and compute-limit measurements.
+    #[arg(long, default_value_t = 100_000)]
+    pub ticks: u64,
+    /// Pinning of every measured process.
+    #[arg(long, value_enum, default_value_t = Pin::None)]
+    pub pin: Pin,
+    /// SCHED_FIFO priority (0: the default scheduler); with a priority, memory is locked too.
+    #[arg(long, default_value_t = 0)]
+    pub priority: u32,
+    /// Wait strategy of the controller.
+    #[arg(long, value_enum, default_value_t = Wait::Block)]
+    pub wait: Wait,
+    /// Half-width of the spin window with `--wait spin`, in µs.
+    #[arg(long, default_value_t = 50)]
+    pub spin_us: u32,
+    /// Output folder (default: runs/bench-<id>).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+/// The answering side of the IPC baseline (a separate process).
+#[derive(Debug, Clone, clap::Args)]
+pub struct PeerArgs {
+    /// Domain of the baseline.
+    #[arg(long)]
+    pub domain: String,
+    /// CPU, −1 for none.
+    #[arg(long, default_value_t = -1, allow_negative_numbers = true)]
+    pub cpu: i32,
+    /// SCHED_FIFO priority.
+    #[arg(long, default_value_t = 0)]
+    pub priority: u32,
+    /// Spin window half-width in µs; 0 blocks.
+    #[arg(long, default_value_t = 0)]
+    pub spin_us: u32,
+    /// Period of the pinging side in µs (for the spin window).
+    #[arg(long, default_value_t = 500)]
+    pub period_us: u32,
+}
+
+/// T of every baseline: the stack's default 2 kHz.
+const PERIOD_NS: u64 = 500_000;
+
+fn layout(pin: Pin) -> [Option<usize>; 4] {
+    match pin {
+        Pin::None => [None; 4],
+        Pin::One => [Some(0); 4],
+        Pin::Split => [Some(0), Some(0), Some(1), Some(1)],
+    }
+}
+
+fn stats(values_us: &[f64]) -> Option<Percentiles> {
+    let mut s = LatencyStats::default();
+    for v in values_us {
+        s.record_ns((v * 1000.0).round() as i64);
+    }
+    s.percentiles_us()
+}
+
+/// `hil bench`.
+pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
+    if !(a.seconds.is_finite() && (0.1..=3600.0).contains(&a.seconds)) {
+        return Err(invalid(format!("--seconds {}: allowed 0.1 ..= 3600", a.seconds)));
+    }
+    if !(1000..=100_000_000).contains(&a.ticks) {
+        return Err(invalid(format!("--ticks {}: allowed 1000 ..= 100000000", a.ticks)));
+    }
+    if a.priority > 99 {
+        return Err(invalid(format!("--priority {}: allowed 0 ..= 99", a.priority)));
+    }
+    if !(1..=250).contains(&a.spin_us) {
+        return Err(invalid(format!("--spin-us {}: allowed 1 ..= 250", a.spin_us)));
+    }
+    let ncpu = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if a.pin == Pin::Split && ncpu < 2 {
+        return Err(invalid("--pin split needs two CPUs"));
+    }
+    let cpus = layout(a.pin);
+    let lock = a.priority > 0;
+    let out =
+        a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("bench-{}", crate::launch::fresh_domain())));
+    std::fs::create_dir_all(&out).with_context(|| out.display().to_string())?;
+    let n = (a.seconds * 1e9 / PERIOD_NS as f64).round() as u64;
+    eprintln!(
+        "hil bench: pin {:?}, priority {}, wait {:?}, {} s per real-time stage, {} ticks lockstep/compute, into {}",
+        a.pin,
+        a.priority,
+        a.wait,
+        a.seconds,
+        a.ticks,
+        out.display()
+    );
+
+    eprintln!("[1/5] timer baseline");
+    let rt_plant = RtRequest { priority: a.priority, cpu: cpus[0], lock_memory: lock };
+    let (timer, granted) = timer::timer_baseline(n, rt_plant);
+
+    eprintln!("[2/5] IPC baseline");
+    let spin = if a.wait == Wait::Spin { a.spin_us } else { 0 };
+    let (rtt, unanswered) = ipc::ipc_baseline(n, rt_plant, cpus[1], a.priority, spin)?;
+
+    let mut base = Scenario::default();
+    base.realtime.priority = a.priority;
+    base.realtime.lock_memory = lock;
+    let as_i = |c: Option<usize>| c.map_or(-1, |c| c as i32);
+    base.realtime.cpu_plant = as_i(cpus[0]);
+    base.realtime.cpu_controller = as_i(cpus[1]);
+    base.realtime.cpu_trajectory = as_i(cpus[2]);
+    base.realtime.cpu_logger = as_i(cpus[3]);
+    base.timing.controller_wait = if a.wait == Wait::Spin { WaitStrategy::Spin } else { WaitStrategy::Block };
+    base.timing.spin_us = a.spin_us;
+
+    eprintln!("[3/5] stack, real time");
+    let mut rt = base.clone();
+    rt.name = "bench-realtime".into();
+    rt.run.mode = Mode::Realtime;
+    rt.run.duration_s = a.seconds;
+    let rt_dir = out.join("realtime");
+    let rt_out = crate::launch::launch(&rt, &rt_dir, &crate::launch::fresh_domain(), true)?;
+    let rt_sum = rt_out.summary;
+
+    eprintln!("[4/5] stack, lockstep");
+    let mut ls = base.clone();
+    ls.name = "bench-lockstep".into();
+    ls.run.mode = Mode::Lockstep;
+    ls.run.duration_s = a.ticks as f64 * PERIOD_NS as f64 * 1e-9;
+    let ls_out = crate::launch::launch(&ls, &out.join("lockstep"), &crate::launch::fresh_domain(), true)?;
+    let ls_sum = ls_out.summary;
+
+    eprintln!("[5/5] compute limit");
+    let compute_tps = timer::compute_limit(a.ticks, rt_plant);
+
+    let rt_timing = rt_sum.as_ref().map(|s| &s.timing);
+    let rt_fig = |pick: fn(&TimingSummary) -> Option<Percentiles>| rt_timing.and_then(pick);
+    let single = |us: f64| Percentiles { avg: us, min: us, p50: us, p95: us, p99: us, p999: us, max: us, count: 1 };
+    let ls_tps = ls_sum.as_ref().and_then(|s| s.timing.ticks_per_s);
+    let fig = |name: &str, us: Option<Percentiles>| Figure { name: name.into(), us };
+    let figures = vec![
+        fig(TIMER, stats(&timer)),
+        fig(IPC, stats(&rtt)),
+        fig(RT_WAKE, rt_fig(|t| t.wake_lateness_us)),
+        fig(RT_LOOP, rt_fig(|t| t.loop_latency_us)),
+        fig("stack RT:   sensor → controller woke", rt_fig(|t| t.stage_sensor_to_controller_us)),
+        fig("stack RT:   controller woke → command", rt_fig(|t| t.stage_controller_us)),
+        fig("stack RT:   command → plant received", rt_fig(|t| t.stage_command_to_plant_us)),
+        fig("stack RT: controller compute", rt_fig(|t| t.controller_compute_us)),
+        fig("stack RT: plant physics", rt_fig(|t| t.plant_compute_us)),
+        fig("stack lockstep: wall time per tick", ls_tps.map(|t| single(1e6 / t))),
+        fig("compute limit: wall time per tick", Some(single(1e6 / compute_tps))),
+    ];
+    let p = |name: &str| figure(&figures, name);
+    let ratio = |name: &str, v: Option<f64>, target: &str, ok: &dyn Fn(f64) -> bool| Ratio {
+        name: name.into(),
+        value: v,
+        target: target.into(),
+        met: v.map(ok),
+    };
+    let allocs = |svc: &str| -> Option<f64> {
+        rt_sum.as_ref()?.services.iter().find(|s| s.service == svc)?.allocations_per_tick
+    };
+    let ratios = vec![
+        ratio(
+            "stack wake-up lateness p99 / timer baseline p99",
+            p(RT_WAKE).zip(p(TIMER)).map(|(s, t)| s.p99 / t.p99),
+            "≤ 1.5",
+            &|r| r <= 1.5,
+        ),
+        ratio(
+            "stack loop latency p50 / IPC round trip p50",
+            p(RT_LOOP).zip(p(IPC)).map(|(s, t)| s.p50 / t.p50),
+            "≤ 1.5",
+            &|r| r <= 1.5,
+        ),
+        ratio("lockstep ticks per second", ls_tps, "≥ 100000", &|t| t >= 100_000.0),
+        ratio("lockstep / compute limit", ls_tps.map(|t| t / compute_tps), "≥ 0.25", &|r| r >= 0.25),
+        ratio("plant heap allocations per tick", allocs("plant"), "0", &|v| v == 0.0),
+        ratio("controller heap allocations per tick", allocs("controller"), "0", &|v| v == 0.0),
+        ratio("trajectory heap allocations per tick", allocs("trajectory"), "0", &|v| v == 0.0),
+    ];
+    let result = BenchResult {
+        pin: a.pin,
+        priority: a.priority,
+        wait: a.wait,
+        spin_us: a.spin_us,
+        seconds: a.seconds,
+        ticks: a.ticks,
+        baseline_granted: granted,
+        figures,
+        lockstep_ticks_per_s: ls_tps,
+        compute_ticks_per_s: compute_tps,
+        lockstep_ipc_us_per_tick: ls_tps.map(|t| 1e6 / t - 1e6 / compute_tps),
+        ipc_unanswered: unanswered,
+        stack_deadline_misses: rt_timing.map(|t| t.deadline_misses),
+        ratios,
+        services_realtime: rt_sum.map(|s| s.services),
+        services_lockstep: ls_sum.map(|s| s.services),
+    };
+    report::print_result(&result);
+    report::write_files(&out, &result, &timer, &rtt, &rt_dir)?;
+    Ok(ExitCode::SUCCESS)
+}

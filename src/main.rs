@@ -72,6 +72,9 @@ enum Command {
         /// Check all five controllers on this scenario.
         #[arg(long)]
         all: bool,
+        /// Print the result as JSON (an object; with --all an array of them) instead of text.
+        #[arg(long)]
+        json: bool,
     },
     /// Print the effective scenario (defaults, file and overrides) as TOML.
     Scenario {
@@ -95,7 +98,7 @@ enum Command {
     Logger(hil_logger_node::Args),
 }
 
-fn check_gains(args: &ScenarioArgs, delta: Option<Vec<f64>>, all: bool) -> ExitCode {
+fn check_gains(args: &ScenarioArgs, delta: Option<Vec<f64>>, all: bool, json: bool) -> ExitCode {
     let s = match args.load_or_report() {
         Ok(s) => s,
         Err(code) => return code,
@@ -110,12 +113,20 @@ fn check_gains(args: &ScenarioArgs, delta: Option<Vec<f64>>, all: bool) -> ExitC
     };
     let kinds = if all { hil_controller::ControllerKind::ALL.to_vec() } else { vec![s.controller.kind] };
     let mut stable = true;
+    let mut checks = Vec::new();
     for k in kinds {
         let mut sk = s.clone();
         sk.controller.kind = k;
         let c = gains::check_scenario(&sk, delta);
-        gains::print_report(&sk, &c);
-        stable &= c.stable() && c.lambda_positive_definite != Some(false);
+        if !json {
+            gains::print_report(&sk, &c);
+        }
+        stable &= c.stable && c.lambda_positive_definite != Some(false);
+        checks.push(c);
+    }
+    if json {
+        let text = if all { serde_json::to_string_pretty(&checks) } else { serde_json::to_string_pretty(&checks[0]) };
+        println!("{}", text.expect("a gain check serialises"));
     }
     if stable {
         ExitCode::SUCCESS
@@ -136,7 +147,7 @@ fn main() -> ExitCode {
             let durations = durations.unwrap_or_else(|| compare::PROFILES.iter().map(|p| p.duration_s).collect());
             compare::run(&scenario, &durations, jobs, out, force)
         }
-        Command::CheckGains { scenario, delta, all } => check_gains(&scenario, delta, all),
+        Command::CheckGains { scenario, delta, all, json } => check_gains(&scenario, delta, all, json),
         Command::Scenario { scenario } => match scenario.load_or_report() {
             Ok(s) => {
                 print!("{}", s.to_toml());

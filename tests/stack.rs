@@ -233,6 +233,35 @@ fn gains_predicted_unstable_are_refused_unless_forced() {
     assert!(text.contains("positive definite") && text.contains("eq. (26)") && text.contains("stable"), "{text}");
 }
 
+/// CIRC with the paper's gains at τ_io = 0 is stable (its slowest mode is the real pole
+/// e^(−11.3·T) of s² + k_3·s + k_r): the check says so, lists the modes, and the run starts.
+#[test]
+fn the_undelayed_nominal_loop_passes_and_the_check_lists_its_modes() {
+    let args = ["check-gains", "--mode", "lockstep", "--set", "timing.io_delay_us=0"];
+    let o = Command::new(HIL).args(args).arg("--json").output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["stable"], true);
+    let rho = v["spectral_radius"].as_f64().unwrap();
+    assert!((rho - 0.99436).abs() < 1e-4, "{rho}");
+    let (lo, hi) = (v["stable_scale_min"].as_f64().unwrap(), v["stable_scale_max"].as_f64().unwrap());
+    assert!(lo < 1.0 && (hi / 1.64 - 1.0).abs() < 0.03, "{lo} {hi}");
+    let modes = v["modes"].as_array().unwrap();
+    assert_eq!(modes[0]["magnitude"].as_f64(), Some(rho));
+    assert_eq!(modes[0]["dominant_states"][0]["state"], "integral");
+    assert!(modes.iter().all(|m| m["frequency_hz"].is_number() && m["damping_ratio"].is_number()));
+    let o = Command::new(HIL).args(args).output().unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("modes") && text.contains("integral 87 %"), "{text}");
+    let o = Command::new(HIL).args(["check-gains", "--all", "--json"]).output().unwrap();
+    let all: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(all.as_array().map(Vec::len), Some(5));
+    assert_eq!(o.status.code(), Some(3), "PI and VFPI are unstable on the nominal plant");
+    let out = out_dir("undelayed");
+    let o = hil_run(&out, &["--mode", "lockstep", "--duration", "0.5", "--set", "timing.io_delay_us=0"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
 #[test]
 fn a_run_writes_a_self_contained_report() {
     let out = out_dir("report");

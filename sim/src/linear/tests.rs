@@ -1,0 +1,306 @@
+use super::*;
+use hil_controller::{Controller, Measurement, Reference, VelocityEstimator};
+use hil_plant::{FrictionParams, Plant};
+
+const T: f64 = 500e-6;
+
+fn spec(kind: ControllerKind, io_delay_s: f64) -> LoopSpec {
+    LoopSpec {
+        model: CylinderParams::default(),
+        plant: PlantParams::default(),
+        uncertainty: UncertaintyParams::default(),
+        sensor: SensorParams::default(),
+        controller: ControllerParams { kind, ..Default::default() },
+        period_s: T,
+        io_delay_s,
+    }
+}
+
+/// The realistic plant of the README without Q_bias (a constant flow, not in the Jacobian):
+/// friction, leakage and parameter errors, estimated velocity.
+fn realistic(kind: ControllerKind, io_delay_s: f64) -> LoopSpec {
+    let mut s = spec(kind, io_delay_s);
+    s.uncertainty = UncertaintyParams {
+        viscous_friction_deviation: 0.1,
+        bulk_modulus_deviation: -0.15,
+        friction: FrictionParams { enabled: true, ..Default::default() },
+        leakage_extra_m3_per_s_pa: 2e-12,
+        leakage_bias_m3_per_s: 0.0,
+    };
+    s.sensor.ideal = false;
+    s
+}
+
+/// One tick of the real code (`Plant::tick`, `VelocityEstimator`, `Controller::update`)
+/// from the loop state `s` (ordered as `states`), with the mean chamber pressure offset by
+/// `mean_offset_pa` from (P_s + P_r)/2. Returns the next state.
+fn code_step(
+    spec: &LoopSpec,
+    params: &ControllerParams,
+    states: &[LoopState],
+    s: &[f64],
+    mean_offset_pa: f64,
+) -> Vec<f64> {
+    let get = |w: LoopState| states.iter().position(|&x| x == w).map_or(0.0, |i| s[i]);
+    let pm = 0.5 * (spec.model.supply_pressure_pa + spec.model.return_pressure_pa) + mean_offset_pa;
+    let pl = get(LoopState::LoadPressure);
+    let (x, v, p1, p2) = (get(LoopState::Position), get(LoopState::Velocity), pm + 0.5 * pl, pm - 0.5 * pl);
+    let mut plant = Plant::new(&spec.model, &spec.plant, &spec.uncertainty);
+    plant.set_state([x, v, p1, p2]);
+    let mut est = VelocityEstimator::new(spec.period_s, params.velocity.filter_cutoff_hz);
+    est.set_state([get(LoopState::EstimatorPosition), get(LoopState::FilteredVelocity)]);
+    let mut ctrl = Controller::new(params, &spec.model, spec.period_s);
+    ctrl.set_memory([get(LoopState::Integral), 0.0]);
+    let v_est = est.update(x);
+    let v_read = if params.velocity.use_sensor && spec.sensor.ideal { v } else { v_est };
+    let m = Measurement { position_m: x, velocity_m_per_s: v_read, p1_pa: p1, p2_pa: p2 };
+    let u = ctrl.update(&m, &Reference::default()).valve_voltage_v;
+    plant.tick(get(LoopState::PreviousCommand), u, spec.period_s, spec.io_delay_s);
+    let p = plant.state();
+    let e = est.state();
+    states
+        .iter()
+        .map(|w| match w {
+            LoopState::Position => p[0],
+            LoopState::Velocity => p[1],
+            LoopState::LoadPressure => p[2] - p[3],
+            LoopState::PreviousCommand => u,
+            LoopState::EstimatorPosition => e[0],
+            LoopState::FilteredVelocity => e[1],
+            LoopState::Integral => ctrl.memory()[0],
+        })
+        .collect()
+}
+
+/// A perturbation of each state that moves u by ~1 mV or P_L by ~1 kPa: far above the
+/// rounding of a 5 MPa pressure, far below the nonlinearities.
+fn step_size(kind: ControllerKind, w: LoopState) -> f64 {
+    match w {
+        LoopState::Integral if matches!(kind, ControllerKind::Pi | ControllerKind::Vfpi) => 1e-7,
+        LoopState::Position | LoopState::EstimatorPosition => 1e-6,
+        LoopState::Velocity | LoopState::FilteredVelocity => 1e-5,
+        LoopState::LoadPressure => 1e3,
+        LoopState::PreviousCommand => 1e-2,
+        LoopState::Integral => 30.0,
+    }
+}
+
+/// Jacobian of the real code's tick: central differences at h, h/2, h/4, h/8,
+/// Richardson-extrapolated in h (the valve's orifice branches make the error series
+/// contain every power of h, so each level removes one). Column `n` (extra) is the
+/// derivative with respect to the mean chamber pressure.
+fn code_jacobian(spec: &LoopSpec) -> (DMatrix<f64>, DVector<f64>) {
+    let mut params = spec.controller;
+    params.circ.beta = 0.0;
+    let states = loop_states(spec, &params);
+    let n = states.len();
+    let column = |c: Option<usize>| -> Vec<f64> {
+        let h0 = c.map_or(1e3, |c| step_size(spec.controller.kind, states[c]));
+        let mut table: Vec<Vec<f64>> = (0..4)
+            .map(|l| {
+                let h = h0 / f64::from(1u32 << l);
+                let eval = |sign: f64| {
+                    let mut s = vec![0.0; n];
+                    let mut mean = 0.0;
+                    match c {
+                        Some(c) => s[c] = sign * h,
+                        None => mean = sign * h,
+                    }
+                    code_step(spec, &params, &states, &s, mean)
+                };
+                let (a, b) = (eval(1.0), eval(-1.0));
+                (0..n).map(|r| (a[r] - b[r]) / (2.0 * h)).collect()
+            })
+            .collect();
+        for k in 1..4 {
+            let f = f64::from(1u32 << k);
+            for l in (k..4).rev() {
+                let coarser = table[l - 1].clone();
+                for (fine, coarse) in table[l].iter_mut().zip(coarser) {
+                    *fine = (f * *fine - coarse) / (f - 1.0);
+                }
+            }
+        }
+        table[3].clone()
+    };
+    let mut j = DMatrix::zeros(n, n);
+    for c in 0..n {
+        j.set_column(c, &DVector::from_vec(column(Some(c))));
+    }
+    (j, DVector::from_vec(column(None)))
+}
+
+/// max over columns of |ΔJ| / |J| in the column, both scaled by the step sizes (so
+/// that a column compares a state's response in the units it moves in).
+fn scaled_column_error(spec: &LoopSpec, a: &DMatrix<f64>, b: &DMatrix<f64>) -> f64 {
+    let states = loop_states(spec, &spec.controller);
+    let n = states.len();
+    (0..n)
+        .map(|c| {
+            let sc = |r: usize, m: &DMatrix<f64>| {
+                m[(r, c)] * step_size(spec.controller.kind, states[c]) / step_size(spec.controller.kind, states[r])
+            };
+            let norm = (0..n).map(|r| sc(r, a).abs()).fold(0.0, f64::max);
+            (0..n).map(|r| (sc(r, a) - sc(r, b)).abs()).fold(0.0, f64::max) / norm
+        })
+        .fold(0.0, f64::max)
+}
+
+fn cases() -> Vec<(&'static str, LoopSpec)> {
+    vec![
+        ("CIRC nominal τ=0", spec(ControllerKind::Circ, 0.0)),
+        ("CIRC nominal τ=100µs", spec(ControllerKind::Circ, 100e-6)),
+        ("FLC nominal τ=250µs", spec(ControllerKind::Flc, 250e-6)),
+        ("RFC realistic τ=100µs", realistic(ControllerKind::Rfc, 100e-6)),
+        ("CIRC realistic τ=100µs", realistic(ControllerKind::Circ, 100e-6)),
+        ("PI nominal τ=100µs", spec(ControllerKind::Pi, 100e-6)),
+        ("VFPI realistic τ=0", realistic(ControllerKind::Vfpi, 0.0)),
+    ]
+}
+
+#[test]
+fn lambda_eigenvalues_have_the_known_closed_form() {
+    // tridiagonal Toeplitz: λ_j = 1 − cos(jπ/4)
+    let e = lambda_eigenvalues(1.0, 1.0, 1.0);
+    let h = 0.5f64.sqrt();
+    for (a, b) in e.iter().zip([1.0 - h, 1.0, 1.0 + h]) {
+        assert!((a - b).abs() < 1e-12, "{e:?}");
+    }
+    // and a gain set that is not positive definite
+    assert!(lambda_eigenvalues(0.2, 0.2, 0.2)[0] < 0.0);
+    assert!((beta_bound(600.0, 100.0, [1.0, 2.0, 3.0]) - (1.0 + (3.0 + 700.0 * 2.0) / 60000.0)).abs() < 1e-15);
+}
+
+/// The closed-form Jacobian is the derivative of the code's tick: entry by entry against a
+/// Richardson-extrapolated difference of `Plant::tick` and `Controller::update`.
+#[test]
+fn analytic_jacobian_matches_the_code() {
+    for (name, s) in cases() {
+        let a = jacobian(&s, &s.controller);
+        let (fd, _) = code_jacobian(&s);
+        let err = scaled_column_error(&s, &a, &fd);
+        println!("{name}: {} states, max scaled column error {err:.2e}", a.nrows());
+        assert!(err < 1e-9, "{name}: {err:e}\nanalytic {a}\ncode {fd}");
+    }
+}
+
+/// The mean chamber pressure is removed because it is exactly decoupled: the real code's
+/// tick does not move any loop state with it to first order.
+#[test]
+fn mean_chamber_pressure_does_not_act_on_the_loop() {
+    for (name, s) in cases() {
+        let (fd, mean) = code_jacobian(&s);
+        let states = loop_states(&s, &s.controller);
+        // the response to 1 kPa of mean pressure against that to 1 kPa of P_L
+        let worst = (0..states.len())
+            .map(|r| (mean[r] / (fd[(r, 2)].abs() + 1e-300)).abs())
+            .filter(|x| x.is_finite())
+            .fold(0.0, f64::max);
+        println!("{name}: mean-pressure response / P_L response ≤ {worst:.1e}");
+        assert!(worst < 1e-8, "{name}: {mean}");
+    }
+}
+
+/// Every eigenvalue of the loop against those of the independently built matrix (the
+/// differentiated code), one to one.
+#[test]
+fn every_eigenvalue_matches_the_differentiated_code() {
+    let s = spec(ControllerKind::Circ, 100e-6);
+    let a = balanced(&jacobian(&s, &s.controller)).complex_eigenvalues();
+    let (fd, _) = code_jacobian(&s);
+    let mut b: Vec<_> = balanced(&fd).complex_eigenvalues().iter().copied().collect();
+    assert_eq!(a.len(), b.len());
+    for z in a.iter() {
+        let (i, d) = b
+            .iter()
+            .enumerate()
+            .map(|(i, w)| (i, (w - z).norm()))
+            .min_by(|x, y| x.1.total_cmp(&y.1))
+            .expect("same size");
+        println!("z = {z:.9}  |Δz| = {d:.1e}");
+        assert!(d < 1e-9, "{z} vs {}", b[i]);
+        b.remove(i);
+    }
+}
+
+/// With zero gains the loop is the open plant under RK4: its plant modes are P(hλ)^n for
+/// the eigenvalues λ of the closed-form continuous linearisation (and within RK4's error
+/// of exp(λ·T)).
+#[test]
+fn zero_gain_loop_is_the_rk4_discretised_plant() {
+    let mut s = spec(ControllerKind::Pi, 0.0);
+    s.controller.pi.kp_v_per_m = 0.0;
+    s.controller.pi.ki_v_per_m_s = 0.0;
+    let j = jacobian(&s, &s.controller);
+    let c = CylinderParams::default();
+    let (a, m, b, ct, be, v0) =
+        (c.area_m2, c.mass_kg, c.viscous_friction_n_s_per_m, c.leakage_m3_per_s_pa, c.bulk_modulus_pa, c.v01_m3);
+    // [x, ẋ, P_L] with V_1 = V_2 = V_0 at mid-stroke
+    #[rustfmt::skip]
+    let cont = Matrix3::new(
+        0.0, 1.0, 0.0,
+        0.0, -b / m, a / m,
+        0.0, -2.0 * be * a / v0, -2.0 * be * ct / v0,
+    );
+    let h = T / 8.0;
+    let rk4 = |l: Complex<f64>| {
+        let z = l * h;
+        (Complex::new(1.0, 0.0) + z + z * z / 2.0 + z * z * z / 6.0 + z * z * z * z / 24.0).powu(8)
+    };
+    let got = j.complex_eigenvalues();
+    for l in cont.complex_eigenvalues().iter() {
+        let (e, exact) = (rk4(*l), (l * T).exp());
+        let nearest = got.iter().map(|g| (g - e).norm()).fold(f64::INFINITY, f64::min);
+        // the x integrator (λ = 0) and the PI integral form a Jordan block at 1: √ε
+        let tol = if l.norm() == 0.0 { 1e-7 } else { 1e-12 };
+        assert!(nearest < tol, "mode {e} not found in {got:?}");
+        assert!((e - exact).norm() < 1e-6, "RK4 {e} vs exp {exact}");
+    }
+    // the hydraulic resonance is in there: arg ≈ ω_h·T
+    let wh = (2.0 * be * a * a / (v0 * m)).sqrt();
+    assert!(got.iter().any(|e| (e.arg().abs() - wh * T).abs() < 0.01 * wh * T));
+}
+
+/// The slow real pole of s² + k_3·s + k_r (the robust term of eq. 18 against k_3) limits
+/// the nominal loop at τ_io = 0: ρ = e^(−11.27·T).
+#[test]
+fn paper_gains_are_stable_without_and_with_the_io_delay() {
+    let g = hil_controller::CircGains::default();
+    let slow = 0.5 * (-g.k3 + (g.k3 * g.k3 - 4.0 * g.kr).sqrt());
+    let c0 = check(&spec(ControllerKind::Circ, 0.0), None);
+    let c100 = check(&spec(ControllerKind::Circ, 100e-6), None);
+    for c in [&c0, &c100] {
+        println!(
+            "CIRC τ_io = {} µs: ρ = {:.6}, scale {:.4} … {:.4}",
+            c.io_delay_s * 1e6,
+            c.spectral_radius,
+            c.stable_scale_min.unwrap_or(f64::NAN),
+            c.stable_scale_max.unwrap_or(f64::NAN)
+        );
+        for m in &c.modes {
+            println!("  {m:?}");
+        }
+        assert!(c.stable(), "{c:?}");
+    }
+    assert!((c0.spectral_radius - (slow * T).exp()).abs() < 2e-4, "{} vs {}", c0.spectral_radius, (slow * T).exp());
+    let hi = c0.stable_scale_max.expect("stable");
+    assert!((hi / 1.64 - 1.0).abs() < 0.03, "{hi}");
+    let hi100 = c100.stable_scale_max.expect("stable");
+    assert!((hi100 / 2.37 - 1.0).abs() < 0.03, "{hi100}");
+    // the limiting mode is real, slow, and carried by the integral and the position
+    let m = &c0.modes[0];
+    assert!(m.z_im == 0.0 && (m.s_re_per_s.unwrap() - slow).abs() < 0.5, "{m:?}");
+}
+
+#[test]
+fn known_unstable_loops_are_refused() {
+    for (name, s) in [
+        ("PI nominal", spec(ControllerKind::Pi, 100e-6)),
+        ("VFPI nominal", spec(ControllerKind::Vfpi, 100e-6)),
+        ("CIRC τ_io = 499 µs", spec(ControllerKind::Circ, 499e-6)),
+    ] {
+        let c = check(&s, None);
+        println!("{name}: ρ = {:.5}", c.spectral_radius);
+        assert!(!c.stable() && c.stable_scale_max.is_none(), "{name}: {c:?}");
+    }
+}

@@ -3,26 +3,31 @@
 //! The sampled loop is linearised at mid-stroke (x = 0, ẋ = 0, P_1 = P_2 = (P_s + P_r)/2,
 //! u = 0, x_d ≡ 0) in closed form. The discrete map of one tick is the one the services
 //! run: the controller samples at t_k, u_(k−1) is held over [t_k, t_k + τ_io) and u_k over
-//! the rest of the period, each segment integrated by [`Plant::tick`]'s RK4 with the same
-//! sub-step counts ([`segment_steps`]). RK4 applied to a linear ODE ṗ = A·p + B·u is
-//! exactly p ← P(hA)·p + h·Q(hA)·B·u per sub-step, with
+//! the rest of the period, each segment integrated by the RK4 of
+//! [`Plant::tick`](hil_plant::Plant::tick) with the same sub-step counts
+//! ([`segment_steps`]). RK4 applied to a linear ODE ṗ = A·p + B·u is exactly
+//! p ← P(hA)·p + h·Q(hA)·B·u per sub-step, with
 //! P(M) = I + M + M²/2 + M³/6 + M⁴/24 and Q(M) = I + M/2 + M²/6 + M³/24,
 //! so the Jacobian is exact, not a difference quotient: its only error is floating-point
-//! rounding. A test checks it entry by entry against a Richardson-extrapolated central
-//! difference of the real `Plant::tick`, `VelocityEstimator::update` and
-//! `Controller::update`: they agree to ≤ 5·10⁻¹⁰ of each column (states in their natural
-//! units), the difference's own error, so the analysis cannot drift from the code. The
-//! eigenvalues are computed after an exact power-of-2 balancing ([`balanced`]); they
-//! agree with those of the differentiated code to ~10⁻¹¹.
+//! rounding. (A difference quotient fails here: a step small enough for the controller
+//! integral moves the pressures by less than one ulp of 5 MPa, which cuts the integral out
+//! of the loop and leaves a spurious mode at |z| ≈ 1.)
+//!
+//! Accuracy: a test checks the Jacobian entry by entry against a Richardson-extrapolated
+//! central difference of the real `Plant::tick`, `VelocityEstimator::update` and
+//! `Controller::update`; they agree to ≤ 5·10⁻¹⁰ of each column (states in their natural
+//! units), which is the difference's own error, so the analysis cannot drift from the
+//! code. The eigenvalues are computed after an exact power-of-2 balancing ([`balanced`])
+//! and agree with those of the differentiated code to ~10⁻¹¹.
 //!
 //! The loop's state is [x, ẋ, P_L] plus, where they act on the loop, u_(k−1) (only if
 //! τ_io > 0), the estimator's x_(k−1) and v_f (only if the law reads an estimated
 //! velocity) and the controller's integral (CIRC, RFC, PI, VFPI). Removed by a
 //! transformation, not by a tolerance:
-//! * the mean chamber pressure: at u = 0, the direction P_1 = P_2 + const is in the kernel of
-//!   the linearised eqs (2), (5) (the valve's two orifices have equal gains and leakage
-//!   depends on P_L only) and no law reads it, so it is an exact eigenvalue 1 that nothing
-//!   controls or observes. The map is taken on the quotient by that direction: the state
+//! * the mean chamber pressure: at u = 0, the direction δP_1 = δP_2 is in the kernel of
+//!   the linearised eqs (2), (5) (the valve's two orifices have equal gains at
+//!   (P_s + P_r)/2 and leakage depends on P_L only) and no law reads it, so it is an exact
+//!   eigenvalue 1 that nothing controls or observes. The map is taken on the quotient by that direction: the state
 //!   carries P_L = P_1 − P_2;
 //! * z_2(0) of eq. (18), taken at the first tick: a constant of the run (its row would be
 //!   the unit row, an exact eigenvalue 1). It is held at its operating value 0, i.e. the map

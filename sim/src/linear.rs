@@ -107,7 +107,13 @@ impl LoopState {
 /// Whether the law reads the velocity estimate (not the sensor's velocity).
 fn velocity_estimated(spec: &LoopSpec, p: &ControllerParams) -> bool {
     let reads_velocity = !matches!(p.kind, ControllerKind::Pi | ControllerKind::Vfpi);
-    reads_velocity && !(p.velocity.use_sensor && spec.sensor.ideal)
+    reads_velocity && !measured_velocity(spec, p)
+}
+
+/// The controller's own rule for its velocity source, applied to the sensor set's flag.
+fn measured_velocity(spec: &LoopSpec, p: &ControllerParams) -> bool {
+    let status = if spec.sensor.measures_velocity() { hil_interfaces::sensor_status::VELOCITY_VALID } else { 0 };
+    hil_controller::use_measured_velocity(p.velocity.use_sensor, status)
 }
 
 /// The states of the loop for controller parameters `p`, in the Jacobian's order.

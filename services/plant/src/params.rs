@@ -201,6 +201,12 @@ impl Default for SensorParams {
 }
 
 impl SensorParams {
+    /// Whether the sensor set measures the velocity (only the ideal one does), i.e. whether
+    /// its samples carry `VELOCITY_VALID`.
+    pub fn measures_velocity(&self) -> bool {
+        self.ideal
+    }
+
     /// Range checks.
     pub fn validate(&self, errors: &mut Vec<RangeError>) {
         check_range(errors, "position_resolution_m", self.position_resolution_m, 1e-12, 1e-3, "m");

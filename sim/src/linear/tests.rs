@@ -52,7 +52,7 @@ fn code_step(
     let mut ctrl = Controller::new(params, &spec.model, spec.period_s);
     ctrl.set_memory([get(LoopState::Integral), 0.0]);
     let v_est = est.update(x);
-    let v_read = if params.velocity.use_sensor && spec.sensor.ideal { v } else { v_est };
+    let v_read = if measured_velocity(spec, params) { v } else { v_est };
     let m = Measurement { position_m: x, velocity_m_per_s: v_read, p1_pa: p1, p2_pa: p2 };
     let u = ctrl.update(&m, &Reference::default()).valve_voltage_v;
     plant.tick(get(LoopState::PreviousCommand), u, spec.period_s, spec.io_delay_s);

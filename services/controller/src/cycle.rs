@@ -3,7 +3,9 @@
 //! If sample k+1 arrives before k could be answered, k is skipped (the plant has already
 //! counted it as missed). No I/O, no clock, no allocation: the process shell and the
 //! in-process loop (`hil-sim`) drive the same code.
-use hil_interfaces::{command_status, sensor_status, Command, SensorSample, Setpoint, SETPOINT_BUFFER};
+use hil_interfaces::{
+    command_status, sensor_status, Command, SensorSample, ServiceId, Setpoint, Telemetry, SETPOINT_BUFFER,
+};
 use hil_model::CylinderParams;
 
 use crate::{Controller, ControllerParams, Measurement, Reference, VelocityEstimator};
@@ -160,6 +162,44 @@ impl ControllerCycle {
     }
 }
 
+/// The controller's telemetry of sample `s`, received at `woke_ns` and done at `done_ns`;
+/// `misses_total` is the skip count so far.
+pub fn controller_telemetry(
+    s: &SensorSample,
+    woke_ns: u64,
+    done_ns: u64,
+    status: u32,
+    compute_ns: u64,
+    skipped: u64,
+) -> Telemetry {
+    Telemetry {
+        tick: s.tick,
+        service: ServiceId::Controller as u32,
+        status,
+        deadline_mono_ns: 0,
+        wake_mono_ns: woke_ns,
+        peer_mono_ns: s.published_mono_ns,
+        done_mono_ns: done_ns,
+        compute_ns,
+        misses_total: skipped,
+    }
+}
+
+/// The bounded spin window `(open, close)` of `timing.controller_wait = "spin"` for sample
+/// `next_tick`: it opens `spin_ns` before the sample is due at t0 + k·T in real time, and
+/// right after the last answer in lockstep (where the next sample follows at once).
+pub fn spin_window(
+    lockstep: bool,
+    t0_ns: u64,
+    next_tick: u64,
+    period_ns: u64,
+    last_answer_ns: u64,
+    spin_ns: u64,
+) -> (u64, u64) {
+    let open = if lockstep { last_answer_ns } else { (t0_ns + next_tick * period_ns).saturating_sub(spin_ns) };
+    (open, open + 2 * spin_ns)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -243,6 +283,12 @@ mod tests {
             c.answer().unwrap();
         }
         assert_eq!(c.velocity_fallbacks(), 2);
+    }
+
+    #[test]
+    fn the_spin_window_opens_before_the_sample_is_due() {
+        assert_eq!(spin_window(false, 1_000_000, 3, 500_000, 0, 50_000), (2_450_000, 2_550_000));
+        assert_eq!(spin_window(true, 1_000_000, 3, 500_000, 7_000, 50_000), (7_000, 107_000));
     }
 
     #[test]

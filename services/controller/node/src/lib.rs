@@ -4,7 +4,7 @@
 //! harness's ([`hil_node::run_woken`]).
 use std::process::ExitCode;
 
-use hil_controller::ControllerCycle;
+use hil_controller::{controller_telemetry, spin_window, ControllerCycle};
 use hil_interfaces::*;
 use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, RunWatch, WaitPlan, Woken};
 use hil_runtime::monotonic_ns;
@@ -43,7 +43,8 @@ pub fn main(args: Args) -> ExitCode {
         let ended = run_woken(&mut node, &waker, &mut task)?;
         // a sample still pending at the end was never answered: reported with the skipped
         if let Some((sample, woke)) = task.cycle.finish() {
-            let _ = task.telemetry.publish(task.telemetry(&sample, woke, 0, 0));
+            let tm = controller_telemetry(&sample, woke, monotonic_ns(), 0, 0, task.cycle.skipped());
+            let _ = task.telemetry.publish(tm);
         }
         node.report(task.cycle.answered().saturating_sub(1), task.usage_start);
         tracing::info!("controller: answered {} ticks, skipped {}", task.cycle.answered(), task.cycle.skipped());
@@ -67,38 +68,18 @@ struct Task {
     usage_start: (Option<u64>, Option<u64>),
 }
 
-impl Task {
-    fn telemetry(&self, s: &SensorSample, woke: u64, status: u32, compute_ns: u64) -> Telemetry {
-        Telemetry {
-            tick: s.tick,
-            service: ServiceId::Controller as u32,
-            status,
-            deadline_mono_ns: 0,
-            wake_mono_ns: woke,
-            peer_mono_ns: s.published_mono_ns,
-            done_mono_ns: monotonic_ns(),
-            compute_ns,
-            misses_total: self.cycle.skipped(),
-        }
-    }
-}
-
 impl Woken for Task {
     fn warm(&self) {
         warm_up(&[&self.sensors, &self.setpoints, &self.commands, &self.telemetry, &self.plant]);
     }
 
-    /// `controller_wait = "spin"`: the window opens `spin_us` before sample k is due (real
-    /// time) or right after the last answer (lockstep, where the next sample follows at once).
     fn wait_plan(&self, run: &RunWatch) -> WaitPlan {
         match (self.spin_ns, run.running) {
             (Some(spin), Some(st)) => {
-                let open = if self.lockstep {
-                    self.last_answer_at
-                } else {
-                    (st.t0_mono_ns + self.next_tick * self.period_ns).saturating_sub(spin)
-                };
-                WaitPlan::SpinWindow { open_ns: open, close_ns: open + 2 * spin }
+                let t0 = st.t0_mono_ns;
+                let (open_ns, close_ns) =
+                    spin_window(self.lockstep, t0, self.next_tick, self.period_ns, self.last_answer_at, spin);
+                WaitPlan::SpinWindow { open_ns, close_ns }
             }
             _ => WaitPlan::Block,
         }
@@ -117,9 +98,7 @@ impl Woken for Task {
         let cycle = &mut self.cycle;
         self.setpoints.drain(|sp| cycle.on_setpoint(sp))?;
         self.sensors.drain(|s| {
-            if cycle.on_sensor(s, cx.now_ns).skipped > 0 {
-                tracing::debug!("controller: ticks before {} skipped (superseded or never seen)", s.tick);
-            }
+            cycle.on_sensor(s, cx.now_ns);
         })?;
         if let Some((sample, woke)) = self.cycle.pending() {
             let c0 = monotonic_ns();
@@ -130,7 +109,9 @@ impl Woken for Task {
                 if command.status & command_status::FAULT_NON_FINITE != 0 {
                     tracing::error!("controller: non-finite input or output at tick {}: commanding 0 V", sample.tick);
                 }
-                let _ = self.telemetry.publish(self.telemetry(&sample, woke, command.status, command.compute_ns));
+                let (status, skipped) = (command.status, self.cycle.skipped());
+                let tm = controller_telemetry(&sample, woke, monotonic_ns(), status, command.compute_ns, skipped);
+                let _ = self.telemetry.publish(tm);
                 self.next_tick = sample.tick + 1;
                 self.last_answer_at = monotonic_ns();
                 if self.cycle.answered() == 1 {
@@ -138,10 +119,7 @@ impl Woken for Task {
                 }
                 if !self.warned && self.cycle.velocity_fallbacks() > 0 {
                     self.warned = true;
-                    tracing::warn!(
-                        "controller: sensor samples carry no velocity (VELOCITY_VALID unset) although \
-                         controller.velocity.use_sensor = true: using the controller's own estimate"
-                    );
+                    tracing::warn!("controller: samples carry no VELOCITY_VALID although controller.velocity.use_sensor = true: using the controller's own estimate");
                 }
             }
         }

@@ -7,8 +7,6 @@ use hil_interfaces::*;
 
 use crate::exit::invalid;
 
-type Error = Box<dyn std::error::Error + Send + Sync>;
-
 /// Command line of `hil target`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
@@ -34,7 +32,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         Some([v, acc, j]) => Some([*v, *acc, *j]),
         Some(other) => return Err(invalid(format!("--limits: expected V,A,J (three numbers), got {other:?}"))),
     };
-    let ack = send(a, limits).map_err(|e| anyhow!(e))?;
+    let ack = send(a, limits)?;
     if ack.accepted == 1 {
         println!("accepted: moving to {} m from setpoint tick {}", a.position_m, ack.effective_tick);
         Ok(ExitCode::SUCCESS)
@@ -44,13 +42,13 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
 }
 
-fn send(a: &Args, limits: Option<[f64; 3]>) -> Result<TargetAck, Error> {
+fn send(a: &Args, limits: Option<[f64; 3]>) -> anyhow::Result<TargetAck> {
     let domain = Domain::open(&a.domain, "target", false)?;
     let ack_sub = domain.subscriber(&topic::TARGET_ACK, 16)?;
     let publisher =
         domain.publisher(&topic::TARGET)?.notifying(domain.notifier(ServiceId::Trajectory, WakeReason::Target)?);
     if pubsub_counts(&domain.topic(&topic::TARGET)?).1 == 0 {
-        return Err(format!("no trajectory is listening for targets in domain '{}'", a.domain).into());
+        anyhow::bail!("no trajectory is listening for targets in domain '{}'", a.domain);
     }
     warm_up(&[&publisher, &ack_sub]);
     let request_id =
@@ -74,5 +72,5 @@ fn send(a: &Args, limits: Option<[f64; 3]>) -> Result<TargetAck, Error> {
         }
         std::thread::sleep(Duration::from_millis(2));
     }
-    Err(format!("no answer from the trajectory in domain '{}' within {} ms", a.domain, a.timeout_ms).into())
+    Err(anyhow!("no answer from the trajectory in domain '{}' within {} ms", a.domain, a.timeout_ms))
 }

@@ -9,8 +9,6 @@ use hil_runtime::{apply_realtime, monotonic_ns, sleep_until_ns, RtRequest};
 
 use super::{PeerArgs, PERIOD_NS};
 
-type Error = Box<dyn std::error::Error + Send + Sync>;
-
 /// Tick of the sample that ends the peer.
 const STOP_TICK: u64 = u64::MAX;
 
@@ -43,10 +41,10 @@ pub fn ipc_baseline(
         std::thread::spawn(move || ping(&domain, n, rt)).join().map_err(|_| anyhow!("ping thread panicked"))?;
     let _ = peer.kill();
     let _ = peer.wait();
-    result.map_err(|e| anyhow!(e))
+    result
 }
 
-fn ping(domain: &str, n: u64, rt: RtRequest) -> Result<(Vec<f64>, u64), Error> {
+fn ping(domain: &str, n: u64, rt: RtRequest) -> anyhow::Result<(Vec<f64>, u64)> {
     apply_realtime("bench ping", rt);
     let d = Domain::open(domain, "ping", false)?;
     let sub = d.subscriber(&topic::COMMAND, LOOP_BUFFER)?;
@@ -56,7 +54,7 @@ fn ping(domain: &str, n: u64, rt: RtRequest) -> Result<(Vec<f64>, u64), Error> {
     let until = monotonic_ns() + 10_000_000_000;
     while !(pubsub_counts(&commands).0 >= 1 && listener_count(&wake_peer) >= 1) {
         if monotonic_ns() > until {
-            return Err("the IPC peer did not appear within 10 s".into());
+            anyhow::bail!("the IPC peer did not appear within 10 s");
         }
         std::thread::sleep(Duration::from_millis(2));
     }
@@ -102,7 +100,7 @@ pub fn peer(a: &PeerArgs) -> ExitCode {
     hil_runtime::exit_code("bench peer", peer_loop(a).map(|()| ExitCode::SUCCESS))
 }
 
-fn peer_loop(a: &PeerArgs) -> Result<(), Error> {
+fn peer_loop(a: &PeerArgs) -> anyhow::Result<()> {
     apply_realtime(
         "bench peer",
         RtRequest { priority: a.priority, cpu: usize::try_from(a.cpu).ok(), lock_memory: a.priority > 0 },
@@ -150,7 +148,7 @@ fn peer_loop(a: &PeerArgs) -> Result<(), Error> {
             expected = Some(s.published_mono_ns + period);
         }
         if monotonic_ns() > idle_until {
-            return Err("no stop sample within 60 s".into());
+            anyhow::bail!("no stop sample within 60 s");
         }
     }
 }

@@ -1,9 +1,9 @@
 //! Starting, supervising and stopping the four service processes of one run.
 use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitCode, ExitStatus, Stdio};
+use std::process::{Command, ExitCode, Stdio};
 use std::sync::atomic::Ordering;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use hil_logger::{Percentiles, Summary};
@@ -11,47 +11,7 @@ use hil_node::ScenarioArgs;
 use hil_scenario::Scenario;
 
 use crate::exit::invalid;
-
-/// A started service.
-struct Service {
-    name: &'static str,
-    child: Child,
-    status: Option<ExitStatus>,
-}
-
-impl Service {
-    fn poll(&mut self) -> Option<ExitStatus> {
-        if self.status.is_none() {
-            self.status = self.child.try_wait().ok().flatten();
-        }
-        self.status
-    }
-    fn signal(&mut self, sig: libc::c_int) {
-        if self.status.is_none() {
-            // SAFETY: plain kill(2) on our own child's pid.
-            unsafe { libc::kill(self.child.id() as libc::pid_t, sig) };
-        }
-    }
-    fn wait_for(&mut self, timeout: Duration) -> Option<ExitStatus> {
-        let until = Instant::now() + timeout;
-        while Instant::now() < until {
-            if let Some(s) = self.poll() {
-                return Some(s);
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        None
-    }
-    fn stop(&mut self) {
-        if self.wait_for(Duration::from_secs(2)).is_none() {
-            self.signal(libc::SIGINT);
-            if self.wait_for(Duration::from_secs(2)).is_none() {
-                let _ = self.child.kill();
-                self.status = self.child.wait().ok();
-            }
-        }
-    }
-}
+use crate::supervise::{describe, Failure, Group};
 
 /// How a run went.
 pub struct Outcome {
@@ -59,6 +19,8 @@ pub struct Outcome {
     pub ok: bool,
     /// `summary.json`, if written.
     pub summary: Option<Summary>,
+    /// The process that died and how, if one did.
+    pub failure: Option<Failure>,
 }
 
 /// A fresh domain name: never shared by two runs on one host.
@@ -85,8 +47,14 @@ pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, fo
     hil_interfaces::validate_domain(&domain).map_err(|e| invalid(e.to_string()))?;
     let out = out.unwrap_or_else(|| default_out(&scenario));
     let outcome = launch(&scenario, &out, &domain, false)?;
+    if let Some(f) = &outcome.failure {
+        record_failure(&out, f);
+    }
     if let Some(summary) = &outcome.summary {
         print_summary(summary, &out);
+        if let Some(f) = &outcome.failure {
+            println!("failed: the {} process {}", f.process, f.how);
+        }
         match crate::report::write_run_report(&out, summary, &scenario.to_toml()) {
             Ok(()) => println!("report: {}", out.join("report.html").display()),
             Err(e) => eprintln!("hil: cannot write report.html: {e}"),
@@ -117,69 +85,22 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
         None
     };
 
-    let spawn = |name: &'static str, extra: &[&str]| -> anyhow::Result<Service> {
-        let mut cmd = Command::new(&exe);
-        cmd.arg(name).arg("--domain").arg(domain).arg("--scenario").arg(&scenario_file).args(extra);
-        if let Some(f) = &log {
-            let f2 = f.try_clone()?;
-            let f3 = f.try_clone()?;
-            cmd.stdout(Stdio::from(f2)).stderr(Stdio::from(f3));
-        }
-        let child = cmd.spawn().with_context(|| format!("cannot start the {name} process"))?;
-        Ok(Service { name, child, status: None })
-    };
     let out_str = out.to_string_lossy().to_string();
-    let mut services = Vec::new();
+    let mut group = Group::new();
     for (name, extra) in
         [("logger", vec!["--out", out_str.as_str()]), ("controller", vec![]), ("trajectory", vec![]), ("plant", vec![])]
     {
-        match spawn(name, &extra) {
-            Ok(s) => services.push(s),
-            Err(e) => {
-                for s in services.iter_mut() {
-                    s.stop();
-                }
-                return Err(e);
-            }
+        let mut cmd = Command::new(&exe);
+        cmd.arg(name).arg("--domain").arg(domain).arg("--scenario").arg(&scenario_file).args(extra);
+        if let Some(f) = &log {
+            cmd.stdout(Stdio::from(f.try_clone()?)).stderr(Stdio::from(f.try_clone()?));
         }
+        // an error here drops the group, which kills what was started
+        group.spawn(name, cmd).with_context(|| format!("cannot start the {name} process"))?;
     }
-
-    // Supervise: the run ends when the plant exits. A service that dies first ends it too.
-    let mut interrupted = false;
-    let mut early_failure: Option<String> = None;
-    loop {
-        if stop.load(Ordering::SeqCst) && !interrupted {
-            interrupted = true;
-            if !quiet {
-                eprintln!("hil: interrupted, stopping the services (the plant's last act is 0 V)");
-            }
-            // the plant first: it stops at a tick boundary, then the others drain and leave
-            for s in services.iter_mut().rev() {
-                s.signal(libc::SIGINT);
-            }
-        }
-        if services[3].poll().is_some() {
-            break;
-        }
-        if let Some(dead) = services[..3].iter_mut().find_map(|s| match s.poll() {
-            Some(st) if !st.success() => Some(format!("the {} process failed ({st})", s.name)),
-            _ => None,
-        }) {
-            early_failure = Some(dead);
-            services[3].signal(libc::SIGINT);
-            services[3].wait_for(Duration::from_secs(5));
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    // The logger drains the rest and writes its files; give it time, then stop the others.
-    if services[0].wait_for(Duration::from_secs(60)).is_none() {
-        services[0].stop();
-    }
-    for s in services.iter_mut() {
-        s.stop();
-    }
-    if let Some(e) = &early_failure {
+    let ended = group.supervise("plant", &stop, quiet);
+    // every process of the run is gone: what it left in shared memory goes too
+    if let Err(e) = hil_interfaces::cleanup::remove(domain) {
         eprintln!("hil: {e}");
     }
     let summary_path = out.join("summary.json");
@@ -196,15 +117,27 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
             None
         }
     };
-    let all_ok = services.iter().all(|s| s.status.is_some_and(|x| x.success()));
+    let all_ok = ended.statuses.iter().all(|(_, s)| s.success());
     if !all_ok && !quiet {
-        for s in &services {
-            if !s.status.is_some_and(|x| x.success()) {
-                eprintln!("hil: {} exited with {:?}", s.name, s.status);
-            }
+        for (name, s) in ended.statuses.iter().filter(|(_, s)| !s.success()) {
+            eprintln!("hil: {name} {}", describe(*s));
         }
     }
-    Ok(Outcome { ok: all_ok && summary.is_some(), summary })
+    Ok(Outcome { ok: all_ok && summary.is_some(), summary, failure: ended.failure })
+}
+
+/// Adds `failure` (which process died, and how) to `summary.json`, where the logger left one.
+fn record_failure(out: &Path, f: &Failure) {
+    let path = out.join("summary.json");
+    let Some(mut v) =
+        std::fs::read_to_string(&path).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+    else {
+        return;
+    };
+    v["failure"] = serde_json::json!(f);
+    if let Ok(text) = serde_json::to_string_pretty(&v) {
+        let _ = std::fs::write(&path, text + "\n");
+    }
 }
 
 fn print_summary(v: &Summary, out: &Path) {

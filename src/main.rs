@@ -11,6 +11,7 @@ mod exit;
 mod gains;
 mod launch;
 mod report;
+mod supervise;
 mod target;
 
 use std::path::PathBuf;

@@ -80,6 +80,7 @@ fn per_tick_paths_allocate_nothing() {
             trajectory: trajectory.clone(),
             period_s: 500e-6,
             io_delay_s: 100e-6,
+            safety: hil_plant::SafetyParams::default(),
         };
         let mut sim = Sim::new(cfg);
         for _ in 0..10 {

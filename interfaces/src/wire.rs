@@ -172,8 +172,92 @@ pub struct PlantState {
     pub applied_voltage_v: f64,
     /// [`plant_status`] bits.
     pub status: u32,
-    /// Zero.
-    pub reserved: u32,
+    /// With [`plant_status::FAULT`]: what the fault was ([`FaultDetail`]), else 0.
+    pub fault_detail: u32,
+}
+
+/// What a plant-side fault was ([`PlantState::fault_detail`] on the wire).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum FaultDetail {
+    /// No fault.
+    None = 0,
+    /// A sensor reading is NaN or infinite (safety envelope).
+    SensorNonFinite = 1,
+    /// Measured position outside the soft stroke limits (safety envelope).
+    Position = 2,
+    /// A measured chamber pressure outside [P_r − margin, P_s + margin] (safety envelope).
+    Pressure = 3,
+    /// |velocity| above the limit (safety envelope).
+    Velocity = 4,
+    /// The readings did not change for N ticks with the valve open (safety envelope).
+    SensorFrozen = 5,
+    /// Command k carried `FAULT_NON_FINITE` or a non-finite voltage.
+    CommandNonFinite = 16,
+    /// Command k's voltage is beyond the valve's range by more than rounding.
+    CommandOutOfRange = 17,
+    /// A command for a tick the plant has not sampled yet (a foreign or broken peer).
+    CommandFromTheFuture = 18,
+    /// The emulated plant's state became non-finite.
+    PlantNonFinite = 32,
+    /// Command k did not arrive: too many misses in a row, or the lockstep watchdog.
+    DeadPeer = 48,
+}
+
+impl FaultDetail {
+    /// Every detail, for look-ups.
+    pub const ALL: [FaultDetail; 11] = [
+        FaultDetail::None,
+        FaultDetail::SensorNonFinite,
+        FaultDetail::Position,
+        FaultDetail::Pressure,
+        FaultDetail::Velocity,
+        FaultDetail::SensorFrozen,
+        FaultDetail::CommandNonFinite,
+        FaultDetail::CommandOutOfRange,
+        FaultDetail::CommandFromTheFuture,
+        FaultDetail::PlantNonFinite,
+        FaultDetail::DeadPeer,
+    ];
+
+    /// A sentence naming the fault (and the scenario key of a limit).
+    pub const fn describe(self) -> &'static str {
+        match self {
+            FaultDetail::None => "no fault",
+            FaultDetail::SensorNonFinite => "a sensor reading is not finite",
+            FaultDetail::Position => "position outside safety.position_min_m ..= safety.position_max_m",
+            FaultDetail::Pressure => {
+                "a chamber pressure outside [P_r − safety.pressure_margin_pa, P_s + safety.pressure_margin_pa]"
+            }
+            FaultDetail::Velocity => "|velocity| above safety.max_velocity_m_per_s",
+            FaultDetail::SensorFrozen => "sensor readings frozen for safety.frozen_ticks with the valve open",
+            FaultDetail::CommandNonFinite => "the command was flagged non-finite or is not finite",
+            FaultDetail::CommandOutOfRange => "the command is beyond the valve range plant.valve_limit_v",
+            FaultDetail::CommandFromTheFuture => "a command for a tick not yet sampled",
+            FaultDetail::PlantNonFinite => "the plant state became non-finite",
+            FaultDetail::DeadPeer => "command missing (dead or stopped peer)",
+        }
+    }
+
+    /// The end reason a fault of this kind gives the run.
+    pub const fn end_reason(self) -> EndReason {
+        match self {
+            FaultDetail::None => EndReason::None,
+            FaultDetail::SensorNonFinite | FaultDetail::CommandNonFinite | FaultDetail::PlantNonFinite => {
+                EndReason::NonFinite
+            }
+            FaultDetail::Position | FaultDetail::Pressure | FaultDetail::Velocity | FaultDetail::SensorFrozen => {
+                EndReason::Envelope
+            }
+            FaultDetail::CommandOutOfRange | FaultDetail::CommandFromTheFuture => EndReason::InvalidInput,
+            FaultDetail::DeadPeer => EndReason::DeadPeer,
+        }
+    }
+
+    /// The detail of a wire value.
+    pub fn from_wire(v: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|d| *d as u32 == v)
+    }
 }
 
 /// The processes of a run. The discriminant is the wire value of `Telemetry::service`,
@@ -273,14 +357,25 @@ pub enum EndReason {
     Interrupted = 2,
     /// Too many consecutive deadline misses (real time) or the watchdog expired (lockstep).
     DeadPeer = 3,
-    /// A non-finite value in the plant state or the command.
+    /// A non-finite value in a reading, the plant state or the command.
     NonFinite = 4,
+    /// A measurement left the safety envelope (`[safety]`).
+    Envelope = 5,
+    /// A peer broke the wire contract (a command out of range or for a future tick).
+    InvalidInput = 6,
 }
 
 impl EndReason {
     /// Every reason, in wire order.
-    pub const ALL: [EndReason; 5] =
-        [EndReason::None, EndReason::Completed, EndReason::Interrupted, EndReason::DeadPeer, EndReason::NonFinite];
+    pub const ALL: [EndReason; 7] = [
+        EndReason::None,
+        EndReason::Completed,
+        EndReason::Interrupted,
+        EndReason::DeadPeer,
+        EndReason::NonFinite,
+        EndReason::Envelope,
+        EndReason::InvalidInput,
+    ];
 
     /// The key written to `summary.json` (`end_reason`).
     pub const fn key(self) -> &'static str {
@@ -290,6 +385,8 @@ impl EndReason {
             EndReason::Interrupted => "interrupted",
             EndReason::DeadPeer => "dead_peer",
             EndReason::NonFinite => "non_finite",
+            EndReason::Envelope => "envelope",
+            EndReason::InvalidInput => "invalid_input",
         }
     }
 
@@ -301,6 +398,8 @@ impl EndReason {
             EndReason::Interrupted => "interrupted",
             EndReason::DeadPeer => "dead peer (command missing)",
             EndReason::NonFinite => "non-finite value or controller fault",
+            EndReason::Envelope => "safety envelope breached",
+            EndReason::InvalidInput => "invalid input from a peer",
         }
     }
 
@@ -510,7 +609,7 @@ mod tests {
         assert_eq!(offset_of!(PlantState, p2_pa), 40);
         assert_eq!(offset_of!(PlantState, applied_voltage_v), 48);
         assert_eq!(offset_of!(PlantState, status), 56);
-        assert_eq!(offset_of!(PlantState, reserved), 60);
+        assert_eq!(offset_of!(PlantState, fault_detail), 60);
 
         assert_eq!((size_of::<Telemetry>(), align_of::<Telemetry>()), (64, 8));
         assert_eq!(offset_of!(Telemetry, tick), 0);
@@ -565,6 +664,9 @@ mod tests {
             assert_eq!(EndReason::from_wire(i as u32), Some(*r));
         }
         assert_eq!(EndReason::from_wire(99), None);
+        for d in FaultDetail::ALL {
+            assert_eq!(FaultDetail::from_wire(d as u32), Some(d));
+        }
         assert_eq!(sensor_status::of_end_stop(EndStop::Upper), sensor_status::END_STOP_HIGH);
         assert_eq!(plant_status::of_end_stop(EndStop::Lower), plant_status::END_STOP_LOW);
         assert_eq!(plant_status::of_end_stop(EndStop::Free) | sensor_status::of_end_stop(EndStop::Free), 0);

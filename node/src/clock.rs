@@ -52,6 +52,7 @@ impl ClockTask for PlantCycle {
 
 enum Awaited {
     Command(Command, u64),
+    FromTheFuture(u64),
     Missed,
     Interrupted,
 }
@@ -144,6 +145,12 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         let (arrival, received_at) = match await_command(node, &commands, &waker, k, due)? {
             Awaited::Command(c, at) => (Arrival::Command(c), at),
             Awaited::Missed => (Arrival::Missed { plant_late: !lockstep && published >= deadline + tau_ns }, 0),
+            Awaited::FromTheFuture(tick) => {
+                tracing::error!(
+                    "plant: a command for tick {tick} arrived while waiting for tick {k}: not the contract"
+                );
+                (Arrival::Invalid(FaultDetail::CommandFromTheFuture), 0)
+            }
             // interrupted while waiting: tick k is not completed and not counted
             Awaited::Interrupted => {
                 reason = EndReason::Interrupted;
@@ -171,7 +178,12 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
             usage_start = hil_runtime::usage_snapshot();
         }
         if let Some(end) = r.end {
-            tracing::error!("plant: fault at tick {k}: valve forced to 0 V ({})", end.describe());
+            let detail = FaultDetail::from_wire(r.state.fault_detail).unwrap_or(FaultDetail::None);
+            tracing::error!(
+                "plant: fault at tick {k}: {}; valve forced to 0 V ({})",
+                detail.describe(),
+                end.describe()
+            );
             reason = end;
             break;
         }
@@ -181,11 +193,12 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
     node.report(done.saturating_sub(1), usage_start);
     announce(RunPhase::Finished, reason, done, task.misses(), task.safe_voltage_v())?;
     tracing::info!("plant: {} after {done} ticks, {} deadline misses; valve at 0 V", reason.describe(), task.misses());
-    // Keep the shared memory alive until the subscribers have drained it (they leave on
-    // FINISHED), at most 5 s.
-    let (sensors, states) = (node.domain.topic(&topic::SENSOR)?, node.domain.topic(&topic::PLANT_STATE)?);
+    // Keep the shared memory alive until the logger (the one subscriber that must drain
+    // every sample) has left on FINISHED, at most 5 s; a stopped or dead peer's subscription
+    // does not hold the plant up.
+    let states = node.domain.topic(&topic::PLANT_STATE)?;
     let until = monotonic_ns() + 5_000_000_000;
-    while monotonic_ns() < until && (pubsub_counts(&states).1 > 0 || pubsub_counts(&sensors).1 > 0) {
+    while monotonic_ns() < until && pubsub_counts(&states).1 > 0 {
         std::thread::sleep(Duration::from_millis(5));
     }
     Ok(reason)
@@ -198,6 +211,9 @@ fn await_command(node: &Node, commands: &Inbox<Command>, waker: &Waker, k: u64, 
         while let Some(c) = commands.next()? {
             if c.tick == k {
                 return Ok(Awaited::Command(c, monotonic_ns()));
+            }
+            if c.tick > k {
+                return Ok(Awaited::FromTheFuture(c.tick));
             }
         }
         if node.stopping() {

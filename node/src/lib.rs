@@ -310,15 +310,21 @@ pub trait Woken {
 /// The loop of a woken service. Call it once the task's ports exist: it subscribes to the
 /// run status, announces [`Ready`], and runs until the task is done. Before RUNNING it
 /// gives up after `timing.startup_timeout_ms` naming the plant; once running, a plant that
-/// publishes no tick for `timing.watchdog_ms` (plus 1 s in real time) is dead.
+/// gives no sign of life (a tick or a pre-roll slot) for `timing.plant_silence_ms` in real
+/// time, `timing.watchdog_ms` + 0.5 s in lockstep, is dead (killed, or stopped).
 pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Result<Ended, Error> {
     let mut run = RunWatch::new(&node.domain)?;
     node.ready()?;
     let t = &node.scenario.timing;
-    let silence_ns =
-        t.watchdog_ms as u64 * 1_000_000 + if node.scenario.run.mode == Mode::Realtime { 1_000_000_000 } else { 0 };
+    let silence_ns = match node.scenario.run.mode {
+        Mode::Realtime => t.plant_silence_ms as u64 * 1_000_000,
+        // the plant itself waits up to the watchdog for a command: give it the time to
+        // name a dead controller before the others take the silence for the plant's death
+        Mode::Lockstep => (t.watchdog_ms as u64 + 500) * 1_000_000,
+    };
     let started = monotonic_ns();
     let mut last_tick = started;
+    let mut dbg_prev = started;
     loop {
         let wakes = match task.wait_plan(&run) {
             WaitPlan::SpinWindow { open_ns, close_ns } if run.running.is_some() => {
@@ -344,15 +350,30 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
             _ => waker.wait(task.poll_interval()),
         };
         let now = monotonic_ns();
+        if std::env::var_os("HIL_DEBUG_LOOP").is_some() && now - dbg_prev > 100_000_000 {
+            eprintln!(
+                "{} woke {:?} at {} after {} ms",
+                node.id.name(),
+                wakes,
+                now / 1_000_000,
+                (now - dbg_prev) / 1_000_000
+            );
+        }
+        dbg_prev = now;
         if run.poll()? {
             task.warm();
             last_tick = now;
         }
-        if wakes.contains(WakeReason::Tick) {
+        if wakes.contains(WakeReason::Tick) || wakes.contains(WakeReason::Preroll) {
             last_tick = now;
         }
         let cx = Cx { now_ns: now, wakes, run: &run, stopping: node.stopping() };
-        if task.on_wake(&cx)? == Flow::Done {
+        let t_wake = monotonic_ns();
+        let flow = task.on_wake(&cx)?;
+        if std::env::var_os("HIL_DEBUG_LOOP").is_some() && monotonic_ns() - t_wake > 100_000_000 {
+            eprintln!("{} on_wake took {} ms", node.id.name(), (monotonic_ns() - t_wake) / 1_000_000);
+        }
+        if flow == Flow::Done {
             return Ok(Ended::Done);
         }
         if run.running.is_none() && !cx.stopping && now - started > node.startup_timeout_ns() {

@@ -8,7 +8,7 @@ use std::path::Path;
 
 use hil_controller::ControllerParams;
 use hil_model::{check_range, CylinderParams, RangeError};
-use hil_plant::{PlantParams, SensorParams, UncertaintyParams};
+use hil_plant::{PlantParams, SafetyParams, SensorParams, UncertaintyParams};
 use hil_trajectory::TrajectoryParams;
 use serde::{Deserialize, Serialize};
 
@@ -62,8 +62,12 @@ pub struct TimingParams {
     /// Real time: this many consecutive deadline misses mean a dead peer (valve to 0 V,
     /// run aborted).
     pub max_consecutive_misses: u32,
-    /// Lockstep: longest wait for command k before the peer is declared dead.
+    /// Lockstep: longest wait for command k before the peer is declared dead; also how long
+    /// the other services wait for a tick before they take the plant for dead.
     pub watchdog_ms: u32,
+    /// Real time: how long the controller, trajectory and logger wait for a sign of life
+    /// from the plant (a tick, a pre-roll slot) before they take it for dead and stop.
+    pub plant_silence_ms: u32,
     /// Longest wait for all peers to appear before tick 0.
     pub startup_timeout_ms: u32,
     /// Real time: time between the start announcement and tick 0.
@@ -95,6 +99,7 @@ impl Default for TimingParams {
             setpoint_lead_ticks: 4,
             max_consecutive_misses: 20,
             watchdog_ms: 2000,
+            plant_silence_ms: 50,
             startup_timeout_ms: 10000,
             start_delay_ms: 50,
             controller_wait: WaitStrategy::Block,
@@ -190,6 +195,8 @@ pub struct Scenario {
     pub logger: LoggerParams,
     /// `[faults]`
     pub faults: FaultParams,
+    /// `[safety]`: the plant's safety envelope.
+    pub safety: SafetyParams,
 }
 
 impl Default for Scenario {
@@ -207,6 +214,7 @@ impl Default for Scenario {
             trajectory: TrajectoryParams::default(),
             logger: LoggerParams::default(),
             faults: FaultParams::default(),
+            safety: SafetyParams::default(),
         }
     }
 }
@@ -361,6 +369,7 @@ impl Scenario {
         int(&mut e, "setpoint_lead_ticks", t.setpoint_lead_ticks, 1, hil_interfaces::MAX_SETPOINT_LEAD as u32, "ticks");
         int(&mut e, "max_consecutive_misses", t.max_consecutive_misses, 1, 100_000, "ticks");
         int(&mut e, "watchdog_ms", t.watchdog_ms, 10, 600_000, "ms");
+        int(&mut e, "plant_silence_ms", t.plant_silence_ms, 5, 600_000, "ms");
         int(&mut e, "startup_timeout_ms", t.startup_timeout_ms, 100, 600_000, "ms");
         int(&mut e, "start_delay_ms", t.start_delay_ms, 1, 10_000, "ms");
         int(&mut e, "spin_us", t.spin_us, 1, t.period_us / 2, "µs (at most half of timing.period_us)");
@@ -415,6 +424,9 @@ impl Scenario {
             );
         }
         section("logger", e);
+        let mut e = Vec::new();
+        self.safety.validate(&self.plant, &mut e);
+        section("safety", e);
         if all.is_empty() {
             Ok(())
         } else {

@@ -10,7 +10,7 @@ pub mod linear;
 use hil_controller::{ControllerCycle, ControllerParams};
 use hil_interfaces::EndReason;
 use hil_model::CylinderParams;
-use hil_plant::{Arrival, CycleConfig, PlantCycle, PlantParams, SensorParams, UncertaintyParams};
+use hil_plant::{Arrival, CycleConfig, PlantCycle, PlantParams, SafetyParams, SensorParams, UncertaintyParams};
 use hil_scenario::Scenario;
 use hil_trajectory::{Generator, SetpointPlan, TrajectoryParams};
 
@@ -33,6 +33,8 @@ pub struct SimConfig {
     pub period_s: f64,
     /// τ_io.
     pub io_delay_s: f64,
+    /// The plant's safety envelope (as in the processes).
+    pub safety: SafetyParams,
 }
 
 impl From<&Scenario> for SimConfig {
@@ -46,6 +48,7 @@ impl From<&Scenario> for SimConfig {
             trajectory: s.trajectory.clone(),
             period_s: s.timing.period_s(),
             io_delay_s: s.timing.io_delay_s(),
+            safety: s.safety,
         }
     }
 }
@@ -103,6 +106,7 @@ impl Sim {
             lockstep: true,
             max_consecutive_misses: 1,
             sensor_nan_at_tick: None,
+            safety: cfg.safety,
         };
         Self {
             plant: PlantCycle::new(&cfg.model, &cfg.plant, &cfg.uncertainty, &cfg.sensor, cycle),
@@ -149,6 +153,7 @@ mod tests {
             trajectory: TrajectoryParams::default(),
             period_s: 500e-6,
             io_delay_s,
+            safety: hil_plant::SafetyParams::default(),
         }
     }
 

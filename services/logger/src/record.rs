@@ -245,7 +245,7 @@ mod tests {
                 p2_pa: 0.0,
                 applied_voltage_v: 0.0,
                 status,
-                reserved: 0,
+                fault_detail: 0,
             }),
             Sample::Telemetry(Telemetry {
                 tick,

@@ -3,9 +3,10 @@
 //! hold (a miss) or fault, and integrate the rest of the period. No I/O, no clock, no
 //! allocation: the process shell and the in-process loop (`hil-sim`) drive the same code,
 //! which is what makes their streams bit-identical.
-use hil_interfaces::{plant_status, sensor_status, Command, EndReason, PlantState, SensorSample};
+use hil_interfaces::{plant_status, sensor_status, Command, EndReason, FaultDetail, PlantState, SensorSample};
 use hil_model::CylinderParams;
 
+use crate::envelope::{Envelope, SafetyParams};
 use crate::params::{PlantParams, SensorParams, UncertaintyParams};
 use crate::physics::{Plant, StateVec};
 use crate::sensor::Sensors;
@@ -22,6 +23,8 @@ pub enum Arrival {
         /// See the variant.
         plant_late: bool,
     },
+    /// A sample on the command topic broke the contract (e.g. a tick not yet sampled).
+    Invalid(FaultDetail),
 }
 
 /// What the plant does over [t_k + τ_io, t_(k+1)).
@@ -32,27 +35,31 @@ pub enum Verdict {
     /// Hold command k−1 (a deadline miss).
     Hold,
     /// Drive the valve to its safe state and end the run.
-    Fault(EndReason),
+    Fault(FaultDetail),
 }
 
 /// The miss / hold / fault / dead-peer rules of the timing contract (`interfaces/README.md`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MissRules {
     lockstep: bool,
+    valve_limit_v: f64,
     max_consecutive: u32,
     consecutive: u32,
     misses: u64,
 }
 
 impl MissRules {
-    /// Rules for a run; `max_consecutive` is `timing.max_consecutive_misses` (real time).
-    pub fn new(lockstep: bool, max_consecutive: u32) -> Self {
-        Self { lockstep, max_consecutive, consecutive: 0, misses: 0 }
+    /// Rules for a run; `max_consecutive` is `timing.max_consecutive_misses` (real time),
+    /// `valve_limit_v` the valve's range (a command beyond it breaks the contract: the
+    /// controller limits its output).
+    pub fn new(lockstep: bool, max_consecutive: u32, valve_limit_v: f64) -> Self {
+        Self { lockstep, valve_limit_v, max_consecutive, consecutive: 0, misses: 0 }
     }
 
     /// Judges command k. Returns the verdict and the [`plant_status`] bits it sets.
     ///
-    /// * A command flagged `FAULT_NON_FINITE` or with a non-finite voltage: fault.
+    /// * A command flagged `FAULT_NON_FINITE` or with a non-finite voltage: fault; one
+    ///   beyond the valve's range (more than rounding) or for a future tick: invalid input.
     /// * A miss holds k−1 and is counted. In lockstep the watchdog already waited for it:
     ///   the peer is dead. In real time `max_consecutive` misses in a row are a dead peer,
     ///   but a miss the plant caused itself (`plant_late`) does not count towards that.
@@ -60,7 +67,9 @@ impl MissRules {
         match *arrival {
             Arrival::Command(c) => {
                 if c.status & hil_interfaces::command_status::FAULT_NON_FINITE != 0 || !c.valve_voltage_v.is_finite() {
-                    (Verdict::Fault(EndReason::NonFinite), plant_status::FAULT)
+                    (Verdict::Fault(FaultDetail::CommandNonFinite), plant_status::FAULT)
+                } else if c.valve_voltage_v.abs() > self.valve_limit_v * (1.0 + 1e-9) {
+                    (Verdict::Fault(FaultDetail::CommandOutOfRange), plant_status::FAULT)
                 } else {
                     self.consecutive = 0;
                     (Verdict::Apply(c.valve_voltage_v), 0)
@@ -75,11 +84,12 @@ impl MissRules {
                     self.consecutive += 1;
                 }
                 if self.lockstep || self.consecutive >= self.max_consecutive {
-                    (Verdict::Fault(EndReason::DeadPeer), status | plant_status::FAULT)
+                    (Verdict::Fault(FaultDetail::DeadPeer), status | plant_status::FAULT)
                 } else {
                     (Verdict::Hold, status)
                 }
             }
+            Arrival::Invalid(detail) => (Verdict::Fault(detail), plant_status::FAULT),
         }
     }
 
@@ -102,6 +112,8 @@ pub struct CycleConfig {
     pub max_consecutive_misses: u32,
     /// `faults.sensor_nan_at_tick`: the position reading of this tick is NaN.
     pub sensor_nan_at_tick: Option<u64>,
+    /// `[safety]`: the envelope every sample is checked against.
+    pub safety: SafetyParams,
 }
 
 /// The result of a completed tick.
@@ -119,6 +131,8 @@ pub struct PlantCycle {
     plant: Plant,
     sensors: Sensors,
     rules: MissRules,
+    envelope: Envelope,
+    breach: Option<FaultDetail>,
     cfg: CycleConfig,
     period_ns: u64,
     u_prev: f64,
@@ -138,7 +152,9 @@ impl PlantCycle {
         Self {
             plant: Plant::new(model, plant, uncertainty),
             sensors: Sensors::new(sensor),
-            rules: MissRules::new(cfg.lockstep, cfg.max_consecutive_misses),
+            rules: MissRules::new(cfg.lockstep, cfg.max_consecutive_misses, plant.valve_limit_v),
+            envelope: Envelope::new(&cfg.safety, &uncertainty.true_cylinder(model), cfg.period_s),
+            breach: None,
             period_ns: (cfg.period_s * 1e9).round() as u64,
             cfg,
             u_prev: 0.0,
@@ -161,7 +177,7 @@ impl PlantCycle {
         if r.velocity_m_per_s.is_some() {
             status |= sensor_status::VELOCITY_VALID;
         }
-        SensorSample {
+        let sample = SensorSample {
             tick: k,
             sample_time_ns: k * self.period_ns,
             position_m: r.position_m,
@@ -171,7 +187,11 @@ impl PlantCycle {
             status,
             reserved: 0,
             published_mono_ns: 0,
-        }
+        };
+        // a non-finite reading goes to the controller (which answers 0 V, flagged) and ends
+        // the run as non-finite; every other breach ends it here, at this tick
+        self.breach = self.envelope.check(&sample, self.u_prev);
+        sample
     }
 
     /// [t_k, t_k + τ_io): command k−1 still acts.
@@ -180,19 +200,24 @@ impl PlantCycle {
     }
 
     /// Judges command k, integrates [t_k + τ_io, t_(k+1)) with what was decided and reports
-    /// the tick. A non-finite plant state after the step is a fault too.
+    /// the tick. A breach of the safety envelope at t_k, or a non-finite plant state after
+    /// the step, is a fault too.
     pub fn complete(&mut self, arrival: &Arrival) -> TickResult {
-        let (verdict, mut status) = self.rules.judge(arrival);
+        let (mut verdict, mut status) = self.rules.judge(arrival);
+        if let Some(b) = self.breach.filter(|_| !matches!(verdict, Verdict::Fault(_))) {
+            verdict = Verdict::Fault(b);
+            status |= plant_status::FAULT;
+        }
         status |= self.at_sample.1;
-        let (u_k, mut end) = match verdict {
+        let (u_k, mut detail) = match verdict {
             Verdict::Apply(u) => (self.plant.saturate(u), None),
             Verdict::Hold => (self.u_prev, None),
-            Verdict::Fault(reason) => (self.plant.safe_voltage_v(), Some(reason)),
+            Verdict::Fault(detail) => (self.plant.safe_voltage_v(), Some(detail)),
         };
         self.plant.tick_second_segment(u_k, self.cfg.period_s, self.cfg.io_delay_s);
         if !self.plant.is_finite() {
             status |= plant_status::FAULT;
-            end = end.or(Some(EndReason::NonFinite));
+            detail = detail.or(Some(FaultDetail::PlantNonFinite));
         }
         self.u_prev = u_k;
         let x = self.at_sample.0;
@@ -207,9 +232,9 @@ impl PlantCycle {
                 p2_pa: x[3],
                 applied_voltage_v: u_k,
                 status,
-                reserved: 0,
+                fault_detail: detail.map_or(0, |d| d as u32),
             },
-            end,
+            end: detail.map(FaultDetail::end_reason),
         }
     }
 
@@ -257,7 +282,7 @@ mod tests {
 
     #[test]
     fn a_command_in_time_is_applied_and_resets_the_miss_count() {
-        let mut r = MissRules::new(false, 3);
+        let mut r = MissRules::new(false, 3, 10.0);
         assert_eq!(r.judge(&MISS), (Verdict::Hold, plant_status::DEADLINE_MISS));
         assert_eq!(r.judge(&MISS).0, Verdict::Hold);
         assert_eq!(r.judge(&cmd(2, 1.5, 0)), (Verdict::Apply(1.5), 0));
@@ -269,42 +294,51 @@ mod tests {
 
     #[test]
     fn consecutive_misses_are_a_dead_peer_in_real_time() {
-        let mut r = MissRules::new(false, 3);
+        let mut r = MissRules::new(false, 3, 10.0);
         r.judge(&MISS);
         r.judge(&MISS);
         let (v, s) = r.judge(&MISS);
-        assert_eq!(v, Verdict::Fault(EndReason::DeadPeer));
+        assert_eq!(v, Verdict::Fault(FaultDetail::DeadPeer));
         assert_eq!(s, plant_status::DEADLINE_MISS | plant_status::FAULT);
     }
 
     #[test]
     fn misses_the_plant_caused_do_not_count_towards_a_dead_peer() {
-        let mut r = MissRules::new(false, 2);
+        let mut r = MissRules::new(false, 2, 10.0);
         for _ in 0..10 {
             assert_eq!(r.judge(&LATE), (Verdict::Hold, plant_status::DEADLINE_MISS | plant_status::PLANT_LATE));
         }
         assert_eq!(r.judge(&MISS).0, Verdict::Hold);
-        assert_eq!(r.judge(&MISS).0, Verdict::Fault(EndReason::DeadPeer));
+        assert_eq!(r.judge(&MISS).0, Verdict::Fault(FaultDetail::DeadPeer));
         assert_eq!(r.misses(), 12);
     }
 
     #[test]
     fn in_lockstep_one_miss_is_a_dead_peer_and_lateness_does_not_exist() {
-        let mut r = MissRules::new(true, 100);
+        let mut r = MissRules::new(true, 100, 10.0);
         let (v, s) = r.judge(&LATE);
-        assert_eq!(v, Verdict::Fault(EndReason::DeadPeer));
+        assert_eq!(v, Verdict::Fault(FaultDetail::DeadPeer));
         assert_eq!(s & plant_status::PLANT_LATE, 0);
     }
 
     #[test]
     fn a_faulted_or_non_finite_command_is_a_fault() {
-        let mut r = MissRules::new(false, 3);
-        assert_eq!(r.judge(&cmd(0, 0.0, command_status::FAULT_NON_FINITE)).0, Verdict::Fault(EndReason::NonFinite));
+        let mut r = MissRules::new(false, 3, 10.0);
+        assert_eq!(
+            r.judge(&cmd(0, 0.0, command_status::FAULT_NON_FINITE)).0,
+            Verdict::Fault(FaultDetail::CommandNonFinite)
+        );
         for u in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
-            assert_eq!(r.judge(&cmd(0, u, 0)), (Verdict::Fault(EndReason::NonFinite), plant_status::FAULT));
+            assert_eq!(r.judge(&cmd(0, u, 0)), (Verdict::Fault(FaultDetail::CommandNonFinite), plant_status::FAULT));
         }
-        // saturation is not a fault
-        assert_eq!(r.judge(&cmd(0, 1e9, command_status::SATURATED)).0, Verdict::Apply(1e9));
+        // a saturated command at the limit is applied; one beyond it breaks the contract
+        assert_eq!(r.judge(&cmd(0, -10.0, command_status::SATURATED)).0, Verdict::Apply(-10.0));
+        assert_eq!(r.judge(&cmd(0, 10.5, 0)).0, Verdict::Fault(FaultDetail::CommandOutOfRange));
+        assert_eq!(
+            r.judge(&Arrival::Invalid(FaultDetail::CommandFromTheFuture)).0,
+            Verdict::Fault(FaultDetail::CommandFromTheFuture)
+        );
+        assert_eq!(FaultDetail::CommandOutOfRange.end_reason(), EndReason::InvalidInput);
     }
 
     fn cycle(cfg: CycleConfig) -> PlantCycle {
@@ -322,6 +356,15 @@ mod tests {
         lockstep: false,
         max_consecutive_misses: 20,
         sensor_nan_at_tick: None,
+        safety: SafetyParams {
+            enabled: true,
+            position_min_m: -0.038,
+            position_max_m: 0.038,
+            pressure_margin_pa: 1e6,
+            max_velocity_m_per_s: 0.5,
+            frozen_ticks: 200,
+            frozen_min_voltage_v: 0.5,
+        },
     };
 
     #[test]
@@ -376,14 +419,35 @@ mod tests {
     }
 
     #[test]
+    fn leaving_the_envelope_ends_the_run_at_0v_with_the_limit_named() {
+        // full valve towards the upper stop: the soft limit at 38 mm trips before the stop
+        let mut c = cycle(CFG);
+        let mut end = None;
+        for k in 0..2000 {
+            let s = c.sample(k);
+            c.first_segment();
+            let r = c.complete(&cmd(k, 5.0, 0));
+            if let Some(e) = r.end {
+                assert!(s.position_m > 0.038, "{}", s.position_m);
+                assert_eq!(r.state.applied_voltage_v, 0.0);
+                assert_eq!(FaultDetail::from_wire(r.state.fault_detail), Some(FaultDetail::Position));
+                end = Some(e);
+                break;
+            }
+        }
+        assert_eq!(end, Some(EndReason::Envelope));
+    }
+
+    #[test]
     fn the_end_stop_is_reported_in_both_encodings() {
         let plant = PlantParams { initial_position_m: 0.039, ..PlantParams::default() };
+        let safety = SafetyParams { enabled: false, ..CFG.safety };
         let mut c = PlantCycle::new(
             &CylinderParams::default(),
             &plant,
             &UncertaintyParams::default(),
             &SensorParams::default(),
-            CFG,
+            CycleConfig { safety, ..CFG },
         );
         let mut seen = false;
         for k in 0..400 {

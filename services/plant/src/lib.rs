@@ -4,11 +4,13 @@
 //! owner (apply / hold / fault), driven by the process shell and by the in-process loop.
 
 pub mod cycle;
+pub mod envelope;
 pub mod params;
 pub mod physics;
 pub mod sensor;
 
 pub use cycle::*;
+pub use envelope::*;
 pub use params::*;
 pub use physics::*;
 pub use sensor::*;

@@ -45,6 +45,7 @@ pub fn cycle(s: &Scenario) -> PlantCycle {
         lockstep: s.run.mode == Mode::Lockstep,
         max_consecutive_misses: s.timing.max_consecutive_misses,
         sensor_nan_at_tick: s.faults.sensor_nan_at_tick,
+        safety: s.safety,
     };
     PlantCycle::new(&s.model, &s.plant, &s.uncertainty, &s.sensor, cfg)
 }

@@ -1,0 +1,220 @@
+//! The launcher's children: one process group it owns, every child reaped, the rest stopped
+//! when one dies, and nothing left behind.
+//!
+//! * The services run in a process group of their own (so a terminal's Ctrl-C reaches the
+//!   launcher alone, which forwards it as SIGTERM to the group), and each asks the kernel
+//!   for SIGTERM when the launcher dies (`PR_SET_PDEATHSIG`): a launcher killed with
+//!   SIGKILL leaves no orphan — each service stops cleanly (the plant's last act is 0 V).
+//! * A child that dies (a signal, or an exit code other than 0 and 3) ends the run. A dead
+//!   controller or trajectory is the plant's to detect (it ends the run as a dead peer, at
+//!   0 V); the rest get SIGTERM 3 s after the death at the latest (at once for a dead plant
+//!   or logger), and whatever still runs 5 s after it gets SIGKILL.
+//! * After a normal end (the plant exits), the others finish by themselves; whatever still
+//!   runs after 3 s gets SIGTERM, after 5 s SIGKILL. A child found stopped (SIGSTOP) then
+//!   is named as the failure.
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::process::{Child, Command, ExitStatus};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Why the run did not end as planned: which process, and how.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Failure {
+    /// `plant`, `controller`, `trajectory` or `logger`.
+    pub process: String,
+    /// e.g. `killed by signal 9 (SIGKILL)` or `exited with code 1`.
+    pub how: String,
+}
+
+/// How the children ended.
+#[derive(Debug)]
+pub struct Ended {
+    /// (name, exit status) of every child, in start order.
+    pub statuses: Vec<(&'static str, ExitStatus)>,
+    /// The first child that died, if one did.
+    pub failure: Option<Failure>,
+}
+
+/// What an exit status says, in words.
+pub fn describe(status: ExitStatus) -> String {
+    if let Some(sig) = status.signal() {
+        let name = match sig {
+            libc::SIGKILL => "SIGKILL",
+            libc::SIGTERM => "SIGTERM",
+            libc::SIGINT => "SIGINT",
+            libc::SIGSEGV => "SIGSEGV",
+            libc::SIGABRT => "SIGABRT",
+            libc::SIGHUP => "SIGHUP",
+            _ => "signal",
+        };
+        format!("killed by signal {sig} ({name})")
+    } else {
+        format!("exited with code {}", status.code().unwrap_or(-1))
+    }
+}
+
+/// Whether an exit status is a service's own, orderly end (0: clean, 3: it ended the run
+/// for a fault it detected and reported).
+fn orderly(status: ExitStatus) -> bool {
+    matches!(status.code(), Some(0) | Some(3))
+}
+
+/// The services of one run.
+pub struct Group {
+    children: Vec<(&'static str, Child, Option<ExitStatus>)>,
+    pgid: libc::pid_t,
+}
+
+impl Group {
+    /// An empty group.
+    pub fn new() -> Self {
+        Self { children: Vec::new(), pgid: 0 }
+    }
+
+    /// Starts `cmd` as the service `name`, in the group, to die with the launcher.
+    pub fn spawn(&mut self, name: &'static str, mut cmd: Command) -> std::io::Result<()> {
+        cmd.process_group(self.pgid);
+        // SAFETY: prctl is async-signal-safe; the closure only calls it and getppid.
+        unsafe {
+            cmd.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong, 0, 0, 0) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+        let child = cmd.spawn()?;
+        if self.pgid == 0 {
+            self.pgid = child.id() as libc::pid_t;
+        }
+        self.children.push((name, child, None));
+        Ok(())
+    }
+
+    /// Sends `sig` to every child still running.
+    pub fn signal(&mut self, sig: libc::c_int) {
+        for (_, child, status) in &mut self.children {
+            if status.is_none() {
+                // SAFETY: plain kill(2) on our own child's pid.
+                unsafe { libc::kill(child.id() as libc::pid_t, sig) };
+            }
+        }
+    }
+
+    fn poll(&mut self) -> Vec<(&'static str, ExitStatus)> {
+        let mut new = Vec::new();
+        for (name, child, status) in &mut self.children {
+            if status.is_none() {
+                if let Ok(Some(s)) = child.try_wait() {
+                    *status = Some(s);
+                    new.push((*name, s));
+                }
+            }
+        }
+        new
+    }
+
+    /// A child in the stopped state (SIGSTOP, or a debugger), if any.
+    fn stopped_child(&self) -> Option<&'static str> {
+        self.children.iter().filter(|c| c.2.is_none()).find_map(|(name, child, _)| {
+            let stat = std::fs::read_to_string(format!("/proc/{}/stat", child.id())).ok()?;
+            // the state follows the command name in parentheses
+            let state = stat.rsplit_once(')')?.1.split_whitespace().next()?;
+            matches!(state, "T" | "t").then_some(*name)
+        })
+    }
+
+    fn running(&self) -> usize {
+        self.children.iter().filter(|c| c.2.is_none()).count()
+    }
+
+    /// Supervises until every child is reaped. `clock_owner` is the child whose exit is the
+    /// normal end of the run; `stop` is the launcher's own stop signal.
+    pub fn supervise(mut self, clock_owner: &str, stop: &AtomicBool, quiet: bool) -> Ended {
+        let mut failure: Option<Failure> = None;
+        let mut interrupted = false;
+        // (when SIGTERM, when SIGKILL) once the end is known
+        let mut deadlines: Option<(Instant, Instant)> = None;
+        let mut terminated = false;
+        while self.running() > 0 {
+            if stop.load(Ordering::SeqCst) && !interrupted {
+                interrupted = true;
+                if !quiet {
+                    eprintln!("hil: interrupted, stopping the services (the plant's last act is 0 V)");
+                }
+                self.signal(libc::SIGTERM);
+                terminated = true;
+                let now = Instant::now();
+                deadlines.get_or_insert((now, now + Duration::from_secs(5)));
+            }
+            let mut ended = self.poll();
+            // the clock owner first: its exit makes the others' exits orderly
+            ended.sort_by_key(|(name, _)| *name != clock_owner);
+            for (name, status) in ended {
+                let now = Instant::now();
+                if !orderly(status) && failure.is_none() && !interrupted {
+                    failure = Some(Failure { process: name.into(), how: describe(status) });
+                    if !quiet {
+                        eprintln!("hil: the {name} process {}: stopping the run", describe(status));
+                    }
+                    // a dead controller or trajectory is the plant's to detect (it names the
+                    // dead peer and ends at 0 V); give it 3 s before asking it to stop
+                    let term = if name == clock_owner || name == "logger" { now } else { now + Duration::from_secs(3) };
+                    deadlines = Some((term, now + Duration::from_secs(5)));
+                } else if deadlines.is_none() {
+                    // the end of the run (the plant), or a service that ended it for a fault
+                    // it detected (exit 3: e.g. a plant gone silent): the rest follow
+                    if failure.is_none() && !interrupted {
+                        failure = self.stopped_child().map(|p| Failure {
+                            process: p.into(),
+                            how: "stopped (SIGSTOP?) and not responding".into(),
+                        });
+                    }
+                    if name == clock_owner || status.code() == Some(3) {
+                        deadlines = Some((now + Duration::from_secs(3), now + Duration::from_secs(5)));
+                    }
+                }
+            }
+            if let Some((term, kill)) = deadlines {
+                let now = Instant::now();
+                if now >= term && !terminated {
+                    self.signal(libc::SIGTERM);
+                    terminated = true;
+                }
+                if now >= kill {
+                    self.signal(libc::SIGKILL);
+                }
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let statuses = self.children.iter().map(|(n, _, s)| (*n, s.expect("reaped"))).collect();
+        Ended { statuses, failure }
+    }
+}
+
+impl Drop for Group {
+    /// A launcher that returns early (an error while starting) leaves no child behind.
+    fn drop(&mut self) {
+        if self.running() > 0 {
+            self.signal(libc::SIGKILL);
+            for (_, child, status) in &mut self.children {
+                if status.is_none() {
+                    *status = child.wait().ok();
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exit_statuses_are_described() {
+        assert_eq!(describe(ExitStatus::from_raw(9)), "killed by signal 9 (SIGKILL)");
+        assert_eq!(describe(ExitStatus::from_raw(1 << 8)), "exited with code 1");
+        assert!(orderly(ExitStatus::from_raw(3 << 8)) && orderly(ExitStatus::from_raw(0)));
+        assert!(!orderly(ExitStatus::from_raw(15)));
+    }
+}

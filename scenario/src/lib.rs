@@ -390,6 +390,7 @@ impl Scenario {
         section("model", e);
         let mut e = Vec::new();
         self.plant.validate(&self.model, &mut e);
+        self.plant.validate_step(self.timing.period_s(), self.timing.io_delay_s(), &mut e);
         section("plant", e);
         let mut e = Vec::new();
         self.uncertainty.validate(&mut e);

@@ -20,9 +20,12 @@
 //! code. The eigenvalues are computed after an exact power-of-2 balancing ([`balanced`])
 //! and agree with those of the differentiated code to ~10⁻¹¹.
 //!
-//! The loop's state is [x, ẋ, P_L] plus, where they act on the loop, u_(k−1) (only if
+//! The loop's state is [x, ẋ, P_L], the spool's [x_s, ẋ_s] if the valve has dynamics
+//! (`plant.valve.natural_frequency_hz` > 0; then the valve's flow acts through x_s and
+//! RK4 runs on all five plant states, as in `Plant::advance`), plus, where they act on the
+//! loop, u_(k−1) (only if
 //! τ_io > 0), the estimator's x_(k−1) and v_f (only if the law reads an estimated
-//! velocity) and the controller's integral (CIRC, RFC, PI, VFPI). Removed by a
+//! velocity) and the controller's integral (CIRC, RFC-I, PI, VFPI). Removed by a
 //! transformation, not by a tolerance:
 //! * the mean chamber pressure: at u = 0, the direction δP_1 = δP_2 is in the kernel of
 //!   the linearised eqs (2), (5) (the valve's two orifices have equal gains at
@@ -40,6 +43,10 @@
 //!   not an exponential mode);
 //! * Q_bias of the leakage error: a constant flow; it moves the operating point (the
 //!   integral cancels it) and only changes the modes at second order;
+//! * the valve's overlap (a dead band: zero slope exactly at null, which would cut the
+//!   valve out of the loop, while any motion works outside it) and null bias (a constant
+//!   offset of the opening, like Q_bias); the flow-gain deviation and the null leakage K_c
+//!   are in (K_c acts on P_L like C_t and damps the mean pressure, which stays decoupled);
 //! * sensor quantisation and noise: the measurement is the true state.
 
 use std::f64::consts::PI;
@@ -47,7 +54,7 @@ use std::f64::consts::PI;
 use hil_controller::{ControllerKind, ControllerParams};
 use hil_model::CylinderParams;
 use hil_plant::{segment_steps, PlantParams, SensorParams, UncertaintyParams};
-use nalgebra::{Complex, DMatrix, DVector, Matrix3, SymmetricEigen, Vector3};
+use nalgebra::{Complex, DMatrix, DVector, Matrix3, SMatrix, SVector, SymmetricEigen, Vector3};
 use serde::Serialize;
 
 /// Everything the loop's linearisation depends on.
@@ -79,13 +86,17 @@ pub enum LoopState {
     Velocity,
     /// P_L = P_1 − P_2.
     LoadPressure,
+    /// x_s: the spool position (V), with spool dynamics only.
+    SpoolPosition,
+    /// ẋ_s: the spool velocity (V/s), with spool dynamics only.
+    SpoolVelocity,
     /// u_(k−1), held over [t_k, t_k + τ_io).
     PreviousCommand,
     /// x_(k−1) of the velocity estimator.
     EstimatorPosition,
     /// v_f: the estimator's filtered velocity.
     FilteredVelocity,
-    /// The controller's integral (eq. 18 for CIRC/RFC, ∫z_1 for PI/VFPI).
+    /// The controller's integral (eq. 18 for CIRC/RFC-I, ∫z_1 for PI/VFPI).
     Integral,
 }
 
@@ -96,6 +107,8 @@ impl LoopState {
             LoopState::Position => "x",
             LoopState::Velocity => "ẋ",
             LoopState::LoadPressure => "P_L",
+            LoopState::SpoolPosition => "x_s",
+            LoopState::SpoolVelocity => "ẋ_s",
             LoopState::PreviousCommand => "u(k−1)",
             LoopState::EstimatorPosition => "x(k−1)",
             LoopState::FilteredVelocity => "v_f",
@@ -116,31 +129,44 @@ fn measured_velocity(spec: &LoopSpec, p: &ControllerParams) -> bool {
     hil_controller::use_measured_velocity(p.velocity.use_sensor, status)
 }
 
+/// Whether the law keeps an integral state (FLC and the paper's RFC do not).
+fn has_integral(kind: ControllerKind) -> bool {
+    !matches!(kind, ControllerKind::Flc | ControllerKind::Rfc)
+}
+
 /// The states of the loop for controller parameters `p`, in the Jacobian's order.
 pub fn loop_states(spec: &LoopSpec, p: &ControllerParams) -> Vec<LoopState> {
     let mut s = vec![LoopState::Position, LoopState::Velocity, LoopState::LoadPressure];
+    if spec.plant.valve.enabled() {
+        s.extend([LoopState::SpoolPosition, LoopState::SpoolVelocity]);
+    }
     if spec.io_delay_s > 0.0 {
         s.push(LoopState::PreviousCommand);
     }
     if velocity_estimated(spec, p) {
         s.extend([LoopState::EstimatorPosition, LoopState::FilteredVelocity]);
     }
-    if p.kind != ControllerKind::Flc {
+    if has_integral(p.kind) {
         s.push(LoopState::Integral);
     }
     s
 }
 
 /// Continuous linearisation ṗ = A·p + B·u of eqs (1), (2), (5) in p = [x, ẋ, P_L] for the
-/// true plant at mid-stroke: V_i = V_0i, both orifices at √((P_s − P_r)/2), leakage
-/// C_t + C_t,extra, and the slope −F_s/v_t of the unmodelled friction at ẋ = 0 if enabled.
+/// true plant at mid-stroke: V_i = V_0i, both orifices at √((P_s − P_r)/2) with the true
+/// flow gain, leakage C_t + C_t,extra plus the valve's null leakage K_c (its four edges'
+/// laminar leaks lower the load flow by K_c·P_L), and the slope −F_s/v_t of the
+/// unmodelled friction at ẋ = 0 if enabled.
 fn plant_ab(spec: &LoopSpec) -> (Matrix3<f64>, Vector3<f64>) {
     let c = spec.uncertainty.true_cylinder(&spec.model);
     let f = &spec.uncertainty.friction;
     let friction_slope = if f.enabled { -f.static_n / f.tanh_velocity_m_per_s } else { 0.0 };
     let cv = 1.0 / c.v01_m3 + 1.0 / c.v02_m3;
     let kq = c.flow_gain_m3_per_s_v_sqrt_pa * (0.5 * (c.supply_pressure_pa - c.return_pressure_pa)).sqrt();
-    let ct = c.leakage_m3_per_s_pa + spec.uncertainty.leakage_extra_m3_per_s_pa;
+    let mut ct = c.leakage_m3_per_s_pa + spec.uncertainty.leakage_extra_m3_per_s_pa;
+    if spec.uncertainty.valve_leakage_m3_per_s_pa != 0.0 {
+        ct += spec.uncertainty.valve_leakage_m3_per_s_pa;
+    }
     let be = c.bulk_modulus_pa;
     #[rustfmt::skip]
     let a = Matrix3::new(
@@ -151,16 +177,38 @@ fn plant_ab(spec: &LoopSpec) -> (Matrix3<f64>, Vector3<f64>) {
     (a, Vector3::new(0.0, 0.0, be * kq * cv))
 }
 
+/// With spool dynamics: p = [x, ẋ, P_L, x_s, ẋ_s], the valve term of the P_L row acting
+/// through x_s, and ẍ_s = ω_n²·(u − x_s) − 2ζ·ω_n·ẋ_s.
+fn plant_ab_spool(spec: &LoopSpec) -> (SMatrix<f64, 5, 5>, SVector<f64, 5>) {
+    let (a3, b3) = plant_ab(spec);
+    let v = &spec.plant.valve;
+    let w = v.omega_rad_per_s();
+    let mut a = SMatrix::<f64, 5, 5>::zeros();
+    a.fixed_view_mut::<3, 3>(0, 0).copy_from(&a3);
+    a[(2, 3)] = b3[2];
+    a[(3, 4)] = 1.0;
+    a[(4, 3)] = -w * w;
+    a[(4, 4)] = -2.0 * v.damping * w;
+    let mut b = SVector::<f64, 5>::zeros();
+    b[4] = w * w;
+    (a, b)
+}
+
 /// (Φ, Γ) of `steps` RK4 steps over `duration_s` of ṗ = A·p + B·u with u held: the exact
 /// map p ← Φ·p + Γ·u of `Plant::advance` on the linear ODE (none if `steps` = 0).
-fn rk4_segment(a: &Matrix3<f64>, b: &Vector3<f64>, duration_s: f64, steps: u32) -> (Matrix3<f64>, Vector3<f64>) {
-    let (mut phi, mut gamma) = (Matrix3::identity(), Vector3::zeros());
+fn rk4_segment<const N: usize>(
+    a: &SMatrix<f64, N, N>,
+    b: &SVector<f64, N>,
+    duration_s: f64,
+    steps: u32,
+) -> (SMatrix<f64, N, N>, SVector<f64, N>) {
+    let (mut phi, mut gamma) = (SMatrix::<f64, N, N>::identity(), SVector::<f64, N>::zeros());
     if steps == 0 || duration_s <= 0.0 {
         return (phi, gamma);
     }
     let h = duration_s / steps as f64;
     let m = a * h;
-    let (m2, id) = (m * m, Matrix3::identity());
+    let (m2, id) = (m * m, SMatrix::<f64, N, N>::identity());
     let m3 = m2 * m;
     let p = id + m + m2 / 2.0 + m3 / 6.0 + m3 * m / 24.0;
     let q = (id + m / 2.0 + m2 / 6.0 + m3 / 24.0) * b * h;
@@ -169,6 +217,35 @@ fn rk4_segment(a: &Matrix3<f64>, b: &Vector3<f64>, duration_s: f64, steps: u32) 
         phi = p * phi;
     }
     (phi, gamma)
+}
+
+/// The plant's map over one tick, p_(k+1) = Φ·p_k + Γ_prev·u_(k−1) + Γ·u_k, for the plant
+/// states ([x, ẋ, P_L], plus [x_s, ẋ_s] with spool dynamics).
+fn plant_tick(spec: &LoopSpec) -> (DMatrix<f64>, DVector<f64>, DVector<f64>) {
+    let (n1, n2) = segment_steps(spec.plant.substeps, spec.period_s, spec.io_delay_s);
+    fn maps<const N: usize>(
+        a: &SMatrix<f64, N, N>,
+        b: &SVector<f64, N>,
+        spec: &LoopSpec,
+        n1: u32,
+        n2: u32,
+    ) -> (DMatrix<f64>, DVector<f64>, DVector<f64>) {
+        let (phi1, gamma1) = rk4_segment(a, b, spec.io_delay_s, n1);
+        let (phi2, gamma2) = rk4_segment(a, b, spec.period_s - spec.io_delay_s, n2);
+        let (phi, gamma_prev) = (phi2 * phi1, phi2 * gamma1);
+        (
+            DMatrix::from_column_slice(N, N, phi.as_slice()),
+            DVector::from_column_slice(gamma_prev.as_slice()),
+            DVector::from_column_slice(gamma2.as_slice()),
+        )
+    }
+    if spec.plant.valve.enabled() {
+        let (a, b) = plant_ab_spool(spec);
+        maps(&a, &b, spec, n1, n2)
+    } else {
+        let (a, b) = plant_ab(spec);
+        maps(&a, &b, spec, n1, n2)
+    }
 }
 
 /// The law at the operating point as u_k = c_x·x + c_v·v + c_P·P_L + c_I·I with the
@@ -206,12 +283,13 @@ fn linear_law(spec: &LoopSpec, p: &ControllerParams) -> LinearLaw {
             let g2_per_v = n.bulk_modulus_pa * n.area_m2 * n.area_m2 * cv / n.mass_kg;
             let g3_per_x3 = n.bulk_modulus_pa * n.leakage_m3_per_s_pa * cv;
             let comp = match kind {
-                ControllerKind::Rfc => [0.0; 3],
+                ControllerKind::Rfc | ControllerKind::RfcIntegral => [0.0; 3],
                 _ => [0.0, g2_per_v - k1 * k2 - bk * b, (g3_per_x3 + bk) * x3_per_pl],
             };
-            // robust term of eq. (18): k_r·(z_2 − z_2(0)) + I, z_2(0) = 0
+            // robust term of eq. (18): k_r·(z_2 − z_2(0)) + I, z_2(0) = 0 (RFC: no I)
             let (robust, i_coef) = match kind {
                 ControllerKind::Flc => ([0.0; 3], 0.0),
+                ControllerKind::Rfc => ([kr * z2[0], kr * z2[1], 0.0], 0.0),
                 _ => ([kr * z2[0], kr * z2[1], 0.0], 1.0),
             };
             let c = |j: usize| (comp[j] - k3 * z3[j] - robust[j]) / g1;
@@ -226,10 +304,8 @@ pub fn jacobian(spec: &LoopSpec, controller_params: &ControllerParams) -> DMatri
     let states = loop_states(spec, controller_params);
     let n = states.len();
     let at = |s: LoopState| states.iter().position(|&x| x == s);
-    let (a, b) = plant_ab(spec);
-    let (n1, n2) = segment_steps(spec.plant.substeps, spec.period_s, spec.io_delay_s);
-    let (phi1, gamma1) = rk4_segment(&a, &b, spec.io_delay_s, n1);
-    let (phi2, gamma2) = rk4_segment(&a, &b, spec.period_s - spec.io_delay_s, n2);
+    let (phi, gamma_prev, gamma2) = plant_tick(spec);
+    let np = phi.nrows();
     let law = linear_law(spec, controller_params);
 
     // the velocity the law reads, as a row over the state
@@ -254,10 +330,8 @@ pub fn jacobian(spec: &LoopSpec, controller_params: &ControllerParams) -> DMatri
 
     let mut j = DMatrix::zeros(n, n);
     // plant: p_(k+1) = Φ_2·(Φ_1·p_k + Γ_1·u_(k−1)) + Γ_2·u_k
-    let phi = phi2 * phi1;
-    let gamma_prev = phi2 * gamma1;
-    for r in 0..3 {
-        for c in 0..3 {
+    for r in 0..np {
+        for c in 0..np {
             j[(r, c)] = phi[(r, c)];
         }
         if let Some(iu) = at(LoopState::PreviousCommand) {
@@ -428,7 +502,7 @@ pub fn beta_bound(k2: f64, k3: f64, delta: [f64; 3]) -> f64 {
 pub fn scaled(p: &ControllerParams, s: f64) -> ControllerParams {
     let mut q = *p;
     match p.kind {
-        ControllerKind::Circ | ControllerKind::Flc | ControllerKind::Rfc => {
+        ControllerKind::Circ | ControllerKind::Flc | ControllerKind::Rfc | ControllerKind::RfcIntegral => {
             q.circ.k1 *= s;
             q.circ.k2 *= s;
             q.circ.k3 *= s;
@@ -486,7 +560,10 @@ impl GainCheck {
 /// Runs the whole check for `spec`; `delta` are δ_1…δ_3 of Assumption 2 if known.
 pub fn check(spec: &LoopSpec, delta: Option<[f64; 3]>) -> GainCheck {
     let p = spec.controller;
-    let family = matches!(p.kind, ControllerKind::Circ | ControllerKind::Flc | ControllerKind::Rfc);
+    let family = matches!(
+        p.kind,
+        ControllerKind::Circ | ControllerKind::Flc | ControllerKind::Rfc | ControllerKind::RfcIntegral
+    );
     let rho = |s: f64| spectral_radius(&jacobian(spec, &scaled(&p, s)));
     let j = jacobian(spec, &p);
     let rho1 = spectral_radius(&j);

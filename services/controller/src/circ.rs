@@ -41,14 +41,25 @@ pub enum Variant {
     Circ,
     /// FLC: u = u_a + u_s1 (no integral robust term; same gains).
     Flc,
-    /// RFC: u = u_s1 + u_s2 (no model compensation u_a), both divided by the constant
-    /// nominal g_1 at mid-stroke with u > 0 and P_1 = P_2 = P_s/2 instead of g_1(u, x_3).
+    /// RFC, the paper's "linear robust feedback controller without any model compensation":
+    /// u = −[k_3·z_3 + k_r·(z_2 − z_2(0))]/g_1,mid — the linear feedback u_s1 and the
+    /// linear part of the robust term of eq. (18), without u_a and without the integral
+    /// ∫[k_r·k_2·z_2 + β·sign(z_2)] (which is neither linear, through β·sign, nor "pure
+    /// feedback" in the paper's sense). It divides by the constant nominal g_1 at
+    /// mid-stroke with u > 0 and P_1 = P_2 = P_s/2 instead of g_1(u, x_3). Without an
+    /// integrator the loop is of type 1: at a constant velocity ẋ_d it lags by
+    /// z_1 ≈ g_2/ẋ_2·ẋ_d/(k_1·(k_2·k_3 + k_r)) ≈ ẋ_d/(114 1/s) with Table 1 and the paper's
+    /// gains — the velocity-proportional errors of the paper's Tables 2–4.
     /// The error variables z_1, z_2, z_3 are those of CIRC (α_2 keeps its b·x_2 term: it
     /// is part of the error definition of eq. 12, not a compensation in u).
     Rfc,
+    /// RFC with the whole robust term of eq. (18), integral included: u = u_s1 + u_s2
+    /// divided by the same constant g_1,mid — CIRC without u_a. This was `rfc` before the
+    /// reading above; it is kept as `rfc_integral` for comparison.
+    RfcIntegral,
 }
 
-/// CIRC (or FLC/RFC) with its integral state.
+/// CIRC (or FLC/RFC/RFC with integral) with its integral state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Circ {
     variant: Variant,
@@ -69,7 +80,7 @@ impl Circ {
         Self::with_variant(Variant::Circ, gains, model, valve_limit_v, period_s)
     }
 
-    /// A member of the family: CIRC, FLC or RFC.
+    /// A member of the family: CIRC, FLC, RFC or RFC with integral.
     pub fn with_variant(
         variant: Variant,
         gains: CircGains,
@@ -125,27 +136,28 @@ impl Circ {
         let g2 = c.g2(x1, x2);
         let g3 = c.g3(x1, x3);
         let compensation = match self.variant {
-            Variant::Rfc => 0.0,
-            _ => g2 + g3 + alpha2_dot_c,
+            Variant::Rfc | Variant::RfcIntegral => 0.0,
+            Variant::Circ | Variant::Flc => g2 + g3 + alpha2_dot_c,
         };
-        // kr(z2 − z2(0)) + ∫[kr·k2·z2 + β·sign z2] of eq. (18)
+        // kr(z2 − z2(0)) + ∫[kr·k2·z2 + β·sign z2] of eq. (18); RFC keeps the linear part
         let robust = match self.variant {
             Variant::Flc => 0.0,
-            _ => kr * (z2 - z2_0) + self.integral,
+            Variant::Rfc => kr * (z2 - z2_0),
+            Variant::Circ | Variant::RfcIntegral => kr * (z2 - z2_0) + self.integral,
         };
         // u = (compensation − k3·z3 − robust)/g1; since g1 > 0 the sign of u is the sign of
         // the numerator, which selects χ1, χ2 of eq. (7).
         let numerator = compensation - k3 * z3 - robust;
         let g1 = match self.variant {
-            Variant::Rfc => self.g1_fixed,
-            _ => c.g1(numerator >= 0.0, x1, m.p1_pa, m.p2_pa).max(G1_FLOOR),
+            Variant::Rfc | Variant::RfcIntegral => self.g1_fixed,
+            Variant::Circ | Variant::Flc => c.g1(numerator >= 0.0, x1, m.p1_pa, m.p2_pa).max(G1_FLOOR),
         };
         let u_a = compensation / g1;
         let u_s1 = -k3 * z3 / g1;
         let u_s2 = -robust / g1;
         let u = u_a + u_s1 + u_s2;
 
-        if self.variant != Variant::Flc {
+        if matches!(self.variant, Variant::Circ | Variant::RfcIntegral) {
             self.integral += self.period_s * (kr * k2 * z2 + beta * signum0(z2));
         }
         let output = limit_output(u, self.valve_limit_v);
@@ -267,25 +279,32 @@ mod tests {
         let r =
             Reference { position_m: 0.0021, velocity_m_per_s: 0.012, acceleration_m_per_s2: 0.1, jerk_m_per_s3: 0.5 };
         let m2 = Measurement { position_m: 0.00203, ..m };
-        let (mut circ, mut flc, mut rfc) = (
+        let (mut circ, mut flc, mut rfc, mut rfci) = (
             Circ::with_variant(Variant::Circ, g, p, 10.0, T),
             Circ::with_variant(Variant::Flc, g, p, 10.0, T),
             Circ::with_variant(Variant::Rfc, g, p, 10.0, T),
+            Circ::with_variant(Variant::RfcIntegral, g, p, 10.0, T),
         );
-        let (c1, f1, r1) = (circ.update(&m, &r), flc.update(&m, &r), rfc.update(&m, &r));
+        let (c1, f1, r1, i1) = (circ.update(&m, &r), flc.update(&m, &r), rfc.update(&m, &r), rfci.update(&m, &r));
         // first tick: u_s2 = 0 for all, so FLC = CIRC and RFC = −k3·z3/g1(mid-stroke)
         assert_eq!(f1.u_unsaturated, c1.u_unsaturated);
         let g1_mid = p.area_m2 * 700e6 * 1.1969e-8 * (2.0 * 5e6f64.sqrt() / 3.98e-5) / 30.0;
         assert!((rfc.g1_fixed() - g1_mid).abs() < 1e-9 * g1_mid);
         assert!((r1.u_unsaturated - (-100.0 * c1.z3 / g1_mid)).abs() < 1e-12 * r1.u_unsaturated.abs().max(1.0));
         assert_eq!(r1.u_a, 0.0);
-        // second tick: FLC has no robust term; CIRC's and RFC's robust terms are equal before division
-        let (c2, f2, r2) = (circ.update(&m2, &r), flc.update(&m2, &r), rfc.update(&m2, &r));
+        assert_eq!(i1.u_unsaturated, r1.u_unsaturated);
+        // second tick: FLC has no robust term; CIRC's and RFC-I's robust terms are equal
+        // before division; RFC's is the linear k_r·(z_2 − z_2(0)) only and never integrates
+        let (c2, f2, r2, i2) = (circ.update(&m2, &r), flc.update(&m2, &r), rfc.update(&m2, &r), rfci.update(&m2, &r));
         assert_eq!(f2.u_s2, 0.0);
         assert!((f2.u_unsaturated - (c2.u_a + c2.u_s1) * c2.g1 / f2.g1).abs() < 1e-9, "{f2:?} {c2:?}");
         let robust = 1000.0 * (c2.z2 - c1.z2) + T * (1000.0 * 600.0 * c1.z2 + 80000.0 * c1.z2.signum());
-        assert!((r2.u_s2 - (-robust / g1_mid)).abs() < 1e-12, "{} vs {}", r2.u_s2, -robust / g1_mid);
+        assert!((i2.u_s2 - (-robust / g1_mid)).abs() < 1e-12, "{} vs {}", i2.u_s2, -robust / g1_mid);
         assert!((c2.u_s2 - (-robust / c2.g1)).abs() < 1e-12);
+        let linear = 1000.0 * (c2.z2 - c1.z2);
+        assert!((r2.u_s2 - (-linear / g1_mid)).abs() < 1e-12, "{} vs {}", r2.u_s2, -linear / g1_mid);
+        assert!((r2.u_unsaturated - (-(100.0 * c2.z3 + linear) / g1_mid)).abs() < 1e-12);
+        assert_eq!((rfc.integral(), flc.integral()), (0.0, 0.0));
     }
 
     #[test]

@@ -56,7 +56,7 @@ pub struct Output {
 /// static dispatch in the per-tick path).
 #[derive(Debug, Clone)]
 pub enum Controller {
-    /// CIRC, FLC or RFC: the backstepping family of eqs (10)–(18).
+    /// CIRC, FLC, RFC or RFC-I: the backstepping family of eqs (10)–(18).
     Circ(Circ),
     /// PI or VFPI.
     Pi(Pi),
@@ -71,6 +71,9 @@ impl Controller {
             ControllerKind::Circ => Controller::Circ(Circ::with_variant(Variant::Circ, g, *model, u_max, period_s)),
             ControllerKind::Flc => Controller::Circ(Circ::with_variant(Variant::Flc, g, *model, u_max, period_s)),
             ControllerKind::Rfc => Controller::Circ(Circ::with_variant(Variant::Rfc, g, *model, u_max, period_s)),
+            ControllerKind::RfcIntegral => {
+                Controller::Circ(Circ::with_variant(Variant::RfcIntegral, g, *model, u_max, period_s))
+            }
             ControllerKind::Pi => Controller::Pi(Pi::new(params.pi, false, u_max, period_s)),
             ControllerKind::Vfpi => Controller::Pi(Pi::new(params.pi, true, u_max, period_s)),
         }

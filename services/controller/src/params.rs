@@ -11,9 +11,14 @@ pub enum ControllerKind {
     Circ,
     /// Feedback linearisation: CIRC without the integral robust term, u = u_a + u_s1.
     Flc,
-    /// Linear robust feedback without model compensation: u = u_s1 + u_s2 with the
-    /// divisor g_1 fixed at its nominal mid-stroke value.
+    /// The paper's RFC, linear robust feedback without model compensation:
+    /// u = −[k_3·z_3 + k_r·(z_2 − z_2(0))]/g_1,mid (u_s1 and the linear part of eq. 18; no
+    /// integral), the divisor g_1 fixed at its nominal mid-stroke value.
     Rfc,
+    /// RFC with the whole robust term of eq. (18), integral included: u = u_s1 + u_s2 over
+    /// the same fixed g_1,mid (CIRC without u_a). Not one of the paper's five.
+    #[serde(rename = "rfc_integral")]
+    RfcIntegral,
     /// u = −(k_p·z_1 + k_i·∫z_1 dt).
     Pi,
     /// PI plus velocity feed-forward k_f·ẋ_d (eq. 30).
@@ -21,7 +26,7 @@ pub enum ControllerKind {
 }
 
 impl ControllerKind {
-    /// All kinds, in the paper's table order.
+    /// The paper's five controllers, in its table order.
     pub const ALL: [ControllerKind; 5] =
         [ControllerKind::Rfc, ControllerKind::Pi, ControllerKind::Flc, ControllerKind::Vfpi, ControllerKind::Circ];
 
@@ -31,8 +36,21 @@ impl ControllerKind {
             ControllerKind::Circ => "CIRC",
             ControllerKind::Flc => "FLC",
             ControllerKind::Rfc => "RFC",
+            ControllerKind::RfcIntegral => "RFC-I",
             ControllerKind::Pi => "PI",
             ControllerKind::Vfpi => "VFPI",
+        }
+    }
+
+    /// The control law in one line (for tables and reports).
+    pub fn law(self) -> &'static str {
+        match self {
+            ControllerKind::Circ => "u = u_a + u_s1 + u_s2 (eqs 16, 18)",
+            ControllerKind::Flc => "u = u_a + u_s1 (eq. 16 without u_s2)",
+            ControllerKind::Rfc => "u = −[k3·z3 + kr·(z2 − z2(0))]/g1,mid (no u_a, no integral)",
+            ControllerKind::RfcIntegral => "u = (u_s1 + u_s2)·g1/g1,mid (no u_a; eq. 18's integral kept)",
+            ControllerKind::Pi => "u = −(kp·z1 + ki·∫z1 dt)",
+            ControllerKind::Vfpi => "u = −(kp·z1 + ki·∫z1 dt) + kf·ẋd (eq. 30)",
         }
     }
 
@@ -42,6 +60,7 @@ impl ControllerKind {
             ControllerKind::Circ => "circ",
             ControllerKind::Flc => "flc",
             ControllerKind::Rfc => "rfc",
+            ControllerKind::RfcIntegral => "rfc_integral",
             ControllerKind::Pi => "pi",
             ControllerKind::Vfpi => "vfpi",
         }
@@ -111,7 +130,7 @@ impl Default for VelocityParams {
 pub struct ControllerParams {
     /// The control law.
     pub kind: ControllerKind,
-    /// CIRC gains (also used by FLC and RFC, as in the paper).
+    /// CIRC gains (also used by FLC, RFC and RFC-I, as in the paper).
     pub circ: CircGains,
     /// PI and VFPI gains.
     pub pi: PiGains,

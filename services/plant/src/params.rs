@@ -20,6 +20,43 @@ pub struct PlantParams {
     pub initial_p1_pa: f64,
     /// Initial pressure of chamber 2.
     pub initial_p2_pa: f64,
+    /// `[plant.valve]`: the servo valve's spool dynamics (off by default: eq. 5's
+    /// proportional valve).
+    pub valve: ValveDynamics,
+}
+
+/// Second-order spool dynamics of the servo valve between the command u and the spool
+/// position x_s (in volts of command, so that x_s = u in steady state):
+/// ẍ_s = ω_n²·(u − x_s) − 2ζ·ω_n·ẋ_s, ω_n = 2π·`natural_frequency_hz`. With
+/// `natural_frequency_hz = 0` the valve is static (x_s = u, eq. 5) and the plant has no
+/// spool states; otherwise x_s and ẋ_s are integrated in the same RK4 steps as the
+/// cylinder, and enter the gain check's linearisation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ValveDynamics {
+    /// f_n: natural frequency of the spool in Hz; 0 = static valve. Allowed 0 or
+    /// 1 ..= 20000 Hz, and ω_n·h ≤ 1 for the RK4 sub-step h = T/substeps.
+    pub natural_frequency_hz: f64,
+    /// ζ: damping ratio of the spool (dimensionless), 0.05 ..= 5.
+    pub damping: f64,
+}
+
+impl Default for ValveDynamics {
+    fn default() -> Self {
+        Self { natural_frequency_hz: 0.0, damping: 0.7 }
+    }
+}
+
+impl ValveDynamics {
+    /// Whether the spool has dynamics (otherwise x_s = u).
+    pub fn enabled(&self) -> bool {
+        self.natural_frequency_hz > 0.0
+    }
+
+    /// ω_n in rad/s.
+    pub fn omega_rad_per_s(&self) -> f64 {
+        2.0 * std::f64::consts::PI * self.natural_frequency_hz
+    }
 }
 
 impl Default for PlantParams {
@@ -32,6 +69,7 @@ impl Default for PlantParams {
             initial_position_m: 0.0,
             initial_p1_pa: 5e6,
             initial_p2_pa: 5e6,
+            valve: ValveDynamics::default(),
         }
     }
 }
@@ -85,6 +123,33 @@ impl PlantParams {
             model.supply_pressure_pa,
             "Pa (P_r ..= P_s)",
         );
+        let v = &self.valve;
+        if v.natural_frequency_hz != 0.0 {
+            check_range(errors, "valve.natural_frequency_hz", v.natural_frequency_hz, 1.0, 20000.0, "Hz (0 = static)");
+        }
+        check_range(errors, "valve.damping", v.damping, 0.05, 5.0, "(damping ratio)");
+    }
+
+    /// The spool's step-size condition ω_n·h ≤ 1 for the longest RK4 sub-step h of a tick
+    /// with period `period_s` and I/O delay `io_delay_s` (RK4 would otherwise misrepresent or
+    /// blow up the spool's fast mode).
+    pub fn validate_step(&self, period_s: f64, io_delay_s: f64, errors: &mut Vec<RangeError>) {
+        if !self.valve.enabled() {
+            return;
+        }
+        let (n1, n2) = crate::segment_steps(self.substeps.max(1), period_s, io_delay_s);
+        let h1 = if n1 > 0 { io_delay_s / n1 as f64 } else { 0.0 };
+        let h = h1.max((period_s - io_delay_s) / n2.max(1) as f64);
+        let f_max = 1.0 / (2.0 * std::f64::consts::PI * h);
+        if self.valve.natural_frequency_hz > f_max {
+            errors.push(RangeError {
+                key: "valve.natural_frequency_hz".into(),
+                message: format!(
+                    "{} is out of range: allowed ..= {f_max:.0} Hz at {} sub-steps (ω_n·h ≤ 1); raise plant.substeps",
+                    self.valve.natural_frequency_hz, self.substeps
+                ),
+            });
+        }
     }
 }
 
@@ -142,6 +207,20 @@ pub struct UncertaintyParams {
     pub leakage_extra_m3_per_s_pa: f64,
     /// Q_bias of the leakage error.
     pub leakage_bias_m3_per_s: f64,
+    /// Relative deviation of the true valve flow gain: k_t,true = k_t·(1 + this)
+    /// (dimensionless, −0.9 ..= 1).
+    pub flow_gain_deviation: f64,
+    /// K_c: null leakage of the valve in m³/(s·Pa), 0 ..= 1e-9. Each of the four metering
+    /// edges passes a laminar leak K_c·Δp at any spool position besides its orifice flow:
+    /// Q_1 = k_t·u·χ_1 + K_c·(P_s − P_1) − K_c·(P_1 − P_r) and
+    /// Q_2 = k_t·u·χ_2 + K_c·(P_2 − P_r) − K_c·(P_s − P_2), so that at null the load flow
+    /// Q_L = (Q_1 + Q_2)/2 falls by K_c·P_L (K_c is the valve's flow-pressure coefficient).
+    pub valve_leakage_m3_per_s_pa: f64,
+    /// u_d: overlap of the spool lands as a dead band of the opening in V, 0 ..= 2: the
+    /// orifices see sgn(x)·max(|x| − u_d, 0) for the spool position x (after the bias).
+    pub valve_overlap_v: f64,
+    /// u_0: null bias of the spool in V, −1 ..= 1: the spool sits at x_s + u_0.
+    pub valve_null_bias_v: f64,
 }
 
 impl UncertaintyParams {
@@ -151,6 +230,10 @@ impl UncertaintyParams {
         check_range(errors, "bulk_modulus_deviation", self.bulk_modulus_deviation, -0.9, 10.0, "(fraction)");
         check_range(errors, "leakage_extra_m3_per_s_pa", self.leakage_extra_m3_per_s_pa, 0.0, 1e-9, "m³/(s·Pa)");
         check_range(errors, "leakage_bias_m3_per_s", self.leakage_bias_m3_per_s, -1e-4, 1e-4, "m³/s");
+        check_range(errors, "flow_gain_deviation", self.flow_gain_deviation, -0.9, 1.0, "(fraction)");
+        check_range(errors, "valve_leakage_m3_per_s_pa", self.valve_leakage_m3_per_s_pa, 0.0, 1e-9, "m³/(s·Pa)");
+        check_range(errors, "valve_overlap_v", self.valve_overlap_v, 0.0, 2.0, "V");
+        check_range(errors, "valve_null_bias_v", self.valve_null_bias_v, -1.0, 1.0, "V");
         let f = &self.friction;
         check_range(errors, "friction.coulomb_n", f.coulomb_n, 0.0, 1e5, "N");
         check_range(errors, "friction.static_n", f.static_n, 0.0, 1e5, "N");
@@ -158,11 +241,18 @@ impl UncertaintyParams {
         check_range(errors, "friction.tanh_velocity_m_per_s", f.tanh_velocity_m_per_s, 1e-6, 1.0, "m/s");
     }
 
+    /// Whether the valve is eq. (5)'s ideal one (no null leakage, overlap or bias; the
+    /// flow gain may deviate).
+    pub fn valve_ideal(&self) -> bool {
+        self.valve_leakage_m3_per_s_pa == 0.0 && self.valve_overlap_v == 0.0 && self.valve_null_bias_v == 0.0
+    }
+
     /// The true cylinder parameters given the nominal ones.
     pub fn true_cylinder(&self, nominal: &CylinderParams) -> CylinderParams {
         CylinderParams {
             viscous_friction_n_s_per_m: nominal.viscous_friction_n_s_per_m * (1.0 + self.viscous_friction_deviation),
             bulk_modulus_pa: nominal.bulk_modulus_pa * (1.0 + self.bulk_modulus_deviation),
+            flow_gain_m3_per_s_v_sqrt_pa: nominal.flow_gain_m3_per_s_v_sqrt_pa * (1.0 + self.flow_gain_deviation),
             ..*nominal
         }
     }

@@ -26,6 +26,7 @@ fn realistic(kind: ControllerKind, io_delay_s: f64) -> LoopSpec {
         friction: FrictionParams { enabled: true, ..Default::default() },
         leakage_extra_m3_per_s_pa: 2e-12,
         leakage_bias_m3_per_s: 0.0,
+        ..Default::default()
     };
     s.sensor.ideal = false;
     s
@@ -47,6 +48,7 @@ fn code_step(
     let (x, v, p1, p2) = (get(LoopState::Position), get(LoopState::Velocity), pm + 0.5 * pl, pm - 0.5 * pl);
     let mut plant = Plant::new(&spec.model, &spec.plant, &spec.uncertainty);
     plant.set_state([x, v, p1, p2]);
+    plant.set_spool([get(LoopState::SpoolPosition), get(LoopState::SpoolVelocity)]);
     let mut est = VelocityEstimator::new(spec.period_s, params.velocity.filter_cutoff_hz);
     est.set_state([get(LoopState::EstimatorPosition), get(LoopState::FilteredVelocity)]);
     let mut ctrl = Controller::new(params, &spec.model, spec.period_s);
@@ -64,6 +66,8 @@ fn code_step(
             LoopState::Position => p[0],
             LoopState::Velocity => p[1],
             LoopState::LoadPressure => p[2] - p[3],
+            LoopState::SpoolPosition => plant.spool()[0],
+            LoopState::SpoolVelocity => plant.spool()[1],
             LoopState::PreviousCommand => u,
             LoopState::EstimatorPosition => e[0],
             LoopState::FilteredVelocity => e[1],
@@ -80,7 +84,8 @@ fn step_size(kind: ControllerKind, w: LoopState) -> f64 {
         LoopState::Position | LoopState::EstimatorPosition => 1e-6,
         LoopState::Velocity | LoopState::FilteredVelocity => 1e-5,
         LoopState::LoadPressure => 1e3,
-        LoopState::PreviousCommand => 1e-2,
+        LoopState::PreviousCommand | LoopState::SpoolPosition => 1e-2,
+        LoopState::SpoolVelocity => 10.0,
         LoopState::Integral => 30.0,
     }
 }
@@ -152,10 +157,29 @@ fn cases() -> Vec<(&'static str, LoopSpec)> {
         ("CIRC nominal τ=100µs", spec(ControllerKind::Circ, 100e-6)),
         ("FLC nominal τ=250µs", spec(ControllerKind::Flc, 250e-6)),
         ("RFC realistic τ=100µs", realistic(ControllerKind::Rfc, 100e-6)),
+        ("RFC-I realistic τ=100µs", realistic(ControllerKind::RfcIntegral, 100e-6)),
         ("CIRC realistic τ=100µs", realistic(ControllerKind::Circ, 100e-6)),
         ("PI nominal τ=100µs", spec(ControllerKind::Pi, 100e-6)),
         ("VFPI realistic τ=0", realistic(ControllerKind::Vfpi, 0.0)),
+        ("CIRC spool 800 Hz τ=100µs", spool(ControllerKind::Circ, 800.0, 100e-6)),
+        ("PI spool 300 Hz, valve errors, τ=100µs", valve_errors(spool(ControllerKind::Pi, 300.0, 100e-6))),
+        ("RFC valve errors realistic τ=100µs", valve_errors(realistic(ControllerKind::Rfc, 100e-6))),
     ]
+}
+
+/// Spool dynamics at `hz` (ζ = 0.7) on the nominal plant.
+fn spool(kind: ControllerKind, hz: f64, io_delay_s: f64) -> LoopSpec {
+    let mut s = spec(kind, io_delay_s);
+    s.plant.valve.natural_frequency_hz = hz;
+    s.plant.valve.damping = 0.7;
+    s
+}
+
+/// The valve's linearisable errors: flow gain −15 %, null leakage K_c = 1e-12.
+fn valve_errors(mut s: LoopSpec) -> LoopSpec {
+    s.uncertainty.flow_gain_deviation = -0.15;
+    s.uncertainty.valve_leakage_m3_per_s_pa = 1e-12;
+    s
 }
 
 #[test]
@@ -303,4 +327,39 @@ fn known_unstable_loops_are_refused() {
         println!("{name}: ρ = {:.5}", c.spectral_radius);
         assert!(!c.stable() && c.stable_scale_max.is_none(), "{name}: {c:?}");
     }
+}
+
+/// A slow spool is a lag in the loop: at the paper's gains CIRC and FLC become unstable below
+/// a few hundred Hz (the rig's Fig. 5 shows a smooth input, so its valve was fast), and a
+/// fast spool leaves the verdict of the static valve. The prediction holds in the loop:
+/// a simulated run with the slow spool chatters at the valve's limits.
+#[test]
+fn slow_spool_dynamics_are_predicted_unstable() {
+    for kind in [ControllerKind::Circ, ControllerKind::Flc] {
+        let fast = check(&spool(kind, 2000.0, 100e-6), None);
+        let slow = check(&spool(kind, 150.0, 100e-6), None);
+        println!("{}: ρ = {:.5} at 2 kHz, {:.5} at 150 Hz", kind.label(), fast.spectral_radius, slow.spectral_radius);
+        assert!(fast.stable(), "{fast:?}");
+        assert!(!slow.stable(), "{slow:?}");
+        // the growing mode involves the spool
+        let m = &slow.modes[0];
+        assert!(m.magnitude > 1.0);
+        assert!(
+            m.dominant_states.iter().any(|p| matches!(p.state, LoopState::SpoolPosition | LoopState::SpoolVelocity)),
+            "{m:?}"
+        );
+    }
+    // the boundary in f_n for CIRC, by bisection on the check
+    let rho = |hz: f64| check(&spool(ControllerKind::Circ, hz, 100e-6), None).spectral_radius;
+    let (mut lo, mut hi) = (150.0, 2000.0);
+    while hi - lo > 1.0 {
+        let mid = 0.5 * (lo + hi);
+        if rho(mid) < 1.0 {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    println!("CIRC at the paper's gains needs f_n ≥ {hi:.0} Hz (ζ = 0.7, τ_io = 100 µs)");
+    assert!(hi > 200.0 && hi < 1500.0, "{hi}");
 }

@@ -91,6 +91,8 @@ pub const PROFILES: [Profile; 3] = [
 pub struct Cell {
     /// Controller.
     pub controller: String,
+    /// Its control law, in one line.
+    pub law: String,
     /// Our indices (mm).
     pub me_mm: Option<f64>,
     /// μ.
@@ -141,6 +143,8 @@ pub struct TableResult {
 pub struct CompareResult {
     /// The base scenario every run derives from.
     pub base_scenario: String,
+    /// (controller, its control law) in the tables' order.
+    pub laws: Vec<(String, String)>,
     /// Tables 2–4.
     pub tables: Vec<TableResult>,
 }
@@ -279,6 +283,7 @@ pub fn run(
             let (_, ki, s, dir) = &work[i];
             cells.push(Cell {
                 controller: ControllerKind::ALL[*ki].label().into(),
+                law: ControllerKind::ALL[*ki].law().into(),
                 me_mm: cols[0][row],
                 mu_mm: cols[1][row],
                 sigma_mm: cols[2][row],
@@ -304,9 +309,14 @@ pub fn run(
             cells,
         });
     }
-    let result = CompareResult { base_scenario: base.to_toml(), tables };
+    let laws = ControllerKind::ALL.iter().map(|k| (k.label().to_string(), k.law().to_string())).collect();
+    let result = CompareResult { base_scenario: base.to_toml(), laws, tables };
     for t in &result.tables {
         print_table(t);
+    }
+    println!();
+    for (label, law) in &result.laws {
+        println!("{label:<6}{law}");
     }
     std::fs::create_dir_all(&out).with_context(|| out.display().to_string())?;
     let json = out.join("compare.json");
@@ -383,6 +393,11 @@ Indices of eqs (31)–(33) over the paper's windows; the paper's experimental va
             body += "</tr>";
         }
         body += "</table>";
+        body += "<p>";
+        for c in &t.cells {
+            body += &format!("{}: {}<br>", esc(&c.controller), esc(&c.law));
+        }
+        body += "</p>";
         let rows: Vec<(String, Vec<TickRow>)> = t
             .cells
             .iter()

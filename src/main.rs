@@ -8,6 +8,7 @@
 mod bench;
 mod compare;
 mod exit;
+mod fit;
 mod gains;
 mod launch;
 mod report;
@@ -63,6 +64,9 @@ enum Command {
         #[arg(long)]
         force: bool,
     },
+    /// Fit plant options (any numeric scenario keys, within bounds) to target indices —
+    /// Tables 2–4 by default — by running the loop in process; writes the fitted scenario.
+    Fit(fit::Args),
     /// Check the gains: Theorem 1 (Λ of eq. 29, β of eq. 26) and the sampled-data loop.
     CheckGains {
         #[command(flatten)]
@@ -148,6 +152,7 @@ fn main() -> ExitCode {
             let durations = durations.unwrap_or_else(|| compare::PROFILES.iter().map(|p| p.duration_s).collect());
             exit::code(None, compare::run(&scenario, &durations, jobs, out, force))
         }
+        Command::Fit(a) => exit::code(Some("fit"), fit::run(&a)),
         Command::CheckGains { scenario, delta, all, json } => check_gains(&scenario, delta, all, json),
         Command::Scenario { scenario } => match scenario.load_or_report() {
             Ok(s) => {

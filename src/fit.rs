@@ -5,7 +5,8 @@
 //!
 //! Objective, over the target cells c and the chosen indices i (ME by default):
 //! J = mean_(c,i) ln(ours_(c,i)/target_(c,i))² + mean over the pairs of each table column
-//! whose target order is a < b of max(0, ln(ours_a/ours_b) + ln 1.05)²,
+//! whose target order is a < b of max(0, ln(ours_a/ours_b) + m_ab)², with the margin
+//! m_ab = min(ln 1.05, ½·ln(target_b/target_a)),
 //! so that J is scale-free (the indices span 0.008 … 1.4 mm) and an inverted ranking costs
 //! even where both values are close to their targets. A run that faults counts as 100 mm.
 //!
@@ -74,7 +75,12 @@ impl Param {
 
     /// The value at t ∈ [0, 1].
     pub fn value(&self, t: f64) -> f64 {
-        let t = t.clamp(0.0, 1.0);
+        if t <= 0.0 {
+            return self.lo;
+        }
+        if t >= 1.0 {
+            return self.hi;
+        }
         if self.log_scale() {
             (self.lo.ln() + t * (self.hi.ln() - self.lo.ln())).exp()
         } else {
@@ -200,6 +206,9 @@ fn index_of(name: &str) -> Option<usize> {
     }
 }
 
+/// ln 1.05: the separation the ranking penalty asks of two cells in the target's order.
+const MARGIN: f64 = 0.04879016416943205;
+
 /// The value a faulted run counts as (mm).
 const FAILED_MM: f64 = 100.0;
 
@@ -267,7 +276,6 @@ impl Problem {
                 n += 1;
             }
         }
-        let margin = 1.05f64.ln();
         let (mut order, mut pairs) = (0.0, 0usize);
         for a in 0..self.targets.len() {
             for b in 0..self.targets.len() {
@@ -275,7 +283,11 @@ impl Problem {
                     continue;
                 }
                 for &i in &self.indices {
-                    if self.targets[a].indices[i] < self.targets[b].indices[i] {
+                    let (ta, tb) = (self.targets[a].indices[i], self.targets[b].indices[i]);
+                    if ta < tb {
+                        // the margin never exceeds half the targets' own separation, so the
+                        // targets themselves cost nothing
+                        let margin = MARGIN.min(0.5 * (tb / ta).ln());
                         order += ((value(a, i) / value(b, i)).ln() + margin).max(0.0).powi(2);
                         pairs += 1;
                     }
@@ -334,9 +346,8 @@ pub fn round4(v: f64) -> f64 {
     if v == 0.0 || !v.is_finite() {
         return v;
     }
-    let e = v.abs().log10().floor() as i32 - 3;
-    let f = 10f64.powi(e);
-    (v / f).round() * f
+    // through the decimal text: the nearest double to the four-digit number
+    format!("{v:.3e}").parse().expect("a formatted float parses")
 }
 
 /// The result of a fit.
@@ -576,6 +587,19 @@ mod tests {
         assert_ne!(a, initial_simplex(&[0.5, 0.9], 8));
     }
 
+    impl Problem {
+        fn clone_empty(&self) -> Problem {
+            Problem {
+                targets: vec![],
+                params: vec![],
+                sets: vec![],
+                indices: self.indices.clone(),
+                jobs: 1,
+                evaluations: AtomicUsize::new(0),
+            }
+        }
+    }
+
     #[test]
     fn the_objective_is_zero_on_target_and_penalises_inverted_ranks() {
         let t = |c: &str, v: f64| Target {
@@ -592,8 +616,10 @@ mod tests {
             jobs: 1,
             evaluations: AtomicUsize::new(0),
         };
-        // on target: only the 5 % margin of the order term remains, and it is satisfied
+        // on target the order term is satisfied, also for targets closer than the 5 % margin
         assert_eq!(p.objective(&[Some([1.0; 3]), Some([2.0; 3])]), 0.0);
+        let close = Problem { targets: vec![t("A", 1.0), t("B", 1.01)], ..p.clone_empty() };
+        assert_eq!(close.objective(&[Some([1.0; 3]), Some([1.01; 3])]), 0.0);
         // the same log errors, swapped order, cost more
         let right = p.objective(&[Some([1.2; 3]), Some([1.6; 3])]);
         let wrong = p.objective(&[Some([1.7; 3]), Some([1.6; 3])]);

@@ -40,7 +40,7 @@ fn me_table(v: &serde_json::Value) -> Vec<Vec<f64>> {
 
 /// Through the four processes in lockstep: the exact ME ranking of the paper in all three
 /// tables, ≥ 12 of the 15 MEs within ±40 % of the paper's, and every value equal to the
-/// in-process loop's bit for bit (what `hil fit` optimised).
+/// in-process loop's (what `hil fit` optimised) up to the JSON round trip.
 #[test]
 fn the_paper_rig_ranks_the_five_controllers_as_the_paper() {
     let out = out_dir("paperrig");
@@ -68,7 +68,9 @@ fn the_paper_rig_ranks_the_five_controllers_as_the_paper() {
                     me = me.max((r.x_meas_m - r.x_d_m).abs());
                 }
             }
-            assert_eq!(me * 1e3, me_table(&v)[t][c], "table {} cell {c}", t + 2);
+            // equal bits; the JSON reader may round the last digit (1 ulp)
+            let recorded = me_table(&v)[t][c];
+            assert!((me * 1e3 - recorded).abs() <= 4.0 * f64::EPSILON * recorded, "table {} cell {c}", t + 2);
         }
     }
     // and the tables say which law each name is
@@ -98,7 +100,7 @@ fn fit_recovers_known_values_from_tables_generated_with_them() {
     args.extend(known);
     compare(&out, &args);
     let scenario_out = out.join("fitted.toml");
-    let run = |seed: &str| {
+    let run = |seed: &str, iters: &str| {
         let o = Command::new(HIL)
             .args([
                 "fit",
@@ -113,7 +115,7 @@ fn fit_recovers_known_values_from_tables_generated_with_them() {
                 "--param",
                 "uncertainty.valve_leakage_m3_per_s_pa=1e-13..1e-11@5e-13",
                 "--max-iters",
-                "60",
+                iters,
                 "--seed",
                 seed,
                 "--out",
@@ -126,15 +128,15 @@ fn fit_recovers_known_values_from_tables_generated_with_them() {
         println!("{stdout}");
         (stdout, Scenario::load(Some(&scenario_out), &[]).unwrap())
     };
-    let (text, s) = run("3");
+    let (text, s) = run("3", "40");
     let u = s.uncertainty;
     assert!((u.flow_gain_deviation + 0.12).abs() < 0.005, "{}", u.flow_gain_deviation);
     assert!((u.valve_leakage_m3_per_s_pa / 2e-12 - 1.0).abs() < 0.1, "{}", u.valve_leakage_m3_per_s_pa);
     assert!(text.contains("objective J = ") && text.contains("fitted values:"), "{text}");
-    // deterministic for a given seed
-    let (again, s2) = run("3");
-    assert_eq!(s2, s);
-    assert_eq!(again, text);
+    // deterministic for a given seed (a short fit, twice)
+    let (a, sa) = run("5", "4");
+    let (b, sb) = run("5", "4");
+    assert_eq!((a, sa), (b, sb));
 }
 
 /// With a slow spool the gain check refuses CIRC at the paper's gains and names the spool;

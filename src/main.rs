@@ -6,6 +6,7 @@
 //! the summary the logger wrote. `hil scenario` prints the effective scenario as TOML.
 
 mod bench;
+mod clean;
 mod compare;
 mod exit;
 mod fit;
@@ -92,6 +93,8 @@ enum Command {
     /// The answering side of the bench's IPC baseline.
     #[command(hide = true)]
     BenchPeer(bench::PeerArgs),
+    /// List what runs left in shared memory; `--yes` removes the stale (never a live run).
+    Clean(clean::Args),
     /// Send a new target to the trajectory of a running Ruckig scenario.
     Target(target::Args),
     /// The plant process (see `hil-plant --help`).
@@ -147,7 +150,12 @@ static ALLOCATOR: hil_runtime::CountingAllocator = hil_runtime::CountingAllocato
 
 fn main() -> ExitCode {
     hil_runtime::init_logging();
-    match Cli::parse().command {
+    let cli = Cli::parse();
+    // what dead runs left behind goes first (never a live run's: see `hil clean`)
+    if matches!(cli.command, Command::Run { .. } | Command::Compare { .. } | Command::Bench(_) | Command::Fit(_)) {
+        clean::sweep();
+    }
+    match cli.command {
         Command::Run { scenario, out, domain, force } => exit::code(None, launch::run(&scenario, out, domain, force)),
         Command::Compare { scenario, durations, jobs, out, force } => {
             let durations = durations.unwrap_or_else(|| compare::PROFILES.iter().map(|p| p.duration_s).collect());
@@ -163,6 +171,7 @@ fn main() -> ExitCode {
             Err(code) => code,
         },
         Command::Target(a) => exit::code(None, target::run(&a)),
+        Command::Clean(a) => clean::run(&a),
         Command::Bench(a) => exit::code(Some("bench"), bench::run(&a)),
         Command::BenchPeer(a) => bench::peer(&a),
         Command::Plant(a) => hil_plant_node::main(a),

@@ -136,7 +136,33 @@ impl Group {
         // (when SIGTERM, when SIGKILL) once the end is known
         let mut deadlines: Option<(Instant, Instant)> = None;
         let mut terminated = false;
+        let mut stopped_since: Option<(&'static str, Instant)> = None;
+        let mut last_stop_check = Instant::now();
         while self.running() > 0 {
+            // a child held stopped (SIGSTOP) for 2 s is as good as dead: a stopped logger
+            // would otherwise let the run go on unrecorded, a stopped plant hold the others
+            if last_stop_check.elapsed() >= Duration::from_millis(100) && deadlines.is_none() {
+                last_stop_check = Instant::now();
+                match (self.stopped_child(), stopped_since) {
+                    (Some(name), Some((n, since))) if n == name && since.elapsed() >= Duration::from_secs(2) => {
+                        if failure.is_none() && !interrupted {
+                            failure = Some(Failure {
+                                process: name.into(),
+                                how: "stopped (SIGSTOP?) and not responding".into(),
+                            });
+                            if !quiet {
+                                eprintln!("hil: the {name} process is stopped and not responding: stopping the run");
+                            }
+                        }
+                        self.signal(libc::SIGTERM);
+                        terminated = true;
+                        deadlines = Some((Instant::now(), Instant::now() + Duration::from_secs(3)));
+                    }
+                    (Some(name), Some((n, _))) if n == name => {}
+                    (Some(name), _) => stopped_since = Some((name, Instant::now())),
+                    (None, _) => stopped_since = None,
+                }
+            }
             if stop.load(Ordering::SeqCst) && !interrupted {
                 interrupted = true;
                 if !quiet {
@@ -169,6 +195,9 @@ impl Group {
                             process: p.into(),
                             how: "stopped (SIGSTOP?) and not responding".into(),
                         });
+                        if let (Some(f), false) = (&failure, quiet) {
+                            eprintln!("hil: the {} process is {}: stopping the run", f.process, f.how);
+                        }
                     }
                     if name == clock_owner || status.code() == Some(3) {
                         deadlines = Some((now + Duration::from_secs(3), now + Duration::from_secs(5)));

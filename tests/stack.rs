@@ -132,6 +132,7 @@ fn services_run_alone_in_separate_processes() {
     assert_eq!(s["ticks"], 2000);
     assert_eq!(s["end_reason"], "completed");
     assert_eq!(s["samples"]["lost"], 0);
+    remove_domain(&domain);
 }
 
 #[test]
@@ -160,6 +161,7 @@ fn a_dead_controller_drives_the_valve_to_0v_and_is_recorded() {
     let status: u32 = last["plant_status"].parse().unwrap();
     assert!(status & 8 != 0, "FAULT bit in the last plant status {status}");
     assert!(rows.len() > 100);
+    remove_domain(&domain);
 }
 
 #[test]
@@ -192,6 +194,7 @@ fn a_plant_without_peers_gives_up_with_a_clear_message() {
     assert_eq!(o.status.code(), Some(1));
     let e = stderr(&o);
     assert!(e.contains("controller, trajectory, logger") && e.contains("timing.startup_timeout_ms"), "{e}");
+    remove_domain(&domain);
 }
 
 #[test]

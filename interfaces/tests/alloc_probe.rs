@@ -24,7 +24,8 @@ static A: Counting = Counting;
 
 #[test]
 fn probe() {
-    let d = Domain::open(&format!("probe{}", std::process::id()), "probe", false).unwrap();
+    let domain = format!("probe{}", std::process::id());
+    let d = Domain::open(&domain, "probe", false).unwrap();
     let sub = d.subscriber(&topic::SENSOR, 8).unwrap();
     let publ = d.publisher(&topic::SENSOR).unwrap();
     let l = d.waker(ServiceId::Controller).unwrap();
@@ -76,4 +77,7 @@ fn probe() {
         }),
         0.0
     );
+    drop((sub, publ, l, n, d));
+    hil_interfaces::cleanup::remove(&domain).unwrap();
+    assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());
 }

@@ -81,3 +81,28 @@ pub fn f(row: &HashMap<String, String>, col: &str) -> f64 {
 pub fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).to_string()
 }
+
+/// Removes what a test's domain left in shared memory and checks nothing of it is left.
+pub fn remove_domain(domain: &str) {
+    if let Err(e) = hil_interfaces::cleanup::remove(domain) {
+        panic!("{e}");
+    }
+    let left = hil_interfaces::cleanup::inspect(domain);
+    assert!(left.files.is_empty(), "domain {domain} left {:?}", left.files);
+}
+
+/// Pids of the processes whose command line holds `--domain <domain>` (and `name`, if given).
+pub fn pids_of(domain: &str, name: Option<&str>) -> Vec<i32> {
+    let mut v = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else { continue };
+        let Ok(raw) = std::fs::read(e.path().join("cmdline")) else { continue };
+        let args: Vec<String> = raw.split(|b| *b == 0).map(|a| String::from_utf8_lossy(a).to_string()).collect();
+        let in_domain = args.windows(2).any(|w| w[0] == "--domain" && w[1] == domain);
+        let named = name.is_none_or(|n| args.get(1).is_some_and(|a| a == n));
+        if in_domain && named && args.first().is_some_and(|a| a.ends_with("hil")) {
+            v.push(pid);
+        }
+    }
+    v
+}

@@ -1,0 +1,139 @@
+//! The fault matrix: every service × {SIGKILL, SIGSTOP} × {real time, lockstep}, at a
+//! seeded random moment of a run started by `hil run`. Each case checks that the launcher
+//! exits with 3 naming the process and how it failed, that no process and nothing of the
+//! domain is left, that the valve ended at 0 V wherever the plant lived, that the record
+//! holds the run up to the fault, and that a new run works right after.
+mod common;
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::*;
+
+/// One case; `seed` picks the moment (printed, so a failure can be rerun).
+fn case(victim: &str, signal: i32, mode: &str, seed: u64) {
+    let delay_ms = 700 + (seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407) >> 33) % 900;
+    let (domain, out) = (unique_domain(&format!("f{victim}")), out_dir(&format!("f{victim}")));
+    let tag = format!("{victim} signal {signal} {mode} after {delay_ms} ms (seed {seed})");
+    println!("case: {tag}");
+    let mut launcher = Command::new(HIL)
+        .args(["run", "--domain", &domain, "--out"])
+        .arg(&out)
+        .args(["--mode", mode, "--duration", "60", "--set", "timing.watchdog_ms=500"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(delay_ms));
+    let pids = pids_of(&domain, Some(victim));
+    assert_eq!(pids.len(), 1, "{tag}: the {victim} process ({pids:?})");
+    // SAFETY: kill(2) on a process of this test's run.
+    unsafe { libc::kill(pids[0], signal) };
+    let killed = Instant::now();
+    let status = loop {
+        if let Some(s) = launcher.try_wait().unwrap() {
+            break s;
+        }
+        assert!(killed.elapsed() < Duration::from_secs(20), "{tag}: the launcher did not exit");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let took = killed.elapsed();
+    let o = launcher.wait_with_output().unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    println!("{tag}: launcher exit {status} {:.2} s after the signal", took.as_secs_f64());
+    assert_eq!(status.code(), Some(3), "{tag}\n{stderr}");
+    assert!(took < Duration::from_secs(10), "{tag}: took {took:?}");
+    let how = if signal == libc::SIGKILL { "SIGKILL" } else { "stopped" };
+    assert!(
+        stderr.contains(&format!("the {victim} process")) && stderr.contains(how),
+        "{tag}: cause not named\n{stderr}"
+    );
+    assert!(pids_of(&domain, None).is_empty(), "{tag}: processes left: {:?}", pids_of(&domain, None));
+    let left = hil_interfaces::cleanup::inspect(&domain);
+    assert!(left.files.is_empty(), "{tag}: shared memory left {:?}", left.files);
+    if victim != "logger" {
+        let s = summary(&out);
+        assert_eq!(s["failure"]["process"], victim, "{tag}");
+        if victim != "plant" {
+            assert_eq!(s["final_valve_voltage_v"], 0.0, "{tag}: the plant's last act is 0 V");
+            assert!(stdout.contains(&format!("failed: the {victim} process")), "{tag}\n{stdout}");
+        }
+        let rows = ticks(&out);
+        assert!(rows.len() as u64 >= s["ticks"].as_u64().unwrap().saturating_sub(1), "{tag}: record incomplete");
+        assert!(!rows.is_empty(), "{tag}");
+    }
+}
+
+fn seed() -> u64 {
+    std::env::var("HIL_FAULT_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or_else(|| {
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
+    })
+}
+
+fn matrix(mode: &str) {
+    let base = seed();
+    println!("fault matrix {mode}: HIL_FAULT_SEED={base}");
+    for (i, victim) in ["plant", "controller", "trajectory", "logger"].into_iter().enumerate() {
+        for (j, signal) in [libc::SIGKILL, libc::SIGSTOP].into_iter().enumerate() {
+            case(victim, signal, mode, base.wrapping_add((i * 2 + j) as u64));
+        }
+    }
+    // and a run right after works
+    let out = out_dir("after");
+    let o = hil_run(&out, &["--mode", "lockstep", "--duration", "0.5"]);
+    assert!(o.status.success(), "{}", common::stderr(&o));
+}
+
+#[test]
+fn every_service_killed_or_stopped_in_real_time_ends_the_run_cleanly() {
+    matrix("realtime");
+}
+
+#[test]
+fn every_service_killed_or_stopped_in_lockstep_ends_the_run_cleanly() {
+    matrix("lockstep");
+}
+
+#[test]
+fn sigterm_and_sighup_are_clean_stops() {
+    for signal in [libc::SIGTERM, libc::SIGHUP] {
+        let (domain, out) = (unique_domain("term"), out_dir("term"));
+        let mut launcher = Command::new(HIL)
+            .args(["run", "--domain", &domain, "--out"])
+            .arg(&out)
+            .args(["--duration", "60"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(1200));
+        // the plant alone: it stops at a tick boundary, at 0 V, and the run ends cleanly
+        let plant = pids_of(&domain, Some("plant"));
+        // SAFETY: kill(2) on a process of this test's run.
+        unsafe { libc::kill(plant[0], signal) };
+        let status = launcher.wait().unwrap();
+        assert_eq!(status.code(), Some(0), "signal {signal}");
+        let s = summary(&out);
+        assert_eq!(s["end_reason"], "interrupted", "signal {signal}");
+        assert_eq!(s["final_valve_voltage_v"], 0.0);
+        assert_eq!(ticks(&out).len() as u64, s["ticks"].as_u64().unwrap());
+        assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());
+    }
+}
+
+#[test]
+fn an_envelope_breach_ends_the_run_at_0v_with_the_limit_named() {
+    for (set, detail) in [("safety.position_max_m=0.005", "position"), ("safety.max_velocity_m_per_s=0.01", "velocity")]
+    {
+        let out = out_dir("env");
+        let o = hil_run(&out, &["--mode", "lockstep", "--duration", "3", "--set", set, "--set", "sensor.ideal=false"]);
+        assert_eq!(o.status.code(), Some(3), "{set}: {}", common::stderr(&o));
+        let s = summary(&out);
+        assert_eq!(s["end_reason"], "envelope", "{set}");
+        assert_eq!(s["final_valve_voltage_v"], 0.0);
+        let e = common::stderr(&o);
+        assert!(e.contains(detail), "{set}: the breach is named\n{e}");
+        let last = ticks(&out).pop().unwrap();
+        assert_eq!(f(&last, "u_applied_v"), 0.0, "{set}");
+    }
+}

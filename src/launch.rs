@@ -144,6 +144,7 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
         }
     }
 
+    let progress = if quiet { None } else { crate::progress::start(domain) };
     // Supervise: the run ends when the plant exits. A service that dies first ends it too.
     let mut interrupted = false;
     let mut early_failure: Option<String> = None;
@@ -179,6 +180,9 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
     for s in services.iter_mut() {
         s.stop();
     }
+    if let Some(p) = progress {
+        p.stop();
+    }
     if let Some(e) = &early_failure {
         eprintln!("hil: {e}");
     }
@@ -191,10 +195,17 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
                 None
             }
         },
-        Err(_) => {
-            eprintln!("hil: no summary was written ({})", summary_path.display());
-            None
-        }
+        // the logger is gone: summarise the rows it flushed (end_reason "partial")
+        Err(_) => match crate::summarize::rebuild(out) {
+            Ok(summary) => {
+                eprintln!("hil: the logger wrote no summary; rebuilt it from ticks.csv ({} rows)", summary.ticks);
+                Some(summary)
+            }
+            Err(e) => {
+                eprintln!("hil: no summary was written ({}): {e:#}", summary_path.display());
+                None
+            }
+        },
     };
     let all_ok = services.iter().all(|s| s.status.is_some_and(|x| x.success()));
     if !all_ok && !quiet {
@@ -207,7 +218,7 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
     Ok(Outcome { ok: all_ok && summary.is_some(), summary })
 }
 
-fn print_summary(v: &Summary, out: &Path) {
+pub(crate) fn print_summary(v: &Summary, out: &Path) {
     let fmt = |x: Option<f64>, prec: usize| x.map_or("-".to_string(), |x| format!("{x:.prec$}"));
     println!();
     println!("run {}  mode {}  ticks {}/{}  end {}", out.display(), v.mode, v.ticks, v.ticks_planned, v.end_reason);

@@ -7,10 +7,14 @@
 
 mod bench;
 mod compare;
+mod domains;
 mod exit;
 mod gains;
 mod launch;
+mod monitor;
+mod progress;
 mod report;
+mod summarize;
 mod target;
 
 use std::path::PathBuf;
@@ -76,6 +80,23 @@ enum Command {
         /// Print the result as JSON (an object; with --all an array of them) instead of text.
         #[arg(long)]
         json: bool,
+    },
+    /// Rebuild summary.json and report.html of a record from its ticks.csv (a run whose
+    /// logger did not finish: end_reason "partial").
+    Summarize {
+        /// The run's output folder.
+        dir: PathBuf,
+        /// Rebuild even if the folder holds the logger's own complete summary.
+        #[arg(long)]
+        force: bool,
+    },
+    /// Terminal dashboard of a running domain (reads the logger's hil/monitor topic only).
+    Monitor(monitor::Args),
+    /// List the runs alive on this host, with their state and processes.
+    Domains {
+        /// Also list domains whose processes are all gone (stale shared memory).
+        #[arg(long)]
+        all: bool,
     },
     /// Print the effective scenario (defaults, file and overrides) as TOML.
     Scenario {
@@ -157,6 +178,9 @@ fn main() -> ExitCode {
             Err(code) => code,
         },
         Command::Target(a) => exit::code(None, target::run(&a)),
+        Command::Summarize { dir, force } => exit::code(Some("summarize"), summarize::run(&dir, force)),
+        Command::Monitor(a) => exit::code(Some("monitor"), monitor::run(&a)),
+        Command::Domains { all } => exit::code(Some("domains"), domains::run(all)),
         Command::Bench(a) => exit::code(Some("bench"), bench::run(&a)),
         Command::BenchPeer(a) => bench::peer(&a),
         Command::Plant(a) => hil_plant_node::main(a),

@@ -150,6 +150,79 @@ pub fn line_chart(title: &str, x_label: &str, y_label: &str, series: &[Series]) 
     Ok(svg)
 }
 
+/// Points of the exceedance curve P(X > x) of `values` (x > 0 only, as a log axis needs):
+/// about 600 points spread over the distribution plus every one of the 300 largest values,
+/// so the tail is exact.
+pub fn exceedance_points(values: &[f64]) -> Vec<(f64, f64)> {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    let step = (n / 600).max(1);
+    (0..n)
+        .filter(|&i| i % step == 0 || i + 300 >= n)
+        .map(|i| (v[i], (n - i) as f64 / n as f64))
+        .filter(|p| p.0 > 0.0)
+        .collect()
+}
+
+/// A log-log chart of exceedance curves: x (µs) on a log axis so the region below 200 µs is
+/// as readable as the tail, P(X > x) on a log axis down to 1/N.
+pub fn exceedance_chart(title: &str, x_label: &str, series: &[(&str, &[f64])]) -> Result<String, String> {
+    register_font();
+    let curves: Vec<(String, Vec<(f64, f64)>)> =
+        series.iter().map(|(n, v)| (n.to_string(), exceedance_points(v))).filter(|c| !c.1.is_empty()).collect();
+    let pts = curves.iter().flat_map(|c| c.1.iter());
+    let (mut x0, mut x1, mut y0) = (f64::INFINITY, f64::NEG_INFINITY, 1.0f64);
+    for &(x, y) in pts {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+    }
+    if !x0.is_finite() {
+        return Ok(format!("<p>{}: no data</p>", esc(title)));
+    }
+    let (x0, x1) = (x0 / 1.3, (x1 * 1.3).max(x0 * 2.0));
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (900, 340)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| format!("{e:?}"))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 17))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d((x0..x1).log_scale(), (y0 / 2.0..1.5).log_scale())
+            .map_err(|e| format!("{e:?}"))?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc("P(X > x)")
+            .y_label_formatter(&|y| format!("{y:.0e}"))
+            .label_style(("sans-serif", 12))
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(|e| format!("{e:?}"))?;
+        for (i, (name, points)) in curves.iter().enumerate() {
+            let color = COLORS[i % COLORS.len()];
+            chart
+                .draw_series(LineSeries::new(points.iter().copied(), color.stroke_width(1)))
+                .map_err(|e| format!("{e:?}"))?
+                .label(name.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 12))
+            .draw()
+            .map_err(|e| format!("{e:?}"))?;
+        root.present().map_err(|e| format!("{e:?}"))?;
+    }
+    Ok(svg)
+}
+
 /// Escapes text for HTML.
 pub fn esc(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
@@ -199,6 +272,306 @@ pub fn run_figures(rows: &[TickRow]) -> Result<String, String> {
     Ok(html)
 }
 
+/// The timing columns of `ticks.csv` (absent in records from before they existed).
+#[derive(Debug, Clone, Deserialize)]
+struct TimingRow {
+    tick: u64,
+    t_s: f64,
+    #[serde(default)]
+    deadline_miss: u8,
+    #[serde(default)]
+    wake_lateness_us: Option<f64>,
+    #[serde(default)]
+    loop_latency_us: Option<f64>,
+    #[serde(default)]
+    controller_compute_us: Option<f64>,
+    #[serde(default)]
+    period_error_us: Option<f64>,
+    #[serde(default)]
+    stage_sensor_to_controller_us: Option<f64>,
+    #[serde(default)]
+    stage_controller_us: Option<f64>,
+    #[serde(default)]
+    stage_command_to_plant_us: Option<f64>,
+    #[serde(default)]
+    plant_compute_us: Option<f64>,
+}
+
+/// Misses separated by at most this many ticks belong to one burst.
+pub const BURST_GAP_TICKS: u64 = 20;
+
+/// How the deadline misses of a run are spread over it.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Bursts {
+    /// Bursts (groups of misses at most [`BURST_GAP_TICKS`] apart).
+    pub bursts: u64,
+    /// Misses in the largest burst.
+    pub largest: u64,
+    /// Misses in bursts of three or more.
+    pub clustered: u64,
+}
+
+impl Bursts {
+    /// Groups the ticks of the misses (increasing).
+    pub fn of(miss_ticks: &[u64]) -> Self {
+        let mut b = Bursts::default();
+        let mut size = 0u64;
+        let close = |size: u64, b: &mut Bursts| {
+            if size > 0 {
+                b.bursts += 1;
+                b.largest = b.largest.max(size);
+                if size >= 3 {
+                    b.clustered += size;
+                }
+            }
+        };
+        for (i, &t) in miss_ticks.iter().enumerate() {
+            if i > 0 && t - miss_ticks[i - 1] > BURST_GAP_TICKS {
+                close(size, &mut b);
+                size = 0;
+            }
+            size += 1;
+        }
+        close(size, &mut b);
+        b
+    }
+}
+
+/// Values of the timing columns, one pass over the file, f32 each (a long soak fits).
+#[derive(Default)]
+struct TimingColumns {
+    over_time: Vec<(f64, f64)>,
+    bucket: Option<(u64, (f64, f64), (f64, f64))>,
+    per_bucket: u64,
+    miss_t: Vec<f64>,
+    miss_ticks: Vec<u64>,
+    cols: [Vec<f32>; 8],
+    last: (u64, f64),
+}
+
+impl TimingColumns {
+    fn add(&mut self, r: &TimingRow, realtime: bool) {
+        self.last = (r.tick, r.t_s);
+        let v = if realtime { r.wake_lateness_us } else { r.loop_latency_us };
+        if let Some(v) = v.filter(|v| v.is_finite()) {
+            let b = r.tick / self.per_bucket;
+            match &mut self.bucket {
+                Some((id, lo, hi)) if *id == b => {
+                    if v < lo.1 {
+                        *lo = (r.t_s, v);
+                    }
+                    if v > hi.1 {
+                        *hi = (r.t_s, v);
+                    }
+                }
+                _ => {
+                    self.close_bucket();
+                    self.bucket = Some((b, (r.t_s, v), (r.t_s, v)));
+                }
+            }
+        }
+        if r.deadline_miss != 0 && self.miss_ticks.len() < 1_000_000 {
+            self.miss_ticks.push(r.tick);
+            self.miss_t.push(r.t_s);
+        }
+        let vals = [
+            r.wake_lateness_us,
+            r.loop_latency_us,
+            r.stage_sensor_to_controller_us,
+            r.stage_controller_us,
+            r.stage_command_to_plant_us,
+            r.period_error_us.map(f64::abs),
+            r.controller_compute_us,
+            r.plant_compute_us,
+        ];
+        for (c, v) in self.cols.iter_mut().zip(vals) {
+            if let Some(v) = v {
+                c.push(v as f32);
+            }
+        }
+    }
+
+    fn close_bucket(&mut self) {
+        if let Some((_, lo, hi)) = self.bucket.take() {
+            if lo.0 <= hi.0 {
+                self.over_time.extend([lo, hi]);
+            } else {
+                self.over_time.extend([hi, lo]);
+            }
+        }
+    }
+
+    fn col(&self, i: usize) -> Vec<f64> {
+        self.cols[i].iter().map(|&v| v as f64).collect()
+    }
+}
+
+/// A time chart on a log axis with every deadline miss marked as a red tick along the
+/// bottom of the same time axis (clusters show as dense bands).
+fn time_chart_with_misses(
+    title: &str,
+    y_label: &str,
+    name: &str,
+    points: &[(f64, f64)],
+    miss_t: &[f64],
+    t_end: f64,
+) -> Result<String, String> {
+    register_font();
+    let pos: Vec<(f64, f64)> = points.iter().map(|&(t, v)| (t, v.max(0.1))).collect();
+    if pos.is_empty() && miss_t.is_empty() {
+        return Ok(format!("<p>{}: no data</p>", esc(title)));
+    }
+    let y1 = pos.iter().map(|p| p.1).fold(1.0f64, f64::max) * 1.5;
+    let y0 = (pos.iter().map(|p| p.1).fold(f64::INFINITY, f64::min) / 3.0).clamp(0.05, 1.0);
+    let x1 = t_end.max(pos.last().map_or(0.0, |p| p.0)).max(1e-3);
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (900, 340)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| format!("{e:?}"))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 17))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..x1, (y0..y1).log_scale())
+            .map_err(|e| format!("{e:?}"))?;
+        chart
+            .configure_mesh()
+            .x_desc("t [s]")
+            .y_desc(y_label)
+            .label_style(("sans-serif", 12))
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(|e| format!("{e:?}"))?;
+        let blue = COLORS[0];
+        chart
+            .draw_series(LineSeries::new(pos.iter().copied(), blue.stroke_width(1)))
+            .map_err(|e| format!("{e:?}"))?
+            .label(name.to_string())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], blue.stroke_width(2)));
+        let red = COLORS[1];
+        // one mark per pixel column is enough to show where misses are
+        let mut marks: Vec<f64> = miss_t.iter().map(|t| (t / x1 * 800.0).round() / 800.0 * x1).collect();
+        marks.dedup();
+        let top = y0 * (y1 / y0).powf(0.08);
+        chart
+            .draw_series(marks.iter().map(|&t| PathElement::new(vec![(t, y0), (t, top)], red.stroke_width(1))))
+            .map_err(|e| format!("{e:?}"))?
+            .label(format!("deadline miss ({})", miss_t.len()))
+            .legend(move |(x, y)| PathElement::new(vec![(x + 9, y - 6), (x + 9, y + 6)], red.stroke_width(2)));
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 12))
+            .draw()
+            .map_err(|e| format!("{e:?}"))?;
+        root.present().map_err(|e| format!("{e:?}"))?;
+    }
+    Ok(svg)
+}
+
+/// The timing section of a run's report, from the summary and one pass over `ticks.csv`.
+pub fn timing_section(dir: &Path, summary: &Summary) -> Result<String, String> {
+    let realtime = summary.mode == "realtime";
+    let path = dir.join("ticks.csv");
+    let mut r = csv::Reader::from_path(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut c = TimingColumns { per_bucket: summary.ticks.div_ceil(1500).max(1), ..Default::default() };
+    for row in r.deserialize::<TimingRow>() {
+        match row {
+            Ok(row) => c.add(&row, realtime),
+            Err(_) => break, // a torn last line of a partial record
+        }
+    }
+    c.close_bucket();
+    let tm = &summary.timing;
+    let b = Bursts::of(&c.miss_ticks);
+    let spread = match (tm.deadline_misses, b.bursts) {
+        (0, _) => "no deadline miss".to_string(),
+        (n, k) if b.clustered * 2 >= n => format!(
+            "misses cluster: {} of {n} are in bursts of 3 or more (host stalls); {k} bursts, the largest {} misses",
+            b.clustered, b.largest
+        ),
+        (n, k) => format!("misses are spread: {k} bursts for {n} misses, the largest {}", b.largest),
+    };
+    let mut html = format!(
+        "<h2>Timing</h2><table><tr><th>deadline misses</th><th>longest run</th><th>plant late</th><th>bursts (≤ {BURST_GAP_TICKS} ticks apart)</th><th>largest burst</th><th>samples lost</th><th>ticks/s</th></tr>\
+<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr></table><p><b>{}</b></p>",
+        tm.deadline_misses,
+        tm.max_consecutive_misses,
+        tm.misses_plant_late,
+        b.bursts,
+        b.largest,
+        summary.samples.lost,
+        tm.ticks_per_s.map_or("–".into(), |v| format!("{v:.0}")),
+        esc(&spread)
+    );
+    html += "<table><tr><th>µs</th><th>p50</th><th>p99</th><th>p99.9</th><th>max</th><th>avg</th><th>count</th></tr>";
+    let rows: [(&str, Option<hil_logger::Percentiles>); 8] = [
+        ("plant wake-up lateness", tm.wake_lateness_us),
+        ("plant period error |Δ|", tm.period_error_us),
+        ("loop latency sensor → command", tm.loop_latency_us),
+        ("  sensor → controller woke", tm.stage_sensor_to_controller_us),
+        ("  controller woke → command", tm.stage_controller_us),
+        ("  command → plant received", tm.stage_command_to_plant_us),
+        ("controller compute", tm.controller_compute_us),
+        ("plant physics", tm.plant_compute_us),
+    ];
+    for (name, p) in rows {
+        html += &format!("<tr><td>{}</td>", esc(name));
+        match p {
+            Some(p) => {
+                for v in [p.p50, p.p99, p.p999, p.max, p.avg] {
+                    html += &format!("<td>{v:.1}</td>");
+                }
+                html += &format!("<td>{}</td></tr>", p.count);
+            }
+            None => html += "<td colspan=\"6\">n/a</td></tr>",
+        }
+    }
+    html += "</table>";
+    // the planned end, so a record that stops early shows where
+    let t_end = if c.last.0 > 0 { c.last.1 / c.last.0 as f64 * summary.ticks_planned as f64 } else { c.last.1 };
+    let (title, label, name) = if realtime {
+        (
+            "Plant wake-up lateness over the run, deadline misses marked",
+            "lateness [µs]",
+            "wake-up lateness (min/max per pixel)",
+        )
+    } else {
+        (
+            "Loop latency over the run (lockstep: no wake-up clock), deadline misses marked",
+            "latency [µs]",
+            "loop latency (min/max per pixel)",
+        )
+    };
+    html += &time_chart_with_misses(title, label, name, &c.over_time, &c.miss_t, t_end)?;
+    html += &exceedance_chart(
+        "Loop latency and its three stages (exceedance)",
+        "latency [µs]",
+        &[
+            ("sensor → command (loop)", &c.col(1)),
+            ("sensor → controller woke", &c.col(2)),
+            ("controller woke → command", &c.col(3)),
+            ("command → plant", &c.col(4)),
+        ],
+    )?;
+    if realtime {
+        html += &exceedance_chart(
+            "Wake-up lateness and period error (exceedance)",
+            "µs",
+            &[("wake-up lateness", &c.col(0)), ("period error |Δ|", &c.col(5))],
+        )?;
+    }
+    html += &exceedance_chart(
+        "Compute per tick (exceedance)",
+        "compute [µs]",
+        &[("controller (control law)", &c.col(6)), ("plant (physics)", &c.col(7))],
+    )?;
+    Ok(html)
+}
+
 /// `report.html` of a single run.
 pub fn write_run_report(dir: &Path, summary: &Summary, scenario_toml: &str) -> Result<(), String> {
     let rows = read_ticks(dir)?;
@@ -216,6 +589,7 @@ pub fn write_run_report(dir: &Path, summary: &Summary, scenario_toml: &str) -> R
         f(t.sigma_mm)
     );
     body += &run_figures(&rows)?;
+    body += &timing_section(dir, summary)?;
     body += &format!("<h2>Scenario</h2><pre>{}</pre>", esc(scenario_toml));
     std::fs::write(dir.join("report.html"), page(&format!("HIL run: {}", summary.scenario), &body))
         .map_err(|e| format!("report.html: {e}"))

@@ -186,7 +186,7 @@ fn bench_measures_every_figure_beside_its_baseline() {
     );
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
     let figures = v["figures"].as_array().unwrap();
-    assert_eq!(figures.len(), 11);
+    assert_eq!(figures.len(), 14, "with the monitor-attached runs");
     for f in &figures[..9] {
         let p = &f["us"];
         assert!(p["count"].as_u64().unwrap() > 100, "{f}");
@@ -197,7 +197,7 @@ fn bench_measures_every_figure_beside_its_baseline() {
         );
     }
     assert!(v["compute_ticks_per_s"].as_f64().unwrap() > v["lockstep_ticks_per_s"].as_f64().unwrap());
-    assert_eq!(v["ratios"].as_array().unwrap().len(), 7);
+    assert_eq!(v["ratios"].as_array().unwrap().len(), 11);
     assert!(v["ratios"].as_array().unwrap().iter().all(|r| r["value"].is_number()), "{}", v["ratios"]);
     // every service reported its granted placement (split: plant and controller on CPU 0)
     let svcs = v["services_realtime"].as_array().unwrap();
@@ -206,7 +206,7 @@ fn bench_measures_every_figure_beside_its_baseline() {
     assert_eq!(cpu("controller"), Some(serde_json::json!(0)));
     assert_eq!(cpu("trajectory"), Some(serde_json::json!(1)));
     let csv = std::fs::read_to_string(out.join("bench.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 12);
+    assert_eq!(csv.lines().count(), 15);
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert_eq!(html.matches("<svg").count(), 2);
 }

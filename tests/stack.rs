@@ -268,7 +268,9 @@ fn a_run_writes_a_self_contained_report() {
     let o = hil_run(&out, &["--mode", "lockstep", "--duration", "1"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
-    assert_eq!(html.matches("<svg").count(), 4);
+    // tracking (4), timing: over time, latency stages, compute (lockstep: no wake-up clock)
+    assert_eq!(html.matches("<svg").count(), 7);
+    assert!(html.contains("<h2>Timing</h2>") && html.contains("deadline misses"));
     assert!(
         !html.contains("<script") && !html.contains("src=\"http") && !html.contains("href=\"http"),
         "needs no network"

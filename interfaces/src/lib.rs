@@ -8,6 +8,7 @@
 //! for. Fields ending in `_mono_ns` are CLOCK_MONOTONIC wall stamps of this host: they are
 //! for timing analysis only and are *not* part of the deterministic stream.
 
+pub mod monitor;
 pub mod ports;
 pub mod wire;
 

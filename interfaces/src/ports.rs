@@ -198,7 +198,7 @@ pub struct TopicSpec<T> {
 }
 
 impl<T> TopicSpec<T> {
-    const fn new(qos: PubSubQos) -> Self {
+    pub const fn new(qos: PubSubQos) -> Self {
         Self { qos, payload: PhantomData }
     }
     /// The service name.

@@ -144,12 +144,23 @@ impl Default for RealtimeParams {
 }
 
 /// `[logger]`
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LoggerParams {
     /// Window of the tracking indices, the last `window_s` of the run; 0 means the
     /// trajectory's default (the last two periods).
     pub window_s: f64,
+    /// Longest time rows (and MCAP messages) stay in the logger's buffers before they are
+    /// written to the files: a killed process loses at most this much of the record.
+    pub flush_ms: u32,
+    /// Also record every sample into `run.mcap` (Foxglove, PlotJuggler).
+    pub mcap: bool,
+}
+
+impl Default for LoggerParams {
+    fn default() -> Self {
+        Self { window_s: 0.0, flush_ms: 100, mcap: true }
+    }
 }
 
 /// `[faults]`: deliberate faults, to exercise the safe-state paths.
@@ -414,6 +425,7 @@ impl Scenario {
                 "s (0 = last two periods, else at most run.duration_s)",
             );
         }
+        int(&mut e, "flush_ms", self.logger.flush_ms, 1, 10_000, "ms");
         section("logger", e);
         if all.is_empty() {
             Ok(())

@@ -33,6 +33,8 @@ const TIMER: &str = "timer baseline: wake-up lateness";
 const IPC: &str = "IPC baseline: round trip 64 B → 48 B";
 const RT_WAKE: &str = "stack RT: plant wake-up lateness";
 const RT_LOOP: &str = "stack RT: loop latency sensor→command";
+const RT_MON_WAKE: &str = "stack RT + monitor: plant wake-up lateness";
+const RT_MON_LOOP: &str = "stack RT + monitor: loop latency sensor→command";
 
 /// Pinning layouts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
@@ -183,6 +185,13 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let rt_out = crate::launch::launch(&rt, &rt_dir, &crate::launch::fresh_domain(), true)?;
     let rt_sum = rt_out.summary;
 
+    // the same run with a dashboard attached (what `hil monitor` does): it must cost nothing
+    eprintln!("[3/5] stack, real time, monitor attached");
+    let rt_mon_domain = crate::launch::fresh_domain();
+    let reader = crate::monitor::Headless::attach(&rt_mon_domain, std::time::Duration::from_millis(50));
+    let rt_mon = crate::launch::launch(&rt, &out.join("realtime-monitored"), &rt_mon_domain, true)?.summary;
+    let rt_mon_snapshots = reader.detach();
+
     eprintln!("[4/5] stack, lockstep");
     let mut ls = base.clone();
     ls.name = "bench-lockstep".into();
@@ -190,6 +199,11 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     ls.run.duration_s = a.ticks as f64 * PERIOD_NS as f64 * 1e-9;
     let ls_out = crate::launch::launch(&ls, &out.join("lockstep"), &crate::launch::fresh_domain(), true)?;
     let ls_sum = ls_out.summary;
+    eprintln!("[4/5] stack, lockstep, monitor attached");
+    let ls_mon_domain = crate::launch::fresh_domain();
+    let reader = crate::monitor::Headless::attach(&ls_mon_domain, std::time::Duration::from_millis(50));
+    let ls_mon = crate::launch::launch(&ls, &out.join("lockstep-monitored"), &ls_mon_domain, true)?.summary;
+    let ls_mon_snapshots = reader.detach();
 
     eprintln!("[5/5] compute limit");
     let compute_tps = timer::compute_limit(a.ticks, rt_plant);
@@ -209,7 +223,13 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         fig("stack RT:   command → plant received", rt_fig(|t| t.stage_command_to_plant_us)),
         fig("stack RT: controller compute", rt_fig(|t| t.controller_compute_us)),
         fig("stack RT: plant physics", rt_fig(|t| t.plant_compute_us)),
+        fig(RT_MON_WAKE, rt_mon.as_ref().and_then(|s| s.timing.wake_lateness_us)),
+        fig(RT_MON_LOOP, rt_mon.as_ref().and_then(|s| s.timing.loop_latency_us)),
         fig("stack lockstep: wall time per tick", ls_tps.map(|t| single(1e6 / t))),
+        fig(
+            "stack lockstep + monitor: wall time per tick",
+            ls_mon.as_ref().and_then(|s| s.timing.ticks_per_s).map(|t| single(1e6 / t)),
+        ),
         fig("compute limit: wall time per tick", Some(single(1e6 / compute_tps))),
     ];
     let p = |name: &str| figure(&figures, name);
@@ -237,6 +257,33 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         ),
         ratio("lockstep ticks per second", ls_tps, "≥ 100000", &|t| t >= 100_000.0),
         ratio("lockstep / compute limit", ls_tps.map(|t| t / compute_tps), "≥ 0.25", &|r| r >= 0.25),
+        ratio(
+            "deadline misses with a monitor attached − without",
+            rt_mon
+                .as_ref()
+                .zip(rt_sum.as_ref())
+                .map(|(m, s)| m.timing.deadline_misses as f64 - s.timing.deadline_misses as f64),
+            "≤ 0",
+            &|d| d <= 0.0,
+        ),
+        ratio(
+            "loop latency p99 with a monitor attached / without",
+            p(RT_MON_LOOP).zip(p(RT_LOOP)).map(|(m, s)| m.p99 / s.p99),
+            "≤ 1.2",
+            &|r| r <= 1.2,
+        ),
+        ratio(
+            "lockstep ticks per second with a monitor attached / without",
+            ls_mon.as_ref().and_then(|s| s.timing.ticks_per_s).zip(ls_tps).map(|(m, s)| m / s),
+            "≥ 0.9",
+            &|r| r >= 0.9,
+        ),
+        ratio(
+            "monitor snapshots read (real time + lockstep)",
+            Some((rt_mon_snapshots + ls_mon_snapshots) as f64),
+            "> 0",
+            &|n| n > 0.0,
+        ),
         ratio("plant heap allocations per tick", allocs("plant"), "0", &|v| v == 0.0),
         ratio("controller heap allocations per tick", allocs("controller"), "0", &|v| v == 0.0),
         ratio("trajectory heap allocations per tick", allocs("trajectory"), "0", &|v| v == 0.0),

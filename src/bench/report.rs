@@ -6,7 +6,7 @@ use hil_logger::{Percentiles, ServiceReport};
 use serde::Serialize;
 
 use super::{Pin, Wait};
-use crate::report::{esc, line_chart, page, Series};
+use crate::report::{esc, exceedance_chart, page};
 
 /// One figure of the table.
 #[derive(Debug, Clone, Serialize)]
@@ -131,15 +131,6 @@ pub fn print_result(r: &BenchResult) {
     }
 }
 
-/// log10 of the exceedance P(X > x), as a figure series (decimated by the chart).
-fn exceedance(name: &str, values: &[f64]) -> Series {
-    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
-    v.sort_by(f64::total_cmp);
-    let n = v.len() as f64;
-    let points = v.iter().enumerate().map(|(i, &x)| (x, ((n - i as f64) / n).log10())).collect();
-    Series { name: name.into(), points }
-}
-
 fn column(dir: &Path, col: &str) -> Vec<f64> {
     let Ok(mut r) = csv::Reader::from_path(dir.join("ticks.csv")) else { return Vec::new() };
     let Some(i) = r.headers().ok().and_then(|h| h.iter().position(|x| x == col)) else { return Vec::new() };
@@ -197,18 +188,16 @@ pub fn write_files(out: &Path, r: &BenchResult, timer: &[f64], rtt: &[f64], rt_d
         );
     }
     body += "</table>";
-    body += &line_chart(
+    body += &exceedance_chart(
         "Wake-up lateness: timer baseline vs the plant in the stack",
-        "lateness [µs]",
-        "log10 P(lateness > x)",
-        &[exceedance("timer baseline", timer), exceedance("stack plant", &column(rt_dir, "wake_lateness_us"))],
+        "lateness [µs] (log)",
+        &[("timer baseline", timer), ("stack plant", &column(rt_dir, "wake_lateness_us"))],
     )
     .map_err(|e| anyhow!(e))?;
-    body += &line_chart(
+    body += &exceedance_chart(
         "Round trip: IPC baseline vs the stack's sensor→command latency",
-        "latency [µs]",
-        "log10 P(latency > x)",
-        &[exceedance("IPC baseline", rtt), exceedance("stack loop latency", &column(rt_dir, "loop_latency_us"))],
+        "latency [µs] (log)",
+        &[("IPC baseline", rtt), ("stack loop latency", &column(rt_dir, "loop_latency_us"))],
     )
     .map_err(|e| anyhow!(e))?;
     std::fs::write(out.join("report.html"), page("hil bench", &body)).context("report.html")?;

@@ -18,4 +18,7 @@ pub enum RecordError {
     /// The rows could not be flushed.
     #[error("ticks.csv: {0}")]
     Flush(#[from] std::io::Error),
+    /// The MCAP recording could not be written.
+    #[error("run.mcap: {0}")]
+    Mcap(#[from] mcap::McapError),
 }

@@ -7,6 +7,9 @@
 
 mod error;
 mod join;
+mod live;
+mod mcap_out;
+mod rebuild;
 mod record;
 mod run_stats;
 mod stats;
@@ -15,6 +18,9 @@ mod ticks_csv;
 
 pub use error::RecordError;
 pub use join::{Join, Sample, Tick, TickTopic, MAX_PENDING_ROWS};
+pub use live::Live;
+pub use mcap_out::{McapRecorder, CHANNELS, RUN_MCAP};
+pub use rebuild::{rebuild, PARTIAL};
 pub use record::{LoggerProcess, Record, RecordSpec};
 pub use run_stats::RunStats;
 pub use stats::{LatencyStats, Percentiles, RunLength, SequenceTracker, Tracking, TrackingIndices};

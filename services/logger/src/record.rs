@@ -67,6 +67,8 @@ pub struct Record<S: RowSink> {
     controller_skipped: u64,
     infos: Vec<ServiceInfo>,
     rows: u64,
+    last_wake: Option<u64>,
+    last_row: Option<TicksRow>,
 }
 
 impl<S: RowSink> Record<S> {
@@ -81,6 +83,8 @@ impl<S: RowSink> Record<S> {
             controller_skipped: 0,
             infos: Vec::new(),
             rows: 0,
+            last_wake: None,
+            last_row: None,
         }
     }
 
@@ -102,9 +106,15 @@ impl<S: RowSink> Record<S> {
 
     fn write_ready(&mut self) -> Result<(), RecordError> {
         while let Some(t) = self.join.pop_ready() {
-            self.stats.add(&t);
-            self.sink.write(&TicksRow::of(&t, self.spec.period_ns(), self.spec.realtime))?;
+            let row = TicksRow::of(&t, self.spec.period_ns(), self.spec.realtime, self.last_wake);
+            if let Some(tm) = t.plant_tm {
+                self.last_wake = Some(tm.wake_mono_ns);
+            }
+            self.stats.add_row(&row);
+            self.stats.add_wall(&t);
+            self.sink.write(&row)?;
             self.rows += 1;
+            self.last_row = Some(row);
         }
         Ok(())
     }
@@ -122,6 +132,37 @@ impl<S: RowSink> Record<S> {
     /// The sink.
     pub fn sink(&self) -> &S {
         &self.sink
+    }
+
+    /// The sink, to write beside the rows (the logger's MCAP recording).
+    pub fn sink_mut(&mut self) -> &mut S {
+        &mut self.sink
+    }
+
+    /// What the record was made for.
+    pub fn spec(&self) -> &RecordSpec {
+        &self.spec
+    }
+
+    /// The statistics so far.
+    pub fn stats(&self) -> &RunStats {
+        &self.stats
+    }
+
+    /// The newest row written.
+    pub fn last_row(&self) -> Option<&TicksRow> {
+        self.last_row.as_ref()
+    }
+
+    /// The plant's end of run, once received.
+    pub fn finished(&self) -> Option<RunStatus> {
+        self.finished
+    }
+
+    /// Samples lost in transport so far (sequence gaps between received ticks).
+    pub fn lost_so_far(&self) -> u64 {
+        let all: u64 = TickTopic::ALL.iter().map(|&t| self.join.sequence(t).lost).sum();
+        all - self.controller_skipped.min(self.join.sequence(TickTopic::Command).lost)
     }
 
     /// Writes the remaining rows, flushes the sink and returns the summary and the sink.
@@ -343,12 +384,13 @@ mod tests {
             lines.next().unwrap(),
             "tick,t_s,x_d_m,v_d_m_per_s,a_d_m_per_s2,j_d_m_per_s3,x_m,v_m_per_s,x_meas_m,v_meas_m_per_s,\
 p1_pa,p2_pa,p1_true_pa,p2_true_pa,u_v,u_applied_v,z1_m,deadline_miss,sensor_status,command_status,\
-plant_status,wake_lateness_us,loop_latency_us,controller_compute_us"
+plant_status,wake_lateness_us,loop_latency_us,controller_compute_us,period_error_us,\
+stage_sensor_to_controller_us,stage_controller_us,stage_command_to_plant_us,plant_compute_us"
         );
         // lockstep: no wake-up lateness; velocity not valid: empty
         assert_eq!(
             lines.next().unwrap(),
-            "0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,,5000000.0,5000000.0,0.0,0.0,0.0,0.0,0.0,0,0,0,0,,0.3,0.1"
+            "0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,,5000000.0,5000000.0,0.0,0.0,0.0,0.0,0.0,0,0,0,0,,0.3,0.1,,0.1,0.1,0.1,0.01"
         );
     }
 
@@ -458,6 +500,42 @@ plant_status,wake_lateness_us,loop_latency_us,controller_compute_us"
         assert!(s.timing.wake_lateness_us.is_none() && s.timing.period_error_us.is_none());
         assert!(rows.iter().all(|r| r.wake_lateness_us.is_none()));
         assert_eq!(s.mode, "lockstep");
+    }
+
+    #[test]
+    fn a_summary_rebuilt_from_ticks_csv_has_the_loggers_figures() {
+        // real time, a missed tick (late command), a lost sensor sample and a skipped command
+        let mut samples: Vec<Sample> = Vec::new();
+        for k in 0..50u64 {
+            if k != 7 {
+                samples.push(sensor(k));
+            }
+            samples.push(setpoint(k));
+            if k != 20 {
+                samples.push(command(k));
+            }
+            samples.extend(state(k, k == 20 || k == 21));
+        }
+        samples.push(finished(50));
+        let (live, csv) = run(spec(50, true), TicksCsv::new(Vec::new()), samples);
+        let bytes = csv.into_inner().unwrap();
+        let mut rows = 0;
+        let rebuilt = crate::rebuild(&bytes[..], &spec(50, true), |_| rows += 1).unwrap();
+        assert_eq!(rows, 50);
+        assert_eq!(rebuilt.end_reason, crate::PARTIAL);
+        assert_eq!((rebuilt.ticks, rebuilt.ticks_planned), (live.ticks, live.ticks_planned));
+        assert_eq!(rebuilt.tracking, live.tracking);
+        let mut timing = live.timing.clone();
+        timing.ticks_per_s = None;
+        assert_eq!(rebuilt.timing, timing, "every percentile from the rows alone");
+        assert_eq!(rebuilt.samples.sensor, live.samples.sensor);
+        assert_eq!(rebuilt.samples.plant_state, live.samples.plant_state);
+        // the rows cannot tell a skipped command from a lost one
+        assert_eq!(rebuilt.samples.command.lost, live.samples.command.lost + live.samples.commands_not_sent);
+        // a torn last line (killed while writing) is ignored
+        let cut = &bytes[..bytes.len() - 9];
+        let torn = crate::rebuild(cut, &spec(50, true), |_| {}).unwrap();
+        assert_eq!(torn.ticks, 49);
     }
 
     #[test]

@@ -1,15 +1,16 @@
 //! The statistics of a run, fed one joined tick at a time in tick order: tracking indices,
 //! deadline misses and the timing histograms. Bounded state whatever the run length.
+use hil_interfaces::plant_status;
+
 use crate::join::Tick;
 use crate::record::RecordSpec;
 use crate::stats::{LatencyStats, RunLength, Tracking};
 use crate::summary::{TimingSummary, TrackingSummary};
+use crate::ticks_csv::TicksRow;
 
 /// Streaming statistics over the rows of a run.
 #[derive(Debug, Clone)]
 pub struct RunStats {
-    realtime: bool,
-    period_ns: u64,
     window_s: f64,
     window_start_tick: u64,
     window: Tracking,
@@ -24,7 +25,6 @@ pub struct RunStats {
     stage_controller: LatencyStats,
     stage_command_to_plant: LatencyStats,
     plant_compute: LatencyStats,
-    last_wake: Option<u64>,
     first_wake: Option<u64>,
     last_done: Option<u64>,
 }
@@ -33,8 +33,6 @@ impl RunStats {
     /// Empty statistics for a run of `spec`.
     pub fn new(spec: &RecordSpec) -> Self {
         Self {
-            realtime: spec.realtime,
-            period_ns: spec.period_ns(),
             window_s: spec.window_s,
             window_start_tick: spec.window_start_tick(),
             window: Tracking::default(),
@@ -49,51 +47,49 @@ impl RunStats {
             stage_controller: LatencyStats::default(),
             stage_command_to_plant: LatencyStats::default(),
             plant_compute: LatencyStats::default(),
-            last_wake: None,
             first_wake: None,
             last_done: None,
         }
     }
 
-    /// Accounts for the next row (rows must come in tick order: the period error and the
-    /// window depend on it).
-    pub fn add(&mut self, t: &Tick) {
-        self.plant_late += t.plant_late() as u64;
-        self.misses.push(t.deadline_miss());
-        if let Some(z) = t.z1_m() {
+    /// Accounts for the next row (rows must come in tick order: the window depends on it).
+    /// Everything but the tick rate is taken from the row, so the statistics of a record
+    /// are the same whether taken live or read back from `ticks.csv`.
+    pub fn add_row(&mut self, r: &TicksRow) {
+        self.plant_late += r.plant_status.is_some_and(|s| s & plant_status::PLANT_LATE != 0) as u64;
+        self.misses.push(r.deadline_miss != 0);
+        if let Some(z) = r.z1_m {
             self.whole_run.push(z);
-            if t.tick >= self.window_start_tick {
+            if r.tick >= self.window_start_tick {
                 self.window.push(z);
             }
         }
-        if let Some(tm) = t.plant_tm {
-            // wake-up timing is only defined against a real clock
-            if self.realtime {
-                self.lateness.record_ns(tm.wake_mono_ns as i64 - tm.deadline_mono_ns as i64);
-                if let Some(prev) = self.last_wake {
-                    let err = tm.wake_mono_ns as i64 - prev as i64 - self.period_ns as i64;
-                    self.period_error.record_ns(err.abs());
-                }
+        let rec = |s: &mut LatencyStats, v: Option<f64>| {
+            if let Some(us) = v {
+                s.record_us(us);
             }
-            self.last_wake = Some(tm.wake_mono_ns);
+        };
+        rec(&mut self.lateness, r.wake_lateness_us);
+        rec(&mut self.period_error, r.period_error_us.map(f64::abs));
+        rec(&mut self.plant_compute, r.plant_compute_us);
+        rec(&mut self.loop_latency, r.loop_latency_us);
+        rec(&mut self.compute, r.controller_compute_us);
+        rec(&mut self.stage_sensor_to_controller, r.stage_sensor_to_controller_us);
+        rec(&mut self.stage_controller, r.stage_controller_us);
+        rec(&mut self.stage_command_to_plant, r.stage_command_to_plant_us);
+    }
+
+    /// Accounts for the wall-clock span of joined tick `t` (the tick rate of the summary).
+    pub fn add_wall(&mut self, t: &Tick) {
+        if let Some(tm) = t.plant_tm {
             self.first_wake.get_or_insert(tm.wake_mono_ns);
             self.last_done = Some(tm.done_mono_ns);
-            self.plant_compute.record_ns(tm.compute_ns as i64);
-            if let Some(l) = t.loop_latency_ns() {
-                self.loop_latency.record_ns(l);
-            }
         }
-        if let Some(c) = t.command {
-            self.compute.record_ns(c.compute_ns as i64);
-            if let Some(s) = t.sensor {
-                self.stage_sensor_to_controller
-                    .record_ns(c.sensor_received_mono_ns as i64 - s.published_mono_ns as i64);
-            }
-            self.stage_controller.record_ns(c.published_mono_ns as i64 - c.sensor_received_mono_ns as i64);
-            if let Some(tm) = t.plant_tm.filter(|t| t.peer_mono_ns != 0) {
-                self.stage_command_to_plant.record_ns(tm.peer_mono_ns as i64 - c.published_mono_ns as i64);
-            }
-        }
+    }
+
+    /// Deadline misses so far and the longest run of them.
+    pub fn misses(&self) -> RunLength {
+        self.misses
     }
 
     /// `tracking` of the summary: the window (eqs 31–33) and the whole run.

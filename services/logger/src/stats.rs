@@ -117,6 +117,23 @@ impl LatencyStats {
         self.hist.saturating_record(ns.max(1) as u64);
     }
 
+    /// Records a value given in µs (as `ticks.csv` holds it: exactly ns / 1000, so the
+    /// nanoseconds come back exactly).
+    pub fn record_us(&mut self, us: f64) {
+        self.record_ns((us * 1000.0).round() as i64);
+    }
+
+    /// Forgets every value (no allocation).
+    pub fn reset(&mut self) {
+        self.hist.reset();
+        self.negatives = 0;
+    }
+
+    /// The value at quantile `q` and the largest, in µs; `None` when empty.
+    pub fn quantile_us(&self, q: f64) -> Option<f64> {
+        (!self.hist.is_empty()).then(|| self.hist.value_at_quantile(q) as f64 / 1000.0)
+    }
+
     /// Values recorded below zero.
     pub fn negatives(&self) -> u64 {
         self.negatives

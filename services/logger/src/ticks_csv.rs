@@ -4,7 +4,7 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use hil_interfaces::sensor_status;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::error::RecordError;
 use crate::join::Tick;
@@ -14,8 +14,10 @@ pub const TICKS_CSV: &str = "ticks.csv";
 
 /// One row of `ticks.csv`. Every float is written in the shortest form that reads back
 /// to the same bits, so two runs can be compared bit for bit from their CSV files. The
-/// columns are those of the README's table of output files.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// columns are those of the README's table of output files. Every statistic of the summary
+/// but the wall-clock tick rate follows from the rows alone, so a record whose logger died
+/// can be summarised again from the file ([`crate::rebuild`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TicksRow {
     pub tick: u64,
     pub t_s: f64,
@@ -41,11 +43,25 @@ pub struct TicksRow {
     pub wake_lateness_us: Option<f64>,
     pub loop_latency_us: Option<f64>,
     pub controller_compute_us: Option<f64>,
+    /// Plant wake-to-wake period minus T (real time only; signed).
+    pub period_error_us: Option<f64>,
+    /// Sensor k published → controller woke.
+    pub stage_sensor_to_controller_us: Option<f64>,
+    /// Controller woke → command k published.
+    pub stage_controller_us: Option<f64>,
+    /// Command k published → plant received it.
+    pub stage_command_to_plant_us: Option<f64>,
+    /// Plant physics time of tick k.
+    pub plant_compute_us: Option<f64>,
 }
 
 impl TicksRow {
-    /// The row of joined tick `t`; wake-up lateness only exists in real time.
-    pub fn of(t: &Tick, period_ns: u64, realtime: bool) -> Self {
+    /// The row of joined tick `t`; wake-up lateness and period error only exist in real
+    /// time, the latter against `prev_wake_ns`, the plant's wake-up of the previous row.
+    pub fn of(t: &Tick, period_ns: u64, realtime: bool, prev_wake_ns: Option<u64>) -> Self {
+        let us = |ns: i64| ns as f64 / 1000.0;
+        let cmd = t.command;
+        let peer = t.plant_tm.filter(|tm| tm.peer_mono_ns != 0);
         Self {
             tick: t.tick,
             t_s: (t.tick * period_ns) as f64 * 1e-9,
@@ -74,6 +90,19 @@ impl TicksRow {
             wake_lateness_us: t.wake_lateness_ns().filter(|_| realtime).map(|ns| ns as f64 / 1000.0),
             loop_latency_us: t.loop_latency_ns().map(|ns| ns as f64 / 1000.0),
             controller_compute_us: t.command.map(|c| c.compute_ns as f64 / 1000.0),
+            period_error_us: t
+                .plant_tm
+                .zip(prev_wake_ns)
+                .filter(|_| realtime)
+                .map(|(tm, prev)| us(tm.wake_mono_ns as i64 - prev as i64 - period_ns as i64)),
+            stage_sensor_to_controller_us: cmd
+                .zip(t.sensor)
+                .map(|(c, s)| us(c.sensor_received_mono_ns as i64 - s.published_mono_ns as i64)),
+            stage_controller_us: cmd.map(|c| us(c.published_mono_ns as i64 - c.sensor_received_mono_ns as i64)),
+            stage_command_to_plant_us: cmd
+                .zip(peer)
+                .map(|(c, tm)| us(tm.peer_mono_ns as i64 - c.published_mono_ns as i64)),
+            plant_compute_us: t.plant_tm.map(|tm| tm.compute_ns as f64 / 1000.0),
         }
     }
 }
@@ -98,7 +127,8 @@ impl RowSink for Vec<TicksRow> {
     }
 }
 
-/// `ticks.csv`: a header, then one line per row as it is released.
+/// `ticks.csv`: a header, then one line per row as it is released. Rows wait in a buffer
+/// until [`RowSink::flush`], which the logger calls at least every `logger.flush_ms`.
 pub struct TicksCsv<W: Write> {
     csv: csv::Writer<W>,
 }
@@ -108,14 +138,14 @@ impl TicksCsv<BufWriter<File>> {
     pub fn create(dir: &Path) -> Result<Self, RecordError> {
         let path = dir.join(TICKS_CSV);
         let file = File::create(&path).map_err(|source| RecordError::Create { path, source })?;
-        Ok(Self::new(BufWriter::with_capacity(1 << 20, file)))
+        Ok(Self::new(BufWriter::with_capacity(1 << 16, file)))
     }
 }
 
 impl<W: Write> TicksCsv<W> {
     /// Rows written to `w`.
     pub fn new(w: W) -> Self {
-        Self { csv: csv::Writer::from_writer(w) }
+        Self { csv: csv::WriterBuilder::new().buffer_capacity(1 << 16).from_writer(w) }
     }
 
     /// Flushes and returns the destination.

@@ -1,21 +1,30 @@
 //! The logger process. A receiver (the harness's woken loop) drains every topic of the run
 //! whenever the plant signals a tick and hands the samples over an unbounded channel, so
 //! file writing never blocks it; a writer thread joins the samples by tick into
-//! `ticks.csv`, accounts for gaps per topic and, at the end, writes `summary.json` with the
-//! paper's tracking indices (eqs 31–33) and the timing percentiles.
+//! `ticks.csv` (and every sample into `run.mcap`), accounts for gaps per topic and, at the
+//! end, writes `summary.json` with the paper's tracking indices (eqs 31–33) and the timing
+//! percentiles.
+//!
+//! The record is streamed: the writer flushes both files at least every `logger.flush_ms`
+//! and at the plant's end of run, so a killed logger loses at most the last interval. At
+//! each flush it also leaves a [`Monitor`] snapshot that the receiver publishes on
+//! `hil/monitor` (safe overflow, never waited for) for `hil run`'s progress line and
+//! `hil monitor`.
 
 mod record;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Duration;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
-use crossbeam::channel::{unbounded, Receiver, Sender};
+use crossbeam::channel::{bounded, unbounded, Receiver, RecvTimeoutError, Sender};
+use hil_interfaces::monitor::{Monitor, MonitorOutbox, PHASE_FINISHED};
 use hil_interfaces::*;
 use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, Woken};
 
 pub use hil_logger::Sample;
-pub use record::{Summary, TickWriter};
+pub use record::{spec, Summary, TickWriter};
 
 /// Command line of the logger process.
 #[derive(Debug, Clone, clap::Parser)]
@@ -34,13 +43,20 @@ pub fn main(args: Args) -> ExitCode {
         std::fs::create_dir_all(&args.out)
             .map_err(|e| Error::Service(format!("cannot create {}: {e}", args.out.display())))?;
         let writer = TickWriter::create(&args.out, s).map_err(|e| Error::Service(e.to_string()))?;
-        let (tx, rx) = unbounded::<Sample>();
+        // real time: the receiver never blocks (a full subscriber would lose samples); lockstep:
+        // the data rule is "a slow logger slows the run down", so the queue is bounded and
+        // the logger's memory stays flat however far the writer falls behind
+        let (tx, rx) =
+            if s.run.mode == hil_scenario::Mode::Lockstep { bounded::<Sample>(1 << 16) } else { unbounded::<Sample>() };
         let out = args.out.clone();
+        let slot: Slot = Arc::default();
+        let every = Duration::from_millis(s.logger.flush_ms.max(1) as u64);
+        let to_publish = slot.clone();
         let handle = std::thread::Builder::new()
             .name("hil-logger-writer".into())
-            .spawn(move || write_all(writer, rx, out))
+            .spawn(move || write_all(writer, rx, out, every, slot))
             .map_err(|e| Error::Service(format!("writer thread: {e}")))?;
-        let received = receive(&args, s, tx);
+        let received = receive(&args, s, tx, to_publish);
         let written = handle.join().map_err(|_| Error::Service("writer thread panicked".into()))?;
         let ended = received?;
         written.map_err(Error::Service)?;
@@ -48,9 +64,38 @@ pub fn main(args: Args) -> ExitCode {
     })
 }
 
-fn write_all(mut writer: TickWriter, rx: Receiver<Sample>, out: PathBuf) -> Result<(), String> {
-    for sample in rx {
-        writer.push(sample).map_err(|e| e.to_string())?;
+/// The newest snapshot for `hil/monitor`, left by the writer for the receiver.
+type Slot = Arc<Mutex<Option<Monitor>>>;
+
+fn write_all(
+    mut writer: TickWriter,
+    rx: Receiver<Sample>,
+    out: PathBuf,
+    every: Duration,
+    slot: Slot,
+) -> Result<(), String> {
+    let mut next_flush = Instant::now() + every;
+    let mut sequence = 0;
+    loop {
+        let flush_now = match rx.recv_deadline(next_flush) {
+            Ok(sample) => {
+                let end = matches!(sample, Sample::Status(st) if st.phase() == Some(RunPhase::Finished));
+                writer.push(sample).map_err(|e| e.to_string())?;
+                end
+            }
+            Err(RecvTimeoutError::Timeout) => false,
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
+        let now = Instant::now();
+        if flush_now || now >= next_flush {
+            writer.flush().map_err(|e| e.to_string())?;
+            sequence += 1;
+            let m = writer.snapshot(sequence);
+            if let Ok(mut s) = slot.lock() {
+                *s = Some(m);
+            }
+            next_flush = now + every;
+        }
     }
     let summary = writer.finish().map_err(|e| e.to_string())?;
     let path = out.join("summary.json");
@@ -60,7 +105,7 @@ fn write_all(mut writer: TickWriter, rx: Receiver<Sample>, out: PathBuf) -> Resu
     Ok(())
 }
 
-fn receive(args: &Args, s: &hil_scenario::Scenario, tx: Sender<Sample>) -> Result<Ended, Error> {
+fn receive(args: &Args, s: &hil_scenario::Scenario, tx: Sender<Sample>, slot: Slot) -> Result<Ended, Error> {
     let mut node = Node::join(ServiceId::Logger, &args.node.domain, s)?;
     let d = &node.domain;
     let mut task = Task {
@@ -70,6 +115,9 @@ fn receive(args: &Args, s: &hil_scenario::Scenario, tx: Sender<Sample>) -> Resul
         state: d.subscriber(&topic::PLANT_STATE, LOG_BUFFER)?,
         telemetry: d.subscriber(&topic::TELEMETRY, LOG_BUFFER)?,
         info: d.subscriber(&topic::SERVICE_INFO, 16)?,
+        monitor: MonitorOutbox::create(d)?,
+        slot,
+        last_published: None,
         tx,
         status_sent: (false, false),
         quiet_since: None,
@@ -86,10 +134,28 @@ struct Task {
     state: Inbox<PlantState>,
     telemetry: Inbox<Telemetry>,
     info: Inbox<ServiceInfo>,
+    monitor: MonitorOutbox,
+    slot: Slot,
+    last_published: Option<Monitor>,
     tx: Sender<Sample>,
     status_sent: (bool, bool),
     quiet_since: Option<u64>,
     stop_at: Option<u64>,
+}
+
+impl Task {
+    /// Publishes the writer's newest snapshot (never blocks: `try_lock`, safe overflow); at
+    /// the end, the last one again with the plant's end of run.
+    fn publish_monitor(&mut self, cx: &Cx, last: bool) {
+        let fresh = self.slot.try_lock().ok().and_then(|mut s| s.take());
+        let Some(mut m) = fresh.or(if last { self.last_published } else { None }) else { return };
+        if let Some(f) = cx.run.finished {
+            m.phase = PHASE_FINISHED;
+            m.end_reason = f.reason;
+        }
+        self.monitor.publish(m);
+        self.last_published = Some(m);
+    }
 }
 
 impl Woken for Task {
@@ -120,11 +186,13 @@ impl Woken for Task {
             self.status_sent.1 = true;
             send(Sample::Status(st));
         }
+        self.publish_monitor(cx, false);
         // after FINISHED, drain until 100 ms pass without a sample (late telemetry)
         if cx.run.finished.is_some() {
             let since = if got > 0 { cx.now_ns } else { *self.quiet_since.get_or_insert(cx.now_ns) };
             self.quiet_since = Some(since);
             if cx.now_ns - since > 100_000_000 {
+                self.publish_monitor(cx, true);
                 return Ok(Flow::Done);
             }
         }

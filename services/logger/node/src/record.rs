@@ -1,10 +1,16 @@
-//! The logger process's record: the core's [`Record`] writing `ticks.csv` into the output
-//! folder, configured from the scenario, with this process's own line in the summary.
+//! The logger process's record: the core's [`Record`] writing `ticks.csv` (and `run.mcap`)
+//! into the output folder, configured from the scenario, with this process's own line in
+//! the summary and the snapshots of `hil/monitor`.
+use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
 
-use hil_logger::{LoggerProcess, Record, RecordError, RecordSpec, Sample, TicksCsv};
+use hil_interfaces::monitor::{Monitor, PHASE_FINISHED, PHASE_RUNNING, PHASE_WAITING};
+use hil_logger::{
+    Live, LoggerProcess, McapRecorder, Record, RecordError, RecordSpec, RowSink, Sample, TicksCsv, TicksRow,
+};
+use hil_runtime::monotonic_ns;
 use hil_scenario::{Mode, Scenario};
 
 pub use hil_logger::Summary;
@@ -20,25 +26,111 @@ pub fn spec(s: &Scenario) -> RecordSpec {
     }
 }
 
-/// `ticks.csv` of a run folder and the statistics for `summary.json`.
-pub struct TickWriter(Record<TicksCsv<BufWriter<File>>>);
+/// Where the rows go: `ticks.csv`, `run.mcap` (`/hil/ticks`) and the live figures.
+pub struct Files {
+    csv: TicksCsv<BufWriter<File>>,
+    mcap: Option<McapRecorder<BufWriter<File>>>,
+    live: Live,
+}
+
+impl RowSink for Files {
+    fn write(&mut self, row: &TicksRow) -> Result<(), RecordError> {
+        let now = monotonic_ns();
+        self.csv.write(row)?;
+        if let Some(m) = &mut self.mcap {
+            m.write_row(row, now)?;
+        }
+        self.live.add(row, now);
+        Ok(())
+    }
+    fn flush(&mut self) -> Result<(), RecordError> {
+        self.csv.flush()?;
+        if let Some(m) = &mut self.mcap {
+            m.flush()?;
+        }
+        Ok(())
+    }
+}
+
+/// `ticks.csv` and `run.mcap` of a run folder and the statistics for `summary.json`.
+pub struct TickWriter(Record<Files>);
 
 impl TickWriter {
-    /// Creates `ticks.csv` in `dir`.
+    /// Creates `ticks.csv` in `dir`, and `run.mcap` unless `logger.mcap = false`.
     pub fn create(dir: &Path, s: &Scenario) -> Result<Self, RecordError> {
-        Ok(Self(Record::new(spec(s), TicksCsv::create(dir)?)))
+        let csv = TicksCsv::create(dir)?;
+        let mcap = if s.logger.mcap {
+            let meta = BTreeMap::from([
+                ("scenario".to_string(), s.name.clone()),
+                ("mode".to_string(), s.run.mode.as_str().to_string()),
+                ("period_ns".to_string(), s.timing.period_ns().to_string()),
+                ("ticks_planned".to_string(), s.ticks().to_string()),
+                ("log_time".to_string(), "k·T, run time (tick 0 at 0)".to_string()),
+                ("publish_time".to_string(), "CLOCK_MONOTONIC of the host".to_string()),
+            ]);
+            Some(McapRecorder::create(dir, s.timing.period_ns(), meta)?)
+        } else {
+            None
+        };
+        Ok(Self(Record::new(spec(s), Files { csv, mcap, live: Live::default() })))
     }
 
     /// Takes one sample.
     pub fn push(&mut self, sample: Sample) -> Result<(), RecordError> {
+        if let Some(m) = &mut self.0.sink_mut().mcap {
+            m.write(&sample, monotonic_ns())?;
+        }
         self.0.push(sample)
     }
 
-    /// Writes the remaining rows, flushes `ticks.csv` and returns the summary.
+    /// Pushes everything recorded so far to the files.
+    pub fn flush(&mut self) -> Result<(), RecordError> {
+        self.0.flush()
+    }
+
+    /// The live figures now.
+    pub fn snapshot(&mut self, sequence: u64) -> Monitor {
+        let now = monotonic_ns();
+        let sp = spec_of(&self.0);
+        let misses = self.0.stats().misses();
+        let finished = self.0.finished();
+        let base = Monitor {
+            sequence,
+            published_mono_ns: now,
+            logger_pid: std::process::id() as u64,
+            phase: match (finished, self.0.rows()) {
+                (Some(_), _) => PHASE_FINISHED,
+                (None, 0) => PHASE_WAITING,
+                _ => PHASE_RUNNING,
+            },
+            end_reason: finished.map_or(0, |f| f.reason),
+            realtime: sp.0 as u32,
+            period_ns: sp.1,
+            ticks_planned: sp.2,
+            ticks: self.0.last_row().map_or(0, |r| r.tick + 1),
+            deadline_misses: misses.total,
+            max_consecutive_misses: misses.longest,
+            samples_lost: self.0.lost_so_far(),
+            z1_m: self.0.last_row().and_then(|r| r.z1_m).unwrap_or(f64::NAN),
+            ..Monitor::empty()
+        };
+        self.0.sink_mut().live.snapshot(base, now)
+    }
+
+    /// Writes the remaining rows, flushes the files and returns the summary.
     pub fn finish(self) -> Result<Summary, RecordError> {
         let me = LoggerProcess { pid: std::process::id(), resident_bytes: hil_runtime::resident_bytes() };
-        Ok(self.0.finish(me)?.0)
+        let (summary, files) = self.0.finish(me)?;
+        if let Some(m) = files.mcap {
+            m.finish()?;
+        }
+        Ok(summary)
     }
+}
+
+fn spec_of(r: &Record<Files>) -> (bool, u64, u64) {
+    let s = r.spec();
+    (s.realtime, s.period_ns(), s.ticks_planned)
 }
 
 #[cfg(test)]

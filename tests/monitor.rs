@@ -1,0 +1,125 @@
+//! The live views of a run under tmux: `hil monitor` attached to a running domain, `hil run`'s
+//! progress line on a terminal, and `hil domains`.
+mod common;
+
+use std::process::{Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use common::*;
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn have_tmux() -> bool {
+    let ok = Command::new("tmux").arg("-V").output().is_ok_and(|o| o.status.success());
+    if !ok {
+        assert!(std::env::var("CI").map_or(true, |v| v != "true"), "CI=true but tmux is missing (.ci/run installs it)");
+        eprintln!("SKIPPED: tmux is not installed");
+    }
+    ok
+}
+
+struct Tmux(String);
+
+impl Tmux {
+    fn start(name: &str, command: &str) -> Self {
+        let o = Command::new("tmux")
+            .args(["new-session", "-d", "-s", name, "-x", "120", "-y", "40", command])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "tmux: {}", stderr(&o));
+        Tmux(name.to_string())
+    }
+    fn capture(&self) -> String {
+        let o = Command::new("tmux").args(["capture-pane", "-p", "-t", &self.0]).output().unwrap();
+        String::from_utf8_lossy(&o.stdout).to_string()
+    }
+    /// Waits until the pane shows `what`; returns the screen.
+    fn wait_for(&self, what: &str, timeout: Duration) -> String {
+        let t = Instant::now();
+        loop {
+            let s = self.capture();
+            if s.contains(what) {
+                return s;
+            }
+            assert!(t.elapsed() < timeout, "'{what}' never appeared; the screen:\n{s}");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+impl Drop for Tmux {
+    fn drop(&mut self) {
+        let _ = Command::new("tmux").args(["kill-session", "-t", &self.0]).output();
+    }
+}
+
+/// The number after `label` on the screen.
+fn number_after(screen: &str, label: &str) -> Option<u64> {
+    let rest = &screen[screen.find(label)? + label.len()..];
+    rest.trim_start().split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()
+}
+
+#[test]
+fn the_monitor_shows_a_running_domain_whose_figures_change_and_its_end() {
+    if !have_tmux() {
+        return;
+    }
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let domain = unique_domain("mon");
+    let out = out_dir("mon");
+    // attached before the run exists: it waits for the domain
+    let tmux = Tmux::start(&domain, &format!("{HIL} monitor --domain {domain} --refresh-ms 100"));
+    tmux.wait_for("waiting", Duration::from_secs(10));
+    let mut run = Command::new(HIL)
+        .args(["run", "--domain", &domain, "--duration", "6", "--set", "timing.max_consecutive_misses=100000", "--out"])
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let first = tmux.wait_for("RUNNING", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(1500));
+    let second = tmux.wait_for("RUNNING", Duration::from_secs(5));
+    for label in ["tick rate", "wake-up lateness", "loop latency", "p99", "misses", "z1 now", "plant"] {
+        assert!(second.contains(label), "'{label}' missing:\n{second}");
+    }
+    let (a, b) = (number_after(&first, "tick "), number_after(&second, "tick "));
+    assert!(a.is_some() && b > a, "the tick moves on: {a:?} → {b:?}\n{first}\n{second}");
+    let rate = number_after(&second, "tick rate").unwrap();
+    assert!((1500..=2500).contains(&rate), "about 2000 ticks/s in real time, got {rate}\n{second}");
+
+    // `hil domains` lists it as running, with its processes
+    let o = Command::new(HIL).arg("domains").output().unwrap();
+    let text = String::from_utf8_lossy(&o.stdout).to_string();
+    let line = text.lines().find(|l| l.starts_with(&domain)).unwrap_or_else(|| panic!("{domain} not listed:\n{text}"));
+    assert!(line.contains("running (realtime)") && line.contains("plant") && line.contains("logger"), "{line}");
+
+    assert!(run.wait().unwrap().success());
+    let end = tmux.wait_for("END OF RUN", Duration::from_secs(10));
+    assert!(end.contains("completed") && end.contains("tick 12000 / 12000"), "{end}");
+}
+
+#[test]
+fn hil_run_shows_a_progress_line_on_a_terminal() {
+    if !have_tmux() {
+        return;
+    }
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let domain = unique_domain("prog");
+    let out = out_dir("prog");
+    let cmd = format!(
+        "{HIL} run --domain {domain} --duration 4 --set timing.max_consecutive_misses=100000 --out {} ; sleep 30",
+        out.display()
+    );
+    let tmux = Tmux::start(&domain, &cmd);
+    let a = tmux.wait_for("running: tick", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(800));
+    let b = tmux.wait_for("running: tick", Duration::from_secs(5));
+    let (ta, tb) = (number_after(&a, "running: tick"), number_after(&b, "running: tick"));
+    assert!(ta.is_some() && tb > ta, "{ta:?} → {tb:?}\n{b}");
+    assert!(b.contains("/8000") && b.contains("misses") && b.contains("|z1|"), "{b}");
+    // the line is cleared at the end and the summary follows
+    let end = tmux.wait_for("report:", Duration::from_secs(20));
+    assert!(!end.contains("running: tick"), "{end}");
+}

@@ -263,5 +263,5 @@ pub(crate) fn print_summary(v: &Summary, out: &Path) {
         v.samples.lost,
         fmt(tm.ticks_per_s, 0)
     );
-    println!("files: {}/summary.json, ticks.csv, scenario.toml, report.html", out.display());
+    println!("files: {}/summary.json, ticks.csv, run.mcap, scenario.toml, report.html", out.display());
 }

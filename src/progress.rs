@@ -36,23 +36,22 @@ impl Progress {
     }
 }
 
-/// One line of text for a snapshot.
+/// One line of text for a snapshot (short: the services' own log lines, which may follow
+/// it on the terminal, overwrite it from column 0).
 pub fn line(m: &Monitor) -> String {
     let t = m.period_ns as f64 * 1e-9;
-    let phase = match m.phase {
-        PHASE_WAITING => "starting",
-        PHASE_FINISHED => "finished",
-        _ => "running",
-    };
+    if m.phase == PHASE_WAITING {
+        return "hil: waiting for tick 0".into();
+    }
     let z1 = if m.z1_m.is_finite() { format!("{:.4} mm", m.z1_m.abs() * 1e3) } else { "-".into() };
     format!(
-        "{phase}: tick {}/{}  {:.1}/{:.1} s  misses {}  |z1| {z1}  {:.0} ticks/s",
+        "hil: tick {}/{} {:.1}/{:.1} s misses {} |z1| {z1}{}",
         m.ticks,
         m.ticks_planned,
         m.ticks as f64 * t,
         m.ticks_planned as f64 * t,
         m.deadline_misses,
-        if m.tick_rate_hz.is_finite() { m.tick_rate_hz } else { 0.0 },
+        if m.phase == PHASE_FINISHED { " end" } else { "" }
     )
 }
 
@@ -73,7 +72,8 @@ fn show(domain: &str, stop: &AtomicBool) {
             }
         }
         if let Some(m) = &last {
-            let _ = write!(err, "\r\x1b[2K{}", line(m));
+            // the cursor goes back to column 0: a log line of a service overwrites the line
+            let _ = write!(err, "\r\x1b[2K{}\r", line(m));
             let _ = err.flush();
         }
         std::thread::sleep(Duration::from_millis(200));

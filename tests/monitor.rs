@@ -113,13 +113,13 @@ fn hil_run_shows_a_progress_line_on_a_terminal() {
         out.display()
     );
     let tmux = Tmux::start(&domain, &cmd);
-    let a = tmux.wait_for("running: tick", Duration::from_secs(20));
+    let a = tmux.wait_for("hil: tick", Duration::from_secs(20));
     std::thread::sleep(Duration::from_millis(800));
-    let b = tmux.wait_for("running: tick", Duration::from_secs(5));
-    let (ta, tb) = (number_after(&a, "running: tick"), number_after(&b, "running: tick"));
+    let b = tmux.wait_for("hil: tick", Duration::from_secs(5));
+    let (ta, tb) = (number_after(&a, "hil: tick"), number_after(&b, "hil: tick"));
     assert!(ta.is_some() && tb > ta, "{ta:?} → {tb:?}\n{b}");
-    assert!(b.contains("/8000") && b.contains("misses") && b.contains("|z1|"), "{b}");
+    assert!(b.contains("/8000 ") && b.contains("/4.0 s misses") && b.contains("|z1| 0."), "{b}");
     // the line is cleared at the end and the summary follows
     let end = tmux.wait_for("report:", Duration::from_secs(20));
-    assert!(!end.contains("running: tick"), "{end}");
+    assert!(!end.contains("hil: tick"), "{end}");
 }

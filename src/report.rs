@@ -337,11 +337,14 @@ impl Bursts {
     }
 }
 
+type Bucket = (u64, (f64, f64), (f64, f64));
+
 /// Values of the timing columns, one pass over the file, f32 each (a long soak fits).
 #[derive(Default)]
 struct TimingColumns {
     over_time: Vec<(f64, f64)>,
-    bucket: Option<(u64, (f64, f64), (f64, f64))>,
+    /// The open pixel column: its id, the (t, value) of its minimum and of its maximum.
+    bucket: Option<Bucket>,
     per_bucket: u64,
     miss_t: Vec<f64>,
     miss_ticks: Vec<u64>,

@@ -93,7 +93,7 @@ fn run_mcap_holds_every_tick_of_every_topic_as_ticks_csv_has_it() {
     let msgs = mcap_messages(&out.join("run.mcap"));
     let bytes = std::fs::read(out.join("run.mcap")).unwrap();
     let summary = mcap::Summary::read(&bytes).unwrap().expect("a finished recording has its index");
-    assert!(summary.chunk_indexes.len() >= 1);
+    assert!(!summary.chunk_indexes.is_empty());
     let sensor = by_tick(&msgs, "/hil/sensor", |_| true);
     let setpoint = by_tick(&msgs, "/hil/setpoint", |_| true);
     let command = by_tick(&msgs, "/hil/command", |_| true);
@@ -165,7 +165,7 @@ fn a_killed_logger_loses_at_most_one_flush_interval_and_the_record_is_summarised
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let out = out_dir("kill");
     let domain = unique_domain("kill");
-    let mut child = Command::new(HIL)
+    let child = Command::new(HIL)
         .args(["run", "--domain", &domain, "--duration", "5", "--set", "timing.max_consecutive_misses=100000"])
         .args(["--set", "logger.flush_ms=100", "--out"])
         .arg(&out)

@@ -1,6 +1,6 @@
 //! The run's live summary, for dashboards: `hil/monitor`.
 //!
-//! The logger already receives every sample of a run; once per flush interval it publishes
+//! The logger already receives every sample of a run; every 100 ms (at most `logger.flush_ms`) it publishes
 //! one [`Monitor`] sample with the figures of the last second. The topic has safe overflow,
 //! one history sample and is written only by the logger (never by a process of the loop),
 //! so any number of readers — `hil run`'s progress line, `hil monitor`, `hil domains` — can
@@ -22,7 +22,7 @@ pub const PHASE_RUNNING: u32 = 1;
 /// [`Monitor::phase`]: the plant announced the end of the run (see `end_reason`).
 pub const PHASE_FINISHED: u32 = 2;
 
-/// One snapshot of a run, published by the logger every `logger.flush_ms` (and at the end).
+/// One snapshot of a run, published by the logger every 100 ms (or `logger.flush_ms` if shorter).
 /// Percentiles and rates are over the last completed second of wall time (the current
 /// partial second before the first one completes); they are `NaN` when nothing was measured.
 #[repr(C)]
@@ -211,6 +211,6 @@ mod tests {
         assert_eq!((size_of::<Monitor>(), align_of::<Monitor>()), (168, 8));
         assert_eq!(core::mem::offset_of!(Monitor, tick_rate_hz), 96);
         assert_eq!(core::mem::offset_of!(Monitor, latency_us), 144);
-        assert!(MONITOR_QOS.safe_overflow_always, "a reader must never be waited for");
+        const { assert!(MONITOR_QOS.safe_overflow_always, "a reader must never be waited for") };
     }
 }

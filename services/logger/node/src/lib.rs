@@ -6,8 +6,8 @@
 //! percentiles.
 //!
 //! The record is streamed: the writer flushes both files at least every `logger.flush_ms`
-//! and at the plant's end of run, so a killed logger loses at most the last interval. At
-//! each flush it also leaves a [`Monitor`] snapshot that the receiver publishes on
+//! and at the plant's end of run, so a killed logger loses at most the last interval. Every
+//! 100 ms (or flush) it also leaves a [`Monitor`] snapshot that the receiver publishes on
 //! `hil/monitor` (safe overflow, never waited for) for `hil run`'s progress line and
 //! `hil monitor`.
 
@@ -67,6 +67,9 @@ pub fn main(args: Args) -> ExitCode {
 /// The newest snapshot for `hil/monitor`, left by the writer for the receiver.
 type Slot = Arc<Mutex<Option<Monitor>>>;
 
+/// Longest time between two `hil/monitor` snapshots, whatever `logger.flush_ms`.
+const SNAPSHOT_EVERY: Duration = Duration::from_millis(100);
+
 fn write_all(
     mut writer: TickWriter,
     rx: Receiver<Sample>,
@@ -74,10 +77,11 @@ fn write_all(
     every: Duration,
     slot: Slot,
 ) -> Result<(), String> {
-    let mut next_flush = Instant::now() + every;
+    let now = Instant::now();
+    let (mut next_flush, mut next_snapshot) = (now + every, now + SNAPSHOT_EVERY.min(every));
     let mut sequence = 0;
     loop {
-        let flush_now = match rx.recv_deadline(next_flush) {
+        let end_of_run = match rx.recv_deadline(next_flush.min(next_snapshot)) {
             Ok(sample) => {
                 let end = matches!(sample, Sample::Status(st) if st.phase() == Some(RunPhase::Finished));
                 writer.push(sample).map_err(|e| e.to_string())?;
@@ -87,14 +91,17 @@ fn write_all(
             Err(RecvTimeoutError::Disconnected) => break,
         };
         let now = Instant::now();
-        if flush_now || now >= next_flush {
+        if end_of_run || now >= next_flush {
             writer.flush().map_err(|e| e.to_string())?;
+            next_flush = now + every;
+        }
+        if end_of_run || now >= next_snapshot {
             sequence += 1;
             let m = writer.snapshot(sequence);
             if let Ok(mut s) = slot.lock() {
                 *s = Some(m);
             }
-            next_flush = now + every;
+            next_snapshot = now + SNAPSHOT_EVERY.min(every);
         }
     }
     let summary = writer.finish().map_err(|e| e.to_string())?;

@@ -133,6 +133,11 @@ fn run_mcap_holds_every_tick_of_every_topic_as_ticks_csv_has_it() {
         assert!(String::from_utf8_lossy(&o.stdout).contains("checked 2000 ticks"));
     }
 
+    // the flush interval is validated like every key
+    let o = hil_run(&out_dir("flush0"), &["--set", "logger.flush_ms=0"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("logger.flush_ms"), "{}", stderr(&o));
+
     // and off when asked
     let out2 = out_dir("nomcap");
     let o = hil_run(&out2, &["--mode", "lockstep", "--duration", "0.2", "--set", "logger.mcap=false"]);

@@ -17,8 +17,16 @@ pub fn scenario_of(dir: &Path) -> anyhow::Result<Scenario> {
     Scenario::from_toml(&text).map_err(|e| anyhow!("{}: {e}", path.display()))
 }
 
-/// Rebuilds `summary.json` from `ticks.csv` (end reason `partial`) and writes it.
+/// Rebuilds `summary.json` from `ticks.csv` (end reason `partial`) and writes it; a
+/// `run.mcap` without its index (the logger was killed) gets one (see [`repair_mcap`]).
 pub fn rebuild(dir: &Path) -> anyhow::Result<Summary> {
+    match repair_mcap(dir) {
+        Ok(Some(n)) => {
+            eprintln!("hil: run.mcap had no index (its writer was killed); rewrote its {n} messages with one")
+        }
+        Ok(None) => {}
+        Err(e) => eprintln!("hil: run.mcap left as it is: {e:#}"),
+    }
     let s = scenario_of(dir)?;
     let path = dir.join(TICKS_CSV);
     let file = File::open(&path).with_context(|| format!("cannot read {}", path.display()))?;
@@ -52,4 +60,33 @@ pub fn run(dir: &Path, force: bool) -> anyhow::Result<ExitCode> {
     crate::report::write_run_report(dir, &summary, &toml).map_err(|e| anyhow!("cannot write report.html: {e}"))?;
     println!("report: {}", dir.join("report.html").display());
     Ok(ExitCode::SUCCESS)
+}
+
+/// Rewrites a `run.mcap` that ends without its summary (index, footer): every message of its
+/// whole chunks goes into a complete file, so every viewer opens it indexed. Returns the
+/// messages kept, `None` when the file is complete or absent.
+pub fn repair_mcap(dir: &Path) -> anyhow::Result<Option<u64>> {
+    let path = dir.join(hil_logger::RUN_MCAP);
+    let Ok(bytes) = std::fs::read(&path) else { return Ok(None) };
+    if matches!(mcap::Summary::read(&bytes), Ok(Some(_))) {
+        return Ok(None);
+    }
+    let tmp = dir.join("run.mcap.repairing");
+    let out = std::io::BufWriter::new(File::create(&tmp).context("cannot create run.mcap.repairing")?);
+    let mut w = mcap::WriteOptions::new()
+        .profile("")
+        .library(concat!("hil summarize ", env!("CARGO_PKG_VERSION")))
+        .compression(Some(mcap::Compression::Zstd))
+        .create(out)?;
+    let mut n = 0u64;
+    let opts = mcap::read::Options::IgnoreEndMagic.into();
+    // the messages of every whole chunk; the torn last one (if any) ends the stream
+    for m in mcap::MessageStream::new_with_options(&bytes, opts)?.map_while(|m| m.ok()) {
+        w.write(&m)?;
+        n += 1;
+    }
+    w.finish()?;
+    drop(w);
+    std::fs::rename(&tmp, &path).context("cannot replace run.mcap")?;
+    Ok(Some(n))
 }

@@ -225,10 +225,19 @@ fn a_killed_logger_loses_at_most_one_flush_interval_and_the_record_is_summarised
     assert!(s["timing"]["wake_lateness_us"]["count"].as_u64().unwrap() == kept);
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("<h2>Timing</h2>") && html.contains("partial"));
-    // run.mcap is readable up to its last flushed chunk
+    // run.mcap kept every flushed chunk, and the launcher gave it back its index
+    assert!(stderr(&o).contains("rewrote its"), "{}", stderr(&o));
     let m = mcap_messages(&out.join("run.mcap"));
     let sensors = m.iter().filter(|m| m.0 == "/hil/sensor").count() as u64;
     assert!(sensors + flush_ticks + 10 >= tick_at_kill, "{sensors} sensor messages");
+    let bytes = std::fs::read(out.join("run.mcap")).unwrap();
+    assert!(mcap::Summary::read(&bytes).unwrap().is_some(), "indexed again");
+    if let Some(py) = python_with_mcap() {
+        let script = "import sys\nfrom mcap.reader import make_reader\nn = sum(1 for _ in make_reader(open(sys.argv[1], 'rb')).iter_messages())\nprint(n)";
+        let o = Command::new(py).arg("-c").arg(script).arg(out.join("run.mcap")).output().unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert_eq!(String::from_utf8_lossy(&o.stdout).trim().parse::<usize>().unwrap(), m.len());
+    }
 
     // and `hil summarize` does the same by hand
     std::fs::remove_file(out.join("summary.json")).unwrap();

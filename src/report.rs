@@ -613,6 +613,26 @@ mod tests {
     }
 
     #[test]
+    fn bursts_tell_clustered_misses_from_spread_ones() {
+        assert_eq!(Bursts::of(&[]), Bursts::default());
+        // a stall: 5 misses within 20 ticks; then two lone ones
+        let b = Bursts::of(&[100, 101, 102, 110, 120, 500, 900]);
+        assert_eq!((b.bursts, b.largest, b.clustered), (3, 5, 5));
+        let spread = Bursts::of(&[10, 100, 1000, 5000]);
+        assert_eq!((spread.bursts, spread.largest, spread.clustered), (4, 1, 0));
+    }
+
+    #[test]
+    fn exceedance_curves_keep_the_tail_and_positive_values_only() {
+        let v: Vec<f64> = (0..100_000).map(|i| i as f64 / 10.0).collect();
+        let p = exceedance_points(&v);
+        assert!(p.len() < 1000 && p.iter().all(|&(x, y)| x > 0.0 && y > 0.0 && y <= 1.0));
+        assert_eq!(p.last().unwrap(), &(9999.9, 1e-5), "the largest value at P = 1/N");
+        let svg = exceedance_chart("E", "x [µs]", &[("a", &v)]).unwrap();
+        assert!(svg.starts_with("<svg") && svg.contains("P(X &gt; x)"));
+    }
+
+    #[test]
     fn charts_are_svg_with_text() {
         let s = Series { name: "a<b".into(), points: vec![(0.0, 1.0), (1.0, 2.0)] };
         let svg = line_chart("T", "x", "y", &[s]).unwrap();

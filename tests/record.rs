@@ -145,13 +145,13 @@ fn run_mcap_holds_every_tick_of_every_topic_as_ticks_csv_has_it() {
     assert!(!out2.join("run.mcap").exists() && out2.join("ticks.csv").exists());
 }
 
-/// Pid of the logger process of `domain` (the launcher starts it as `hil logger --domain D`).
-fn logger_pid(domain: &str) -> Option<i32> {
+/// Pid of the `service` process of `domain` (the launcher starts it as `hil SERVICE --domain D`).
+fn service_pid(service: &str, domain: &str) -> Option<i32> {
     for e in std::fs::read_dir("/proc").ok()?.flatten() {
         let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else { continue };
         let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else { continue };
         let args: Vec<String> = cmd.split(|&b| b == 0).map(|a| String::from_utf8_lossy(a).to_string()).collect();
-        if args.get(1).is_some_and(|a| a == "logger") && args.windows(2).any(|w| w[0] == "--domain" && w[1] == domain) {
+        if args.get(1).is_some_and(|a| a == service) && args.windows(2).any(|w| w[0] == "--domain" && w[1] == domain) {
             return Some(pid);
         }
     }
@@ -191,7 +191,7 @@ fn a_killed_logger_loses_at_most_one_flush_interval_and_the_record_is_summarised
             break s.3["t0_mono_ns"].as_u64().unwrap();
         }
     };
-    let pid = logger_pid(&domain).expect("the logger process");
+    let pid = service_pid("logger", &domain).expect("the logger process");
     // kill it 1.5 s into the run
     let kill_at = t0 + 1_500_000_000;
     while monotonic_ns() < kill_at {
@@ -273,4 +273,49 @@ fn the_logger_memory_stays_flat_over_a_long_lockstep_run() {
     let (long, small) = (rss(&s), rss(&summary(&short)));
     eprintln!("logger resident memory: {long:.1} MiB after 120000 ticks, {small:.1} MiB after 4000");
     assert!(long < small + 48.0, "{long} MiB vs {small} MiB");
+}
+
+#[test]
+fn a_killed_plant_leaves_every_tick_it_ran_in_the_record() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = out_dir("killplant");
+    let domain = unique_domain("killplant");
+    let child = Command::new(HIL)
+        .args(["run", "--domain", &domain, "--duration", "5", "--set", "timing.max_consecutive_misses=100000", "--out"])
+        .arg(&out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t = Instant::now();
+    let t0 = loop {
+        assert!(t.elapsed() < Duration::from_secs(20), "the run did not start");
+        std::thread::sleep(Duration::from_millis(50));
+        if !out.join("run.mcap").exists() {
+            continue;
+        }
+        let m = mcap_messages(&out.join("run.mcap"));
+        if let Some(s) = m.iter().find(|m| m.0 == "/hil/run_status" && m.3["phase"] == "running") {
+            break s.3["t0_mono_ns"].as_u64().unwrap();
+        }
+    };
+    let pid = service_pid("plant", &domain).expect("the plant process");
+    while monotonic_ns() < t0 + 1_500_000_000 {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    // SAFETY: kill(2) on a process of this test's run.
+    unsafe { libc::kill(pid, libc::SIGKILL) };
+    let tick_at_kill = (monotonic_ns() - t0) / 500_000;
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    let rows = ticks(&out);
+    let kept = rows.len() as u64;
+    eprintln!("plant killed at tick {tick_at_kill}, ticks.csv keeps {kept}");
+    // the logger lives on: every tick the plant ran is in the record
+    assert!(kept + 10 >= tick_at_kill && kept <= tick_at_kill + 2, "kept {kept} of {tick_at_kill}");
+    let s = summary(&out);
+    assert_eq!(s["ticks"].as_u64().unwrap(), kept);
+    assert_eq!(s["end_reason"], "unknown", "the plant never announced its end");
+    let bytes = std::fs::read(out.join("run.mcap")).unwrap();
+    assert!(mcap::Summary::read(&bytes).unwrap().is_some(), "the logger finished run.mcap");
 }

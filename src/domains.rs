@@ -1,5 +1,6 @@
 //! `hil domains`: the runs alive on this host, one line each, with their state (from the
 //! logger's `hil/monitor` snapshot) and their processes (from iceoryx2's node list).
+use std::io::Write;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
@@ -66,6 +67,15 @@ pub fn state_of(s: &DomainState) -> String {
 /// `hil domains [--all]`.
 pub fn run(all: bool) -> anyhow::Result<ExitCode> {
     let names = host_domains();
+    let mut out = std::io::stdout().lock();
+    // a closed pipe (`hil domains | head`) ends the listing, it is not an error
+    macro_rules! println {
+        ($($t:tt)*) => {
+            if writeln!(out, $($t)*).is_err() {
+                return Ok(ExitCode::SUCCESS);
+            }
+        };
+    }
     println!("{:<40} {:<28} {:>16} {:>8}  processes", "domain", "state", "tick/planned", "misses");
     let mut shown = 0;
     for name in names {

@@ -34,7 +34,7 @@ struct View {
     domain: String,
     last: Option<Monitor>,
     received_at: Option<Instant>,
-    /// (latency p99 µs, lateness p99 µs, |z1| max µm, misses in the last second) per snapshot.
+    /// (latency p99 µs, lateness p99 µs, |z1| max nm, misses in the last second) per snapshot.
     history: VecDeque<[u64; 4]>,
     nodes: Vec<(String, bool)>,
     attached: bool,
@@ -53,7 +53,7 @@ fn fmt(v: f64, prec: usize) -> String {
 impl View {
     fn take(&mut self, m: Monitor) {
         let h = |v: f64| if v.is_finite() { v.max(0.0).round() as u64 } else { 0 };
-        self.history.push_back([h(m.latency_us[1]), h(m.lateness_us[1]), h(m.z1_abs_max_m * 1e6), m.recent_misses]);
+        self.history.push_back([h(m.latency_us[1]), h(m.lateness_us[1]), h(m.z1_abs_max_m * 1e9), m.recent_misses]);
         while self.history.len() > HISTORY {
             self.history.pop_front();
         }
@@ -85,8 +85,8 @@ impl View {
         let [head, gauge, body, spark, foot] = Layout::vertical([
             Constraint::Length(3),
             Constraint::Length(3),
-            Constraint::Min(12),
-            Constraint::Length(9),
+            Constraint::Length(10),
+            Constraint::Min(5),
             Constraint::Length(1),
         ])
         .areas(f.area());
@@ -175,7 +175,7 @@ impl View {
         let last = |i: usize| self.history.back().map_or(0, |h| h[i]);
         for (area, i, name, color) in [
             (s1, 0, "latency p99 µs", Color::Magenta),
-            (s2, 2, "|z1| max µm", Color::Blue),
+            (s2, 2, "|z1| max nm", Color::Blue),
             (s3, 3, "misses / s", Color::Red),
         ] {
             let data = series(i);

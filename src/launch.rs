@@ -98,7 +98,11 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
         // an error here drops the group, which kills what was started
         group.spawn(name, cmd).with_context(|| format!("cannot start the {name} process"))?;
     }
+    let progress = if quiet { None } else { crate::progress::start(domain) };
     let ended = group.supervise("plant", &stop, quiet);
+    if let Some(p) = progress {
+        p.stop();
+    }
     // every process of the run is gone: what it left in shared memory goes too
     if let Err(e) = hil_interfaces::cleanup::remove(domain) {
         eprintln!("hil: {e}");
@@ -112,10 +116,17 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
                 None
             }
         },
-        Err(_) => {
-            eprintln!("hil: no summary was written ({})", summary_path.display());
-            None
-        }
+        // the logger is gone: summarise the rows it flushed (end_reason "partial")
+        Err(_) => match crate::summarize::rebuild(out) {
+            Ok(summary) => {
+                eprintln!("hil: the logger wrote no summary; rebuilt it from ticks.csv ({} rows)", summary.ticks);
+                Some(summary)
+            }
+            Err(e) => {
+                eprintln!("hil: no summary was written ({}): {e:#}", summary_path.display());
+                None
+            }
+        },
     };
     let all_ok = ended.statuses.iter().all(|(_, s)| s.success());
     if !all_ok && !quiet {
@@ -140,7 +151,7 @@ fn record_failure(out: &Path, f: &Failure) {
     }
 }
 
-fn print_summary(v: &Summary, out: &Path) {
+pub(crate) fn print_summary(v: &Summary, out: &Path) {
     let fmt = |x: Option<f64>, prec: usize| x.map_or("-".to_string(), |x| format!("{x:.prec$}"));
     println!();
     println!("run {}  mode {}  ticks {}/{}  end {}", out.display(), v.mode, v.ticks, v.ticks_planned, v.end_reason);
@@ -185,5 +196,5 @@ fn print_summary(v: &Summary, out: &Path) {
         v.samples.lost,
         fmt(tm.ticks_per_s, 0)
     );
-    println!("files: {}/summary.json, ticks.csv, scenario.toml, report.html", out.display());
+    println!("files: {}/summary.json, ticks.csv, run.mcap, scenario.toml, report.html", out.display());
 }

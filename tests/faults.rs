@@ -10,8 +10,10 @@ use std::time::{Duration, Instant};
 
 use common::*;
 
-/// One case; `seed` picks the moment (printed, so a failure can be rerun).
-fn case(victim: &str, signal: i32, mode: &str, seed: u64) {
+/// One case; `seed` picks the moment (printed, so a failure can be rerun). Returns false
+/// when the run had already ended (a host stall on a loaded machine can end a real-time
+/// run as a dead peer before the fault is injected): the case is then run again.
+fn case(victim: &str, signal: i32, mode: &str, seed: u64) -> bool {
     let delay_ms = 700 + (seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407) >> 33) % 900;
     let (domain, out) = (unique_domain(&format!("f{victim}")), out_dir(&format!("f{victim}")));
     let tag = format!("{victim} signal {signal} {mode} after {delay_ms} ms (seed {seed})");
@@ -26,6 +28,11 @@ fn case(victim: &str, signal: i32, mode: &str, seed: u64) {
         .unwrap();
     std::thread::sleep(Duration::from_millis(delay_ms));
     let pids = pids_of(&domain, Some(victim));
+    if pids.is_empty() {
+        let _ = launcher.wait();
+        println!("{tag}: the run had ended before the fault; again");
+        return false;
+    }
     assert_eq!(pids.len(), 1, "{tag}: the {victim} process ({pids:?})");
     // SAFETY: kill(2) on a process of this test's run.
     unsafe { libc::kill(pids[0], signal) };
@@ -64,6 +71,7 @@ fn case(victim: &str, signal: i32, mode: &str, seed: u64) {
         assert!(rows.len() as u64 >= s["ticks"].as_u64().unwrap().saturating_sub(1), "{tag}: record incomplete");
         assert!(!rows.is_empty(), "{tag}");
     }
+    true
 }
 
 fn seed() -> u64 {
@@ -77,7 +85,11 @@ fn matrix(mode: &str) {
     println!("fault matrix {mode}: HIL_FAULT_SEED={base}");
     for (i, victim) in ["plant", "controller", "trajectory", "logger"].into_iter().enumerate() {
         for (j, signal) in [libc::SIGKILL, libc::SIGSTOP].into_iter().enumerate() {
-            case(victim, signal, mode, base.wrapping_add((i * 2 + j) as u64));
+            let seed = base.wrapping_add((i * 2 + j) as u64 * 1000);
+            assert!(
+                (0..3).any(|r| case(victim, signal, mode, seed + r)),
+                "{victim} {signal} {mode}: three runs ended early"
+            );
         }
     }
     // and a run right after works

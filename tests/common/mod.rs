@@ -37,14 +37,20 @@ pub fn summary(out: &Path) -> serde_json::Value {
     serde_json::from_str(&text).expect("summary.json parses")
 }
 
-/// `ticks.csv` as rows of column → text.
+/// `ticks.csv` as rows of column → text. A torn last line (a process killed in the middle
+/// of a write) is left out; a malformed line anywhere else fails.
 pub fn ticks(out: &Path) -> Vec<HashMap<String, String>> {
     let mut r = csv::Reader::from_path(out.join("ticks.csv")).expect("ticks.csv");
     let headers = r.headers().unwrap().clone();
-    r.records()
-        .map(|rec| {
-            let rec = rec.unwrap();
-            headers.iter().zip(rec.iter()).map(|(h, v)| (h.to_string(), v.to_string())).collect()
+    let records: Vec<_> = r.records().collect();
+    let n = records.len();
+    records
+        .into_iter()
+        .enumerate()
+        .filter_map(|(i, rec)| match rec {
+            Ok(rec) => Some(headers.iter().zip(rec.iter()).map(|(h, v)| (h.to_string(), v.to_string())).collect()),
+            Err(_) if i + 1 == n => None,
+            Err(e) => panic!("ticks.csv line {}: {e}", i + 2),
         })
         .collect()
 }

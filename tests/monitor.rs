@@ -51,6 +51,13 @@ impl Tmux {
 impl Drop for Tmux {
     fn drop(&mut self) {
         let _ = Command::new("tmux").args(["kill-session", "-t", &self.0]).output();
+        // the session is named after the domain: nothing of it may outlive the test (a
+        // monitor on a hung-up terminal does not always notice)
+        std::thread::sleep(Duration::from_millis(200));
+        for pid in pids_of(&self.0, None) {
+            // SAFETY: kill(2) on a process this test started.
+            unsafe { libc::kill(pid, libc::SIGKILL) };
+        }
     }
 }
 

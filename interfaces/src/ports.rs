@@ -166,10 +166,22 @@ impl Wakes {
 pub const LOG_BUFFER: usize = 8192;
 /// Buffer of the controller's sensor and command subscribers of the plant.
 pub const LOOP_BUFFER: usize = 8;
-/// Buffer of the controller's setpoint subscriber (must exceed the setpoint lead).
-pub const SETPOINT_BUFFER: usize = 32;
-/// Largest allowed setpoint lead (ticks the trajectory may run ahead of the plant).
+/// Buffer of the controller's setpoint subscriber (must exceed every setpoint lead).
+pub const SETPOINT_BUFFER: usize = 1024;
+/// Largest allowed real-time setpoint lead (ticks the trajectory may run ahead of the plant).
 pub const MAX_SETPOINT_LEAD: u64 = 16;
+/// Largest allowed lockstep setpoint lead (`timing.lockstep_lead_ticks`).
+pub const MAX_LOCKSTEP_LEAD: u64 = 512;
+/// Lockstep: the clock owner wakes the logger every this many ticks (or every
+/// [`LOCKSTEP_LOG_GAP_NS`], whichever comes first). With one sample per tick per topic and
+/// publisher, plus the trajectory's lead, no logger buffer is ever more than half full
+/// when it is woken: `LOCKSTEP_LOG_BATCH + MAX_LOCKSTEP_LEAD ≤ LOG_BUFFER / 2`.
+pub const LOCKSTEP_LOG_BATCH: u64 = 1024;
+/// Lockstep: longest time between two wake-ups of the logger (keeps the flush bound and the
+/// logger's dead-plant watch independent of the lockstep speed).
+pub const LOCKSTEP_LOG_GAP_NS: u64 = 20_000_000;
+const _: () = assert!(LOCKSTEP_LOG_BATCH + MAX_LOCKSTEP_LEAD <= LOG_BUFFER as u64 / 2);
+const _: () = assert!(MAX_LOCKSTEP_LEAD < SETPOINT_BUFFER as u64);
 
 /// QoS of one publish-subscribe service (see the table in `interfaces/README.md`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -9,9 +9,12 @@ use std::time::Duration;
 use hil_interfaces::*;
 use hil_plant::{Arrival, PlantCycle, TickResult};
 use hil_runtime::{monotonic_ns, MonotonicClock, Pacer};
-use hil_scenario::Mode;
+use hil_scenario::{Mode, WaitStrategy};
 
-use crate::{Barrier, Error, Node};
+use crate::{Barrier, Error, FollowerSchedule, Node};
+
+/// Spinning lockstep: polls of the subscriber between two yields of the CPU.
+pub const SPIN_POLLS_PER_YIELD: u32 = 64;
 
 /// The decisions of one tick of the clock owner (pure; see `hil_plant::PlantCycle`).
 pub trait ClockTask {
@@ -81,8 +84,15 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
 
     let s = &node.scenario;
     let lockstep = s.run.mode == Mode::Lockstep;
+    let spin = lockstep && s.timing.lockstep_wait == WaitStrategy::Spin;
+    let mut schedule = if lockstep {
+        FollowerSchedule::lockstep(s.timing.lockstep_lead_ticks as u64)
+    } else {
+        FollowerSchedule::every_tick()
+    };
     let ticks = s.ticks();
     let period_ns = s.timing.period_ns();
+    let early_ns = s.timing.wake_early_us as u64 * 1000;
     let tau_ns = s.timing.io_delay_us as u64 * 1000;
     let watchdog_ns = s.timing.watchdog_ms as u64 * 1_000_000;
     let t0 = monotonic_ns() + if lockstep { 0 } else { s.timing.start_delay_ms as u64 * 1_000_000 };
@@ -109,7 +119,7 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         // waiting for the controller's answer, with a throw-away step: at tick 0 every
         // process is already in its periodic rhythm with warm caches.
         let slots = (s.timing.start_delay_ms as u64 * 1_000_000 / period_ns).saturating_sub(1);
-        let preroll = Pacer::new(t0 - slots * period_ns, period_ns);
+        let preroll = Pacer::new(t0 - slots * period_ns, period_ns).with_early_wake(early_ns);
         for i in 0..slots {
             let (deadline, _) = preroll.wait_for(&mut clock, i);
             everyone.iter().for_each(|n| n.notify_with(WakeReason::Preroll));
@@ -122,7 +132,7 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         }
     }
 
-    let pacer = Pacer::new(t0, period_ns);
+    let pacer = Pacer::new(t0, period_ns).with_early_wake(early_ns);
     let mut reason = EndReason::Completed;
     let mut done = 0u64;
     let mut usage_start = (None, None);
@@ -136,13 +146,16 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         let published = monotonic_ns();
         sample.published_mono_ns = published;
         sensor.publish(sample)?;
-        controller.notify();
+        // a spinning controller polls its subscriber: no wake-up on the critical path
+        if !spin {
+            controller.notify();
+        }
         let c0 = monotonic_ns();
         task.first_segment();
         let mut compute = monotonic_ns() - c0;
 
         let due = if lockstep { monotonic_ns() + watchdog_ns } else { deadline + tau_ns };
-        let (arrival, received_at) = match await_command(node, &commands, &waker, k, due)? {
+        let (arrival, received_at) = match await_command(node, &commands, &waker, k, due, spin)? {
             Awaited::Command(c, at) => (Arrival::Command(c), at),
             Awaited::Missed => (Arrival::Missed { plant_late: !lockstep && published >= deadline + tau_ns }, 0),
             Awaited::FromTheFuture(tick) => {
@@ -157,7 +170,13 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
                 break;
             }
         };
-        followers.iter().for_each(Notify::notify);
+        let due_followers = schedule.after_tick(k, monotonic_ns());
+        if due_followers.trajectory {
+            followers[0].notify();
+        }
+        if due_followers.logger {
+            followers[1].notify();
+        }
         let c1 = monotonic_ns();
         let r = task.complete(&arrival);
         compute += monotonic_ns() - c1;
@@ -205,8 +224,17 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
 }
 
 /// Command k: until `due`, or until a stop signal. Older commands are late answers to ticks
-/// already counted as missed: dropped.
-fn await_command(node: &Node, commands: &Inbox<Command>, waker: &Waker, k: u64, due: u64) -> Result<Awaited, Error> {
+/// already counted as missed: dropped. `spin`: poll the subscriber (yielding the CPU every
+/// [`SPIN_POLLS_PER_YIELD`] polls) instead of blocking on the listener.
+fn await_command(
+    node: &Node,
+    commands: &Inbox<Command>,
+    waker: &Waker,
+    k: u64,
+    due: u64,
+    spin: bool,
+) -> Result<Awaited, Error> {
+    let mut polls = 0u32;
     loop {
         while let Some(c) = commands.next()? {
             if c.tick == k {
@@ -219,10 +247,22 @@ fn await_command(node: &Node, commands: &Inbox<Command>, waker: &Waker, k: u64, 
         if node.stopping() {
             return Ok(Awaited::Interrupted);
         }
+        if spin {
+            polls += 1;
+            if polls % SPIN_POLLS_PER_YIELD != 0 {
+                std::hint::spin_loop();
+                continue;
+            }
+            std::thread::yield_now();
+            // the listener still collects other wake-ups (a Ready, a preroll answer): keep it empty
+            waker.poll();
+        }
         let now = monotonic_ns();
         if now >= due {
             return Ok(Awaited::Missed);
         }
-        waker.wait(Duration::from_nanos((due - now).min(100_000_000)));
+        if !spin {
+            waker.wait(Duration::from_nanos((due - now).min(100_000_000)));
+        }
     }
 }

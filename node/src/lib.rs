@@ -18,9 +18,11 @@
 
 mod args;
 mod clock;
+mod followers;
 
 pub use args::*;
 pub use clock::*;
+pub use followers::*;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -54,15 +56,19 @@ pub enum Error {
 /// The real-time request of a service: SCHED_FIFO `realtime.priority` for the loop's two
 /// processes (plant, controller), one less for the trajectory and logger; the CPU of
 /// `realtime.cpu_<service>` (−1: none); `mlockall` for all but the logger, whose record
-/// buffers grow with the run.
-pub fn rt_request(id: ServiceId, r: &RealtimeParams) -> RtRequest {
+/// buffers grow with the run; in lockstep the trajectory and logger in the background class
+/// (SCHED_IDLE), see [`FollowerSchedule`].
+pub fn rt_request(id: ServiceId, r: &RealtimeParams, mode: Mode) -> RtRequest {
+    // in lockstep the trajectory and logger run when the loop's processes block, never
+    // in their place
+    let background = mode == Mode::Lockstep && matches!(id, ServiceId::Trajectory | ServiceId::Logger);
     let (priority, cpu, lock_memory) = match id {
         ServiceId::Plant => (r.priority, r.cpu_plant, r.lock_memory),
         ServiceId::Controller => (r.priority, r.cpu_controller, r.lock_memory),
         ServiceId::Trajectory => (r.priority.saturating_sub(1), r.cpu_trajectory, r.lock_memory),
         ServiceId::Logger => (r.priority.saturating_sub(1), r.cpu_logger, false),
     };
-    RtRequest { priority, cpu: usize::try_from(cpu).ok(), lock_memory }
+    RtRequest { priority, cpu: usize::try_from(cpu).ok(), lock_memory, background }
 }
 
 /// One process's membership in a run.
@@ -107,7 +113,7 @@ impl Node {
         if self.id != ServiceId::Logger {
             self.info = Some(self.domain.publisher(&topic::SERVICE_INFO)?);
         }
-        let req = rt_request(self.id, &self.scenario.realtime);
+        let req = rt_request(self.id, &self.scenario.realtime, self.scenario.run.mode);
         self.granted = apply_realtime(self.id.name(), req);
         tracing::info!(
             "{}: domain {} mode {} granted {:?}",
@@ -245,6 +251,13 @@ pub enum WaitPlan {
         /// When it stops.
         close_ns: u64,
     },
+    /// Poll [`Woken::sample_waiting`] without blocking, yielding the CPU every
+    /// [`SPIN_POLLS_PER_YIELD`] polls (and taking the listener's wake-ups then), until a
+    /// sample is there or `until_ns` (spinning lockstep). A sample found counts as a tick.
+    Poll {
+        /// When to give up and let the loop check its time-outs.
+        until_ns: u64,
+    },
 }
 
 /// What a wake-up hands to the task.
@@ -324,7 +337,6 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
     };
     let started = monotonic_ns();
     let mut last_tick = started;
-    let mut dbg_prev = started;
     loop {
         let wakes = match task.wait_plan(&run) {
             WaitPlan::SpinWindow { open_ns, close_ns } if run.running.is_some() => {
@@ -342,6 +354,26 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
                 }
                 w
             }
+            WaitPlan::Poll { until_ns } if run.running.is_some() => {
+                let mut polls = 0u32;
+                loop {
+                    if task.sample_waiting() {
+                        let mut w = waker.poll();
+                        w.insert(WakeReason::Tick);
+                        break w;
+                    }
+                    polls += 1;
+                    if polls % SPIN_POLLS_PER_YIELD != 0 {
+                        std::hint::spin_loop();
+                        continue;
+                    }
+                    std::thread::yield_now();
+                    let w = waker.poll();
+                    if w.any() || node.stopping() || monotonic_ns() >= until_ns {
+                        break w;
+                    }
+                }
+            }
             // before RUNNING: keep the Ready announcement reaching a plant that starts later
             _ if run.running.is_none() => {
                 node.refresh_ready();
@@ -350,16 +382,6 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
             _ => waker.wait(task.poll_interval()),
         };
         let now = monotonic_ns();
-        if std::env::var_os("HIL_DEBUG_LOOP").is_some() && now - dbg_prev > 100_000_000 {
-            eprintln!(
-                "{} woke {:?} at {} after {} ms",
-                node.id.name(),
-                wakes,
-                now / 1_000_000,
-                (now - dbg_prev) / 1_000_000
-            );
-        }
-        dbg_prev = now;
         if run.poll()? {
             task.warm();
             last_tick = now;
@@ -368,11 +390,7 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
             last_tick = now;
         }
         let cx = Cx { now_ns: now, wakes, run: &run, stopping: node.stopping() };
-        let t_wake = monotonic_ns();
         let flow = task.on_wake(&cx)?;
-        if std::env::var_os("HIL_DEBUG_LOOP").is_some() && monotonic_ns() - t_wake > 100_000_000 {
-            eprintln!("{} on_wake took {} ms", node.id.name(), (monotonic_ns() - t_wake) / 1_000_000);
-        }
         if flow == Flow::Done {
             return Ok(Ended::Done);
         }

@@ -37,6 +37,12 @@ pub trait Clock {
     fn now_ns(&mut self) -> u64;
     /// Blocks until `deadline_ns`.
     fn sleep_until_ns(&mut self, deadline_ns: u64);
+    /// Busy-waits until `deadline_ns` (the last stretch of an early wake-up).
+    fn spin_until_ns(&mut self, deadline_ns: u64) {
+        while self.now_ns() < deadline_ns {
+            std::hint::spin_loop();
+        }
+    }
 }
 
 /// The host's CLOCK_MONOTONIC.
@@ -54,16 +60,26 @@ impl Clock for MonotonicClock {
 
 /// Absolute-deadline pacing: tick k is due at t_0 + k·T. A late wake-up is measured, never
 /// absorbed into the schedule, so lateness does not accumulate (no drift).
+///
+/// With an early wake-up w > 0 the pacer sleeps only to t_k − w and spins on the clock for
+/// the rest: the kernel timer's own lateness (tens to hundreds of µs on a loaded host) is
+/// then absorbed by the spin whenever it is below w, at the price of w/T of one CPU.
 #[derive(Debug, Clone, Copy)]
 pub struct Pacer {
     t0_ns: u64,
     period_ns: u64,
+    early_ns: u64,
 }
 
 impl Pacer {
-    /// Ticks at `t0_ns + k·period_ns`.
+    /// Ticks at `t0_ns + k·period_ns`, woken by the timer at the deadline itself.
     pub fn new(t0_ns: u64, period_ns: u64) -> Self {
-        Self { t0_ns, period_ns }
+        Self { t0_ns, period_ns, early_ns: 0 }
+    }
+
+    /// The same schedule, woken `early_ns` before each deadline and spinning to it.
+    pub fn with_early_wake(self, early_ns: u64) -> Self {
+        Self { early_ns: early_ns.min(self.period_ns), ..self }
     }
 
     /// The deadline t_k.
@@ -72,10 +88,15 @@ impl Pacer {
         self.t0_ns + tick * self.period_ns
     }
 
-    /// Sleeps until t_k and returns (t_k, wake time).
+    /// Sleeps until t_k (to t_k − w, then spins) and returns (t_k, wake time).
     pub fn wait_for<C: Clock>(&self, clock: &mut C, tick: u64) -> (u64, u64) {
         let d = self.deadline_ns(tick);
-        clock.sleep_until_ns(d);
+        if self.early_ns > 0 {
+            clock.sleep_until_ns(d - self.early_ns.min(d));
+            clock.spin_until_ns(d);
+        } else {
+            clock.sleep_until_ns(d);
+        }
         (d, clock.now_ns())
     }
 }
@@ -89,6 +110,9 @@ pub struct RtRequest {
     pub cpu: Option<usize>,
     /// Lock all current and future memory.
     pub lock_memory: bool,
+    /// Run every thread in the background class (SCHED_IDLE, else nice 19): for the
+    /// services off a lockstep loop's critical path, which must never preempt it.
+    pub background: bool,
 }
 
 /// What the OS granted of an [`RtRequest`].
@@ -100,6 +124,8 @@ pub struct RtGranted {
     pub cpu: Option<usize>,
     /// Memory locked.
     pub lock_memory: bool,
+    /// The background class granted: `"idle"` (SCHED_IDLE), `"nice19"`, or `None`.
+    pub background: Option<&'static str>,
 }
 
 /// Applies `req` to the calling process, logging one warning for each part the OS refuses.
@@ -140,6 +166,9 @@ pub fn apply_realtime(service: &str, req: RtRequest) -> RtGranted {
             );
         }
     }
+    if req.background {
+        g.background = background_class(service);
+    }
     if req.lock_memory {
         // SAFETY: plain syscall.
         if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
@@ -149,6 +178,31 @@ pub fn apply_realtime(service: &str, req: RtRequest) -> RtGranted {
         }
     }
     g
+}
+
+/// Moves every thread of the process (threads started later inherit it) to SCHED_IDLE, or
+/// to nice 19 where that is refused, with one warning; `None` when both are refused.
+fn background_class(service: &str) -> Option<&'static str> {
+    let tids: Vec<libc::pid_t> = std::fs::read_dir("/proc/self/task")
+        .map(|d| d.filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok()).collect())
+        .unwrap_or_default();
+    let tids = if tids.is_empty() { vec![0] } else { tids };
+    let p = libc::sched_param { sched_priority: 0 };
+    // SAFETY: valid sched_param; a tid of this process (or 0, the calling thread).
+    if tids.iter().all(|&t| unsafe { libc::sched_setscheduler(t, libc::SCHED_IDLE, &p) } == 0) {
+        return Some("idle");
+    }
+    let idle_err = std::io::Error::last_os_error();
+    // SAFETY: plain syscall; on Linux PRIO_PROCESS with a tid sets that thread's nice value.
+    if tids.iter().all(|&t| unsafe { libc::setpriority(libc::PRIO_PROCESS, t as libc::id_t, 19) } == 0) {
+        tracing::warn!("{service}: SCHED_IDLE refused ({idle_err}); running at nice 19 instead");
+        return Some("nice19");
+    }
+    tracing::warn!(
+        "{service}: neither SCHED_IDLE nor nice 19 granted ({}); it may preempt the loop",
+        std::io::Error::last_os_error()
+    );
+    None
 }
 
 /// The process's SIGINT/SIGTERM flag: the handler is installed on the first call, later
@@ -255,6 +309,9 @@ mod tests {
                 self.now = d + self.lateness;
             }
         }
+        fn spin_until_ns(&mut self, d: u64) {
+            self.now = self.now.max(d);
+        }
     }
 
     #[test]
@@ -266,6 +323,22 @@ mod tests {
             assert_eq!(d, 10_000 + k * 500_000);
             assert_eq!(w - d, 70_000, "lateness stays constant: no drift");
         }
+    }
+
+    #[test]
+    fn an_early_wake_absorbs_timer_lateness_below_it() {
+        // the timer fires 70 µs late: woken 150 µs early, the spin reaches t_k exactly
+        let mut c = FakeClock { now: 0, lateness: 70_000 };
+        let p = Pacer::new(1_000_000, 500_000).with_early_wake(150_000);
+        for k in 0..100 {
+            let (d, w) = p.wait_for(&mut c, k);
+            assert_eq!((d, w), (1_000_000 + k * 500_000, d), "tick {k}");
+        }
+        // lateness beyond the early wake is still measured, not hidden
+        let mut c = FakeClock { now: 0, lateness: 200_000 };
+        let p = Pacer::new(1_000_000, 500_000).with_early_wake(50_000);
+        let (d, w) = p.wait_for(&mut c, 3);
+        assert_eq!(w - d, 150_000);
     }
 
     #[test]

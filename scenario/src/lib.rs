@@ -72,12 +72,24 @@ pub struct TimingParams {
     pub startup_timeout_ms: u32,
     /// Real time: time between the start announcement and tick 0.
     pub start_delay_ms: u32,
-    /// How the controller waits for sensor sample k: `block` on its iceoryx2 listener, or
-    /// `spin` — block until `spin_us` before the sample is due, then poll for at most
-    /// 2·`spin_us`, then block again. Never an unbounded spin.
+    /// Real time: how the controller waits for sensor sample k: `block` on its iceoryx2
+    /// listener, or `spin` — block until `spin_us` before the sample is due, then poll for at
+    /// most 2·`spin_us`, then block again. Never an unbounded spin. (Lockstep: see
+    /// `lockstep_wait`.)
     pub controller_wait: WaitStrategy,
     /// Half-width of the spin window of `controller_wait = "spin"`.
     pub spin_us: u32,
+    /// Real time: the clock owner sleeps to t_k − `wake_early_us` and spins on the clock to
+    /// t_k, so the kernel timer's wake-up lateness below this is absorbed; costs
+    /// `wake_early_us`/T of one CPU (0 = sleep to t_k itself).
+    pub wake_early_us: u32,
+    /// Lockstep: setpoints the trajectory works ahead of the plant's tick. It is woken only
+    /// when its lead falls under half of this, so it stays off the loop's critical path.
+    pub lockstep_lead_ticks: u32,
+    /// Lockstep: how the plant and controller wait for each other: `block` on their
+    /// iceoryx2 listeners, or `spin` — poll the subscriber, yielding the CPU every
+    /// 64 polls (a 2-core host stays usable). Results are bit-identical either way.
+    pub lockstep_wait: WaitStrategy,
 }
 
 /// See [`TimingParams::controller_wait`].
@@ -104,6 +116,9 @@ impl Default for TimingParams {
             start_delay_ms: 50,
             controller_wait: WaitStrategy::Block,
             spin_us: 50,
+            wake_early_us: 150,
+            lockstep_lead_ticks: 256,
+            lockstep_wait: WaitStrategy::Block,
         }
     }
 }
@@ -320,6 +335,17 @@ impl Scenario {
         (self.run.duration_s / self.timing.period_s()).round() as u64
     }
 
+    /// Setpoints the trajectory keeps published ahead of the plant's tick in this run's
+    /// mode: `timing.setpoint_lead_ticks` in real time, `timing.lockstep_lead_ticks` in
+    /// lockstep. Every setpoint is the generator at exactly k·T, so the lead changes when a
+    /// setpoint is computed, never its value (an on-line retarget takes effect after it).
+    pub fn setpoint_lead_ticks(&self) -> u64 {
+        match self.run.mode {
+            Mode::Realtime => self.timing.setpoint_lead_ticks as u64,
+            Mode::Lockstep => self.timing.lockstep_lead_ticks as u64,
+        }
+    }
+
     /// Window of the tracking indices in seconds.
     pub fn window_s(&self) -> f64 {
         if self.logger.window_s > 0.0 {
@@ -384,6 +410,9 @@ impl Scenario {
         int(&mut e, "startup_timeout_ms", t.startup_timeout_ms, 100, 600_000, "ms");
         int(&mut e, "start_delay_ms", t.start_delay_ms, 1, 10_000, "ms");
         int(&mut e, "spin_us", t.spin_us, 1, t.period_us / 2, "µs (at most half of timing.period_us)");
+        int(&mut e, "wake_early_us", t.wake_early_us, 0, t.period_us / 2, "µs (at most half of timing.period_us)");
+        let max_lead = hil_interfaces::MAX_LOCKSTEP_LEAD as u32;
+        int(&mut e, "lockstep_lead_ticks", t.lockstep_lead_ticks, 1, max_lead, "ticks");
         section("timing", e);
 
         let r = &self.realtime;

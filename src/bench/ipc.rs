@@ -5,6 +5,7 @@ use std::time::Duration;
 
 use anyhow::{anyhow, Context};
 use hil_interfaces::*;
+use hil_node::SPIN_POLLS_PER_YIELD;
 use hil_runtime::{apply_realtime, monotonic_ns, sleep_until_ns, RtRequest};
 
 use super::{PeerArgs, PERIOD_NS};
@@ -14,12 +15,17 @@ const STOP_TICK: u64 = u64::MAX;
 
 /// The pinging side (this process, placed like the plant) against `hil bench-peer` (placed
 /// like the controller), over the stack's own services in a fresh domain.
+///
+/// `busy`: the bare spinning ping-pong of `timing.lockstep_wait = "spin"` instead — back to
+/// back, no pacing, no wake-up events, both sides polling their subscriber and yielding the
+/// CPU every [`SPIN_POLLS_PER_YIELD`] polls.
 pub fn ipc_baseline(
     n: u64,
     rt: RtRequest,
     peer_cpu: Option<usize>,
     priority: u32,
     spin_us: u32,
+    busy: bool,
 ) -> anyhow::Result<(Vec<f64>, u64)> {
     let domain = crate::launch::fresh_domain();
     let exe = std::env::current_exe()?;
@@ -34,17 +40,19 @@ pub fn ipc_baseline(
             &spin_us.to_string(),
         ])
         .args(["--cpu", &peer_cpu.map_or(-1, |c| c as i32).to_string()])
+        .args(busy.then_some("--busy"))
         .stdout(Stdio::null())
         .spawn()
         .context("cannot start the IPC peer")?;
-    let result =
-        std::thread::spawn(move || ping(&domain, n, rt)).join().map_err(|_| anyhow!("ping thread panicked"))?;
+    let result = std::thread::spawn(move || ping(&domain, n, rt, busy))
+        .join()
+        .map_err(|_| anyhow!("ping thread panicked"))?;
     let _ = peer.kill();
     let _ = peer.wait();
     result
 }
 
-fn ping(domain: &str, n: u64, rt: RtRequest) -> anyhow::Result<(Vec<f64>, u64)> {
+fn ping(domain: &str, n: u64, rt: RtRequest, busy: bool) -> anyhow::Result<(Vec<f64>, u64)> {
     apply_realtime("bench ping", rt);
     let d = Domain::open(domain, "ping", false)?;
     let sub = d.subscriber(&topic::COMMAND, LOOP_BUFFER)?;
@@ -64,12 +72,18 @@ fn ping(domain: &str, n: u64, rt: RtRequest) -> anyhow::Result<(Vec<f64>, u64)> 
     let mut rtt = Vec::with_capacity(n as usize);
     let mut unanswered = 0;
     for k in 0..n + warm {
-        let due = t0 + k * PERIOD_NS;
-        sleep_until_ns(due);
+        if !busy {
+            sleep_until_ns(t0 + k * PERIOD_NS);
+        }
         let published = monotonic_ns();
-        publ.send(SensorSample::bare(k, published))?;
+        if busy {
+            publ.publish(SensorSample::bare(k, published))?;
+        } else {
+            publ.send(SensorSample::bare(k, published))?;
+        }
         let deadline = published + 5_000_000;
         let mut answered = false;
+        let mut polls = 0u32;
         'wait: loop {
             while let Some(c) = sub.next()? {
                 if c.tick == k {
@@ -77,11 +91,21 @@ fn ping(domain: &str, n: u64, rt: RtRequest) -> anyhow::Result<(Vec<f64>, u64)> 
                     break 'wait;
                 }
             }
+            if busy {
+                polls += 1;
+                if polls % SPIN_POLLS_PER_YIELD != 0 {
+                    std::hint::spin_loop();
+                    continue;
+                }
+                std::thread::yield_now();
+            }
             let now = monotonic_ns();
             if now >= deadline {
                 break;
             }
-            waker.wait(Duration::from_nanos(deadline - now));
+            if !busy {
+                waker.wait(Duration::from_nanos(deadline - now));
+            }
         }
         if k >= warm {
             if answered {
@@ -103,7 +127,7 @@ pub fn peer(a: &PeerArgs) -> ExitCode {
 fn peer_loop(a: &PeerArgs) -> anyhow::Result<()> {
     apply_realtime(
         "bench peer",
-        RtRequest { priority: a.priority, cpu: usize::try_from(a.cpu).ok(), lock_memory: a.priority > 0 },
+        RtRequest { priority: a.priority, cpu: usize::try_from(a.cpu).ok(), lock_memory: a.priority > 0, background: false },
     );
     let d = Domain::open(&a.domain, "pong", false)?;
     let waker = d.waker(ServiceId::Controller)?;
@@ -113,8 +137,19 @@ fn peer_loop(a: &PeerArgs) -> anyhow::Result<()> {
     let period = a.period_us as u64 * 1000;
     let mut expected: Option<u64> = None;
     let idle_until = monotonic_ns() + 60_000_000_000;
+    let mut polls = 0u32;
     loop {
         match expected {
+            _ if a.busy => {
+                polls += 1;
+                if !sub.has_samples() {
+                    if polls % SPIN_POLLS_PER_YIELD != 0 {
+                        std::hint::spin_loop();
+                        continue;
+                    }
+                    std::thread::yield_now();
+                }
+            }
             // the same bounded spin-then-block as the controller's
             Some(due) if spin > 0 => {
                 let open = due.saturating_sub(spin);
@@ -136,7 +171,8 @@ fn peer_loop(a: &PeerArgs) -> anyhow::Result<()> {
                 return Ok(());
             }
             let woke = monotonic_ns();
-            publ.send(Command {
+            let answer = if a.busy { Outbox::publish } else { Outbox::send };
+            answer(&publ, Command {
                 tick: s.tick,
                 valve_voltage_v: 0.0,
                 status: 0,

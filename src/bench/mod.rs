@@ -1,12 +1,17 @@
 //! `hil bench`: latency and jitter of the control loop beside baselines measured in the same
 //! run, with the same priority, pinning and wait strategy.
 //!
-//! 1. timer baseline — a bare loop on absolute 2 kHz deadlines: this host's wake-up limit;
-//! 2. IPC baseline — two bare processes ping-ponging a sensor-sized and a command-sized
-//!    sample over the stack's own services and wake-up events;
-//! 3. the four-process stack in real time;
-//! 4. the stack in lockstep;
-//! 5. the compute limit — the same cores stepped in one thread without IPC.
+//! 1. timer baselines — a bare loop on absolute 2 kHz deadlines: this host's wake-up limit,
+//!    woken at t_k and woken `timing.wake_early_us` early;
+//! 2. IPC baselines — two bare processes ping-ponging a sensor-sized and a command-sized
+//!    sample over the stack's own services: paced with wake-up events, and spinning back to
+//!    back (the floor of `timing.lockstep_wait = "spin"`);
+//! 3. the four-process stack in real time, with a monitor attached, and with early wake-ups
+//!    of 0, 50 and 150 µs;
+//! 4. the stack in lockstep, blocking, with a monitor attached, and spinning;
+//! 5. the compute limit — the same cores stepped in one thread without IPC;
+//! 6. scale — lockstep at T = 500, 250, 100 µs (the same physics per tick) and real time at
+//!    T = 100 µs.
 //!
 //! This module holds the command line and the orchestration; the baselines and the report
 //! live in the submodules.
@@ -18,13 +23,13 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use hil_logger::{LatencyStats, Percentiles, TimingSummary};
+use hil_logger::{LatencyStats, Percentiles, Summary, TimingSummary};
 use hil_runtime::RtRequest;
 use hil_scenario::{Mode, Scenario, WaitStrategy};
 use serde::Serialize;
 
 pub use ipc::peer;
-use report::{figure, BenchResult, Figure, Ratio};
+use report::{figure, BenchResult, EarlyWake, Figure, Ratio, Scale};
 
 use crate::exit::invalid;
 
@@ -35,6 +40,12 @@ const RT_WAKE: &str = "stack RT: plant wake-up lateness";
 const RT_LOOP: &str = "stack RT: loop latency sensor→command";
 const RT_MON_WAKE: &str = "stack RT + monitor: plant wake-up lateness";
 const RT_MON_LOOP: &str = "stack RT + monitor: loop latency sensor→command";
+const IPC_SPIN: &str = "IPC baseline spinning, back to back";
+
+/// The early wake-ups compared (`timing.wake_early_us`).
+const EARLY_WAKES_US: [u32; 3] = [0, 50, 150];
+/// The periods of the scale lines (µs).
+const SCALE_PERIODS_US: [u32; 3] = [500, 250, 100];
 
 /// Pinning layouts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
@@ -102,6 +113,9 @@ pub struct PeerArgs {
     /// Period of the pinging side in µs (for the spin window).
     #[arg(long, default_value_t = 500)]
     pub period_us: u32,
+    /// Poll without blocking and answer without a wake-up (the spinning ping-pong).
+    #[arg(long)]
+    pub busy: bool,
 }
 
 /// T of every baseline: the stack's default 2 kHz.
@@ -157,13 +171,17 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         out.display()
     );
 
-    eprintln!("[1/5] timer baseline");
-    let rt_plant = RtRequest { priority: a.priority, cpu: cpus[0], lock_memory: lock };
-    let (timer, granted) = timer::timer_baseline(n, rt_plant);
+    let defaults = Scenario::default().timing;
+    let w_default = defaults.wake_early_us;
+    eprintln!("[1/6] timer baselines");
+    let rt_plant = RtRequest { priority: a.priority, cpu: cpus[0], lock_memory: lock, background: false };
+    let (timer, granted) = timer::timer_baseline(n, rt_plant, 0);
+    let (timer_early, _) = timer::timer_baseline(n, rt_plant, w_default as u64 * 1000);
 
-    eprintln!("[2/5] IPC baseline");
+    eprintln!("[2/6] IPC baselines");
     let spin = if a.wait == Wait::Spin { a.spin_us } else { 0 };
-    let (rtt, unanswered) = ipc::ipc_baseline(n, rt_plant, cpus[1], a.priority, spin)?;
+    let (rtt, unanswered) = ipc::ipc_baseline(n, rt_plant, cpus[1], a.priority, spin, false)?;
+    let (rtt_spin, _) = ipc::ipc_baseline(a.ticks, rt_plant, cpus[1], a.priority, 0, true)?;
 
     let mut base = Scenario::default();
     base.realtime.priority = a.priority;
@@ -175,47 +193,102 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     base.realtime.cpu_logger = as_i(cpus[3]);
     base.timing.controller_wait = if a.wait == Wait::Spin { WaitStrategy::Spin } else { WaitStrategy::Block };
     base.timing.spin_us = a.spin_us;
+    let launch = |s: &Scenario, dir: &str| -> anyhow::Result<Option<Summary>> {
+        Ok(crate::launch::launch(s, &out.join(dir), &crate::launch::fresh_domain(), true)?.summary)
+    };
 
-    eprintln!("[3/5] stack, real time");
+    eprintln!("[3/6] stack, real time");
     let mut rt = base.clone();
     rt.name = "bench-realtime".into();
     rt.run.mode = Mode::Realtime;
     rt.run.duration_s = a.seconds;
     let rt_dir = out.join("realtime");
-    let rt_out = crate::launch::launch(&rt, &rt_dir, &crate::launch::fresh_domain(), true)?;
-    let rt_sum = rt_out.summary;
+    let rt_sum = launch(&rt, "realtime")?;
 
     // the same run with a dashboard attached (what `hil monitor` does): it must cost nothing
-    eprintln!("[3/5] stack, real time, monitor attached");
+    eprintln!("[3/6] stack, real time, monitor attached");
     let rt_mon_domain = crate::launch::fresh_domain();
     let reader = crate::monitor::Headless::attach(&rt_mon_domain, std::time::Duration::from_millis(50));
     let rt_mon = crate::launch::launch(&rt, &out.join("realtime-monitored"), &rt_mon_domain, true)?.summary;
     let rt_mon_snapshots = reader.detach();
 
-    eprintln!("[4/5] stack, lockstep");
+    // the clock owner's early wake-up: w = 0, 50, 150 µs (the default's run is the one above)
+    let mut early_wake = Vec::new();
+    for w in EARLY_WAKES_US {
+        let sum = if w == w_default {
+            rt_sum.clone()
+        } else {
+            eprintln!("[3/6] stack, real time, timing.wake_early_us = {w}");
+            let mut s = rt.clone();
+            s.timing.wake_early_us = w;
+            launch(&s, &format!("realtime-wake-early-{w}us"))?
+        };
+        early_wake.push(EarlyWake::of(w, PERIOD_NS, sum.as_ref()));
+    }
+
+    eprintln!("[4/6] stack, lockstep");
     let mut ls = base.clone();
     ls.name = "bench-lockstep".into();
     ls.run.mode = Mode::Lockstep;
     ls.run.duration_s = a.ticks as f64 * PERIOD_NS as f64 * 1e-9;
-    let ls_out = crate::launch::launch(&ls, &out.join("lockstep"), &crate::launch::fresh_domain(), true)?;
-    let ls_sum = ls_out.summary;
-    eprintln!("[4/5] stack, lockstep, monitor attached");
+    let ls_sum = launch(&ls, "lockstep")?;
+    eprintln!("[4/6] stack, lockstep, monitor attached");
     let ls_mon_domain = crate::launch::fresh_domain();
     let reader = crate::monitor::Headless::attach(&ls_mon_domain, std::time::Duration::from_millis(50));
     let ls_mon = crate::launch::launch(&ls, &out.join("lockstep-monitored"), &ls_mon_domain, true)?.summary;
     let ls_mon_snapshots = reader.detach();
+    eprintln!("[4/6] stack, lockstep, timing.lockstep_wait = spin");
+    let mut ls_spin = ls.clone();
+    ls_spin.timing.lockstep_wait = WaitStrategy::Spin;
+    let ls_spin_sum = launch(&ls_spin, "lockstep-spin")?;
 
-    eprintln!("[5/5] compute limit");
+    eprintln!("[5/6] compute limit");
     let compute_tps = timer::compute_limit(a.ticks, rt_plant);
+
+    // the same physics per tick (substeps per period) at T = 500, 250, 100 µs, τ_io = T/5
+    let mut scale = Vec::new();
+    for period_us in SCALE_PERIODS_US {
+        let at = |s: &Scenario| {
+            let mut s = s.clone();
+            s.timing.period_us = period_us;
+            s.timing.io_delay_us = period_us / 5;
+            s.timing.spin_us = s.timing.spin_us.min(period_us / 2);
+            s.timing.wake_early_us = s.timing.wake_early_us.min(period_us / 2);
+            s.run.duration_s = s.run.duration_s * period_us as f64 * 1000.0 / PERIOD_NS as f64;
+            s
+        };
+        let (lockstep, realtime) = if period_us as u64 * 1000 == PERIOD_NS {
+            (ls_sum.clone(), Some(rt_sum.clone()))
+        } else {
+            eprintln!("[6/6] scale: lockstep at T = {period_us} µs");
+            let l = launch(&at(&ls), &format!("lockstep-T{period_us}us"))?;
+            let r = if period_us == SCALE_PERIODS_US[2] {
+                eprintln!("[6/6] scale: real time at T = {period_us} µs");
+                // the same run time as at 500 µs, so the same wall time
+                let mut s = at(&rt);
+                s.run.duration_s = a.seconds;
+                Some(launch(&s, &format!("realtime-T{period_us}us"))?)
+            } else {
+                None
+            };
+            (l, r)
+        };
+        let w_at = w_default.min(period_us / 2);
+        scale.push(Scale::of(period_us, lockstep.as_ref(), realtime.as_ref().map(|r| (w_at, r.as_ref()))));
+    }
 
     let rt_timing = rt_sum.as_ref().map(|s| &s.timing);
     let rt_fig = |pick: fn(&TimingSummary) -> Option<Percentiles>| rt_timing.and_then(pick);
     let single = |us: f64| Percentiles { avg: us, min: us, p50: us, p95: us, p99: us, p999: us, max: us, count: 1 };
-    let ls_tps = ls_sum.as_ref().and_then(|s| s.timing.ticks_per_s);
+    let tps = |s: &Option<Summary>| s.as_ref().and_then(|s| s.timing.ticks_per_s);
+    let ls_tps = tps(&ls_sum);
+    let ls_spin_tps = tps(&ls_spin_sum);
     let fig = |name: &str, us: Option<Percentiles>| Figure { name: name.into(), us };
     let figures = vec![
         fig(TIMER, stats(&timer)),
+        fig(&format!("timer baseline woken {w_default} µs early: lateness"), stats(&timer_early)),
         fig(IPC, stats(&rtt)),
+        fig(IPC_SPIN, stats(&rtt_spin)),
         fig(RT_WAKE, rt_fig(|t| t.wake_lateness_us)),
         fig(RT_LOOP, rt_fig(|t| t.loop_latency_us)),
         fig("stack RT:   sensor → controller woke", rt_fig(|t| t.stage_sensor_to_controller_us)),
@@ -230,6 +303,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             "stack lockstep + monitor: wall time per tick",
             ls_mon.as_ref().and_then(|s| s.timing.ticks_per_s).map(|t| single(1e6 / t)),
         ),
+        fig("stack lockstep spin: wall time per tick", ls_spin_tps.map(|t| single(1e6 / t))),
         fig("compute limit: wall time per tick", Some(single(1e6 / compute_tps))),
     ];
     let p = |name: &str| figure(&figures, name);
@@ -242,6 +316,8 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let allocs = |svc: &str| -> Option<f64> {
         rt_sum.as_ref()?.services.iter().find(|s| s.service == svc)?.allocations_per_tick
     };
+    let limit_us = p(IPC).map(|i| i.p50 + 1e6 / compute_tps);
+    let default_wake = early_wake.iter().find(|e| e.wake_early_us == w_default);
     let ratios = vec![
         ratio(
             "stack wake-up lateness p99 / timer baseline p99",
@@ -255,7 +331,19 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             "≤ 1.5",
             &|r| r <= 1.5,
         ),
-        ratio("lockstep ticks per second", ls_tps, "≥ 100000", &|t| t >= 100_000.0),
+        ratio(
+            &format!("deadline misses / ticks, wake_early_us = {w_default} (default)"),
+            default_wake.and_then(|e| e.miss_fraction),
+            "≤ 0.005",
+            &|r| r <= 0.005,
+        ),
+        ratio(
+            "lockstep wall time per tick / (IPC round trip p50 + compute per tick)",
+            ls_tps.zip(limit_us).map(|(t, l)| 1e6 / t / l),
+            "≤ 1.3",
+            &|r| r <= 1.3,
+        ),
+        ratio("spinning lockstep ticks per second", ls_spin_tps, "≥ 100000", &|t| t >= 100_000.0),
         ratio("lockstep / compute limit", ls_tps.map(|t| t / compute_tps), "≥ 0.25", &|r| r >= 0.25),
         ratio(
             "deadline misses with a monitor attached − without",
@@ -298,6 +386,9 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         baseline_granted: granted,
         figures,
         lockstep_ticks_per_s: ls_tps,
+        lockstep_spin_ticks_per_s: ls_spin_tps,
+        early_wake,
+        scale,
         compute_ticks_per_s: compute_tps,
         lockstep_ipc_us_per_tick: ls_tps.map(|t| 1e6 / t - 1e6 / compute_tps),
         ipc_unanswered: unanswered,

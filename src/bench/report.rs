@@ -2,7 +2,7 @@
 use std::path::Path;
 
 use anyhow::{anyhow, Context};
-use hil_logger::{Percentiles, ServiceReport};
+use hil_logger::{Percentiles, ServiceReport, Summary};
 use serde::Serialize;
 
 use super::{Pin, Wait};
@@ -49,8 +49,14 @@ pub struct BenchResult {
     pub baseline_granted: (u32, Option<usize>, bool),
     /// The table.
     pub figures: Vec<Figure>,
-    /// Lockstep ticks per second.
+    /// Lockstep ticks per second (blocking waits).
     pub lockstep_ticks_per_s: Option<f64>,
+    /// Lockstep ticks per second with `timing.lockstep_wait = "spin"`.
+    pub lockstep_spin_ticks_per_s: Option<f64>,
+    /// Real time with early wake-ups of 0, 50, 150 µs.
+    pub early_wake: Vec<EarlyWake>,
+    /// Lockstep (and real time) at T = 500, 250, 100 µs.
+    pub scale: Vec<Scale>,
     /// Compute-limit ticks per second.
     pub compute_ticks_per_s: f64,
     /// IPC cost per tick in lockstep: 1/lockstep − 1/compute, µs.
@@ -67,6 +73,69 @@ pub struct BenchResult {
     /// The services of the lockstep run.
     #[serde(serialize_with = "as_json_value")]
     pub services_lockstep: Option<Vec<ServiceReport>>,
+}
+
+/// One real-time run with `timing.wake_early_us` = `wake_early_us`.
+#[derive(Debug, Clone, Serialize)]
+pub struct EarlyWake {
+    /// w.
+    pub wake_early_us: u32,
+    /// w/T: the share of one CPU the spin to t_k costs.
+    pub cpu_cost: f64,
+    /// Ticks run.
+    pub ticks: Option<u64>,
+    /// Deadline misses.
+    pub deadline_misses: Option<u64>,
+    /// Misses / ticks.
+    pub miss_fraction: Option<f64>,
+    /// Misses where the plant itself woke after t_k + τ_io.
+    pub misses_plant_late: Option<u64>,
+    /// The plant's wake-up lateness after t_k.
+    pub wake_lateness_us: Option<Percentiles>,
+    /// Sensor → command.
+    pub loop_latency_us: Option<Percentiles>,
+}
+
+impl EarlyWake {
+    /// The line of a run (`None`: the run left no summary).
+    pub fn of(w: u32, period_ns: u64, s: Option<&Summary>) -> Self {
+        Self {
+            wake_early_us: w,
+            cpu_cost: w as f64 * 1000.0 / period_ns as f64,
+            ticks: s.map(|s| s.ticks),
+            deadline_misses: s.map(|s| s.timing.deadline_misses),
+            miss_fraction: s.filter(|s| s.ticks > 0).map(|s| s.timing.deadline_misses as f64 / s.ticks as f64),
+            misses_plant_late: s.map(|s| s.timing.misses_plant_late),
+            wake_lateness_us: s.and_then(|s| s.timing.wake_lateness_us),
+            loop_latency_us: s.and_then(|s| s.timing.loop_latency_us),
+        }
+    }
+}
+
+/// The stack at one period T with the same physics per tick.
+#[derive(Debug, Clone, Serialize)]
+pub struct Scale {
+    /// T.
+    pub period_us: u32,
+    /// Lockstep wall time per tick.
+    pub lockstep_us_per_tick: Option<f64>,
+    /// The plant's physics per tick in lockstep.
+    pub plant_compute_us: Option<Percentiles>,
+    /// Real time at this T, where measured.
+    pub realtime: Option<EarlyWake>,
+}
+
+impl Scale {
+    /// The line of the runs at `period_us`; `realtime`: the early wake-up used and the run,
+    /// `None` when real time was not measured at this T.
+    pub fn of(period_us: u32, lockstep: Option<&Summary>, realtime: Option<(u32, Option<&Summary>)>) -> Self {
+        Self {
+            period_us,
+            lockstep_us_per_tick: lockstep.and_then(|s| s.timing.ticks_per_s).map(|t| 1e6 / t),
+            plant_compute_us: lockstep.and_then(|s| s.timing.plant_compute_us),
+            realtime: realtime.map(|(w, r)| EarlyWake::of(w, period_us as u64 * 1000, r)),
+        }
+    }
 }
 
 /// Through a JSON value, so the keys keep the alphabetical order bench.json always had.
@@ -107,6 +176,35 @@ pub fn print_result(r: &BenchResult) {
         r.ipc_unanswered,
         r.stack_deadline_misses.map_or("n/a".into(), |m| m.to_string())
     );
+    println!();
+    println!("real time, the clock owner woken w early (timing.wake_early_us), the bare timer beside it above:");
+    println!(
+        "{:>6}{:>10}{:>8}{:>9}{:>10}{:>12}{:>14}{:>14}",
+        "w µs", "CPU w/T", "ticks", "misses", "miss %", "plant-late", "late p50 µs", "late p99 µs"
+    );
+    for e in &r.early_wake {
+        print_wake_line(&format!("{:>6}", e.wake_early_us), e);
+    }
+    println!();
+    println!("scale: the same physics per tick at T = 500, 250, 100 µs (τ_io = T/5):");
+    println!("{:>6}{:>18}{:>12}{:>18}", "T µs", "lockstep µs/tick", "T / tick", "plant physics p50");
+    for l in &r.scale {
+        let per = l.lockstep_us_per_tick;
+        println!(
+            "{:>6}{:>18}{:>12}{:>18}",
+            l.period_us,
+            per.map_or("n/a".into(), |v| format!("{v:.2}")),
+            per.map_or("n/a".into(), |v| format!("{:.1}×", l.period_us as f64 / v)),
+            l.plant_compute_us.map_or("n/a".into(), |p| format!("{:.2}", p.p50))
+        );
+    }
+    println!("real time at T:");
+    for l in &r.scale {
+        if let Some(e) = &l.realtime {
+            print_wake_line(&format!("T {:>4} w {:>3}", l.period_us, e.wake_early_us), e);
+        }
+    }
+    println!();
     println!("{:<50}{:>12}{:>10}", "ratio / figure", "measured", "target");
     for q in &r.ratios {
         let v = q.value.map_or("n/a".into(), |v| if v >= 1000.0 { format!("{v:.0}") } else { format!("{v:.3}") });
@@ -129,6 +227,21 @@ pub fn print_result(r: &BenchResult) {
             s.allocations_per_tick.map_or("n/a".into(), |v| format!("{v:.3}"))
         );
     }
+}
+
+fn print_wake_line(label: &str, e: &EarlyWake) {
+    let n = |v: Option<u64>| v.map_or("n/a".into(), |v| v.to_string());
+    let pct = |p: Option<Percentiles>, f: fn(&Percentiles) -> f64| p.map_or("n/a".into(), |p| format!("{:.1}", f(&p)));
+    println!(
+        "{label}{:>10}{:>8}{:>9}{:>10}{:>12}{:>14}{:>14}",
+        format!("{:.0} %", e.cpu_cost * 100.0),
+        n(e.ticks),
+        n(e.deadline_misses),
+        e.miss_fraction.map_or("n/a".into(), |f| format!("{:.3}", f * 100.0)),
+        n(e.misses_plant_late),
+        pct(e.wake_lateness_us, |p| p.p50),
+        pct(e.wake_lateness_us, |p| p.p99)
+    );
 }
 
 fn column(dir: &Path, col: &str) -> Vec<f64> {
@@ -172,6 +285,38 @@ pub fn write_files(out: &Path, r: &BenchResult, timer: &[f64], rtt: &[f64], rt_d
             None => body += "<td colspan=\"7\">n/a</td>",
         }
         body += "</tr>";
+    }
+    body += "</table><h2>Early wake-up of the clock owner (real time)</h2><table><tr><th>w [µs]</th><th>CPU w/T</th><th>ticks</th><th>misses</th><th>miss %</th><th>plant late</th><th>lateness p50 [µs]</th><th>lateness p99 [µs]</th></tr>";
+    let cell = |v: Option<String>| format!("<td>{}</td>", v.unwrap_or_else(|| "n/a".into()));
+    let wake_row = |label: String, e: &EarlyWake| {
+        format!(
+            "<tr><td>{label}</td>{}{}{}{}{}{}{}</tr>",
+            cell(Some(format!("{:.0} %", e.cpu_cost * 100.0))),
+            cell(e.ticks.map(|v| v.to_string())),
+            cell(e.deadline_misses.map(|v| v.to_string())),
+            cell(e.miss_fraction.map(|f| format!("{:.3}", f * 100.0))),
+            cell(e.misses_plant_late.map(|v| v.to_string())),
+            cell(e.wake_lateness_us.map(|p| format!("{:.1}", p.p50))),
+            cell(e.wake_lateness_us.map(|p| format!("{:.1}", p.p99))),
+        )
+    };
+    for e in &r.early_wake {
+        body += &wake_row(e.wake_early_us.to_string(), e);
+    }
+    body += "</table><h2>Scale: the same physics per tick at smaller T</h2><table><tr><th>T [µs]</th><th>lockstep µs/tick</th><th>plant physics p50 [µs]</th></tr>";
+    for l in &r.scale {
+        body += &format!(
+            "<tr><td>{}</td>{}{}</tr>",
+            l.period_us,
+            cell(l.lockstep_us_per_tick.map(|v| format!("{v:.2}"))),
+            cell(l.plant_compute_us.map(|p| format!("{:.2}", p.p50)))
+        );
+    }
+    body += "</table><table><tr><th>real time at T, w</th><th>CPU w/T</th><th>ticks</th><th>misses</th><th>miss %</th><th>plant late</th><th>lateness p50 [µs]</th><th>lateness p99 [µs]</th></tr>";
+    for l in &r.scale {
+        if let Some(e) = &l.realtime {
+            body += &wake_row(format!("T {} µs, w {} µs", l.period_us, e.wake_early_us), e);
+        }
     }
     body += "</table><table><tr><th>ratio / figure</th><th>measured</th><th>target</th><th></th></tr>";
     for q in &r.ratios {

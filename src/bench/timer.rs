@@ -1,21 +1,22 @@
 //! The in-process baselines: the timer (this host's wake-up limit) and the compute limit (the
 //! cores stepped in one thread, no IPC).
-use hil_runtime::{apply_realtime, monotonic_ns, sleep_until_ns, RtRequest};
+use hil_runtime::{apply_realtime, monotonic_ns, MonotonicClock, Pacer, RtRequest};
 use hil_scenario::Scenario;
 
 use super::PERIOD_NS;
 
 /// A bare loop on absolute deadlines of T: each wake-up's lateness in µs, and what the thread
 /// was granted.
-pub fn timer_baseline(n: u64, rt: RtRequest) -> (Vec<f64>, (u32, Option<usize>, bool)) {
+/// `early_ns` > 0: woken that much early and spinning to t_k, as the clock owner does with
+/// `timing.wake_early_us` (the same [`Pacer`]).
+pub fn timer_baseline(n: u64, rt: RtRequest, early_ns: u64) -> (Vec<f64>, (u32, Option<usize>, bool)) {
     std::thread::spawn(move || {
         let g = apply_realtime("bench timer", rt);
-        let t0 = monotonic_ns() + 20_000_000;
+        let pacer = Pacer::new(monotonic_ns() + 20_000_000, PERIOD_NS).with_early_wake(early_ns);
         let mut late = Vec::with_capacity(n as usize);
         for k in 0..n {
-            let d = t0 + k * PERIOD_NS;
-            sleep_until_ns(d);
-            late.push((monotonic_ns() - d) as f64 / 1000.0);
+            let (d, woke) = pacer.wait_for(&mut MonotonicClock, k);
+            late.push((woke - d) as f64 / 1000.0);
         }
         (late, g.as_tuple())
     })

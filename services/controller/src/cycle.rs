@@ -186,17 +186,10 @@ pub fn controller_telemetry(
 }
 
 /// The bounded spin window `(open, close)` of `timing.controller_wait = "spin"` for sample
-/// `next_tick`: it opens `spin_ns` before the sample is due at t0 + k·T in real time, and
-/// right after the last answer in lockstep (where the next sample follows at once).
-pub fn spin_window(
-    lockstep: bool,
-    t0_ns: u64,
-    next_tick: u64,
-    period_ns: u64,
-    last_answer_ns: u64,
-    spin_ns: u64,
-) -> (u64, u64) {
-    let open = if lockstep { last_answer_ns } else { (t0_ns + next_tick * period_ns).saturating_sub(spin_ns) };
+/// `next_tick` in real time: it opens `spin_ns` before the sample is due at t0 + k·T.
+/// (Lockstep has its own strategy, `timing.lockstep_wait`.)
+pub fn spin_window(t0_ns: u64, next_tick: u64, period_ns: u64, spin_ns: u64) -> (u64, u64) {
+    let open = (t0_ns + next_tick * period_ns).saturating_sub(spin_ns);
     (open, open + 2 * spin_ns)
 }
 
@@ -287,8 +280,8 @@ mod tests {
 
     #[test]
     fn the_spin_window_opens_before_the_sample_is_due() {
-        assert_eq!(spin_window(false, 1_000_000, 3, 500_000, 0, 50_000), (2_450_000, 2_550_000));
-        assert_eq!(spin_window(true, 1_000_000, 3, 500_000, 7_000, 50_000), (7_000, 107_000));
+        assert_eq!(spin_window(1_000_000, 3, 500_000, 50_000), (2_450_000, 2_550_000));
+        assert_eq!(spin_window(0, 0, 500_000, 50_000), (0, 100_000), "never before t0");
     }
 
     #[test]

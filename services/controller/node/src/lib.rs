@@ -33,9 +33,9 @@ pub fn main(args: Args) -> ExitCode {
             commands: d.publisher(&topic::COMMAND)?.notifying(d.notifier(ServiceId::Plant, WakeReason::Command)?),
             spin_ns: (s.timing.controller_wait == WaitStrategy::Spin).then_some(s.timing.spin_us as u64 * 1000),
             lockstep: s.run.mode == Mode::Lockstep,
+            lockstep_spin: s.run.mode == Mode::Lockstep && s.timing.lockstep_wait == WaitStrategy::Spin,
             period_ns: s.timing.period_ns(),
             next_tick: 0,
-            last_answer_at: 0,
             warned: false,
             usage_start: (None, None),
         };
@@ -61,9 +61,9 @@ struct Task {
     plant: Notify,
     spin_ns: Option<u64>,
     lockstep: bool,
+    lockstep_spin: bool,
     period_ns: u64,
     next_tick: u64,
-    last_answer_at: u64,
     warned: bool,
     usage_start: (Option<u64>, Option<u64>),
 }
@@ -74,11 +74,10 @@ impl Woken for Task {
     }
 
     fn wait_plan(&self, run: &RunWatch) -> WaitPlan {
-        match (self.spin_ns, run.running) {
-            (Some(spin), Some(st)) => {
-                let t0 = st.t0_mono_ns;
-                let (open_ns, close_ns) =
-                    spin_window(self.lockstep, t0, self.next_tick, self.period_ns, self.last_answer_at, spin);
+        match (self.lockstep, self.spin_ns, run.running) {
+            (true, _, _) if self.lockstep_spin => WaitPlan::Poll { until_ns: monotonic_ns() + 100_000_000 },
+            (false, Some(spin), Some(st)) => {
+                let (open_ns, close_ns) = spin_window(st.t0_mono_ns, self.next_tick, self.period_ns, spin);
                 WaitPlan::SpinWindow { open_ns, close_ns }
             }
             _ => WaitPlan::Block,
@@ -86,7 +85,8 @@ impl Woken for Task {
     }
 
     fn sample_waiting(&self) -> bool {
-        self.sensors.has_samples()
+        // a sample, or the setpoint a pending sample waits for
+        self.sensors.has_samples() || (self.cycle.pending().is_some() && self.setpoints.has_samples())
     }
 
     fn on_wake(&mut self, cx: &Cx) -> Result<Flow, Error> {
@@ -105,7 +105,12 @@ impl Woken for Task {
             if let Some(mut command) = self.cycle.answer() {
                 command.compute_ns = monotonic_ns() - c0;
                 command.published_mono_ns = monotonic_ns();
-                self.commands.send(command)?;
+                if self.lockstep_spin {
+                    // the plant polls its subscriber: no wake-up on the critical path
+                    self.commands.publish(command)?;
+                } else {
+                    self.commands.send(command)?;
+                }
                 if command.status & command_status::FAULT_NON_FINITE != 0 {
                     tracing::error!("controller: non-finite input or output at tick {}: commanding 0 V", sample.tick);
                 }
@@ -113,7 +118,6 @@ impl Woken for Task {
                 let tm = controller_telemetry(&sample, woke, monotonic_ns(), status, command.compute_ns, skipped);
                 let _ = self.telemetry.publish(tm);
                 self.next_tick = sample.tick + 1;
-                self.last_answer_at = monotonic_ns();
                 if self.cycle.answered() == 1 {
                     self.usage_start = hil_runtime::usage_snapshot();
                 }

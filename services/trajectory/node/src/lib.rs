@@ -22,14 +22,16 @@ pub fn main(args: Args) -> ExitCode {
         let mut node = Node::join(ServiceId::Trajectory, &args.node.domain, s)?;
         let d = &node.domain;
         let bounds = s.motion_bounds();
+        let lead = s.setpoint_lead_ticks();
         let mut task = Task {
             generator: s.trajectory.generator(s.timing.period_s(), &bounds),
             bounds,
-            plan: SetpointPlan::new(s.timing.setpoint_lead_ticks as u64, s.ticks()),
+            plan: SetpointPlan::new(lead, s.ticks()),
             period_ns: s.timing.period_ns(),
             targets: d.subscriber(&topic::TARGET, 16)?,
             acks: d.publisher(&topic::TARGET_ACK)?,
-            sensors: d.subscriber(&topic::SENSOR, LOOP_BUFFER)?,
+            // woken every lead/2 ticks in lockstep, where a full buffer would hold the plant up
+            sensors: d.subscriber(&topic::SENSOR, 2 * lead as usize + LOOP_BUFFER)?,
             telemetry: d.publisher(&topic::TELEMETRY)?,
             setpoints: d
                 .publisher(&topic::SETPOINT)?
@@ -40,7 +42,7 @@ pub fn main(args: Args) -> ExitCode {
         let waker = d.waker(ServiceId::Trajectory)?;
         let ended = run_woken(&mut node, &waker, &mut task)?;
         // loop ticks: the setpoints generated after the first batch
-        let first_batch = s.timing.setpoint_lead_ticks as u64 + 1;
+        let first_batch = lead + 1;
         node.report(task.plan.next_tick().saturating_sub(first_batch), task.usage_start);
         tracing::info!("trajectory: published {} setpoints", task.plan.next_tick());
         Ok(if ended == Ended::Done { Exit::Clean } else { Exit::Fault })

@@ -9,7 +9,7 @@ use anyhow::{anyhow, Context};
 use hil_controller::ControllerKind;
 use hil_logger::{Summary, TrackingSummary};
 use hil_node::ScenarioArgs;
-use hil_scenario::{Mode, Scenario};
+use hil_scenario::{Mode, Scenario, WaitStrategy};
 use hil_trajectory::TrajectoryParams;
 use serde::Serialize;
 
@@ -183,6 +183,7 @@ pub fn run(
     args: &ScenarioArgs,
     durations: &[f64],
     jobs: Option<usize>,
+    wait: Option<WaitStrategy>,
     out: Option<PathBuf>,
     force: bool,
 ) -> anyhow::Result<ExitCode> {
@@ -202,6 +203,10 @@ pub fn run(
         None => Scenario::load_text(Some((REALISTIC, "the built-in realistic preset")), &args.set),
     }
     .map_err(|e| invalid(e.to_string()))?;
+    let mut base = base;
+    if let Some(w) = wait {
+        base.timing.lockstep_wait = w;
+    }
 
     // Every run's scenario is validated and gain-checked before any process starts.
     let mut work = Vec::new();
@@ -221,12 +226,16 @@ pub fn run(
             work.push((pi, ki, s, out.join(p.key).join(kind.key())));
         }
     }
-    let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).clamp(1, 16);
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    // a spinning run keeps its plant and controller busy: one run per two CPUs
+    let spinning = base.timing.lockstep_wait == WaitStrategy::Spin;
+    let jobs = jobs.unwrap_or(if spinning { (cpus / 2).max(1) } else { cpus }).clamp(1, 16);
     eprintln!(
-        "hil: comparing {} controllers on {} trajectories ({} runs, {jobs} at a time, lockstep) into {}",
+        "hil: comparing {} controllers on {} trajectories ({} runs, {jobs} at a time, lockstep, {} waits) into {}",
         ControllerKind::ALL.len(),
         PROFILES.len(),
         work.len(),
+        if spinning { "spinning" } else { "blocking" },
         out.display()
     );
     let bar = indicatif::ProgressBar::new(work.len() as u64);

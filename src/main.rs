@@ -60,9 +60,14 @@ enum Command {
         /// Run lengths of the 0.5 Hz, 1 Hz and 0.1 Hz trajectories in s (default 10,8,20).
         #[arg(long, value_delimiter = ',')]
         durations: Option<Vec<f64>>,
-        /// Runs at a time (default: the number of CPUs).
+        /// Runs at a time (default: the number of CPUs; half of them with `--wait spin`,
+        /// where every run keeps two CPUs busy).
         #[arg(long)]
         jobs: Option<usize>,
+        /// How plant and controller wait for each other (`timing.lockstep_wait`; default:
+        /// the scenario's, `block`). `spin` polls: faster on an otherwise idle host.
+        #[arg(long, value_enum)]
+        wait: Option<LockstepWait>,
         /// Output folder (default: runs/compare-<id>).
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
@@ -169,6 +174,15 @@ fn check_gains(args: &ScenarioArgs, delta: Option<Vec<f64>>, all: bool, json: bo
 #[global_allocator]
 static ALLOCATOR: hil_runtime::CountingAllocator = hil_runtime::CountingAllocator;
 
+/// `hil compare --wait`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum LockstepWait {
+    /// Block on the iceoryx2 listeners.
+    Block,
+    /// Poll the subscribers, yielding the CPU every few polls.
+    Spin,
+}
+
 fn main() -> ExitCode {
     hil_runtime::init_logging();
     let cli = Cli::parse();
@@ -178,9 +192,13 @@ fn main() -> ExitCode {
     }
     match cli.command {
         Command::Run { scenario, out, domain, force } => exit::code(None, launch::run(&scenario, out, domain, force)),
-        Command::Compare { scenario, durations, jobs, out, force } => {
+        Command::Compare { scenario, durations, jobs, wait, out, force } => {
             let durations = durations.unwrap_or_else(|| compare::PROFILES.iter().map(|p| p.duration_s).collect());
-            exit::code(None, compare::run(&scenario, &durations, jobs, out, force))
+            let wait = wait.map(|w| match w {
+                LockstepWait::Block => hil_scenario::WaitStrategy::Block,
+                LockstepWait::Spin => hil_scenario::WaitStrategy::Spin,
+            });
+            exit::code(None, compare::run(&scenario, &durations, jobs, wait, out, force))
         }
         Command::Fit(a) => exit::code(Some("fit"), fit::run(&a)),
         Command::CheckGains { scenario, delta, all, json } => check_gains(&scenario, delta, all, json),

@@ -34,19 +34,32 @@ fn circ_tracks_the_nominal_plant_across_processes() {
 }
 
 #[test]
-fn lockstep_runs_are_bit_identical() {
-    let (a, b) = (out_dir("detA"), out_dir("detB"));
+fn lockstep_runs_are_bit_identical_whatever_the_wait_and_lead() {
     // realistic sensors: seeded noise must repeat exactly too
     let args = ["--mode", "lockstep", "--duration", "2", "--set", "sensor.ideal=false"];
-    let (oa, ob) = (hil_run(&a, &args), hil_run(&b, &args));
-    assert!(oa.status.success() && ob.status.success(), "{} {}", stderr(&oa), stderr(&ob));
-    let (ra, rb) = (ticks(&a), ticks(&b));
+    let a = out_dir("detA");
+    let oa = hil_run(&a, &args);
+    assert!(oa.status.success(), "{}", stderr(&oa));
+    let ra = ticks(&a);
     assert_eq!(ra.len(), 4000);
-    assert_eq!(ra.len(), rb.len());
-    for (x, y) in ra.iter().zip(&rb) {
-        for c in DETERMINISTIC {
-            assert_eq!(x[c], y[c], "tick {} column {c}", x["tick"]);
+    // the same run again, spinning with the trajectory woken every tick, and blocking with
+    // the longest lead: only when things happen changes, never what
+    for (tag, extra) in [
+        ("detB", &[][..]),
+        ("detSpin", &["--set", "timing.lockstep_wait=spin", "--set", "timing.lockstep_lead_ticks=1"][..]),
+        ("detLead", &["--set", "timing.lockstep_lead_ticks=512"][..]),
+    ] {
+        let b = out_dir(tag);
+        let ob = hil_run(&b, &[&args[..], extra].concat());
+        assert!(ob.status.success(), "{tag}: {}", stderr(&ob));
+        let rb = ticks(&b);
+        assert_eq!(ra.len(), rb.len(), "{tag}");
+        for (x, y) in ra.iter().zip(&rb) {
+            for c in DETERMINISTIC {
+                assert_eq!(x[c], y[c], "{tag}: tick {} column {c}", x["tick"]);
+            }
         }
+        assert_eq!(summary(&b)["samples"]["lost"], 0, "{tag}");
     }
     // noise really is on: the measured pressure is not the true one
     assert!(ra.iter().any(|r| r["p1_pa"] != r["p1_true_pa"]));
@@ -137,8 +150,18 @@ fn services_run_alone_in_separate_processes() {
 
 #[test]
 fn a_dead_controller_drives_the_valve_to_0v_and_is_recorded() {
-    let (domain, out) = (unique_domain("dead"), out_dir("dead"));
-    let mut procs = start_alone(&domain, &out, &["--duration", "600", "--set", "timing.watchdog_ms=300"]);
+    dead_controller("dead", &[]);
+}
+
+#[test]
+fn a_dead_controller_is_noticed_in_spinning_lockstep_too() {
+    dead_controller("deadspin", &["--set", "timing.lockstep_wait=spin"]);
+}
+
+fn dead_controller(tag: &str, extra: &[&str]) {
+    let (domain, out) = (unique_domain(tag), out_dir(tag));
+    let args = [&["--duration", "600", "--set", "timing.watchdog_ms=300"][..], extra].concat();
+    let mut procs = start_alone(&domain, &out, &args);
     // let it run, then kill the controller without warning
     std::thread::sleep(Duration::from_millis(800));
     let (_, ctrl) = &mut procs[1];

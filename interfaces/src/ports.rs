@@ -424,6 +424,23 @@ impl Domain {
         Ok(Inbox { subscriber, service: spec.name() })
     }
 
+    /// Makes every publisher on `spec` re-scan its subscribers on its next send: a
+    /// subscriber is created and dropped again. A publisher that updated its connections
+    /// while another process registered a subscriber can miss that subscriber until the list
+    /// changes once more (seen here once in a few hundred runs: a logger that received no
+    /// command of a whole run; eclipse-iceoryx/iceoryx2#129); the clock owner calls this
+    /// for every data topic once all services are ready, so no connection stays missing.
+    pub fn rescan_publishers<T: Debug + Copy + ZeroCopySend + 'static>(&self, spec: &TopicSpec<T>) -> Result<(), Error> {
+        let service = self.topic(spec)?;
+        let probe = service
+            .subscriber_builder()
+            .buffer_size(1)
+            .create()
+            .map_err(|e| Error::Port { port: "subscriber", service: spec.name(), detail: detail(e) })?;
+        drop(probe);
+        Ok(())
+    }
+
     /// Opens (or creates) the wake-up event service of `service`.
     pub fn event(&self, service: ServiceId) -> Result<EventService, Error> {
         let name = service.wake_service();

@@ -80,6 +80,20 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
     if !barrier.wait(node, &waker, peers)? {
         return Ok(EndReason::Interrupted);
     }
+    // every port of the run exists now: no publisher may have missed a subscriber
+    // (best effort: a service whose subscriber slots are all taken cannot be probed)
+    let d = &node.domain;
+    for r in [
+        d.rescan_publishers(&topic::SENSOR),
+        d.rescan_publishers(&topic::SETPOINT),
+        d.rescan_publishers(&topic::COMMAND),
+        d.rescan_publishers(&topic::PLANT_STATE),
+        d.rescan_publishers(&topic::TELEMETRY),
+    ] {
+        if let Err(e) = r {
+            tracing::warn!("plant: {e}");
+        }
+    }
     warm_up(&[&sensor, &state, &telemetry, &status, &commands, &controller, &followers[0], &followers[1]]);
 
     let s = &node.scenario;

@@ -117,9 +117,15 @@ impl Woken for Task {
                 if self.cycle.answered() == 1 {
                     self.usage_start = hil_runtime::usage_snapshot();
                 }
+                // once per run: a plant without a velocity sensor is legitimate, but the
+                // scenario asked for the sensor's velocity and the law now runs on another
                 if !self.warned && self.cycle.velocity_fallbacks() > 0 {
                     self.warned = true;
-                    tracing::warn!("controller: samples carry no VELOCITY_VALID although controller.velocity.use_sensor = true: using the controller's own estimate");
+                    tracing::warn!(
+                        "controller: sensor sample {} carries no VELOCITY_VALID although controller.velocity.use_sensor = true: \
+                         using the controller's own velocity estimate from here on (warned once)",
+                        sample.tick
+                    );
                 }
             }
         }

@@ -11,7 +11,9 @@ Rust services get (`hil scenario > run.toml`), falling back to the built-in defa
 
     python plant.py --domain D --scenario run.toml [--mode lockstep] [--no-logger]
 
-Needs the iceoryx2 Python package of the Rust side's version (`pip install iceoryx2==0.10.0`).
+Exit code as the Rust services: 0 completed or interrupted, 3 the run ended by a fault or
+a dead peer, 1 it could not start. Needs the iceoryx2 Python package of the Rust side's
+version (`pip install iceoryx2==0.10.0`).
 """
 import argparse
 import ctypes

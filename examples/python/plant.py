@@ -222,6 +222,11 @@ def main():
                   file=sys.stderr)
             return 1
         wait(20_000_000)
+    # A publisher that updated its connections while another process registered a
+    # subscriber can miss it until the subscriber list changes again (iceoryx2 #129):
+    # change it once on every data topic, so every publisher re-scans on its next send.
+    for name in ("sensor", "command", "state", "telemetry"):
+        services[name].subscriber_builder().buffer_size(1).create().delete()
     # connect now rather than on the first send (the Python binding has this on publishers only)
     for p in (sensor, state, telemetry, status, info):
         p.update_connections()

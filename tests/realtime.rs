@@ -186,7 +186,7 @@ fn bench_measures_every_figure_beside_its_baseline() {
     );
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
     let figures = v["figures"].as_array().unwrap();
-    assert_eq!(figures.len(), 14, "with the monitor-attached runs");
+    assert_eq!(figures.len(), 17, "with the monitor-attached runs, spinning lockstep and its baseline");
     for f in &figures[..9] {
         let p = &f["us"];
         assert!(p["count"].as_u64().unwrap() > 100, "{f}");
@@ -197,7 +197,25 @@ fn bench_measures_every_figure_beside_its_baseline() {
         );
     }
     assert!(v["compute_ticks_per_s"].as_f64().unwrap() > v["lockstep_ticks_per_s"].as_f64().unwrap());
-    assert_eq!(v["ratios"].as_array().unwrap().len(), 11);
+    assert_eq!(v["ratios"].as_array().unwrap().len(), 13);
+    // the early wake-ups side by side, each from its own run, and the three periods
+    let wakes = v["early_wake"].as_array().unwrap();
+    let ws: Vec<u64> = wakes.iter().map(|e| e["wake_early_us"].as_u64().unwrap()).collect();
+    assert_eq!(ws, [0, 50, 150]);
+    for e in wakes {
+        // (a host stall may end a real-time run early: 20 misses in a row are a dead peer)
+        let ticks = e["ticks"].as_u64().unwrap();
+        assert!((1..=1000).contains(&ticks), "{e}");
+        let measured = e["wake_lateness_us"]["count"].as_u64().unwrap();
+        assert!(measured > 0 && measured <= ticks, "{e}");
+        assert!(e["misses_plant_late"].as_u64().unwrap() <= e["deadline_misses"].as_u64().unwrap(), "{e}");
+    }
+    let scale = v["scale"].as_array().unwrap();
+    let ts: Vec<u64> = scale.iter().map(|l| l["period_us"].as_u64().unwrap()).collect();
+    assert_eq!(ts, [500, 250, 100]);
+    assert!(scale.iter().all(|l| l["lockstep_us_per_tick"].as_f64().unwrap() > 0.0), "{scale:?}");
+    assert!(scale[0]["realtime"].is_object() && scale[1]["realtime"].is_null() && scale[2]["realtime"].is_object());
+    assert_eq!(scale[2]["realtime"]["ticks"], 5000, "0.5 s at 10 kHz, misses never end it");
     assert!(v["ratios"].as_array().unwrap().iter().all(|r| r["value"].is_number()), "{}", v["ratios"]);
     // every service reported its granted placement (split: plant and controller on CPU 0)
     let svcs = v["services_realtime"].as_array().unwrap();
@@ -206,7 +224,7 @@ fn bench_measures_every_figure_beside_its_baseline() {
     assert_eq!(cpu("controller"), Some(serde_json::json!(0)));
     assert_eq!(cpu("trajectory"), Some(serde_json::json!(1)));
     let csv = std::fs::read_to_string(out.join("bench.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 15);
+    assert_eq!(csv.lines().count(), 18);
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert_eq!(html.matches("<svg").count(), 2);
 }

@@ -430,13 +430,16 @@ impl Domain {
     /// changes once more (seen here once in a few hundred runs: a logger that received no
     /// command of a whole run; eclipse-iceoryx/iceoryx2#129); the clock owner calls this
     /// for every data topic once all services are ready, so no connection stays missing.
-    pub fn rescan_publishers<T: Debug + Copy + ZeroCopySend + 'static>(&self, spec: &TopicSpec<T>) -> Result<(), Error> {
+    pub fn rescan_publishers<T: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        spec: &TopicSpec<T>,
+    ) -> Result<(), Error> {
         let service = self.topic(spec)?;
-        let probe = service
-            .subscriber_builder()
-            .buffer_size(1)
-            .create()
-            .map_err(|e| Error::Port { port: "subscriber", service: spec.name(), detail: detail(e) })?;
+        let probe = service.subscriber_builder().buffer_size(1).create().map_err(|e| Error::Port {
+            port: "subscriber",
+            service: spec.name(),
+            detail: detail(e),
+        })?;
         drop(probe);
         Ok(())
     }

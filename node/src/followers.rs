@@ -52,9 +52,9 @@ impl FollowerSchedule {
         if trajectory {
             self.trajectory_last = Some(k);
         }
-        let logger = self.logger_last.is_none_or(|(j, t)| {
-            k >= j + self.logger_every || now_ns.saturating_sub(t) >= self.logger_gap_ns
-        });
+        let logger = self
+            .logger_last
+            .is_none_or(|(j, t)| k >= j + self.logger_every || now_ns.saturating_sub(t) >= self.logger_gap_ns);
         if logger {
             self.logger_last = Some((k, now_ns));
         }

@@ -44,9 +44,8 @@ pub fn ipc_baseline(
         .stdout(Stdio::null())
         .spawn()
         .context("cannot start the IPC peer")?;
-    let result = std::thread::spawn(move || ping(&domain, n, rt, busy))
-        .join()
-        .map_err(|_| anyhow!("ping thread panicked"))?;
+    let result =
+        std::thread::spawn(move || ping(&domain, n, rt, busy)).join().map_err(|_| anyhow!("ping thread panicked"))?;
     let _ = peer.kill();
     let _ = peer.wait();
     result
@@ -127,7 +126,12 @@ pub fn peer(a: &PeerArgs) -> ExitCode {
 fn peer_loop(a: &PeerArgs) -> anyhow::Result<()> {
     apply_realtime(
         "bench peer",
-        RtRequest { priority: a.priority, cpu: usize::try_from(a.cpu).ok(), lock_memory: a.priority > 0, background: false },
+        RtRequest {
+            priority: a.priority,
+            cpu: usize::try_from(a.cpu).ok(),
+            lock_memory: a.priority > 0,
+            background: false,
+        },
     );
     let d = Domain::open(&a.domain, "pong", false)?;
     let waker = d.waker(ServiceId::Controller)?;
@@ -172,15 +176,18 @@ fn peer_loop(a: &PeerArgs) -> anyhow::Result<()> {
             }
             let woke = monotonic_ns();
             let answer = if a.busy { Outbox::publish } else { Outbox::send };
-            answer(&publ, Command {
-                tick: s.tick,
-                valve_voltage_v: 0.0,
-                status: 0,
-                reserved: 0,
-                compute_ns: 0,
-                sensor_received_mono_ns: woke,
-                published_mono_ns: monotonic_ns(),
-            })?;
+            answer(
+                &publ,
+                Command {
+                    tick: s.tick,
+                    valve_voltage_v: 0.0,
+                    status: 0,
+                    reserved: 0,
+                    compute_ns: 0,
+                    sensor_received_mono_ns: woke,
+                    published_mono_ns: monotonic_ns(),
+                },
+            )?;
             expected = Some(s.published_mono_ns + period);
         }
         if monotonic_ns() > idle_until {

@@ -267,6 +267,8 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
                 // the same run time as at 500 µs, so the same wall time
                 let mut s = at(&rt);
                 s.run.duration_s = a.seconds;
+                // measured, not judged: misses in a row must not end it as a dead peer
+                s.timing.max_consecutive_misses = 100_000;
                 Some(launch(&s, &format!("realtime-T{period_us}us"))?)
             } else {
                 None

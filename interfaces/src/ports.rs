@@ -487,18 +487,32 @@ pub struct Waker {
 
 impl Waker {
     /// Blocks until notified or `timeout`; returns the reasons (empty on time-out).
+    ///
+    /// Not iceoryx2's `Listener::timed_wait`: that blocks in `recvfrom` with `SO_RCVTIMEO`,
+    /// which the kernel counts in whole jiffies (a 100 µs time-out measured 8–12 ms here)
+    /// and which takes a time-out under 1 µs (a `timeval` of zero) for *no* time-out — a
+    /// wait meant to end at t_k + τ_io then blocked until the next notification, forever
+    /// when the one peer that notifies was stopped. Instead: take what is pending (this
+    /// also re-arms the listener, so the next notification sends its datagram), else
+    /// `ppoll(2)` the listener's descriptor with the exact time-out (hrtimer; zero returns
+    /// at once), then take what arrived.
     #[inline]
     pub fn wait(&self, timeout: Duration) -> Wakes {
-        let mut w = Wakes::default();
-        let _ = self.listener.timed_wait(
-            |e| {
-                if let Some(r) = WakeReason::from_id(e.id) {
-                    w.insert(r)
-                }
-            },
-            timeout,
-        );
-        w
+        let w = self.poll();
+        if w.any() || timeout.is_zero() {
+            return w;
+        }
+        // SAFETY: the descriptor is only polled, while the listener that owns it lives.
+        let fd = unsafe { self.listener.file_descriptor().native_handle() };
+        let mut fd = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
+        let ts = libc::timespec {
+            tv_sec: timeout.as_secs().min(i32::MAX as u64) as libc::time_t,
+            tv_nsec: timeout.subsec_nanos() as libc::c_long,
+        };
+        // SAFETY: one valid pollfd, a valid timespec, no signal mask; EINTR or an error just
+        // ends the wait early (every caller re-checks its deadline).
+        unsafe { libc::ppoll(&mut fd, 1, &ts, core::ptr::null()) };
+        self.poll()
     }
     /// The reasons pending now, without blocking.
     #[inline]

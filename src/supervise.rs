@@ -11,7 +11,8 @@
 //!   or logger), and whatever still runs 5 s after it gets SIGKILL.
 //! * After a normal end (the plant exits), the others finish by themselves; whatever still
 //!   runs after 3 s gets SIGTERM, after 5 s SIGKILL. A child found stopped (SIGSTOP) then
-//!   is named as the failure.
+//!   is named as the failure. A child held stopped for 2 s ends the run — the logger in real
+//!   time only after `logger.stall_ms` + 1 s: until then it is the plant's to judge.
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::process::{Child, Command, ExitStatus};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -63,12 +64,27 @@ fn orderly(status: ExitStatus) -> bool {
 pub struct Group {
     children: Vec<(&'static str, Child, Option<ExitStatus>)>,
     pgid: libc::pid_t,
+    patience: Vec<(&'static str, Duration)>,
 }
+
+/// How long a child may be held stopped before the launcher ends the run, unless
+/// [`Group::allow_stopped`] says otherwise.
+pub const STOPPED_LIMIT: Duration = Duration::from_secs(2);
 
 impl Group {
     /// An empty group.
     pub fn new() -> Self {
-        Self { children: Vec::new(), pgid: 0 }
+        Self { children: Vec::new(), pgid: 0, patience: Vec::new() }
+    }
+
+    /// Lets the child `name` be held stopped for `limit` before the launcher steps in (the
+    /// logger in real time: the plant itself ends the run after `logger.stall_ms`).
+    pub fn allow_stopped(&mut self, name: &'static str, limit: Duration) {
+        self.patience.push((name, limit));
+    }
+
+    fn stopped_limit(&self, name: &str) -> Duration {
+        self.patience.iter().find(|(n, _)| *n == name).map_or(STOPPED_LIMIT, |p| p.1)
     }
 
     /// Starts `cmd` as the service `name`, in the group, to die with the launcher.
@@ -139,12 +155,12 @@ impl Group {
         let mut stopped_since: Option<(&'static str, Instant)> = None;
         let mut last_stop_check = Instant::now();
         while self.running() > 0 {
-            // a child held stopped (SIGSTOP) for 2 s is as good as dead: a stopped logger
-            // would otherwise let the run go on unrecorded, a stopped plant hold the others
+            // a child held stopped (SIGSTOP) for 2 s (the logger in real time: logger.stall_ms
+            // + 1 s) is as good as dead: a stopped plant would hold the others
             if last_stop_check.elapsed() >= Duration::from_millis(100) && deadlines.is_none() {
                 last_stop_check = Instant::now();
                 match (self.stopped_child(), stopped_since) {
-                    (Some(name), Some((n, since))) if n == name && since.elapsed() >= Duration::from_secs(2) => {
+                    (Some(name), Some((n, since))) if n == name && since.elapsed() >= self.stopped_limit(name) => {
                         if failure.is_none() && !interrupted {
                             failure = Some(Failure {
                                 process: name.into(),

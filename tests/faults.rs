@@ -58,18 +58,27 @@ fn case(victim: &str, signal: i32, mode: &str, seed: u64) -> bool {
     assert!(pids_of(&domain, None).is_empty(), "{tag}: processes left: {:?}", pids_of(&domain, None));
     let left = hil_interfaces::cleanup::inspect(&domain);
     assert!(left.files.is_empty(), "{tag}: shared memory left {:?}", left.files);
+    // wherever the plant lives, its last act is 0 V, and it ends by itself (never killed);
+    // (in lockstep a stopped logger blocks the plant's lossless sends by design: killed)
+    let plant_lives = victim != "plant" && !(victim == "logger" && signal == libc::SIGSTOP && mode == "lockstep");
+    if plant_lives {
+        assert!(!stderr.contains("hil: plant killed"), "{tag}: the plant was killed\n{stderr}");
+        assert!(stderr.contains("valve at 0 V"), "{tag}: the plant did not announce 0 V\n{stderr}");
+    }
     if victim != "logger" {
         let s = summary(&out);
         assert_eq!(s["failure"]["process"], victim, "{tag}");
-        // (a stopped controller in real time can still stall the plant — an open bug of the
-        // fault issue — so the 0 V check is made where the peer died)
-        if victim != "plant" && signal == libc::SIGKILL {
+        if plant_lives {
             assert_eq!(s["final_valve_voltage_v"], 0.0, "{tag}: the plant's last act is 0 V");
+            assert_eq!(s["end_reason"], "dead_peer", "{tag}");
             assert!(stdout.contains(&format!("failed: the {victim} process")), "{tag}\n{stdout}");
         }
         let rows = ticks(&out);
         assert!(rows.len() as u64 >= s["ticks"].as_u64().unwrap().saturating_sub(1), "{tag}: record incomplete");
         assert!(!rows.is_empty(), "{tag}");
+    } else if signal == libc::SIGSTOP && mode == "realtime" {
+        // the stalled logger is the plant's to judge: after logger.stall_ms, named, at 0 V
+        assert!(stderr.contains("plant: the logger has published nothing"), "{tag}\n{stderr}");
     }
     true
 }
@@ -150,4 +159,56 @@ fn an_envelope_breach_ends_the_run_at_0v_with_the_limit_named() {
         let last = ticks(&out).pop().unwrap();
         assert_eq!(f(&last, "u_applied_v"), 0.0, "{set}");
     }
+}
+
+#[test]
+fn a_stalled_logger_is_absorbed_for_stall_ms_then_the_plant_ends_the_run_at_0v() {
+    let stall_ms = 1000u64;
+    let (domain, out) = (unique_domain("stall"), out_dir("stall"));
+    let launcher = Command::new(HIL)
+        .args(["run", "--domain", &domain, "--out"])
+        .arg(&out)
+        .args(["--duration", "60", "--set", &format!("logger.stall_ms={stall_ms}")])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1200));
+    let (logger, plant) = (pids_of(&domain, Some("logger")), pids_of(&domain, Some("plant")));
+    assert!(logger.len() == 1 && plant.len() == 1, "{logger:?} {plant:?}");
+    // SAFETY: kill(2) on a process of this test's run.
+    unsafe { libc::kill(logger[0], libc::SIGSTOP) };
+    let stopped = Instant::now();
+    // the plant goes on until the logger has been silent for stall_ms, then ends by itself
+    while pids_of(&domain, Some("plant")).contains(&plant[0]) {
+        assert!(stopped.elapsed() < Duration::from_secs(10), "the plant did not end the run");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let plant_ran = stopped.elapsed();
+    let o = launcher.wait_with_output().unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    let took = stopped.elapsed();
+    println!("logger stopped: the plant ended {plant_ran:?} later, the launcher {took:?} later");
+    assert_eq!(o.status.code(), Some(3), "{stderr}");
+    // the logger's last snapshot may be up to 100 ms older than the stop
+    let ms = plant_ran.as_millis() as u64;
+    assert!(ms + 150 >= stall_ms, "ended after {ms} ms, before logger.stall_ms = {stall_ms}\n{stderr}");
+    assert!(ms <= stall_ms + 1500, "ended {ms} ms after the stop\n{stderr}");
+    assert!(stderr.contains("plant: the logger has published nothing for"), "{stderr}");
+    assert!(stderr.contains(&format!("logger.stall_ms = {stall_ms}")), "{stderr}");
+    assert!(stderr.contains("valve at 0 V") && !stderr.contains("hil: plant killed"), "{stderr}");
+    assert!(stdout.contains("failed: the logger process stopped"), "{stdout}");
+    // the plant kept ticking through the stall: its tick count is past the record's end
+    let ran: u64 = stderr
+        .lines()
+        .filter(|l| l.contains("plant:") && l.contains("valve at 0 V"))
+        .find_map(|l| l.split(" after ").nth(1)?.split(" ticks").next()?.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no tick count in\n{stderr}"));
+    let recorded = ticks(&out).len() as u64;
+    assert!(
+        ran >= recorded + (stall_ms - 150) * 2,
+        "the plant ran {ran} ticks, the record holds {recorded}: it did not go on through the stall"
+    );
+    assert!(pids_of(&domain, None).is_empty());
+    assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());
 }

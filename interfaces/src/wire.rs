@@ -202,11 +202,14 @@ pub enum FaultDetail {
     PlantNonFinite = 32,
     /// Command k did not arrive: too many misses in a row, or the lockstep watchdog.
     DeadPeer = 48,
+    /// Real time: the logger published no `hil/monitor` snapshot for `logger.stall_ms`
+    /// (stopped, or stalled on its disk).
+    LoggerSilent = 49,
 }
 
 impl FaultDetail {
     /// Every detail, for look-ups.
-    pub const ALL: [FaultDetail; 11] = [
+    pub const ALL: [FaultDetail; 12] = [
         FaultDetail::None,
         FaultDetail::SensorNonFinite,
         FaultDetail::Position,
@@ -218,6 +221,7 @@ impl FaultDetail {
         FaultDetail::CommandFromTheFuture,
         FaultDetail::PlantNonFinite,
         FaultDetail::DeadPeer,
+        FaultDetail::LoggerSilent,
     ];
 
     /// A sentence naming the fault (and the scenario key of a limit).
@@ -236,6 +240,7 @@ impl FaultDetail {
             FaultDetail::CommandFromTheFuture => "a command for a tick not yet sampled",
             FaultDetail::PlantNonFinite => "the plant state became non-finite",
             FaultDetail::DeadPeer => "command missing (dead or stopped peer)",
+            FaultDetail::LoggerSilent => "the logger silent for logger.stall_ms (stopped or stalled)",
         }
     }
 
@@ -250,7 +255,7 @@ impl FaultDetail {
                 EndReason::Envelope
             }
             FaultDetail::CommandOutOfRange | FaultDetail::CommandFromTheFuture => EndReason::InvalidInput,
-            FaultDetail::DeadPeer => EndReason::DeadPeer,
+            FaultDetail::DeadPeer | FaultDetail::LoggerSilent => EndReason::DeadPeer,
         }
     }
 
@@ -355,7 +360,8 @@ pub enum EndReason {
     Completed = 1,
     /// Interrupted by the user (SIGINT/SIGTERM).
     Interrupted = 2,
-    /// Too many consecutive deadline misses (real time) or the watchdog expired (lockstep).
+    /// Too many consecutive deadline misses (real time) or the watchdog expired (lockstep),
+    /// or (real time) the logger silent for `logger.stall_ms`.
     DeadPeer = 3,
     /// A non-finite value in a reading, the plant state or the command.
     NonFinite = 4,
@@ -396,7 +402,7 @@ impl EndReason {
             EndReason::None => "not ended",
             EndReason::Completed => "completed",
             EndReason::Interrupted => "interrupted",
-            EndReason::DeadPeer => "dead peer (command missing)",
+            EndReason::DeadPeer => "dead peer (command missing, or the logger silent)",
             EndReason::NonFinite => "non-finite value or controller fault",
             EndReason::Envelope => "safety envelope breached",
             EndReason::InvalidInput => "invalid input from a peer",

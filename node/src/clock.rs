@@ -6,8 +6,9 @@
 //! this loop only moves samples and reads the clock.
 use std::time::Duration;
 
+use hil_interfaces::monitor::monitor_reader;
 use hil_interfaces::*;
-use hil_plant::{Arrival, PlantCycle, TickResult};
+use hil_plant::{Arrival, LoggerWatch, PlantCycle, TickResult};
 use hil_runtime::{monotonic_ns, MonotonicClock, Pacer};
 use hil_scenario::Mode;
 
@@ -73,11 +74,20 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
     // not on the critical path, so their wake-ups do not compete with the controller's.
     let followers =
         [d.notifier(ServiceId::Trajectory, WakeReason::Tick)?, d.notifier(ServiceId::Logger, WakeReason::Tick)?];
+    // Real time: the logger's `hil/monitor` snapshots are its sign of life (read, never
+    // waited for); silent for `logger.stall_ms`, it is lost. (In lockstep a stalled logger
+    // slows the run down by design.)
+    let watch_logger = node.scenario.run.mode == Mode::Realtime && peers.contains(&ServiceId::Logger);
+    let logger_life = if watch_logger { Some(monitor_reader(d, true)?) } else { None };
+    let mut logger_watch = LoggerWatch::new(node.scenario.logger.stall_ms);
     node.ready()?;
     if !barrier.wait(node, &waker, peers)? {
         return Ok(EndReason::Interrupted);
     }
     warm_up(&[&sensor, &state, &telemetry, &status, &commands, &controller, &followers[0], &followers[1]]);
+    if let Some(m) = &logger_life {
+        m.warm();
+    }
 
     let s = &node.scenario;
     let lockstep = s.run.mode == Mode::Lockstep;
@@ -126,6 +136,7 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
     let mut reason = EndReason::Completed;
     let mut done = 0u64;
     let mut usage_start = (None, None);
+    let mut logger_lost = false;
     for k in 0..ticks {
         if node.stopping() {
             reason = EndReason::Interrupted;
@@ -158,6 +169,23 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
             }
         };
         followers.iter().for_each(Notify::notify);
+        let arrival = match &logger_life {
+            Some(life) => {
+                let heard = life.drain(|_| {})? > 0;
+                match logger_watch.judge(monotonic_ns(), heard) {
+                    Some(silent_ns) => {
+                        tracing::error!(
+                            "plant: the logger has published nothing for {} ms (logger.stall_ms = {}): stopped or stalled",
+                            silent_ns / 1_000_000,
+                            s.logger.stall_ms
+                        );
+                        LoggerWatch::fault()
+                    }
+                    None => arrival,
+                }
+            }
+            None => arrival,
+        };
         let c1 = monotonic_ns();
         let r = task.complete(&arrival);
         compute += monotonic_ns() - c1;
@@ -185,6 +213,7 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
                 end.describe()
             );
             reason = end;
+            logger_lost = detail == FaultDetail::LoggerSilent;
             break;
         }
     }
@@ -194,11 +223,11 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
     announce(RunPhase::Finished, reason, done, task.misses(), task.safe_voltage_v())?;
     tracing::info!("plant: {} after {done} ticks, {} deadline misses; valve at 0 V", reason.describe(), task.misses());
     // Keep the shared memory alive until the logger (the one subscriber that must drain
-    // every sample) has left on FINISHED, at most 5 s; a stopped or dead peer's subscription
-    // does not hold the plant up.
+    // every sample) has left on FINISHED, at most 5 s, not at all when it is the one lost: a
+    // stopped or dead peer's subscription does not hold the plant up.
     let states = node.domain.topic(&topic::PLANT_STATE)?;
     let until = monotonic_ns() + 5_000_000_000;
-    while monotonic_ns() < until && pubsub_counts(&states).1 > 0 {
+    while !logger_lost && monotonic_ns() < until && pubsub_counts(&states).1 > 0 {
         std::thread::sleep(Duration::from_millis(5));
     }
     Ok(reason)

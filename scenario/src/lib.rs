@@ -160,11 +160,20 @@ pub struct LoggerParams {
     pub flush_ms: u32,
     /// Also record every sample into `run.mcap` (Foxglove, PlotJuggler).
     pub mcap: bool,
+    /// Real time: how long the logger may stay silent (no `hil/monitor` snapshot, normally
+    /// one every 100 ms) before the plant takes it for stalled or dead and ends the run at
+    /// 0 V (`dead_peer`, fault detail `logger silent`). Until then its subscriber buffers
+    /// absorb the stall (8192 samples, 4.1 s at 2 kHz); what overflows them is counted as
+    /// lost. Range 200 ..= 600 000 ms.
+    pub stall_ms: u32,
 }
+
+/// Bounds of `logger.stall_ms`: above the logger's 100 ms snapshot cadence, at most 10 min.
+pub const LOGGER_STALL_MS: (u32, u32) = (200, 600_000);
 
 impl Default for LoggerParams {
     fn default() -> Self {
-        Self { window_s: 0.0, flush_ms: 100, mcap: true }
+        Self { window_s: 0.0, flush_ms: 100, mcap: true, stall_ms: 2000 }
     }
 }
 
@@ -436,6 +445,8 @@ impl Scenario {
             );
         }
         int(&mut e, "flush_ms", self.logger.flush_ms, 1, 10_000, "ms");
+        let (lo, hi) = LOGGER_STALL_MS;
+        int(&mut e, "stall_ms", self.logger.stall_ms, lo, hi, "ms");
         section("logger", e);
         let mut e = Vec::new();
         self.safety.validate(&self.plant, &mut e);
@@ -576,6 +587,12 @@ mod tests {
         assert!(e.contains("trajectory.smoothing_s") && e.contains("0 ..= 0.1"), "{e}");
         let e = ruckig(&["timing.period_us=300"]).unwrap_err().to_string();
         assert!(e.contains("trajectory.smoothing_s") && e.contains("whole number"), "{e}");
+        assert_eq!(load(&[]).unwrap().logger.stall_ms, 2000);
+        assert_eq!(load(&["logger.stall_ms=200"]).unwrap().logger.stall_ms, 200);
+        for bad in ["logger.stall_ms=199", "logger.stall_ms=600001"] {
+            let e = load(&[bad]).unwrap_err().to_string();
+            assert!(e.contains("logger.stall_ms") && e.contains("200 ..= 600000 ms"), "{e}");
+        }
         let e = load(&["nokey"]).unwrap_err().to_string();
         assert!(e.contains("key=value"), "{e}");
     }

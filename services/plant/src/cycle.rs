@@ -25,6 +25,9 @@ pub enum Arrival {
     },
     /// A sample on the command topic broke the contract (e.g. a tick not yet sampled).
     Invalid(FaultDetail),
+    /// A peer the run needs is lost whatever command k was (e.g. the logger silent for
+    /// `logger.stall_ms`, see [`LoggerWatch`]): the valve goes to 0 V and the run ends.
+    PeerLost(FaultDetail),
 }
 
 /// What the plant does over [t_k + τ_io, t_(k+1)).
@@ -89,13 +92,49 @@ impl MissRules {
                     (Verdict::Hold, status)
                 }
             }
-            Arrival::Invalid(detail) => (Verdict::Fault(detail), plant_status::FAULT),
+            Arrival::Invalid(detail) | Arrival::PeerLost(detail) => (Verdict::Fault(detail), plant_status::FAULT),
         }
     }
 
     /// Misses so far.
     pub fn misses(&self) -> u64 {
         self.misses
+    }
+}
+
+/// Real time: whether the logger still lives, judged once per tick from its signs of life
+/// (its `hil/monitor` snapshots, one every 100 ms) against `logger.stall_ms`. A stalled
+/// logger is not fatal at once — its subscriber buffers absorb the stall and what
+/// overflows them is counted as lost — but one silent for `stall_ms` is taken for dead.
+/// Pure: the caller passes the time and whether a snapshot arrived since the last tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LoggerWatch {
+    stall_ns: u64,
+    last_heard_ns: Option<u64>,
+}
+
+impl LoggerWatch {
+    /// A watch with `logger.stall_ms`.
+    pub fn new(stall_ms: u32) -> Self {
+        Self { stall_ns: stall_ms as u64 * 1_000_000, last_heard_ns: None }
+    }
+
+    /// One tick at `now_ns`; `heard`: a snapshot arrived since the last call. Silence is
+    /// counted from the last snapshot, or from the first call if none came yet. Returns how
+    /// long the logger has been silent once that reaches `stall_ms` (the logger is lost).
+    pub fn judge(&mut self, now_ns: u64, heard: bool) -> Option<u64> {
+        let last = *self.last_heard_ns.get_or_insert(now_ns);
+        if heard {
+            self.last_heard_ns = Some(now_ns.max(last));
+            return None;
+        }
+        let silent = now_ns.saturating_sub(last);
+        (silent >= self.stall_ns).then_some(silent)
+    }
+
+    /// The fault a lost logger gives the tick.
+    pub const fn fault() -> Arrival {
+        Arrival::PeerLost(FaultDetail::LoggerSilent)
     }
 }
 
@@ -281,6 +320,36 @@ mod tests {
     const LATE: Arrival = Arrival::Missed { plant_late: true };
 
     #[test]
+    fn a_logger_silent_for_stall_ms_is_lost_and_one_that_speaks_is_not() {
+        const MS: u64 = 1_000_000;
+        let mut w = LoggerWatch::new(2000);
+        // silence counts from the first tick when nothing was heard yet
+        assert_eq!(w.judge(10 * MS, false), None);
+        assert_eq!(w.judge(2009 * MS, false), None);
+        assert_eq!(w.judge(2010 * MS, false), Some(2000 * MS));
+        // every snapshot restarts the count
+        let mut w = LoggerWatch::new(2000);
+        for t in (0..10_000).step_by(100) {
+            assert_eq!(w.judge(t * MS, true), None, "{t} ms");
+            assert_eq!(w.judge(t * MS + 50 * MS, false), None, "{t} ms");
+        }
+        // a stall of 1.9 s is absorbed, one of 2 s is not
+        assert_eq!(w.judge(11_800 * MS, false), None);
+        assert_eq!(w.judge(11_800 * MS, true), None);
+        assert_eq!(w.judge(13_799 * MS, false), None);
+        assert_eq!(w.judge(13_800 * MS, false), Some(2000 * MS));
+        // a clock read that goes backwards (another thread's stamp) is no silence
+        let mut w = LoggerWatch::new(200);
+        w.judge(500 * MS, true);
+        assert_eq!(w.judge(400 * MS, false), None);
+        // the lost logger is a fault of the tick: 0 V, dead peer, its own detail
+        let mut r = MissRules::new(false, 3, 10.0);
+        let (v, s) = r.judge(&LoggerWatch::fault());
+        assert_eq!((v, s), (Verdict::Fault(FaultDetail::LoggerSilent), plant_status::FAULT));
+        assert_eq!(FaultDetail::LoggerSilent.end_reason(), EndReason::DeadPeer);
+    }
+
+    #[test]
     fn a_command_in_time_is_applied_and_resets_the_miss_count() {
         let mut r = MissRules::new(false, 3, 10.0);
         assert_eq!(r.judge(&MISS), (Verdict::Hold, plant_status::DEADLINE_MISS));
@@ -406,6 +475,21 @@ mod tests {
         let r = c.complete(&MISS);
         assert_eq!(r.end, Some(EndReason::DeadPeer));
         assert_eq!(r.state.applied_voltage_v, 0.0);
+        assert_ne!(r.state.status & plant_status::FAULT, 0);
+    }
+
+    #[test]
+    fn a_lost_logger_drives_the_valve_to_0v_whatever_the_command() {
+        let mut c = cycle(CFG);
+        c.sample(0);
+        c.first_segment();
+        assert_eq!(c.complete(&cmd(0, 3.0, 0)).state.applied_voltage_v, 3.0);
+        c.sample(1);
+        c.first_segment();
+        let r = c.complete(&LoggerWatch::fault());
+        assert_eq!(r.end, Some(EndReason::DeadPeer));
+        assert_eq!(r.state.applied_voltage_v, 0.0);
+        assert_eq!(r.state.fault_detail, FaultDetail::LoggerSilent as u32);
         assert_ne!(r.state.status & plant_status::FAULT, 0);
     }
 

@@ -1,0 +1,162 @@
+//! Foreign processes against a running run: any service may be replaced by a process of
+//! someone else's making, so what the stack refuses is tested from outside it.
+//!
+//! * a second publisher on a one-publisher service is refused by iceoryx2, named, and the
+//!   run goes on undisturbed;
+//! * a process of another user (`nobody`, when the tests run as root) cannot open the run's
+//!   services at all, so it cannot publish a command into it.
+mod common;
+
+use std::os::unix::process::CommandExt;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::*;
+use hil_interfaces::*;
+
+/// Starts `hil run` in real time for `secs` in a fresh domain; returns (launcher, domain, out)
+/// once the plant is ticking.
+fn start_run(tag: &str, secs: &str) -> (std::process::Child, String, std::path::PathBuf) {
+    let (domain, out) = (unique_domain(tag), out_dir(tag));
+    let launcher = Command::new(HIL)
+        .args(["run", "--domain", &domain, "--out"])
+        .arg(&out)
+        .args(["--duration", secs])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t = Instant::now();
+    // the logger's snapshots say when tick 0 has passed (only opened once it published)
+    let watcher = Domain::open(&domain, "watcher", false).unwrap();
+    let mut reader = None;
+    loop {
+        assert!(t.elapsed() < Duration::from_secs(20), "{tag}: the run did not start");
+        std::thread::sleep(Duration::from_millis(50));
+        if reader.is_none() {
+            reader = hil_interfaces::monitor::monitor_reader(&watcher, false).ok();
+        }
+        let mut running = false;
+        if let Some(r) = &reader {
+            while let Ok(Some(m)) = r.next() {
+                running |= m.phase == hil_interfaces::monitor::PHASE_RUNNING && m.ticks > 100;
+            }
+        }
+        if running {
+            break;
+        }
+    }
+    (launcher, domain, out)
+}
+
+#[test]
+fn a_second_publisher_on_a_one_publisher_service_is_refused_and_the_run_goes_on() {
+    let (launcher, domain, out) = start_run("pub2", "3");
+    {
+        let intruder = Domain::open(&domain, "intruder", false).expect("joins the domain");
+        let counts = pubsub_counts(&intruder.topic(&topic::COMMAND).unwrap());
+        assert_eq!(counts.0, 1, "the controller publishes commands ({counts:?})");
+        for (name, r) in [
+            ("hil/command", intruder.publisher(&topic::COMMAND).map(|_| ())),
+            ("hil/sensor", intruder.publisher(&topic::SENSOR).map(|_| ())),
+            ("hil/setpoint", intruder.publisher(&topic::SETPOINT).map(|_| ())),
+        ] {
+            let e = r.err().unwrap_or_else(|| panic!("a second publisher on {name} was admitted")).to_string();
+            println!("{name}: {e}");
+            assert!(e.contains("publisher") && e.contains(name), "{name}: not named: {e}");
+            assert!(e.contains("ExceedsMaxSupportedPublishers"), "{name}: the reason is named: {e}");
+        }
+    } // the intruder leaves the domain before the run ends
+    let o = launcher.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&out);
+    assert_eq!(s["end_reason"], "completed");
+    assert_eq!(s["ticks"], s["ticks_planned"]);
+    assert_eq!(s["samples"]["lost"], 0, "the run was not disturbed");
+    assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());
+}
+
+const NOBODY: libc::uid_t = 65534;
+
+/// Why a foreign-user test cannot run here, if it cannot.
+fn nobody_unavailable() -> Option<String> {
+    // SAFETY: plain getters.
+    if unsafe { libc::geteuid() } != 0 {
+        return Some("the tests do not run as root (cannot switch to another user)".into());
+    }
+    let passwd = std::fs::read_to_string("/etc/passwd").unwrap_or_default();
+    if !passwd.lines().any(|l| l.split(':').nth(2) == Some(&NOBODY.to_string())) {
+        return Some("there is no user nobody (uid 65534)".into());
+    }
+    None
+}
+
+/// The helper the foreign-user test runs as `nobody`: joins the domain in
+/// `HIL_FOREIGN_DOMAIN` and tries to publish a command; prints what happened.
+#[test]
+#[ignore = "a helper run by another test as user nobody"]
+fn foreign_user_helper() {
+    let domain = std::env::var("HIL_FOREIGN_DOMAIN").expect("run by foreign_user_cannot_publish_a_command");
+    // SAFETY: plain getter.
+    println!("FOREIGN uid {}", unsafe { libc::geteuid() });
+    let outcome = match Domain::open(&domain, "foreign", false) {
+        Err(e) => format!("refused: {e}"),
+        Ok(d) => match d.publisher(&topic::COMMAND) {
+            Err(e) => format!("refused: {e}"),
+            Ok(p) => match p.publish(hil_interfaces::Command {
+                tick: 0,
+                valve_voltage_v: 9.9,
+                status: 0,
+                reserved: 0,
+                compute_ns: 0,
+                sensor_received_mono_ns: 0,
+                published_mono_ns: 0,
+            }) {
+                Err(e) => format!("refused: {e}"),
+                Ok(()) => "published".into(),
+            },
+        },
+    };
+    println!("FOREIGN {outcome}");
+}
+
+#[test]
+fn a_process_of_another_user_cannot_publish_a_command() {
+    if let Some(why) = nobody_unavailable() {
+        println!("skipped: {why}");
+        return;
+    }
+    let (launcher, domain, out) = start_run("nobody", "3");
+    let exe = std::env::current_exe().unwrap();
+    let mut cmd = Command::new(&exe);
+    cmd.args(["--ignored", "--exact", "foreign_user_helper", "--nocapture", "--test-threads=1"])
+        .env("HIL_FOREIGN_DOMAIN", &domain)
+        .env("HOME", "/");
+    // SAFETY: setgroups/setgid/setuid are async-signal-safe; nothing else runs in the child.
+    unsafe {
+        cmd.pre_exec(|| {
+            if libc::setgroups(0, std::ptr::null()) != 0 || libc::setgid(NOBODY) != 0 || libc::setuid(NOBODY) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let o = cmd.output().unwrap();
+    let text = String::from_utf8_lossy(&o.stdout).to_string();
+    if !text.contains("FOREIGN uid") {
+        // e.g. the test binary is not readable by nobody on this host
+        let _ = launcher.wait_with_output();
+        println!("skipped: the helper did not run as nobody: {}", String::from_utf8_lossy(&o.stderr));
+        return;
+    }
+    println!("{text}");
+    assert!(text.contains(&format!("FOREIGN uid {NOBODY}")), "{text}");
+    assert!(text.contains("FOREIGN refused"), "a process of user nobody published into the run:\n{text}");
+    let o = launcher.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&out);
+    assert_eq!(s["end_reason"], "completed");
+    // no command of 9.9 V was applied
+    assert!(ticks(&out).iter().all(|r| f(r, "u_applied_v").abs() < 9.9));
+    assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());
+}

@@ -120,28 +120,40 @@ fn every_service_killed_or_stopped_in_lockstep_ends_the_run_cleanly() {
 #[test]
 fn sigterm_and_sighup_are_clean_stops() {
     for signal in [libc::SIGTERM, libc::SIGHUP] {
-        let (domain, out) = (unique_domain("term"), out_dir("term"));
-        let mut launcher = Command::new(HIL)
-            .args(["run", "--domain", &domain, "--out"])
-            .arg(&out)
-            .args(["--duration", "60"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        std::thread::sleep(Duration::from_millis(1200));
-        // the plant alone: it stops at a tick boundary, at 0 V, and the run ends cleanly
-        let plant = pids_of(&domain, Some("plant"));
-        // SAFETY: kill(2) on a process of this test's run.
-        unsafe { libc::kill(plant[0], signal) };
-        let status = launcher.wait().unwrap();
-        assert_eq!(status.code(), Some(0), "signal {signal}");
-        let s = summary(&out);
-        assert_eq!(s["end_reason"], "interrupted", "signal {signal}");
-        assert_eq!(s["final_valve_voltage_v"], 0.0);
-        assert_eq!(ticks(&out).len() as u64, s["ticks"].as_u64().unwrap());
-        assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());
+        assert!((0..3).any(|_| clean_stop(signal)), "signal {signal}: three runs ended early");
     }
+}
+
+/// One SIGTERM/SIGHUP case; false when the run had ended before the signal (a host stall
+/// of 10 ms, `timing.max_consecutive_misses`, on a loaded machine): then it is run again.
+fn clean_stop(signal: i32) -> bool {
+    let (domain, out) = (unique_domain("term"), out_dir("term"));
+    let mut launcher = Command::new(HIL)
+        .args(["run", "--domain", &domain, "--out"])
+        .arg(&out)
+        .args(["--duration", "60"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1200));
+    // the plant alone: it stops at a tick boundary, at 0 V, and the run ends cleanly
+    let plant = pids_of(&domain, Some("plant"));
+    if plant.is_empty() {
+        let _ = launcher.wait();
+        println!("signal {signal}: the run had ended before the signal ({}); again", summary(&out)["end_reason"]);
+        return false;
+    }
+    // SAFETY: kill(2) on a process of this test's run.
+    unsafe { libc::kill(plant[0], signal) };
+    let status = launcher.wait().unwrap();
+    assert_eq!(status.code(), Some(0), "signal {signal}");
+    let s = summary(&out);
+    assert_eq!(s["end_reason"], "interrupted", "signal {signal}");
+    assert_eq!(s["final_valve_voltage_v"], 0.0);
+    assert_eq!(ticks(&out).len() as u64, s["ticks"].as_u64().unwrap());
+    assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());
+    true
 }
 
 #[test]

@@ -160,3 +160,117 @@ fn a_process_of_another_user_cannot_publish_a_command() {
     assert!(ticks(&out).iter().all(|r| f(r, "u_applied_v").abs() < 9.9));
     assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());
 }
+
+/// A foreign "plant" (this test) drives the real controller and trajectory processes and
+/// feeds them malformed sensor samples: the controller answers each with 0 V flagged
+/// `FAULT_NON_FINITE` (the safe path; a plant ends the run on it) and names the cause.
+#[test]
+fn a_foreign_plants_non_finite_samples_are_answered_with_0v_and_named() {
+    let domain = unique_domain("fplant");
+    let spawn = |name: &str| {
+        Command::new(HIL)
+            .args([name, "--domain", &domain, "--mode", "lockstep", "--duration", "60"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let (controller, trajectory) = (spawn("controller"), spawn("trajectory"));
+    let d = Domain::open(&domain, "foreign-plant", true).unwrap();
+    let commands = d.subscriber(&topic::COMMAND, LOOP_BUFFER).unwrap();
+    let waker = d.waker(ServiceId::Plant).unwrap();
+    let ready = d.subscriber(&topic::READY, 8).unwrap();
+    let sensor = d.publisher(&topic::SENSOR).unwrap();
+    let status = d.publisher(&topic::RUN_STATUS).unwrap();
+    let wake = [
+        d.notifier(ServiceId::Controller, WakeReason::Tick).unwrap(),
+        d.notifier(ServiceId::Trajectory, WakeReason::Tick).unwrap(),
+    ];
+    // the start-up barrier: both announced Ready
+    let (mut seen, t) = (Vec::new(), Instant::now());
+    while seen.len() < 2 {
+        assert!(t.elapsed() < Duration::from_secs(20), "controller and trajectory not ready: {seen:?}");
+        let _ = ready.drain(|r| {
+            if !seen.contains(&r.service) {
+                seen.push(r.service)
+            }
+        });
+        waker.wait(Duration::from_millis(20));
+    }
+    let announce = |phase: RunPhase| {
+        let st = RunStatus {
+            phase: phase as u32,
+            reason: if phase == RunPhase::Finished { EndReason::Interrupted as u32 } else { 0 },
+            t0_mono_ns: hil_runtime::monotonic_ns(),
+            period_ns: 500_000,
+            ticks: 120_000,
+            deadline_misses: 0,
+            valve_voltage_v: 0.0,
+        };
+        status.publish(st).unwrap();
+        wake.iter().for_each(|n| n.notify_with(WakeReason::RunStatus));
+    };
+    announce(RunPhase::Running);
+    std::thread::sleep(Duration::from_millis(100));
+    let bad = |k: u64| match k {
+        40 => Some("position NaN"),
+        50 => Some("p1 +inf"),
+        60 => Some("velocity -inf"),
+        _ => None,
+    };
+    let mut answers = Vec::new();
+    for k in 0..80u64 {
+        let mut s = SensorSample {
+            tick: k,
+            sample_time_ns: k * 500_000,
+            position_m: 0.0,
+            p1_pa: 5.0e6,
+            p2_pa: 5.0e6,
+            velocity_m_per_s: 0.0,
+            status: sensor_status::VELOCITY_VALID,
+            reserved: 0,
+            published_mono_ns: hil_runtime::monotonic_ns(),
+        };
+        match k {
+            40 => s.position_m = f64::NAN,
+            50 => s.p1_pa = f64::INFINITY,
+            60 => s.velocity_m_per_s = f64::NEG_INFINITY,
+            _ => {}
+        }
+        sensor.publish(s).unwrap();
+        wake.iter().for_each(|n| n.notify());
+        let t = Instant::now();
+        let c = loop {
+            assert!(t.elapsed() < Duration::from_secs(5), "no command for tick {k}");
+            if let Some(c) = commands.next().unwrap() {
+                if c.tick == k {
+                    break c;
+                }
+            }
+            waker.wait(Duration::from_millis(10));
+        };
+        answers.push(c);
+    }
+    announce(RunPhase::Finished);
+    let (c, tr) = (controller.wait_with_output().unwrap(), trajectory.wait_with_output().unwrap());
+    let err = String::from_utf8_lossy(&c.stderr).to_string();
+    drop((sensor, status, commands, waker, ready, wake));
+    drop(d);
+    remove_domain(&domain);
+    for c in &answers {
+        let flagged = c.status & command_status::FAULT_NON_FINITE != 0;
+        match bad(c.tick) {
+            Some(what) => {
+                assert!(flagged, "tick {} ({what}) not flagged: {c:?}", c.tick);
+                assert_eq!(c.valve_voltage_v, 0.0, "tick {} ({what}): not the safe 0 V", c.tick);
+                assert!(err.contains(&format!("non-finite input or output at tick {}", c.tick)), "{what}: {err}");
+            }
+            None if c.tick < 40 => {
+                assert!(!flagged && c.valve_voltage_v.is_finite(), "tick {}: {c:?}", c.tick);
+            }
+            None => assert!(c.valve_voltage_v.is_finite(), "tick {}: {c:?}", c.tick),
+        }
+    }
+    assert!(c.status.success(), "controller: {err}");
+    assert!(tr.status.success(), "trajectory: {}", String::from_utf8_lossy(&tr.stderr));
+}

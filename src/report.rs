@@ -26,11 +26,16 @@ pub struct TickRow {
     pub p2_pa: Option<f64>,
 }
 
-/// Reads `ticks.csv` of a run folder.
+/// Reads `ticks.csv` of a run folder. A torn last line (the logger killed in the middle of
+/// a write) is left out; a malformed line anywhere else is an error.
 pub fn read_ticks(dir: &Path) -> Result<Vec<TickRow>, String> {
     let path = dir.join("ticks.csv");
     let mut r = csv::Reader::from_path(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    r.deserialize().map(|row| row.map_err(|e| format!("{}: {e}", path.display()))).collect()
+    let mut rows: Vec<Result<TickRow, csv::Error>> = r.deserialize().collect();
+    if matches!(rows.last(), Some(Err(_))) {
+        rows.pop();
+    }
+    rows.into_iter().map(|row| row.map_err(|e| format!("{}: {e}", path.display()))).collect()
 }
 
 /// One line of a figure.
@@ -601,6 +606,24 @@ pub fn write_run_report(dir: &Path, summary: &Summary, scenario_toml: &str) -> R
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const HEADER: &str = "tick,t_s,x_d_m,v_d_m_per_s,a_d_m_per_s2,j_d_m_per_s3,x_m,v_m_per_s,x_meas_m,v_meas_m_per_s,p1_pa,p2_pa,p1_true_pa,p2_true_pa,u_v,u_applied_v,z1_m,deadline_miss,sensor_status,command_status,plant_status,wake_lateness_us,loop_latency_us,controller_compute_us,period_error_us,stage_sensor_to_controller_us,stage_controller_us,stage_command_to_plant_us,plant_compute_us";
+    const ROW0: &str = "0,0.0,0.0,0.0,0.16,-0.24000000000000002,0.0,0.0,0.0,0.0,5000000.0,5000000.0,5000000.0,5000000.0,0.014079613281052903,0.014079613281052903,0.0,0,1,0,0,51.616,79.589,0.252,,19.487,4.448,55.654,2.293";
+    const ROW1: &str = "1,0.0005,1.9994976165430485e-8,0.00007996980933575594,0.159878856137974,-0.24457445639330905,4.160888987851044e-9,0.0000308731303471661,4.160888987851044e-9,0.0000308731303471661,5002566.106682679,4997433.893198878,5002566.106682679,4997433.893198878,0.0050922737340445895,0.0050922737340445895,-1.583408717757944e-8,0,1,0,0,40.116,52.122,0.286,-11.5,23.616,2.628,25.878,1.261";
+
+    #[test]
+    fn a_torn_last_line_is_left_out_and_a_torn_middle_one_is_an_error() {
+        let dir = std::env::temp_dir().join(format!("hil-report-torn-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let torn = &ROW1[..ROW1.len() / 2];
+        std::fs::write(dir.join("ticks.csv"), format!("{HEADER}\n{ROW0}\n{ROW1}\n{torn}")).unwrap();
+        let rows = read_ticks(&dir).unwrap();
+        assert_eq!(rows.len(), 2);
+        std::fs::write(dir.join("ticks.csv"), format!("{HEADER}\n{ROW0}\n{torn}\n{ROW1}\n")).unwrap();
+        let e = read_ticks(&dir).unwrap_err();
+        assert!(e.contains("ticks.csv"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn decimation_keeps_the_extremes() {

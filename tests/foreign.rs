@@ -21,7 +21,9 @@ fn start_run(tag: &str, secs: &str) -> (std::process::Child, String, std::path::
     let launcher = Command::new(HIL)
         .args(["run", "--domain", &domain, "--out"])
         .arg(&out)
-        .args(["--duration", secs])
+        // what is tested is that the intruder does not disturb the run, not the host's
+        // real-time quality: tolerate a 200 ms host stall (a loaded 2-core machine)
+        .args(["--duration", secs, "--set", "timing.max_consecutive_misses=400"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()

@@ -1,4 +1,5 @@
-//! iceoryx2 enforces `max_publishers` of a one-publisher service across nodes.
+//! iceoryx2 enforces `max_publishers` of a one-publisher service across nodes: a second
+//! publisher on `hil/command` is refused with the reason named, and stays refused.
 use hil_interfaces::*;
 
 #[test]
@@ -8,16 +9,12 @@ fn a_second_publisher_on_a_one_publisher_service_is_refused() {
     {
         let a = Domain::open(&name, "first", false).unwrap();
         let b = Domain::open(&name, "second", false).unwrap();
-        let first = a.publisher(&topic::COMMAND).unwrap();
-        let svc = b.topic(&topic::COMMAND).unwrap();
-        println!("counts after the first: {:?}", pubsub_counts(&svc));
-        let second = b.publisher(&topic::COMMAND);
-        println!("counts after the second: {:?}", pubsub_counts(&svc));
-        let third = b.publisher(&topic::COMMAND);
-        println!("second: {:?}", second.as_ref().err().map(|e| e.to_string()));
-        println!("third: {:?}", third.as_ref().err().map(|e| e.to_string()));
-        drop(first);
-        assert!(second.is_err(), "the second publisher was admitted");
+        let _first = a.publisher(&topic::COMMAND).unwrap();
+        for attempt in 0..2 {
+            let e = b.publisher(&topic::COMMAND).err().expect("a second publisher was admitted").to_string();
+            assert!(e.contains("hil/command") && e.contains("ExceedsMaxSupportedPublishers"), "{attempt}: {e}");
+        }
+        assert_eq!(pubsub_counts(&b.topic(&topic::COMMAND).unwrap()).0, 1);
     }
     hil_interfaces::cleanup::remove(&name).unwrap();
 }

@@ -122,8 +122,18 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
         },
         // the logger is gone: summarise the rows it flushed (end_reason "partial")
         Err(_) => match crate::summarize::rebuild(out) {
-            Ok(summary) => {
+            Ok(mut summary) => {
                 eprintln!("hil: the logger wrote no summary; rebuilt it from ticks.csv ({} rows)", summary.ticks);
+                // a plant that exited by itself (0 or 3) announced FINISHED at 0 V first
+                // (an announcement that fails is exit 1): its last act is known
+                let plant_orderly =
+                    ended.statuses.iter().any(|(n, st)| *n == "plant" && matches!(st.code(), Some(0) | Some(3)));
+                if plant_orderly {
+                    summary.final_valve_voltage_v = Some(0.0);
+                    if let Ok(text) = serde_json::to_string_pretty(&summary) {
+                        let _ = std::fs::write(&summary_path, text + "\n");
+                    }
+                }
                 Some(summary)
             }
             Err(e) => {

@@ -76,9 +76,15 @@ fn case(victim: &str, signal: i32, mode: &str, seed: u64) -> bool {
         let rows = ticks(&out);
         assert!(rows.len() as u64 >= s["ticks"].as_u64().unwrap().saturating_sub(1), "{tag}: record incomplete");
         assert!(!rows.is_empty(), "{tag}");
-    } else if signal == libc::SIGSTOP && mode == "realtime" {
-        // the stalled logger is the plant's to judge: after logger.stall_ms, named, at 0 V
-        assert!(stderr.contains("plant: the logger has published nothing"), "{tag}\n{stderr}");
+    } else if plant_lives {
+        // the launcher's summary of the record: the logger named, the plant's last act 0 V
+        let s = summary(&out);
+        assert_eq!(s["failure"]["process"], "logger", "{tag}");
+        assert_eq!(s["final_valve_voltage_v"], 0.0, "{tag}: the plant's last act is 0 V");
+        if signal == libc::SIGSTOP {
+            // the stalled logger is the plant's to judge: after logger.stall_ms, named
+            assert!(stderr.contains("plant: the logger has published nothing"), "{tag}\n{stderr}");
+        }
     }
     true
 }
@@ -210,6 +216,9 @@ fn a_stalled_logger_is_absorbed_for_stall_ms_then_the_plant_ends_the_run_at_0v()
     assert!(stderr.contains(&format!("logger.stall_ms = {stall_ms}")), "{stderr}");
     assert!(stderr.contains("valve at 0 V") && !stderr.contains("hil: plant killed"), "{stderr}");
     assert!(stdout.contains("failed: the logger process stopped"), "{stdout}");
+    let s = summary(&out);
+    assert_eq!(s["failure"]["process"], "logger");
+    assert_eq!(s["final_valve_voltage_v"], 0.0, "the plant's last act is 0 V, in the record");
     // the plant kept ticking through the stall: its tick count is past the record's end
     let ran: u64 = stderr
         .lines()

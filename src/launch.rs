@@ -3,7 +3,7 @@ use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode, Stdio};
 use std::sync::atomic::Ordering;
-use std::time::{SystemTime, UNIX_EPOCH};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use hil_logger::{Percentiles, Summary};
@@ -98,6 +98,10 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
         // an error here drops the group, which kills what was started
         group.spawn(name, cmd).with_context(|| format!("cannot start the {name} process"))?;
     }
+    if s.run.mode == hil_scenario::Mode::Realtime {
+        // a stalled logger is the plant's to judge (logger.stall_ms); step in only after that
+        group.allow_stopped("logger", Duration::from_millis(s.logger.stall_ms as u64 + 1000));
+    }
     let progress = if quiet { None } else { crate::progress::start(domain) };
     let ended = group.supervise("plant", &stop, quiet);
     if let Some(p) = progress {
@@ -118,8 +122,18 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
         },
         // the logger is gone: summarise the rows it flushed (end_reason "partial")
         Err(_) => match crate::summarize::rebuild(out) {
-            Ok(summary) => {
+            Ok(mut summary) => {
                 eprintln!("hil: the logger wrote no summary; rebuilt it from ticks.csv ({} rows)", summary.ticks);
+                // a plant that exited by itself (0 or 3) announced FINISHED at 0 V first
+                // (an announcement that fails is exit 1): its last act is known
+                let plant_orderly =
+                    ended.statuses.iter().any(|(n, st)| *n == "plant" && matches!(st.code(), Some(0) | Some(3)));
+                if plant_orderly {
+                    summary.final_valve_voltage_v = Some(0.0);
+                    if let Ok(text) = serde_json::to_string_pretty(&summary) {
+                        let _ = std::fs::write(&summary_path, text + "\n");
+                    }
+                }
                 Some(summary)
             }
             Err(e) => {

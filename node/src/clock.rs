@@ -109,7 +109,8 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
 
     let s = &node.scenario;
     let lockstep = s.run.mode == Mode::Lockstep;
-    let spin = lockstep && s.timing.lockstep_wait == WaitStrategy::Spin;
+    // spinning lockstep: poll for command k for up to `timing.spin_us`, then block
+    let spin_ns = (lockstep && s.timing.lockstep_wait == WaitStrategy::Spin).then_some(s.timing.spin_us as u64 * 1000);
     let mut schedule = if lockstep {
         FollowerSchedule::lockstep(s.timing.lockstep_lead_ticks as u64)
     } else {
@@ -172,16 +173,13 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         let published = monotonic_ns();
         sample.published_mono_ns = published;
         sensor.publish(sample)?;
-        // a spinning controller polls its subscriber: no wake-up on the critical path
-        if !spin {
-            controller.notify();
-        }
+        controller.notify();
         let c0 = monotonic_ns();
         task.first_segment();
         let mut compute = monotonic_ns() - c0;
 
         let due = if lockstep { monotonic_ns() + watchdog_ns } else { deadline + tau_ns };
-        let (arrival, received_at) = match await_command(node, &commands, &waker, k, due, spin)? {
+        let (arrival, received_at) = match await_command(node, &commands, &waker, k, due, spin_ns)? {
             Awaited::Command(c, at) => (Arrival::Command(c), at),
             Awaited::Missed => (Arrival::Missed { plant_late: !lockstep && published >= deadline + tau_ns }, 0),
             Awaited::FromTheFuture(tick) => {
@@ -268,16 +266,17 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
 }
 
 /// Command k: until `due`, or until a stop signal. Older commands are late answers to ticks
-/// already counted as missed: dropped. `spin`: poll the subscriber (yielding the CPU every
-/// [`SPIN_POLLS_PER_YIELD`] polls) instead of blocking on the listener.
+/// already counted as missed: dropped. `spin_ns`: first poll the subscriber for that long
+/// (yielding the CPU every [`SPIN_POLLS_PER_YIELD`] polls), then block on the listener.
 fn await_command(
     node: &Node,
     commands: &Inbox<Command>,
     waker: &Waker,
     k: u64,
     due: u64,
-    spin: bool,
+    spin_ns: Option<u64>,
 ) -> Result<Awaited, Error> {
+    let spin_until = spin_ns.map_or(0, |s| monotonic_ns() + s);
     let mut polls = 0u32;
     loop {
         while let Some(c) = commands.next()? {
@@ -291,22 +290,19 @@ fn await_command(
         if node.stopping() {
             return Ok(Awaited::Interrupted);
         }
-        if spin {
-            polls += 1;
-            if polls % SPIN_POLLS_PER_YIELD != 0 {
-                std::hint::spin_loop();
-                continue;
-            }
-            std::thread::yield_now();
-            // the listener still collects other wake-ups (a Ready, a preroll answer): keep it empty
-            waker.poll();
-        }
         let now = monotonic_ns();
+        if now < spin_until {
+            polls += 1;
+            if polls % SPIN_POLLS_PER_YIELD == 0 {
+                std::thread::yield_now();
+            } else {
+                std::hint::spin_loop();
+            }
+            continue;
+        }
         if now >= due {
             return Ok(Awaited::Missed);
         }
-        if !spin {
-            waker.wait(Duration::from_nanos((due - now).min(100_000_000)));
-        }
+        waker.wait(Duration::from_nanos((due - now).min(100_000_000)));
     }
 }

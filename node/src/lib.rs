@@ -251,9 +251,10 @@ pub enum WaitPlan {
         /// When it stops.
         close_ns: u64,
     },
-    /// Poll [`Woken::sample_waiting`] without blocking, yielding the CPU every
-    /// [`SPIN_POLLS_PER_YIELD`] polls (and taking the listener's wake-ups then), until a
-    /// sample is there or `until_ns` (spinning lockstep). A sample found counts as a tick.
+    /// Poll [`Woken::sample_waiting`], yielding the CPU every [`SPIN_POLLS_PER_YIELD`]
+    /// polls (and taking the listener's wake-ups then), until a sample is there or
+    /// `until_ns`, then block on the listener (spinning lockstep). A sample found counts as
+    /// a tick.
     Poll {
         /// When to give up and let the loop check its time-outs.
         until_ns: u64,
@@ -369,8 +370,12 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
                     }
                     std::thread::yield_now();
                     let w = waker.poll();
-                    if w.any() || node.stopping() || monotonic_ns() >= until_ns {
+                    if w.any() || node.stopping() {
                         break w;
+                    }
+                    if monotonic_ns() >= until_ns {
+                        // nothing within the spin: block as usual
+                        break waker.wait(task.poll_interval());
                     }
                 }
             }

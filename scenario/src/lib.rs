@@ -77,7 +77,8 @@ pub struct TimingParams {
     /// most 2·`spin_us`, then block again. Never an unbounded spin. (Lockstep: see
     /// `lockstep_wait`.)
     pub controller_wait: WaitStrategy,
-    /// Half-width of the spin window of `controller_wait = "spin"`.
+    /// Half-width of the spin window of `controller_wait = "spin"` (real time); the longest
+    /// poll before blocking with `lockstep_wait = "spin"`.
     pub spin_us: u32,
     /// Real time: the clock owner sleeps to t_k − `wake_early_us` and spins on the clock to
     /// t_k, so the kernel timer's wake-up lateness below this is absorbed; costs
@@ -87,8 +88,8 @@ pub struct TimingParams {
     /// when its lead falls under half of this, so it stays off the loop's critical path.
     pub lockstep_lead_ticks: u32,
     /// Lockstep: how the plant and controller wait for each other: `block` on their
-    /// iceoryx2 listeners, or `spin` — poll the subscriber, yielding the CPU every
-    /// 64 polls (a 2-core host stays usable). Results are bit-identical either way.
+    /// iceoryx2 listeners, or `spin` — poll the subscriber for up to `spin_us` (yielding the
+    /// CPU every 64 polls), then block. Results are bit-identical either way.
     pub lockstep_wait: WaitStrategy,
 }
 

@@ -34,6 +34,7 @@ pub fn main(args: Args) -> ExitCode {
             spin_ns: (s.timing.controller_wait == WaitStrategy::Spin).then_some(s.timing.spin_us as u64 * 1000),
             lockstep: s.run.mode == Mode::Lockstep,
             lockstep_spin: s.run.mode == Mode::Lockstep && s.timing.lockstep_wait == WaitStrategy::Spin,
+            lockstep_spin_ns: s.timing.spin_us as u64 * 1000,
             period_ns: s.timing.period_ns(),
             next_tick: 0,
             warned: false,
@@ -62,6 +63,7 @@ struct Task {
     spin_ns: Option<u64>,
     lockstep: bool,
     lockstep_spin: bool,
+    lockstep_spin_ns: u64,
     period_ns: u64,
     next_tick: u64,
     warned: bool,
@@ -75,7 +77,7 @@ impl Woken for Task {
 
     fn wait_plan(&self, run: &RunWatch) -> WaitPlan {
         match (self.lockstep, self.spin_ns, run.running) {
-            (true, _, _) if self.lockstep_spin => WaitPlan::Poll { until_ns: monotonic_ns() + 100_000_000 },
+            (true, _, _) if self.lockstep_spin => WaitPlan::Poll { until_ns: monotonic_ns() + self.lockstep_spin_ns },
             (false, Some(spin), Some(st)) => {
                 let (open_ns, close_ns) = spin_window(st.t0_mono_ns, self.next_tick, self.period_ns, spin);
                 WaitPlan::SpinWindow { open_ns, close_ns }
@@ -105,12 +107,7 @@ impl Woken for Task {
             if let Some(mut command) = self.cycle.answer() {
                 command.compute_ns = monotonic_ns() - c0;
                 command.published_mono_ns = monotonic_ns();
-                if self.lockstep_spin {
-                    // the plant polls its subscriber: no wake-up on the critical path
-                    self.commands.publish(command)?;
-                } else {
-                    self.commands.send(command)?;
-                }
+                self.commands.send(command)?;
                 if command.status & command_status::FAULT_NON_FINITE != 0 {
                     tracing::error!("controller: non-finite input or output at tick {}: commanding 0 V", sample.tick);
                 }

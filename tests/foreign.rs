@@ -165,9 +165,10 @@ fn a_process_of_another_user_cannot_publish_a_command() {
 
 /// A foreign "plant" (this test) drives the real controller and trajectory processes and
 /// feeds them malformed sensor samples: the controller answers each with 0 V flagged
-/// `FAULT_NON_FINITE` (the safe path; a plant ends the run on it) and names the cause.
+/// `FAULT_NON_FINITE` (NaN, ±∞) or `FAULT_INPUT_RANGE` (finite but out of range; the
+/// field named) — the safe path: a plant ends the run on either.
 #[test]
-fn a_foreign_plants_non_finite_samples_are_answered_with_0v_and_named() {
+fn a_foreign_plants_malformed_samples_are_answered_with_0v_and_named() {
     let domain = unique_domain("fplant");
     let spawn = |name: &str| {
         Command::new(HIL)
@@ -214,10 +215,19 @@ fn a_foreign_plants_non_finite_samples_are_answered_with_0v_and_named() {
     };
     announce(RunPhase::Running);
     std::thread::sleep(Duration::from_millis(100));
+    // (what, the flag, the controller's log line)
     let bad = |k: u64| match k {
-        40 => Some("position NaN"),
-        50 => Some("p1 +inf"),
-        60 => Some("velocity -inf"),
+        40 => {
+            Some(("position NaN", command_status::FAULT_NON_FINITE, format!("non-finite input or output at tick {k}")))
+        }
+        50 => Some(("p1 +inf", command_status::FAULT_NON_FINITE, format!("non-finite input or output at tick {k}"))),
+        60 => {
+            Some(("velocity -inf", command_status::FAULT_NON_FINITE, format!("non-finite input or output at tick {k}")))
+        }
+        65 => {
+            Some(("position 1 m", command_status::FAULT_INPUT_RANGE, format!("sensor sample {k} refused: position_m")))
+        }
+        70 => Some(("p2 -50 MPa", command_status::FAULT_INPUT_RANGE, format!("sensor sample {k} refused: p2_pa"))),
         _ => None,
     };
     let mut answers = Vec::new();
@@ -237,6 +247,8 @@ fn a_foreign_plants_non_finite_samples_are_answered_with_0v_and_named() {
             40 => s.position_m = f64::NAN,
             50 => s.p1_pa = f64::INFINITY,
             60 => s.velocity_m_per_s = f64::NEG_INFINITY,
+            65 => s.position_m = 1.0,
+            70 => s.p2_pa = -50e6,
             _ => {}
         }
         sensor.publish(s).unwrap();
@@ -260,12 +272,13 @@ fn a_foreign_plants_non_finite_samples_are_answered_with_0v_and_named() {
     drop(d);
     remove_domain(&domain);
     for c in &answers {
-        let flagged = c.status & command_status::FAULT_NON_FINITE != 0;
+        let faults = command_status::FAULT_NON_FINITE | command_status::FAULT_INPUT_RANGE;
+        let flagged = c.status & faults != 0;
         match bad(c.tick) {
-            Some(what) => {
-                assert!(flagged, "tick {} ({what}) not flagged: {c:?}", c.tick);
+            Some((what, flag, line)) => {
+                assert_eq!(c.status & faults, flag, "tick {} ({what}) not flagged as expected: {c:?}", c.tick);
                 assert_eq!(c.valve_voltage_v, 0.0, "tick {} ({what}): not the safe 0 V", c.tick);
-                assert!(err.contains(&format!("non-finite input or output at tick {}", c.tick)), "{what}: {err}");
+                assert!(err.contains(&line), "{what}: '{line}' not in\n{err}");
             }
             None if c.tick < 40 => {
                 assert!(!flagged && c.valve_voltage_v.is_finite(), "tick {}: {c:?}", c.tick);

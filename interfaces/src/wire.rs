@@ -35,6 +35,9 @@ pub mod command_status {
     pub const SATURATED: u32 = 1 << 0;
     /// The controller detected a fault (non-finite input or output) and commands 0 V.
     pub const FAULT_NON_FINITE: u32 = 1 << 1;
+    /// The controller refused sensor sample k (a finite reading outside its input range:
+    /// position beyond the stroke, a pressure beyond [P_r, P_s] with a margin) and commands 0 V.
+    pub const FAULT_INPUT_RANGE: u32 = 1 << 2;
 }
 
 /// Status bits of [`PlantState::status`].
@@ -198,6 +201,8 @@ pub enum FaultDetail {
     CommandOutOfRange = 17,
     /// A command for a tick the plant has not sampled yet (a foreign or broken peer).
     CommandFromTheFuture = 18,
+    /// The controller refused sensor sample k as out of its input range (`FAULT_INPUT_RANGE`).
+    SensorRefused = 19,
     /// The emulated plant's state became non-finite.
     PlantNonFinite = 32,
     /// Command k did not arrive: too many misses in a row, or the lockstep watchdog.
@@ -209,7 +214,7 @@ pub enum FaultDetail {
 
 impl FaultDetail {
     /// Every detail, for look-ups.
-    pub const ALL: [FaultDetail; 12] = [
+    pub const ALL: [FaultDetail; 13] = [
         FaultDetail::None,
         FaultDetail::SensorNonFinite,
         FaultDetail::Position,
@@ -219,6 +224,7 @@ impl FaultDetail {
         FaultDetail::CommandNonFinite,
         FaultDetail::CommandOutOfRange,
         FaultDetail::CommandFromTheFuture,
+        FaultDetail::SensorRefused,
         FaultDetail::PlantNonFinite,
         FaultDetail::DeadPeer,
         FaultDetail::LoggerSilent,
@@ -238,6 +244,7 @@ impl FaultDetail {
             FaultDetail::CommandNonFinite => "the command was flagged non-finite or is not finite",
             FaultDetail::CommandOutOfRange => "the command is beyond the valve range plant.valve_limit_v",
             FaultDetail::CommandFromTheFuture => "a command for a tick not yet sampled",
+            FaultDetail::SensorRefused => "the controller refused a sensor sample outside its input range",
             FaultDetail::PlantNonFinite => "the plant state became non-finite",
             FaultDetail::DeadPeer => "command missing (dead or stopped peer)",
             FaultDetail::LoggerSilent => "the logger silent for logger.stall_ms (stopped or stalled)",
@@ -254,7 +261,9 @@ impl FaultDetail {
             FaultDetail::Position | FaultDetail::Pressure | FaultDetail::Velocity | FaultDetail::SensorFrozen => {
                 EndReason::Envelope
             }
-            FaultDetail::CommandOutOfRange | FaultDetail::CommandFromTheFuture => EndReason::InvalidInput,
+            FaultDetail::CommandOutOfRange | FaultDetail::CommandFromTheFuture | FaultDetail::SensorRefused => {
+                EndReason::InvalidInput
+            }
             FaultDetail::DeadPeer | FaultDetail::LoggerSilent => EndReason::DeadPeer,
         }
     }

@@ -20,6 +20,55 @@ pub fn use_measured_velocity(use_sensor: bool, sensor_status_bits: u32) -> bool 
     use_sensor && sensor_status_bits & sensor_status::VELOCITY_VALID != 0
 }
 
+/// The range a sensor sample's finite readings must lie in for the law to use them: a
+/// foreign or broken plant may send anything. Outside it the controller answers 0 V flagged
+/// `FAULT_INPUT_RANGE` (non-finite readings are `FAULT_NON_FINITE`, judged by the law).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InputLimits {
+    /// Allowed position (m), inclusive: the stroke with a margin for sensor noise.
+    pub position_m: (f64, f64),
+    /// Allowed chamber pressures (Pa), inclusive.
+    pub pressure_pa: (f64, f64),
+}
+
+/// Which reading of a sample was out of range.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InputFault {
+    /// `position_m`.
+    Position,
+    /// `p1_pa`.
+    P1,
+    /// `p2_pa`.
+    P2,
+}
+
+impl InputFault {
+    /// The field's name on the wire.
+    pub const fn field(self) -> &'static str {
+        match self {
+            InputFault::Position => "position_m",
+            InputFault::P1 => "p1_pa",
+            InputFault::P2 => "p2_pa",
+        }
+    }
+}
+
+impl InputLimits {
+    /// The first finite reading of `s` outside its range, if any.
+    pub fn check(&self, s: &SensorSample) -> Option<InputFault> {
+        let out = |x: f64, (lo, hi): (f64, f64)| x.is_finite() && !(lo..=hi).contains(&x);
+        if out(s.position_m, self.position_m) {
+            Some(InputFault::Position)
+        } else if out(s.p1_pa, self.pressure_pa) {
+            Some(InputFault::P1)
+        } else if out(s.p2_pa, self.pressure_pa) {
+            Some(InputFault::P2)
+        } else {
+            None
+        }
+    }
+}
+
 /// What [`ControllerCycle::on_sensor`] found.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SensorNews {
@@ -40,6 +89,8 @@ pub struct ControllerCycle {
     skipped: u64,
     answered: u64,
     estimated: u64,
+    limits: Option<InputLimits>,
+    rejected: Option<InputFault>,
 }
 
 impl ControllerCycle {
@@ -55,7 +106,20 @@ impl ControllerCycle {
             skipped: 0,
             answered: 0,
             estimated: 0,
+            limits: None,
+            rejected: None,
         }
+    }
+
+    /// Refuses samples outside `limits` (0 V, `FAULT_INPUT_RANGE`) instead of using them.
+    pub fn with_input_limits(mut self, limits: InputLimits) -> Self {
+        self.limits = Some(limits);
+        self
+    }
+
+    /// The reading the last answered sample was refused for, if it was.
+    pub fn rejected(&self) -> Option<InputFault> {
+        self.rejected
     }
 
     /// Stores a setpoint (published ahead by the trajectory).
@@ -88,6 +152,21 @@ impl ControllerCycle {
     pub fn answer(&mut self) -> Option<Command> {
         let (s, woke_ns) = self.pending?;
         let sp = self.ring[(s.tick as usize) % RING].filter(|sp| sp.tick == s.tick)?;
+        self.rejected = self.limits.and_then(|l| l.check(&s));
+        if self.rejected.is_some() {
+            // not fed to the law or the estimator: a refused sample leaves no trace in them
+            self.pending = None;
+            self.answered += 1;
+            return Some(Command {
+                tick: s.tick,
+                valve_voltage_v: 0.0,
+                status: command_status::FAULT_INPUT_RANGE,
+                reserved: 0,
+                compute_ns: 0,
+                sensor_received_mono_ns: woke_ns,
+                published_mono_ns: 0,
+            });
+        }
         let v_est = self.velocity.update(s.position_m);
         let v = if use_measured_velocity(self.use_sensor_velocity, s.status) {
             s.velocity_m_per_s
@@ -232,6 +311,43 @@ mod tests {
     }
     fn cycle() -> ControllerCycle {
         ControllerCycle::new(&ControllerParams::default(), &CylinderParams::default(), 500e-6)
+    }
+
+    #[test]
+    fn a_sample_outside_the_input_limits_is_refused_with_0v_and_the_field_named() {
+        let limits = InputLimits { position_m: (-0.041, 0.041), pressure_pa: (-1e6, 11e6) };
+        let mut c = cycle().with_input_limits(limits);
+        let mut reference = cycle();
+        for (k, (x, p1, p2, bad)) in [
+            (0.0, 5e6, 5e6, None),
+            (1.0, 5e6, 5e6, Some(InputFault::Position)),
+            (-0.042, 5e6, 5e6, Some(InputFault::Position)),
+            (0.041, 5e6, 5e6, None),
+            (0.0, -2e6, 5e6, Some(InputFault::P1)),
+            (0.0, 5e6, 12e6, Some(InputFault::P2)),
+            (f64::NAN, 5e6, 5e6, None),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let k = k as u64;
+            let s = SensorSample { position_m: x, p1_pa: p1, p2_pa: p2, ..sensor(k, 0) };
+            c.on_setpoint(setpoint(k));
+            c.on_sensor(s, 0);
+            let cmd = c.answer().unwrap();
+            assert_eq!(c.rejected(), bad, "tick {k}");
+            if bad.is_some() {
+                assert_eq!((cmd.valve_voltage_v, cmd.status), (0.0, command_status::FAULT_INPUT_RANGE), "tick {k}");
+            } else {
+                // an accepted sample is answered as without limits (a refused one left no trace)
+                reference.on_setpoint(setpoint(k));
+                reference.on_sensor(s, 0);
+                let r = reference.answer().unwrap();
+                assert_eq!(cmd.status & command_status::FAULT_INPUT_RANGE, 0, "tick {k}");
+                assert_eq!(cmd.valve_voltage_v.to_bits(), r.valve_voltage_v.to_bits(), "tick {k}");
+            }
+        }
+        assert_eq!(InputFault::P2.field(), "p2_pa");
     }
 
     #[test]

@@ -71,6 +71,8 @@ impl MissRules {
             Arrival::Command(c) => {
                 if c.status & hil_interfaces::command_status::FAULT_NON_FINITE != 0 || !c.valve_voltage_v.is_finite() {
                     (Verdict::Fault(FaultDetail::CommandNonFinite), plant_status::FAULT)
+                } else if c.status & hil_interfaces::command_status::FAULT_INPUT_RANGE != 0 {
+                    (Verdict::Fault(FaultDetail::SensorRefused), plant_status::FAULT)
                 } else if c.valve_voltage_v.abs() > self.valve_limit_v * (1.0 + 1e-9) {
                     (Verdict::Fault(FaultDetail::CommandOutOfRange), plant_status::FAULT)
                 } else {
@@ -347,6 +349,10 @@ mod tests {
         let (v, s) = r.judge(&LoggerWatch::fault());
         assert_eq!((v, s), (Verdict::Fault(FaultDetail::LoggerSilent), plant_status::FAULT));
         assert_eq!(FaultDetail::LoggerSilent.end_reason(), EndReason::DeadPeer);
+        // a sample the controller refused: 0 V, invalid input
+        let (v, _) = r.judge(&cmd(0, 0.0, command_status::FAULT_INPUT_RANGE));
+        assert_eq!(v, Verdict::Fault(FaultDetail::SensorRefused));
+        assert_eq!(FaultDetail::SensorRefused.end_reason(), EndReason::InvalidInput);
     }
 
     #[test]

@@ -4,7 +4,7 @@
 //! harness's ([`hil_node::run_woken`]).
 use std::process::ExitCode;
 
-use hil_controller::{controller_telemetry, spin_window, ControllerCycle};
+use hil_controller::{controller_telemetry, spin_window, ControllerCycle, InputLimits};
 use hil_interfaces::*;
 use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, RunWatch, WaitPlan, Woken};
 use hil_runtime::monotonic_ns;
@@ -25,7 +25,8 @@ pub fn main(args: Args) -> ExitCode {
         let d = &node.domain;
         let waker = d.waker(ServiceId::Controller)?;
         let mut task = Task {
-            cycle: ControllerCycle::new(&s.controller, &s.model, s.timing.period_s()),
+            cycle: ControllerCycle::new(&s.controller, &s.model, s.timing.period_s())
+                .with_input_limits(input_limits(s)),
             sensors: d.subscriber(&topic::SENSOR, LOOP_BUFFER)?,
             setpoints: d.subscriber(&topic::SETPOINT, SETPOINT_BUFFER)?,
             telemetry: d.publisher(&topic::TELEMETRY)?,
@@ -38,6 +39,7 @@ pub fn main(args: Args) -> ExitCode {
             last_answer_at: 0,
             warned: false,
             usage_start: (None, None),
+            limits: input_limits(s),
         };
         tracing::info!("controller: {:?}", s.controller.kind);
         let ended = run_woken(&mut node, &waker, &mut task)?;
@@ -66,6 +68,18 @@ struct Task {
     last_answer_at: u64,
     warned: bool,
     usage_start: (Option<u64>, Option<u64>),
+    limits: InputLimits,
+}
+
+/// The input range of the controller: the stroke ± 1 mm (the end stops are rigid; sensor
+/// noise and resolution stay far below), pressures within [P_r, P_s] widened by twice
+/// `safety.pressure_margin_pa` (so an emulated plant's own envelope always fires first).
+pub fn input_limits(s: &hil_scenario::Scenario) -> InputLimits {
+    let margin = 2.0 * s.safety.pressure_margin_pa;
+    InputLimits {
+        position_m: (s.plant.stroke_min_m - 1e-3, s.plant.stroke_max_m + 1e-3),
+        pressure_pa: (s.model.return_pressure_pa - margin, s.model.supply_pressure_pa + margin),
+    }
 }
 
 impl Woken for Task {
@@ -108,6 +122,16 @@ impl Woken for Task {
                 self.commands.send(command)?;
                 if command.status & command_status::FAULT_NON_FINITE != 0 {
                     tracing::error!("controller: non-finite input or output at tick {}: commanding 0 V", sample.tick);
+                }
+                if let Some(f) = self.cycle.rejected() {
+                    let l = self.limits;
+                    tracing::error!(
+                        "controller: sensor sample {} refused: {} out of range (position {:?} m, pressures {:?} Pa): commanding 0 V",
+                        sample.tick,
+                        f.field(),
+                        l.position_m,
+                        l.pressure_pa
+                    );
                 }
                 let (status, skipped) = (command.status, self.cycle.skipped());
                 let tm = controller_telemetry(&sample, woke, monotonic_ns(), status, command.compute_ns, skipped);

@@ -98,10 +98,9 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
         // an error here drops the group, which kills what was started
         group.spawn(name, cmd).with_context(|| format!("cannot start the {name} process"))?;
     }
-    if s.run.mode == hil_scenario::Mode::Realtime {
-        // a stalled logger is the plant's to judge (logger.stall_ms); step in only after that
-        group.allow_stopped("logger", Duration::from_millis(s.logger.stall_ms as u64 + 1000));
-    }
+    // a stalled logger is the plant's to judge (logger.stall_ms; in lockstep counted from
+    // when its buffers are full); step in only after that
+    group.allow_stopped("logger", Duration::from_millis(s.logger.stall_ms as u64 + 2000));
     let progress = if quiet { None } else { crate::progress::start(domain) };
     let ended = group.supervise("plant", &stop, quiet);
     if let Some(p) = progress {

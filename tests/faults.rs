@@ -58,9 +58,8 @@ fn case(victim: &str, signal: i32, mode: &str, seed: u64) -> bool {
     assert!(pids_of(&domain, None).is_empty(), "{tag}: processes left: {:?}", pids_of(&domain, None));
     let left = hil_interfaces::cleanup::inspect(&domain);
     assert!(left.files.is_empty(), "{tag}: shared memory left {:?}", left.files);
-    // wherever the plant lives, its last act is 0 V, and it ends by itself (never killed);
-    // (in lockstep a stopped logger blocks the plant's lossless sends by design: killed)
-    let plant_lives = victim != "plant" && !(victim == "logger" && signal == libc::SIGSTOP && mode == "lockstep");
+    // wherever the plant lives, its last act is 0 V, and it ends by itself (never killed)
+    let plant_lives = victim != "plant";
     if plant_lives {
         assert!(!stderr.contains("hil: plant killed"), "{tag}: the plant was killed\n{stderr}");
         assert!(stderr.contains("valve at 0 V"), "{tag}: the plant did not announce 0 V\n{stderr}");
@@ -82,8 +81,14 @@ fn case(victim: &str, signal: i32, mode: &str, seed: u64) -> bool {
         assert_eq!(s["failure"]["process"], "logger", "{tag}");
         assert_eq!(s["final_valve_voltage_v"], 0.0, "{tag}: the plant's last act is 0 V");
         if signal == libc::SIGSTOP {
-            // the stalled logger is the plant's to judge: after logger.stall_ms, named
-            assert!(stderr.contains("plant: the logger has published nothing"), "{tag}\n{stderr}");
+            // the stalled logger is the plant's to judge: after logger.stall_ms, named (in
+            // lockstep: its lossless sends to the full logger gave up)
+            let named = if mode == "realtime" {
+                "plant: the logger has published nothing"
+            } else {
+                "plant: a subscriber of the data topics (the logger) took no sample"
+            };
+            assert!(stderr.contains(named), "{tag}\n{stderr}");
         }
     }
     true

@@ -4,6 +4,10 @@
 use core::fmt::Debug;
 use core::marker::PhantomData;
 use core::time::Duration;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -302,6 +306,7 @@ pub struct Domain {
     node: Node<ipc::Service>,
     lossless: bool,
     name: String,
+    give_up: Option<(Duration, Arc<AtomicBool>)>,
 }
 
 /// Publish-subscribe service of payload `T`, for its connection counts.
@@ -334,7 +339,18 @@ impl Domain {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| fail(detail(e)))?;
-        Ok(Self { node, lossless, name: domain.to_string() })
+        Ok(Self { node, lossless, name: domain.to_string(), give_up: None })
+    }
+
+    /// Lossless domains: a send of a publisher created after this call that has waited
+    /// `limit` for one full subscriber gives that subscriber up (the sample is discarded
+    /// for it alone) and raises the returned flag; once raised, such sends give up at once.
+    /// The clock owner uses it so that a subscriber held stopped (the logger) cannot block
+    /// it for ever (`logger.stall_ms`).
+    pub fn give_up_delivery_after(&mut self, limit: Duration) -> Arc<AtomicBool> {
+        let flag = Arc::new(AtomicBool::new(false));
+        self.give_up = Some((limit, flag.clone()));
+        flag
     }
 
     /// The domain's name.
@@ -384,13 +400,21 @@ impl Domain {
     pub fn publisher<T: Debug + Copy + ZeroCopySend + 'static>(&self, spec: &TopicSpec<T>) -> Result<Outbox<T>, Error> {
         let strategy =
             if self.lossless { BackpressureStrategy::RetryUntilDelivered } else { BackpressureStrategy::DiscardData };
-        let publisher = self
-            .topic(spec)?
-            .publisher_builder()
-            .max_loaned_samples(2)
-            .backpressure_strategy(strategy)
-            .create()
-            .map_err(|e| Error::Port { port: "publisher", service: spec.name(), detail: detail(e) })?;
+        let service = self.topic(spec)?;
+        let mut builder = service.publisher_builder().max_loaned_samples(2).backpressure_strategy(strategy);
+        if let (true, Some((limit, flag))) = (self.lossless, &self.give_up) {
+            let (limit, flag) = (*limit, flag.clone());
+            builder = builder.set_backpressure_handler(move |info: &BackpressureInfo| {
+                if flag.load(Ordering::Relaxed) || info.elapsed_time >= limit {
+                    flag.store(true, Ordering::Relaxed);
+                    BackpressureAction::DiscardData
+                } else {
+                    BackpressureAction::Retry
+                }
+            });
+        }
+        let publisher =
+            builder.create().map_err(|e| Error::Port { port: "publisher", service: spec.name(), detail: detail(e) })?;
         Ok(Outbox { publisher, service: spec.name(), notify: Vec::new() })
     }
 

@@ -207,8 +207,9 @@ pub enum FaultDetail {
     PlantNonFinite = 32,
     /// Command k did not arrive: too many misses in a row, or the lockstep watchdog.
     DeadPeer = 48,
-    /// Real time: the logger published no `hil/monitor` snapshot for `logger.stall_ms`
-    /// (stopped, or stalled on its disk).
+    /// The logger published no `hil/monitor` snapshot for `logger.stall_ms` (real time), or
+    /// a lossless send waited that long for its full buffer (lockstep): stopped, or
+    /// stalled on its disk.
     LoggerSilent = 49,
 }
 

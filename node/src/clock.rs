@@ -169,6 +169,18 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
             }
         };
         followers.iter().for_each(Notify::notify);
+        // Lockstep: the data topics are lossless, so a subscriber held stopped (the logger)
+        // would block every send for ever; one that took no sample for `logger.stall_ms`
+        // was given up instead (`Node::join`), and the run ends.
+        let arrival = if node.delivery_given_up() {
+            tracing::error!(
+                "plant: a subscriber of the data topics (the logger) took no sample for {} ms (logger.stall_ms): stopped or stalled",
+                s.logger.stall_ms
+            );
+            LoggerWatch::fault()
+        } else {
+            arrival
+        };
         let arrival = match &logger_life {
             Some(life) => {
                 let heard = life.drain(|_| {})? > 0;

@@ -77,13 +77,19 @@ pub struct Node {
     granted: RtGranted,
     ready: Option<Outbox<Ready>>,
     info: Option<Outbox<ServiceInfo>>,
+    gave_up: Option<Arc<AtomicBool>>,
 }
 
 impl Node {
-    /// Joins `domain` as service `id`. The data topics are lossless in lockstep.
+    /// Joins `domain` as service `id`. The data topics are lossless in lockstep; there a
+    /// send that waited `logger.stall_ms` for one full subscriber (a logger held stopped)
+    /// gives it up instead of blocking for ever ([`Node::delivery_given_up`]).
     pub fn join(id: ServiceId, domain: &str, scenario: &Scenario) -> Result<Self, Error> {
         let stop = shutdown_flag();
-        let domain = Domain::open(domain, id.name(), scenario.run.mode == Mode::Lockstep)?;
+        let lockstep = scenario.run.mode == Mode::Lockstep;
+        let mut domain = Domain::open(domain, id.name(), lockstep)?;
+        let gave_up =
+            lockstep.then(|| domain.give_up_delivery_after(Duration::from_millis(scenario.logger.stall_ms as u64)));
         Ok(Self {
             id,
             domain,
@@ -92,7 +98,13 @@ impl Node {
             granted: RtGranted::default(),
             ready: None,
             info: None,
+            gave_up,
         })
+    }
+
+    /// Lockstep: whether a send of this process gave a subscriber up (see [`Node::join`]).
+    pub fn delivery_given_up(&self) -> bool {
+        self.gave_up.as_ref().is_some_and(|f| f.load(Ordering::Relaxed))
     }
 
     /// Whether SIGINT or SIGTERM asked the process to stop.

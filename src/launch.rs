@@ -63,9 +63,49 @@ pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, fo
     Ok(if outcome.ok { ExitCode::SUCCESS } else { ExitCode::from(3) })
 }
 
+/// Lockstep with blocking waits: plant and controller only ever run in turn, so they can
+/// share one CPU, and on a VM a wake-up across CPUs is an inter-processor interrupt into a
+/// halted vCPU (development machine: 14 000 ticks/s apart, 50 000 on one CPU). Unless the
+/// scenario pins either of them, both go on one CPU — the next of the allowed CPUs for
+/// every run this process starts, so parallel runs (`hil compare`) spread — and the
+/// effective placement is what `scenario.toml` records. The trajectory and logger stay
+/// unpinned (in lockstep they run in the background class). Real time and spinning
+/// lockstep are left to the scheduler.
+pub fn place_lockstep_pair(s: &Scenario) -> Scenario {
+    use hil_scenario::{Mode, WaitStrategy};
+    static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(usize::MAX);
+    let mut s = s.clone();
+    let r = &mut s.realtime;
+    let blocking = s.run.mode == Mode::Lockstep && s.timing.lockstep_wait == WaitStrategy::Block;
+    let cpus = allowed_cpus();
+    if !blocking || r.cpu_plant != -1 || r.cpu_controller != -1 || cpus.len() < 2 {
+        return s;
+    }
+    // the first run starts at a CPU picked by the pid, so separate launchers spread too
+    let _ = NEXT.compare_exchange(usize::MAX, std::process::id() as usize, Ordering::SeqCst, Ordering::SeqCst);
+    let cpu = cpus[NEXT.fetch_add(1, Ordering::SeqCst) % cpus.len()];
+    r.cpu_plant = cpu as i32;
+    r.cpu_controller = cpu as i32;
+    s
+}
+
+/// The CPUs this process may run on.
+fn allowed_cpus() -> Vec<usize> {
+    // SAFETY: cpu_set_t is plain data that sched_getaffinity fills.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Vec::new();
+        }
+        (0..libc::CPU_SETSIZE as usize).filter(|&c| libc::CPU_ISSET(c, &set)).collect()
+    }
+}
+
 /// Runs one scenario through the four processes in `domain`, writing into `out`. With
 /// `quiet`, the services' output goes to `out/services.log` instead of the terminal.
 pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Result<Outcome> {
+    let placed = place_lockstep_pair(s);
+    let s = &placed;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let scenario_file = out.join("scenario.toml");
     std::fs::write(&scenario_file, s.to_toml()).with_context(|| format!("cannot write {}", scenario_file.display()))?;

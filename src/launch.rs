@@ -63,22 +63,27 @@ pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, fo
     Ok(if outcome.ok { ExitCode::SUCCESS } else { ExitCode::from(3) })
 }
 
-/// Lockstep with blocking waits: plant and controller only ever run in turn, so they can
-/// share one CPU, and on a VM a wake-up across CPUs is an inter-processor interrupt into a
-/// halted vCPU (development machine: 14 000 ticks/s apart, 50 000 on one CPU). Unless the
+/// Plant and controller only ever run in turn (the plant waits for command k, the
+/// controller for sample k), so they can share one CPU, and on a VM a wake-up across CPUs
+/// is an inter-processor interrupt into a halted vCPU. Measured on the development machine:
+/// lockstep 14 000 ticks/s apart, 83 000 on one CPU; real time, loop latency p50 17 µs
+/// instead of 32–96 µs and 0.3 % deadline misses instead of 0.8–3.5 %. So unless the
 /// scenario pins either of them, both go on one CPU — the next of the allowed CPUs for
 /// every run this process starts, so parallel runs (`hil compare`) spread — and the
 /// effective placement is what `scenario.toml` records. The trajectory and logger stay
-/// unpinned (in lockstep they run in the background class). Real time and spinning
-/// lockstep are left to the scheduler.
-pub fn place_lockstep_pair(s: &Scenario) -> Scenario {
+/// unpinned. Left to the scheduler: every spinning wait (`timing.lockstep_wait` or
+/// `timing.controller_wait` = "spin"), where a spinner would hold the CPU its peer needs.
+pub fn place_loop_pair(s: &Scenario) -> Scenario {
     use hil_scenario::{Mode, WaitStrategy};
     static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(usize::MAX);
     let mut s = s.clone();
+    let spinning = match s.run.mode {
+        Mode::Lockstep => s.timing.lockstep_wait == WaitStrategy::Spin,
+        Mode::Realtime => s.timing.controller_wait == WaitStrategy::Spin,
+    };
     let r = &mut s.realtime;
-    let blocking = s.run.mode == Mode::Lockstep && s.timing.lockstep_wait == WaitStrategy::Block;
     let cpus = allowed_cpus();
-    if !blocking || r.cpu_plant != -1 || r.cpu_controller != -1 || cpus.len() < 2 {
+    if spinning || r.cpu_plant != -1 || r.cpu_controller != -1 || cpus.len() < 2 {
         return s;
     }
     // the first run starts at a CPU picked by the pid, so separate launchers spread too
@@ -90,7 +95,7 @@ pub fn place_lockstep_pair(s: &Scenario) -> Scenario {
 }
 
 /// The CPUs this process may run on.
-fn allowed_cpus() -> Vec<usize> {
+pub fn allowed_cpus() -> Vec<usize> {
     // SAFETY: cpu_set_t is plain data that sched_getaffinity fills.
     unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
@@ -104,7 +109,7 @@ fn allowed_cpus() -> Vec<usize> {
 /// Runs one scenario through the four processes in `domain`, writing into `out`. With
 /// `quiet`, the services' output goes to `out/services.log` instead of the terminal.
 pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Result<Outcome> {
-    let placed = place_lockstep_pair(s);
+    let placed = place_loop_pair(s);
     let s = &placed;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let scenario_file = out.join("scenario.toml");

@@ -186,7 +186,7 @@ fn bench_measures_every_figure_beside_its_baseline() {
     );
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
     let figures = v["figures"].as_array().unwrap();
-    assert_eq!(figures.len(), 17, "with the monitor-attached runs, spinning lockstep and its baseline");
+    assert_eq!(figures.len(), 18, "with the monitor-attached runs, spinning lockstep and its baselines");
     for f in &figures[..9] {
         let p = &f["us"];
         assert!(p["count"].as_u64().unwrap() > 100, "{f}");
@@ -224,7 +224,7 @@ fn bench_measures_every_figure_beside_its_baseline() {
     assert_eq!(cpu("controller"), Some(serde_json::json!(0)));
     assert_eq!(cpu("trajectory"), Some(serde_json::json!(1)));
     let csv = std::fs::read_to_string(out.join("bench.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 18);
+    assert_eq!(csv.lines().count(), 19);
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert_eq!(html.matches("<svg").count(), 2);
 }

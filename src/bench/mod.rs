@@ -41,6 +41,7 @@ const RT_LOOP: &str = "stack RT: loop latency sensor→command";
 const RT_MON_WAKE: &str = "stack RT + monitor: plant wake-up lateness";
 const RT_MON_LOOP: &str = "stack RT + monitor: loop latency sensor→command";
 const IPC_SPIN: &str = "IPC baseline spinning, back to back";
+const IPC_PAIR: &str = "IPC baseline, both on one CPU";
 
 /// The early wake-ups compared (`timing.wake_early_us`).
 const EARLY_WAKES_US: [u32; 3] = [0, 50, 150];
@@ -182,6 +183,16 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let spin = if a.wait == Wait::Spin { a.spin_us } else { 0 };
     let (rtt, unanswered) = ipc::ipc_baseline(n, rt_plant, cpus[1], a.priority, spin, false)?;
     let (rtt_spin, _) = ipc::ipc_baseline(a.ticks, rt_plant, cpus[1], a.priority, 0, true)?;
+    // unpinned, the launcher puts plant and controller on one CPU (`launch::place_loop_pair`)
+    // unless a wait spins: the same placement for the baseline the loop is judged against
+    let pair_cpu = crate::launch::allowed_cpus().first().copied().filter(|_| a.pin == Pin::None);
+    let rtt_pair = match pair_cpu {
+        Some(c) if a.wait == Wait::Block => {
+            let rt = RtRequest { cpu: Some(c), ..rt_plant };
+            Some(ipc::ipc_baseline(n, rt, Some(c), a.priority, 0, false)?.0)
+        }
+        _ => None,
+    };
 
     let mut base = Scenario::default();
     base.realtime.priority = a.priority;
@@ -307,6 +318,8 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         ),
         fig("stack lockstep spin: wall time per tick", ls_spin_tps.map(|t| single(1e6 / t))),
         fig("compute limit: wall time per tick", Some(single(1e6 / compute_tps))),
+        // (measured where the stack's pair shares a CPU: unpinned, blocking)
+        fig(IPC_PAIR, rtt_pair.as_deref().and_then(stats)),
     ];
     let p = |name: &str| figure(&figures, name);
     let ratio = |name: &str, v: Option<f64>, target: &str, ok: &dyn Fn(f64) -> bool| Ratio {
@@ -318,7 +331,8 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let allocs = |svc: &str| -> Option<f64> {
         rt_sum.as_ref()?.services.iter().find(|s| s.service == svc)?.allocations_per_tick
     };
-    let limit_us = p(IPC).map(|i| i.p50 + 1e6 / compute_tps);
+    // the loop against the baseline placed as its plant and controller were
+    let limit_us = p(IPC_PAIR).or(p(IPC)).map(|i| i.p50 + 1e6 / compute_tps);
     let default_wake = early_wake.iter().find(|e| e.wake_early_us == w_default);
     let ratios = vec![
         ratio(
@@ -340,7 +354,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             &|r| r <= 0.005,
         ),
         ratio(
-            "lockstep wall time per tick / (IPC round trip p50 + compute per tick)",
+            "lockstep wall time per tick / (IPC round trip p50, placed alike, + compute per tick)",
             ls_tps.zip(limit_us).map(|(t, l)| 1e6 / t / l),
             "≤ 1.3",
             &|r| r <= 1.3,

@@ -168,6 +168,11 @@ impl Wakes {
 
 /// Largest subscriber buffer of the logged topics: 8192 samples = 4.1 s at 2 kHz.
 pub const LOG_BUFFER: usize = 8192;
+/// The logger's buffer on the per-tick topics the plant's tick waits on (sensor, command,
+/// plant state, telemetry): smaller than its setpoint buffer by the longest lead, so when a
+/// stopped logger's buffers fill in lockstep the plant's own send is the first held back —
+/// and the plant, not a starved controller, names the logger after `logger.stall_ms`.
+pub const LOG_TICK_BUFFER: usize = LOG_BUFFER - MAX_LOCKSTEP_LEAD as usize;
 /// Buffer of the controller's sensor and command subscribers of the plant.
 pub const LOOP_BUFFER: usize = 8;
 /// Buffer of the controller's setpoint subscriber (must exceed every setpoint lead).

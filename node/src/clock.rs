@@ -172,7 +172,13 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         let mut sample = task.sample(k);
         let published = monotonic_ns();
         sample.published_mono_ns = published;
-        sensor.publish(sample)?;
+        // a send that fails at run time (a subscriber died inside a blocked lossless send)
+        // must not skip the safe state: it ends the run like a dead peer
+        if let Err(e) = sensor.publish(sample) {
+            tracing::error!("plant: {e} at tick {k}: ending the run");
+            reason = EndReason::DeadPeer;
+            break;
+        }
         controller.notify();
         let c0 = monotonic_ns();
         task.first_segment();
@@ -233,19 +239,25 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         let c1 = monotonic_ns();
         let r = task.complete(&arrival);
         compute += monotonic_ns() - c1;
-        state.publish(r.state)?;
-        telemetry.publish(Telemetry {
-            tick: k,
-            service: ServiceId::Plant as u32,
-            status: r.state.status,
-            deadline_mono_ns: deadline,
-            wake_mono_ns: wake,
-            peer_mono_ns: received_at,
-            done_mono_ns: monotonic_ns(),
-            compute_ns: compute,
-            misses_total: task.misses(),
-        })?;
+        let sent = state.publish(r.state).and_then(|()| {
+            telemetry.publish(Telemetry {
+                tick: k,
+                service: ServiceId::Plant as u32,
+                status: r.state.status,
+                deadline_mono_ns: deadline,
+                wake_mono_ns: wake,
+                peer_mono_ns: received_at,
+                done_mono_ns: monotonic_ns(),
+                compute_ns: compute,
+                misses_total: task.misses(),
+            })
+        });
         done = k + 1;
+        if let Err(e) = sent {
+            tracing::error!("plant: {e} at tick {k}: ending the run");
+            reason = r.end.unwrap_or(EndReason::DeadPeer);
+            break;
+        }
         if k == 0 {
             usage_start = hil_runtime::usage_snapshot();
         }
@@ -305,7 +317,7 @@ fn await_command(
         let now = monotonic_ns();
         if now < spin_until {
             polls += 1;
-            if polls % SPIN_POLLS_PER_YIELD == 0 {
+            if polls.is_multiple_of(SPIN_POLLS_PER_YIELD) {
                 std::thread::yield_now();
             } else {
                 std::hint::spin_loop();

@@ -376,7 +376,7 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
                         break w;
                     }
                     polls += 1;
-                    if polls % SPIN_POLLS_PER_YIELD != 0 {
+                    if !polls.is_multiple_of(SPIN_POLLS_PER_YIELD) {
                         std::hint::spin_loop();
                         continue;
                     }

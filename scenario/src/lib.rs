@@ -179,7 +179,7 @@ pub struct LoggerParams {
     /// How long the logger may stall before the plant takes it for dead and ends the run at
     /// 0 V (`dead_peer`, fault detail `logger silent`). Real time: no `hil/monitor`
     /// snapshot (normally one every 100 ms) for this long; until then its subscriber
-    /// buffers absorb the stall (8192 samples, 4.1 s at 2 kHz) and what overflows them is
+    /// buffers absorb the stall (7680 samples, 3.8 s at 2 kHz) and what overflows them is
     /// counted as lost. Lockstep: a lossless send waited this long for its full buffer.
     /// Range 200 ..= 600 000 ms.
     pub stall_ms: u32,

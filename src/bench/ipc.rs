@@ -92,7 +92,7 @@ fn ping(domain: &str, n: u64, rt: RtRequest, busy: bool) -> anyhow::Result<(Vec<
             }
             if busy {
                 polls += 1;
-                if polls % SPIN_POLLS_PER_YIELD != 0 {
+                if !polls.is_multiple_of(SPIN_POLLS_PER_YIELD) {
                     std::hint::spin_loop();
                     continue;
                 }
@@ -147,7 +147,7 @@ fn peer_loop(a: &PeerArgs) -> anyhow::Result<()> {
             _ if a.busy => {
                 polls += 1;
                 if !sub.has_samples() {
-                    if polls % SPIN_POLLS_PER_YIELD != 0 {
+                    if !polls.is_multiple_of(SPIN_POLLS_PER_YIELD) {
                         std::hint::spin_loop();
                         continue;
                     }

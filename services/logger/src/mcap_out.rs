@@ -260,10 +260,8 @@ impl<W: Write> McapRecorder<W> {
             .profile("")
             .library(concat!("hil-logger ", env!("CARGO_PKG_VERSION")))
             .compression(Some(mcap::Compression::Zstd))
-            // zstd's fastest level, in the writer's own thread: compression was 40 % of the
-            // logger's CPU at the default level, and helper threads compete with the loop
+            // zstd's fastest level: compression was 40 % of the logger's CPU at the default
             .compression_level(1)
-            .compression_threads(0)
             // a chunk is finished at every flush; this only bounds one in memory
             .chunk_size(Some(8 << 20))
             // chunks are buffered and written whole, never patched in place afterwards

@@ -116,11 +116,11 @@ fn receive(args: &Args, s: &hil_scenario::Scenario, tx: Sender<Sample>, slot: Sl
     let mut node = Node::join(ServiceId::Logger, &args.node.domain, s)?;
     let d = &node.domain;
     let mut task = Task {
-        sensor: d.subscriber(&topic::SENSOR, LOG_BUFFER)?,
+        sensor: d.subscriber(&topic::SENSOR, LOG_TICK_BUFFER)?,
         setpoint: d.subscriber(&topic::SETPOINT, LOG_BUFFER)?,
-        command: d.subscriber(&topic::COMMAND, LOG_BUFFER)?,
-        state: d.subscriber(&topic::PLANT_STATE, LOG_BUFFER)?,
-        telemetry: d.subscriber(&topic::TELEMETRY, LOG_BUFFER)?,
+        command: d.subscriber(&topic::COMMAND, LOG_TICK_BUFFER)?,
+        state: d.subscriber(&topic::PLANT_STATE, LOG_TICK_BUFFER)?,
+        telemetry: d.subscriber(&topic::TELEMETRY, LOG_TICK_BUFFER)?,
         info: d.subscriber(&topic::SERVICE_INFO, 16)?,
         monitor: MonitorOutbox::create(d)?,
         slot,

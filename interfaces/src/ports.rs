@@ -4,6 +4,10 @@
 use core::fmt::Debug;
 use core::marker::PhantomData;
 use core::time::Duration;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -164,12 +168,29 @@ impl Wakes {
 
 /// Largest subscriber buffer of the logged topics: 8192 samples = 4.1 s at 2 kHz.
 pub const LOG_BUFFER: usize = 8192;
+/// The logger's buffer on the per-tick topics the plant's tick waits on (sensor, command,
+/// plant state, telemetry): smaller than its setpoint buffer by the longest lead, so when a
+/// stopped logger's buffers fill in lockstep the plant's own send is the first held back —
+/// and the plant, not a starved controller, names the logger after `logger.stall_ms`.
+pub const LOG_TICK_BUFFER: usize = LOG_BUFFER - MAX_LOCKSTEP_LEAD as usize;
 /// Buffer of the controller's sensor and command subscribers of the plant.
 pub const LOOP_BUFFER: usize = 8;
-/// Buffer of the controller's setpoint subscriber (must exceed the setpoint lead).
-pub const SETPOINT_BUFFER: usize = 32;
-/// Largest allowed setpoint lead (ticks the trajectory may run ahead of the plant).
+/// Buffer of the controller's setpoint subscriber (must exceed every setpoint lead).
+pub const SETPOINT_BUFFER: usize = 1024;
+/// Largest allowed real-time setpoint lead (ticks the trajectory may run ahead of the plant).
 pub const MAX_SETPOINT_LEAD: u64 = 16;
+/// Largest allowed lockstep setpoint lead (`timing.lockstep_lead_ticks`).
+pub const MAX_LOCKSTEP_LEAD: u64 = 512;
+/// Lockstep: the clock owner wakes the logger every this many ticks (or every
+/// [`LOCKSTEP_LOG_GAP_NS`], whichever comes first). With one sample per tick per topic and
+/// publisher, plus the trajectory's lead, no logger buffer is ever more than half full
+/// when it is woken: `LOCKSTEP_LOG_BATCH + MAX_LOCKSTEP_LEAD ≤ LOG_BUFFER / 2`.
+pub const LOCKSTEP_LOG_BATCH: u64 = 1024;
+/// Lockstep: longest time between two wake-ups of the logger (keeps the flush bound and the
+/// logger's dead-plant watch independent of the lockstep speed).
+pub const LOCKSTEP_LOG_GAP_NS: u64 = 20_000_000;
+const _: () = assert!(LOCKSTEP_LOG_BATCH + MAX_LOCKSTEP_LEAD <= LOG_BUFFER as u64 / 2);
+const _: () = assert!(MAX_LOCKSTEP_LEAD < SETPOINT_BUFFER as u64);
 
 /// QoS of one publish-subscribe service (see the table in `interfaces/README.md`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -302,6 +323,7 @@ pub struct Domain {
     node: Node<ipc::Service>,
     lossless: bool,
     name: String,
+    give_up: Option<(Duration, Arc<AtomicBool>)>,
 }
 
 /// Publish-subscribe service of payload `T`, for its connection counts.
@@ -334,7 +356,18 @@ impl Domain {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| fail(detail(e)))?;
-        Ok(Self { node, lossless, name: domain.to_string() })
+        Ok(Self { node, lossless, name: domain.to_string(), give_up: None })
+    }
+
+    /// Lossless domains: a send of a publisher created after this call that has waited
+    /// `limit` for one full subscriber gives that subscriber up (the sample is discarded
+    /// for it alone) and raises the returned flag; once raised, such sends give up at once.
+    /// The clock owner uses it so that a subscriber held stopped (the logger) cannot block
+    /// it for ever (`logger.stall_ms`).
+    pub fn give_up_delivery_after(&mut self, limit: Duration) -> Arc<AtomicBool> {
+        let flag = Arc::new(AtomicBool::new(false));
+        self.give_up = Some((limit, flag.clone()));
+        flag
     }
 
     /// The domain's name.
@@ -384,13 +417,21 @@ impl Domain {
     pub fn publisher<T: Debug + Copy + ZeroCopySend + 'static>(&self, spec: &TopicSpec<T>) -> Result<Outbox<T>, Error> {
         let strategy =
             if self.lossless { BackpressureStrategy::RetryUntilDelivered } else { BackpressureStrategy::DiscardData };
-        let publisher = self
-            .topic(spec)?
-            .publisher_builder()
-            .max_loaned_samples(2)
-            .backpressure_strategy(strategy)
-            .create()
-            .map_err(|e| Error::Port { port: "publisher", service: spec.name(), detail: detail(e) })?;
+        let service = self.topic(spec)?;
+        let mut builder = service.publisher_builder().max_loaned_samples(2).backpressure_strategy(strategy);
+        if let (true, Some((limit, flag))) = (self.lossless, &self.give_up) {
+            let (limit, flag) = (*limit, flag.clone());
+            builder = builder.set_backpressure_handler(move |info: &BackpressureInfo| {
+                if flag.load(Ordering::Relaxed) || info.elapsed_time >= limit {
+                    flag.store(true, Ordering::Relaxed);
+                    BackpressureAction::DiscardData
+                } else {
+                    BackpressureAction::Retry
+                }
+            });
+        }
+        let publisher =
+            builder.create().map_err(|e| Error::Port { port: "publisher", service: spec.name(), detail: detail(e) })?;
         Ok(Outbox { publisher, service: spec.name(), notify: Vec::new() })
     }
 
@@ -410,6 +451,26 @@ impl Domain {
         let subscriber =
             b.create().map_err(|e| Error::Port { port: "subscriber", service: spec.name(), detail: detail(e) })?;
         Ok(Inbox { subscriber, service: spec.name() })
+    }
+
+    /// Makes every publisher on `spec` re-scan its subscribers on its next send: a
+    /// subscriber is created and dropped again. A publisher that updated its connections
+    /// while another process registered a subscriber can miss that subscriber until the list
+    /// changes once more (seen here once in a few hundred runs: a logger that received no
+    /// command of a whole run; eclipse-iceoryx/iceoryx2#129); the clock owner calls this
+    /// for every data topic once all services are ready, so no connection stays missing.
+    pub fn rescan_publishers<T: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        spec: &TopicSpec<T>,
+    ) -> Result<(), Error> {
+        let service = self.topic(spec)?;
+        let probe = service.subscriber_builder().buffer_size(1).create().map_err(|e| Error::Port {
+            port: "subscriber",
+            service: spec.name(),
+            detail: detail(e),
+        })?;
+        drop(probe);
+        Ok(())
     }
 
     /// Opens (or creates) the wake-up event service of `service`.
@@ -487,18 +548,32 @@ pub struct Waker {
 
 impl Waker {
     /// Blocks until notified or `timeout`; returns the reasons (empty on time-out).
+    ///
+    /// Not iceoryx2's `Listener::timed_wait`: that blocks in `recvfrom` with `SO_RCVTIMEO`,
+    /// which the kernel counts in whole jiffies (a 100 µs time-out measured 8–12 ms here)
+    /// and which takes a time-out under 1 µs (a `timeval` of zero) for *no* time-out — a
+    /// wait meant to end at t_k + τ_io then blocked until the next notification, forever
+    /// when the one peer that notifies was stopped. Instead: take what is pending (this
+    /// also re-arms the listener, so the next notification sends its datagram), else
+    /// `ppoll(2)` the listener's descriptor with the exact time-out (hrtimer; zero returns
+    /// at once), then take what arrived.
     #[inline]
     pub fn wait(&self, timeout: Duration) -> Wakes {
-        let mut w = Wakes::default();
-        let _ = self.listener.timed_wait(
-            |e| {
-                if let Some(r) = WakeReason::from_id(e.id) {
-                    w.insert(r)
-                }
-            },
-            timeout,
-        );
-        w
+        let w = self.poll();
+        if w.any() || timeout.is_zero() {
+            return w;
+        }
+        // SAFETY: the descriptor is only polled, while the listener that owns it lives.
+        let fd = unsafe { self.listener.file_descriptor().native_handle() };
+        let mut fd = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
+        let ts = libc::timespec {
+            tv_sec: timeout.as_secs().min(i32::MAX as u64) as libc::time_t,
+            tv_nsec: timeout.subsec_nanos() as libc::c_long,
+        };
+        // SAFETY: one valid pollfd, a valid timespec, no signal mask; EINTR or an error just
+        // ends the wait early (every caller re-checks its deadline).
+        unsafe { libc::ppoll(&mut fd, 1, &ts, core::ptr::null()) };
+        self.poll()
     }
     /// The reasons pending now, without blocking.
     #[inline]

@@ -6,12 +6,16 @@
 //! this loop only moves samples and reads the clock.
 use std::time::Duration;
 
+use hil_interfaces::monitor::monitor_reader;
 use hil_interfaces::*;
-use hil_plant::{Arrival, PlantCycle, TickResult};
+use hil_plant::{Arrival, LoggerWatch, PlantCycle, TickResult};
 use hil_runtime::{monotonic_ns, MonotonicClock, Pacer};
-use hil_scenario::Mode;
+use hil_scenario::{Mode, WaitStrategy};
 
-use crate::{Barrier, Error, Node};
+use crate::{Barrier, Error, FollowerSchedule, Node};
+
+/// Spinning lockstep: polls of the subscriber between two yields of the CPU.
+pub const SPIN_POLLS_PER_YIELD: u32 = 64;
 
 /// The decisions of one tick of the clock owner (pure; see `hil_plant::PlantCycle`).
 pub trait ClockTask {
@@ -69,20 +73,52 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
     let telemetry = d.publisher(&topic::TELEMETRY)?;
     let status = d.publisher(&topic::RUN_STATUS)?;
     let controller = d.notifier(ServiceId::Controller, WakeReason::Tick)?;
-    // The trajectory and the logger are woken once command k is in (or missed): they are
-    // not on the critical path, so their wake-ups do not compete with the controller's.
+    // The trajectory and the logger are woken once command k is in (or missed), and in
+    // lockstep only as often as they need ([`FollowerSchedule`]): they are not on the
+    // critical path, so their wake-ups do not compete with the controller's.
     let followers =
         [d.notifier(ServiceId::Trajectory, WakeReason::Tick)?, d.notifier(ServiceId::Logger, WakeReason::Tick)?];
+    // Real time: the logger's `hil/monitor` snapshots are its sign of life (read, never
+    // waited for); silent for `logger.stall_ms`, it is lost. (In lockstep a stalled logger
+    // slows the run down by design.)
+    let watch_logger = node.scenario.run.mode == Mode::Realtime && peers.contains(&ServiceId::Logger);
+    let logger_life = if watch_logger { Some(monitor_reader(d, true)?) } else { None };
+    let mut logger_watch = LoggerWatch::new(node.scenario.logger.stall_ms);
     node.ready()?;
     if !barrier.wait(node, &waker, peers)? {
         return Ok(EndReason::Interrupted);
     }
+    // every port of the run exists now: no publisher may have missed a subscriber
+    // (best effort: a service whose subscriber slots are all taken cannot be probed)
+    let d = &node.domain;
+    for r in [
+        d.rescan_publishers(&topic::SENSOR),
+        d.rescan_publishers(&topic::SETPOINT),
+        d.rescan_publishers(&topic::COMMAND),
+        d.rescan_publishers(&topic::PLANT_STATE),
+        d.rescan_publishers(&topic::TELEMETRY),
+    ] {
+        if let Err(e) = r {
+            tracing::warn!("plant: {e}");
+        }
+    }
     warm_up(&[&sensor, &state, &telemetry, &status, &commands, &controller, &followers[0], &followers[1]]);
+    if let Some(m) = &logger_life {
+        m.warm();
+    }
 
     let s = &node.scenario;
     let lockstep = s.run.mode == Mode::Lockstep;
+    // spinning lockstep: poll for command k for up to `timing.spin_us`, then block
+    let spin_ns = (lockstep && s.timing.lockstep_wait == WaitStrategy::Spin).then_some(s.timing.spin_us as u64 * 1000);
+    let mut schedule = if lockstep {
+        FollowerSchedule::lockstep(s.timing.lockstep_lead_ticks as u64)
+    } else {
+        FollowerSchedule::every_tick()
+    };
     let ticks = s.ticks();
     let period_ns = s.timing.period_ns();
+    let early_ns = s.timing.wake_early_us as u64 * 1000;
     let tau_ns = s.timing.io_delay_us as u64 * 1000;
     let watchdog_ns = s.timing.watchdog_ms as u64 * 1_000_000;
     let t0 = monotonic_ns() + if lockstep { 0 } else { s.timing.start_delay_ms as u64 * 1_000_000 };
@@ -109,7 +145,7 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         // waiting for the controller's answer, with a throw-away step: at tick 0 every
         // process is already in its periodic rhythm with warm caches.
         let slots = (s.timing.start_delay_ms as u64 * 1_000_000 / period_ns).saturating_sub(1);
-        let preroll = Pacer::new(t0 - slots * period_ns, period_ns);
+        let preroll = Pacer::new(t0 - slots * period_ns, period_ns).with_early_wake(early_ns);
         for i in 0..slots {
             let (deadline, _) = preroll.wait_for(&mut clock, i);
             everyone.iter().for_each(|n| n.notify_with(WakeReason::Preroll));
@@ -122,10 +158,11 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         }
     }
 
-    let pacer = Pacer::new(t0, period_ns);
+    let pacer = Pacer::new(t0, period_ns).with_early_wake(early_ns);
     let mut reason = EndReason::Completed;
     let mut done = 0u64;
     let mut usage_start = (None, None);
+    let mut logger_lost = false;
     for k in 0..ticks {
         if node.stopping() {
             reason = EndReason::Interrupted;
@@ -135,14 +172,20 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         let mut sample = task.sample(k);
         let published = monotonic_ns();
         sample.published_mono_ns = published;
-        sensor.publish(sample)?;
+        // a send that fails at run time (a subscriber died inside a blocked lossless send)
+        // must not skip the safe state: it ends the run like a dead peer
+        if let Err(e) = sensor.publish(sample) {
+            tracing::error!("plant: {e} at tick {k}: ending the run");
+            reason = EndReason::DeadPeer;
+            break;
+        }
         controller.notify();
         let c0 = monotonic_ns();
         task.first_segment();
         let mut compute = monotonic_ns() - c0;
 
         let due = if lockstep { monotonic_ns() + watchdog_ns } else { deadline + tau_ns };
-        let (arrival, received_at) = match await_command(node, &commands, &waker, k, due)? {
+        let (arrival, received_at) = match await_command(node, &commands, &waker, k, due, spin_ns)? {
             Awaited::Command(c, at) => (Arrival::Command(c), at),
             Awaited::Missed => (Arrival::Missed { plant_late: !lockstep && published >= deadline + tau_ns }, 0),
             Awaited::FromTheFuture(tick) => {
@@ -157,23 +200,64 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
                 break;
             }
         };
-        followers.iter().for_each(Notify::notify);
+        let due_followers = schedule.after_tick(k, monotonic_ns());
+        if due_followers.trajectory {
+            followers[0].notify();
+        }
+        if due_followers.logger {
+            followers[1].notify();
+        }
+        // Lockstep: the data topics are lossless, so a subscriber held stopped (the logger)
+        // would block every send for ever; one that took no sample for `logger.stall_ms`
+        // was given up instead (`Node::join`), and the run ends.
+        let arrival = if node.delivery_given_up() {
+            tracing::error!(
+                "plant: a subscriber of the data topics (the logger) took no sample for {} ms (logger.stall_ms): stopped or stalled",
+                s.logger.stall_ms
+            );
+            LoggerWatch::fault()
+        } else {
+            arrival
+        };
+        let arrival = match &logger_life {
+            Some(life) => {
+                let heard = life.drain(|_| {})? > 0;
+                match logger_watch.judge(monotonic_ns(), heard) {
+                    Some(silent_ns) => {
+                        tracing::error!(
+                            "plant: the logger has published nothing for {} ms (logger.stall_ms = {}): stopped or stalled",
+                            silent_ns / 1_000_000,
+                            s.logger.stall_ms
+                        );
+                        LoggerWatch::fault()
+                    }
+                    None => arrival,
+                }
+            }
+            None => arrival,
+        };
         let c1 = monotonic_ns();
         let r = task.complete(&arrival);
         compute += monotonic_ns() - c1;
-        state.publish(r.state)?;
-        telemetry.publish(Telemetry {
-            tick: k,
-            service: ServiceId::Plant as u32,
-            status: r.state.status,
-            deadline_mono_ns: deadline,
-            wake_mono_ns: wake,
-            peer_mono_ns: received_at,
-            done_mono_ns: monotonic_ns(),
-            compute_ns: compute,
-            misses_total: task.misses(),
-        })?;
+        let sent = state.publish(r.state).and_then(|()| {
+            telemetry.publish(Telemetry {
+                tick: k,
+                service: ServiceId::Plant as u32,
+                status: r.state.status,
+                deadline_mono_ns: deadline,
+                wake_mono_ns: wake,
+                peer_mono_ns: received_at,
+                done_mono_ns: monotonic_ns(),
+                compute_ns: compute,
+                misses_total: task.misses(),
+            })
+        });
         done = k + 1;
+        if let Err(e) = sent {
+            tracing::error!("plant: {e} at tick {k}: ending the run");
+            reason = r.end.unwrap_or(EndReason::DeadPeer);
+            break;
+        }
         if k == 0 {
             usage_start = hil_runtime::usage_snapshot();
         }
@@ -185,6 +269,7 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
                 end.describe()
             );
             reason = end;
+            logger_lost = detail == FaultDetail::LoggerSilent;
             break;
         }
     }
@@ -194,19 +279,29 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
     announce(RunPhase::Finished, reason, done, task.misses(), task.safe_voltage_v())?;
     tracing::info!("plant: {} after {done} ticks, {} deadline misses; valve at 0 V", reason.describe(), task.misses());
     // Keep the shared memory alive until the logger (the one subscriber that must drain
-    // every sample) has left on FINISHED, at most 5 s; a stopped or dead peer's subscription
-    // does not hold the plant up.
+    // every sample) has left on FINISHED, at most 5 s, not at all when it is the one lost: a
+    // stopped or dead peer's subscription does not hold the plant up.
     let states = node.domain.topic(&topic::PLANT_STATE)?;
     let until = monotonic_ns() + 5_000_000_000;
-    while monotonic_ns() < until && pubsub_counts(&states).1 > 0 {
+    while !logger_lost && monotonic_ns() < until && pubsub_counts(&states).1 > 0 {
         std::thread::sleep(Duration::from_millis(5));
     }
     Ok(reason)
 }
 
 /// Command k: until `due`, or until a stop signal. Older commands are late answers to ticks
-/// already counted as missed: dropped.
-fn await_command(node: &Node, commands: &Inbox<Command>, waker: &Waker, k: u64, due: u64) -> Result<Awaited, Error> {
+/// already counted as missed: dropped. `spin_ns`: first poll the subscriber for that long
+/// (yielding the CPU every [`SPIN_POLLS_PER_YIELD`] polls), then block on the listener.
+fn await_command(
+    node: &Node,
+    commands: &Inbox<Command>,
+    waker: &Waker,
+    k: u64,
+    due: u64,
+    spin_ns: Option<u64>,
+) -> Result<Awaited, Error> {
+    let spin_until = spin_ns.map_or(0, |s| monotonic_ns() + s);
+    let mut polls = 0u32;
     loop {
         while let Some(c) = commands.next()? {
             if c.tick == k {
@@ -220,6 +315,15 @@ fn await_command(node: &Node, commands: &Inbox<Command>, waker: &Waker, k: u64, 
             return Ok(Awaited::Interrupted);
         }
         let now = monotonic_ns();
+        if now < spin_until {
+            polls += 1;
+            if polls.is_multiple_of(SPIN_POLLS_PER_YIELD) {
+                std::thread::yield_now();
+            } else {
+                std::hint::spin_loop();
+            }
+            continue;
+        }
         if now >= due {
             return Ok(Awaited::Missed);
         }

@@ -72,12 +72,25 @@ pub struct TimingParams {
     pub startup_timeout_ms: u32,
     /// Real time: time between the start announcement and tick 0.
     pub start_delay_ms: u32,
-    /// How the controller waits for sensor sample k: `block` on its iceoryx2 listener, or
-    /// `spin` — block until `spin_us` before the sample is due, then poll for at most
-    /// 2·`spin_us`, then block again. Never an unbounded spin.
+    /// Real time: how the controller waits for sensor sample k: `block` on its iceoryx2
+    /// listener, or `spin` — block until `spin_us` before the sample is due, then poll for at
+    /// most 2·`spin_us`, then block again. Never an unbounded spin. (Lockstep: see
+    /// `lockstep_wait`.)
     pub controller_wait: WaitStrategy,
-    /// Half-width of the spin window of `controller_wait = "spin"`.
+    /// Half-width of the spin window of `controller_wait = "spin"` (real time); the longest
+    /// poll before blocking with `lockstep_wait = "spin"`.
     pub spin_us: u32,
+    /// Real time: the clock owner sleeps to t_k − `wake_early_us` and spins on the clock to
+    /// t_k, so the kernel timer's wake-up lateness below this is absorbed; costs
+    /// `wake_early_us`/T of one CPU (0 = sleep to t_k itself).
+    pub wake_early_us: u32,
+    /// Lockstep: setpoints the trajectory works ahead of the plant's tick. It is woken only
+    /// when its lead falls under half of this, so it stays off the loop's critical path.
+    pub lockstep_lead_ticks: u32,
+    /// Lockstep: how the plant and controller wait for each other: `block` on their
+    /// iceoryx2 listeners, or `spin` — poll the subscriber for up to `spin_us` (yielding the
+    /// CPU every 64 polls), then block. Results are bit-identical either way.
+    pub lockstep_wait: WaitStrategy,
 }
 
 /// See [`TimingParams::controller_wait`].
@@ -104,6 +117,9 @@ impl Default for TimingParams {
             start_delay_ms: 50,
             controller_wait: WaitStrategy::Block,
             spin_us: 50,
+            wake_early_us: 150,
+            lockstep_lead_ticks: 256,
+            lockstep_wait: WaitStrategy::Block,
         }
     }
 }
@@ -160,11 +176,21 @@ pub struct LoggerParams {
     pub flush_ms: u32,
     /// Also record every sample into `run.mcap` (Foxglove, PlotJuggler).
     pub mcap: bool,
+    /// How long the logger may stall before the plant takes it for dead and ends the run at
+    /// 0 V (`dead_peer`, fault detail `logger silent`). Real time: no `hil/monitor`
+    /// snapshot (normally one every 100 ms) for this long; until then its subscriber
+    /// buffers absorb the stall (7680 samples, 3.8 s at 2 kHz) and what overflows them is
+    /// counted as lost. Lockstep: a lossless send waited this long for its full buffer.
+    /// Range 200 ..= 600 000 ms.
+    pub stall_ms: u32,
 }
+
+/// Bounds of `logger.stall_ms`: above the logger's 100 ms snapshot cadence, at most 10 min.
+pub const LOGGER_STALL_MS: (u32, u32) = (200, 600_000);
 
 impl Default for LoggerParams {
     fn default() -> Self {
-        Self { window_s: 0.0, flush_ms: 100, mcap: true }
+        Self { window_s: 0.0, flush_ms: 100, mcap: true, stall_ms: 2000 }
     }
 }
 
@@ -320,6 +346,17 @@ impl Scenario {
         (self.run.duration_s / self.timing.period_s()).round() as u64
     }
 
+    /// Setpoints the trajectory keeps published ahead of the plant's tick in this run's
+    /// mode: `timing.setpoint_lead_ticks` in real time, `timing.lockstep_lead_ticks` in
+    /// lockstep. Every setpoint is the generator at exactly k·T, so the lead changes when a
+    /// setpoint is computed, never its value (an on-line retarget takes effect after it).
+    pub fn setpoint_lead_ticks(&self) -> u64 {
+        match self.run.mode {
+            Mode::Realtime => self.timing.setpoint_lead_ticks as u64,
+            Mode::Lockstep => self.timing.lockstep_lead_ticks as u64,
+        }
+    }
+
     /// Window of the tracking indices in seconds.
     pub fn window_s(&self) -> f64 {
         if self.logger.window_s > 0.0 {
@@ -384,6 +421,9 @@ impl Scenario {
         int(&mut e, "startup_timeout_ms", t.startup_timeout_ms, 100, 600_000, "ms");
         int(&mut e, "start_delay_ms", t.start_delay_ms, 1, 10_000, "ms");
         int(&mut e, "spin_us", t.spin_us, 1, t.period_us / 2, "µs (at most half of timing.period_us)");
+        int(&mut e, "wake_early_us", t.wake_early_us, 0, t.period_us / 2, "µs (at most half of timing.period_us)");
+        let max_lead = hil_interfaces::MAX_LOCKSTEP_LEAD as u32;
+        int(&mut e, "lockstep_lead_ticks", t.lockstep_lead_ticks, 1, max_lead, "ticks");
         section("timing", e);
 
         let r = &self.realtime;
@@ -436,6 +476,8 @@ impl Scenario {
             );
         }
         int(&mut e, "flush_ms", self.logger.flush_ms, 1, 10_000, "ms");
+        let (lo, hi) = LOGGER_STALL_MS;
+        int(&mut e, "stall_ms", self.logger.stall_ms, lo, hi, "ms");
         section("logger", e);
         let mut e = Vec::new();
         self.safety.validate(&self.plant, &mut e);
@@ -576,6 +618,12 @@ mod tests {
         assert!(e.contains("trajectory.smoothing_s") && e.contains("0 ..= 0.1"), "{e}");
         let e = ruckig(&["timing.period_us=300"]).unwrap_err().to_string();
         assert!(e.contains("trajectory.smoothing_s") && e.contains("whole number"), "{e}");
+        assert_eq!(load(&[]).unwrap().logger.stall_ms, 2000);
+        assert_eq!(load(&["logger.stall_ms=200"]).unwrap().logger.stall_ms, 200);
+        for bad in ["logger.stall_ms=199", "logger.stall_ms=600001"] {
+            let e = load(&[bad]).unwrap_err().to_string();
+            assert!(e.contains("logger.stall_ms") && e.contains("200 ..= 600000 ms"), "{e}");
+        }
         let e = load(&["nokey"]).unwrap_err().to_string();
         assert!(e.contains("key=value"), "{e}");
     }

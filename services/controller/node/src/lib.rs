@@ -4,7 +4,7 @@
 //! harness's ([`hil_node::run_woken`]).
 use std::process::ExitCode;
 
-use hil_controller::{controller_telemetry, spin_window, ControllerCycle};
+use hil_controller::{controller_telemetry, spin_window, ControllerCycle, InputLimits};
 use hil_interfaces::*;
 use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, RunWatch, WaitPlan, Woken};
 use hil_runtime::monotonic_ns;
@@ -25,7 +25,8 @@ pub fn main(args: Args) -> ExitCode {
         let d = &node.domain;
         let waker = d.waker(ServiceId::Controller)?;
         let mut task = Task {
-            cycle: ControllerCycle::new(&s.controller, &s.model, s.timing.period_s()),
+            cycle: ControllerCycle::new(&s.controller, &s.model, s.timing.period_s())
+                .with_input_limits(input_limits(s)),
             sensors: d.subscriber(&topic::SENSOR, LOOP_BUFFER)?,
             setpoints: d.subscriber(&topic::SETPOINT, SETPOINT_BUFFER)?,
             telemetry: d.publisher(&topic::TELEMETRY)?,
@@ -33,11 +34,13 @@ pub fn main(args: Args) -> ExitCode {
             commands: d.publisher(&topic::COMMAND)?.notifying(d.notifier(ServiceId::Plant, WakeReason::Command)?),
             spin_ns: (s.timing.controller_wait == WaitStrategy::Spin).then_some(s.timing.spin_us as u64 * 1000),
             lockstep: s.run.mode == Mode::Lockstep,
+            lockstep_spin: s.run.mode == Mode::Lockstep && s.timing.lockstep_wait == WaitStrategy::Spin,
+            lockstep_spin_ns: s.timing.spin_us as u64 * 1000,
             period_ns: s.timing.period_ns(),
             next_tick: 0,
-            last_answer_at: 0,
             warned: false,
             usage_start: (None, None),
+            limits: input_limits(s),
         };
         tracing::info!("controller: {:?}", s.controller.kind);
         let ended = run_woken(&mut node, &waker, &mut task)?;
@@ -61,11 +64,24 @@ struct Task {
     plant: Notify,
     spin_ns: Option<u64>,
     lockstep: bool,
+    lockstep_spin: bool,
+    lockstep_spin_ns: u64,
     period_ns: u64,
     next_tick: u64,
-    last_answer_at: u64,
     warned: bool,
     usage_start: (Option<u64>, Option<u64>),
+    limits: InputLimits,
+}
+
+/// The input range of the controller: the stroke ± 1 mm (the end stops are rigid; sensor
+/// noise and resolution stay far below), pressures within [P_r, P_s] widened by twice
+/// `safety.pressure_margin_pa` (so an emulated plant's own envelope always fires first).
+pub fn input_limits(s: &hil_scenario::Scenario) -> InputLimits {
+    let margin = 2.0 * s.safety.pressure_margin_pa;
+    InputLimits {
+        position_m: (s.plant.stroke_min_m - 1e-3, s.plant.stroke_max_m + 1e-3),
+        pressure_pa: (s.model.return_pressure_pa - margin, s.model.supply_pressure_pa + margin),
+    }
 }
 
 impl Woken for Task {
@@ -74,11 +90,10 @@ impl Woken for Task {
     }
 
     fn wait_plan(&self, run: &RunWatch) -> WaitPlan {
-        match (self.spin_ns, run.running) {
-            (Some(spin), Some(st)) => {
-                let t0 = st.t0_mono_ns;
-                let (open_ns, close_ns) =
-                    spin_window(self.lockstep, t0, self.next_tick, self.period_ns, self.last_answer_at, spin);
+        match (self.lockstep, self.spin_ns, run.running) {
+            (true, _, _) if self.lockstep_spin => WaitPlan::Poll { until_ns: monotonic_ns() + self.lockstep_spin_ns },
+            (false, Some(spin), Some(st)) => {
+                let (open_ns, close_ns) = spin_window(st.t0_mono_ns, self.next_tick, self.period_ns, spin);
                 WaitPlan::SpinWindow { open_ns, close_ns }
             }
             _ => WaitPlan::Block,
@@ -86,7 +101,8 @@ impl Woken for Task {
     }
 
     fn sample_waiting(&self) -> bool {
-        self.sensors.has_samples()
+        // a sample, or the setpoint a pending sample waits for
+        self.sensors.has_samples() || (self.cycle.pending().is_some() && self.setpoints.has_samples())
     }
 
     fn on_wake(&mut self, cx: &Cx) -> Result<Flow, Error> {
@@ -109,17 +125,32 @@ impl Woken for Task {
                 if command.status & command_status::FAULT_NON_FINITE != 0 {
                     tracing::error!("controller: non-finite input or output at tick {}: commanding 0 V", sample.tick);
                 }
+                if let Some(f) = self.cycle.rejected() {
+                    let l = self.limits;
+                    tracing::error!(
+                        "controller: sensor sample {} refused: {} out of range (position {:?} m, pressures {:?} Pa): commanding 0 V",
+                        sample.tick,
+                        f.field(),
+                        l.position_m,
+                        l.pressure_pa
+                    );
+                }
                 let (status, skipped) = (command.status, self.cycle.skipped());
                 let tm = controller_telemetry(&sample, woke, monotonic_ns(), status, command.compute_ns, skipped);
                 let _ = self.telemetry.publish(tm);
                 self.next_tick = sample.tick + 1;
-                self.last_answer_at = monotonic_ns();
                 if self.cycle.answered() == 1 {
                     self.usage_start = hil_runtime::usage_snapshot();
                 }
+                // once per run: a plant without a velocity sensor is legitimate, but the
+                // scenario asked for the sensor's velocity and the law now runs on another
                 if !self.warned && self.cycle.velocity_fallbacks() > 0 {
                     self.warned = true;
-                    tracing::warn!("controller: samples carry no VELOCITY_VALID although controller.velocity.use_sensor = true: using the controller's own estimate");
+                    tracing::warn!(
+                        "controller: sensor sample {} carries no VELOCITY_VALID although controller.velocity.use_sensor = true: \
+                         using the controller's own velocity estimate from here on (warned once)",
+                        sample.tick
+                    );
                 }
             }
         }

@@ -17,6 +17,28 @@ use crate::{Barrier, Error, FollowerSchedule, Node};
 /// Spinning lockstep: polls of the subscriber between two yields of the CPU.
 pub const SPIN_POLLS_PER_YIELD: u32 = 64;
 
+/// The pause between two polls of a spinning wait: a spin-loop hint, and every
+/// [`SPIN_POLLS_PER_YIELD`]-th time a yield of the CPU, so a small host is not starved.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Spinner {
+    polls: u32,
+}
+
+impl Spinner {
+    /// One pause; `true` when it yielded (the moment for the slower checks of a wait).
+    #[inline]
+    pub fn pause(&mut self) -> bool {
+        self.polls = self.polls.wrapping_add(1);
+        if self.polls.is_multiple_of(SPIN_POLLS_PER_YIELD) {
+            std::thread::yield_now();
+            true
+        } else {
+            std::hint::spin_loop();
+            false
+        }
+    }
+}
+
 /// The decisions of one tick of the clock owner (pure; see `hil_plant::PlantCycle`).
 pub trait ClockTask {
     /// Reads the sensors at t_k (`published_mono_ns` is stamped by the loop).
@@ -301,7 +323,7 @@ fn await_command(
     spin_ns: Option<u64>,
 ) -> Result<Awaited, Error> {
     let spin_until = spin_ns.map_or(0, |s| monotonic_ns() + s);
-    let mut polls = 0u32;
+    let mut spinner = Spinner::default();
     loop {
         while let Some(c) = commands.next()? {
             if c.tick == k {
@@ -316,12 +338,7 @@ fn await_command(
         }
         let now = monotonic_ns();
         if now < spin_until {
-            polls += 1;
-            if polls.is_multiple_of(SPIN_POLLS_PER_YIELD) {
-                std::thread::yield_now();
-            } else {
-                std::hint::spin_loop();
-            }
+            spinner.pause();
             continue;
         }
         if now >= due {

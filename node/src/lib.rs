@@ -368,19 +368,16 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
                 w
             }
             WaitPlan::Poll { until_ns } if run.running.is_some() => {
-                let mut polls = 0u32;
+                let mut spinner = Spinner::default();
                 loop {
                     if task.sample_waiting() {
                         let mut w = waker.poll();
                         w.insert(WakeReason::Tick);
                         break w;
                     }
-                    polls += 1;
-                    if !polls.is_multiple_of(SPIN_POLLS_PER_YIELD) {
-                        std::hint::spin_loop();
+                    if !spinner.pause() {
                         continue;
                     }
-                    std::thread::yield_now();
                     let w = waker.poll();
                     if w.any() || node.stopping() {
                         break w;

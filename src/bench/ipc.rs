@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use anyhow::{anyhow, Context};
 use hil_interfaces::*;
-use hil_node::SPIN_POLLS_PER_YIELD;
+use hil_node::Spinner;
 use hil_runtime::{apply_realtime, monotonic_ns, sleep_until_ns, RtRequest};
 
 use super::{PeerArgs, PERIOD_NS};
@@ -18,7 +18,7 @@ const STOP_TICK: u64 = u64::MAX;
 ///
 /// `busy`: the bare spinning ping-pong of `timing.lockstep_wait = "spin"` instead — back to
 /// back, no pacing, no wake-up events, both sides polling their subscriber and yielding the
-/// CPU every [`SPIN_POLLS_PER_YIELD`] polls.
+/// CPU every [`hil_node::SPIN_POLLS_PER_YIELD`] polls.
 pub fn ipc_baseline(
     n: u64,
     rt: RtRequest,
@@ -82,7 +82,7 @@ fn ping(domain: &str, n: u64, rt: RtRequest, busy: bool) -> anyhow::Result<(Vec<
         }
         let deadline = published + 5_000_000;
         let mut answered = false;
-        let mut polls = 0u32;
+        let mut spinner = Spinner::default();
         'wait: loop {
             while let Some(c) = sub.next()? {
                 if c.tick == k {
@@ -90,13 +90,8 @@ fn ping(domain: &str, n: u64, rt: RtRequest, busy: bool) -> anyhow::Result<(Vec<
                     break 'wait;
                 }
             }
-            if busy {
-                polls += 1;
-                if !polls.is_multiple_of(SPIN_POLLS_PER_YIELD) {
-                    std::hint::spin_loop();
-                    continue;
-                }
-                std::thread::yield_now();
+            if busy && !spinner.pause() {
+                continue;
             }
             let now = monotonic_ns();
             if now >= deadline {
@@ -141,17 +136,12 @@ fn peer_loop(a: &PeerArgs) -> anyhow::Result<()> {
     let period = a.period_us as u64 * 1000;
     let mut expected: Option<u64> = None;
     let idle_until = monotonic_ns() + 60_000_000_000;
-    let mut polls = 0u32;
+    let mut spinner = Spinner::default();
     loop {
         match expected {
             _ if a.busy => {
-                polls += 1;
-                if !sub.has_samples() {
-                    if !polls.is_multiple_of(SPIN_POLLS_PER_YIELD) {
-                        std::hint::spin_loop();
-                        continue;
-                    }
-                    std::thread::yield_now();
+                if !sub.has_samples() && !spinner.pause() {
+                    continue;
                 }
             }
             // the same bounded spin-then-block as the controller's

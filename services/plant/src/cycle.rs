@@ -431,15 +431,7 @@ mod tests {
         lockstep: false,
         max_consecutive_misses: 20,
         sensor_nan_at_tick: None,
-        safety: SafetyParams {
-            enabled: true,
-            position_min_m: -0.038,
-            position_max_m: 0.038,
-            pressure_margin_pa: 1e6,
-            max_velocity_m_per_s: 0.5,
-            frozen_ticks: 200,
-            frozen_min_voltage_v: 0.5,
-        },
+        safety: SafetyParams::DEFAULT,
     };
 
     #[test]

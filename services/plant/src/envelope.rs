@@ -35,17 +35,22 @@ pub struct SafetyParams {
     pub frozen_min_voltage_v: f64,
 }
 
+impl SafetyParams {
+    /// The defaults (a `const`, for tables of configurations).
+    pub const DEFAULT: Self = Self {
+        enabled: true,
+        position_min_m: -0.038,
+        position_max_m: 0.038,
+        pressure_margin_pa: 1e6,
+        max_velocity_m_per_s: 0.5,
+        frozen_ticks: 200,
+        frozen_min_voltage_v: 0.5,
+    };
+}
+
 impl Default for SafetyParams {
     fn default() -> Self {
-        Self {
-            enabled: true,
-            position_min_m: -0.038,
-            position_max_m: 0.038,
-            pressure_margin_pa: 1e6,
-            max_velocity_m_per_s: 0.5,
-            frozen_ticks: 200,
-            frozen_min_voltage_v: 0.5,
-        }
+        Self::DEFAULT
     }
 }
 

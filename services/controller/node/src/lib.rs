@@ -32,10 +32,7 @@ pub fn main(args: Args) -> ExitCode {
             telemetry: d.publisher(&topic::TELEMETRY)?,
             plant: d.notifier(ServiceId::Plant, WakeReason::Preroll)?,
             commands: d.publisher(&topic::COMMAND)?.notifying(d.notifier(ServiceId::Plant, WakeReason::Command)?),
-            spin_ns: (s.timing.controller_wait == WaitStrategy::Spin).then_some(s.timing.spin_us as u64 * 1000),
-            lockstep: s.run.mode == Mode::Lockstep,
-            lockstep_spin: s.run.mode == Mode::Lockstep && s.timing.lockstep_wait == WaitStrategy::Spin,
-            lockstep_spin_ns: s.timing.spin_us as u64 * 1000,
+            wait: Wait::of(s),
             period_ns: s.timing.period_ns(),
             next_tick: 0,
             warned: false,
@@ -55,6 +52,28 @@ pub fn main(args: Args) -> ExitCode {
     })
 }
 
+/// How the controller waits for sample k, from the scenario once.
+#[derive(Debug, Clone, Copy)]
+enum Wait {
+    /// Block on the listener.
+    Block,
+    /// Real time, `timing.controller_wait = "spin"`: a window around the sample's due time.
+    Window { spin_ns: u64 },
+    /// Lockstep, `timing.lockstep_wait = "spin"`: poll for up to `spin_ns`, then block.
+    Poll { spin_ns: u64 },
+}
+
+impl Wait {
+    fn of(s: &hil_scenario::Scenario) -> Self {
+        let spin_ns = s.timing.spin_us as u64 * 1000;
+        match s.run.mode {
+            Mode::Lockstep if s.timing.lockstep_wait == WaitStrategy::Spin => Wait::Poll { spin_ns },
+            Mode::Realtime if s.timing.controller_wait == WaitStrategy::Spin => Wait::Window { spin_ns },
+            _ => Wait::Block,
+        }
+    }
+}
+
 struct Task {
     cycle: ControllerCycle,
     sensors: Inbox<SensorSample>,
@@ -62,10 +81,7 @@ struct Task {
     commands: Outbox<Command>,
     telemetry: Outbox<Telemetry>,
     plant: Notify,
-    spin_ns: Option<u64>,
-    lockstep: bool,
-    lockstep_spin: bool,
-    lockstep_spin_ns: u64,
+    wait: Wait,
     period_ns: u64,
     next_tick: u64,
     warned: bool,
@@ -90,10 +106,10 @@ impl Woken for Task {
     }
 
     fn wait_plan(&self, run: &RunWatch) -> WaitPlan {
-        match (self.lockstep, self.spin_ns, run.running) {
-            (true, _, _) if self.lockstep_spin => WaitPlan::Poll { until_ns: monotonic_ns() + self.lockstep_spin_ns },
-            (false, Some(spin), Some(st)) => {
-                let (open_ns, close_ns) = spin_window(st.t0_mono_ns, self.next_tick, self.period_ns, spin);
+        match (self.wait, run.running) {
+            (Wait::Poll { spin_ns }, _) => WaitPlan::Poll { until_ns: monotonic_ns() + spin_ns },
+            (Wait::Window { spin_ns }, Some(st)) => {
+                let (open_ns, close_ns) = spin_window(st.t0_mono_ns, self.next_tick, self.period_ns, spin_ns);
                 WaitPlan::SpinWindow { open_ns, close_ns }
             }
             _ => WaitPlan::Block,

@@ -9,10 +9,16 @@ mod common;
 
 use std::os::unix::process::CommandExt;
 use std::process::{Command, Stdio};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use common::*;
 use hil_interfaces::*;
+
+/// The real-time runs of this file one at a time: two at once on a 2-core host share the
+/// CPUs with each other's early-wake spins and miss their deadlines for reasons that are not
+/// the intruder's.
+static SERIAL: Mutex<()> = Mutex::new(());
 
 /// Starts `hil run` in real time for `secs` in a fresh domain; returns (launcher, domain, out)
 /// once the plant is ticking.
@@ -53,6 +59,7 @@ fn start_run(tag: &str, secs: &str) -> (std::process::Child, String, std::path::
 
 #[test]
 fn a_second_publisher_on_a_one_publisher_service_is_refused_and_the_run_goes_on() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let (launcher, domain, out) = start_run("pub2", "3");
     {
         let intruder = Domain::open(&domain, "intruder", false).expect("joins the domain");
@@ -124,6 +131,7 @@ fn foreign_user_helper() {
 
 #[test]
 fn a_process_of_another_user_cannot_publish_a_command() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     if let Some(why) = nobody_unavailable() {
         println!("skipped: {why}");
         return;
@@ -169,6 +177,7 @@ fn a_process_of_another_user_cannot_publish_a_command() {
 /// field named) — the safe path: a plant ends the run on either.
 #[test]
 fn a_foreign_plants_malformed_samples_are_answered_with_0v_and_named() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let domain = unique_domain("fplant");
     let spawn = |name: &str| {
         Command::new(HIL)

@@ -84,12 +84,20 @@ fn case(victim: &str, signal: i32, mode: &str, seed: u64) -> bool {
         if signal == libc::SIGSTOP {
             // the stalled logger is the plant's to judge: after logger.stall_ms, named (in
             // lockstep: its lossless sends to the full logger gave up)
-            let named = if mode == "realtime" {
-                "plant: the logger has published nothing"
+            if mode == "realtime" {
+                assert!(stderr.contains("plant: the logger has published nothing"), "{tag}\n{stderr}");
             } else {
-                "plant: a subscriber of the data topics (the logger) took no sample"
-            };
-            assert!(stderr.contains(named), "{tag}\n{stderr}");
+                // lockstep: whichever sender the full logger holds back first decides — the
+                // plant's own send gives up and names the logger, or the held controller or
+                // trajectory leaves the plant without command k until its watchdog; either
+                // way the plant ends the run itself at 0 V and the record names the logger
+                // (asserted above)
+                assert!(
+                    stderr.contains("plant: a subscriber of the data topics (the logger) took no sample")
+                        || stderr.contains("command missing (dead or stopped peer)"),
+                    "{tag}\n{stderr}"
+                );
+            }
         }
     }
     true

@@ -363,6 +363,9 @@ impl RuckigGenerator {
         }
         let t1 = tick as f64 * self.period_s;
         let mut t0 = (tick - 1) as f64 * self.period_s;
+        // ∫ (x − x_ref): the widths of the pieces are differences of times near t_k, rounded
+        // to ulp(t_k); relative to x_ref they only scale the excursion within the period
+        let x_ref = self.raw.position_m;
         let mut integral = 0.0;
         let mut moved = false;
         // each pass ends the period or completes a move, so this bounds zero-length moves
@@ -397,12 +400,12 @@ impl RuckigGenerator {
                     moved = true;
                     if t1 - start_s <= duration_s {
                         // as Ruckig: still moving while t ≤ its duration
-                        integral += self.move_integral(t0 - start_s, t1 - start_s);
+                        integral += self.move_integral(t0 - start_s, t1 - start_s, x_ref);
                         self.raw = self.move_state(t1 - start_s);
                         t0 = t1;
                         break;
                     }
-                    integral += self.move_integral(t0 - start_s, duration_s);
+                    integral += self.move_integral(t0 - start_s, duration_s, x_ref);
                     let end_s = start_s + duration_s;
                     t0 = end_s.max(t0);
                     self.arrive(i, tick);
@@ -415,7 +418,7 @@ impl RuckigGenerator {
         }
         // the rest of the period holds still (after an arrival at rest, dwelling or done)
         let mean_m = if moved {
-            (integral + self.raw.position_m * (t1 - t0).max(0.0)) / self.period_s
+            x_ref + (integral + (self.raw.position_m - x_ref) * (t1 - t0).max(0.0)) / self.period_s
         } else {
             self.raw.position_m
         };
@@ -439,10 +442,10 @@ impl RuckigGenerator {
         out
     }
 
-    /// ∫ x over [from_s, to_s] of the current move (times since its start): split at the
-    /// profile's phase boundaries, Simpson's rule on each piece, which is one cubic, so the
-    /// integral is exact up to rounding.
-    fn move_integral(&self, from_s: f64, to_s: f64) -> f64 {
+    /// ∫ (x − x_ref) over [from_s, to_s] of the current move (times since its start): split
+    /// at the profile's phase boundaries, Simpson's rule on each piece, which is one cubic,
+    /// so the integral is exact up to rounding.
+    fn move_integral(&self, from_s: f64, to_s: f64, x_ref: f64) -> f64 {
         if to_s <= from_s {
             return 0.0;
         }
@@ -459,7 +462,7 @@ impl RuckigGenerator {
             cuts[n] = pre_s + t;
             n += 1;
         }
-        let x = |t: f64| self.move_state(t).position_m;
+        let x = |t: f64| self.move_state(t).position_m - x_ref;
         let mut a = from_s;
         let mut sum = 0.0;
         for &c in cuts[..n].iter().chain(core::iter::once(&to_s)) {

@@ -327,3 +327,27 @@ fn a_retarget_and_a_fly_by_waypoint_keep_the_jerk_continuous() {
     assert!(dj_smooth <= 2.0 * 50.0 * T / DEFAULT_SMOOTHING_S * (1.0 + ROUND), "{dj_smooth}");
     assert_eq!(smooth.last().unwrap(), &SetpointState { position_m: 0.015, ..Default::default() });
 }
+
+/// A case the property search found: a one-period box over a slow move (v_max 0.02 m/s) to
+/// −27.7 mm stepped x by 1.1·10⁻¹⁴ m more than v_max·T every fourth tick of the cruise,
+/// because each period's ∫x was scaled by a width rounded to ulp(t_k) (now ∫(x − x_ref)).
+#[test]
+fn a_slow_cruise_far_from_zero_steps_x_by_at_most_v_max_t() {
+    let p = RuckigParams {
+        start_position_m: 0.0,
+        max_velocity_m_per_s: 0.02,
+        max_acceleration_m_per_s2: 0.2,
+        max_jerk_m_per_s3: 5.0,
+        waypoints: vec![Waypoint {
+            position_m: -0.027716623251710856,
+            velocity_m_per_s: 0.0,
+            acceleration_m_per_s2: 0.0,
+            dwell_s: 0.0,
+        }],
+        smoothing_s: T,
+    };
+    let s = run(&mut generator(&p), &p, None, 4000);
+    let worst = s.windows(2).map(|w| (w[1].position_m - w[0].position_m).abs()).fold(0.0, f64::max);
+    println!("largest x step {worst:e} m, v_max·T = {:e} m", 0.02 * T);
+    assert!(worst <= 0.02 * T * (1.0 + ROUND) + 1e-15, "{worst:e}");
+}

@@ -12,6 +12,7 @@ set -euo pipefail
 SECS=${SECS:-600}
 HIL=${HIL:-$(dirname "$0")/../target/release/hil}
 OUT=${OUT:-$(mktemp -d /tmp/hil-soak.XXXXXX)}
+mkdir -p "$OUT"
 DOMAIN=soak$$x$(date +%s)
 EVERY=${EVERY:-5}
 [ "${1:-}" = "--" ] && shift

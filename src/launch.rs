@@ -109,7 +109,13 @@ pub fn allowed_cpus() -> Vec<usize> {
 /// Runs one scenario through the four processes in `domain`, writing into `out`. With
 /// `quiet`, the services' output goes to `out/services.log` instead of the terminal.
 pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Result<Outcome> {
-    let placed = place_loop_pair(s);
+    let mut placed = place_loop_pair(s);
+    let emulate = placed.plant.io == hil_plant::IoBackend::Udp && placed.plant.device.addr.ip().is_loopback();
+    if emulate && placed.plant.device.addr.port() == 0 {
+        // a free port for this run's emulated device (parallel runs each get their own)
+        let probe = std::net::UdpSocket::bind((placed.plant.device.addr.ip(), 0)).context("no free UDP port")?;
+        placed.plant.device.addr = probe.local_addr()?;
+    }
     let s = &placed;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let scenario_file = out.join("scenario.toml");
@@ -132,6 +138,15 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
 
     let out_str = out.to_string_lossy().to_string();
     let mut group = Group::new();
+    if emulate {
+        // the emulated device first: it must listen before the bridge's first trigger
+        let mut cmd = Command::new(&exe);
+        cmd.arg("device").arg("--scenario").arg(&scenario_file);
+        if let Some(f) = &log {
+            cmd.stdout(Stdio::from(f.try_clone()?)).stderr(Stdio::from(f.try_clone()?));
+        }
+        group.spawn("device", cmd).context("cannot start the emulated device")?;
+    }
     for (name, extra) in
         [("logger", vec!["--out", out_str.as_str()]), ("controller", vec![]), ("trajectory", vec![]), ("plant", vec![])]
     {
@@ -192,7 +207,9 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
             eprintln!("hil: {name} {}", describe(*s));
         }
     }
-    Ok(Outcome { ok: all_ok && summary.is_some(), summary, failure: ended.failure })
+    // a child that died is named by the launcher; else what the logger saw, if anything
+    let failure = ended.failure.or_else(|| summary.as_ref().and_then(|s| s.failure.clone()));
+    Ok(Outcome { ok: all_ok && summary.is_some(), summary, failure })
 }
 
 /// Adds `failure` (which process died, and how) to `summary.json`, where the logger left one.

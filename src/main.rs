@@ -125,6 +125,9 @@ enum Command {
     Target(target::Args),
     /// The plant process (see `hil-plant --help`).
     Plant(hil_plant_node::Args),
+    /// An emulated I/O device for the DAQ bridge (`plant.io = "udp"`): the cylinder behind
+    /// UDP, with seeded network faults.
+    Device(hil_plant_node::device::Args),
     /// The controller process.
     Controller(hil_controller_node::Args),
     /// The trajectory process.
@@ -217,6 +220,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => exit::code(Some("bench"), bench::run(&a)),
         Command::BenchPeer(a) => bench::peer(&a),
         Command::Plant(a) => hil_plant_node::main(a),
+        Command::Device(a) => hil_plant_node::device::main(a),
         Command::Controller(a) => hil_controller_node::main(a),
         Command::Trajectory(a) => hil_trajectory_node::main(a),
         Command::Logger(a) => hil_logger_node::main(a),

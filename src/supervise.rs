@@ -18,14 +18,7 @@ use std::process::{Child, Command, ExitStatus};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-/// Why the run did not end as planned: which process, and how.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct Failure {
-    /// `plant`, `controller`, `trajectory` or `logger`.
-    pub process: String,
-    /// e.g. `killed by signal 9 (SIGKILL)` or `exited with code 1`.
-    pub how: String,
-}
+pub use hil_logger::Failure;
 
 /// How the children ended.
 #[derive(Debug)]

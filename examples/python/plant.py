@@ -181,7 +181,7 @@ def main():
         "state": topic("hil/plant_state", PlantState, 1, 4, 8192, 0, lossy),
         "telemetry": topic("hil/telemetry", Telemetry, 4, 4, 8192, 0, lossy),
         "status": topic("hil/run_status", RunStatus, 1, 8, 4, 4, True),
-        "ready": topic("hil/ready", Ready, 4, 4, 4, 1, True),
+        "ready": topic("hil/ready", Ready, 4, 8, 4, 1, True),
         "info": topic("hil/service_info", ServiceInfo, 4, 4, 16, 0, True),
     }
     events = {}
@@ -228,7 +228,9 @@ def main():
     for name in ("sensor", "command", "state", "telemetry"):
         services[name].subscriber_builder().buffer_size(1).create().delete()
     # connect now rather than on the first send (the Python binding has this on publishers only)
-    for p in (sensor, state, telemetry, status, info):
+    # (and hand the peers this plant's Ready from the history: its pid lets them tell a
+    # starved plant from a dead one)
+    for p in (sensor, state, telemetry, status, info, ready_out):
         p.update_connections()
 
     everyone = list(notify.values())

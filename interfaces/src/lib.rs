@@ -9,6 +9,7 @@
 //! for timing analysis only and are *not* part of the deterministic stream.
 
 pub mod cleanup;
+pub mod device;
 pub mod monitor;
 pub mod ports;
 pub mod wire;

@@ -272,7 +272,7 @@ pub mod topic {
     /// Run lifecycle, with history for late joiners.
     pub const RUN_STATUS: TopicSpec<RunStatus> = TopicSpec::new(control(names::RUN_STATUS, 1, 8, 4, 4));
     /// Start-up barrier: one sample per service, kept as history.
-    pub const READY: TopicSpec<Ready> = TopicSpec::new(control(names::READY, 4, 4, 4, 1));
+    pub const READY: TopicSpec<Ready> = TopicSpec::new(control(names::READY, 4, 8, 4, 1));
     /// Target requests.
     pub const TARGET: TopicSpec<TargetRequest> = TopicSpec::new(control(names::TARGET, 4, 2, 16, 0));
     /// Target answers.

@@ -53,6 +53,10 @@ pub mod plant_status {
     /// With `DEADLINE_MISS`: the plant itself woke so late that it published sensor k
     /// after t_k + τ_io — the deadline was unreachable, the miss is not the peer's.
     pub const PLANT_LATE: u32 = 1 << 4;
+    /// A DAQ bridge had no reading for tick k (a device frame lost or late): no sensor
+    /// sample was published, the valve held command k−1, and the state fields repeat the
+    /// last reading. Always with `DEADLINE_MISS` and `PLANT_LATE`.
+    pub const NO_READING: u32 = 1 << 5;
 
     /// The end-stop bits of `stop`.
     pub const fn of_end_stop(stop: super::EndStop) -> u32 {
@@ -195,6 +199,9 @@ pub enum FaultDetail {
     Velocity = 4,
     /// The readings did not change for N ticks with the valve open (safety envelope).
     SensorFrozen = 5,
+    /// A raw count outside its channel's valid counts (`plant.device.calibration`): a
+    /// saturated A/D or a broken encoder (DAQ bridge).
+    SensorCountRange = 6,
     /// Command k carried `FAULT_NON_FINITE` or a non-finite voltage.
     CommandNonFinite = 16,
     /// Command k's voltage is beyond the valve's range by more than rounding.
@@ -211,17 +218,22 @@ pub enum FaultDetail {
     /// a lossless send waited that long for its full buffer (lockstep): stopped, or
     /// stalled on its disk.
     LoggerSilent = 49,
+    /// The device sent no valid frame for `plant.device_timeout_ms` (DAQ bridge).
+    DeviceSilent = 50,
+    /// The device reported its own fault state (`DEVICE_FAULT`, DAQ bridge).
+    DeviceFault = 51,
 }
 
 impl FaultDetail {
     /// Every detail, for look-ups.
-    pub const ALL: [FaultDetail; 13] = [
+    pub const ALL: [FaultDetail; 16] = [
         FaultDetail::None,
         FaultDetail::SensorNonFinite,
         FaultDetail::Position,
         FaultDetail::Pressure,
         FaultDetail::Velocity,
         FaultDetail::SensorFrozen,
+        FaultDetail::SensorCountRange,
         FaultDetail::CommandNonFinite,
         FaultDetail::CommandOutOfRange,
         FaultDetail::CommandFromTheFuture,
@@ -229,6 +241,8 @@ impl FaultDetail {
         FaultDetail::PlantNonFinite,
         FaultDetail::DeadPeer,
         FaultDetail::LoggerSilent,
+        FaultDetail::DeviceSilent,
+        FaultDetail::DeviceFault,
     ];
 
     /// A sentence naming the fault (and the scenario key of a limit).
@@ -249,6 +263,9 @@ impl FaultDetail {
             FaultDetail::PlantNonFinite => "the plant state became non-finite",
             FaultDetail::DeadPeer => "command missing (dead or stopped peer)",
             FaultDetail::LoggerSilent => "the logger silent for logger.stall_ms (stopped or stalled)",
+            FaultDetail::SensorCountRange => "a raw count outside plant.device.calibration's min_count ..= max_count",
+            FaultDetail::DeviceSilent => "the device sent no valid frame for plant.device_timeout_ms",
+            FaultDetail::DeviceFault => "the device reported its own fault state",
         }
     }
 
@@ -259,13 +276,18 @@ impl FaultDetail {
             FaultDetail::SensorNonFinite | FaultDetail::CommandNonFinite | FaultDetail::PlantNonFinite => {
                 EndReason::NonFinite
             }
-            FaultDetail::Position | FaultDetail::Pressure | FaultDetail::Velocity | FaultDetail::SensorFrozen => {
-                EndReason::Envelope
-            }
+            FaultDetail::Position
+            | FaultDetail::Pressure
+            | FaultDetail::Velocity
+            | FaultDetail::SensorFrozen
+            | FaultDetail::SensorCountRange => EndReason::Envelope,
             FaultDetail::CommandOutOfRange | FaultDetail::CommandFromTheFuture | FaultDetail::SensorRefused => {
                 EndReason::InvalidInput
             }
-            FaultDetail::DeadPeer | FaultDetail::LoggerSilent => EndReason::DeadPeer,
+            FaultDetail::DeadPeer
+            | FaultDetail::LoggerSilent
+            | FaultDetail::DeviceSilent
+            | FaultDetail::DeviceFault => EndReason::DeadPeer,
         }
     }
 

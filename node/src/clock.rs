@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use hil_interfaces::monitor::monitor_reader;
 use hil_interfaces::*;
-use hil_plant::{Arrival, LoggerWatch, PlantCycle, TickResult};
+use hil_plant::{Arrival, LoggerWatch, PlantCycle, PlantIo, TickResult};
 use hil_runtime::{monotonic_ns, MonotonicClock, Pacer};
 use hil_scenario::{Mode, WaitStrategy};
 
@@ -41,8 +41,9 @@ impl Spinner {
 
 /// The decisions of one tick of the clock owner (pure; see `hil_plant::PlantCycle`).
 pub trait ClockTask {
-    /// Reads the sensors at t_k (`published_mono_ns` is stamped by the loop).
-    fn sample(&mut self, k: u64) -> SensorSample;
+    /// Reads the sensors at t_k (`published_mono_ns` is stamped by the loop); `None`: no
+    /// reading for tick k (a DAQ bridge's lost frame), the tick is completed as a miss.
+    fn sample(&mut self, k: u64) -> Option<SensorSample>;
     /// [t_k, t_k + τ_io) with command k−1.
     fn first_segment(&mut self);
     /// Judges command k and finishes the period.
@@ -53,11 +54,30 @@ pub trait ClockTask {
     fn misses(&self) -> u64;
     /// The valve voltage of the safe state.
     fn safe_voltage_v(&self) -> f64;
+    /// The device's frames define t_k: the loop does not pace itself (`plant.clock`).
+    fn paced_by_device(&self) -> bool {
+        false
+    }
+    /// The end of the run: the valve to its safe state for good (a bridge's last frame).
+    fn shutdown(&mut self) {}
+    /// The backend's counters for the end-of-run log line, if it has any.
+    fn report(&self) -> Option<String> {
+        None
+    }
 }
 
-impl ClockTask for PlantCycle {
-    fn sample(&mut self, k: u64) -> SensorSample {
+impl<Io: PlantIo> ClockTask for PlantCycle<Io> {
+    fn sample(&mut self, k: u64) -> Option<SensorSample> {
         PlantCycle::sample(self, k)
+    }
+    fn paced_by_device(&self) -> bool {
+        self.io().paced_by_device()
+    }
+    fn shutdown(&mut self) {
+        self.io_mut().shutdown()
+    }
+    fn report(&self) -> Option<String> {
+        self.io().report()
     }
     fn first_segment(&mut self) {
         PlantCycle::first_segment(self)
@@ -110,6 +130,9 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
     if !barrier.wait(node, &waker, peers)? {
         return Ok(EndReason::Interrupted);
     }
+    // every peer's run watch exists now: hand them the plant's Ready (its pid, for the
+    // liveness probe of a silence) from the history
+    node.refresh_ready();
     // every port of the run exists now: no publisher may have missed a subscriber
     // (best effort: a service whose subscriber slots are all taken cannot be probed)
     let d = &node.domain;
@@ -162,7 +185,8 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
     announce(RunPhase::Running, EndReason::None, ticks, 0, 0.0)?;
 
     let mut clock = MonotonicClock;
-    if !lockstep {
+    let device_clock = !lockstep && task.paced_by_device();
+    if !lockstep && !device_clock {
         // Pre-roll: empty slots on the real schedule up to t0, each waking every service and
         // waiting for the controller's answer, with a throw-away step: at tick 0 every
         // process is already in its periodic rhythm with warm caches.
@@ -190,9 +214,47 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
             reason = EndReason::Interrupted;
             break;
         }
-        let (deadline, wake) = if lockstep { (0, monotonic_ns()) } else { pacer.wait_for(&mut clock, k) };
-        let mut sample = task.sample(k);
+        // an external device clock: its frame k (read in `sample`) is t_k
+        let (mut deadline, mut wake) =
+            if lockstep || device_clock { (0, monotonic_ns()) } else { pacer.wait_for(&mut clock, k) };
+        let Some(mut sample) = task.sample(k) else {
+            // no reading for tick k (a bridge's lost frame, or its device lost): nothing to
+            // answer; the valve holds (or goes safe) and the tick counts as the plant's miss
+            let c0 = monotonic_ns();
+            task.first_segment();
+            let r = task.complete(&Arrival::Missed { plant_late: true });
+            let compute = monotonic_ns() - c0;
+            let stamps = (deadline, wake, 0, compute);
+            let sent = publish_tick(&state, &telemetry, &r, stamps, task.misses());
+            done = k + 1;
+            let due_followers = schedule.after_tick(k, monotonic_ns());
+            if due_followers.trajectory {
+                followers[0].notify();
+            }
+            if due_followers.logger {
+                followers[1].notify();
+            }
+            if let Some(end) = r.end {
+                let detail = FaultDetail::from_wire(r.state.fault_detail).unwrap_or(FaultDetail::None);
+                tracing::error!(
+                    "plant: fault at tick {k}: {}; valve forced to 0 V ({})",
+                    detail.describe(),
+                    end.describe()
+                );
+                reason = end;
+                break;
+            }
+            if let Err(e) = sent {
+                tracing::error!("plant: {e} at tick {k}: ending the run");
+                reason = EndReason::DeadPeer;
+                break;
+            }
+            continue;
+        };
         let published = monotonic_ns();
+        if device_clock {
+            (deadline, wake) = (published, published);
+        }
         sample.published_mono_ns = published;
         // a send that fails at run time (a subscriber died inside a blocked lossless send)
         // must not skip the safe state: it ends the run like a dead peer
@@ -261,19 +323,7 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         let c1 = monotonic_ns();
         let r = task.complete(&arrival);
         compute += monotonic_ns() - c1;
-        let sent = state.publish(r.state).and_then(|()| {
-            telemetry.publish(Telemetry {
-                tick: k,
-                service: ServiceId::Plant as u32,
-                status: r.state.status,
-                deadline_mono_ns: deadline,
-                wake_mono_ns: wake,
-                peer_mono_ns: received_at,
-                done_mono_ns: monotonic_ns(),
-                compute_ns: compute,
-                misses_total: task.misses(),
-            })
-        });
+        let sent = publish_tick(&state, &telemetry, &r, (deadline, wake, received_at, compute), task.misses());
         done = k + 1;
         if let Err(e) = sent {
             tracing::error!("plant: {e} at tick {k}: ending the run");
@@ -297,6 +347,10 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
     }
 
     // Last act: the valve to its safe state (0 V), announced with the end of the run.
+    task.shutdown();
+    if let Some(r) = task.report() {
+        tracing::info!("plant: {r}");
+    }
     node.report(done.saturating_sub(1), usage_start);
     announce(RunPhase::Finished, reason, done, task.misses(), task.safe_voltage_v())?;
     tracing::info!("plant: {} after {done} ticks, {} deadline misses; valve at 0 V", reason.describe(), task.misses());
@@ -309,6 +363,29 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         std::thread::sleep(Duration::from_millis(5));
     }
     Ok(reason)
+}
+
+/// The plant's record of a completed tick: its state, then its telemetry (deadline, wake,
+/// command received, compute), in that order.
+fn publish_tick(
+    state: &Outbox<PlantState>,
+    telemetry: &Outbox<Telemetry>,
+    r: &TickResult,
+    (deadline, wake, received_at, compute): (u64, u64, u64, u64),
+    misses: u64,
+) -> Result<(), hil_interfaces::Error> {
+    state.publish(r.state)?;
+    telemetry.publish(Telemetry {
+        tick: r.state.tick,
+        service: ServiceId::Plant as u32,
+        status: r.state.status,
+        deadline_mono_ns: deadline,
+        wake_mono_ns: wake,
+        peer_mono_ns: received_at,
+        done_mono_ns: monotonic_ns(),
+        compute_ns: compute,
+        misses_total: misses,
+    })
 }
 
 /// Command k: until `due`, or until a stop signal. Older commands are late answers to ticks

@@ -19,10 +19,12 @@
 mod args;
 mod clock;
 mod followers;
+mod silence;
 
 pub use args::*;
 pub use clock::*;
 pub use followers::*;
+pub use silence::*;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -229,17 +231,32 @@ pub struct RunWatch {
     pub running: Option<RunStatus>,
     /// The FINISHED announcement, once seen.
     pub finished: Option<RunStatus>,
+    /// The plant's process id, from its [`Ready`] (for the liveness probe of a silence).
+    pub plant_pid: Option<u32>,
+    ready: Inbox<Ready>,
 }
 
 impl RunWatch {
     /// Subscribes (with history: a late joiner sees the current phase).
     pub fn new(domain: &Domain) -> Result<Self, Error> {
-        Ok(Self { inbox: domain.subscriber(&topic::RUN_STATUS, 4)?, running: None, finished: None })
+        Ok(Self {
+            inbox: domain.subscriber(&topic::RUN_STATUS, 4)?,
+            running: None,
+            finished: None,
+            plant_pid: None,
+            ready: domain.subscriber(&topic::READY, 4)?,
+        })
     }
 
     /// Takes new announcements; `true` when RUNNING was seen for the first time.
     pub fn poll(&mut self) -> Result<bool, Error> {
         let was_running = self.running.is_some();
+        let pid = &mut self.plant_pid;
+        self.ready.drain(|r| {
+            if r.service == ServiceId::Plant as u32 {
+                *pid = Some(r.pid);
+            }
+        })?;
         let (running, finished) = (&mut self.running, &mut self.finished);
         self.inbox.drain(|st| match st.phase() {
             Some(RunPhase::Running) => *running = Some(st),
@@ -337,7 +354,9 @@ pub trait Woken {
 /// run status, announces [`Ready`], and runs until the task is done. Before RUNNING it
 /// gives up after `timing.startup_timeout_ms` naming the plant; once running, a plant that
 /// gives no sign of life (a tick or a pre-roll slot) for `timing.plant_silence_ms` in real
-/// time, `timing.watchdog_ms` + 0.5 s in lockstep, is dead (killed, or stopped).
+/// time, `timing.watchdog_ms` + 0.5 s in lockstep, is dead (killed, or stopped); a
+/// wake-up of this service's own that came late by half that limit (a host stall) restarts
+/// the count instead ([`PlantSilence`]).
 pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Result<Ended, Error> {
     let mut run = RunWatch::new(&node.domain)?;
     node.ready()?;
@@ -349,7 +368,9 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
         Mode::Lockstep => (t.watchdog_ms as u64 + 500) * 1_000_000,
     };
     let started = monotonic_ns();
-    let mut last_tick = started;
+    let mut silence = PlantSilence::new(silence_ns, started);
+    // blocked no longer than the judge needs to tell its own stall from the plant's silence
+    let poll = task.poll_interval().min(Duration::from_nanos(silence.poll_ns()));
     loop {
         let wakes = match task.wait_plan(&run) {
             WaitPlan::SpinWindow { open_ns, close_ns } if run.running.is_some() => {
@@ -384,7 +405,7 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
                     }
                     if monotonic_ns() >= until_ns {
                         // nothing within the spin: block as usual
-                        break waker.wait(task.poll_interval());
+                        break waker.wait(poll);
                     }
                 }
             }
@@ -393,16 +414,14 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
                 node.refresh_ready();
                 waker.wait(Duration::from_millis(2))
             }
-            _ => waker.wait(task.poll_interval()),
+            _ => waker.wait(poll),
         };
         let now = monotonic_ns();
         if run.poll()? {
             task.warm();
-            last_tick = now;
+            silence.restart(now);
         }
-        if wakes.contains(WakeReason::Tick) || wakes.contains(WakeReason::Preroll) {
-            last_tick = now;
-        }
+        let heard = wakes.contains(WakeReason::Tick) || wakes.contains(WakeReason::Preroll);
         let cx = Cx { now_ns: now, wakes, run: &run, stopping: node.stopping() };
         let flow = task.on_wake(&cx)?;
         if flow == Flow::Done {
@@ -415,10 +434,40 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
                 waiting_for: "the plant to announce RUNNING".into(),
             });
         }
-        if run.running.is_some() && run.finished.is_none() && now - last_tick > silence_ns {
-            let silence_ms = (now - last_tick) / 1_000_000;
-            tracing::error!("{}: no tick from the plant for {silence_ms} ms: the plant is dead", node.id.name());
-            return Ok(Ended::PlantSilent { silence_ms });
+        let silent = silence.judge(now, heard).filter(|_| run.running.is_some() && run.finished.is_none());
+        // past the limit, ask the host: a plant whose process still runs is starved, not dead
+        let liveness = silent.map(|_| run.plant_pid.map_or(Liveness::Unknown, process_liveness));
+        if let (Some(silent_ns), Some(l)) = (silent, liveness) {
+            if silence_is_death(silent_ns, silence_ns, l) {
+                let silence_ms = silent_ns / 1_000_000;
+                let why = match l {
+                    Liveness::Alive => "its process still runs: hung, or starved of CPU",
+                    Liveness::Gone => "its process is gone",
+                    Liveness::Stopped => "its process is stopped",
+                    Liveness::Unknown => "its process is not known",
+                };
+                tracing::error!(
+                    "{}: no tick from the plant for {silence_ms} ms ({why}): the plant is dead",
+                    node.id.name()
+                );
+                return Ok(Ended::PlantSilent { silence_ms });
+            }
         }
+    }
+}
+
+/// The state of process `pid` on this host, from `/proc/<pid>/stat` (iceoryx2 runs on one
+/// host, so the plant's pid from its [`Ready`] is ours to look up).
+pub fn process_liveness(pid: u32) -> Liveness {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // the state is the first field after the command name's closing parenthesis
+        Ok(stat) => match stat.rsplit_once(')').and_then(|(_, rest)| rest.split_whitespace().next()) {
+            Some("Z" | "X" | "x") => Liveness::Gone,
+            Some("T" | "t") => Liveness::Stopped,
+            Some(_) => Liveness::Alive,
+            None => Liveness::Unknown,
+        },
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Liveness::Gone,
+        Err(_) => Liveness::Unknown,
     }
 }

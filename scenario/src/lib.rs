@@ -451,6 +451,12 @@ impl Scenario {
         let mut e = Vec::new();
         self.plant.validate(&self.model, &mut e);
         self.plant.validate_step(self.timing.period_s(), self.timing.io_delay_s(), &mut e);
+        if self.plant.clock == hil_plant::ClockSource::External && self.run.mode == Mode::Lockstep {
+            e.push(RangeError {
+                key: "clock".into(),
+                message: "\"external\" is allowed only with run.mode = \"realtime\" (in lockstep the bridge steps the device)".into(),
+            });
+        }
         section("plant", e);
         let mut e = Vec::new();
         self.uncertainty.validate(&mut e);

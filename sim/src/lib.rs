@@ -121,7 +121,7 @@ impl Sim {
     /// Runs tick k: sample, control, apply over the period — the processes' order.
     pub fn step(&mut self) -> SimTick {
         let k = self.tick;
-        let sensor = self.plant.sample(k);
+        let sensor = self.plant.sample(k).expect("the emulated plant always has a reading");
         let x = self.generator.sample(k);
         self.controller.on_setpoint(self.plan.setpoint(k, &x, self.period_ns));
         self.controller.on_sensor(sensor, 0);

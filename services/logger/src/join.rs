@@ -28,6 +28,11 @@ pub enum Sample {
     Status(RunStatus),
     /// A service's end-of-loop report.
     Info(ServiceInfo),
+    /// The logger itself took the plant for dead: no tick for `silence_ms`.
+    PlantSilent {
+        /// How long the plant had been silent.
+        silence_ms: u64,
+    },
 }
 
 /// The per-tick topics a row joins.
@@ -98,7 +103,7 @@ impl Tick {
             Sample::Command(x) => self.command = Some(x),
             Sample::State(x) => self.state = Some(x),
             Sample::Telemetry(x) => self.plant_tm = Some(x),
-            Sample::Status(_) | Sample::Info(_) => {}
+            Sample::Status(_) | Sample::Info(_) | Sample::PlantSilent { .. } => {}
         }
     }
 

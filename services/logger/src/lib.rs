@@ -24,5 +24,7 @@ pub use rebuild::{rebuild, PARTIAL};
 pub use record::{LoggerProcess, Record, RecordSpec};
 pub use run_stats::RunStats;
 pub use stats::{LatencyStats, Percentiles, RunLength, SequenceTracker, Tracking, TrackingIndices};
-pub use summary::{end_reason_name, SampleCounts, ServiceReport, Summary, TimingSummary, TopicCounts, TrackingSummary};
+pub use summary::{
+    end_reason_name, Failure, SampleCounts, ServiceReport, Summary, TimingSummary, TopicCounts, TrackingSummary,
+};
 pub use ticks_csv::{RowSink, TicksCsv, TicksRow, TICKS_CSV};

@@ -349,7 +349,7 @@ impl<W: Write> McapRecorder<W> {
                 let at = if x.phase() == Some(RunPhase::Finished) { kt(x.ticks) } else { 0 };
                 (5, at, now_mono_ns)
             }
-            Sample::Info(_) => return Ok(()),
+            Sample::Info(_) | Sample::PlantSilent { .. } => return Ok(()),
         };
         self.put(channel, log_time, publish_time)
     }

@@ -54,6 +54,7 @@ pub fn rebuild<R: Read>(csv: R, spec: &RecordSpec, mut rows: impl FnMut(&TicksRo
         ticks,
         ticks_planned: spec.ticks_planned,
         end_reason: PARTIAL.into(),
+        failure: None,
         final_valve_voltage_v: None,
         tracking: stats.tracking(),
         timing: stats.timing(0),

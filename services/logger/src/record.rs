@@ -1,13 +1,13 @@
 //! The record of a run: samples in, rows out to a [`RowSink`] as soon as they are final,
 //! statistics accumulated on the way, the [`Summary`] at the end. Nothing grows with the
 //! length of the run but what the sink keeps, so a sink may stream and flush at will.
-use hil_interfaces::{RunPhase, RunStatus, ServiceId, ServiceInfo};
+use hil_interfaces::{EndReason, RunPhase, RunStatus, ServiceId, ServiceInfo};
 
 use crate::error::RecordError;
 use crate::join::{Join, Sample, TickTopic};
 use crate::run_stats::RunStats;
 use crate::stats::SequenceTracker;
-use crate::summary::{end_reason_name, SampleCounts, ServiceReport, Summary, TopicCounts};
+use crate::summary::{end_reason_name, Failure, SampleCounts, ServiceReport, Summary, TopicCounts};
 use crate::ticks_csv::{RowSink, TicksRow};
 
 /// What a record needs to know of its scenario.
@@ -69,6 +69,7 @@ pub struct Record<S: RowSink> {
     rows: u64,
     last_wake: Option<u64>,
     last_row: Option<TicksRow>,
+    plant_silent_ms: Option<u64>,
 }
 
 impl<S: RowSink> Record<S> {
@@ -85,6 +86,7 @@ impl<S: RowSink> Record<S> {
             rows: 0,
             last_wake: None,
             last_row: None,
+            plant_silent_ms: None,
         }
     }
 
@@ -98,6 +100,7 @@ impl<S: RowSink> Record<S> {
                 }
                 Sample::Info(x) => self.infos.push(x),
                 Sample::Status(x) if x.phase() == Some(RunPhase::Finished) => self.finished = Some(x),
+                Sample::PlantSilent { silence_ms } => self.plant_silent_ms = Some(silence_ms),
                 _ => {}
             }
         }
@@ -180,7 +183,19 @@ impl<S: RowSink> Record<S> {
             mode: self.spec.mode().into(),
             ticks,
             ticks_planned: self.spec.ticks_planned,
-            end_reason: end_reason_name(self.finished.map(|f| f.reason)).into(),
+            // without the plant's end of run, what the logger itself saw, if anything
+            end_reason: match (self.finished, self.plant_silent_ms) {
+                (None, Some(_)) => EndReason::DeadPeer.key(),
+                (f, _) => end_reason_name(f.map(|f| f.reason)),
+            }
+            .into(),
+            failure: self.plant_silent_ms.filter(|_| self.finished.is_none()).map(|ms| Failure {
+                process: "plant".into(),
+                how: format!(
+                    "published nothing for {ms} ms after tick {} (the logger took it for dead)",
+                    ticks.saturating_sub(1)
+                ),
+            }),
             final_valve_voltage_v: self.finished.map(|f| f.valve_voltage_v),
             tracking: self.stats.tracking(),
             timing: self.stats.timing(ticks),
@@ -373,6 +388,25 @@ mod tests {
         assert_eq!(summary.timing.max_consecutive_misses, 2);
         assert_eq!(summary.ticks, 4);
         assert_eq!(summary.end_reason, "unknown", "no FINISHED status");
+    }
+
+    #[test]
+    fn a_plant_the_logger_found_silent_is_named_as_the_failure_and_a_dead_peer() {
+        let mut order = vec![setpoint(0), setpoint(1), sensor(0), command(0)];
+        order.extend(state(0, false));
+        order.push(sensor(1));
+        order.extend(state(1, false));
+        order.push(Sample::PlantSilent { silence_ms: 61 });
+        let (summary, _) = run(spec(4, false), TicksCsv::new(Vec::new()), order.clone());
+        assert_eq!((summary.ticks, summary.end_reason.as_str()), (2, "dead_peer"));
+        let f = summary.failure.expect("named");
+        assert_eq!(f.process, "plant");
+        assert!(f.how.contains("61 ms after tick 1"), "{}", f.how);
+        assert_eq!(summary.final_valve_voltage_v, None, "the logger cannot know the valve");
+        // the plant's own end of run, when it came after all, is what the summary says
+        order.push(finished(2));
+        let (summary, _) = run(spec(4, false), TicksCsv::new(Vec::new()), order);
+        assert_eq!((summary.end_reason.as_str(), summary.failure), ("completed", None));
     }
 
     #[test]

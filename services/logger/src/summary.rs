@@ -83,6 +83,16 @@ pub struct TimingSummary {
     pub ticks_per_s: Option<f64>,
 }
 
+/// Why a run did not end as planned: which process, and how (the launcher's view of its
+/// children, or the logger's own when it took the plant for dead).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Failure {
+    /// `plant`, `controller`, `trajectory` or `logger`.
+    pub process: String,
+    /// e.g. `killed by signal 9 (SIGKILL)`, `exited with code 1`, or what the logger saw.
+    pub how: String,
+}
+
 /// Contents of `summary.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
@@ -107,6 +117,10 @@ pub struct Summary {
     pub samples: SampleCounts,
     /// What each service was granted and what its tick loop cost.
     pub services: Vec<ServiceReport>,
+    /// The process that failed and how, when the run did not end as planned: the logger's
+    /// own observation (a silent plant), replaced by the launcher's when it saw a child die.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failure: Option<Failure>,
 }
 
 /// One service's end-of-run report.

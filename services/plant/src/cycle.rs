@@ -7,9 +7,9 @@ use hil_interfaces::{plant_status, sensor_status, Command, EndReason, FaultDetai
 use hil_model::CylinderParams;
 
 use crate::envelope::{Envelope, SafetyParams};
+use crate::io::{PlantIo, Read, SimIo};
 use crate::params::{PlantParams, SensorParams, UncertaintyParams};
-use crate::physics::{Plant, StateVec};
-use crate::sensor::Sensors;
+use crate::physics::StateVec;
 
 /// How command k turned out.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -166,14 +166,15 @@ pub struct TickResult {
     pub end: Option<EndReason>,
 }
 
-/// The emulated plant's side of one tick, in the order the timing contract prescribes.
+/// The clock owner's side of one tick, in the order the timing contract prescribes, over
+/// an I/O backend: the emulated plant ([`SimIo`], the default) or a DAQ bridge.
 #[derive(Debug, Clone)]
-pub struct PlantCycle {
-    plant: Plant,
-    sensors: Sensors,
+pub struct PlantCycle<Io: PlantIo = SimIo> {
+    io: Io,
     rules: MissRules,
     envelope: Envelope,
     breach: Option<FaultDetail>,
+    io_fault: bool,
     cfg: CycleConfig,
     period_ns: u64,
     u_prev: f64,
@@ -181,8 +182,8 @@ pub struct PlantCycle {
     at_sample: (StateVec, u32),
 }
 
-impl PlantCycle {
-    /// The plant at rest at tick 0.
+impl PlantCycle<SimIo> {
+    /// The emulated plant at rest at tick 0.
     pub fn new(
         model: &CylinderParams,
         plant: &PlantParams,
@@ -190,12 +191,26 @@ impl PlantCycle {
         sensor: &SensorParams,
         cfg: CycleConfig,
     ) -> Self {
+        let io = SimIo::new(model, plant, uncertainty, sensor, cfg.period_s, cfg.io_delay_s);
+        Self::with_io(io, plant.valve_limit_v, &uncertainty.true_cylinder(model), cfg)
+    }
+
+    /// The emulated plant.
+    pub fn plant(&self) -> &crate::Plant {
+        self.io.plant()
+    }
+}
+
+impl<Io: PlantIo> PlantCycle<Io> {
+    /// The cycle over `io`: `valve_limit_v` is the valve's range, `cylinder` the one the
+    /// envelope's pressure limits come from (P_r, P_s).
+    pub fn with_io(io: Io, valve_limit_v: f64, cylinder: &CylinderParams, cfg: CycleConfig) -> Self {
         Self {
-            plant: Plant::new(model, plant, uncertainty),
-            sensors: Sensors::new(sensor),
-            rules: MissRules::new(cfg.lockstep, cfg.max_consecutive_misses, plant.valve_limit_v),
-            envelope: Envelope::new(&cfg.safety, &uncertainty.true_cylinder(model), cfg.period_s),
+            io,
+            rules: MissRules::new(cfg.lockstep, cfg.max_consecutive_misses, valve_limit_v),
+            envelope: Envelope::new(&cfg.safety, cylinder, cfg.period_s),
             breach: None,
+            io_fault: false,
             period_ns: (cfg.period_s * 1e9).round() as u64,
             cfg,
             u_prev: 0.0,
@@ -204,15 +219,31 @@ impl PlantCycle {
         }
     }
 
-    /// t_k: reads the sensors for tick `k`. `published_mono_ns` is left 0 for the caller.
-    pub fn sample(&mut self, k: u64) -> SensorSample {
-        let x = self.plant.state();
-        let mut r = self.sensors.read(&x);
+    /// t_k: reads the sensors for tick `k`; `None` when the backend has no reading for it
+    /// (the tick is then completed as a miss of the plant's own, or the backend's fault).
+    /// `published_mono_ns` is left 0 for the caller.
+    pub fn sample(&mut self, k: u64) -> Option<SensorSample> {
+        self.tick = k;
+        let s = match self.io.read(k) {
+            Read::Sampled(s) => s,
+            Read::Missing => {
+                self.at_sample.1 = plant_status::NO_READING;
+                self.breach = None;
+                return None;
+            }
+            Read::Fault(detail) => {
+                self.at_sample.1 = plant_status::NO_READING;
+                self.breach = Some(detail);
+                self.io_fault = true;
+                return None;
+            }
+        };
+        let mut r = s.reading;
         if self.cfg.sensor_nan_at_tick == Some(k) {
             r.position_m = f64::NAN;
         }
-        let stop = self.plant.end_stop();
-        self.tick = k;
+        let stop = s.end_stop;
+        let x = s.truth.unwrap_or([r.position_m, r.velocity_m_per_s.unwrap_or(f64::NAN), r.p1_pa, r.p2_pa]);
         self.at_sample = (x, plant_status::of_end_stop(stop));
         let mut status = sensor_status::of_end_stop(stop);
         if r.velocity_m_per_s.is_some() {
@@ -232,12 +263,12 @@ impl PlantCycle {
         // a non-finite reading goes to the controller (which answers 0 V, flagged) and ends
         // the run as non-finite; every other breach ends it here, at this tick
         self.breach = self.envelope.check(&sample, self.u_prev);
-        sample
+        Some(sample)
     }
 
     /// [t_k, t_k + τ_io): command k−1 still acts.
     pub fn first_segment(&mut self) {
-        self.plant.tick_first_segment(self.u_prev, self.cfg.period_s, self.cfg.io_delay_s);
+        self.io.hold(self.u_prev);
     }
 
     /// Judges command k, integrates [t_k + τ_io, t_(k+1)) with what was decided and reports
@@ -245,18 +276,19 @@ impl PlantCycle {
     /// the step, is a fault too.
     pub fn complete(&mut self, arrival: &Arrival) -> TickResult {
         let (mut verdict, mut status) = self.rules.judge(arrival);
-        if let Some(b) = self.breach.filter(|_| !matches!(verdict, Verdict::Fault(_))) {
+        // a lost device is the cause, whatever the miss rules make of the missing tick
+        if let Some(b) = self.breach.filter(|_| self.io_fault || !matches!(verdict, Verdict::Fault(_))) {
             verdict = Verdict::Fault(b);
             status |= plant_status::FAULT;
         }
         status |= self.at_sample.1;
         let (u_k, mut detail) = match verdict {
-            Verdict::Apply(u) => (self.plant.saturate(u), None),
+            Verdict::Apply(u) => (self.io.saturate(u), None),
             Verdict::Hold => (self.u_prev, None),
-            Verdict::Fault(detail) => (self.plant.safe_voltage_v(), Some(detail)),
+            Verdict::Fault(detail) => (self.io.safe_voltage_v(), Some(detail)),
         };
-        self.plant.tick_second_segment(u_k, self.cfg.period_s, self.cfg.io_delay_s);
-        if !self.plant.is_finite() {
+        self.io.apply(self.tick, u_k);
+        if !self.io.is_finite() {
             status |= plant_status::FAULT;
             detail = detail.or(Some(FaultDetail::PlantNonFinite));
         }
@@ -279,11 +311,9 @@ impl PlantCycle {
         }
     }
 
-    /// A throw-away step on a copy (the pre-roll's rehearsal: warm caches, no effect).
+    /// A throw-away step (the pre-roll's rehearsal: warm caches, no effect).
     pub fn rehearse(&self) {
-        let mut p = self.plant.clone();
-        p.tick(0.0, 0.0, self.cfg.period_s, self.cfg.io_delay_s);
-        std::hint::black_box(p.state());
+        self.io.rehearse();
     }
 
     /// Deadline misses so far.
@@ -293,12 +323,17 @@ impl PlantCycle {
 
     /// The valve voltage of the safe state (0 V: the spool centred).
     pub fn safe_voltage_v(&self) -> f64 {
-        self.plant.safe_voltage_v()
+        self.io.safe_voltage_v()
     }
 
-    /// The emulated plant.
-    pub fn plant(&self) -> &Plant {
-        &self.plant
+    /// The backend.
+    pub fn io(&self) -> &Io {
+        &self.io
+    }
+
+    /// The backend, mutably (its shutdown at the end of the run).
+    pub fn io_mut(&mut self) -> &mut Io {
+        &mut self.io
     }
 }
 
@@ -438,10 +473,10 @@ mod tests {
     fn the_cycle_is_the_plants_tick_with_the_held_command_on_a_miss() {
         let mut c = cycle(CFG);
         let mut reference =
-            Plant::new(&CylinderParams::default(), &PlantParams::default(), &UncertaintyParams::default());
+            crate::Plant::new(&CylinderParams::default(), &PlantParams::default(), &UncertaintyParams::default());
         let mut u_prev = 0.0;
         for k in 0..200u64 {
-            let s = c.sample(k);
+            let s = c.sample(k).unwrap();
             assert_eq!((s.tick, s.sample_time_ns), (k, k * 500_000));
             assert_eq!(s.position_m, reference.state()[0]);
             c.first_segment();
@@ -494,10 +529,10 @@ mod tests {
     #[test]
     fn an_injected_nan_reading_reaches_the_sample() {
         let mut c = cycle(CycleConfig { sensor_nan_at_tick: Some(1), ..CFG });
-        assert!(c.sample(0).position_m.is_finite());
+        assert!(c.sample(0).unwrap().position_m.is_finite());
         c.first_segment();
         c.complete(&cmd(0, 0.0, 0));
-        assert!(c.sample(1).position_m.is_nan());
+        assert!(c.sample(1).unwrap().position_m.is_nan());
     }
 
     #[test]
@@ -506,7 +541,7 @@ mod tests {
         let mut c = cycle(CFG);
         let mut end = None;
         for k in 0..2000 {
-            let s = c.sample(k);
+            let s = c.sample(k).unwrap();
             c.first_segment();
             let r = c.complete(&cmd(k, 5.0, 0));
             if let Some(e) = r.end {
@@ -533,7 +568,7 @@ mod tests {
         );
         let mut seen = false;
         for k in 0..400 {
-            let s = c.sample(k);
+            let s = c.sample(k).unwrap();
             c.first_segment();
             let r = c.complete(&cmd(k, 5.0, 0));
             let high = s.status & sensor_status::END_STOP_HIGH != 0;

@@ -131,7 +131,12 @@ fn receive(args: &Args, s: &hil_scenario::Scenario, tx: Sender<Sample>, slot: Sl
         stop_at: None,
     };
     let waker = d.waker(ServiceId::Logger)?;
-    run_woken(&mut node, &waker, &mut task)
+    let ended = run_woken(&mut node, &waker, &mut task)?;
+    if let Ended::PlantSilent { silence_ms } = ended {
+        // the record says what the logger saw: the plant's own end never came
+        let _ = task.tx.send(Sample::PlantSilent { silence_ms });
+    }
+    Ok(ended)
 }
 
 struct Task {

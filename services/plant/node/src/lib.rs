@@ -5,8 +5,11 @@ use std::process::ExitCode;
 
 use hil_interfaces::ServiceId;
 use hil_node::{run_clock_owner, run_service, Exit, Node, NodeArgs};
-use hil_plant::{CycleConfig, PlantCycle};
+use hil_plant::{CycleConfig, IoBackend, PlantCycle};
 use hil_scenario::{Mode, Scenario};
+
+pub mod device;
+pub mod udp;
 
 /// Command line of the plant process.
 #[derive(Debug, Clone, clap::Parser)]
@@ -27,7 +30,15 @@ pub fn main(args: Args) -> ExitCode {
         if !args.no_logger {
             peers.push(ServiceId::Logger);
         }
-        let reason = run_clock_owner(&mut node, &mut cycle(s), &peers)?;
+        let reason = match s.plant.io {
+            IoBackend::Sim => run_clock_owner(&mut node, &mut cycle(s), &peers)?,
+            IoBackend::Udp => {
+                let io = udp::UdpIo::open(s)
+                    .map_err(|e| hil_node::Error::Service(format!("plant.device.bind {}: {e}", s.plant.device.bind)))?;
+                let mut bridge = PlantCycle::with_io(io, s.plant.valve_limit_v, &s.model, config(s));
+                run_clock_owner(&mut node, &mut bridge, &peers)?
+            }
+        };
         if reason.is_clean() {
             Ok(Exit::Clean)
         } else {
@@ -39,13 +50,17 @@ pub fn main(args: Args) -> ExitCode {
 
 /// The emulated plant of a scenario.
 pub fn cycle(s: &Scenario) -> PlantCycle {
-    let cfg = CycleConfig {
+    PlantCycle::new(&s.model, &s.plant, &s.uncertainty, &s.sensor, config(s))
+}
+
+/// The timing and fault settings of a scenario's clock owner, whatever its I/O.
+pub fn config(s: &Scenario) -> CycleConfig {
+    CycleConfig {
         period_s: s.timing.period_s(),
         io_delay_s: s.timing.io_delay_s(),
         lockstep: s.run.mode == Mode::Lockstep,
         max_consecutive_misses: s.timing.max_consecutive_misses,
         sensor_nan_at_tick: s.faults.sensor_nan_at_tick,
         safety: s.safety,
-    };
-    PlantCycle::new(&s.model, &s.plant, &s.uncertainty, &s.sensor, cfg)
+    }
 }

@@ -1,0 +1,362 @@
+//! `hil device`: an emulated I/O device that speaks `hil_interfaces::device` on UDP — the
+//! plant's cylinder physics ([`DeviceCore`]) behind a socket — with seeded network faults,
+//! so that a bridge's handling of loss, delay, jitter, duplicates and reordering can be
+//! shown and tested. With `plant.clock = "external"` it owns the clock: it samples at T on
+//! its own absolute-deadline timer from the first trigger on; otherwise every trigger
+//! samples. It answers the address the bridge's frames come from.
+//!
+//! Its own watchdog: once started, no frame from the bridge for `plant.device_timeout_ms`
+//! and it drives its valve to 0 V and exits (code 3). A `SAFE` command (the bridge's last
+//! frame) puts it at 0 V; it exits 200 ms later, or on SIGTERM/SIGINT/SIGHUP.
+use std::net::{SocketAddr, UdpSocket};
+use std::process::ExitCode;
+
+use hil_interfaces::device::*;
+use hil_plant::{ClockSource, DeviceCore, NetFaultParams};
+use hil_runtime::{monotonic_ns, shutdown_flag, Pacer};
+use hil_scenario::{Mode, Scenario};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Command line of `hil device`.
+#[derive(Debug, Clone, clap::Parser)]
+#[command(name = "hil-device", about = "Emulated I/O device (cylinder physics behind UDP) for the DAQ bridge")]
+pub struct Args {
+    #[command(flatten)]
+    pub scenario: hil_node::ScenarioArgs,
+    /// Address to listen on (default: the scenario's plant.device.addr).
+    #[arg(long)]
+    pub listen: Option<SocketAddr>,
+    /// Share of datagrams lost, each way (0 ..= 1) [plant.device.faults.loss].
+    #[arg(long)]
+    pub loss: Option<f64>,
+    /// Delay added to every sensor frame, µs [plant.device.faults.delay_us].
+    #[arg(long)]
+    pub delay_us: Option<u64>,
+    /// Uniform random extra delay 0 ..= this, µs [plant.device.faults.jitter_us].
+    #[arg(long)]
+    pub jitter_us: Option<u64>,
+    /// Share of sensor frames sent twice (0 ..= 1) [plant.device.faults.duplicate].
+    #[arg(long)]
+    pub duplicate: Option<f64>,
+    /// Share of sensor frames held back and sent after the next one (0 ..= 1)
+    /// [plant.device.faults.reorder].
+    #[arg(long)]
+    pub reorder: Option<f64>,
+    /// Seed of the fault generator [plant.device.faults.seed].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Fault: stop sending after this tick (the device falls silent)
+    /// [plant.device.faults.silent_after_tick].
+    #[arg(long)]
+    pub silent_after: Option<u64>,
+}
+
+impl Args {
+    /// The scenario's faults with the command line's overrides.
+    pub fn faults(&self, s: &Scenario) -> NetFaultParams {
+        let f = s.plant.device.faults;
+        NetFaultParams {
+            loss: self.loss.unwrap_or(f.loss),
+            delay_us: self.delay_us.unwrap_or(f.delay_us),
+            jitter_us: self.jitter_us.unwrap_or(f.jitter_us),
+            duplicate: self.duplicate.unwrap_or(f.duplicate),
+            reorder: self.reorder.unwrap_or(f.reorder),
+            seed: self.seed.unwrap_or(f.seed),
+            silent_after_tick: self.silent_after.or(f.silent_after_tick),
+        }
+    }
+}
+
+/// What the network does to one datagram. Pure and seeded.
+#[derive(Debug, Clone)]
+pub struct NetFaults {
+    rng: ChaCha8Rng,
+    loss: f64,
+    delay_ns: u64,
+    jitter_ns: u64,
+    duplicate: f64,
+    reorder: f64,
+}
+
+/// The fate of one outgoing datagram.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fate {
+    /// Lost.
+    Lost,
+    /// Sent after `delay_ns`; `twice`: a duplicate follows; `held`: sent only after the next.
+    Sent {
+        /// Delay.
+        delay_ns: u64,
+        /// A second copy.
+        twice: bool,
+        /// Reordered behind the next datagram.
+        held: bool,
+    },
+}
+
+impl NetFaults {
+    /// Faults of the command line; refuses shares outside 0 ..= 1, naming the option.
+    pub fn new(a: &NetFaultParams) -> Result<Self, String> {
+        for (name, p) in [("--loss", a.loss), ("--duplicate", a.duplicate), ("--reorder", a.reorder)] {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(format!("{name} {p} is out of range: allowed 0 ..= 1"));
+            }
+        }
+        Ok(Self {
+            rng: ChaCha8Rng::seed_from_u64(a.seed),
+            loss: a.loss,
+            delay_ns: a.delay_us * 1000,
+            jitter_ns: a.jitter_us * 1000,
+            duplicate: a.duplicate,
+            reorder: a.reorder,
+        })
+    }
+
+    /// Whether an incoming datagram is lost.
+    pub fn lose_incoming(&mut self) -> bool {
+        self.loss > 0.0 && self.rng.gen_bool(self.loss)
+    }
+
+    /// The fate of an outgoing one.
+    pub fn outgoing(&mut self) -> Fate {
+        if self.loss > 0.0 && self.rng.gen_bool(self.loss) {
+            return Fate::Lost;
+        }
+        let jitter = if self.jitter_ns > 0 { self.rng.gen_range(0..=self.jitter_ns) } else { 0 };
+        Fate::Sent {
+            delay_ns: self.delay_ns + jitter,
+            twice: self.duplicate > 0.0 && self.rng.gen_bool(self.duplicate),
+            held: self.reorder > 0.0 && self.rng.gen_bool(self.reorder),
+        }
+    }
+}
+
+/// Datagrams waiting for their time (delay, jitter, reordering).
+struct Outgoing {
+    queue: Vec<(u64, [u8; SENSOR_FRAME_BYTES])>,
+    held: Option<[u8; SENSOR_FRAME_BYTES]>,
+}
+
+impl Outgoing {
+    fn push(&mut self, faults: &mut NetFaults, frame: [u8; SENSOR_FRAME_BYTES], now: u64) {
+        match faults.outgoing() {
+            Fate::Lost => {}
+            Fate::Sent { delay_ns, twice, held } => {
+                if held && self.held.is_none() {
+                    self.held = Some(frame);
+                    return;
+                }
+                self.queue.push((now + delay_ns, frame));
+                if twice {
+                    self.queue.push((now + delay_ns + 20_000, frame));
+                }
+                // a held frame goes right behind the next one
+                if let Some(h) = self.held.take() {
+                    self.queue.push((now + delay_ns + 1, h));
+                }
+            }
+        }
+    }
+
+    fn send_due(&mut self, sock: &UdpSocket, to: SocketAddr, now: u64) {
+        self.queue.sort_by_key(|(t, _)| *t);
+        let due = self.queue.iter().take_while(|(t, _)| *t <= now).count();
+        for (_, f) in self.queue.drain(..due) {
+            let _ = sock.send_to(&f, to);
+        }
+    }
+
+    fn next_due(&self) -> Option<u64> {
+        self.queue.iter().map(|(t, _)| *t).min()
+    }
+}
+
+/// Entry point of `hil device`.
+pub fn main(args: Args) -> ExitCode {
+    let s = match args.scenario.load() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: device: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let wanted = args.faults(&s);
+    let mut faults = match NetFaults::new(&wanted) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("error: device: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let listen = args.listen.unwrap_or(s.plant.device.addr);
+    let sock = match UdpSocket::bind(listen).and_then(|s| s.set_nonblocking(true).map(|()| s)) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: device: cannot listen on {listen} (plant.device.addr): {e}");
+            return ExitCode::from(1);
+        }
+    };
+    match serve(&s, &sock, &mut faults, wanted.silent_after_tick) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: device: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn serve(
+    s: &Scenario,
+    sock: &UdpSocket,
+    faults: &mut NetFaults,
+    silent_after: Option<u64>,
+) -> std::io::Result<ExitCode> {
+    let stop = shutdown_flag();
+    let period_ns = s.timing.period_ns();
+    let external = s.plant.clock == ClockSource::External && s.run.mode == Mode::Realtime;
+    let mut core =
+        DeviceCore::new(&s.model, &s.plant, &s.uncertainty, &s.sensor, s.timing.period_s(), s.timing.io_delay_s());
+    let timeout_ns = s.plant.device_timeout_ms as u64 * 1_000_000;
+    let mut out = Outgoing { queue: Vec::new(), held: None };
+    let mut bridge: Option<SocketAddr> = None;
+    let mut pacer: Option<Pacer> = None;
+    let mut last_heard = monotonic_ns();
+    let mut safe_since: Option<u64> = None;
+    let mut buf = [0u8; MAX_FRAME_BYTES + 1];
+    tracing::info!("device: listening on {} ({} clock)", sock.local_addr()?, if external { "own" } else { "bridge's" });
+    let send = |core: &DeviceCore, f: &SensorFrame, out: &mut Outgoing, faults: &mut NetFaults, now| {
+        let _ = core;
+        if silent_after.is_some_and(|n| f.tick > n) {
+            return;
+        }
+        let mut b = [0u8; SENSOR_FRAME_BYTES];
+        f.encode(&mut b);
+        out.push(faults, b, now);
+    };
+    loop {
+        let now = monotonic_ns();
+        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+            break;
+        }
+        if let Some(t) = safe_since {
+            if now - t > 200_000_000 {
+                break;
+            }
+        }
+        if bridge.is_some() && safe_since.is_none() && now - last_heard > timeout_ns {
+            core.go_safe();
+            tracing::error!(
+                "device: no frame from the bridge for {} ms (plant.device_timeout_ms): valve at 0 V",
+                s.plant.device_timeout_ms
+            );
+            return Ok(ExitCode::from(3));
+        }
+        if let Some(to) = bridge {
+            out.send_due(sock, to, now);
+        }
+        // external clock: tick k+1 on the own timer; until then the socket is read (a
+        // command arriving up to t_(k+1) still acts from t_k + τ_io in the emulation)
+        if let Some(p) = pacer {
+            let k = core.tick().map_or(0, |k| k + 1);
+            if now >= p.deadline_ns(k) {
+                let f = core.sample(k, now);
+                send(&core, &f, &mut out, faults, now);
+                continue;
+            }
+        }
+        let next_tick = pacer.map(|p| p.deadline_ns(core.tick().map_or(0, |k| k + 1)));
+        let until = [next_tick, out.next_due(), Some(now + 20_000_000)].into_iter().flatten().min().unwrap_or(now);
+        let wait = until.saturating_sub(monotonic_ns());
+        let (n, from) = match sock.recv_from(&mut buf) {
+            Ok(x) => x,
+            Err(_) => {
+                crate::udp::wait_readable(sock, wait.clamp(1_000, 20_000_000));
+                continue;
+            }
+        };
+        if faults.lose_incoming() {
+            continue;
+        }
+        let Ok(frame) = decode(&buf[..n]) else { continue };
+        let now = monotonic_ns();
+        last_heard = now;
+        bridge = Some(from);
+        match frame {
+            Frame::Command(c) => {
+                core.command(&c);
+                if core.is_safe() && safe_since.is_none() {
+                    safe_since = Some(now);
+                }
+            }
+            Frame::Trigger(k) if external => {
+                if pacer.is_none() && k == 0 {
+                    // start of the run: tick 0 now, then every T on the own clock
+                    pacer = Some(Pacer::new(now, period_ns));
+                    let f = core.sample(0, now);
+                    send(&core, &f, &mut out, faults, now);
+                }
+            }
+            Frame::Trigger(k) => match core.tick() {
+                // a repeated trigger (its answer was lost): the same frame again
+                Some(t) if t == k => {
+                    if let Some(f) = core.last_frame() {
+                        send(&core, &f, &mut out, faults, now);
+                    }
+                }
+                Some(t) if k < t => {}
+                _ => {
+                    let f = core.sample(k, now);
+                    send(&core, &f, &mut out, faults, now);
+                }
+            },
+            Frame::Sensor(_) => {}
+        }
+    }
+    let c = core.counters();
+    tracing::info!(
+        "device: {} samples, {} commands applied, {} periods held (command missing), {} stale and {} future commands dropped; valve at {} V",
+        c.samples,
+        c.commands,
+        c.commands_missed,
+        c.commands_stale,
+        c.commands_future,
+        core.valve_v()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[test]
+    fn the_faults_are_seeded_and_near_their_shares() {
+        let a = Args::parse_from([
+            "hil-device",
+            "--loss",
+            "0.05",
+            "--duplicate",
+            "0.1",
+            "--reorder",
+            "0.02",
+            "--jitter-us",
+            "50",
+        ]);
+        let a = a.faults(&Scenario::default());
+        let (mut f, mut g) = (NetFaults::new(&a).unwrap(), NetFaults::new(&a).unwrap());
+        let fates: Vec<Fate> = (0..20_000).map(|_| f.outgoing()).collect();
+        assert_eq!(fates, (0..20_000).map(|_| g.outgoing()).collect::<Vec<_>>(), "same seed, same faults");
+        let lost = fates.iter().filter(|f| **f == Fate::Lost).count() as f64 / 20_000.0;
+        assert!((lost - 0.05).abs() < 0.01, "{lost}");
+        let twice = fates.iter().filter(|f| matches!(f, Fate::Sent { twice: true, .. })).count() as f64 / 19_000.0;
+        assert!((twice - 0.1).abs() < 0.015, "{twice}");
+        assert!(fates.iter().all(|f| match f {
+            Fate::Sent { delay_ns, .. } => *delay_ns <= 50_000,
+            Fate::Lost => true,
+        }));
+        let bad = Args::parse_from(["hil-device", "--loss", "1.5"]).faults(&Scenario::default());
+        assert_eq!(NetFaults::new(&bad).unwrap_err(), "--loss 1.5 is out of range: allowed 0 ..= 1");
+    }
+}

@@ -1,0 +1,325 @@
+//! The DAQ bridge's settings: which I/O backend the clock owner drives (`plant.io`), who
+//! owns the clock (`plant.clock`), and `[plant.device]`: the device's address, the frame
+//! encoding and the calibration from raw counts to SI, as on the paper's rig (16-bit A/D
+//! and D/A, an incremental encoder). Pure: conversions and range checks only.
+use hil_model::{check_range, RangeError};
+use serde::{Deserialize, Serialize};
+use std::net::SocketAddr;
+
+/// `plant.io`: what the clock owner's loop reads and drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum IoBackend {
+    /// The emulated cylinder in the plant process (`crate::SimIo`).
+    #[default]
+    Sim,
+    /// A device behind UDP datagrams (`hil_interfaces::device`): `hil device`, or hardware.
+    Udp,
+}
+
+/// `plant.clock`: who defines t_k.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ClockSource {
+    /// The bridge's own absolute-deadline timer (it triggers every sample).
+    #[default]
+    Internal,
+    /// The device samples on its own clock; its frames define t_k (real time only).
+    External,
+}
+
+/// `plant.device.encoding`: what the device's sensor frames carry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Encoding {
+    /// Readings in SI units: the device calibrates.
+    #[default]
+    Si,
+    /// Raw counts: the bridge calibrates with `plant.device.calibration`.
+    Counts,
+}
+
+/// One input channel: SI = sign·gain·(count − offset). A count outside
+/// `min_count ..= max_count` is a broken channel (a saturated A/D, an encoder that
+/// jumped), refused before any value reaches the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InputChannel {
+    /// SI units per count (m/count, Pa/count), > 0.
+    pub gain: f64,
+    /// The count that reads 0 in SI.
+    pub offset: f64,
+    /// +1 or −1: the direction of the channel.
+    pub sign: f64,
+    /// Lowest valid count.
+    pub min_count: i32,
+    /// Highest valid count.
+    pub max_count: i32,
+}
+
+impl Default for InputChannel {
+    fn default() -> Self {
+        Self { gain: 1.0, offset: 0.0, sign: 1.0, min_count: i32::MIN, max_count: i32::MAX }
+    }
+}
+
+impl InputChannel {
+    /// The SI value of `count`, or `None` outside the valid counts.
+    pub fn si(&self, count: i32) -> Option<f64> {
+        (self.min_count..=self.max_count).contains(&count).then_some(self.sign * self.gain * (count as f64 - self.offset))
+    }
+
+    /// The count a converter of this calibration gives for `si` (rounded, clamped to the
+    /// valid counts): what an emulated device sends.
+    pub fn count(&self, si: f64) -> i32 {
+        let c = (si / (self.sign * self.gain) + self.offset).round();
+        if c.is_nan() {
+            return self.min_count.max(0).min(self.max_count);
+        }
+        c.clamp(self.min_count as f64, self.max_count as f64) as i32
+    }
+
+    /// One count in SI units.
+    pub fn resolution(&self) -> f64 {
+        self.gain
+    }
+
+    fn validate(&self, key: &str, max_gain: f64, errors: &mut Vec<RangeError>) {
+        check_range(errors, &format!("{key}.gain"), self.gain, 1e-12, max_gain, "SI units per count");
+        check_range(errors, &format!("{key}.offset"), self.offset, -2.2e9, 2.2e9, "counts");
+        if self.sign != 1.0 && self.sign != -1.0 {
+            errors.push(RangeError {
+                key: format!("{key}.sign"),
+                message: format!("{} is not allowed: 1 or -1", self.sign),
+            });
+        }
+        if self.min_count >= self.max_count {
+            errors.push(RangeError {
+                key: format!("{key}.min_count"),
+                message: format!("{} must be below max_count ({})", self.min_count, self.max_count),
+            });
+        }
+    }
+}
+
+/// The valve output: code = round(offset + sign·u/gain), clamped to the D/A's codes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OutputChannel {
+    /// Volts per D/A code, > 0.
+    pub gain_v_per_count: f64,
+    /// The code that outputs 0 V.
+    pub offset: f64,
+    /// +1 or −1.
+    pub sign: f64,
+    /// Lowest D/A code.
+    pub min_count: i32,
+    /// Highest D/A code.
+    pub max_count: i32,
+}
+
+impl Default for OutputChannel {
+    /// A 16-bit D/A over ±10 V, 0 V at mid-scale.
+    fn default() -> Self {
+        Self { gain_v_per_count: 20.0 / 65535.0, offset: 32767.5, sign: 1.0, min_count: 0, max_count: 65535 }
+    }
+}
+
+impl OutputChannel {
+    /// The D/A code of `u_v` (rounded, clamped).
+    pub fn code(&self, u_v: f64) -> i32 {
+        let c = (self.offset + self.sign * u_v / self.gain_v_per_count).round();
+        if c.is_nan() {
+            return self.code(0.0);
+        }
+        c.clamp(self.min_count as f64, self.max_count as f64) as i32
+    }
+
+    /// The volts a code outputs.
+    pub fn volts(&self, code: i32) -> f64 {
+        self.sign * self.gain_v_per_count * (code as f64 - self.offset)
+    }
+
+    fn validate(&self, key: &str, valve_limit_v: f64, errors: &mut Vec<RangeError>) {
+        check_range(errors, &format!("{key}.gain_v_per_count"), self.gain_v_per_count, 1e-9, 1.0, "V per code");
+        if self.sign != 1.0 && self.sign != -1.0 {
+            errors.push(RangeError {
+                key: format!("{key}.sign"),
+                message: format!("{} is not allowed: 1 or -1", self.sign),
+            });
+        }
+        if self.min_count >= self.max_count {
+            errors.push(RangeError {
+                key: format!("{key}.min_count"),
+                message: format!("{} must be below max_count ({})", self.min_count, self.max_count),
+            });
+            return;
+        }
+        // the D/A must reach the valve's range both ways, and 0 V must be a code
+        let (lo, hi) = (self.volts(self.min_count), self.volts(self.max_count));
+        let (lo, hi) = (lo.min(hi), lo.max(hi));
+        if lo > -valve_limit_v * 0.999 || hi < valve_limit_v * 0.999 {
+            errors.push(RangeError {
+                key: format!("{key}.offset"),
+                message: format!(
+                    "the D/A spans {lo:.3} ..= {hi:.3} V: allowed only a calibration that spans ±plant.valve_limit_v ({valve_limit_v} V)"
+                ),
+            });
+        }
+    }
+}
+
+/// `[plant.device.calibration]`: raw counts ↔ SI per channel.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Calibration {
+    /// Position encoder (m per count).
+    pub position: InputChannel,
+    /// P1 pressure transducer through a 16-bit A/D (Pa per code).
+    pub p1: InputChannel,
+    /// P2 likewise.
+    pub p2: InputChannel,
+    /// Valve command through a 16-bit D/A.
+    pub valve: OutputChannel,
+}
+
+impl Default for Calibration {
+    /// 0.1 µm encoder counts (±0.05 m valid), 16-bit A/D over 0 ..= 20 MPa, 16-bit D/A over
+    /// ±10 V: the paper's rig as `[sensor]` models it.
+    fn default() -> Self {
+        let adc = InputChannel { gain: 20e6 / 65535.0, offset: 0.0, sign: 1.0, min_count: 0, max_count: 65535 };
+        Self {
+            position: InputChannel { gain: 1e-7, offset: 0.0, sign: 1.0, min_count: -500_000, max_count: 500_000 },
+            p1: adc,
+            p2: adc,
+            valve: OutputChannel::default(),
+        }
+    }
+}
+
+/// `[plant.device.faults]`: seeded network faults of the emulated device (`hil device`;
+/// its command-line options override them). All off by default.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct NetFaultParams {
+    /// Share of datagrams lost, each way (0 ..= 1).
+    pub loss: f64,
+    /// Delay added to every sensor frame.
+    pub delay_us: u64,
+    /// Uniform random extra delay 0 ..= this.
+    pub jitter_us: u64,
+    /// Share of sensor frames sent twice (0 ..= 1).
+    pub duplicate: f64,
+    /// Share of sensor frames sent after the next one (0 ..= 1).
+    pub reorder: f64,
+    /// Seed (same seed, same faults).
+    pub seed: u64,
+    /// The device falls silent after this tick (a crashed device).
+    pub silent_after_tick: Option<u64>,
+}
+
+/// `[plant.device]`: where the device is and how it speaks.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DeviceParams {
+    /// The device's UDP address. On loopback, `hil run` starts the emulated device
+    /// (`hil device`) there, on a free port when the port is 0; elsewhere it is hardware.
+    pub addr: SocketAddr,
+    /// The bridge's own address (port 0: any free port).
+    pub bind: SocketAddr,
+    /// What the sensor frames carry.
+    pub encoding: Encoding,
+    /// Counts ↔ SI.
+    pub calibration: Calibration,
+    /// Internal clock and lockstep: a trigger not answered within this long is sent again
+    /// (lockstep), or the tick is a miss (real time: capped at τ_io).
+    pub retry_ms: u32,
+    /// The emulated device's network faults.
+    pub faults: NetFaultParams,
+}
+
+impl Default for DeviceParams {
+    fn default() -> Self {
+        Self {
+            addr: SocketAddr::from(([127, 0, 0, 1], 0)),
+            bind: SocketAddr::from(([127, 0, 0, 1], 0)),
+            encoding: Encoding::Si,
+            calibration: Calibration::default(),
+            retry_ms: 20,
+            faults: NetFaultParams::default(),
+        }
+    }
+}
+
+impl DeviceParams {
+    /// Range checks (keys under `device.`).
+    pub fn validate(&self, valve_limit_v: f64, errors: &mut Vec<RangeError>) {
+        let c = &self.calibration;
+        c.position.validate("device.calibration.position", 1e-2, errors);
+        c.p1.validate("device.calibration.p1", 1e6, errors);
+        c.p2.validate("device.calibration.p2", 1e6, errors);
+        c.valve.validate("device.calibration.valve", valve_limit_v, errors);
+        for (key, p) in
+            [("loss", self.faults.loss), ("duplicate", self.faults.duplicate), ("reorder", self.faults.reorder)]
+        {
+            check_range(errors, &format!("device.faults.{key}"), p, 0.0, 1.0, "(a share)");
+        }
+        if !(1..=10_000).contains(&self.retry_ms) {
+            errors.push(RangeError {
+                key: "device.retry_ms".into(),
+                message: format!("{} is out of range: allowed 1 ..= 10000 ms", self.retry_ms),
+            });
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counts_round_trip_to_within_half_a_count_and_out_of_range_counts_are_refused() {
+        let c = Calibration::default();
+        for x in [-0.0399, -1.23456e-3, 0.0, 7.77777e-5, 0.0399] {
+            let n = c.position.count(x);
+            let back = c.position.si(n).unwrap();
+            assert!((back - x).abs() <= 0.5e-7 + 1e-18, "{x} → {n} → {back}");
+        }
+        for p in [0.0, 1.0e6, 5.123e6, 19.99e6] {
+            let back = c.p1.si(c.p1.count(p)).unwrap();
+            assert!((back - p).abs() <= 0.5 * 20e6 / 65535.0 + 1e-9, "{p} → {back}");
+        }
+        assert_eq!(c.p1.count(25e6), 65535, "clamped at full scale");
+        assert_eq!(c.p1.si(65536), None);
+        assert_eq!(c.p1.si(-1), None);
+        assert_eq!(c.position.si(500_001), None);
+        // a reversed channel
+        let r = InputChannel { sign: -1.0, offset: 100.0, ..c.position };
+        assert_eq!(r.si(r.count(0.01)).map(|x| (x - 0.01).abs() < 1e-7), Some(true));
+        assert_eq!(r.count(0.0), 100);
+    }
+
+    #[test]
+    fn the_valve_dac_spans_plus_minus_10v_with_0v_at_mid_scale() {
+        let v = OutputChannel::default();
+        assert_eq!((v.code(-10.0), v.code(10.0)), (0, 65535));
+        assert_eq!(v.code(20.0), 65535);
+        assert_eq!(v.code(f64::NAN), v.code(0.0));
+        assert!(v.volts(v.code(0.0)).abs() <= 0.5 * v.gain_v_per_count);
+        for u in [-9.5, -0.001, 0.3, 4.2] {
+            assert!((v.volts(v.code(u)) - u).abs() <= 0.5 * v.gain_v_per_count + 1e-12, "{u}");
+        }
+        let mut e = Vec::new();
+        DeviceParams::default().validate(10.0, &mut e);
+        assert!(e.is_empty(), "{e:?}");
+        let narrow = OutputChannel { gain_v_per_count: 10.0 / 65535.0, ..v };
+        let p = DeviceParams {
+            calibration: Calibration { valve: narrow, ..Calibration::default() },
+            ..DeviceParams::default()
+        };
+        p.validate(10.0, &mut e);
+        assert_eq!(e.len(), 1);
+        assert_eq!(e[0].key, "device.calibration.valve.offset");
+        assert!(e[0].message.contains("±plant.valve_limit_v"), "{}", e[0].message);
+    }
+}

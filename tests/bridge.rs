@@ -1,0 +1,114 @@
+//! The DAQ bridge (`plant.io = "udp"`) against the emulated device (`hil device`), through
+//! `hil run`: the loop closes through datagrams in lockstep and in real time, with either
+//! clock, SI frames or raw counts, and faults on the link.
+mod common;
+use common::*;
+
+/// With SI frames, a lockstep run through UDP is the `plant.io = "sim"` run, bit for bit.
+#[test]
+fn lockstep_through_udp_with_si_frames_is_bit_identical_to_the_sim_backend() {
+    let (a, b) = (out_dir("udp_si"), out_dir("sim_si"));
+    let common = ["--mode", "lockstep", "--duration", "1.5"];
+    let o = hil_run(&a, &[&common[..], &["--set", "plant.io=udp"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = hil_run(&b, &common);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (ra, rb) = (ticks(&a), ticks(&b));
+    assert_eq!(ra.len(), 3000);
+    assert_eq!(ra.len(), rb.len());
+    for (k, (x, y)) in ra.iter().zip(&rb).enumerate() {
+        for c in DETERMINISTIC {
+            assert_eq!(x[c], y[c], "tick {k}, column {c}");
+        }
+    }
+    assert_eq!(summary(&a)["end_reason"], "completed");
+}
+
+/// With raw counts the bridge calibrates; the tracking differs from the sim backend's only
+/// by the quantisation of the default calibration (0.1 µm encoder, 16-bit A/D and D/A).
+#[test]
+fn lockstep_through_udp_with_raw_counts_tracks_within_the_quantisation() {
+    let (a, b) = (out_dir("udp_counts"), out_dir("sim_counts"));
+    let common = ["--mode", "lockstep", "--duration", "2", "--set", "sensor.ideal=false"];
+    let o = hil_run(&a, &[&common[..], &["--set", "plant.io=udp", "--set", "plant.device.encoding=counts"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = hil_run(&b, &common);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (sa, sb) = (summary(&a), summary(&b));
+    let me = |s: &serde_json::Value| s["tracking"]["me_mm"].as_f64().unwrap();
+    println!("ME: counts {} mm, sim {} mm", me(&sa), me(&sb));
+    // both read positions to the same 0.1 µm count, but the D/A's 0.3 mV steps move the
+    // path a little, so the two maxima may land on different counts: two counts apart at most
+    assert!((me(&sa) - me(&sb)).abs() <= 2e-4, "{} vs {}", me(&sa), me(&sb));
+    let ra = ticks(&a);
+    for r in ra.iter().skip(1) {
+        let x = f(r, "x_meas_m");
+        assert!(((x / 1e-7).round() * 1e-7 - x).abs() < 1e-12, "on an encoder count: {x}");
+    }
+}
+
+/// A device that falls silent: the bridge goes safe within `plant.device_timeout_ms` and
+/// names the device.
+#[test]
+fn a_silent_device_ends_the_run_at_0v_with_the_cause_named() {
+    let out = out_dir("udp_silent");
+    let o = hil_run(
+        &out,
+        &[
+            "--mode",
+            "realtime",
+            "--duration",
+            "3",
+            "--set",
+            "plant.io=udp",
+            "--set",
+            "plant.device.faults.silent_after_tick=600",
+            "--set",
+            "plant.device_timeout_ms=50",
+        ],
+    );
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    let s = summary(&out);
+    assert_eq!(s["end_reason"], "dead_peer");
+    assert_eq!(s["final_valve_voltage_v"], 0.0);
+    let ticks = s["ticks"].as_u64().unwrap();
+    // silent after tick 600: 50 ms = 100 ticks later at most, plus one for the tick in hand
+    assert!((601..=702).contains(&ticks), "ended after {ticks} ticks");
+    assert!(stderr(&o).contains("the device sent no valid frame for plant.device_timeout_ms"), "{}", stderr(&o));
+}
+
+/// 5 % of the datagrams lost each way, the device on its own clock: the lost ticks are
+/// counted as misses without a reading, and the run completes.
+#[test]
+fn five_percent_loss_is_counted_and_the_run_completes() {
+    let out = out_dir("udp_loss");
+    let o = hil_run(
+        &out,
+        &[
+            "--mode",
+            "realtime",
+            "--duration",
+            "2",
+            "--set",
+            "plant.io=udp",
+            "--set",
+            "plant.clock=external",
+            "--set",
+            "plant.device.faults.loss=0.05",
+            "--set",
+            "plant.device.faults.duplicate=0.05",
+            "--set",
+            "plant.device.faults.reorder=0.02",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = summary(&out);
+    assert_eq!(s["end_reason"], "completed");
+    let rows = ticks(&out);
+    let no_reading = rows.iter().filter(|r| r["plant_status"].parse::<u32>().unwrap() & (1 << 5) != 0).count();
+    println!("{no_reading} of {} ticks without a reading", rows.len());
+    // 5 % of 4000 sensor frames, ± a generous margin for the seeded draw
+    assert!((100..=320).contains(&no_reading), "{no_reading}");
+    let e = stderr(&o);
+    assert!(e.contains("replayed"), "{e}");
+}

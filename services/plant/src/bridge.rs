@@ -66,7 +66,9 @@ impl Default for InputChannel {
 impl InputChannel {
     /// The SI value of `count`, or `None` outside the valid counts.
     pub fn si(&self, count: i32) -> Option<f64> {
-        (self.min_count..=self.max_count).contains(&count).then_some(self.sign * self.gain * (count as f64 - self.offset))
+        (self.min_count..=self.max_count)
+            .contains(&count)
+            .then_some(self.sign * self.gain * (count as f64 - self.offset))
     }
 
     /// The count a converter of this calibration gives for `si` (rounded, clamped to the

@@ -6,6 +6,7 @@
 //! the summary the logger wrote. `hil scenario` prints the effective scenario as TOML.
 
 mod bench;
+mod bridge_check;
 mod clean;
 mod compare;
 mod domains;
@@ -35,6 +36,14 @@ use hil_node::ScenarioArgs;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+}
+
+/// `hil bridge …`
+#[derive(Debug, Subcommand)]
+enum BridgeCommand {
+    /// Read every channel with the valve at 0 V (counts and SI), optionally one open-loop
+    /// pulse (`--step VOLTS --ms N`): sign check and valve null offset.
+    Check(bridge_check::Args),
 }
 
 #[derive(Debug, Subcommand)]
@@ -123,6 +132,9 @@ enum Command {
     Clean(clean::Args),
     /// Send a new target to the trajectory of a running Ruckig scenario.
     Target(target::Args),
+    /// DAQ-bridge commissioning.
+    #[command(subcommand)]
+    Bridge(BridgeCommand),
     /// The plant process (see `hil-plant --help`).
     Plant(hil_plant_node::Args),
     /// An emulated I/O device for the DAQ bridge (`plant.io = "udp"`): the cylinder behind
@@ -221,6 +233,7 @@ fn main() -> ExitCode {
         Command::BenchPeer(a) => bench::peer(&a),
         Command::Plant(a) => hil_plant_node::main(a),
         Command::Device(a) => hil_plant_node::device::main(a),
+        Command::Bridge(BridgeCommand::Check(a)) => exit::code(Some("bridge check"), bridge_check::run(&a)),
         Command::Controller(a) => hil_controller_node::main(a),
         Command::Trajectory(a) => hil_trajectory_node::main(a),
         Command::Logger(a) => hil_logger_node::main(a),

@@ -112,3 +112,85 @@ fn five_percent_loss_is_counted_and_the_run_completes() {
     let e = stderr(&o);
     assert!(e.contains("replayed"), "{e}");
 }
+
+/// Commissioning: every channel at 0 V in counts and SI, then a pulse each way: the sign
+/// check passes and the motion follows the command; a pulse beyond the valve's range is
+/// refused before anything moves.
+#[test]
+fn bridge_check_reads_every_channel_and_checks_the_sign_of_a_pulse() {
+    for step in ["1.5", "-1.5"] {
+        let o = std::process::Command::new(HIL)
+            .args(["bridge", "check", "--emulate", "--step", step, "--ms", "20"])
+            .args(["--set", "plant.device.encoding=counts", "--set", "sensor.ideal=false"])
+            .output()
+            .unwrap();
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{out}{}", stderr(&o));
+        println!("{out}");
+        for want in ["position", "p1", "p2", "position drift at 0 V", "sign OK", "valve null offset estimate"] {
+            assert!(out.contains(want), "{want}: {out}");
+        }
+    }
+    let o = std::process::Command::new(HIL).args(["bridge", "check", "--step", "50"]).output().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("plant.valve_limit_v"), "{}", stderr(&o));
+}
+
+/// The valve's null offset shows as a creep at 0 V; the check estimates it from the creep
+/// and the pulse's speed (the valve taken as linear near null): within 10 % of the
+/// emulated bias either way.
+#[test]
+fn bridge_check_estimates_the_valve_null_offset() {
+    for bias in [0.02, -0.05] {
+        let o = std::process::Command::new(HIL)
+            .args(["bridge", "check", "--emulate", "--step=-2", "--ms", "20"])
+            .args(["--set", &format!("uncertainty.valve_null_bias_v={bias}")])
+            .output()
+            .unwrap();
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{out}{}", stderr(&o));
+        let line = out.lines().find(|l| l.starts_with("valve null offset estimate:")).expect("estimate");
+        let v: f64 = line.split_whitespace().nth(4).unwrap().parse().unwrap();
+        println!("bias {bias} V: {line}");
+        assert!((v - bias).abs() <= 0.1 * bias.abs(), "{v} vs {bias}");
+    }
+}
+
+/// Damaged datagrams (truncated, wrong version, wrong magic, random bytes) and duplicates
+/// among the device's frames are counted and dropped: the lockstep run is still the sim
+/// backend's, bit for bit.
+#[test]
+fn garbage_and_duplicates_on_the_link_are_counted_and_change_nothing() {
+    let (a, b) = (out_dir("udp_garbage"), out_dir("sim_garbage"));
+    let common = ["--mode", "lockstep", "--duration", "1"];
+    let faults = [
+        "--set",
+        "plant.io=udp",
+        "--set",
+        "plant.device.faults.garbage=0.2",
+        "--set",
+        "plant.device.faults.duplicate=0.1",
+    ];
+    let o = hil_run(&a, &[&common[..], &faults].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let e = stderr(&o);
+    let line = e.lines().find(|l| l.contains("udp bridge to")).expect("the bridge's report").to_string();
+    println!("{line}");
+    let count = |what: &str| -> u64 {
+        let i = line.find(what).unwrap_or_else(|| panic!("{what}: {line}"));
+        line[..i].trim_end().rsplit(' ').next().unwrap().parse().unwrap()
+    };
+    // 2000 frames: about 400 damaged (a quarter of them of version 2) and 200 duplicates
+    assert!(count(" malformed") > 150, "{line}");
+    assert!(count(" wrong version") > 50, "{line}");
+    assert!(count(" replayed") > 100, "{line}");
+    let o = hil_run(&b, &common);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (ra, rb) = (ticks(&a), ticks(&b));
+    assert_eq!(ra.len(), rb.len());
+    for (k, (x, y)) in ra.iter().zip(&rb).enumerate() {
+        for c in DETERMINISTIC {
+            assert_eq!(x[c], y[c], "tick {k}, column {c}");
+        }
+    }
+}

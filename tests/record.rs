@@ -316,7 +316,12 @@ fn a_killed_plant_leaves_every_tick_it_ran_in_the_record() {
     assert!(kept + 200 >= tick_at_kill && kept <= tick_at_kill + 2, "kept {kept} of {tick_at_kill}");
     let s = summary(&out);
     assert_eq!(s["ticks"].as_u64().unwrap(), kept);
-    assert_eq!(s["end_reason"], "unknown", "the plant never announced its end");
+    // the plant never announced its end: the logger says what it saw (a dead peer), and the
+    // launcher, which saw the plant die, names it and how
+    assert_eq!(s["end_reason"], "dead_peer");
+    assert_eq!(s["final_valve_voltage_v"], serde_json::Value::Null, "the logger cannot know the valve");
+    assert_eq!(s["failure"]["process"], "plant", "{s}");
+    assert_eq!(s["failure"]["how"], "killed by signal 9 (SIGKILL)", "{s}");
     let bytes = std::fs::read(out.join("run.mcap")).unwrap();
     assert!(mcap::Summary::read(&bytes).unwrap().is_some(), "the logger finished run.mcap");
 }

@@ -18,6 +18,7 @@
 mod ipc;
 mod report;
 mod timer;
+mod udp;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -42,6 +43,8 @@ const RT_MON_WAKE: &str = "stack RT + monitor: plant wake-up lateness";
 const RT_MON_LOOP: &str = "stack RT + monitor: loop latency sensor→command";
 const IPC_SPIN: &str = "IPC baseline spinning, back to back";
 const IPC_PAIR: &str = "IPC baseline, both on one CPU";
+const UDP: &str = "bare UDP round trip on loopback";
+const LS_UDP: &str = "stack lockstep through UDP: wall time per tick";
 
 /// The early wake-ups compared (`timing.wake_early_us`).
 const EARLY_WAKES_US: [u32; 3] = [0, 50, 150];
@@ -174,12 +177,12 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
 
     let defaults = Scenario::default().timing;
     let w_default = defaults.wake_early_us;
-    eprintln!("[1/6] timer baselines");
+    eprintln!("[1/7] timer baselines");
     let rt_plant = RtRequest { priority: a.priority, cpu: cpus[0], lock_memory: lock, background: false };
     let (timer, granted) = timer::timer_baseline(n, rt_plant, 0);
     let (timer_early, _) = timer::timer_baseline(n, rt_plant, w_default as u64 * 1000);
 
-    eprintln!("[2/6] IPC baselines");
+    eprintln!("[2/7] IPC baselines");
     let spin = if a.wait == Wait::Spin { a.spin_us } else { 0 };
     let (rtt, unanswered) = ipc::ipc_baseline(n, rt_plant, cpus[1], a.priority, spin, false)?;
     let (rtt_spin, _) = ipc::ipc_baseline(a.ticks, rt_plant, cpus[1], a.priority, 0, true)?;
@@ -208,7 +211,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         Ok(crate::launch::launch(s, &out.join(dir), &crate::launch::fresh_domain(), true)?.summary)
     };
 
-    eprintln!("[3/6] stack, real time");
+    eprintln!("[3/7] stack, real time");
     let mut rt = base.clone();
     rt.name = "bench-realtime".into();
     rt.run.mode = Mode::Realtime;
@@ -217,7 +220,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let rt_sum = launch(&rt, "realtime")?;
 
     // the same run with a dashboard attached (what `hil monitor` does): it must cost nothing
-    eprintln!("[3/6] stack, real time, monitor attached");
+    eprintln!("[3/7] stack, real time, monitor attached");
     let rt_mon_domain = crate::launch::fresh_domain();
     let reader = crate::monitor::Headless::attach(&rt_mon_domain, std::time::Duration::from_millis(50));
     let rt_mon = crate::launch::launch(&rt, &out.join("realtime-monitored"), &rt_mon_domain, true)?.summary;
@@ -229,7 +232,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         let sum = if w == w_default {
             rt_sum.clone()
         } else {
-            eprintln!("[3/6] stack, real time, timing.wake_early_us = {w}");
+            eprintln!("[3/7] stack, real time, timing.wake_early_us = {w}");
             let mut s = rt.clone();
             s.timing.wake_early_us = w;
             launch(&s, &format!("realtime-wake-early-{w}us"))?
@@ -237,23 +240,32 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         early_wake.push(EarlyWake::of(w, PERIOD_NS, sum.as_ref()));
     }
 
-    eprintln!("[4/6] stack, lockstep");
+    eprintln!("[4/7] stack, lockstep");
     let mut ls = base.clone();
     ls.name = "bench-lockstep".into();
     ls.run.mode = Mode::Lockstep;
     ls.run.duration_s = a.ticks as f64 * PERIOD_NS as f64 * 1e-9;
     let ls_sum = launch(&ls, "lockstep")?;
-    eprintln!("[4/6] stack, lockstep, monitor attached");
+    eprintln!("[4/7] stack, lockstep, monitor attached");
     let ls_mon_domain = crate::launch::fresh_domain();
     let reader = crate::monitor::Headless::attach(&ls_mon_domain, std::time::Duration::from_millis(50));
     let ls_mon = crate::launch::launch(&ls, &out.join("lockstep-monitored"), &ls_mon_domain, true)?.summary;
     let ls_mon_snapshots = reader.detach();
-    eprintln!("[4/6] stack, lockstep, timing.lockstep_wait = spin");
+    eprintln!("[4/7] stack, lockstep, timing.lockstep_wait = spin");
     let mut ls_spin = ls.clone();
     ls_spin.timing.lockstep_wait = WaitStrategy::Spin;
     let ls_spin_sum = launch(&ls_spin, "lockstep-spin")?;
 
-    eprintln!("[5/6] compute limit");
+    // the DAQ bridge: lockstep through UDP to the emulated device, against a bare UDP round
+    // trip on loopback
+    eprintln!("[5/7] DAQ bridge: bare UDP round trip, lockstep through UDP");
+    let udp_rtt = udp::udp_baseline(a.ticks.min(100_000))?;
+    let mut ls_udp = ls.clone();
+    ls_udp.plant.io = hil_plant::IoBackend::Udp;
+    ls_udp.run.duration_s = ls.run.duration_s.min(20.0);
+    let ls_udp_sum = launch(&ls_udp, "lockstep-udp")?;
+
+    eprintln!("[6/7] compute limit");
     let compute_tps = timer::compute_limit(a.ticks, rt_plant);
 
     // the same physics per tick (substeps per period) at T = 500, 250, 100 µs, τ_io = T/5
@@ -271,10 +283,10 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         let (lockstep, realtime) = if period_us as u64 * 1000 == PERIOD_NS {
             (ls_sum.clone(), Some(rt_sum.clone()))
         } else {
-            eprintln!("[6/6] scale: lockstep at T = {period_us} µs");
+            eprintln!("[7/7] scale: lockstep at T = {period_us} µs");
             let l = launch(&at(&ls), &format!("lockstep-T{period_us}us"))?;
             let r = if period_us == SCALE_PERIODS_US[2] {
-                eprintln!("[6/6] scale: real time at T = {period_us} µs");
+                eprintln!("[7/7] scale: real time at T = {period_us} µs");
                 // the same run time as at 500 µs, so the same wall time
                 let mut s = at(&rt);
                 s.run.duration_s = a.seconds;
@@ -320,6 +332,8 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         fig("compute limit: wall time per tick", Some(single(1e6 / compute_tps))),
         // (measured where the stack's pair shares a CPU: unpinned, blocking)
         fig(IPC_PAIR, rtt_pair.as_deref().and_then(stats)),
+        fig(UDP, stats(&udp_rtt)),
+        fig(LS_UDP, tps(&ls_udp_sum).map(|t| single(1e6 / t))),
     ];
     let p = |name: &str| figure(&figures, name);
     let ratio = |name: &str, v: Option<f64>, target: &str, ok: &dyn Fn(f64) -> bool| Ratio {
@@ -360,6 +374,15 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             &|r| r <= 1.3,
         ),
         ratio("spinning lockstep ticks per second", ls_spin_tps, "≥ 100000", &|t| t >= 100_000.0),
+        // what the bridge adds per tick (one trigger → frame round trip and a command
+        // datagram, through a third process) in bare UDP round trips
+        // (no target: a figure to report, not a limit)
+        Ratio {
+            name: "(lockstep through UDP − lockstep) per tick / bare UDP round trip p50".into(),
+            value: p(LS_UDP).zip(ls_tps).zip(p(UDP)).map(|((u, l), b)| (u.p50 - 1e6 / l) / b.p50),
+            target: "reported".into(),
+            met: None,
+        },
         ratio("lockstep / compute limit", ls_tps.map(|t| t / compute_tps), "≥ 0.25", &|r| r >= 0.25),
         ratio(
             "deadline misses with a monitor attached − without",

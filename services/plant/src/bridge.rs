@@ -214,6 +214,9 @@ pub struct NetFaultParams {
     pub duplicate: f64,
     /// Share of sensor frames sent after the next one (0 ..= 1).
     pub reorder: f64,
+    /// Share of sensor frames preceded by a damaged datagram: truncated, of protocol
+    /// version 2, with a wrong magic, or random bytes (0 ..= 1).
+    pub garbage: f64,
     /// Seed (same seed, same faults).
     pub seed: u64,
     /// The device falls silent after this tick (a crashed device).
@@ -261,9 +264,8 @@ impl DeviceParams {
         c.p1.validate("device.calibration.p1", 1e6, errors);
         c.p2.validate("device.calibration.p2", 1e6, errors);
         c.valve.validate("device.calibration.valve", valve_limit_v, errors);
-        for (key, p) in
-            [("loss", self.faults.loss), ("duplicate", self.faults.duplicate), ("reorder", self.faults.reorder)]
-        {
+        let f = &self.faults;
+        for (key, p) in [("loss", f.loss), ("duplicate", f.duplicate), ("reorder", f.reorder), ("garbage", f.garbage)] {
             check_range(errors, &format!("device.faults.{key}"), p, 0.0, 1.0, "(a share)");
         }
         if !(1..=10_000).contains(&self.retry_ms) {

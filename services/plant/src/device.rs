@@ -186,6 +186,7 @@ impl DeviceCore {
     pub fn go_safe(&mut self) {
         self.safe = true;
         self.pending = Some(0.0);
+        self.u_prev = 0.0;
     }
 }
 

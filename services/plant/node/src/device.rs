@@ -43,6 +43,10 @@ pub struct Args {
     /// [plant.device.faults.reorder].
     #[arg(long)]
     pub reorder: Option<f64>,
+    /// Share of sensor frames preceded by a damaged datagram (truncated, wrong version,
+    /// wrong magic, random bytes) [plant.device.faults.garbage].
+    #[arg(long)]
+    pub garbage: Option<f64>,
     /// Seed of the fault generator [plant.device.faults.seed].
     #[arg(long)]
     pub seed: Option<u64>,
@@ -62,6 +66,7 @@ impl Args {
             jitter_us: self.jitter_us.unwrap_or(f.jitter_us),
             duplicate: self.duplicate.unwrap_or(f.duplicate),
             reorder: self.reorder.unwrap_or(f.reorder),
+            garbage: self.garbage.unwrap_or(f.garbage),
             seed: self.seed.unwrap_or(f.seed),
             silent_after_tick: self.silent_after.or(f.silent_after_tick),
         }
@@ -77,6 +82,20 @@ pub struct NetFaults {
     jitter_ns: u64,
     duplicate: f64,
     reorder: f64,
+    garbage: f64,
+}
+
+/// A damaged datagram sent ahead of a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Garbage {
+    /// The frame cut to this many bytes.
+    Truncated(usize),
+    /// The frame as protocol version 2.
+    Version,
+    /// The frame with a wrong magic.
+    Magic,
+    /// This many random bytes.
+    Random(usize),
 }
 
 /// The fate of one outgoing datagram.
@@ -92,13 +111,17 @@ pub enum Fate {
         twice: bool,
         /// Reordered behind the next datagram.
         held: bool,
+        /// A damaged datagram goes first.
+        garbage: Option<Garbage>,
     },
 }
 
 impl NetFaults {
     /// Faults of the command line; refuses shares outside 0 ..= 1, naming the option.
     pub fn new(a: &NetFaultParams) -> Result<Self, String> {
-        for (name, p) in [("--loss", a.loss), ("--duplicate", a.duplicate), ("--reorder", a.reorder)] {
+        for (name, p) in
+            [("--loss", a.loss), ("--duplicate", a.duplicate), ("--reorder", a.reorder), ("--garbage", a.garbage)]
+        {
             if !(0.0..=1.0).contains(&p) {
                 return Err(format!("{name} {p} is out of range: allowed 0 ..= 1"));
             }
@@ -110,6 +133,7 @@ impl NetFaults {
             jitter_ns: a.jitter_us * 1000,
             duplicate: a.duplicate,
             reorder: a.reorder,
+            garbage: a.garbage,
         })
     }
 
@@ -124,46 +148,92 @@ impl NetFaults {
             return Fate::Lost;
         }
         let jitter = if self.jitter_ns > 0 { self.rng.gen_range(0..=self.jitter_ns) } else { 0 };
+        let garbage = (self.garbage > 0.0 && self.rng.gen_bool(self.garbage)).then(|| match self.rng.gen_range(0..4) {
+            0 => Garbage::Truncated(self.rng.gen_range(0..SENSOR_FRAME_BYTES)),
+            1 => Garbage::Version,
+            2 => Garbage::Magic,
+            _ => Garbage::Random(self.rng.gen_range(0..GARBAGE_BYTES)),
+        });
         Fate::Sent {
             delay_ns: self.delay_ns + jitter,
             twice: self.duplicate > 0.0 && self.rng.gen_bool(self.duplicate),
             held: self.reorder > 0.0 && self.rng.gen_bool(self.reorder),
+            garbage,
         }
+    }
+
+    /// The bytes of a damaged datagram made from `frame`.
+    fn damage(&mut self, g: Garbage, frame: &[u8; SENSOR_FRAME_BYTES]) -> Datagram {
+        let mut d = Datagram::of(frame);
+        match g {
+            Garbage::Truncated(n) => d.len = n,
+            Garbage::Version => d.bytes[4..6].copy_from_slice(&2u16.to_le_bytes()),
+            Garbage::Magic => d.bytes[0] ^= 0x20,
+            Garbage::Random(n) => {
+                self.rng.fill(&mut d.bytes[..n]);
+                d.len = n;
+            }
+        }
+        d
+    }
+}
+
+/// Longest damaged datagram.
+const GARBAGE_BYTES: usize = 128;
+
+/// One datagram to send.
+#[derive(Clone, Copy)]
+struct Datagram {
+    bytes: [u8; GARBAGE_BYTES],
+    len: usize,
+}
+
+impl Datagram {
+    fn of(frame: &[u8; SENSOR_FRAME_BYTES]) -> Self {
+        let mut d = Self { bytes: [0; GARBAGE_BYTES], len: SENSOR_FRAME_BYTES };
+        d.bytes[..SENSOR_FRAME_BYTES].copy_from_slice(frame);
+        d
     }
 }
 
 /// Datagrams waiting for their time (delay, jitter, reordering).
 struct Outgoing {
-    queue: Vec<(u64, [u8; SENSOR_FRAME_BYTES])>,
-    held: Option<[u8; SENSOR_FRAME_BYTES]>,
+    queue: Vec<(u64, Datagram)>,
+    held: Option<Datagram>,
 }
 
 impl Outgoing {
     fn push(&mut self, faults: &mut NetFaults, frame: [u8; SENSOR_FRAME_BYTES], now: u64) {
         match faults.outgoing() {
             Fate::Lost => {}
-            Fate::Sent { delay_ns, twice, held } => {
+            Fate::Sent { delay_ns, twice, held, garbage } => {
+                if let Some(g) = garbage {
+                    let d = faults.damage(g, &frame);
+                    self.queue.push((now + delay_ns, d));
+                }
+                let d = Datagram::of(&frame);
                 if held && self.held.is_none() {
-                    self.held = Some(frame);
+                    self.held = Some(d);
                     return;
                 }
-                self.queue.push((now + delay_ns, frame));
+                self.queue.push((now + delay_ns + 1, d));
                 if twice {
-                    self.queue.push((now + delay_ns + 20_000, frame));
+                    self.queue.push((now + delay_ns + 20_000, d));
                 }
                 // a held frame goes right behind the next one
                 if let Some(h) = self.held.take() {
-                    self.queue.push((now + delay_ns + 1, h));
+                    self.queue.push((now + delay_ns + 2, h));
                 }
             }
         }
     }
 
     fn send_due(&mut self, sock: &UdpSocket, to: SocketAddr, now: u64) {
+        // stable: equal times keep their order
         self.queue.sort_by_key(|(t, _)| *t);
         let due = self.queue.iter().take_while(|(t, _)| *t <= now).count();
-        for (_, f) in self.queue.drain(..due) {
-            let _ = sock.send_to(&f, to);
+        for (_, d) in self.queue.drain(..due) {
+            let _ = sock.send_to(&d.bytes[..d.len], to);
         }
     }
 

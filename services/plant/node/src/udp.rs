@@ -71,6 +71,7 @@ pub struct UdpIo {
     last_valid_ns: Option<u64>,
     started: bool,
     counters: BridgeCounters,
+    last: Option<SensorFrame>,
     buf: [u8; MAX_FRAME_BYTES + 1],
 }
 
@@ -95,6 +96,7 @@ impl UdpIo {
             last_valid_ns: None,
             started: false,
             counters: BridgeCounters::default(),
+            last: None,
             buf: [0; MAX_FRAME_BYTES + 1],
         })
     }
@@ -153,8 +155,14 @@ impl UdpIo {
         now.saturating_sub(self.last_valid_ns.unwrap_or(now)) >= self.timeout_ns
     }
 
+    /// The last sensor frame taken as a reading (its raw counts, for commissioning).
+    pub fn last_frame(&self) -> Option<SensorFrame> {
+        self.last
+    }
+
     /// Frame `f` as the reading of its tick, or the fault it carries.
     fn reading(&mut self, f: &SensorFrame) -> Read {
+        self.last = Some(*f);
         if f.status & device_status::DEVICE_FAULT != 0 {
             return Read::Fault(FaultDetail::DeviceFault);
         }

@@ -1,0 +1,260 @@
+//! `hil bridge check`: commissioning of a DAQ bridge before the loop is closed, as on a real
+//! rig. With the valve held at 0 V it reads the device for `--hold-ms` and prints every
+//! channel in counts and SI (mean, spread, range) and the drift of the position — the valve's
+//! null offset shows as a creep at 0 V. With `--step VOLTS --ms N` it then applies one
+//! open-loop pulse, back to 0 V after it, and reports the direction and speed of the motion
+//! (the sign check: a positive command should move the piston towards +x) and the null
+//! offset estimate u_0 = −v(0 V)/(v(step)/VOLTS), the valve taken as linear near null.
+//! Nothing here closes a loop; the safety envelope still guards every sample (a breach ends
+//! the check at 0 V). With `--emulate`, `hil device` is started on a free loopback port.
+use std::process::{Command, ExitCode};
+
+use anyhow::{bail, Context};
+use hil_interfaces::device::Channels;
+use hil_node::ScenarioArgs;
+use hil_plant::{CycleConfig, Envelope, IoBackend, PlantIo, Read};
+use hil_plant_node::udp::UdpIo;
+use hil_runtime::{monotonic_ns, MonotonicClock, Pacer};
+use hil_scenario::Mode;
+
+use crate::exit::invalid;
+
+/// `hil bridge check`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// How long to read with the valve at 0 V.
+    #[arg(long, default_value_t = 200)]
+    pub hold_ms: u32,
+    /// Then apply this voltage open loop (|V| ≤ plant.valve_limit_v).
+    #[arg(long, allow_negative_numbers = true)]
+    pub step: Option<f64>,
+    /// For this long (1 ..= 1000 ms).
+    #[arg(long, default_value_t = 20)]
+    pub ms: u32,
+    /// Start the emulated device (`hil device`) on a free loopback port.
+    #[arg(long)]
+    pub emulate: bool,
+}
+
+/// One channel's statistics over a window.
+#[derive(Debug, Default, Clone, Copy)]
+struct Channel {
+    n: u64,
+    sum: f64,
+    sq: f64,
+    min: f64,
+    max: f64,
+}
+
+impl Channel {
+    fn add(&mut self, v: f64) {
+        if self.n == 0 {
+            (self.min, self.max) = (v, v);
+        }
+        self.n += 1;
+        self.sum += v;
+        self.sq += v * v;
+        self.min = self.min.min(v);
+        self.max = self.max.max(v);
+    }
+    fn mean(&self) -> f64 {
+        self.sum / self.n.max(1) as f64
+    }
+    fn std(&self) -> f64 {
+        (self.sq / self.n.max(1) as f64 - self.mean().powi(2)).max(0.0).sqrt()
+    }
+}
+
+/// What one tick read: SI, and the raw counts if the device sends them.
+struct Tick {
+    x: f64,
+    p1: f64,
+    p2: f64,
+    counts: Option<[i32; 3]>,
+}
+
+pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
+    let mut s = a.scenario.load().map_err(|e| invalid(e.to_string()))?;
+    if s.plant.io != IoBackend::Udp {
+        s.plant.io = IoBackend::Udp;
+    }
+    let limit = s.plant.valve_limit_v;
+    if let Some(v) = a.step {
+        if !v.is_finite() || v.abs() > limit {
+            return Err(invalid(format!(
+                "--step {v} is out of range: allowed -{limit} ..= {limit} V (plant.valve_limit_v)"
+            )));
+        }
+    }
+    if !(1..=1000).contains(&a.ms) {
+        return Err(invalid(format!("--ms {} is out of range: allowed 1 ..= 1000", a.ms)));
+    }
+    if !(10..=60_000).contains(&a.hold_ms) {
+        return Err(invalid(format!("--hold-ms {} is out of range: allowed 10 ..= 60000", a.hold_ms)));
+    }
+    let mut device = None;
+    if a.emulate {
+        let probe = std::net::UdpSocket::bind("127.0.0.1:0").context("no free UDP port")?;
+        s.plant.device.addr = probe.local_addr()?;
+        drop(probe);
+        let file = std::env::temp_dir().join(format!("hil-bridge-check-{}.toml", std::process::id()));
+        std::fs::write(&file, s.to_toml()).with_context(|| format!("cannot write {}", file.display()))?;
+        let exe = std::env::current_exe().context("cannot find the hil executable")?;
+        device = Some(Command::new(exe).arg("device").arg("--scenario").arg(&file).spawn().context("hil device")?);
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    // the link waits for each frame (retrying triggers) unless the device owns the clock
+    let mut link = s.clone();
+    if s.plant.clock != hil_plant::ClockSource::External {
+        link.run.mode = Mode::Lockstep;
+    }
+    let mut io = UdpIo::open(&link).with_context(|| format!("plant.device.bind {}", s.plant.device.bind))?;
+    let result = check(a, &s, &mut io);
+    io.shutdown();
+    if let Some(mut d) = device {
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        let _ = d.kill();
+        let _ = d.wait();
+    }
+    result
+}
+
+fn check(a: &Args, s: &hil_scenario::Scenario, io: &mut UdpIo) -> anyhow::Result<ExitCode> {
+    let external = io.paced_by_device();
+    let period_ns = s.timing.period_ns();
+    let t_s = s.timing.period_s();
+    let cfg = CycleConfig {
+        period_s: t_s,
+        io_delay_s: s.timing.io_delay_s(),
+        lockstep: false,
+        max_consecutive_misses: s.timing.max_consecutive_misses,
+        sensor_nan_at_tick: None,
+        safety: s.safety,
+    };
+    let mut envelope = Envelope::new(&cfg.safety, &s.model, t_s);
+    let pacer = Pacer::new(monotonic_ns() + 10_000_000, period_ns);
+    let mut clock = MonotonicClock;
+    let hold_ticks = (a.hold_ms as u64 * 1_000_000).div_ceil(period_ns);
+    let step_ticks = a.step.map_or(0, |_| (a.ms as u64 * 1_000_000).div_ceil(period_ns));
+    let mut read_tick = |k: u64, u: f64| -> anyhow::Result<Option<Tick>> {
+        if !external {
+            pacer.wait_for(&mut clock, k);
+        }
+        let r = io.read(k);
+        let tick = match r {
+            Read::Sampled(x) => {
+                let sample = hil_interfaces::SensorSample {
+                    tick: k,
+                    sample_time_ns: k * period_ns,
+                    position_m: x.reading.position_m,
+                    p1_pa: x.reading.p1_pa,
+                    p2_pa: x.reading.p2_pa,
+                    velocity_m_per_s: x.reading.velocity_m_per_s.unwrap_or(0.0),
+                    status: 0,
+                    reserved: 0,
+                    published_mono_ns: 0,
+                };
+                if let Some(b) = envelope.check(&sample, u) {
+                    io.apply(k, 0.0);
+                    bail!("tick {k}: {} — valve at 0 V", b.describe());
+                }
+                let counts = io.last_frame().and_then(|f| match f.channels {
+                    Channels::Counts { position, p1, p2 } => Some([position, p1, p2]),
+                    Channels::Si { .. } => None,
+                });
+                Some(Tick { x: x.reading.position_m, p1: x.reading.p1_pa, p2: x.reading.p2_pa, counts })
+            }
+            Read::Missing => None,
+            Read::Fault(d) => bail!("tick {k}: {} — valve at 0 V", d.describe()),
+        };
+        io.apply(k, u);
+        Ok(tick)
+    };
+
+    // 1. hold at 0 V: every channel, and the drift of x
+    let (mut x, mut p1, mut p2) = (Channel::default(), Channel::default(), Channel::default());
+    let mut raw = [Channel::default(); 3];
+    let (mut first, mut last, mut missing) = (None, None, 0u64);
+    for k in 0..hold_ticks {
+        match read_tick(k, 0.0)? {
+            Some(t) => {
+                x.add(t.x);
+                p1.add(t.p1);
+                p2.add(t.p2);
+                if let Some(c) = t.counts {
+                    for i in 0..3 {
+                        raw[i].add(c[i] as f64);
+                    }
+                }
+                first.get_or_insert((k, t.x));
+                last = Some((k, t.x));
+            }
+            None => missing += 1,
+        }
+    }
+    let (Some(f0), Some(f1)) = (first, last) else { bail!("no reading from the device at {}", s.plant.device.addr) };
+    println!(
+        "bridge check: device {} ({} clock, {:?} frames), {} ticks at 0 V, {} without a reading",
+        s.plant.device.addr,
+        if external { "external" } else { "internal" },
+        s.plant.device.encoding,
+        hold_ticks,
+        missing
+    );
+    println!(
+        "{:<10}{:>16}{:>14}{:>16}{:>16}{:>16}",
+        "channel", "mean (counts)", "std (counts)", "mean (SI)", "std (SI)", "range (SI)"
+    );
+    for (name, unit, si, r) in [("position", "m", x, raw[0]), ("p1", "Pa", p1, raw[1]), ("p2", "Pa", p2, raw[2])] {
+        let counts =
+            if r.n > 0 { (format!("{:.1}", r.mean()), format!("{:.2}", r.std())) } else { ("-".into(), "-".into()) };
+        println!(
+            "{name:<10}{:>16}{:>14}{:>14.6e} {unit:<2}{:>13.3e} {unit:<2}{:>13.3e} {unit}",
+            counts.0,
+            counts.1,
+            si.mean(),
+            si.std(),
+            si.max - si.min
+        );
+    }
+    let drift = if f1.0 > f0.0 { (f1.1 - f0.1) / ((f1.0 - f0.0) as f64 * t_s) } else { 0.0 };
+    println!("position drift at 0 V: {drift:.3e} m/s");
+
+    // 2. the pulse, then 0 V again
+    if let Some(v) = a.step {
+        let k0 = hold_ticks;
+        let mut start = None;
+        let mut end = None;
+        for k in k0..k0 + step_ticks {
+            if let Some(t) = read_tick(k, v)? {
+                start.get_or_insert((k, t.x));
+                end = Some((k, t.x));
+            }
+        }
+        // one more tick to read where the pulse left the piston, at 0 V
+        let after = read_tick(k0 + step_ticks, 0.0)?;
+        let end = after.map(|t| (k0 + step_ticks, t.x)).or(end);
+        let (Some(s0), Some(s1)) = (start, end) else { bail!("no reading during the pulse") };
+        let dt = (s1.0 - s0.0) as f64 * t_s;
+        let v_step = if dt > 0.0 { (s1.1 - s0.1) / dt } else { 0.0 };
+        let direction = if v_step.abs() < 1e-6 {
+            "no motion"
+        } else if (v_step > 0.0) == (v > 0.0) {
+            "as commanded (sign OK)"
+        } else {
+            "AGAINST the command: check the sign of the valve or of the position channel"
+        };
+        println!("pulse {v} V for {} ms: Δx {:.4e} m, mean speed {v_step:.4e} m/s, {direction}", a.ms, s1.1 - s0.1);
+        if v_step.abs() >= 1e-6 {
+            let gain = v_step / v;
+            println!(
+                "valve null offset estimate: {:.4} V (0 V acts as this; command {:.4} V to hold still)",
+                drift / gain,
+                -drift / gain
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

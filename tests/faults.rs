@@ -206,7 +206,15 @@ fn a_stalled_logger_is_absorbed_for_stall_ms_then_the_plant_ends_the_run_at_0v()
         .spawn()
         .unwrap();
     std::thread::sleep(Duration::from_millis(1200));
-    let (logger, plant) = (pids_of(&domain, Some("logger")), pids_of(&domain, Some("plant")));
+    // (a loaded host may take longer to start the four processes)
+    let started = Instant::now();
+    let (logger, plant) = loop {
+        let (l, p) = (pids_of(&domain, Some("logger")), pids_of(&domain, Some("plant")));
+        if (l.len() == 1 && p.len() == 1) || started.elapsed() > Duration::from_secs(10) {
+            break (l, p);
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
     assert!(logger.len() == 1 && plant.len() == 1, "{logger:?} {plant:?}");
     // SAFETY: kill(2) on a process of this test's run.
     unsafe { libc::kill(logger[0], libc::SIGSTOP) };

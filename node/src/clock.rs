@@ -217,71 +217,50 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         // an external device clock: its frame k (read in `sample`) is t_k
         let (mut deadline, mut wake) =
             if lockstep || device_clock { (0, monotonic_ns()) } else { pacer.wait_for(&mut clock, k) };
-        let Some(mut sample) = task.sample(k) else {
+        let (arrival, received_at, mut compute) = match task.sample(k) {
             // no reading for tick k (a bridge's lost frame, or its device lost): nothing to
             // answer; the valve holds (or goes safe) and the tick counts as the plant's miss
-            let c0 = monotonic_ns();
-            task.first_segment();
-            let r = task.complete(&Arrival::Missed { plant_late: true });
-            let compute = monotonic_ns() - c0;
-            let stamps = (deadline, wake, 0, compute);
-            let sent = publish_tick(&state, &telemetry, &r, stamps, task.misses());
-            done = k + 1;
-            let due_followers = schedule.after_tick(k, monotonic_ns());
-            if due_followers.trajectory {
-                followers[0].notify();
+            None => {
+                let c0 = monotonic_ns();
+                task.first_segment();
+                (Arrival::Missed { plant_late: true }, 0, monotonic_ns() - c0)
             }
-            if due_followers.logger {
-                followers[1].notify();
-            }
-            if let Some(end) = r.end {
-                let detail = FaultDetail::from_wire(r.state.fault_detail).unwrap_or(FaultDetail::None);
-                tracing::error!(
-                    "plant: fault at tick {k}: {}; valve forced to 0 V ({})",
-                    detail.describe(),
-                    end.describe()
-                );
-                reason = end;
-                break;
-            }
-            if let Err(e) = sent {
-                tracing::error!("plant: {e} at tick {k}: ending the run");
-                reason = EndReason::DeadPeer;
-                break;
-            }
-            continue;
-        };
-        let published = monotonic_ns();
-        if device_clock {
-            (deadline, wake) = (published, published);
-        }
-        sample.published_mono_ns = published;
-        // a send that fails at run time (a subscriber died inside a blocked lossless send)
-        // must not skip the safe state: it ends the run like a dead peer
-        if let Err(e) = sensor.publish(sample) {
-            tracing::error!("plant: {e} at tick {k}: ending the run");
-            reason = EndReason::DeadPeer;
-            break;
-        }
-        controller.notify();
-        let c0 = monotonic_ns();
-        task.first_segment();
-        let mut compute = monotonic_ns() - c0;
+            Some(mut sample) => {
+                let published = monotonic_ns();
+                if device_clock {
+                    (deadline, wake) = (published, published);
+                }
+                sample.published_mono_ns = published;
+                // a send that fails at run time (a subscriber died inside a blocked lossless
+                // send) must not skip the safe state: it ends the run like a dead peer
+                if let Err(e) = sensor.publish(sample) {
+                    tracing::error!("plant: {e} at tick {k}: ending the run");
+                    reason = EndReason::DeadPeer;
+                    break;
+                }
+                controller.notify();
+                let c0 = monotonic_ns();
+                task.first_segment();
+                let compute = monotonic_ns() - c0;
 
-        let due = if lockstep { monotonic_ns() + watchdog_ns } else { deadline + tau_ns };
-        let (arrival, received_at) = match await_command(node, &commands, &waker, k, due, spin_ns)? {
-            Awaited::Command(c, at) => (Arrival::Command(c), at),
-            Awaited::Missed => (Arrival::Missed { plant_late: !lockstep && published >= deadline + tau_ns }, 0),
-            Awaited::FromTheFuture(tick) => {
-                tracing::error!(
-                    "plant: a command for tick {tick} arrived while waiting for tick {k}: not the contract"
-                );
-                (Arrival::Invalid(FaultDetail::CommandFromTheFuture), 0)
-            }
-            // interrupted while waiting: tick k is not completed and not counted
-            Awaited::Interrupted => {
-                reason = EndReason::Interrupted;
-                break;
+                let due = if lockstep { monotonic_ns() + watchdog_ns } else { deadline + tau_ns };
+                match await_command(node, &commands, &waker, k, due, spin_ns)? {
+                    Awaited::Command(c, at) => (Arrival::Command(c), at, compute),
+                    Awaited::Missed => {
+                        (Arrival::Missed { plant_late: !lockstep && published >= deadline + tau_ns }, 0, compute)
+                    }
+                    Awaited::FromTheFuture(tick) => {
+                        tracing::error!(
+                            "plant: a command for tick {tick} arrived while waiting for tick {k}: not the contract"
+                        );
+                        (Arrival::Invalid(FaultDetail::CommandFromTheFuture), 0, compute)
+                    }
+                    // interrupted while waiting: tick k is not completed and not counted
+                    Awaited::Interrupted => {
+                        reason = EndReason::Interrupted;
+                        break;
+                    }
+                }
             }
         };
         let due_followers = schedule.after_tick(k, monotonic_ns());

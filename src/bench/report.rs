@@ -208,10 +208,11 @@ pub fn print_result(r: &BenchResult) {
     println!("{:<50}{:>12}{:>10}", "ratio / figure", "measured", "target");
     for q in &r.ratios {
         let v = q.value.map_or("n/a".into(), |v| if v >= 1000.0 { format!("{v:.0}") } else { format!("{v:.3}") });
-        let met = match q.met {
-            Some(true) => "met",
-            Some(false) => "NOT met",
-            None => "not measured",
+        let met = match (q.met, q.value) {
+            (Some(true), _) => "met",
+            (Some(false), _) => "NOT met",
+            (None, Some(_)) => "",
+            (None, None) => "not measured",
         };
         println!("{:<50}{:>12}{:>10}  {met}", q.name, v, q.target);
     }
@@ -325,10 +326,11 @@ pub fn write_files(out: &Path, r: &BenchResult, timer: &[f64], rtt: &[f64], rt_d
             esc(&q.name),
             q.value.map_or("n/a".into(), |v| format!("{v:.3}")),
             esc(&q.target),
-            match q.met {
-                Some(true) => "met",
-                Some(false) => "not met",
-                None => "not measured",
+            match (q.met, q.value) {
+                (Some(true), _) => "met",
+                (Some(false), _) => "not met",
+                (None, Some(_)) => "",
+                (None, None) => "not measured",
             }
         );
     }

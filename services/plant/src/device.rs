@@ -114,6 +114,8 @@ impl DeviceCore {
         if self.tick.is_some() {
             let u = match self.pending.take() {
                 Some(u) => u,
+                // (in the safe state no command is expected)
+                None if self.safe => 0.0,
                 None => {
                     self.counters.commands_missed += 1;
                     status |= device_status::COMMAND_MISSED;

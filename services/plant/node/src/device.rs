@@ -267,6 +267,18 @@ pub fn main(args: Args) -> ExitCode {
             return ExitCode::from(1);
         }
     };
+    // the emulated device is the plant's physics: it runs where and as the plant would
+    // (on a small VM a wake-up across CPUs costs more than the whole tick)
+    let granted = hil_runtime::apply_realtime(
+        "device",
+        hil_runtime::RtRequest {
+            priority: s.realtime.priority,
+            cpu: usize::try_from(s.realtime.cpu_plant).ok(),
+            lock_memory: false,
+            background: false,
+        },
+    );
+    tracing::debug!("device: granted {granted:?}");
     match serve(&s, &sock, &mut faults, wanted.silent_after_tick) {
         Ok(code) => code,
         Err(e) => {

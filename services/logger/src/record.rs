@@ -172,6 +172,13 @@ impl<S: RowSink> Record<S> {
     pub fn finish(mut self, logger: LoggerProcess) -> Result<(Summary, S), RecordError> {
         // the plant's own count; without its end of run, the newest plant tick
         let ticks = self.finished.map_or(self.join.newest(TickTopic::PlantState).map_or(0, |t| t + 1), |f| f.ticks);
+        // Interrupted: every service got the stop signal at once, and the controller may
+        // leave a few ticks before the plant notices it; the commands missing after its last
+        // one were never sent, not lost in transport
+        if self.finished.is_some_and(|f| f.reason == EndReason::Interrupted as u32) {
+            let answered = self.join.newest(TickTopic::Command).map_or(0, |t| t + 1);
+            self.controller_skipped += ticks.saturating_sub(answered);
+        }
         self.join.close(ticks);
         self.write_ready()?;
         self.sink.flush()?;
@@ -388,6 +395,36 @@ mod tests {
         assert_eq!(summary.timing.max_consecutive_misses, 2);
         assert_eq!(summary.ticks, 4);
         assert_eq!(summary.end_reason, "unknown", "no FINISHED status");
+    }
+
+    #[test]
+    fn commands_after_the_controllers_last_one_in_an_interrupted_run_were_not_sent() {
+        let mut order = vec![setpoint(0), setpoint(1), setpoint(2), setpoint(3)];
+        for k in 0..4 {
+            order.push(sensor(k));
+            if k < 2 {
+                order.push(command(k));
+            }
+            order.extend(state(k, k >= 2));
+        }
+        let stop = |reason: EndReason| {
+            Sample::Status(RunStatus {
+                phase: RunPhase::Finished as u32,
+                reason: reason as u32,
+                t0_mono_ns: 0,
+                period_ns: 500_000,
+                ticks: 4,
+                deadline_misses: 2,
+                valve_voltage_v: 0.0,
+            })
+        };
+        let (s, _) =
+            run(spec(4, false), TicksCsv::new(Vec::new()), [&order[..], &[stop(EndReason::Interrupted)]].concat());
+        assert_eq!((s.samples.lost, s.samples.commands_not_sent), (0, 2));
+        // in a completed run the same gap is a loss
+        let (s, _) =
+            run(spec(4, false), TicksCsv::new(Vec::new()), [&order[..], &[stop(EndReason::Completed)]].concat());
+        assert_eq!((s.samples.lost, s.samples.commands_not_sent), (2, 0));
     }
 
     #[test]

@@ -4,7 +4,9 @@
 //! null offset shows as a creep at 0 V. With `--step VOLTS --ms N` it then applies one
 //! open-loop pulse, back to 0 V after it, and reports the direction and speed of the motion
 //! (the sign check: a positive command should move the piston towards +x) and the null
-//! offset estimate u_0 = −v(0 V)/(v(step)/VOLTS), the valve taken as linear near null.
+//! offset estimate u_0 = v(0 V)/(v(step)/VOLTS) — what 0 V acts as, the valve taken as
+//! linear near null; −u_0 holds the piston still. v(0 V) is the least-squares slope of the
+//! position over the hold window, so sensor noise averages out.
 //! Nothing here closes a loop; the safety envelope still guards every sample (a breach ends
 //! the check at 0 V). With `--emulate`, `hil device` is started on a free loopback port.
 use std::process::{Command, ExitCode};
@@ -110,6 +112,8 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     if s.plant.clock != hil_plant::ClockSource::External {
         link.run.mode = Mode::Lockstep;
     }
+    // a device that takes its time to start (or answer the first trigger) is not silent yet
+    link.plant.device_timeout_ms = link.plant.device_timeout_ms.max(2000);
     let mut io = UdpIo::open(&link).with_context(|| format!("plant.device.bind {}", s.plant.device.bind))?;
     let result = check(a, &s, &mut io);
     io.shutdown();
@@ -176,7 +180,9 @@ fn check(a: &Args, s: &hil_scenario::Scenario, io: &mut UdpIo) -> anyhow::Result
     // 1. hold at 0 V: every channel, and the drift of x
     let (mut x, mut p1, mut p2) = (Channel::default(), Channel::default(), Channel::default());
     let mut raw = [Channel::default(); 3];
-    let (mut first, mut last, mut missing) = (None, None, 0u64);
+    // least-squares slope of x over the hold: Σ(t − t̄)(x − x̄)/Σ(t − t̄)², accumulated
+    let (mut n, mut st, mut sx, mut stt, mut stx) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    let (mut missing, mut x0) = (0u64, None);
     for k in 0..hold_ticks {
         match read_tick(k, 0.0)? {
             Some(t) => {
@@ -188,13 +194,17 @@ fn check(a: &Args, s: &hil_scenario::Scenario, io: &mut UdpIo) -> anyhow::Result
                         raw[i].add(c[i] as f64);
                     }
                 }
-                first.get_or_insert((k, t.x));
-                last = Some((k, t.x));
+                let tk = k as f64 * t_s;
+                // relative to the first reading, for the conditioning of the sums
+                let dx = t.x - *x0.get_or_insert(t.x);
+                (n, st, sx, stt, stx) = (n + 1.0, st + tk, sx + dx, stt + tk * tk, stx + tk * dx);
             }
             None => missing += 1,
         }
     }
-    let (Some(f0), Some(f1)) = (first, last) else { bail!("no reading from the device at {}", s.plant.device.addr) };
+    if n < 2.0 {
+        bail!("no reading from the device at {}", s.plant.device.addr);
+    }
     println!(
         "bridge check: device {} ({} clock, {:?} frames), {} ticks at 0 V, {} without a reading",
         s.plant.device.addr,
@@ -219,7 +229,8 @@ fn check(a: &Args, s: &hil_scenario::Scenario, io: &mut UdpIo) -> anyhow::Result
             si.max - si.min
         );
     }
-    let drift = if f1.0 > f0.0 { (f1.1 - f0.1) / ((f1.0 - f0.0) as f64 * t_s) } else { 0.0 };
+    let den = n * stt - st * st;
+    let drift = if den > 0.0 { (n * stx - st * sx) / den } else { 0.0 };
     println!("position drift at 0 V: {drift:.3e} m/s");
 
     // 2. the pulse, then 0 V again

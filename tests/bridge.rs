@@ -35,20 +35,33 @@ fn lockstep_through_udp_with_raw_counts_tracks_within_the_quantisation() {
     let o = hil_run(&b, &common);
     assert!(o.status.success(), "{}", stderr(&o));
     let (sa, sb) = (summary(&a), summary(&b));
-    let me = |s: &serde_json::Value| s["tracking"]["me_mm"].as_f64().unwrap();
-    println!("ME: counts {} mm, sim {} mm", me(&sa), me(&sb));
-    // both read positions to the same 0.1 µm count, but the D/A's 0.3 mV steps move the
-    // path a little, so the two maxima may land on different counts: two counts apart at most
-    assert!((me(&sa) - me(&sb)).abs() <= 2e-4, "{} vs {}", me(&sa), me(&sb));
-    let ra = ticks(&a);
-    for r in ra.iter().skip(1) {
-        let x = f(r, "x_meas_m");
+    let idx = |s: &serde_json::Value, k: &str| s["tracking"][k].as_f64().unwrap();
+    println!(
+        "ME / mu / sigma: counts {} / {} / {} mm, sim {} / {} / {} mm",
+        idx(&sa, "me_mm"),
+        idx(&sa, "mu_mm"),
+        idx(&sa, "sigma_mm"),
+        idx(&sb, "me_mm"),
+        idx(&sb, "mu_mm"),
+        idx(&sb, "sigma_mm")
+    );
+    // what the bridge reads is the truth to within half an encoder count
+    for r in ticks(&a).iter().skip(1) {
+        let (x, x_true) = (f(r, "x_meas_m"), f(r, "x_m"));
         assert!(((x / 1e-7).round() * 1e-7 - x).abs() < 1e-12, "on an encoder count: {x}");
+        assert!((x - x_true).abs() <= 0.5e-7 + 1e-12, "{x} vs {x_true}");
+    }
+    // the D/A's 0.3 mV steps move the loop a little: the indices stay within a few counts
+    // (ME, a maximum over noisy readings) and 10 % (μ, σ) of the sim backend's
+    assert!((idx(&sa, "me_mm") - idx(&sb, "me_mm")).abs() <= 5e-4, "ME");
+    for k in ["mu_mm", "sigma_mm"] {
+        assert!((idx(&sa, k) / idx(&sb, k) - 1.0).abs() <= 0.1, "{k}");
     }
 }
 
-/// A device that falls silent: the bridge goes safe within `plant.device_timeout_ms` and
-/// names the device.
+/// A device that falls silent: the bridge goes safe within `plant.device_timeout_ms` (or
+/// after `timing.max_consecutive_misses` ticks without a reading, if sooner) and names
+/// the device.
 #[test]
 fn a_silent_device_ends_the_run_at_0v_with_the_cause_named() {
     let out = out_dir("udp_silent");
@@ -74,7 +87,13 @@ fn a_silent_device_ends_the_run_at_0v_with_the_cause_named() {
     let ticks = s["ticks"].as_u64().unwrap();
     // silent after tick 600: 50 ms = 100 ticks later at most, plus one for the tick in hand
     assert!((601..=702).contains(&ticks), "ended after {ticks} ticks");
-    assert!(stderr(&o).contains("the device sent no valid frame for plant.device_timeout_ms"), "{}", stderr(&o));
+    // whichever comes first: 20 ticks in a row without a reading (10 ms), or the timeout
+    let e = stderr(&o);
+    assert!(
+        e.contains("no reading from the device for timing.max_consecutive_misses ticks in a row")
+            || e.contains("the device sent no valid frame for plant.device_timeout_ms"),
+        "{e}"
+    );
 }
 
 /// 5 % of the datagrams lost each way, the device on its own clock: the lost ticks are

@@ -14,8 +14,8 @@
 //!
 //! The tick is the sequence number: the device numbers its samples 0, 1, 2, … and a
 //! command or trigger names the tick it belongs to. Decoding checks the magic, the
-//! version, the kind, the exact length and that every SI value is finite; what a frame
-//! *means* (a replayed tick, a tick from the future) is the bridge's to judge.
+//! version, the kind, the exact length and that every SI value is finite; where a frame's
+//! tick stands against the awaited one is [`place`]'s to judge.
 //!
 //! Pure: no sockets here, only bytes.
 
@@ -344,42 +344,30 @@ pub fn decode(b: &[u8]) -> Result<Frame, FrameError> {
     Ok(frame)
 }
 
-/// What a receiver makes of the ticks of the frames it accepts: only a tick newer than
-/// every tick seen so far is fresh; an older or repeated one is a replay (a duplicate, a
-/// reordered datagram, or a device restarted without the bridge knowing). Pure.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct TickGate {
-    newest: Option<u64>,
-}
-
-/// The gate's verdict on a tick.
+/// Where a received frame's tick stands against the tick `k` a receiver awaits. Pure.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Gate {
-    /// The next tick, or a later one: `skipped` ticks in between never came (or not yet).
-    Fresh {
-        /// Ticks between the newest seen and this one.
-        skipped: u64,
-    },
-    /// Not newer than the newest seen: drop it.
-    Replay,
+pub enum Placement {
+    /// Tick k itself.
+    Now,
+    /// Up to `max_lead` ticks ahead: the ticks in between never came (lost frames).
+    Ahead,
+    /// Before k: a duplicate, a reordered or late datagram, or a replay. Dropped.
+    Stale,
+    /// Further ahead than any loss explains (a device restarted with another count, a stray
+    /// datagram): dropped, and never taken for the sequence.
+    OutOfSequence,
 }
 
-impl TickGate {
-    /// Judges tick `k` and, when fresh, remembers it.
-    pub fn admit(&mut self, k: u64) -> Gate {
-        match self.newest {
-            Some(n) if k <= n => Gate::Replay,
-            n => {
-                let skipped = n.map_or(k, |n| k - n - 1);
-                self.newest = Some(k);
-                Gate::Fresh { skipped }
-            }
-        }
-    }
-
-    /// The newest tick admitted.
-    pub fn newest(&self) -> Option<u64> {
-        self.newest
+/// Places `tick` against the awaited `k`, allowing frames up to `max_lead` ticks ahead.
+pub fn place(k: u64, tick: u64, max_lead: u64) -> Placement {
+    if tick == k {
+        Placement::Now
+    } else if tick < k {
+        Placement::Stale
+    } else if tick - k <= max_lead {
+        Placement::Ahead
+    } else {
+        Placement::OutOfSequence
     }
 }
 
@@ -465,15 +453,14 @@ mod tests {
     }
 
     #[test]
-    fn the_gate_admits_only_newer_ticks_and_counts_the_gaps() {
-        let mut g = TickGate::default();
-        assert_eq!(g.admit(0), Gate::Fresh { skipped: 0 });
-        assert_eq!(g.admit(1), Gate::Fresh { skipped: 0 });
-        assert_eq!(g.admit(1), Gate::Replay, "duplicate");
-        assert_eq!(g.admit(4), Gate::Fresh { skipped: 2 });
-        assert_eq!(g.admit(3), Gate::Replay, "reordered, too late");
-        assert_eq!(g.newest(), Some(4));
-        let mut g = TickGate::default();
-        assert_eq!(g.admit(5), Gate::Fresh { skipped: 5 }, "ticks 0..5 never came");
+    fn frames_are_placed_against_the_awaited_tick() {
+        assert_eq!(place(10, 10, 16), Placement::Now);
+        assert_eq!(place(10, 9, 16), Placement::Stale, "duplicate or late");
+        assert_eq!(place(10, 0, 16), Placement::Stale, "replayed");
+        assert_eq!(place(10, 11, 16), Placement::Ahead, "tick 10 lost");
+        assert_eq!(place(10, 26, 16), Placement::Ahead);
+        assert_eq!(place(10, 27, 16), Placement::OutOfSequence, "a restarted device, a stray datagram");
+        assert_eq!(place(10, u64::MAX, 16), Placement::OutOfSequence);
+        assert_eq!(place(10, 11, 0), Placement::OutOfSequence, "lockstep: never ahead");
     }
 }

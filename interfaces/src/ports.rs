@@ -350,12 +350,27 @@ impl Domain {
         let fail = |detail| Error::Node { domain: domain.into(), detail };
         let mut config = Config::global_config().clone();
         config.global.prefix = FileName::new(domain_prefix(domain).as_bytes()).map_err(|e| fail(detail(e)))?;
-        let node = NodeBuilder::new()
-            .name(&NodeName::new(node_name).map_err(|e| fail(detail(e)))?)
-            .config(&config)
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .map_err(|e| fail(detail(e)))?;
+        let name = NodeName::new(node_name).map_err(|e| fail(detail(e)))?;
+        // The processes of a run create their nodes in a fresh domain at the same instant,
+        // and iceoryx2 0.10 can answer one of them `InternalError` while another is setting
+        // the domain's shared structures up (seen once, in a `hil compare` of the test
+        // suite on a 2-core host): try again for up to a second before giving up.
+        let mut attempt = 0;
+        let node = loop {
+            match NodeBuilder::new()
+                .name(&name)
+                .config(&config)
+                .signal_handling_mode(SignalHandlingMode::Disabled)
+                .create::<ipc::Service>()
+            {
+                Ok(node) => break node,
+                Err(iceoryx2::node::NodeCreationFailure::InternalError) if attempt < 50 => {
+                    attempt += 1;
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                Err(e) => return Err(fail(detail(e))),
+            }
+        };
         Ok(Self { node, lossless, name: domain.to_string(), give_up: None })
     }
 

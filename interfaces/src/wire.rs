@@ -222,11 +222,14 @@ pub enum FaultDetail {
     DeviceSilent = 50,
     /// The device reported its own fault state (`DEVICE_FAULT`, DAQ bridge).
     DeviceFault = 51,
+    /// No reading for `timing.max_consecutive_misses` ticks in a row: the device's frames
+    /// lost or late (DAQ bridge, real time).
+    NoReading = 52,
 }
 
 impl FaultDetail {
     /// Every detail, for look-ups.
-    pub const ALL: [FaultDetail; 16] = [
+    pub const ALL: [FaultDetail; 17] = [
         FaultDetail::None,
         FaultDetail::SensorNonFinite,
         FaultDetail::Position,
@@ -243,6 +246,7 @@ impl FaultDetail {
         FaultDetail::LoggerSilent,
         FaultDetail::DeviceSilent,
         FaultDetail::DeviceFault,
+        FaultDetail::NoReading,
     ];
 
     /// A sentence naming the fault (and the scenario key of a limit).
@@ -266,6 +270,7 @@ impl FaultDetail {
             FaultDetail::SensorCountRange => "a raw count outside plant.device.calibration's min_count ..= max_count",
             FaultDetail::DeviceSilent => "the device sent no valid frame for plant.device_timeout_ms",
             FaultDetail::DeviceFault => "the device reported its own fault state",
+            FaultDetail::NoReading => "no reading from the device for timing.max_consecutive_misses ticks in a row",
         }
     }
 
@@ -287,7 +292,8 @@ impl FaultDetail {
             FaultDetail::DeadPeer
             | FaultDetail::LoggerSilent
             | FaultDetail::DeviceSilent
-            | FaultDetail::DeviceFault => EndReason::DeadPeer,
+            | FaultDetail::DeviceFault
+            | FaultDetail::NoReading => EndReason::DeadPeer,
         }
     }
 

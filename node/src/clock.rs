@@ -222,6 +222,9 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
             // answer; the valve holds (or goes safe) and the tick counts as the plant's miss
             None => {
                 let c0 = monotonic_ns();
+                if device_clock {
+                    (deadline, wake) = (c0, c0);
+                }
                 task.first_segment();
                 (Arrival::Missed { plant_late: true }, 0, monotonic_ns() - c0)
             }

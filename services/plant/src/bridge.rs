@@ -121,9 +121,9 @@ pub struct OutputChannel {
 }
 
 impl Default for OutputChannel {
-    /// A 16-bit D/A over ±10 V, 0 V at mid-scale.
+    /// A 16-bit D/A over ±10 V with 0 V exactly at code 32768 (−10.0002 ..= +9.9998 V).
     fn default() -> Self {
-        Self { gain_v_per_count: 20.0 / 65535.0, offset: 32767.5, sign: 1.0, min_count: 0, max_count: 65535 }
+        Self { gain_v_per_count: 20.0 / 65535.0, offset: 32768.0, sign: 1.0, min_count: 0, max_count: 65535 }
     }
 }
 
@@ -157,7 +157,8 @@ impl OutputChannel {
             });
             return;
         }
-        // the D/A must reach the valve's range both ways, and 0 V must be a code
+        // the D/A must reach the valve's range both ways (whether 0 V is exactly a code is
+        // the offset's: an integer offset makes it one)
         let (lo, hi) = (self.volts(self.min_count), self.volts(self.max_count));
         let (lo, hi) = (lo.min(hi), lo.max(hi));
         if lo > -valve_limit_v * 0.999 || hi < valve_limit_v * 0.999 {
@@ -304,12 +305,12 @@ mod tests {
     }
 
     #[test]
-    fn the_valve_dac_spans_plus_minus_10v_with_0v_at_mid_scale() {
+    fn the_valve_dac_spans_plus_minus_10v_with_0v_exactly_at_a_code() {
         let v = OutputChannel::default();
-        assert_eq!((v.code(-10.0), v.code(10.0)), (0, 65535));
-        assert_eq!(v.code(20.0), 65535);
+        assert_eq!((v.code(-10.0), v.code(10.0)), (1, 65535));
+        assert_eq!((v.code(-10.001), v.code(20.0)), (0, 65535));
         assert_eq!(v.code(f64::NAN), v.code(0.0));
-        assert!(v.volts(v.code(0.0)).abs() <= 0.5 * v.gain_v_per_count);
+        assert_eq!((v.code(0.0), v.volts(32768)), (32768, 0.0), "0 V is a code, exactly");
         for u in [-9.5, -0.001, 0.3, 4.2] {
             assert!((v.volts(v.code(u)) - u).abs() <= 0.5 * v.gain_v_per_count + 1e-12, "{u}");
         }

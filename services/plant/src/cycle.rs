@@ -175,6 +175,7 @@ pub struct PlantCycle<Io: PlantIo = SimIo> {
     envelope: Envelope,
     breach: Option<FaultDetail>,
     io_fault: bool,
+    missing_in_a_row: u32,
     cfg: CycleConfig,
     period_ns: u64,
     u_prev: f64,
@@ -211,6 +212,7 @@ impl<Io: PlantIo> PlantCycle<Io> {
             envelope: Envelope::new(&cfg.safety, cylinder, cfg.period_s),
             breach: None,
             io_fault: false,
+            missing_in_a_row: 0,
             period_ns: (cfg.period_s * 1e9).round() as u64,
             cfg,
             u_prev: 0.0,
@@ -226,9 +228,18 @@ impl<Io: PlantIo> PlantCycle<Io> {
         self.tick = k;
         let s = match self.io.read(k) {
             Read::Sampled(s) => s,
-            Read::Missing => {
+            // real time: a few lost frames hold the valve; as many in a row as the miss
+            // rules allow a peer, and the valve is not left acting on no feedback
+            Read::Missing if self.missing_in_a_row + 1 < self.cfg.max_consecutive_misses.max(1) => {
+                self.missing_in_a_row += 1;
                 self.at_sample.1 = plant_status::NO_READING;
                 self.breach = None;
+                return None;
+            }
+            Read::Missing => {
+                self.at_sample.1 = plant_status::NO_READING;
+                self.breach = Some(FaultDetail::NoReading);
+                self.io_fault = true;
                 return None;
             }
             Read::Fault(detail) => {
@@ -238,6 +249,7 @@ impl<Io: PlantIo> PlantCycle<Io> {
                 return None;
             }
         };
+        self.missing_in_a_row = 0;
         let mut r = s.reading;
         if self.cfg.sensor_nan_at_tick == Some(k) {
             r.position_m = f64::NAN;
@@ -553,6 +565,51 @@ mod tests {
             }
         }
         assert_eq!(end, Some(EndReason::Envelope));
+    }
+
+    /// A backend that reads from `missing_from` on nothing (a device whose frames stopped
+    /// coming in time), recording what it was told to apply.
+    struct Lossy {
+        missing_from: u64,
+        applied: Vec<f64>,
+    }
+    impl PlantIo for Lossy {
+        fn read(&mut self, k: u64) -> Read {
+            if k >= self.missing_from {
+                return Read::Missing;
+            }
+            let reading = crate::Reading { position_m: 0.0, p1_pa: 5e6, p2_pa: 5e6, velocity_m_per_s: Some(0.0) };
+            Read::Sampled(crate::Sampled { reading, end_stop: hil_model::EndStop::Free, truth: None })
+        }
+        fn apply(&mut self, _k: u64, u_v: f64) {
+            self.applied.push(u_v);
+        }
+        fn saturate(&self, u_v: f64) -> f64 {
+            u_v
+        }
+    }
+
+    #[test]
+    fn ticks_without_a_reading_hold_the_valve_until_the_miss_limit_then_0v() {
+        let io = Lossy { missing_from: 2, applied: Vec::new() };
+        let cfg = CycleConfig { max_consecutive_misses: 3, ..CFG };
+        let mut c = PlantCycle::with_io(io, 10.0, &CylinderParams::default(), cfg);
+        let mut ends = Vec::new();
+        for k in 0..5 {
+            let s = c.sample(k);
+            assert_eq!(s.is_some(), k < 2, "{k}");
+            c.first_segment();
+            let arrival = if s.is_some() { cmd(k, 2.0, 0) } else { LATE };
+            let r = c.complete(&arrival);
+            assert_eq!(r.state.status & plant_status::NO_READING != 0, k >= 2);
+            ends.push(r.end);
+            if r.end.is_some() {
+                assert_eq!(FaultDetail::from_wire(r.state.fault_detail), Some(FaultDetail::NoReading));
+                break;
+            }
+        }
+        assert_eq!(ends, [None, None, None, None, Some(EndReason::DeadPeer)], "the third in a row ends it");
+        assert_eq!(c.io().applied, [2.0, 2.0, 2.0, 2.0, 0.0], "held, then 0 V");
     }
 
     #[test]

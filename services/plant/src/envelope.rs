@@ -92,6 +92,7 @@ pub struct Envelope {
     pressure_range: (f64, f64),
     period_s: f64,
     last: Option<(f64, f64, f64)>,
+    last_tick: Option<u64>,
     unchanged: u32,
 }
 
@@ -104,6 +105,7 @@ impl Envelope {
             pressure_range: (model.return_pressure_pa - m, model.supply_pressure_pa + m),
             period_s,
             last: None,
+            last_tick: None,
             unchanged: 0,
         }
     }
@@ -112,6 +114,8 @@ impl Envelope {
     pub fn check(&mut self, s: &SensorSample, u_prev_v: f64) -> Option<FaultDetail> {
         let reading = (s.position_m, s.p1_pa, s.p2_pa);
         let last = self.last.replace(reading);
+        // a bridge may have ticks without a reading in between
+        let ticks = self.last_tick.replace(s.tick).map_or(1, |t| s.tick.saturating_sub(t).max(1));
         if !self.p.enabled {
             return None;
         }
@@ -131,7 +135,7 @@ impl Envelope {
         let v = if velocity_valid {
             Some(s.velocity_m_per_s)
         } else {
-            last.filter(|l| l.0.is_finite()).map(|l| (s.position_m - l.0) / self.period_s)
+            last.filter(|l| l.0.is_finite()).map(|l| (s.position_m - l.0) / (ticks as f64 * self.period_s))
         };
         if v.is_some_and(|v| v.abs() > self.p.max_velocity_m_per_s) {
             return Some(FaultDetail::Velocity);

@@ -299,7 +299,16 @@ fn serve(
     let external = s.plant.clock == ClockSource::External && s.run.mode == Mode::Realtime;
     let mut core =
         DeviceCore::new(&s.model, &s.plant, &s.uncertainty, &s.sensor, s.timing.period_s(), s.timing.io_delay_s());
-    let timeout_ns = s.plant.device_timeout_ms as u64 * 1_000_000;
+    // lockstep: the bridge may wait up to the watchdog for a command and up to
+    // `logger.stall_ms` for a full logger without sending anything; only a silence beyond
+    // both is the bridge's death
+    let timeout_ms = match s.run.mode {
+        Mode::Realtime => s.plant.device_timeout_ms as u64,
+        Mode::Lockstep => {
+            (s.plant.device_timeout_ms as u64).max(s.timing.watchdog_ms as u64 + s.logger.stall_ms as u64 + 1000)
+        }
+    };
+    let timeout_ns = timeout_ms * 1_000_000;
     let mut out = Outgoing { queue: Vec::new(), held: None };
     let mut bridge: Option<SocketAddr> = None;
     let mut pacer: Option<Pacer> = None;
@@ -329,8 +338,7 @@ fn serve(
         if bridge.is_some() && safe_since.is_none() && now - last_heard > timeout_ns {
             core.go_safe();
             tracing::error!(
-                "device: no frame from the bridge for {} ms (plant.device_timeout_ms): valve at 0 V",
-                s.plant.device_timeout_ms
+                "device: no frame from the bridge for {timeout_ms} ms (plant.device_timeout_ms): valve at 0 V"
             );
             return Ok(ExitCode::from(3));
         }
@@ -387,7 +395,11 @@ fn serve(
                     }
                 }
                 Some(t) if k < t => {}
-                _ => {
+                last => {
+                    // triggers lost on the way: the physics still runs through those ticks
+                    for j in last.map_or(0, |t| t + 1)..k {
+                        core.sample(j, now);
+                    }
                     let f = core.sample(k, now);
                     send(&core, &f, &mut out, faults, now);
                 }

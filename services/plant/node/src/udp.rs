@@ -35,18 +35,25 @@ pub fn wait_readable(sock: &UdpSocket, timeout_ns: u64) -> bool {
     n > 0 && fd.revents & libc::POLLIN != 0
 }
 
+/// How far ahead of the awaited tick a frame may be in real time (lost frames); anything
+/// further is not this device's sequence and is dropped ([`place`]). Lockstep: none.
+pub const MAX_FRAME_LEAD: u64 = 16;
+
 /// What the bridge counted.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct BridgeCounters {
-    /// Sensor frames accepted.
+    /// Sensor frames taken (for their tick or one ahead of it).
     pub frames: u64,
     /// Datagrams refused by the decoder (truncated, oversized, bad magic, unknown kind,
     /// non-finite).
     pub malformed: u64,
     /// Frames of another protocol version.
     pub wrong_version: u64,
-    /// Frames for a tick already seen (duplicates, reordered, replayed).
+    /// Frames for a tick already past (duplicates, reordered, late, replayed).
     pub replayed: u64,
+    /// Frames too far ahead to be lost ones' successors (a restarted device, a stray
+    /// datagram).
+    pub out_of_sequence: u64,
     /// Ticks without a reading (lost or late frames).
     pub missing: u64,
     /// Frames in which the device said it held the previous command.
@@ -66,10 +73,12 @@ pub struct UdpIo {
     timeout_ns: u64,
     retry_ns: u64,
     tau_ns: u64,
-    gate: TickGate,
+    max_lead: u64,
+    newest: Option<u64>,
     stash: Option<SensorFrame>,
     last_valid_ns: Option<u64>,
-    started: bool,
+    heard: bool,
+    shut: bool,
     counters: BridgeCounters,
     last: Option<SensorFrame>,
     buf: [u8; MAX_FRAME_BYTES + 1],
@@ -91,10 +100,12 @@ impl UdpIo {
             timeout_ns: p.device_timeout_ms as u64 * 1_000_000,
             retry_ns: p.device.retry_ms as u64 * 1_000_000,
             tau_ns: s.timing.io_delay_us as u64 * 1000,
-            gate: TickGate::default(),
+            max_lead: if s.run.mode == Mode::Lockstep { 0 } else { MAX_FRAME_LEAD },
+            newest: None,
             stash: None,
             last_valid_ns: None,
-            started: false,
+            heard: false,
+            shut: false,
             counters: BridgeCounters::default(),
             last: None,
             buf: [0; MAX_FRAME_BYTES + 1],
@@ -117,10 +128,13 @@ impl UdpIo {
         self.send(&b[..n]);
     }
 
-    /// The next sensor frame not older than what was admitted, until `until_ns`.
-    fn receive(&mut self, until_ns: u64) -> Option<SensorFrame> {
+    /// The next sensor frame for tick `k` or a little ahead of it, until `until_ns`. Only
+    /// such a frame is a sign of life: late and stray ones are counted and dropped.
+    fn receive(&mut self, k: u64, until_ns: u64) -> Option<SensorFrame> {
         if let Some(f) = self.stash.take() {
-            return Some(f);
+            if f.tick >= k {
+                return Some(f);
+            }
         }
         loop {
             let now = monotonic_ns();
@@ -136,13 +150,16 @@ impl UdpIo {
                 }
             };
             match decode(&self.buf[..n]) {
-                Ok(Frame::Sensor(f)) => match self.gate.admit(f.tick) {
-                    Gate::Fresh { .. } => {
+                Ok(Frame::Sensor(f)) => match place(k, f.tick, self.max_lead) {
+                    Placement::Now | Placement::Ahead => {
                         self.counters.frames += 1;
+                        self.heard = true;
+                        self.newest = Some(f.tick);
                         self.last_valid_ns = Some(monotonic_ns());
                         return Some(f);
                     }
-                    Gate::Replay => self.counters.replayed += 1,
+                    Placement::Stale => self.counters.replayed += 1,
+                    Placement::OutOfSequence => self.counters.out_of_sequence += 1,
                 },
                 Ok(_) => self.counters.malformed += 1, // a bridge → device kind: not for us
                 Err(FrameError::Version(_)) => self.counters.wrong_version += 1,
@@ -202,41 +219,22 @@ impl PlantIo for UdpIo {
             // the silence is counted from the first request
             self.last_valid_ns = Some(called);
         }
-        if self.external {
-            if !self.started {
-                self.trigger(0);
-                self.started = true;
-            }
-            loop {
-                let until = monotonic_ns() + self.timeout_ns;
-                match self.receive(until) {
-                    Some(f) if f.tick == k => return self.reading(&f),
-                    Some(f) if f.tick > k => {
-                        // ticks before f never came: k is without a reading, f waits
-                        self.stash = Some(f);
-                        self.counters.missing += 1;
-                        return Read::Missing;
-                    }
-                    Some(_) => continue,
-                    None if self.silent_since(monotonic_ns()) => return Read::Fault(FaultDetail::DeviceSilent),
-                    None => continue,
-                }
-            }
+        // real time, internal clock: the controller must have sample k before t_k + τ_io
+        let give_up = if self.lockstep || self.external { u64::MAX } else { called + self.tau_ns };
+        if !self.external || !self.heard {
+            // external: trigger 0 starts the device's clock, sent until it answers
+            self.trigger(if self.external { 0 } else { k });
         }
-        self.trigger(k);
-        // real time: the controller must have sample k before t_k + τ_io
-        let give_up = if self.lockstep { u64::MAX } else { called + self.tau_ns };
         let mut retry_at = called + self.retry_ns;
         loop {
-            let until = give_up.min(retry_at);
-            match self.receive(until) {
+            match self.receive(k, give_up.min(retry_at)) {
                 Some(f) if f.tick == k => return self.reading(&f),
-                Some(f) if f.tick > k => {
+                Some(f) => {
+                    // ticks before f never came: k is without a reading, f waits
                     self.stash = Some(f);
                     self.counters.missing += 1;
                     return Read::Missing;
                 }
-                Some(_) => continue,
                 None => {
                     let now = monotonic_ns();
                     if self.silent_since(now) {
@@ -246,10 +244,15 @@ impl PlantIo for UdpIo {
                         self.counters.missing += 1;
                         return Read::Missing;
                     }
-                    // lockstep: the trigger or its answer was lost
-                    self.trigger(k);
-                    self.counters.retries += 1;
-                    retry_at = now + self.retry_ns;
+                    if now >= retry_at {
+                        // lockstep: the trigger or its answer was lost; external: the
+                        // device has not started yet
+                        if !self.external || !self.heard {
+                            self.trigger(if self.external { 0 } else { k });
+                            self.counters.retries += 1;
+                        }
+                        retry_at = now + self.retry_ns;
+                    }
                 }
             }
         }
@@ -277,8 +280,9 @@ impl PlantIo for UdpIo {
     }
 
     fn shutdown(&mut self) {
+        self.shut = true;
         let frame = CommandFrame {
-            tick: self.gate.newest().map_or(0, |t| t + 1),
+            tick: self.newest.map_or(0, |t| t + 1),
             flags: command_flags::SAFE,
             dac_code: self.calibration.valve.code(0.0),
             valve_voltage_v: 0.0,
@@ -300,8 +304,25 @@ impl PlantIo for UdpIo {
     fn report(&self) -> Option<String> {
         let c = self.counters;
         Some(format!(
-            "udp bridge to {}: {} frames, {} ticks without a reading, {} replayed, {} malformed, {} wrong version, {} retries, {} commands the device missed",
-            self.device, c.frames, c.missing, c.replayed, c.malformed, c.wrong_version, c.retries, c.device_missed_commands
+            "udp bridge to {}: {} frames, {} ticks without a reading, {} replayed, {} out of sequence, {} malformed, {} wrong version, {} retries, {} commands the device missed",
+            self.device,
+            c.frames,
+            c.missing,
+            c.replayed,
+            c.out_of_sequence,
+            c.malformed,
+            c.wrong_version,
+            c.retries,
+            c.device_missed_commands
         ))
+    }
+}
+
+impl Drop for UdpIo {
+    /// A bridge that ends by an error path still leaves the valve at 0 V.
+    fn drop(&mut self) {
+        if !self.shut {
+            self.shutdown();
+        }
     }
 }

@@ -47,7 +47,8 @@ pub struct Monitor {
     pub period_ns: u64,
     /// Ticks the scenario asks for.
     pub ticks_planned: u64,
-    /// Rows recorded so far (the newest recorded tick + 1).
+    /// Rows recorded so far (the newest recorded tick + 1); in the snapshot of a finished
+    /// run, the plant's tick count (the record's last rows are written as the logger closes).
     pub ticks: u64,
     /// Deadline misses so far.
     pub deadline_misses: u64,

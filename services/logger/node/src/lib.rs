@@ -164,6 +164,9 @@ impl Task {
         if let Some(f) = cx.run.finished {
             m.phase = PHASE_FINISHED;
             m.end_reason = f.reason;
+            // the plant's own count: the last rows may still wait in the join (a late
+            // command) when this, the run's last snapshot, goes out
+            m.ticks = m.ticks.max(f.ticks);
         }
         self.monitor.publish(m);
         self.last_published = Some(m);

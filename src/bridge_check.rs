@@ -9,12 +9,13 @@
 //! position over the hold window, so sensor noise averages out.
 //! Nothing here closes a loop; the safety envelope still guards every sample (a breach ends
 //! the check at 0 V). With `--emulate`, `hil device` is started on a free loopback port.
-use std::process::{Command, ExitCode};
+use std::process::ExitCode;
 
 use anyhow::{bail, Context};
 use hil_interfaces::device::Channels;
+use hil_interfaces::FaultDetail;
 use hil_node::ScenarioArgs;
-use hil_plant::{CycleConfig, Envelope, IoBackend, PlantIo, Read};
+use hil_plant::{Arrival, IoBackend, PlantCycle, PlantIo};
 use hil_plant_node::udp::UdpIo;
 use hil_runtime::{monotonic_ns, MonotonicClock, Pacer};
 use hil_scenario::Mode;
@@ -98,13 +99,10 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
     let mut device = None;
     if a.emulate {
-        let probe = std::net::UdpSocket::bind("127.0.0.1:0").context("no free UDP port")?;
-        s.plant.device.addr = probe.local_addr()?;
-        drop(probe);
+        s.plant.device.addr = crate::launch::free_udp_port(std::net::Ipv4Addr::LOCALHOST.into())?;
         let file = std::env::temp_dir().join(format!("hil-bridge-check-{}.toml", std::process::id()));
         std::fs::write(&file, s.to_toml()).with_context(|| format!("cannot write {}", file.display()))?;
-        let exe = std::env::current_exe().context("cannot find the hil executable")?;
-        device = Some(Command::new(exe).arg("device").arg("--scenario").arg(&file).spawn().context("hil device")?);
+        device = Some(crate::launch::device_command(&file)?.spawn().context("hil device")?);
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
     // the link waits for each frame (retrying triggers) unless the device owns the clock
@@ -114,9 +112,12 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
     // a device that takes its time to start (or answer the first trigger) is not silent yet
     link.plant.device_timeout_ms = link.plant.device_timeout_ms.max(2000);
-    let mut io = UdpIo::open(&link).with_context(|| format!("plant.device.bind {}", s.plant.device.bind))?;
-    let result = check(a, &s, &mut io);
-    io.shutdown();
+    let io = UdpIo::open(&link).with_context(|| format!("plant.device.bind {}", s.plant.device.bind))?;
+    // the clock owner's own cycle, driven open loop: the envelope, the safe state and the
+    // device faults are the run's, not re-implemented here
+    let mut cycle = PlantCycle::with_io(io, s.plant.valve_limit_v, &s.model, hil_plant_node::config(&s));
+    let result = check(a, &s, &mut cycle);
+    cycle.io_mut().shutdown();
     if let Some(mut d) = device {
         std::thread::sleep(std::time::Duration::from_millis(300));
         let _ = d.kill();
@@ -125,19 +126,10 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     result
 }
 
-fn check(a: &Args, s: &hil_scenario::Scenario, io: &mut UdpIo) -> anyhow::Result<ExitCode> {
-    let external = io.paced_by_device();
+fn check(a: &Args, s: &hil_scenario::Scenario, cycle: &mut PlantCycle<UdpIo>) -> anyhow::Result<ExitCode> {
+    let external = cycle.io().paced_by_device();
     let period_ns = s.timing.period_ns();
     let t_s = s.timing.period_s();
-    let cfg = CycleConfig {
-        period_s: t_s,
-        io_delay_s: s.timing.io_delay_s(),
-        lockstep: false,
-        max_consecutive_misses: s.timing.max_consecutive_misses,
-        sensor_nan_at_tick: None,
-        safety: s.safety,
-    };
-    let mut envelope = Envelope::new(&cfg.safety, &s.model, t_s);
     let pacer = Pacer::new(monotonic_ns() + 10_000_000, period_ns);
     let mut clock = MonotonicClock;
     let hold_ticks = (a.hold_ms as u64 * 1_000_000).div_ceil(period_ns);
@@ -146,35 +138,30 @@ fn check(a: &Args, s: &hil_scenario::Scenario, io: &mut UdpIo) -> anyhow::Result
         if !external {
             pacer.wait_for(&mut clock, k);
         }
-        let r = io.read(k);
-        let tick = match r {
-            Read::Sampled(x) => {
-                let sample = hil_interfaces::SensorSample {
-                    tick: k,
-                    sample_time_ns: k * period_ns,
-                    position_m: x.reading.position_m,
-                    p1_pa: x.reading.p1_pa,
-                    p2_pa: x.reading.p2_pa,
-                    velocity_m_per_s: x.reading.velocity_m_per_s.unwrap_or(0.0),
-                    status: 0,
-                    reserved: 0,
-                    published_mono_ns: 0,
-                };
-                if let Some(b) = envelope.check(&sample, u) {
-                    io.apply(k, 0.0);
-                    bail!("tick {k}: {} — valve at 0 V", b.describe());
-                }
-                let counts = io.last_frame().and_then(|f| match f.channels {
-                    Channels::Counts { position, p1, p2 } => Some([position, p1, p2]),
-                    Channels::Si { .. } => None,
-                });
-                Some(Tick { x: x.reading.position_m, p1: x.reading.p1_pa, p2: x.reading.p2_pa, counts })
-            }
-            Read::Missing => None,
-            Read::Fault(d) => bail!("tick {k}: {} — valve at 0 V", d.describe()),
+        let sample = cycle.sample(k);
+        cycle.first_segment();
+        let arrival = match sample {
+            Some(_) => Arrival::Command(hil_interfaces::Command {
+                tick: k,
+                valve_voltage_v: u,
+                status: 0,
+                reserved: 0,
+                compute_ns: 0,
+                sensor_received_mono_ns: 0,
+                published_mono_ns: 0,
+            }),
+            None => Arrival::Missed { plant_late: true },
         };
-        io.apply(k, u);
-        Ok(tick)
+        let r = cycle.complete(&arrival);
+        if r.end.is_some() {
+            let detail = FaultDetail::from_wire(r.state.fault_detail).unwrap_or(FaultDetail::None);
+            bail!("tick {k}: {} — valve at 0 V", detail.describe());
+        }
+        let counts = cycle.io().last_frame().and_then(|f| match f.channels {
+            Channels::Counts { position, p1, p2 } => Some([position, p1, p2]),
+            Channels::Si { .. } => None,
+        });
+        Ok(sample.map(|x| Tick { x: x.position_m, p1: x.p1_pa, p2: x.p2_pa, counts }))
     };
 
     // 1. hold at 0 V: every channel, and the drift of x

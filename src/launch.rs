@@ -106,6 +106,20 @@ pub fn allowed_cpus() -> Vec<usize> {
     }
 }
 
+/// A UDP port on `ip` that is free now (for an emulated device).
+pub fn free_udp_port(ip: std::net::IpAddr) -> anyhow::Result<std::net::SocketAddr> {
+    let probe = std::net::UdpSocket::bind((ip, 0)).context("no free UDP port")?;
+    Ok(probe.local_addr()?)
+}
+
+/// `hil device --scenario FILE`: the emulated device of a scenario.
+pub fn device_command(scenario_file: &Path) -> anyhow::Result<Command> {
+    let exe = std::env::current_exe().context("cannot find the hil executable")?;
+    let mut cmd = Command::new(exe);
+    cmd.arg("device").arg("--scenario").arg(scenario_file);
+    Ok(cmd)
+}
+
 /// Runs one scenario through the four processes in `domain`, writing into `out`. With
 /// `quiet`, the services' output goes to `out/services.log` instead of the terminal.
 pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Result<Outcome> {
@@ -113,8 +127,7 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
     let emulate = placed.plant.io == hil_plant::IoBackend::Udp && placed.plant.device.addr.ip().is_loopback();
     if emulate && placed.plant.device.addr.port() == 0 {
         // a free port for this run's emulated device (parallel runs each get their own)
-        let probe = std::net::UdpSocket::bind((placed.plant.device.addr.ip(), 0)).context("no free UDP port")?;
-        placed.plant.device.addr = probe.local_addr()?;
+        placed.plant.device.addr = free_udp_port(placed.plant.device.addr.ip())?;
     }
     let s = &placed;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
@@ -140,8 +153,7 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
     let mut group = Group::new();
     if emulate {
         // the emulated device first: it must listen before the bridge's first trigger
-        let mut cmd = Command::new(&exe);
-        cmd.arg("device").arg("--scenario").arg(&scenario_file);
+        let mut cmd = device_command(&scenario_file)?;
         if let Some(f) = &log {
             cmd.stdout(Stdio::from(f.try_clone()?)).stderr(Stdio::from(f.try_clone()?));
         }

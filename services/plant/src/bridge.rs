@@ -89,19 +89,25 @@ impl InputChannel {
     fn validate(&self, key: &str, max_gain: f64, errors: &mut Vec<RangeError>) {
         check_range(errors, &format!("{key}.gain"), self.gain, 1e-12, max_gain, "SI units per count");
         check_range(errors, &format!("{key}.offset"), self.offset, -2.2e9, 2.2e9, "counts");
-        if self.sign != 1.0 && self.sign != -1.0 {
-            errors.push(RangeError {
-                key: format!("{key}.sign"),
-                message: format!("{} is not allowed: 1 or -1", self.sign),
-            });
-        }
-        if self.min_count >= self.max_count {
-            errors.push(RangeError {
-                key: format!("{key}.min_count"),
-                message: format!("{} must be below max_count ({})", self.min_count, self.max_count),
-            });
-        }
+        check_sign_and_counts(key, self.sign, self.min_count, self.max_count, errors);
     }
+}
+
+/// `sign` is ±1 and `min_count < max_count` (keys under `key`); `false` if either is not.
+fn check_sign_and_counts(key: &str, sign: f64, min_count: i32, max_count: i32, errors: &mut Vec<RangeError>) -> bool {
+    let mut ok = true;
+    if sign != 1.0 && sign != -1.0 {
+        errors.push(RangeError { key: format!("{key}.sign"), message: format!("{sign} is not allowed: 1 or -1") });
+        ok = false;
+    }
+    if min_count >= max_count {
+        errors.push(RangeError {
+            key: format!("{key}.min_count"),
+            message: format!("{min_count} must be below max_count ({max_count})"),
+        });
+        ok = false;
+    }
+    ok
 }
 
 /// The valve output: code = round(offset + sign·u/gain), clamped to the D/A's codes.
@@ -144,17 +150,7 @@ impl OutputChannel {
 
     fn validate(&self, key: &str, valve_limit_v: f64, errors: &mut Vec<RangeError>) {
         check_range(errors, &format!("{key}.gain_v_per_count"), self.gain_v_per_count, 1e-9, 1.0, "V per code");
-        if self.sign != 1.0 && self.sign != -1.0 {
-            errors.push(RangeError {
-                key: format!("{key}.sign"),
-                message: format!("{} is not allowed: 1 or -1", self.sign),
-            });
-        }
-        if self.min_count >= self.max_count {
-            errors.push(RangeError {
-                key: format!("{key}.min_count"),
-                message: format!("{} must be below max_count ({})", self.min_count, self.max_count),
-            });
+        if !check_sign_and_counts(key, self.sign, self.min_count, self.max_count, errors) {
             return;
         }
         // the D/A must reach the valve's range both ways (whether 0 V is exactly a code is

@@ -7,15 +7,15 @@
 //! (`COMMAND_MISSED` in frame k) — then reads the sensors at t_k and integrates
 //! [t_k, t_k + τ_io) with command k−1. A command therefore acts from t_k + τ_io in the
 //! emulated physics if it arrives any time before the next sample, which is what the bridge's
-//! own deadline (t_k + τ_io) guarantees. Over SI frames the sequence of arithmetic is
-//! exactly `SimIo`'s, so a lockstep run through UDP is bit-identical to `plant.io = "sim"`.
+//! own deadline (t_k + τ_io) guarantees. The cylinder *is* a [`SimIo`], stepped in the same
+//! order, so over SI frames a lockstep run through UDP is bit-identical to `plant.io = "sim"`.
 use hil_interfaces::device::{command_flags, device_status, Channels, CommandFrame, SensorFrame};
 use hil_model::{CylinderParams, EndStop};
 
 use crate::bridge::{Calibration, Encoding};
+use crate::io::{PlantIo, Read, SimIo};
 use crate::params::{PlantParams, SensorParams, UncertaintyParams};
 use crate::physics::Plant;
-use crate::sensor::Sensors;
 
 /// What the device counted.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -35,12 +35,10 @@ pub struct DeviceCounters {
 /// The device's state between frames.
 #[derive(Debug, Clone)]
 pub struct DeviceCore {
-    plant: Plant,
-    sensors: Sensors,
+    /// The emulated cylinder, stepped exactly as the plant process steps it.
+    sim: SimIo,
     encoding: Encoding,
     calibration: Calibration,
-    period_s: f64,
-    io_delay_s: f64,
     tick: Option<u64>,
     u_prev: f64,
     pending: Option<f64>,
@@ -51,7 +49,6 @@ pub struct DeviceCore {
 
 impl DeviceCore {
     /// The device's cylinder at rest, before its first sample.
-    #[allow(clippy::too_many_arguments)]
     pub fn new(
         model: &CylinderParams,
         plant: &PlantParams,
@@ -61,12 +58,9 @@ impl DeviceCore {
         io_delay_s: f64,
     ) -> Self {
         Self {
-            plant: Plant::new(model, plant, uncertainty),
-            sensors: Sensors::new(sensor),
+            sim: SimIo::new(model, plant, uncertainty, sensor, period_s, io_delay_s),
             encoding: plant.device.encoding,
             calibration: plant.device.calibration,
-            period_s,
-            io_delay_s,
             tick: None,
             u_prev: 0.0,
             pending: None,
@@ -103,15 +97,16 @@ impl DeviceCore {
 
     /// The emulated plant.
     pub fn plant(&self) -> &Plant {
-        &self.plant
+        self.sim.plant()
     }
 
     /// Samples tick `k` (`device_time_ns`: the device clock now): completes the previous
-    /// tick, reads the sensors, starts [t_k, t_k + τ_io). Ticks go up by one; the caller
+    /// tick, reads the sensors, starts [t_k, t_k + τ_io) — [`SimIo`]'s `apply`, `read` and
+    /// `hold`, in the plant process's order. Ticks go up by one; the caller
     /// never asks for a tick twice (a repeated trigger gets [`DeviceCore::last_frame`]).
     pub fn sample(&mut self, k: u64, device_time_ns: u64) -> SensorFrame {
         let mut status = 0;
-        if self.tick.is_some() {
+        if let Some(prev) = self.tick {
             let u = match self.pending.take() {
                 Some(u) => u,
                 // (in the safe state no command is expected)
@@ -123,12 +118,12 @@ impl DeviceCore {
                 }
             };
             let u = if self.safe { 0.0 } else { u };
-            self.plant.tick_second_segment(u, self.period_s, self.io_delay_s);
+            self.sim.apply(prev, u);
             self.u_prev = u;
         }
-        let x = self.plant.state();
-        let r = self.sensors.read(&x);
-        status |= match self.plant.end_stop() {
+        let Read::Sampled(sampled) = self.sim.read(k) else { unreachable!("the emulated plant always has a reading") };
+        let (r, x) = (sampled.reading, sampled.truth.expect("the emulated plant knows its state"));
+        status |= match sampled.end_stop {
             EndStop::Free => 0,
             EndStop::Lower => device_status::END_STOP_LOW,
             EndStop::Upper => device_status::END_STOP_HIGH,
@@ -155,7 +150,7 @@ impl DeviceCore {
             },
         };
         let frame = SensorFrame { tick: k, status, device_time_ns, channels, truth: x };
-        self.plant.tick_first_segment(self.u_prev, self.period_s, self.io_delay_s);
+        self.sim.hold(self.u_prev);
         self.tick = Some(k);
         self.last = Some(frame);
         self.counters.samples += 1;
@@ -176,7 +171,7 @@ impl DeviceCore {
                     // a D/A device outputs the code's voltage (the quantisation is real)
                     Encoding::Counts => self.calibration.valve.volts(c.dac_code),
                 };
-                self.pending = Some(self.plant.saturate(u));
+                self.pending = Some(self.sim.saturate(u));
                 self.counters.commands += 1;
             }
             Some(k) if c.tick <= k => self.counters.commands_stale += 1,
@@ -195,7 +190,6 @@ impl DeviceCore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::io::{PlantIo, Read, SimIo};
 
     fn core(encoding: Encoding) -> DeviceCore {
         let mut p = PlantParams::default();

@@ -140,11 +140,7 @@ impl Plant {
     /// Valve input after saturation at ±u_max (NaN is mapped to 0 V, the safe state).
     #[inline]
     pub fn saturate(&self, u_v: f64) -> f64 {
-        if u_v.is_nan() {
-            0.0
-        } else {
-            u_v.clamp(-self.valve_limit_v, self.valve_limit_v)
-        }
+        saturate_valve(u_v, self.valve_limit_v)
     }
 
     /// Time derivative of the state for spool position `u_v` (V; for a static valve the
@@ -278,6 +274,17 @@ impl Plant {
     /// which blocks both chambers of a zero-lapped valve and holds the load.
     pub fn safe_voltage_v(&self) -> f64 {
         0.0
+    }
+}
+
+/// A valve command saturated at ±`limit_v`; NaN becomes 0 V, the safe state. Every
+/// backend's valve saturates this way (`PlantIo::saturate`).
+#[inline]
+pub fn saturate_valve(u_v: f64, limit_v: f64) -> f64 {
+    if u_v.is_nan() {
+        0.0
+    } else {
+        u_v.clamp(-limit_v, limit_v)
     }
 }
 

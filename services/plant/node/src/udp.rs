@@ -272,11 +272,7 @@ impl PlantIo for UdpIo {
     }
 
     fn saturate(&self, u_v: f64) -> f64 {
-        if u_v.is_nan() {
-            0.0
-        } else {
-            u_v.clamp(-self.valve_limit_v, self.valve_limit_v)
-        }
+        hil_plant::saturate_valve(u_v, self.valve_limit_v)
     }
 
     fn shutdown(&mut self) {

@@ -186,7 +186,11 @@ fn bench_measures_every_figure_beside_its_baseline() {
     );
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
     let figures = v["figures"].as_array().unwrap();
-    assert_eq!(figures.len(), 20, "with the monitor-attached runs, spinning lockstep, the bridge and their baselines");
+    assert_eq!(
+        figures.len(),
+        26,
+        "with the monitor-attached runs, spinning lockstep, the bridge, the logger and their baselines"
+    );
     for f in &figures[..9] {
         let p = &f["us"];
         assert!(p["count"].as_u64().unwrap() > 100, "{f}");
@@ -197,7 +201,7 @@ fn bench_measures_every_figure_beside_its_baseline() {
         );
     }
     assert!(v["compute_ticks_per_s"].as_f64().unwrap() > v["lockstep_ticks_per_s"].as_f64().unwrap());
-    assert_eq!(v["ratios"].as_array().unwrap().len(), 14);
+    assert_eq!(v["ratios"].as_array().unwrap().len(), 15);
     // the early wake-ups side by side, each from its own run, and the three periods
     let wakes = v["early_wake"].as_array().unwrap();
     let ws: Vec<u64> = wakes.iter().map(|e| e["wake_early_us"].as_u64().unwrap()).collect();
@@ -224,7 +228,7 @@ fn bench_measures_every_figure_beside_its_baseline() {
     assert_eq!(cpu("controller"), Some(serde_json::json!(0)));
     assert_eq!(cpu("trajectory"), Some(serde_json::json!(1)));
     let csv = std::fs::read_to_string(out.join("bench.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 21);
+    assert_eq!(csv.lines().count(), 27);
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert_eq!(html.matches("<svg").count(), 2);
 }

@@ -13,14 +13,19 @@ use common::*;
 /// Real-time runs of this file one at a time (two cores).
 static SERIAL: Mutex<()> = Mutex::new(());
 
-/// Every message of `run.mcap` (a file without its end is read up to its last whole chunk).
+/// Every message of `run.mcap` (a file without its end is read up to its last whole chunk),
+/// decoded along its schema whatever the encoding.
 fn mcap_messages(path: &Path) -> Vec<(String, u64, u64, serde_json::Value)> {
     let bytes = std::fs::read(path).unwrap();
     let opts = mcap::read::Options::IgnoreEndMagic.into();
     mcap::MessageStream::new_with_options(&bytes, opts)
         .unwrap()
         .map_while(|m| m.ok())
-        .map(|m| (m.channel.topic.clone(), m.log_time, m.publish_time, serde_json::from_slice(&m.data).unwrap()))
+        .map(|m| {
+            let schema = &m.channel.schema.as_ref().unwrap().data;
+            let v = hil_logger::read_message(&m.channel.message_encoding, schema, &m.data).unwrap();
+            (m.channel.topic.clone(), m.log_time, m.publish_time, v)
+        })
         .collect()
 }
 
@@ -46,19 +51,36 @@ fn python_with_mcap() -> Option<String> {
     }
 }
 
+/// The independent reader: the `mcap` package, and `mcap-ros2-support`'s CDR decoder for
+/// the `ros2msg` schemas. argv: run folder, period in ns, the encoding expected.
 const PY_CHECK: &str = r#"
-import csv, json, sys
+import csv, json, math, sys
 from mcap.reader import make_reader
-d = sys.argv[1]
+from mcap_ros2.decoder import DecoderFactory
+d, period, encoding = sys.argv[1], int(sys.argv[2]), sys.argv[3]
 rows = list(csv.DictReader(open(d + "/ticks.csv")))
-period = int(sys.argv[2])
+ros2 = DecoderFactory()
+decoders = {}
+def decode(schema, channel, message):
+    if encoding == "json":
+        assert channel.message_encoding == "json" and schema.encoding == "jsonschema", channel.topic
+        m = json.loads(message.data)
+        assert set(m) == set(json.loads(schema.data)["properties"]), channel.topic
+        return m
+    assert channel.message_encoding == "cdr" and schema.encoding == "ros2msg", channel.topic
+    if schema.id not in decoders:
+        decoders[schema.id] = ros2.decoder_for(channel.message_encoding, schema)
+    m = decoders[schema.id](message.data)
+    # NaN stands for no value in CDR, as null does in JSON
+    return {k: None if isinstance(getattr(m, k), float) and math.isnan(getattr(m, k)) else getattr(m, k)
+            for k in m.__slots__}
 seen = {}
+statuses = []
 with open(d + "/run.mcap", "rb") as f:
     for schema, channel, message in make_reader(f).iter_messages():
-        assert channel.message_encoding == "json" and schema.encoding == "jsonschema", channel.topic
-        props = json.loads(schema.data)["properties"]
-        m = json.loads(message.data)
-        assert set(m) == set(props), (channel.topic, set(m) ^ set(props))
+        m = decode(schema, channel, message)
+        if channel.topic == "/hil/run_status":
+            statuses.append((m["phase"], m["reason"]))
         if channel.topic == "/hil/telemetry" and m["service"] != "plant":
             continue
         if "tick" in m:
@@ -68,7 +90,7 @@ cols = {"/hil/sensor": [("position_m", "x_meas_m"), ("p1_pa", "p1_pa"), ("p2_pa"
         "/hil/setpoint": [("position_m", "x_d_m"), ("velocity_m_per_s", "v_d_m_per_s")],
         "/hil/command": [("valve_voltage_v", "u_v")],
         "/hil/plant_state": [("position_m", "x_m"), ("applied_voltage_v", "u_applied_v"), ("p1_pa", "p1_true_pa")],
-        "/hil/ticks": [("z1_m", "z1_m"), ("x_d_m", "x_d_m"), ("loop_latency_us", "loop_latency_us")],
+        "/hil/ticks": [("z1_m", "z1_m"), ("loop_latency_us", "loop_latency_us"), ("stage_controller_us", "stage_controller_us")],
         "/hil/telemetry": []}
 for topic, pairs in cols.items():
     got = seen.get(topic, {})
@@ -78,65 +100,36 @@ for topic, pairs in cols.items():
         for a, b in pairs:
             v = got[k][a]
             assert (v is None and r[b] == "") or v == float(r[b]), (topic, k, a, v, r[b])
-print("checked", len(rows), "ticks of", len(cols), "topics")
+        # the flags come last in a payload: a misaligned field before them would show here
+        if topic == "/hil/sensor":
+            assert got[k]["velocity_valid"] == bool(int(r["sensor_status"]) & 1), (k, got[k], r["sensor_status"])
+        if topic == "/hil/plant_state":
+            assert got[k]["deadline_miss"] == (r["deadline_miss"] == "1"), (k, got[k])
+assert statuses == [("running", "none"), ("finished", "completed")], statuses
+print("checked", len(rows), "ticks of", len(cols), "topics in", encoding)
 "#;
 
 #[test]
 fn run_mcap_holds_every_tick_of_every_topic_as_ticks_csv_has_it() {
-    let out = out_dir("mcap");
-    let o = hil_run(&out, &["--mode", "lockstep", "--duration", "1", "--set", "sensor.ideal=false"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    // not a terminal: no progress line
-    assert!(!stderr(&o).contains("\x1b[2K"), "{}", stderr(&o));
-    let rows = ticks(&out);
-    assert_eq!(rows.len(), 2000);
-    let msgs = mcap_messages(&out.join("run.mcap"));
-    let bytes = std::fs::read(out.join("run.mcap")).unwrap();
-    let summary = mcap::Summary::read(&bytes).unwrap().expect("a finished recording has its index");
-    assert!(!summary.chunk_indexes.is_empty());
-    let sensor = by_tick(&msgs, "/hil/sensor", |_| true);
-    let setpoint = by_tick(&msgs, "/hil/setpoint", |_| true);
-    let command = by_tick(&msgs, "/hil/command", |_| true);
-    let state = by_tick(&msgs, "/hil/plant_state", |_| true);
-    let plant_tm = by_tick(&msgs, "/hil/telemetry", |m| m["service"] == "plant");
-    let row_msgs = by_tick(&msgs, "/hil/ticks", |_| true);
-    let num = |v: &serde_json::Value| v.as_f64().map(|x| x.to_string()).unwrap_or_default();
-    let csvnum = |s: &str| s.parse::<f64>().map(|x| x.to_string()).unwrap_or_default();
-    for r in &rows {
-        let k: u64 = r["tick"].parse().unwrap();
-        for (topic, m) in [
-            ("sensor", &sensor),
-            ("setpoint", &setpoint),
-            ("command", &command),
-            ("plant_state", &state),
-            ("telemetry", &plant_tm),
-            ("ticks", &row_msgs),
-        ] {
-            assert!(m.contains_key(&k), "tick {k} missing on {topic}");
-        }
-        assert_eq!(num(&sensor[&k]["position_m"]), csvnum(&r["x_meas_m"]), "tick {k}");
-        assert_eq!(num(&setpoint[&k]["position_m"]), csvnum(&r["x_d_m"]), "tick {k}");
-        assert_eq!(num(&command[&k]["valve_voltage_v"]), csvnum(&r["u_v"]), "tick {k}");
-        assert_eq!(num(&state[&k]["position_m"]), csvnum(&r["x_m"]), "tick {k}");
-        assert_eq!(num(&row_msgs[&k]["z1_m"]), csvnum(&r["z1_m"]), "tick {k}");
-    }
-    // log time k·T on a run-time base, publish time the sample's monotonic stamp
-    let s1 = msgs.iter().find(|m| m.0 == "/hil/sensor" && m.3["tick"] == 1).unwrap();
-    assert_eq!(s1.1, 500_000);
-    assert_eq!(s1.2, s1.3["published_mono_ns"].as_u64().unwrap());
-    let fin = msgs.iter().find(|m| m.0 == "/hil/run_status" && m.3["phase"] == "finished").unwrap();
-    assert_eq!((fin.1, fin.3["reason"].as_str()), (2000 * 500_000, Some("completed")));
-
-    if let Some(py) = python_with_mcap() {
-        let o = Command::new(py).arg("-c").arg(PY_CHECK).arg(&out).arg("500000").output().unwrap();
-        assert!(o.status.success(), "python mcap reader: {}{}", String::from_utf8_lossy(&o.stdout), stderr(&o));
-        assert!(String::from_utf8_lossy(&o.stdout).contains("checked 2000 ticks"));
+    // the default encoding (CDR), then JSON
+    for (encoding, set) in [("cdr", None), ("json", Some("logger.mcap_encoding=json"))] {
+        let out = out_dir(&format!("mcap-{encoding}"));
+        let mut args = vec!["--mode", "lockstep", "--duration", "1", "--set", "sensor.ideal=false"];
+        args.extend(set.iter().flat_map(|s| ["--set", *s]));
+        let o = hil_run(&out, &args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        // not a terminal: no progress line
+        assert!(!stderr(&o).contains("\x1b[2K"), "{}", stderr(&o));
+        check_recording(&out, encoding);
     }
 
-    // the flush interval is validated like every key
+    // the flush interval and the encoding are validated like every key
     let o = hil_run(&out_dir("flush0"), &["--set", "logger.flush_ms=0"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("logger.flush_ms"), "{}", stderr(&o));
+    let o = hil_run(&out_dir("xml"), &["--set", "logger.mcap_encoding=xml"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("mcap_encoding") && stderr(&o).contains("cdr"), "{}", stderr(&o));
 
     // and off when asked
     let out2 = out_dir("nomcap");
@@ -324,4 +317,58 @@ fn a_killed_plant_leaves_every_tick_it_ran_in_the_record() {
     assert_eq!(s["failure"]["how"], "killed by signal 9 (SIGKILL)", "{s}");
     let bytes = std::fs::read(out.join("run.mcap")).unwrap();
     assert!(mcap::Summary::read(&bytes).unwrap().is_some(), "the logger finished run.mcap");
+}
+
+/// `run.mcap` of a 1 s lockstep run in `out` against its `ticks.csv`, with the crate's reader
+/// and with the Python one.
+fn check_recording(out: &Path, encoding: &str) {
+    let rows = ticks(out);
+    assert_eq!(rows.len(), 2000);
+    let msgs = mcap_messages(&out.join("run.mcap"));
+    let bytes = std::fs::read(out.join("run.mcap")).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("a finished recording has its index");
+    assert!(!summary.chunk_indexes.is_empty());
+    assert!(summary.channels.values().all(|c| c.message_encoding == encoding), "{encoding}");
+    let sensor = by_tick(&msgs, "/hil/sensor", |_| true);
+    let setpoint = by_tick(&msgs, "/hil/setpoint", |_| true);
+    let command = by_tick(&msgs, "/hil/command", |_| true);
+    let state = by_tick(&msgs, "/hil/plant_state", |_| true);
+    let plant_tm = by_tick(&msgs, "/hil/telemetry", |m| m["service"] == "plant");
+    let row_msgs = by_tick(&msgs, "/hil/ticks", |_| true);
+    let num = |v: &serde_json::Value| v.as_f64().map(|x| x.to_string()).unwrap_or_default();
+    let csvnum = |s: &str| s.parse::<f64>().map(|x| x.to_string()).unwrap_or_default();
+    for r in &rows {
+        let k: u64 = r["tick"].parse().unwrap();
+        for (topic, m) in [
+            ("sensor", &sensor),
+            ("setpoint", &setpoint),
+            ("command", &command),
+            ("plant_state", &state),
+            ("telemetry", &plant_tm),
+            ("ticks", &row_msgs),
+        ] {
+            assert!(m.contains_key(&k), "{encoding}: tick {k} missing on {topic}");
+        }
+        assert_eq!(num(&sensor[&k]["position_m"]), csvnum(&r["x_meas_m"]), "tick {k}");
+        assert_eq!(num(&setpoint[&k]["position_m"]), csvnum(&r["x_d_m"]), "tick {k}");
+        assert_eq!(num(&command[&k]["valve_voltage_v"]), csvnum(&r["u_v"]), "tick {k}");
+        assert_eq!(num(&state[&k]["position_m"]), csvnum(&r["x_m"]), "tick {k}");
+        assert_eq!(num(&row_msgs[&k]["z1_m"]), csvnum(&r["z1_m"]), "tick {k}");
+        assert_eq!(num(&row_msgs[&k]["loop_latency_us"]), csvnum(&r["loop_latency_us"]), "tick {k}");
+    }
+    // log time k·T on a run-time base, publish time the sample's monotonic stamp
+    let s1 = msgs.iter().find(|m| m.0 == "/hil/sensor" && m.3["tick"] == 1).unwrap();
+    assert_eq!(s1.1, 500_000);
+    assert_eq!(s1.2, s1.3["published_mono_ns"].as_u64().unwrap());
+    let fin = msgs.iter().find(|m| m.0 == "/hil/run_status" && m.3["phase"] == "finished").unwrap();
+    assert_eq!((fin.1, fin.3["reason"].as_str()), (2000 * 500_000, Some("completed")));
+    // sensor.ideal = false: the velocity is not measured, and no flag may be misread
+    assert!(sensor.values().all(|m| m["velocity_valid"] == false), "{encoding}");
+    assert!(state.values().all(|m| m["deadline_miss"] == false), "{encoding}: lockstep misses nothing");
+
+    if let Some(py) = python_with_mcap() {
+        let o = Command::new(py).arg("-c").arg(PY_CHECK).arg(out).arg("500000").arg(encoding).output().unwrap();
+        assert!(o.status.success(), "python mcap reader: {}{}", String::from_utf8_lossy(&o.stdout), stderr(&o));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("checked 2000 ticks"));
+    }
 }

@@ -43,11 +43,11 @@ fn lockstep_runs_are_bit_identical_whatever_the_wait_and_lead() {
     let ra = ticks(&a);
     assert_eq!(ra.len(), 4000);
     // the same run again, spinning with the trajectory woken every tick, and blocking with
-    // the longest lead: only when things happen changes, never what
+    // half the default (and longest) lead: only when things happen changes, never what
     for (tag, extra) in [
         ("detB", &[][..]),
         ("detSpin", &["--set", "timing.lockstep_wait=spin", "--set", "timing.lockstep_lead_ticks=1"][..]),
-        ("detLead", &["--set", "timing.lockstep_lead_ticks=512"][..]),
+        ("detLead", &["--set", "timing.lockstep_lead_ticks=256"][..]),
     ] {
         let b = out_dir(tag);
         let ob = hil_run(&b, &[&args[..], extra].concat());

@@ -160,6 +160,14 @@ impl Wakes {
     pub fn contains(self, r: WakeReason) -> bool {
         self.0 & (1 << r as u32) != 0
     }
+    /// Adds every reason of `other`.
+    pub fn merge(&mut self, other: Wakes) {
+        self.0 |= other.0;
+    }
+    /// The set without `r`.
+    pub fn without(self, r: WakeReason) -> Wakes {
+        Wakes(self.0 & !(1 << r as u32))
+    }
     /// Whether anything woke the process (else the wait timed out).
     pub fn any(self) -> bool {
         self.0 != 0
@@ -747,6 +755,17 @@ mod tests {
         assert!(!w.any());
         w.insert(WakeReason::Preroll);
         assert!(w.contains(WakeReason::Preroll) && !w.contains(WakeReason::Tick));
+        // a spinning service's wake-ups read after its answer join the next turn's
+        let mut later = Wakes::default();
+        later.insert(WakeReason::Tick);
+        assert!(!later.without(WakeReason::Tick).any());
+        later.insert(WakeReason::RunStatus);
+        w.merge(later);
+        assert!(w.contains(WakeReason::Preroll) && w.contains(WakeReason::Tick) && w.contains(WakeReason::RunStatus));
+        assert_eq!(
+            w.without(WakeReason::Tick).without(WakeReason::RunStatus).without(WakeReason::Preroll),
+            Wakes::default()
+        );
     }
 
     #[test]

@@ -371,8 +371,13 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
     let mut silence = PlantSilence::new(silence_ns, started);
     // blocked no longer than the judge needs to tell its own stall from the plant's silence
     let poll = task.poll_interval().min(Duration::from_nanos(silence.poll_ns()));
+    // spinning: the wake-ups that came with a sample are read after the sample is answered,
+    // off the loop's critical path (each read is a system call), and count for the next turn
+    let mut deferred = Wakes::default();
     loop {
-        let wakes = match task.wait_plan(&run) {
+        // a sample answered straight out of the spin: the wake-ups are read afterwards
+        let mut answered_from_spin = false;
+        let mut wakes = match task.wait_plan(&run) {
             WaitPlan::SpinWindow { open_ns, close_ns } if run.running.is_some() => {
                 let now = monotonic_ns();
                 let mut w =
@@ -388,11 +393,14 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
                 }
                 w
             }
+            // a wake-up read after the last answer (the run's end, say) is handled first
+            WaitPlan::Poll { .. } if deferred.without(WakeReason::Tick).any() => Wakes::default(),
             WaitPlan::Poll { until_ns } if run.running.is_some() => {
                 let mut spinner = Spinner::default();
                 loop {
                     if task.sample_waiting() {
-                        let mut w = waker.poll();
+                        answered_from_spin = true;
+                        let mut w = Wakes::default();
                         w.insert(WakeReason::Tick);
                         break w;
                     }
@@ -416,6 +424,7 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
             }
             _ => waker.wait(poll),
         };
+        wakes.merge(std::mem::take(&mut deferred));
         let now = monotonic_ns();
         if run.poll()? {
             task.warm();
@@ -426,6 +435,9 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
         let flow = task.on_wake(&cx)?;
         if flow == Flow::Done {
             return Ok(Ended::Done);
+        }
+        if answered_from_spin {
+            deferred = waker.poll();
         }
         if run.running.is_none() && !cx.stopping && now - started > node.startup_timeout_ns() {
             return Err(Error::Startup {

@@ -128,6 +128,31 @@ pub struct RtGranted {
     pub background: Option<&'static str>,
 }
 
+/// Pins the calling thread to `cpu`; `false` when the OS refuses.
+pub fn pin_thread(cpu: usize) -> bool {
+    // SAFETY: cpu_set_t is plain data; sched_setaffinity reads it.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+    }
+}
+
+/// Keeps the calling thread off `cpu`: its affinity becomes the CPUs it may use now but that
+/// one. `false` (and nothing changed) when that would leave no CPU or the OS refuses.
+pub fn avoid_cpu(cpu: usize) -> bool {
+    // SAFETY: cpu_set_t is plain data that sched_getaffinity fills and sched_setaffinity reads.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        let size = std::mem::size_of::<libc::cpu_set_t>();
+        if libc::sched_getaffinity(0, size, &mut set) != 0 || !libc::CPU_ISSET(cpu, &set) {
+            return false;
+        }
+        libc::CPU_CLR(cpu, &mut set);
+        libc::CPU_COUNT(&set) > 0 && libc::sched_setaffinity(0, size, &set) == 0
+    }
+}
+
 /// Applies `req` to the calling process, logging one warning for each part the OS refuses.
 pub fn apply_realtime(service: &str, req: RtRequest) -> RtGranted {
     let mut g = RtGranted::default();
@@ -138,13 +163,7 @@ pub fn apply_realtime(service: &str, req: RtRequest) -> RtGranted {
         tracing::warn!("{service}: cannot reduce the timer slack ({})", std::io::Error::last_os_error());
     }
     if let Some(cpu) = req.cpu {
-        // SAFETY: cpu_set_t is plain data; sched_setaffinity reads it.
-        let ok = unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            libc::CPU_SET(cpu, &mut set);
-            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
-        };
-        if ok {
+        if pin_thread(cpu) {
             g.cpu = Some(cpu);
         } else {
             tracing::warn!(

@@ -7,6 +7,7 @@ use std::fmt;
 use std::path::Path;
 
 use hil_controller::ControllerParams;
+pub use hil_logger::McapEncoding;
 use hil_model::{check_range, CylinderParams, RangeError};
 use hil_plant::{PlantParams, SafetyParams, SensorParams, UncertaintyParams};
 use hil_trajectory::TrajectoryParams;
@@ -86,6 +87,9 @@ pub struct TimingParams {
     pub wake_early_us: u32,
     /// Lockstep: setpoints the trajectory works ahead of the plant's tick. It is woken only
     /// when its lead falls under half of this, so it stays off the loop's critical path.
+    /// Default the largest, 512: each wake-up still costs the loop a pause (the trajectory
+    /// runs when the loop leaves it a CPU), so fewer are faster — measured here, lockstep
+    /// +5 % blocking and +2 % spinning against 256.
     pub lockstep_lead_ticks: u32,
     /// Lockstep: how the plant and controller wait for each other: `block` on their
     /// iceoryx2 listeners, or `spin` — poll the subscriber for up to `spin_us` (yielding the
@@ -118,7 +122,7 @@ impl Default for TimingParams {
             controller_wait: WaitStrategy::Block,
             spin_us: 50,
             wake_early_us: 150,
-            lockstep_lead_ticks: 256,
+            lockstep_lead_ticks: 512,
             lockstep_wait: WaitStrategy::Block,
         }
     }
@@ -176,6 +180,9 @@ pub struct LoggerParams {
     pub flush_ms: u32,
     /// Also record every sample into `run.mcap` (Foxglove, PlotJuggler).
     pub mcap: bool,
+    /// Encoding of `run.mcap`'s messages: `cdr` (ROS 2's binary encoding with `ros2msg`
+    /// schemas; the logger's cheapest) or `json` (with JSON schemas).
+    pub mcap_encoding: McapEncoding,
     /// How long the logger may stall before the plant takes it for dead and ends the run at
     /// 0 V (`dead_peer`, fault detail `logger silent`). Real time: no `hil/monitor`
     /// snapshot (normally one every 100 ms) for this long; until then its subscriber
@@ -190,7 +197,7 @@ pub const LOGGER_STALL_MS: (u32, u32) = (200, 600_000);
 
 impl Default for LoggerParams {
     fn default() -> Self {
-        Self { window_s: 0.0, flush_ms: 100, mcap: true, stall_ms: 2000 }
+        Self { window_s: 0.0, flush_ms: 100, mcap: true, mcap_encoding: McapEncoding::Cdr, stall_ms: 2000 }
     }
 }
 

@@ -8,7 +8,7 @@
 pub mod linear;
 
 use hil_controller::{ControllerCycle, ControllerParams};
-use hil_interfaces::EndReason;
+use hil_interfaces::{Command, EndReason, PlantState, SensorSample, Setpoint};
 use hil_model::CylinderParams;
 use hil_plant::{Arrival, CycleConfig, PlantCycle, PlantParams, SafetyParams, SensorParams, UncertaintyParams};
 use hil_scenario::Scenario;
@@ -82,6 +82,19 @@ pub struct SimTick {
     pub end: Option<EndReason>,
 }
 
+/// The samples of one tick, as the processes would publish them (unstamped).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimSamples {
+    /// Sample k of the sensors.
+    pub sensor: SensorSample,
+    /// Setpoint k.
+    pub setpoint: Setpoint,
+    /// Command k.
+    pub command: Command,
+    /// The plant's true state at t_k+1.
+    pub state: PlantState,
+}
+
 /// The loop state.
 pub struct Sim {
     plant: PlantCycle,
@@ -120,22 +133,29 @@ impl Sim {
 
     /// Runs tick k: sample, control, apply over the period — the processes' order.
     pub fn step(&mut self) -> SimTick {
+        self.step_samples().0
+    }
+
+    /// [`Sim::step`], with the samples the processes would have exchanged.
+    pub fn step_samples(&mut self) -> (SimTick, SimSamples) {
         let k = self.tick;
         let sensor = self.plant.sample(k).expect("the emulated plant always has a reading");
         let x = self.generator.sample(k);
-        self.controller.on_setpoint(self.plan.setpoint(k, &x, self.period_ns));
+        let setpoint = self.plan.setpoint(k, &x, self.period_ns);
+        self.controller.on_setpoint(setpoint);
         self.controller.on_sensor(sensor, 0);
         let command = self.controller.answer().expect("setpoint k was given before sample k");
         self.plant.first_segment();
         let r = self.plant.complete(&Arrival::Command(command));
         self.tick += 1;
-        SimTick {
+        let tick = SimTick {
             x_d_m: x.position_m,
             x_meas_m: sensor.position_m,
             x_m: r.state.position_m,
             u_v: command.valve_voltage_v,
             end: r.end,
-        }
+        };
+        (tick, SimSamples { sensor, setpoint, command, state: r.state })
     }
 }
 

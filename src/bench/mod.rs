@@ -9,13 +9,15 @@
 //! 3. the four-process stack in real time, with a monitor attached, and with early wake-ups
 //!    of 0, 50 and 150 µs;
 //! 4. the stack in lockstep, blocking, with a monitor attached, and spinning;
-//! 5. the compute limit — the same cores stepped in one thread without IPC;
+//! 5. the compute limit — the same cores stepped in one thread without IPC — and the
+//!    logger's cost per tick with `run.mcap` off, in CDR and in JSON;
 //! 6. scale — lockstep at T = 500, 250, 100 µs (the same physics per tick) and real time at
 //!    T = 100 µs.
 //!
 //! This module holds the command line and the orchestration; the baselines and the report
 //! live in the submodules.
 mod ipc;
+mod logger;
 mod report;
 mod timer;
 mod udp;
@@ -45,6 +47,7 @@ const IPC_SPIN: &str = "IPC baseline spinning, back to back";
 const IPC_PAIR: &str = "IPC baseline, both on one CPU";
 const UDP: &str = "bare UDP round trip on loopback";
 const LS_UDP: &str = "stack lockstep through UDP: wall time per tick";
+const LOGGER_CPU: &str = "logger: CPU per tick, ";
 
 /// The early wake-ups compared (`timing.wake_early_us`).
 const EARLY_WAKES_US: [u32; 3] = [0, 50, 150];
@@ -265,8 +268,15 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     ls_udp.run.duration_s = ls.run.duration_s.min(20.0);
     let ls_udp_sum = launch(&ls_udp, "lockstep-udp")?;
 
-    eprintln!("[6/7] compute limit");
+    eprintln!("[6/7] compute limit, the logger's cost per tick");
     let compute_tps = timer::compute_limit(a.ticks, rt_plant);
+    let mut recording = Vec::new();
+    for (encoding, name) in logger::RECORDINGS {
+        let dir = out.join(format!("logger-{}", encoding.map_or("csv", |e| e.names().0)));
+        let cost = logger::writer_cost(a.ticks, &dir, encoding)?;
+        std::fs::remove_dir_all(&dir).with_context(|| dir.display().to_string())?;
+        recording.push((name, cost));
+    }
 
     // the same physics per tick (substeps per period) at T = 500, 250, 100 µs, τ_io = T/5
     let mut scale = Vec::new();
@@ -309,7 +319,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let ls_tps = tps(&ls_sum);
     let ls_spin_tps = tps(&ls_spin_sum);
     let fig = |name: &str, us: Option<Percentiles>| Figure { name: name.into(), us };
-    let figures = vec![
+    let mut figures = vec![
         fig(TIMER, stats(&timer)),
         fig(&format!("timer baseline woken {w_default} µs early: lateness"), stats(&timer_early)),
         fig(IPC, stats(&rtt)),
@@ -335,6 +345,10 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         fig(UDP, stats(&udp_rtt)),
         fig(LS_UDP, tps(&ls_udp_sum).map(|t| single(1e6 / t))),
     ];
+    for (name, cost) in &recording {
+        figures.push(fig(&format!("{LOGGER_CPU}{name}"), Some(single(cost.cpu_us))));
+        figures.push(fig(&format!("logger: wall time per tick, {name}"), Some(single(cost.wall_us))));
+    }
     let p = |name: &str| figure(&figures, name);
     let ratio = |name: &str, v: Option<f64>, target: &str, ok: &dyn Fn(f64) -> bool| Ratio {
         name: name.into(),
@@ -384,6 +398,15 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             met: None,
         },
         ratio("lockstep / compute limit", ls_tps.map(|t| t / compute_tps), "≥ 0.25", &|r| r >= 0.25),
+        // what the encoding of run.mcap buys (no target: a figure to report)
+        Ratio {
+            name: "logger CPU per tick, run.mcap in CDR / in JSON".into(),
+            value: p(&format!("{LOGGER_CPU}{}", logger::RECORDINGS[1].1))
+                .zip(p(&format!("{LOGGER_CPU}{}", logger::RECORDINGS[2].1)))
+                .map(|(c, j)| c.p50 / j.p50),
+            target: "reported".into(),
+            met: None,
+        },
         ratio(
             "deadline misses with a monitor attached − without",
             rt_mon

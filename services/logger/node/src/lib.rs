@@ -1,12 +1,14 @@
 //! The logger process. A receiver (the harness's woken loop) drains every topic of the run
-//! whenever the plant signals a tick and hands the samples over an unbounded channel, so
-//! file writing never blocks it; a writer thread joins the samples by tick into
-//! `ticks.csv` (and every sample into `run.mcap`), accounts for gaps per topic and, at the
-//! end, writes `summary.json` with the paper's tracking indices (eqs 31–33) and the timing
-//! percentiles.
+//! whenever the plant signals a tick and hands the samples over channels (unbounded in real
+//! time), so file writing never blocks it; a writer thread joins the samples by tick into
+//! `ticks.csv`, accounts for gaps per topic and, at the end, writes `summary.json` with the
+//! paper's tracking indices (eqs 31–33) and the timing percentiles; a third thread
+//! ([`McapThread`]) records every sample and row into `run.mcap`.
 //!
-//! The record is streamed: the writer flushes both files at least every `logger.flush_ms`
-//! and at the plant's end of run, so a killed logger loses at most the last interval. Every
+//! The record is streamed: each writer flushes its file at least every `logger.flush_ms`
+//! and at the plant's end of run, so a killed logger loses at most the last interval (and,
+//! in real time, what the `run.mcap` thread had not taken yet: it needs about 1 % of a CPU
+//! at 2 kHz, so nothing in practice). Every
 //! 100 ms (or flush) it also leaves a [`Monitor`] snapshot that the receiver publishes on
 //! `hil/monitor` (safe overflow, never waited for) for `hil run`'s progress line and
 //! `hil monitor`.
@@ -22,9 +24,10 @@ use crossbeam::channel::{bounded, unbounded, Receiver, RecvTimeoutError, Sender}
 use hil_interfaces::monitor::{Monitor, MonitorOutbox, PHASE_FINISHED};
 use hil_interfaces::*;
 use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, Woken};
+use hil_runtime::monotonic_ns;
 
 pub use hil_logger::Sample;
-pub use record::{spec, Summary, TickWriter};
+pub use record::{spec, McapItem, McapThread, Summary, TickWriter, MCAP_QUEUE};
 
 /// Command line of the logger process.
 #[derive(Debug, Clone, clap::Parser)]
@@ -42,7 +45,9 @@ pub fn main(args: Args) -> ExitCode {
     run_service("logger", &args.node.scenario, |s| {
         std::fs::create_dir_all(&args.out)
             .map_err(|e| Error::Service(format!("cannot create {}: {e}", args.out.display())))?;
-        let writer = TickWriter::create(&args.out, s).map_err(|e| Error::Service(e.to_string()))?;
+        let mcap = McapThread::start(&args.out, s).map_err(|e| Error::Service(e.to_string()))?;
+        let to_mcap = mcap.as_ref().map(McapThread::sender);
+        let writer = TickWriter::create(&args.out, s, to_mcap.clone()).map_err(|e| Error::Service(e.to_string()))?;
         // real time: the receiver never blocks (a full subscriber would lose samples); lockstep:
         // the data rule is "a slow logger slows the run down", so the queue is bounded and
         // the logger's memory stays flat however far the writer falls behind
@@ -52,14 +57,20 @@ pub fn main(args: Args) -> ExitCode {
         let slot: Slot = Arc::default();
         let every = Duration::from_millis(s.logger.flush_ms.max(1) as u64);
         let to_publish = slot.clone();
+        let place = record::thread_placement(s);
         let handle = std::thread::Builder::new()
             .name("hil-logger-writer".into())
-            .spawn(move || write_all(writer, rx, out, every, slot))
+            .spawn(move || {
+                place();
+                write_all(writer, rx, out, every, slot)
+            })
             .map_err(|e| Error::Service(format!("writer thread: {e}")))?;
-        let received = receive(&args, s, tx, to_publish);
+        let received = receive(&args, s, tx, to_mcap, to_publish);
         let written = handle.join().map_err(|_| Error::Service("writer thread panicked".into()))?;
+        let recorded = mcap.map(McapThread::finish).transpose();
         let ended = received?;
         written.map_err(Error::Service)?;
+        recorded.map_err(Error::Service)?;
         Ok(if ended == Ended::Done { Exit::Clean } else { Exit::Fault })
     })
 }
@@ -112,7 +123,13 @@ fn write_all(
     Ok(())
 }
 
-fn receive(args: &Args, s: &hil_scenario::Scenario, tx: Sender<Sample>, slot: Slot) -> Result<Ended, Error> {
+fn receive(
+    args: &Args,
+    s: &hil_scenario::Scenario,
+    tx: Sender<Sample>,
+    mcap: Option<Sender<McapItem>>,
+    slot: Slot,
+) -> Result<Ended, Error> {
     let mut node = Node::join(ServiceId::Logger, &args.node.domain, s)?;
     let d = &node.domain;
     let mut task = Task {
@@ -126,6 +143,7 @@ fn receive(args: &Args, s: &hil_scenario::Scenario, tx: Sender<Sample>, slot: Sl
         slot,
         last_published: None,
         tx,
+        mcap,
         status_sent: (false, false),
         quiet_since: None,
         stop_at: None,
@@ -150,6 +168,7 @@ struct Task {
     slot: Slot,
     last_published: Option<Monitor>,
     tx: Sender<Sample>,
+    mcap: Option<Sender<McapItem>>,
     status_sent: (bool, bool),
     quiet_since: Option<u64>,
     stop_at: Option<u64>,
@@ -183,8 +202,14 @@ impl Woken for Task {
     }
 
     fn on_wake(&mut self, cx: &Cx) -> Result<Flow, Error> {
-        let tx = &self.tx;
-        let send = |x| {
+        let (tx, mcap) = (&self.tx, &self.mcap);
+        let send = |x: Sample| {
+            // (service infos are in summary.json, not in run.mcap)
+            if let (Some(m), false) = (mcap, matches!(x, Sample::Info(_))) {
+                // the receive time is the publish time of payloads without a stamp
+                let now = if matches!(x, Sample::State(_) | Sample::Status(_)) { monotonic_ns() } else { 0 };
+                let _ = m.send(McapItem::Sample(x, now));
+            }
             let _ = tx.send(x);
         };
         let mut got = self.sensor.drain(|x| send(Sample::Sensor(x)))?;

@@ -1,12 +1,17 @@
-//! The logger process's record: the core's [`Record`] writing `ticks.csv` (and `run.mcap`)
-//! into the output folder, configured from the scenario, with this process's own line in
-//! the summary and the snapshots of `hil/monitor`.
+//! The logger process's record: the core's [`Record`] writing `ticks.csv` into the output
+//! folder, configured from the scenario, with this process's own line in the summary and the
+//! snapshots of `hil/monitor`; and [`McapThread`], which writes `run.mcap` beside it.
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use crossbeam::channel::{bounded, unbounded, Receiver, RecvTimeoutError, Sender};
 
 use hil_interfaces::monitor::{Monitor, PHASE_FINISHED, PHASE_RUNNING, PHASE_WAITING};
+use hil_interfaces::RunPhase;
 use hil_logger::{
     Live, LoggerProcess, McapRecorder, Record, RecordError, RecordSpec, RowSink, Sample, TicksCsv, TicksRow,
 };
@@ -26,10 +31,140 @@ pub fn spec(s: &Scenario) -> RecordSpec {
     }
 }
 
-/// Where the rows go: `ticks.csv`, `run.mcap` (`/hil/ticks`) and the live figures.
+/// What [`McapThread`] records: a received sample, or a joined row for `/hil/ticks`, with
+/// the logger's time of it on the host's clock (the publish time of payloads without a
+/// stamp of their own).
+#[derive(Debug, Clone)]
+pub enum McapItem {
+    /// A sample as received.
+    Sample(Sample, u64),
+    /// A row of `ticks.csv` as written.
+    Row(Box<TicksRow>, u64),
+}
+
+/// Items the queue into [`McapThread`] holds in lockstep before the senders wait (the data
+/// rule: a slow logger slows the run down); in real time it is unbounded.
+pub const MCAP_QUEUE: usize = 1 << 14;
+
+/// `run.mcap`, written by a thread of its own. Encoding and compressing every sample is
+/// most of the logger's CPU per tick; beside the writer of `ticks.csv` it uses the second
+/// core whenever the loop leaves it free (in spinning lockstep the loop and the logger take
+/// turns, so the record's cost is the longer of the two writers, not their sum). It
+/// flushes every `logger.flush_ms` and at the end of the run, as `ticks.csv` does.
+pub struct McapThread {
+    tx: Sender<McapItem>,
+    handle: JoinHandle<Result<u64, String>>,
+}
+
+impl McapThread {
+    /// Creates `run.mcap` in `dir` and starts its thread; `None` with `logger.mcap = false`.
+    pub fn start(dir: &Path, s: &Scenario) -> Result<Option<Self>, RecordError> {
+        if !s.logger.mcap {
+            return Ok(None);
+        }
+        let meta = BTreeMap::from([
+            ("scenario".to_string(), s.name.clone()),
+            ("mode".to_string(), s.run.mode.as_str().to_string()),
+            ("period_ns".to_string(), s.timing.period_ns().to_string()),
+            ("ticks_planned".to_string(), s.ticks().to_string()),
+            ("log_time".to_string(), "k·T, run time (tick 0 at 0)".to_string()),
+            ("publish_time".to_string(), "CLOCK_MONOTONIC of the host".to_string()),
+        ]);
+        let recorder = McapRecorder::create(dir, s.logger.mcap_encoding, s.timing.period_ns(), meta)?;
+        let (tx, rx) = if s.run.mode == Mode::Lockstep { bounded(MCAP_QUEUE) } else { unbounded() };
+        let every = Duration::from_millis(s.logger.flush_ms.max(1) as u64);
+        let place = thread_placement(s);
+        let handle = std::thread::Builder::new()
+            .name("hil-logger-mcap".into())
+            .spawn(move || {
+                place();
+                let recorded = record_mcap(recorder, rx, every);
+                if let Err(e) = &recorded {
+                    // the other threads carry on (their sends to this one fail from now on)
+                    tracing::error!("logger: run.mcap: {e}; the rest of the run is not in it");
+                }
+                recorded
+            })
+            .map_err(RecordError::Flush)?;
+        Ok(Some(Self { tx, handle }))
+    }
+
+    /// Where the samples and rows go.
+    pub fn sender(&self) -> Sender<McapItem> {
+        self.tx.clone()
+    }
+
+    /// Waits for the thread to write the last items and the index (once every sender is
+    /// gone); the messages written.
+    pub fn finish(self) -> Result<u64, String> {
+        drop(self.tx);
+        self.handle.join().map_err(|_| "run.mcap thread panicked".to_string())?
+    }
+}
+
+/// Where a writer thread of the logger runs: on `realtime.cpu_logger` when the scenario
+/// pins the logger (the process's own pinning reaches only the thread that asks for it);
+/// else off the CPU of the loop's pair when they share one (the launcher's placement), as
+/// the writers' tables (zstd's above all) would evict the loop's caches in each of its
+/// pauses. To be called by the thread itself.
+pub fn thread_placement(s: &Scenario) -> impl FnOnce() + Send + 'static {
+    let r = &s.realtime;
+    let pinned = usize::try_from(r.cpu_logger).ok();
+    let pair = (r.cpu_plant >= 0 && r.cpu_plant == r.cpu_controller).then_some(r.cpu_plant as usize);
+    move || match (pinned, pair) {
+        (Some(c), _) => {
+            hil_runtime::pin_thread(c);
+        }
+        (None, Some(c)) => {
+            hil_runtime::avoid_cpu(c);
+        }
+        (None, None) => {}
+    }
+}
+
+fn record_mcap(
+    mut recorder: McapRecorder<BufWriter<File>>,
+    rx: Receiver<McapItem>,
+    every: Duration,
+) -> Result<u64, String> {
+    let mut next_flush = Instant::now() + every;
+    loop {
+        // one wait and one look at the clock per batch of what is queued, not per message
+        let mut end_of_run = match rx.recv_deadline(next_flush) {
+            Ok(item) => write_item(&mut recorder, item)?,
+            Err(RecvTimeoutError::Timeout) => false,
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
+        for item in rx.try_iter().take(MCAP_QUEUE) {
+            end_of_run |= write_item(&mut recorder, item)?;
+        }
+        let now = Instant::now();
+        if end_of_run || now >= next_flush {
+            recorder.flush().map_err(|e| e.to_string())?;
+            next_flush = now + every;
+        }
+    }
+    let messages = recorder.messages();
+    recorder.finish().map_err(|e| e.to_string())?;
+    Ok(messages)
+}
+
+/// Records one item; `true` at the plant's end of run (time to flush).
+fn write_item(recorder: &mut McapRecorder<BufWriter<File>>, item: McapItem) -> Result<bool, String> {
+    match item {
+        McapItem::Sample(x, now) => {
+            recorder.write(&x, now).map_err(|e| e.to_string())?;
+            Ok(matches!(x, Sample::Status(st) if st.phase() == Some(RunPhase::Finished)))
+        }
+        McapItem::Row(row, now) => recorder.write_row(&row, now).map(|_| false).map_err(|e| e.to_string()),
+    }
+}
+
+/// Where the rows go: `ticks.csv`, `run.mcap` (`/hil/ticks`, through [`McapThread`]) and the
+/// live figures.
 pub struct Files {
     csv: TicksCsv<BufWriter<File>>,
-    mcap: Option<McapRecorder<BufWriter<File>>>,
+    mcap: Option<Sender<McapItem>>,
     live: Live,
 }
 
@@ -37,49 +172,31 @@ impl RowSink for Files {
     fn write(&mut self, row: &TicksRow) -> Result<(), RecordError> {
         let now = monotonic_ns();
         self.csv.write(row)?;
-        if let Some(m) = &mut self.mcap {
-            m.write_row(row, now)?;
+        if let Some(m) = &self.mcap {
+            // the thread only stops when this sender is gone, or on its own error (reported)
+            let _ = m.send(McapItem::Row(Box::new(row.clone()), now));
         }
         self.live.add(row, now);
         Ok(())
     }
     fn flush(&mut self) -> Result<(), RecordError> {
-        self.csv.flush()?;
-        if let Some(m) = &mut self.mcap {
-            m.flush()?;
-        }
-        Ok(())
+        self.csv.flush()
     }
 }
 
-/// `ticks.csv` and `run.mcap` of a run folder and the statistics for `summary.json`.
+/// `ticks.csv` of a run folder and the statistics for `summary.json`; rows also go to
+/// `run.mcap` when given its thread's sender.
 pub struct TickWriter(Record<Files>);
 
 impl TickWriter {
-    /// Creates `ticks.csv` in `dir`, and `run.mcap` unless `logger.mcap = false`.
-    pub fn create(dir: &Path, s: &Scenario) -> Result<Self, RecordError> {
+    /// Creates `ticks.csv` in `dir`; rows also go to `mcap`.
+    pub fn create(dir: &Path, s: &Scenario, mcap: Option<Sender<McapItem>>) -> Result<Self, RecordError> {
         let csv = TicksCsv::create(dir)?;
-        let mcap = if s.logger.mcap {
-            let meta = BTreeMap::from([
-                ("scenario".to_string(), s.name.clone()),
-                ("mode".to_string(), s.run.mode.as_str().to_string()),
-                ("period_ns".to_string(), s.timing.period_ns().to_string()),
-                ("ticks_planned".to_string(), s.ticks().to_string()),
-                ("log_time".to_string(), "k·T, run time (tick 0 at 0)".to_string()),
-                ("publish_time".to_string(), "CLOCK_MONOTONIC of the host".to_string()),
-            ]);
-            Some(McapRecorder::create(dir, s.timing.period_ns(), meta)?)
-        } else {
-            None
-        };
         Ok(Self(Record::new(spec(s), Files { csv, mcap, live: Live::default() })))
     }
 
     /// Takes one sample.
     pub fn push(&mut self, sample: Sample) -> Result<(), RecordError> {
-        if let Some(m) = &mut self.0.sink_mut().mcap {
-            m.write(&sample, monotonic_ns())?;
-        }
         self.0.push(sample)
     }
 
@@ -120,10 +237,7 @@ impl TickWriter {
     /// Writes the remaining rows, flushes the files and returns the summary.
     pub fn finish(self) -> Result<Summary, RecordError> {
         let me = LoggerProcess { pid: std::process::id(), resident_bytes: hil_runtime::resident_bytes() };
-        let (summary, files) = self.0.finish(me)?;
-        if let Some(m) = files.mcap {
-            m.finish()?;
-        }
+        let (summary, _files) = self.0.finish(me)?;
         Ok(summary)
     }
 }

@@ -640,7 +640,7 @@ mod tests {
         }
     }
 
-    /// Samples with every kind of field, odd values (NaN, −0, a string, a subnormal) among them.
+    /// Samples with every kind of field, odd values (NaN, −0, a string, 1e-300) among them.
     fn one_of_each() -> (Vec<Sample>, TicksRow) {
         let tm = Telemetry { tick: 7, service: ServiceId::Controller as u32, compute_ns: 1234, ..zero_telemetry() };
         let samples = vec![

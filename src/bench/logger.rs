@@ -101,8 +101,9 @@ pub fn writer_cost(ticks: u64, dir: &Path, mcap: Option<McapEncoding>) -> anyhow
     // what the receiver does: every sample to both writers
     let push = |w: &mut TickWriter, x: Sample| -> anyhow::Result<()> {
         if let Some(m) = &to_mcap {
-            let now = if matches!(x, Sample::State(_) | Sample::Status(_)) { monotonic_ns() } else { 0 };
-            m.send(McapItem::Sample(x, now)).map_err(|_| anyhow::anyhow!("run.mcap thread gone"))?;
+            if let Some(item) = McapItem::of_sample(x) {
+                m.send(item).map_err(|_| anyhow::anyhow!("run.mcap thread gone"))?;
+            }
         }
         w.push(x)?;
         Ok(())

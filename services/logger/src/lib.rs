@@ -19,7 +19,7 @@ mod ticks_csv;
 pub use error::RecordError;
 pub use join::{Join, Sample, Tick, TickTopic, MAX_PENDING_ROWS};
 pub use live::Live;
-pub use mcap_out::{read_message, McapEncoding, McapRecorder, CHANNELS, RUN_MCAP};
+pub use mcap_out::{read_message, McapEncoding, McapRecorder, TickFigures, CHANNELS, RUN_MCAP};
 pub use rebuild::{rebuild, PARTIAL};
 pub use record::{LoggerProcess, Record, RecordSpec};
 pub use run_stats::RunStats;

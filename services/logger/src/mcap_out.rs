@@ -190,8 +190,36 @@ fn run_status(x: &RunStatus) -> [Field; 9] {
 /// `/hil/ticks`: what the logger derives from the join of a tick — the tracking error, the
 /// lateness and the loop latency with its stages. The raw values of `ticks.csv`'s row are
 /// on their own channels already (and repeating them would cost every tick's recording a
-/// fifth more), so they are not repeated here.
-fn ticks_row(r: &TicksRow) -> [Field; 8] {
+/// fifth more), so they are not repeated here. Small and `Copy`, so a row reaches a
+/// recording thread without an allocation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickFigures {
+    tick: u64,
+    z1_m: Option<f64>,
+    wake_lateness_us: Option<f64>,
+    loop_latency_us: Option<f64>,
+    period_error_us: Option<f64>,
+    stage_sensor_to_controller_us: Option<f64>,
+    stage_controller_us: Option<f64>,
+    stage_command_to_plant_us: Option<f64>,
+}
+
+impl From<&TicksRow> for TickFigures {
+    fn from(r: &TicksRow) -> Self {
+        Self {
+            tick: r.tick,
+            z1_m: r.z1_m,
+            wake_lateness_us: r.wake_lateness_us,
+            loop_latency_us: r.loop_latency_us,
+            period_error_us: r.period_error_us,
+            stage_sensor_to_controller_us: r.stage_sensor_to_controller_us,
+            stage_controller_us: r.stage_controller_us,
+            stage_command_to_plant_us: r.stage_command_to_plant_us,
+        }
+    }
+}
+
+fn ticks_row(r: &TickFigures) -> [Field; 8] {
     use Val::*;
     let o = |v: Option<f64>| F(v.unwrap_or(f64::NAN));
     [
@@ -363,7 +391,11 @@ impl<W: Write> McapRecorder<W> {
             ("PlantState", "The emulated plant's true state at t_k (plant → logger)", &plant_state(&zero_state())),
             ("Telemetry", "Per-tick timing of one service (every service → logger)", &telemetry(&zero_telemetry())),
             ("RunStatus", "Run lifecycle (plant → everyone)", &run_status(&zero_status())),
-            ("TicksRow", "What the logger derives from one joined tick (a subset of ticks.csv)", &ticks_row(&row)),
+            (
+                "TicksRow",
+                "What the logger derives from one joined tick (a subset of ticks.csv)",
+                &ticks_row(&TickFigures::from(&row)),
+            ),
         ];
         let (message_encoding, schema_encoding) = encoding.names();
         for (i, (name, description, fields)) in payloads.iter().enumerate() {
@@ -445,8 +477,13 @@ impl<W: Write> McapRecorder<W> {
 
     /// Records one row of `ticks.csv` on `/hil/ticks`.
     pub fn write_row(&mut self, row: &TicksRow, now_mono_ns: u64) -> Result<(), RecordError> {
-        self.encode(&ticks_row(row));
-        self.put(6, row.tick.saturating_mul(self.period_ns), now_mono_ns)
+        self.write_figures(&TickFigures::from(row), now_mono_ns)
+    }
+
+    /// Records the `/hil/ticks` figures of one row.
+    pub fn write_figures(&mut self, f: &TickFigures, now_mono_ns: u64) -> Result<(), RecordError> {
+        self.encode(&ticks_row(f));
+        self.put(6, f.tick.saturating_mul(self.period_ns), now_mono_ns)
     }
 
     /// Messages recorded so far.
@@ -735,7 +772,7 @@ mod tests {
         csv.serialize(&row).unwrap();
         let text = String::from_utf8(csv.into_inner().unwrap()).unwrap();
         let mut header = text.lines().next().unwrap().split(',');
-        for (name, _, _) in ticks_row(&row) {
+        for (name, _, _) in ticks_row(&TickFigures::from(&row)) {
             assert!(header.any(|h| h == name), "{name}: not a later column of ticks.csv");
         }
     }

@@ -24,7 +24,6 @@ use crossbeam::channel::{bounded, unbounded, Receiver, RecvTimeoutError, Sender}
 use hil_interfaces::monitor::{Monitor, MonitorOutbox, PHASE_FINISHED};
 use hil_interfaces::*;
 use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, Woken};
-use hil_runtime::monotonic_ns;
 
 pub use hil_logger::Sample;
 pub use record::{spec, McapItem, McapThread, Summary, TickWriter, MCAP_QUEUE};
@@ -204,11 +203,10 @@ impl Woken for Task {
     fn on_wake(&mut self, cx: &Cx) -> Result<Flow, Error> {
         let (tx, mcap) = (&self.tx, &self.mcap);
         let send = |x: Sample| {
-            // (service infos are in summary.json, not in run.mcap)
-            if let (Some(m), false) = (mcap, matches!(x, Sample::Info(_))) {
-                // the receive time is the publish time of payloads without a stamp
-                let now = if matches!(x, Sample::State(_) | Sample::Status(_)) { monotonic_ns() } else { 0 };
-                let _ = m.send(McapItem::Sample(x, now));
+            if let Some(m) = mcap {
+                if let Some(item) = McapItem::of_sample(x) {
+                    let _ = m.send(item);
+                }
             }
             let _ = tx.send(x);
         };

@@ -13,7 +13,8 @@ use crossbeam::channel::{bounded, unbounded, Receiver, RecvTimeoutError, Sender}
 use hil_interfaces::monitor::{Monitor, PHASE_FINISHED, PHASE_RUNNING, PHASE_WAITING};
 use hil_interfaces::RunPhase;
 use hil_logger::{
-    Live, LoggerProcess, McapRecorder, Record, RecordError, RecordSpec, RowSink, Sample, TicksCsv, TicksRow,
+    Live, LoggerProcess, McapRecorder, Record, RecordError, RecordSpec, RowSink, Sample, TickFigures, TicksCsv,
+    TicksRow,
 };
 use hil_runtime::monotonic_ns;
 use hil_scenario::{Mode, Scenario};
@@ -38,8 +39,22 @@ pub fn spec(s: &Scenario) -> RecordSpec {
 pub enum McapItem {
     /// A sample as received.
     Sample(Sample, u64),
-    /// A row of `ticks.csv` as written.
-    Row(Box<TicksRow>, u64),
+    /// The `/hil/ticks` figures of a row of `ticks.csv` as written.
+    Row(TickFigures, u64),
+}
+
+impl McapItem {
+    /// What the receiver hands over of a sample: the receive time is taken only for the
+    /// payloads without a stamp of their own; service infos are not recorded (they are in
+    /// `summary.json`).
+    pub fn of_sample(x: Sample) -> Option<Self> {
+        let now = match x {
+            Sample::Info(_) => return None,
+            Sample::State(_) | Sample::Status(_) => monotonic_ns(),
+            _ => 0,
+        };
+        Some(Self::Sample(x, now))
+    }
 }
 
 /// Items the queue into [`McapThread`] holds in lockstep before the senders wait (the data
@@ -156,7 +171,7 @@ fn write_item(recorder: &mut McapRecorder<BufWriter<File>>, item: McapItem) -> R
             recorder.write(&x, now).map_err(|e| e.to_string())?;
             Ok(matches!(x, Sample::Status(st) if st.phase() == Some(RunPhase::Finished)))
         }
-        McapItem::Row(row, now) => recorder.write_row(&row, now).map(|_| false).map_err(|e| e.to_string()),
+        McapItem::Row(f, now) => recorder.write_figures(&f, now).map(|_| false).map_err(|e| e.to_string()),
     }
 }
 
@@ -174,7 +189,7 @@ impl RowSink for Files {
         self.csv.write(row)?;
         if let Some(m) = &self.mcap {
             // the thread only stops when this sender is gone, or on its own error (reported)
-            let _ = m.send(McapItem::Row(Box::new(row.clone()), now));
+            let _ = m.send(McapItem::Row(TickFigures::from(row), now));
         }
         self.live.add(row, now);
         Ok(())
@@ -250,6 +265,41 @@ fn spec_of(r: &Record<Files>) -> (bool, u64, u64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn run_mcap_gets_every_sample_but_service_infos_and_a_receive_time_only_where_it_is_the_stamp() {
+        use hil_interfaces::{PlantState, SensorSample, ServiceInfo};
+        let stamped = |x| match McapItem::of_sample(x) {
+            Some(McapItem::Sample(_, now)) => Some(now),
+            _ => None,
+        };
+        assert_eq!(stamped(Sample::Sensor(SensorSample::bare(1, 2))), Some(0));
+        let state = PlantState {
+            tick: 1,
+            sample_time_ns: 0,
+            position_m: 0.0,
+            velocity_m_per_s: 0.0,
+            p1_pa: 0.0,
+            p2_pa: 0.0,
+            applied_voltage_v: 0.0,
+            status: 0,
+            fault_detail: 0,
+        };
+        assert!(stamped(Sample::State(state)).is_some_and(|now| now > 0));
+        let info = ServiceInfo {
+            service: 2,
+            pid: 1,
+            priority: 0,
+            cpu: -1,
+            lock_memory: 0,
+            allocations_counted: 0,
+            loop_ticks: 0,
+            loop_allocations: 0,
+            resident_bytes_start: 0,
+            resident_bytes_end: 0,
+        };
+        assert!(McapItem::of_sample(Sample::Info(info)).is_none());
+    }
 
     #[test]
     fn the_spec_carries_the_scenario_numbers() {

@@ -226,6 +226,8 @@ pub fn run(
             work.push((pi, ki, s, out.join(p.key).join(kind.key())));
         }
     }
+    let need = work.iter().map(|(_, _, s, _)| crate::launch::record_bytes(s)).fold(0u64, u64::saturating_add);
+    crate::launch::check_room(&out, need, force)?;
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
     // a spinning run keeps its plant and controller busy: one run per two CPUs
     let spinning = base.timing.lockstep_wait == WaitStrategy::Spin;
@@ -329,9 +331,10 @@ pub fn run(
     }
     std::fs::create_dir_all(&out).with_context(|| out.display().to_string())?;
     let json = out.join("compare.json");
-    std::fs::write(&json, serde_json::to_string_pretty(&result)? + "\n").with_context(|| json.display().to_string())?;
+    hil_logger::write_atomically(&json, (serde_json::to_string_pretty(&result)? + "\n").as_bytes())
+        .with_context(|| json.display().to_string())?;
     let html = out.join("report.html");
-    std::fs::write(&html, compare_report(&result).map_err(|e| anyhow!(e))?)
+    hil_logger::write_atomically(&html, compare_report(&result).map_err(|e| anyhow!(e))?.as_bytes())
         .with_context(|| html.display().to_string())?;
     println!("files: {}, {}", json.display(), html.display());
     if failures > 0 {

@@ -555,7 +555,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
     text += &fitted.to_toml();
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("fit.toml"));
-    std::fs::write(&out, text).with_context(|| out.display().to_string())?;
+    hil_logger::write_atomically(&out, text.as_bytes()).with_context(|| out.display().to_string())?;
     println!("scenario: {}", out.display());
     Ok(ExitCode::SUCCESS)
 }

@@ -11,7 +11,7 @@ use hil_node::ScenarioArgs;
 use hil_scenario::Scenario;
 
 use crate::exit::invalid;
-use crate::supervise::{describe, Failure, Group};
+use crate::supervise::{describe_exit, Failure, Group};
 
 /// How a run went.
 pub struct Outcome {
@@ -46,6 +46,7 @@ pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, fo
     let domain = domain.unwrap_or_else(fresh_domain);
     hil_interfaces::validate_domain(&domain).map_err(|e| invalid(e.to_string()))?;
     let out = out.unwrap_or_else(|| default_out(&scenario));
+    check_room(&out, record_bytes(&scenario), force)?;
     let outcome = launch(&scenario, &out, &domain, false)?;
     if let Some(f) = &outcome.failure {
         record_failure(&out, f);
@@ -61,6 +62,50 @@ pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, fo
         }
     }
     Ok(if outcome.ok { ExitCode::SUCCESS } else { ExitCode::from(3) })
+}
+
+/// The estimated size of a run's record (`hil_logger::record_size_estimate_bytes`).
+pub fn record_bytes(s: &Scenario) -> u64 {
+    hil_logger::record_size_estimate_bytes(s.ticks(), s.logger.mcap.then_some(s.logger.mcap_encoding))
+}
+
+/// Free bytes for an unprivileged writer on the file system that holds `path` (or, for a
+/// folder still to be made, its nearest existing parent), if the system says.
+pub fn free_bytes(path: &Path) -> Option<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let abs = std::path::absolute(path).ok()?;
+    let existing = abs.ancestors().find(|a| a.exists())?;
+    let c = std::ffi::CString::new(existing.as_os_str().as_bytes()).ok()?;
+    // SAFETY: a NUL-terminated path and a statvfs for the call to fill.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    // SAFETY: as above.
+    if unsafe { libc::statvfs(c.as_ptr(), &mut st) } != 0 {
+        return None;
+    }
+    Some((st.f_bavail as u64).saturating_mul(st.f_frsize as u64))
+}
+
+/// Refuses (exit 2) an output folder whose file system has less free space than `need`
+/// bytes, naming both figures, unless `force`; a free space the system does not tell is
+/// no reason to refuse.
+pub fn check_room(out: &Path, need: u64, force: bool) -> anyhow::Result<()> {
+    let Some(free) = free_bytes(out) else { return Ok(()) };
+    if free >= need {
+        return Ok(());
+    }
+    let mib = |b: u64| b as f64 / 1048576.0;
+    let text = format!(
+        "{}: {:.1} MiB free, the record needs about {:.1} MiB (ticks.csv, run.mcap and report at the measured \
+         bytes per tick; logger.mcap = false or a shorter run needs less)",
+        out.display(),
+        mib(free),
+        mib(need)
+    );
+    if force {
+        eprintln!("hil: warning: {text}; running anyway (--force)");
+        return Ok(());
+    }
+    Err(invalid(format!("{text}; --force runs anyway")))
 }
 
 /// Plant and controller only ever run in turn (the plant waits for command k, the
@@ -132,7 +177,11 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
     let s = &placed;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let scenario_file = out.join("scenario.toml");
-    std::fs::write(&scenario_file, s.to_toml()).with_context(|| format!("cannot write {}", scenario_file.display()))?;
+    hil_logger::write_atomically(&scenario_file, s.to_toml().as_bytes())
+        .with_context(|| format!("cannot write {}", scenario_file.display()))?;
+    // room kept for the end of the run: a disk that fills during it still takes the
+    // launcher's summary.json (rebuilt from what was flushed, with the failure named)
+    let reserve = Reserve::make(out);
     let exe = std::env::current_exe().context("cannot find the hil executable")?;
     let stop = hil_runtime::shutdown_flag();
     let log = if quiet {
@@ -182,6 +231,7 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
     if let Err(e) = hil_interfaces::cleanup::remove(domain) {
         eprintln!("hil: {e}");
     }
+    drop(reserve);
     let summary_path = out.join("summary.json");
     let summary = match std::fs::read_to_string(&summary_path) {
         Ok(text) => match serde_json::from_str::<Summary>(&text) {
@@ -202,7 +252,7 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
                 if plant_orderly {
                     summary.final_valve_voltage_v = Some(0.0);
                     if let Ok(text) = serde_json::to_string_pretty(&summary) {
-                        let _ = std::fs::write(&summary_path, text + "\n");
+                        let _ = hil_logger::write_atomically(&summary_path, (text + "\n").as_bytes());
                     }
                 }
                 Some(summary)
@@ -216,12 +266,42 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
     let all_ok = ended.statuses.iter().all(|(_, s)| s.success());
     if !all_ok && !quiet {
         for (name, s) in ended.statuses.iter().filter(|(_, s)| !s.success()) {
-            eprintln!("hil: {name} {}", describe(*s));
+            eprintln!("hil: {name} {}", describe_exit(name, *s));
         }
     }
     // a child that died is named by the launcher; else what the logger saw, if anything
     let failure = ended.failure.or_else(|| summary.as_ref().and_then(|s| s.failure.clone()));
     Ok(Outcome { ok: all_ok && summary.is_some(), summary, failure })
+}
+
+/// A file of [`Reserve::BYTES`] in the output folder for the length of a run, removed before
+/// the launcher writes or rebuilds `summary.json`: the room that write needs even when the
+/// logger filled the disk.
+struct Reserve(Option<PathBuf>);
+
+impl Reserve {
+    /// Room for a rebuilt `summary.json` (about 4 kB) and its temporary copy, with margin.
+    const BYTES: usize = 64 * 1024;
+
+    fn make(out: &Path) -> Self {
+        let path = out.join(".summary-reserve");
+        let made = std::fs::write(&path, vec![0u8; Self::BYTES]).and_then(|()| File::open(&path)?.sync_all());
+        match made {
+            Ok(()) => Self(Some(path)),
+            Err(_) => {
+                let _ = std::fs::remove_file(&path);
+                Self(None)
+            }
+        }
+    }
+}
+
+impl Drop for Reserve {
+    fn drop(&mut self) {
+        if let Some(p) = self.0.take() {
+            let _ = std::fs::remove_file(p);
+        }
+    }
 }
 
 /// Adds `failure` (which process died, and how) to `summary.json`, where the logger left one.
@@ -234,7 +314,9 @@ fn record_failure(out: &Path, f: &Failure) {
     };
     v["failure"] = serde_json::json!(f);
     if let Ok(text) = serde_json::to_string_pretty(&v) {
-        let _ = std::fs::write(&path, text + "\n");
+        if let Err(e) = hil_logger::write_atomically(&path, (text + "\n").as_bytes()) {
+            eprintln!("hil: cannot add the failure to {}: {e}", path.display());
+        }
     }
 }
 

@@ -58,7 +58,8 @@ enum Command {
         /// iceoryx2 domain to use (default: a fresh one per run).
         #[arg(long)]
         domain: Option<String>,
-        /// Run even if the gain check predicts an unstable sampled loop.
+        /// Run even if the gain check predicts an unstable sampled loop, or the output
+        /// folder has less free space than the record's estimated size.
         #[arg(long)]
         force: bool,
     },
@@ -80,7 +81,8 @@ enum Command {
         /// Output folder (default: runs/compare-<id>).
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
-        /// Run even if a gain check predicts an unstable sampled loop.
+        /// Run even if a gain check predicts an unstable sampled loop, or the output folder
+        /// has less free space than the records' estimated size.
         #[arg(long)]
         force: bool,
     },

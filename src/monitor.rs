@@ -23,9 +23,10 @@ pub struct Args {
     /// Screen refresh period in ms.
     #[arg(long, default_value_t = 250)]
     pub refresh_ms: u64,
-    /// Leave when the run has ended (after showing its end for this many seconds).
-    #[arg(long, value_name = "S")]
-    pub exit_after_end: Option<f64>,
+    /// Once the run has ended, show its end for this many seconds, then leave (any key
+    /// leaves at once); 0: stay until `q`.
+    #[arg(long, value_name = "S", default_value_t = 5.0)]
+    pub exit_after_end: f64,
 }
 
 /// What the screen shows.
@@ -61,7 +62,7 @@ impl View {
         self.received_at = Some(Instant::now());
     }
 
-    fn status(&self) -> (String, Color) {
+    fn status(&self, leaving_in: Option<f64>) -> (String, Color) {
         let Some(m) = &self.last else {
             return if self.attached {
                 ("waiting for the logger's first snapshot".into(), Color::Yellow)
@@ -71,17 +72,21 @@ impl View {
         };
         let age = self.received_at.map_or(0.0, |t| t.elapsed().as_secs_f64());
         match m.phase {
-            PHASE_FINISHED => (
-                format!("END OF RUN: {}", EndReason::from_wire(m.end_reason).map_or("unknown", EndReason::describe)),
-                Color::Cyan,
-            ),
+            PHASE_FINISHED => {
+                let reason = EndReason::from_wire(m.end_reason).map_or("unknown", EndReason::describe);
+                let leave = match leaving_in {
+                    Some(s) => format!("leaving in {:.0} s, or on any key", s.max(0.0).ceil()),
+                    None => "any key leaves".into(),
+                };
+                (format!("END OF RUN: {reason}   ({leave})"), Color::Cyan)
+            }
             _ if age > 2.0 => (format!("no snapshot for {age:.0} s (logger gone?)"), Color::Red),
             PHASE_WAITING => ("waiting for tick 0".into(), Color::Yellow),
             _ => ("RUNNING".into(), Color::Green),
         }
     }
 
-    fn draw(&self, f: &mut Frame) {
+    fn draw(&self, f: &mut Frame, leaving_in: Option<f64>) {
         let [head, gauge, body, spark, foot] = Layout::vertical([
             Constraint::Length(3),
             Constraint::Length(3),
@@ -90,7 +95,7 @@ impl View {
             Constraint::Length(1),
         ])
         .areas(f.area());
-        let (status, color) = self.status();
+        let (status, color) = self.status(leaving_in);
         let m = self.last.unwrap_or(Monitor::empty());
         let mode = if self.last.is_none() {
             "-"
@@ -195,23 +200,104 @@ impl View {
     }
 }
 
-/// `hil monitor`.
+/// `hil monitor`. It leaves on `q`, Esc or Ctrl-C, on SIGINT, SIGTERM or SIGHUP, a few
+/// seconds after the run's end (`--exit-after-end`), and at once when its terminal is gone
+/// (hung up, or a write fails): it never outlives the terminal it draws on.
 pub fn run(args: &Args) -> anyhow::Result<std::process::ExitCode> {
     hil_interfaces::validate_domain(&args.domain).map_err(|e| crate::exit::invalid(e.to_string()))?;
+    if !(args.exit_after_end.is_finite() && args.exit_after_end >= 0.0) {
+        return Err(crate::exit::invalid(format!(
+            "--exit-after-end {}: expected seconds >= 0 (0: stay until q)",
+            args.exit_after_end
+        )));
+    }
+    // before ratatui takes the terminal: the signals only raise a flag, checked every turn
+    let stop = hil_runtime::shutdown_flag();
     let mut terminal = ratatui::init();
-    let result = show(&mut terminal, args);
-    ratatui::restore();
-    result.map(|_| std::process::ExitCode::SUCCESS)
+    let result = show(&mut terminal, args, &stop);
+    match result {
+        // nothing to restore on a terminal that is gone
+        Err(Leave::TerminalGone) => {}
+        _ => ratatui::restore(),
+    }
+    match result {
+        Ok(()) | Err(Leave::TerminalGone) => Ok(std::process::ExitCode::SUCCESS),
+        Err(Leave::Error(e)) => Err(e),
+    }
 }
 
-fn show(terminal: &mut ratatui::DefaultTerminal, args: &Args) -> anyhow::Result<()> {
+/// Why the dashboard stopped other than by its own choice.
+enum Leave {
+    /// The terminal hung up or refused a write.
+    TerminalGone,
+    /// Anything else.
+    Error(anyhow::Error),
+}
+
+impl From<std::io::Error> for Leave {
+    fn from(e: std::io::Error) -> Self {
+        if terminal_gone(&e) {
+            Leave::TerminalGone
+        } else {
+            Leave::Error(e.into())
+        }
+    }
+}
+
+/// The errors of a write to (or read from) a terminal that has been closed.
+fn terminal_gone(e: &std::io::Error) -> bool {
+    matches!(e.raw_os_error(), Some(libc::EIO | libc::ENXIO | libc::EBADF | libc::EPIPE))
+        || e.kind() == std::io::ErrorKind::BrokenPipe
+}
+
+/// What the terminal's input says within `timeout`.
+#[derive(Debug, PartialEq, Eq)]
+enum Input {
+    /// Bytes to read.
+    Ready,
+    /// Nothing (the time-out, or a signal).
+    Idle,
+    /// Hung up, or no longer a terminal.
+    Gone,
+}
+
+/// Waits up to `timeout` for the terminal's input with poll(2) on standard input, which
+/// crossterm reads. crossterm's own wait reads a hung-up terminal's end of file in a busy
+/// loop for ever, so it is asked only once this says there is something to read.
+fn wait_input(timeout: Duration) -> Input {
+    let mut fd = libc::pollfd { fd: libc::STDIN_FILENO, events: libc::POLLIN, revents: 0 };
+    let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
+    // SAFETY: one valid pollfd, its count 1.
+    let n = unsafe { libc::poll(&mut fd, 1, ms) };
+    if n < 0 {
+        let e = std::io::Error::last_os_error();
+        return if e.kind() == std::io::ErrorKind::Interrupted { Input::Idle } else { Input::Gone };
+    }
+    if fd.revents & (libc::POLLHUP | libc::POLLERR | libc::POLLNVAL) != 0 {
+        return Input::Gone;
+    }
+    if fd.revents & libc::POLLIN != 0 {
+        Input::Ready
+    } else {
+        Input::Idle
+    }
+}
+
+fn show(
+    terminal: &mut ratatui::DefaultTerminal,
+    args: &Args,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<(), Leave> {
     let mut view = View { domain: args.domain.clone(), ..View::default() };
     let mut port: Option<(Domain, Inbox<Monitor>)> = None;
     let mut nodes_at = Instant::now() - Duration::from_secs(10);
     let mut ended_at: Option<Instant> = None;
-    let stop = hil_runtime::shutdown_flag();
     let refresh = Duration::from_millis(args.refresh_ms.clamp(20, 5000));
+    let stay = Duration::from_secs_f64(args.exit_after_end);
     loop {
+        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+            return Ok(());
+        }
         if port.is_none() {
             port = Domain::open(&args.domain, "monitor", false)
                 .ok()
@@ -227,22 +313,28 @@ fn show(terminal: &mut ratatui::DefaultTerminal, args: &Args) -> anyhow::Result<
                 nodes_at = Instant::now();
             }
         }
-        if view.last.is_some_and(|m| m.phase == PHASE_FINISHED) {
+        let ended = view.last.is_some_and(|m| m.phase == PHASE_FINISHED);
+        let leaving_in = if ended && !stay.is_zero() {
             let at = *ended_at.get_or_insert_with(Instant::now);
-            if args.exit_after_end.is_some_and(|s| at.elapsed().as_secs_f64() >= s) {
-                terminal.draw(|f| view.draw(f))?;
-                return Ok(());
-            }
-        }
-        terminal.draw(|f| view.draw(f))?;
-        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+            Some(stay.saturating_sub(at.elapsed()).as_secs_f64())
+        } else {
+            None
+        };
+        terminal.draw(|f| view.draw(f, leaving_in))?;
+        if leaving_in.is_some_and(|s| s <= 0.0) {
             return Ok(());
         }
-        if event::poll(refresh)? {
-            if let Event::Key(k) = event::read()? {
-                let ctrl_c = k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
-                if ctrl_c || matches!(k.code, KeyCode::Char('q') | KeyCode::Esc) {
-                    return Ok(());
+        match wait_input(refresh) {
+            Input::Gone => return Err(Leave::TerminalGone),
+            Input::Idle => {}
+            Input::Ready => {
+                while event::poll(Duration::ZERO)? {
+                    if let Event::Key(k) = event::read()? {
+                        let ctrl_c = k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
+                        if ended || ctrl_c || matches!(k.code, KeyCode::Char('q') | KeyCode::Esc) {
+                            return Ok(());
+                        }
+                    }
                 }
             }
         }

@@ -599,8 +599,11 @@ pub fn write_run_report(dir: &Path, summary: &Summary, scenario_toml: &str) -> R
     body += &run_figures(&rows)?;
     body += &timing_section(dir, summary)?;
     body += &format!("<h2>Scenario</h2><pre>{}</pre>", esc(scenario_toml));
-    std::fs::write(dir.join("report.html"), page(&format!("HIL run: {}", summary.scenario), &body))
-        .map_err(|e| format!("report.html: {e}"))
+    hil_logger::write_atomically(
+        &dir.join("report.html"),
+        page(&format!("HIL run: {}", summary.scenario), &body).as_bytes(),
+    )
+    .map_err(|e| format!("report.html: {e}"))
 }
 
 #[cfg(test)]

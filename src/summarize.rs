@@ -30,10 +30,20 @@ pub fn rebuild(dir: &Path) -> anyhow::Result<Summary> {
     let s = scenario_of(dir)?;
     let path = dir.join(TICKS_CSV);
     let file = File::open(&path).with_context(|| format!("cannot read {}", path.display()))?;
-    let summary = hil_logger::rebuild(BufReader::new(file), &hil_logger_node::spec(&s), |_| {})
+    let mut summary = hil_logger::rebuild(BufReader::new(file), &hil_logger_node::spec(&s), |_| {})
         .with_context(|| format!("cannot read {}", path.display()))?;
+    // what the launcher knew of an earlier rebuild (who failed, the valve's last act) stays
+    if let Some(before) = std::fs::read_to_string(dir.join("summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<Summary>(&t).ok())
+        .filter(|b| b.end_reason == PARTIAL)
+    {
+        summary.failure = summary.failure.or(before.failure);
+        summary.final_valve_voltage_v = summary.final_valve_voltage_v.or(before.final_valve_voltage_v);
+    }
     let text = serde_json::to_string_pretty(&summary)? + "\n";
-    std::fs::write(dir.join("summary.json"), text).context("cannot write summary.json")?;
+    // whole or not at all (a full disk leaves no empty summary.json behind)
+    hil_logger::write_atomically(&dir.join("summary.json"), text.as_bytes()).context("cannot write summary.json")?;
     Ok(summary)
 }
 
@@ -72,21 +82,34 @@ pub fn repair_mcap(dir: &Path) -> anyhow::Result<Option<u64>> {
         return Ok(None);
     }
     let tmp = dir.join("run.mcap.repairing");
-    let out = std::io::BufWriter::new(File::create(&tmp).context("cannot create run.mcap.repairing")?);
-    let mut w = mcap::WriteOptions::new()
-        .profile("")
-        .library(concat!("hil summarize ", env!("CARGO_PKG_VERSION")))
-        .compression(Some(mcap::Compression::Zstd))
-        .create(out)?;
-    let mut n = 0u64;
-    let opts = mcap::read::Options::IgnoreEndMagic.into();
-    // the messages of every whole chunk; the torn last one (if any) ends the stream
-    for m in mcap::MessageStream::new_with_options(&bytes, opts)?.map_while(|m| m.ok()) {
-        w.write(&m)?;
-        n += 1;
-    }
-    w.finish()?;
-    drop(w);
+    let repaired = (|| -> anyhow::Result<u64> {
+        let out = std::io::BufWriter::new(File::create(&tmp).context("cannot create run.mcap.repairing")?);
+        let mut w = mcap::WriteOptions::new()
+            .profile("")
+            .library(concat!("hil summarize ", env!("CARGO_PKG_VERSION")))
+            .compression(Some(mcap::Compression::Zstd))
+            .create(out)?;
+        let mut n = 0u64;
+        let opts = mcap::read::Options::IgnoreEndMagic.into();
+        // the messages of every whole chunk; the torn last one (if any) ends the stream
+        for m in mcap::MessageStream::new_with_options(&bytes, opts)?.map_while(|m| m.ok()) {
+            w.write(&m)?;
+            n += 1;
+        }
+        w.finish()?;
+        let out = w.into_inner();
+        out.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+        Ok(n)
+    })();
+    let n = match repaired {
+        Ok(n) => n,
+        Err(e) => {
+            // a failed repair (a full disk) leaves the torn original as it was, and no
+            // half-written copy beside it
+            let _ = std::fs::remove_file(&tmp);
+            return Err(e);
+        }
+    };
     std::fs::rename(&tmp, &path).context("cannot replace run.mcap")?;
     Ok(Some(n))
 }

@@ -47,6 +47,17 @@ pub fn describe(status: ExitStatus) -> String {
     }
 }
 
+/// What a service's exit status says, in words: [`describe`], and the cause behind the
+/// logger's own exit code for a full disk.
+pub fn describe_exit(name: &str, status: ExitStatus) -> String {
+    match status.code() {
+        Some(c) if name == "logger" && c == i32::from(hil_node::EXIT_DISK_FULL) => {
+            format!("could not write its record: disk full (exited with code {c})")
+        }
+        _ => describe(status),
+    }
+}
+
 /// Whether an exit status is a service's own, orderly end (0: clean, 3: it ended the run
 /// for a fault it detected and reported).
 fn orderly(status: ExitStatus) -> bool {
@@ -188,9 +199,9 @@ impl Group {
             for (name, status) in ended {
                 let now = Instant::now();
                 if !orderly(status) && failure.is_none() && !interrupted {
-                    failure = Some(Failure { process: name.into(), how: describe(status) });
+                    failure = Some(Failure { process: name.into(), how: describe_exit(name, status) });
                     if !quiet {
-                        eprintln!("hil: the {name} process {}: stopping the run", describe(status));
+                        eprintln!("hil: the {name} process {}: stopping the run", describe_exit(name, status));
                     }
                     // a dead controller or trajectory is the plant's to detect (it names the
                     // dead peer and ends at 0 V); give it 3 s before asking it to stop

@@ -129,6 +129,42 @@ fn foreign_user_helper() {
     println!("FOREIGN {outcome}");
 }
 
+/// A copy of the test binary that user `nobody` can execute: a fresh folder (mode 0755) in
+/// the system's temporary directory holding the file (mode 0755); removed on drop.
+struct NobodysCopy {
+    dir: std::path::PathBuf,
+    exe: std::path::PathBuf,
+}
+
+impl NobodysCopy {
+    fn of(exe: &std::path::Path) -> Result<Self, String> {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(unique_domain("nobody-helper"));
+        std::fs::create_dir(&dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        let copy = Self { exe: dir.join("foreign-helper"), dir };
+        let everyone = |p: &std::path::Path| std::fs::set_permissions(p, std::fs::Permissions::from_mode(0o755));
+        everyone(&copy.dir).map_err(|e| format!("cannot open {} to everyone: {e}", copy.dir.display()))?;
+        std::fs::copy(exe, &copy.exe).map_err(|e| format!("cannot copy the test binary: {e}"))?;
+        everyone(&copy.exe).map_err(|e| format!("cannot make {} executable: {e}", copy.exe.display()))?;
+        // every folder above the copy must be enterable by others too
+        let closed = copy
+            .dir
+            .ancestors()
+            .skip(1)
+            .find(|a| std::fs::metadata(a).map_or(true, |m| m.permissions().mode() & 0o001 == 0));
+        match closed {
+            Some(a) => Err(format!("{} cannot be entered by other users", a.display())),
+            None => Ok(copy),
+        }
+    }
+}
+
+impl Drop for NobodysCopy {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
 #[test]
 fn a_process_of_another_user_cannot_publish_a_command() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -136,10 +172,20 @@ fn a_process_of_another_user_cannot_publish_a_command() {
         println!("skipped: {why}");
         return;
     }
+    // The test binary lives in the clone's target folder, which `nobody` may not be able to
+    // enter (a clone in a 0700 folder, or under root's home): run a copy of it from a
+    // folder of its own that everyone may enter, with `/` as the working directory.
+    let helper = match NobodysCopy::of(&std::env::current_exe().unwrap()) {
+        Ok(h) => h,
+        Err(why) => {
+            println!("skipped: {why}");
+            return;
+        }
+    };
     let (launcher, domain, out) = start_run("nobody", "3");
-    let exe = std::env::current_exe().unwrap();
-    let mut cmd = Command::new(&exe);
+    let mut cmd = Command::new(&helper.exe);
     cmd.args(["--ignored", "--exact", "foreign_user_helper", "--nocapture", "--test-threads=1"])
+        .current_dir("/")
         .env("HIL_FOREIGN_DOMAIN", &domain)
         .env("HOME", "/");
     // SAFETY: setgroups/setgid/setuid are async-signal-safe; nothing else runs in the child.
@@ -151,10 +197,18 @@ fn a_process_of_another_user_cannot_publish_a_command() {
             Ok(())
         });
     }
-    let o = cmd.output().unwrap();
+    let o = match cmd.output() {
+        Ok(o) => o,
+        Err(e) => {
+            // e.g. a temporary folder mounted noexec
+            let _ = launcher.wait_with_output();
+            println!("skipped: the helper could not be started as nobody from {}: {e}", helper.exe.display());
+            return;
+        }
+    };
     let text = String::from_utf8_lossy(&o.stdout).to_string();
     if !text.contains("FOREIGN uid") {
-        // e.g. the test binary is not readable by nobody on this host
+        // e.g. a shared library of the test binary that nobody may not read
         let _ = launcher.wait_with_output();
         println!("skipped: the helper did not run as nobody: {}", String::from_utf8_lossy(&o.stderr));
         return;

@@ -48,17 +48,35 @@ impl Tmux {
     }
 }
 
+impl Tmux {
+    fn close(&self) {
+        let _ = Command::new("tmux").args(["kill-session", "-t", &self.0]).output();
+    }
+}
+
 impl Drop for Tmux {
     fn drop(&mut self) {
-        let _ = Command::new("tmux").args(["kill-session", "-t", &self.0]).output();
-        // the session is named after the domain: nothing of it may outlive the test (a
-        // monitor on a hung-up terminal does not always notice)
+        self.close();
+        // the session is named after the domain: after a failed assertion nothing of it may
+        // outlive the test (the tests assert that a monitor leaves by itself)
         std::thread::sleep(Duration::from_millis(200));
         for pid in pids_of(&self.0, None) {
             // SAFETY: kill(2) on a process this test started.
             unsafe { libc::kill(pid, libc::SIGKILL) };
         }
     }
+}
+
+/// Waits up to `limit` for the processes of `domain` to be gone; how long it took.
+fn gone_within(domain: &str, limit: Duration) -> Option<Duration> {
+    let t = Instant::now();
+    while t.elapsed() < limit {
+        if pids_of(domain, None).is_empty() {
+            return Some(t.elapsed());
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    None
 }
 
 /// The number after `label` on the screen.
@@ -105,6 +123,48 @@ fn the_monitor_shows_a_running_domain_whose_figures_change_and_its_end() {
     assert!(run.wait().unwrap().success());
     let end = tmux.wait_for("END OF RUN", Duration::from_secs(10));
     assert!(end.contains("completed") && end.contains("tick 12000 / 12000"), "{end}");
+    assert!(end.contains("leaving in") && end.contains("any key"), "{end}");
+    // by default it leaves a few seconds (5) after the end, by itself
+    let left = gone_within(&domain, Duration::from_secs(15));
+    assert!(left.is_some(), "the monitor still runs 15 s after the end of its run");
+    println!("the monitor left {:.1} s after the end was first seen", left.unwrap().as_secs_f64());
+}
+
+/// A monitor whose terminal closes (the tmux pane killed: SIGHUP, then a hung-up
+/// terminal) leaves at once, and one sent SIGTERM or SIGINT leaves cleanly — none of them
+/// killed by the test.
+#[test]
+fn the_monitor_leaves_when_its_terminal_closes_and_on_sigterm_or_sigint() {
+    if !have_tmux() {
+        return;
+    }
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // its pane closed
+    let domain = unique_domain("monhup");
+    let tmux = Tmux::start(&domain, &format!("{HIL} monitor --domain {domain} --refresh-ms 100"));
+    tmux.wait_for("waiting", Duration::from_secs(10));
+    assert_eq!(pids_of(&domain, None).len(), 1, "one monitor");
+    tmux.close();
+    let left = gone_within(&domain, Duration::from_secs(5));
+    assert!(left.is_some(), "the monitor outlived its terminal: {:?}", pids_of(&domain, None));
+    println!("terminal closed: the monitor left after {:.2} s", left.unwrap().as_secs_f64());
+    drop(tmux);
+    // a signal; the pane stays open, so the terminal is restored and the shell's line shows
+    for (sig, name) in [(libc::SIGTERM, "SIGTERM"), (libc::SIGINT, "SIGINT")] {
+        let domain = unique_domain("monsig");
+        let cmd = format!("{HIL} monitor --domain {domain} --refresh-ms 100; echo monitor-exit-$?; sleep 30");
+        let tmux = Tmux::start(&domain, &cmd);
+        tmux.wait_for("waiting", Duration::from_secs(10));
+        let pids = pids_of(&domain, None);
+        assert_eq!(pids.len(), 1, "{pids:?}");
+        // SAFETY: kill(2) on the monitor this test started.
+        unsafe { libc::kill(pids[0], sig) };
+        let left = gone_within(&domain, Duration::from_secs(5));
+        assert!(left.is_some(), "{name}: the monitor still runs");
+        let screen = tmux.wait_for("monitor-exit-", Duration::from_secs(5));
+        assert!(screen.contains("monitor-exit-0"), "{name}: a clean exit\n{screen}");
+        assert!(!screen.contains("waiting for the domain"), "{name}: the screen was restored\n{screen}");
+    }
 }
 
 #[test]

@@ -51,9 +51,10 @@ Ready = payload("Ready", [("service", u32), ("pid", u32), ("published_mono_ns", 
 ServiceInfo = payload("ServiceInfo", [("service", u32), ("pid", u32), ("priority", u32), ("cpu", i32),
                                       ("lock_memory", u32), ("allocations_counted", u32), ("loop_ticks", u64),
                                       ("loop_allocations", u64), ("resident_bytes_start", u64),
-                                      ("resident_bytes_end", u64)])
+                                      ("resident_bytes_end", u64), ("delivery_wait_ns", u64),
+                                      ("delivery_long_waits", u64)])
 for t, size in [(SensorSample, 64), (Command, 48), (PlantState, 64), (Telemetry, 64), (RunStatus, 48),
-                (Ready, 16), (ServiceInfo, 56)]:
+                (Ready, 16), (ServiceInfo, 72)]:
     assert ctypes.sizeof(t) == size and ctypes.alignment(t) == 8, t
 
 PLANT, CONTROLLER, TRAJECTORY, LOGGER = 1, 2, 3, 4
@@ -347,7 +348,8 @@ def main():
             break
 
     # last act: the valve to 0 V, announced with the end of the run
-    info.send_copy(ServiceInfo(PLANT, os.getpid(), 0, -1, 0, 0, max(done - 1, 0), 0, rss_start, resident_bytes()))
+    info.send_copy(ServiceInfo(PLANT, os.getpid(), 0, -1, 0, 0, max(done - 1, 0), 0, rss_start, resident_bytes(),
+                                0, 0))
     announce(FINISHED, reason, done, misses, 0.0)
     print(f"plant: reason {reason} after {done} ticks, {misses} deadline misses; valve at 0 V", file=sys.stderr)
     # keep the shared memory alive until the logger has drained everything and left, at most 5 s

@@ -4,7 +4,7 @@
 use core::fmt::Debug;
 use core::marker::PhantomData;
 use core::time::Duration;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
@@ -331,7 +331,83 @@ pub struct Domain {
     node: Node<ipc::Service>,
     lossless: bool,
     name: String,
-    give_up: Option<(Duration, Arc<AtomicBool>)>,
+    stall: Option<(Duration, Arc<DeliveryWatch>, StallJudge)>,
+}
+
+/// What a lossless send does about a subscriber whose buffer has stayed full for the limit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stalled {
+    /// Keep waiting: the subscriber is slow (starved of CPU), not lost.
+    Wait,
+    /// Give the subscriber up (the sample is discarded for it alone, the watch's
+    /// [`DeliveryWatch::given_up`] is raised, and later stalled sends give up at once).
+    GiveUp,
+    /// Discard the sample for that subscriber without a fault: the process is stopping.
+    Discard,
+}
+
+/// The judge of a stalled lossless send, asked with how long it has waited so far: once
+/// with any wait when the process may be stopping, and at every retry past the limit.
+pub type StallJudge = Arc<dyn Fn(Duration) -> Stalled + Send + Sync>;
+
+/// What the lossless sends of one process waited for full subscribers (lockstep), shared
+/// with their back-pressure handlers.
+#[derive(Debug, Default)]
+pub struct DeliveryWatch {
+    given_up: AtomicBool,
+    closed_ns: AtomicU64,
+    open_ns: AtomicU64,
+    long_waits: AtomicU64,
+    long_counted: AtomicBool,
+}
+
+impl DeliveryWatch {
+    /// Whether a subscriber was given up ([`Stalled::GiveUp`]).
+    pub fn given_up(&self) -> bool {
+        self.given_up.load(Ordering::Relaxed)
+    }
+
+    /// Total time the sends waited for a full subscriber, in ns (to within one retry step).
+    pub fn waited_ns(&self) -> u64 {
+        self.closed_ns.load(Ordering::Relaxed) + self.open_ns.load(Ordering::Relaxed)
+    }
+
+    /// Sends that waited past the limit and went on waiting (a starved subscriber).
+    pub fn long_waits(&self) -> u64 {
+        self.long_waits.load(Ordering::Relaxed)
+    }
+
+    /// One call of a back-pressure handler: the `retries`-th retry of a send that has
+    /// waited `elapsed`; `limit` and `judge` as given to [`Domain::judge_stalled_sends`].
+    fn on_retry(&self, retries: u64, elapsed: Duration, limit: Duration, judge: &StallJudge) -> BackpressureAction {
+        let ns = u64::try_from(elapsed.as_nanos()).unwrap_or(u64::MAX);
+        if retries == 0 {
+            // a new wait: the previous one is closed
+            self.closed_ns.fetch_add(self.open_ns.swap(ns, Ordering::Relaxed), Ordering::Relaxed);
+            self.long_counted.store(false, Ordering::Relaxed);
+        } else {
+            self.open_ns.store(ns, Ordering::Relaxed);
+        }
+        if self.given_up() {
+            return BackpressureAction::DiscardData;
+        }
+        if elapsed < limit && retries % 64 != 63 {
+            return BackpressureAction::Retry;
+        }
+        match judge(elapsed) {
+            Stalled::Wait => {
+                if elapsed >= limit && !self.long_counted.swap(true, Ordering::Relaxed) {
+                    self.long_waits.fetch_add(1, Ordering::Relaxed);
+                }
+                BackpressureAction::Retry
+            }
+            Stalled::GiveUp => {
+                self.given_up.store(true, Ordering::Relaxed);
+                BackpressureAction::DiscardData
+            }
+            Stalled::Discard => BackpressureAction::DiscardData,
+        }
+    }
 }
 
 /// Publish-subscribe service of payload `T`, for its connection counts.
@@ -379,18 +455,19 @@ impl Domain {
                 Err(e) => return Err(fail(detail(e))),
             }
         };
-        Ok(Self { node, lossless, name: domain.to_string(), give_up: None })
+        Ok(Self { node, lossless, name: domain.to_string(), stall: None })
     }
 
-    /// Lossless domains: a send of a publisher created after this call that has waited
-    /// `limit` for one full subscriber gives that subscriber up (the sample is discarded
-    /// for it alone) and raises the returned flag; once raised, such sends give up at once.
-    /// The clock owner uses it so that a subscriber held stopped (the logger) cannot block
-    /// it for ever (`logger.stall_ms`).
-    pub fn give_up_delivery_after(&mut self, limit: Duration) -> Arc<AtomicBool> {
-        let flag = Arc::new(AtomicBool::new(false));
-        self.give_up = Some((limit, flag.clone()));
-        flag
+    /// Lossless domains: a send of a publisher created after this call that waits for a
+    /// full subscriber asks `judge` what to do once it has waited `limit` (and every few
+    /// retries before, so a stop signal is not held up): a slow subscriber is waited for, a
+    /// lost one given up ([`Stalled`]). The returned watch counts the waits. The clock owner
+    /// uses it so that a subscriber held stopped (the logger) cannot block it for ever while
+    /// a starved one only slows the run down (`logger.stall_ms`).
+    pub fn judge_stalled_sends(&mut self, limit: Duration, judge: StallJudge) -> Arc<DeliveryWatch> {
+        let watch = Arc::new(DeliveryWatch::default());
+        self.stall = Some((limit, watch.clone(), judge));
+        watch
     }
 
     /// The domain's name.
@@ -442,15 +519,10 @@ impl Domain {
             if self.lossless { BackpressureStrategy::RetryUntilDelivered } else { BackpressureStrategy::DiscardData };
         let service = self.topic(spec)?;
         let mut builder = service.publisher_builder().max_loaned_samples(2).backpressure_strategy(strategy);
-        if let (true, Some((limit, flag))) = (self.lossless, &self.give_up) {
-            let (limit, flag) = (*limit, flag.clone());
+        if let (true, Some((limit, watch, judge))) = (self.lossless, &self.stall) {
+            let (limit, watch, judge) = (*limit, watch.clone(), judge.clone());
             builder = builder.set_backpressure_handler(move |info: &BackpressureInfo| {
-                if flag.load(Ordering::Relaxed) || info.elapsed_time >= limit {
-                    flag.store(true, Ordering::Relaxed);
-                    BackpressureAction::DiscardData
-                } else {
-                    BackpressureAction::Retry
-                }
+                watch.on_retry(info.retries, info.elapsed_time, limit, &judge)
             });
         }
         let publisher =
@@ -706,13 +778,15 @@ pub fn warm_up(ports: &[&dyn Warm]) {
 
 /// The [`ServiceInfo`] of this process. `granted` is (SCHED_FIFO priority, CPU, mlockall)
 /// as granted, `start`/`end` are (allocations so far, resident bytes) at the start and end of
-/// the measured loop, `loop_ticks` its length.
+/// the measured loop, `loop_ticks` its length, `delivery` the process's stalled sends
+/// (lockstep; `None` in real time).
 pub fn service_info(
     service: ServiceId,
     granted: (u32, Option<usize>, bool),
     start: (Option<u64>, Option<u64>),
     end: (Option<u64>, Option<u64>),
     loop_ticks: u64,
+    delivery: Option<&DeliveryWatch>,
 ) -> ServiceInfo {
     let counted = start.0.is_some() && end.0.is_some();
     ServiceInfo {
@@ -726,6 +800,8 @@ pub fn service_info(
         loop_allocations: if counted { end.0.unwrap_or(0).saturating_sub(start.0.unwrap_or(0)) } else { 0 },
         resident_bytes_start: start.1.unwrap_or(0),
         resident_bytes_end: end.1.unwrap_or(0),
+        delivery_wait_ns: delivery.map_or(0, DeliveryWatch::waited_ns),
+        delivery_long_waits: delivery.map_or(0, DeliveryWatch::long_waits),
     }
 }
 
@@ -743,6 +819,44 @@ pub fn listener_count(event: &EventService) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_stalled_send_waits_for_a_slow_subscriber_gives_a_lost_one_up_and_counts_the_waits() {
+        use std::sync::Mutex;
+        let ms = Duration::from_millis;
+        let limit = ms(100);
+        let verdict = Arc::new(Mutex::new(Stalled::Wait));
+        let asked = Arc::new(AtomicU64::new(0));
+        let (v, a) = (verdict.clone(), asked.clone());
+        let judge: StallJudge = Arc::new(move |_| {
+            a.fetch_add(1, Ordering::Relaxed);
+            *v.lock().unwrap()
+        });
+        let w = DeliveryWatch::default();
+        let retry = |r, t| w.on_retry(r, t, limit, &judge);
+        // a wait of 40 ms, then one of 250 ms that passes the limit with the subscriber alive
+        assert_eq!(retry(0, ms(0)), BackpressureAction::Retry);
+        assert_eq!(retry(1, ms(40)), BackpressureAction::Retry);
+        assert_eq!(asked.load(Ordering::Relaxed), 0, "not asked before the limit");
+        assert_eq!(retry(0, ms(0)), BackpressureAction::Retry);
+        assert_eq!(retry(1, ms(120)), BackpressureAction::Retry);
+        assert_eq!(retry(2, ms(250)), BackpressureAction::Retry);
+        assert_eq!((w.long_waits(), w.waited_ns(), w.given_up()), (1, 290_000_000, false), "one long wait");
+        // every 64th retry asks even before the limit (a stop signal must not wait for it)
+        assert_eq!(retry(0, ms(0)), BackpressureAction::Retry);
+        *verdict.lock().unwrap() = Stalled::Discard;
+        assert_eq!(retry(63, ms(1)), BackpressureAction::DiscardData);
+        assert!(!w.given_up(), "a stop drops the sample without a fault");
+        // a lost subscriber: given up, and every later stalled send gives up at once
+        *verdict.lock().unwrap() = Stalled::GiveUp;
+        assert_eq!(retry(0, ms(0)), BackpressureAction::Retry);
+        assert_eq!(retry(5, ms(100)), BackpressureAction::DiscardData);
+        assert!(w.given_up());
+        let n = asked.load(Ordering::Relaxed);
+        assert_eq!(retry(0, ms(0)), BackpressureAction::DiscardData);
+        assert_eq!(asked.load(Ordering::Relaxed), n, "not asked again");
+        assert_eq!(w.long_waits(), 1);
+    }
 
     #[test]
     fn wake_reasons_round_trip_their_wire_ids() {

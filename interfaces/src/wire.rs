@@ -535,6 +535,11 @@ pub struct ServiceInfo {
     pub resident_bytes_start: u64,
     /// Resident set size at the end of the loop.
     pub resident_bytes_end: u64,
+    /// Lockstep: total time the process's sends waited for a full subscriber, in ns.
+    pub delivery_wait_ns: u64,
+    /// Lockstep: sends that waited past `logger.stall_ms` for a starved subscriber whose
+    /// process still ran (and went on waiting).
+    pub delivery_long_waits: u64,
 }
 
 /// Bits of [`TargetRequest::flags`].
@@ -678,7 +683,7 @@ mod tests {
 
     #[test]
     fn service_info_layout_matches_the_written_contract() {
-        assert_eq!((size_of::<ServiceInfo>(), align_of::<ServiceInfo>()), (56, 8));
+        assert_eq!((size_of::<ServiceInfo>(), align_of::<ServiceInfo>()), (72, 8));
         assert_eq!(offset_of!(ServiceInfo, service), 0);
         assert_eq!(offset_of!(ServiceInfo, pid), 4);
         assert_eq!(offset_of!(ServiceInfo, priority), 8);
@@ -689,6 +694,8 @@ mod tests {
         assert_eq!(offset_of!(ServiceInfo, loop_allocations), 32);
         assert_eq!(offset_of!(ServiceInfo, resident_bytes_start), 40);
         assert_eq!(offset_of!(ServiceInfo, resident_bytes_end), 48);
+        assert_eq!(offset_of!(ServiceInfo, delivery_wait_ns), 56);
+        assert_eq!(offset_of!(ServiceInfo, delivery_long_waits), 64);
         unsafe { assert_eq!(<ServiceInfo as ZeroCopySend>::type_name(), "hil::ServiceInfo") };
     }
 

@@ -38,7 +38,7 @@ impl ScenarioArgs {
     pub fn load_or_report(&self) -> Result<Scenario, ExitCode> {
         self.load().map_err(|e| {
             eprintln!("error: {e}");
-            ExitCode::from(2)
+            ExitCode::from(crate::EXIT_INVALID)
         })
     }
 }
@@ -74,11 +74,15 @@ pub fn run_service(
         Err(code) => return code,
     };
     match body(&s) {
-        Ok(Exit::Clean) => ExitCode::SUCCESS,
-        Ok(Exit::Fault) => ExitCode::from(3),
+        Ok(Exit::Clean) => ExitCode::from(crate::EXIT_CLEAN),
+        Ok(Exit::Fault) => ExitCode::from(crate::EXIT_FAULT),
         Err(e) => {
             eprintln!("error: {service}: {e}");
-            ExitCode::from(1)
+            ExitCode::from(if matches!(e, crate::Error::DiskFull(_)) {
+                crate::EXIT_DISK_FULL
+            } else {
+                crate::EXIT_ERROR
+            })
         }
     }
 }

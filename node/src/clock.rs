@@ -12,7 +12,7 @@ use hil_plant::{Arrival, LoggerWatch, PlantCycle, PlantIo, TickResult};
 use hil_runtime::{monotonic_ns, MonotonicClock, Pacer};
 use hil_scenario::{Mode, WaitStrategy};
 
-use crate::{Barrier, Error, FollowerSchedule, Node};
+use crate::{Barrier, Error, FollowerSchedule, Liveness, Node};
 
 /// Spinning lockstep: polls of the subscriber between two yields of the CPU.
 pub const SPIN_POLLS_PER_YIELD: u32 = 64;
@@ -275,13 +275,25 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         }
         // Lockstep: the data topics are lossless, so a subscriber held stopped (the logger)
         // would block every send for ever; one that took no sample for `logger.stall_ms`
-        // was given up instead (`Node::join`), and the run ends.
+        // and whose process is stopped or gone was given up instead (`Node::join`), and the
+        // run ends. (One whose process still runs is starved, and was waited for.)
         let arrival = if node.delivery_given_up() {
+            let (who, how) = node.peers.lost().unwrap_or((ServiceId::Logger, Liveness::Unknown));
             tracing::error!(
-                "plant: a subscriber of the data topics (the logger) took no sample for {} ms (logger.stall_ms): stopped or stalled",
-                s.logger.stall_ms
+                "plant: a subscriber of the data topics took no sample for {} ms (logger.stall_ms): the {} process {}",
+                s.logger.stall_ms,
+                who.name(),
+                match how {
+                    Liveness::Stopped => "is stopped",
+                    Liveness::Gone => "is gone",
+                    Liveness::Alive | Liveness::Unknown => "is not known to run",
+                }
             );
-            LoggerWatch::fault()
+            if who == ServiceId::Logger {
+                LoggerWatch::fault()
+            } else {
+                Arrival::PeerLost(FaultDetail::DeadPeer)
+            }
         } else {
             arrival
         };

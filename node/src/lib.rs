@@ -20,13 +20,15 @@ mod args;
 mod clock;
 mod followers;
 mod silence;
+mod stall;
 
 pub use args::*;
 pub use clock::*;
 pub use followers::*;
 pub use silence::*;
+pub use stall::*;
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -53,13 +55,29 @@ pub enum Error {
     /// The service's own work failed (e.g. the record could not be written).
     #[error("{0}")]
     Service(String),
+    /// The record could not be written: the disk (or the quota) is full. Exit code
+    /// [`EXIT_DISK_FULL`], so the launcher names the cause.
+    #[error("{0}: the disk is full")]
+    DiskFull(String),
 }
+
+/// A service's exit code when the run ended cleanly.
+pub const EXIT_CLEAN: u8 = 0;
+/// A service's exit code for an error (a port, a peer missing at start-up, its own work).
+pub const EXIT_ERROR: u8 = 1;
+/// A service's exit code for refused input (a bad scenario or option).
+pub const EXIT_INVALID: u8 = 2;
+/// A service's exit code when the run ended by a fault it detected and reported.
+pub const EXIT_FAULT: u8 = 3;
+/// The logger's exit code when its record could not be written for a full disk.
+pub const EXIT_DISK_FULL: u8 = 4;
 
 /// The real-time request of a service: SCHED_FIFO `realtime.priority` for the loop's two
 /// processes (plant, controller), one less for the trajectory and logger; the CPU of
 /// `realtime.cpu_<service>` (−1: none); `mlockall` for all but the logger, whose record
 /// buffers grow with the run; in lockstep the trajectory and logger in the background class
-/// (SCHED_IDLE), see [`FollowerSchedule`].
+/// (nice 19, not SCHED_IDLE: on a host whose cores other programs keep busy SCHED_IDLE gets
+/// next to no CPU, and a starved logger holds a lockstep run up), see [`FollowerSchedule`].
 pub fn rt_request(id: ServiceId, r: &RealtimeParams, mode: Mode) -> RtRequest {
     // in lockstep the trajectory and logger run when the loop's processes block, never
     // in their place
@@ -71,6 +89,40 @@ pub fn rt_request(id: ServiceId, r: &RealtimeParams, mode: Mode) -> RtRequest {
         ServiceId::Logger => (r.priority.saturating_sub(1), r.cpu_logger, false),
     };
     RtRequest { priority, cpu: usize::try_from(cpu).ok(), lock_memory, background }
+}
+
+/// The back-pressure judge of service `me`'s lossless sends (see [`Node::join`]): asks the
+/// host about every announced peer once a send has waited `limit`, warns once per
+/// `limit` of a starved wait, and records a peer it gives up.
+fn stall_judge(me: ServiceId, limit: Duration, stop: Arc<AtomicBool>, peers: Arc<PeerTable>) -> StallJudge {
+    let limit_ns = limit.as_nanos() as u64;
+    // the wait last warned about, in limits (a new wait starts from 0 again)
+    let warned = Arc::new(AtomicU64::new(0));
+    Arc::new(move |waited: Duration| {
+        let waited_ns = waited.as_nanos() as u64;
+        let stopping = stop.load(Ordering::SeqCst);
+        if waited_ns < limit_ns || stopping {
+            warned.store(0, Ordering::Relaxed);
+            return stalled_send_verdict(waited_ns, limit_ns, stopping, []).0;
+        }
+        let lives = peers.others(me).map(|(id, pid)| (id, process_liveness(pid)));
+        let (verdict, lost) = stalled_send_verdict(waited_ns, limit_ns, false, lives);
+        match lost {
+            Some((id, how)) => peers.mark_lost(id, how),
+            None => {
+                let limits = waited_ns / limit_ns.max(1);
+                if warned.swap(limits, Ordering::Relaxed) != limits {
+                    tracing::warn!(
+                        "{}: a subscriber (the logger, most likely) has taken no sample for {} ms; every peer's \
+                         process still runs, so it is starved of CPU (a busy host): waiting",
+                        me.name(),
+                        waited_ns / 1_000_000
+                    );
+                }
+            }
+        }
+        verdict
+    })
 }
 
 /// One process's membership in a run.
@@ -85,19 +137,26 @@ pub struct Node {
     granted: RtGranted,
     ready: Option<Outbox<Ready>>,
     info: Option<Outbox<ServiceInfo>>,
-    gave_up: Option<Arc<AtomicBool>>,
+    delivery: Option<Arc<DeliveryWatch>>,
+    /// The pids the run's services announced ([`Ready`]), and a peer given up.
+    pub peers: Arc<PeerTable>,
 }
 
 impl Node {
     /// Joins `domain` as service `id`. The data topics are lossless in lockstep; there a
-    /// send that waited `logger.stall_ms` for one full subscriber (a logger held stopped)
-    /// gives it up instead of blocking for ever ([`Node::delivery_given_up`]).
+    /// send that has waited `logger.stall_ms` for one full subscriber asks the host about
+    /// the peers ([`stalled_send_verdict`]): a stopped or gone one is given up instead of
+    /// blocking for ever ([`Node::delivery_given_up`]), a starved one is waited for (with a
+    /// warning, and the wait counted: [`Node::delivery`]).
     pub fn join(id: ServiceId, domain: &str, scenario: &Scenario) -> Result<Self, Error> {
         let stop = shutdown_flag();
         let lockstep = scenario.run.mode == Mode::Lockstep;
         let mut domain = Domain::open(domain, id.name(), lockstep)?;
-        let gave_up =
-            lockstep.then(|| domain.give_up_delivery_after(Duration::from_millis(scenario.logger.stall_ms as u64)));
+        let peers = Arc::new(PeerTable::default());
+        let delivery = lockstep.then(|| {
+            let limit = Duration::from_millis(scenario.logger.stall_ms as u64);
+            domain.judge_stalled_sends(limit, stall_judge(id, limit, stop.clone(), peers.clone()))
+        });
         Ok(Self {
             id,
             domain,
@@ -106,13 +165,19 @@ impl Node {
             granted: RtGranted::default(),
             ready: None,
             info: None,
-            gave_up,
+            delivery,
+            peers,
         })
     }
 
     /// Lockstep: whether a send of this process gave a subscriber up (see [`Node::join`]).
     pub fn delivery_given_up(&self) -> bool {
-        self.gave_up.as_ref().is_some_and(|f| f.load(Ordering::Relaxed))
+        self.delivery.as_ref().is_some_and(|w| w.given_up())
+    }
+
+    /// Lockstep: what this process's sends waited for full subscribers.
+    pub fn delivery(&self) -> Option<&DeliveryWatch> {
+        self.delivery.as_deref()
     }
 
     /// Whether SIGINT or SIGTERM asked the process to stop.
@@ -161,8 +226,14 @@ impl Node {
     /// measured loop ran `loop_ticks` ticks from `usage_start` (a
     /// `hil_runtime::usage_snapshot()` taken after its first tick) to now.
     pub fn report(&self, loop_ticks: u64, usage_start: (Option<u64>, Option<u64>)) {
-        let info =
-            service_info(self.id, self.granted.as_tuple(), usage_start, hil_runtime::usage_snapshot(), loop_ticks);
+        let info = service_info(
+            self.id,
+            self.granted.as_tuple(),
+            usage_start,
+            hil_runtime::usage_snapshot(),
+            loop_ticks,
+            self.delivery(),
+        );
         if let Some(p) = &self.info {
             let _ = p.publish(info);
         }
@@ -186,11 +257,13 @@ impl Barrier {
         Ok(Self { inbox: domain.subscriber(&topic::READY, 8)?, seen: Vec::new() })
     }
 
-    /// Takes the announcements that arrived; returns the services of `peers` still missing.
-    pub fn missing(&mut self, peers: &[ServiceId]) -> Result<Vec<ServiceId>, Error> {
+    /// Takes the announcements that arrived (their pids into `table`); returns the services
+    /// of `peers` still missing.
+    pub fn missing(&mut self, peers: &[ServiceId], table: &PeerTable) -> Result<Vec<ServiceId>, Error> {
         let seen = &mut self.seen;
         self.inbox.drain(|r| {
             if let Some(s) = ServiceId::from_wire(r.service) {
+                table.set(s, r.pid);
                 if !seen.contains(&s) {
                     seen.push(s);
                 }
@@ -204,7 +277,7 @@ impl Barrier {
     pub fn wait(&mut self, node: &Node, waker: &Waker, peers: &[ServiceId]) -> Result<bool, Error> {
         let until = monotonic_ns() + node.startup_timeout_ns();
         loop {
-            let missing = self.missing(peers)?;
+            let missing = self.missing(peers, &node.peers)?;
             if missing.is_empty() {
                 return Ok(true);
             }
@@ -248,11 +321,15 @@ impl RunWatch {
         })
     }
 
-    /// Takes new announcements; `true` when RUNNING was seen for the first time.
-    pub fn poll(&mut self) -> Result<bool, Error> {
+    /// Takes new announcements (every service's pid into `table`); `true` when RUNNING was
+    /// seen for the first time.
+    pub fn poll(&mut self, table: &PeerTable) -> Result<bool, Error> {
         let was_running = self.running.is_some();
         let pid = &mut self.plant_pid;
         self.ready.drain(|r| {
+            if let Some(s) = ServiceId::from_wire(r.service) {
+                table.set(s, r.pid);
+            }
             if r.service == ServiceId::Plant as u32 {
                 *pid = Some(r.pid);
             }
@@ -426,7 +503,7 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
         };
         wakes.merge(std::mem::take(&mut deferred));
         let now = monotonic_ns();
-        if run.poll()? {
+        if run.poll(&node.peers)? {
             task.warm();
             silence.restart(now);
         }

@@ -110,7 +110,7 @@ pub struct RtRequest {
     pub cpu: Option<usize>,
     /// Lock all current and future memory.
     pub lock_memory: bool,
-    /// Run every thread in the background class (SCHED_IDLE, else nice 19): for the
+    /// Run every thread in the background class (nice 19): for the
     /// services off a lockstep loop's critical path, which must never preempt it.
     pub background: bool,
 }
@@ -124,7 +124,7 @@ pub struct RtGranted {
     pub cpu: Option<usize>,
     /// Memory locked.
     pub lock_memory: bool,
-    /// The background class granted: `"idle"` (SCHED_IDLE), `"nice19"`, or `None`.
+    /// The background class granted: `"nice19"`, or `None` (refused).
     pub background: Option<&'static str>,
 }
 
@@ -199,28 +199,21 @@ pub fn apply_realtime(service: &str, req: RtRequest) -> RtGranted {
     g
 }
 
-/// Moves every thread of the process (threads started later inherit it) to SCHED_IDLE, or
-/// to nice 19 where that is refused, with one warning; `None` when both are refused.
+/// Moves every thread of the process (threads started later inherit it) to nice 19, with one
+/// warning where that is refused; `None` then. Not SCHED_IDLE: that class gets no CPU at all
+/// while other programs keep the cores busy, and a lockstep follower that gets none (the
+/// logger) holds the run up; nice 19 still gets its share (about 1.5 % of a core against
+/// one busy nice-0 program) and, on an idle host, still yields to the loop's processes.
 fn background_class(service: &str) -> Option<&'static str> {
     let tids: Vec<libc::pid_t> = std::fs::read_dir("/proc/self/task")
         .map(|d| d.filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok()).collect())
         .unwrap_or_default();
     let tids = if tids.is_empty() { vec![0] } else { tids };
-    let p = libc::sched_param { sched_priority: 0 };
-    // SAFETY: valid sched_param; a tid of this process (or 0, the calling thread).
-    if tids.iter().all(|&t| unsafe { libc::sched_setscheduler(t, libc::SCHED_IDLE, &p) } == 0) {
-        return Some("idle");
-    }
-    let idle_err = std::io::Error::last_os_error();
     // SAFETY: plain syscall; on Linux PRIO_PROCESS with a tid sets that thread's nice value.
     if tids.iter().all(|&t| unsafe { libc::setpriority(libc::PRIO_PROCESS, t as libc::id_t, 19) } == 0) {
-        tracing::warn!("{service}: SCHED_IDLE refused ({idle_err}); running at nice 19 instead");
         return Some("nice19");
     }
-    tracing::warn!(
-        "{service}: neither SCHED_IDLE nor nice 19 granted ({}); it may preempt the loop",
-        std::io::Error::last_os_error()
-    );
+    tracing::warn!("{service}: nice 19 not granted ({}); it may preempt the loop", std::io::Error::last_os_error());
     None
 }
 

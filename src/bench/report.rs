@@ -252,7 +252,8 @@ fn column(dir: &Path, col: &str) -> Vec<f64> {
 }
 
 pub fn write_files(out: &Path, r: &BenchResult, timer: &[f64], rtt: &[f64], rt_dir: &Path) -> anyhow::Result<()> {
-    std::fs::write(out.join("bench.json"), serde_json::to_string_pretty(r)? + "\n").context("bench.json")?;
+    hil_logger::write_atomically(&out.join("bench.json"), (serde_json::to_string_pretty(r)? + "\n").as_bytes())
+        .context("bench.json")?;
     let mut w = csv::Writer::from_path(out.join("bench.csv")).context("bench.csv")?;
     w.write_record(["figure", "avg_us", "p50_us", "p95_us", "p99_us", "p999_us", "min_us", "max_us", "count"])?;
     for f in &r.figures {
@@ -347,7 +348,8 @@ pub fn write_files(out: &Path, r: &BenchResult, timer: &[f64], rtt: &[f64], rt_d
         &[("IPC baseline", rtt), ("stack loop latency", &column(rt_dir, "loop_latency_us"))],
     )
     .map_err(|e| anyhow!(e))?;
-    std::fs::write(out.join("report.html"), page("hil bench", &body)).context("report.html")?;
+    hil_logger::write_atomically(&out.join("report.html"), page("hil bench", &body).as_bytes())
+        .context("report.html")?;
     println!("files: {}/bench.json, bench.csv, report.html", out.display());
     Ok(())
 }

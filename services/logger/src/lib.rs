@@ -11,17 +11,19 @@ mod live;
 mod mcap_out;
 mod rebuild;
 mod record;
+mod room;
 mod run_stats;
 mod stats;
 mod summary;
 mod ticks_csv;
 
-pub use error::RecordError;
+pub use error::{disk_full, write_atomically, RecordError};
 pub use join::{Join, Sample, Tick, TickTopic, MAX_PENDING_ROWS};
 pub use live::Live;
 pub use mcap_out::{read_message, McapEncoding, McapRecorder, TickFigures, CHANNELS, RUN_MCAP};
 pub use rebuild::{rebuild, PARTIAL};
 pub use record::{LoggerProcess, Record, RecordSpec};
+pub use room::*;
 pub use run_stats::RunStats;
 pub use stats::{LatencyStats, Percentiles, RunLength, SequenceTracker, Tracking, TrackingIndices};
 pub use summary::{

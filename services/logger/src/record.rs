@@ -632,6 +632,8 @@ stage_sensor_to_controller_us,stage_controller_us,stage_command_to_plant_us,plan
             loop_allocations: 0,
             resident_bytes_start: 1 << 21,
             resident_bytes_end: 1 << 21,
+            delivery_wait_ns: 0,
+            delivery_long_waits: 0,
         }));
         samples.push(finished(5));
         let (s, _) = run(spec(5, true), Vec::new(), samples);

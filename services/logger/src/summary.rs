@@ -146,6 +146,14 @@ pub struct ServiceReport {
     pub resident_mib_start: f64,
     /// Resident memory at the end.
     pub resident_mib_end: f64,
+    /// Lockstep: seconds its sends waited for a full subscriber (a slow or starved logger
+    /// slows the run down by this much).
+    #[serde(default)]
+    pub delivery_wait_s: f64,
+    /// Lockstep: sends that waited past `logger.stall_ms` for a subscriber whose process
+    /// still ran (starved of CPU: a busy host), and went on waiting.
+    #[serde(default)]
+    pub delivery_long_waits: u64,
 }
 
 impl ServiceReport {
@@ -165,6 +173,8 @@ impl ServiceReport {
                 .then(|| i.loop_allocations as f64 / i.loop_ticks as f64),
             resident_mib_start: i.resident_bytes_start as f64 / 1048576.0,
             resident_mib_end: i.resident_bytes_end as f64 / 1048576.0,
+            delivery_wait_s: i.delivery_wait_ns as f64 * 1e-9,
+            delivery_long_waits: i.delivery_long_waits,
         }
     }
 
@@ -183,6 +193,8 @@ impl ServiceReport {
             allocations_per_tick: None,
             resident_mib_start: rss,
             resident_mib_end: rss,
+            delivery_wait_s: 0.0,
+            delivery_long_waits: 0,
         }
     }
 }

@@ -44,9 +44,9 @@ pub fn main(args: Args) -> ExitCode {
     run_service("logger", &args.node.scenario, |s| {
         std::fs::create_dir_all(&args.out)
             .map_err(|e| Error::Service(format!("cannot create {}: {e}", args.out.display())))?;
-        let mcap = McapThread::start(&args.out, s).map_err(|e| Error::Service(e.to_string()))?;
+        let mcap = McapThread::start(&args.out, s).map_err(record_error)?;
         let to_mcap = mcap.as_ref().map(McapThread::sender);
-        let writer = TickWriter::create(&args.out, s, to_mcap.clone()).map_err(|e| Error::Service(e.to_string()))?;
+        let writer = TickWriter::create(&args.out, s, to_mcap.clone()).map_err(record_error)?;
         // real time: the receiver never blocks (a full subscriber would lose samples); lockstep:
         // the data rule is "a slow logger slows the run down", so the queue is bounded and
         // the logger's memory stays flat however far the writer falls behind
@@ -68,10 +68,24 @@ pub fn main(args: Args) -> ExitCode {
         let written = handle.join().map_err(|_| Error::Service("writer thread panicked".into()))?;
         let recorded = mcap.map(McapThread::finish).transpose();
         let ended = received?;
-        written.map_err(Error::Service)?;
-        recorded.map_err(Error::Service)?;
+        // a full disk first: it is the cause, whichever writer met it
+        match (written, recorded) {
+            (Err(e @ Error::DiskFull(_)), _) | (_, Err(e @ Error::DiskFull(_))) => return Err(e),
+            (Err(e), _) | (_, Err(e)) => return Err(e),
+            _ => {}
+        }
         Ok(if ended == Ended::Done { Exit::Clean } else { Exit::Fault })
     })
+}
+
+/// The error of a record that could not be written, typed: a full disk is
+/// [`Error::DiskFull`] (the logger's exit code then names it to the launcher).
+pub fn record_error(e: hil_logger::RecordError) -> Error {
+    if e.is_disk_full() {
+        Error::DiskFull(e.to_string())
+    } else {
+        Error::Service(e.to_string())
+    }
 }
 
 /// The newest snapshot for `hil/monitor`, left by the writer for the receiver.
@@ -86,7 +100,7 @@ fn write_all(
     out: PathBuf,
     every: Duration,
     slot: Slot,
-) -> Result<(), String> {
+) -> Result<(), Error> {
     let now = Instant::now();
     let (mut next_flush, mut next_snapshot) = (now + every, now + SNAPSHOT_EVERY.min(every));
     let mut sequence = 0;
@@ -94,7 +108,7 @@ fn write_all(
         let end_of_run = match rx.recv_deadline(next_flush.min(next_snapshot)) {
             Ok(sample) => {
                 let end = matches!(sample, Sample::Status(st) if st.phase() == Some(RunPhase::Finished));
-                writer.push(sample).map_err(|e| e.to_string())?;
+                writer.push(sample).map_err(record_error)?;
                 end
             }
             Err(RecvTimeoutError::Timeout) => false,
@@ -102,7 +116,7 @@ fn write_all(
         };
         let now = Instant::now();
         if end_of_run || now >= next_flush {
-            writer.flush().map_err(|e| e.to_string())?;
+            writer.flush().map_err(record_error)?;
             next_flush = now + every;
         }
         if end_of_run || now >= next_snapshot {
@@ -114,10 +128,18 @@ fn write_all(
             next_snapshot = now + SNAPSHOT_EVERY.min(every);
         }
     }
-    let summary = writer.finish().map_err(|e| e.to_string())?;
+    let summary = writer.finish().map_err(record_error)?;
     let path = out.join("summary.json");
-    let text = serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())? + "\n";
-    std::fs::write(&path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    let text = serde_json::to_string_pretty(&summary).map_err(|e| Error::Service(e.to_string()))? + "\n";
+    // whole or not at all: a reader never finds an empty summary.json
+    hil_logger::write_atomically(&path, text.as_bytes()).map_err(|e| {
+        let what = format!("cannot write {}: {e}", path.display());
+        if hil_logger::disk_full(&e) {
+            Error::DiskFull(what)
+        } else {
+            Error::Service(what)
+        }
+    })?;
     tracing::info!("logger: wrote {} ({} ticks, {} samples lost)", path.display(), summary.ticks, summary.samples.lost);
     Ok(())
 }
@@ -202,13 +224,16 @@ impl Woken for Task {
 
     fn on_wake(&mut self, cx: &Cx) -> Result<Flow, Error> {
         let (tx, mcap) = (&self.tx, &self.mcap);
+        let writer_gone = std::cell::Cell::new(false);
         let send = |x: Sample| {
             if let Some(m) = mcap {
                 if let Some(item) = McapItem::of_sample(x) {
                     let _ = m.send(item);
                 }
             }
-            let _ = tx.send(x);
+            if tx.send(x).is_err() {
+                writer_gone.set(true);
+            }
         };
         let mut got = self.sensor.drain(|x| send(Sample::Sensor(x)))?;
         got += self.setpoint.drain(|x| send(Sample::Setpoint(x)))?;
@@ -223,6 +248,12 @@ impl Woken for Task {
         if let (Some(st), false) = (cx.run.finished, self.status_sent.1) {
             self.status_sent.1 = true;
             send(Sample::Status(st));
+        }
+        if writer_gone.get() {
+            // the writer stopped on an error (a full disk): the record cannot go on, so the
+            // logger leaves at once and its exit code names the cause to the launcher
+            tracing::error!("logger: ticks.csv cannot be written any more; leaving the run");
+            return Ok(Flow::Done);
         }
         self.publish_monitor(cx, false);
         // after FINISHED, drain until 100 ms pass without a sample (late telemetry)

@@ -68,7 +68,7 @@ pub const MCAP_QUEUE: usize = 1 << 14;
 /// flushes every `logger.flush_ms` and at the end of the run, as `ticks.csv` does.
 pub struct McapThread {
     tx: Sender<McapItem>,
-    handle: JoinHandle<Result<u64, String>>,
+    handle: JoinHandle<Result<u64, hil_node::Error>>,
 }
 
 impl McapThread {
@@ -111,9 +111,9 @@ impl McapThread {
 
     /// Waits for the thread to write the last items and the index (once every sender is
     /// gone); the messages written.
-    pub fn finish(self) -> Result<u64, String> {
+    pub fn finish(self) -> Result<u64, hil_node::Error> {
         drop(self.tx);
-        self.handle.join().map_err(|_| "run.mcap thread panicked".to_string())?
+        self.handle.join().map_err(|_| hil_node::Error::Service("run.mcap thread panicked".into()))?
     }
 }
 
@@ -141,7 +141,7 @@ fn record_mcap(
     mut recorder: McapRecorder<BufWriter<File>>,
     rx: Receiver<McapItem>,
     every: Duration,
-) -> Result<u64, String> {
+) -> Result<u64, hil_node::Error> {
     let mut next_flush = Instant::now() + every;
     loop {
         // one wait and one look at the clock per batch of what is queued, not per message
@@ -155,23 +155,23 @@ fn record_mcap(
         }
         let now = Instant::now();
         if end_of_run || now >= next_flush {
-            recorder.flush().map_err(|e| e.to_string())?;
+            recorder.flush().map_err(crate::record_error)?;
             next_flush = now + every;
         }
     }
     let messages = recorder.messages();
-    recorder.finish().map_err(|e| e.to_string())?;
+    recorder.finish().map_err(crate::record_error)?;
     Ok(messages)
 }
 
 /// Records one item; `true` at the plant's end of run (time to flush).
-fn write_item(recorder: &mut McapRecorder<BufWriter<File>>, item: McapItem) -> Result<bool, String> {
+fn write_item(recorder: &mut McapRecorder<BufWriter<File>>, item: McapItem) -> Result<bool, hil_node::Error> {
     match item {
         McapItem::Sample(x, now) => {
-            recorder.write(&x, now).map_err(|e| e.to_string())?;
+            recorder.write(&x, now).map_err(crate::record_error)?;
             Ok(matches!(x, Sample::Status(st) if st.phase() == Some(RunPhase::Finished)))
         }
-        McapItem::Row(f, now) => recorder.write_figures(&f, now).map(|_| false).map_err(|e| e.to_string()),
+        McapItem::Row(f, now) => recorder.write_figures(&f, now).map(|_| false).map_err(crate::record_error),
     }
 }
 
@@ -297,6 +297,8 @@ mod tests {
             loop_allocations: 0,
             resident_bytes_start: 0,
             resident_bytes_end: 0,
+            delivery_wait_ns: 0,
+            delivery_long_waits: 0,
         };
         assert!(McapItem::of_sample(Sample::Info(info)).is_none());
     }

@@ -11,7 +11,10 @@
 //!   or logger), and whatever still runs 5 s after it gets SIGKILL.
 //! * After a normal end (the plant exits), the others finish by themselves; whatever still
 //!   runs after 3 s gets SIGTERM, after 5 s SIGKILL. A child found stopped (SIGSTOP) then
-//!   is named as the failure. A child held stopped for 2 s ends the run — the logger in real
+//!   is named as the failure. Those limits count time without progress: while a child
+//!   still works (it is runnable, or its CPU time grew in the last half second — a logger
+//!   starved of CPU on a busy host, still writing the record) the SIGTERM waits, and the
+//!   SIGKILL spares it (not a stopped or idle one), for [`MAX_PATIENCE`] at most. A child held stopped for 2 s ends the run — the logger in real
 //!   time only after `logger.stall_ms` + 1 s: until then it is the plant's to judge.
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::process::{Child, Command, ExitStatus};
@@ -69,6 +72,46 @@ pub struct Group {
     children: Vec<(&'static str, Child, Option<ExitStatus>)>,
     pgid: libc::pid_t,
     patience: Vec<(&'static str, Duration)>,
+}
+
+/// The longest the end-of-run limits wait on for children that still make progress.
+pub const MAX_PATIENCE: Duration = Duration::from_secs(600);
+
+/// How often the children's progress is looked at once the end is known.
+const PROGRESS_EVERY: Duration = Duration::from_millis(500);
+
+/// What `/proc` says of a process: (any of its threads runnable, the CPU time of all of
+/// them in clock ticks).
+fn cpu_state(pid: u32) -> Option<(bool, u64)> {
+    // after the command name: state (field 3) … utime (14), stime (15)
+    let fields = |path: std::path::PathBuf| -> Option<(bool, u64)> {
+        let stat = std::fs::read_to_string(path).ok()?;
+        let rest: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+        let cpu = rest.get(11)?.parse::<u64>().ok()? + rest.get(12)?.parse::<u64>().ok()?;
+        Some((rest.first()? == &"R", cpu))
+    };
+    // the process's own line sums the CPU time of every thread, but its state is the main
+    // thread's (a logger's main thread waits for its writer threads, which do the work)
+    let (_, cpu) = fields(format!("/proc/{pid}/stat").into())?;
+    let runnable = std::fs::read_dir(format!("/proc/{pid}/task"))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .any(|t| fields(t.path().join("stat")).is_some_and(|f| f.0));
+    Some((runnable, cpu))
+}
+
+/// A child that worked within this long still counts as at work: a process starved of CPU
+/// runs only now and then, and its CPU time grows in steps of a clock tick (10 ms).
+const AT_WORK_WITHIN: Duration = Duration::from_secs(3);
+
+/// Whether a child works on, from two looks at it: runnable now, or its CPU time grew.
+fn working(before: Option<u64>, now: Option<(bool, u64)>) -> bool {
+    match (before, now) {
+        (_, Some((true, _))) => true,
+        (Some(b), Some((false, c))) => c > b,
+        _ => false,
+    }
 }
 
 /// How long a child may be held stopped before the launcher ends the run, unless
@@ -148,6 +191,52 @@ impl Group {
         self.children.iter().filter(|c| c.2.is_none()).count()
     }
 
+    /// Which children still running are at work (see [`working`]: within the last
+    /// [`AT_WORK_WITHIN`]), by child; `cpu` holds the CPU times of the previous look,
+    /// `worked` when each child was last seen working.
+    fn progress(&self, cpu: &mut Vec<Option<u64>>, worked: &mut Vec<Option<Instant>>, at_work: &mut Vec<bool>) {
+        let n = self.children.len();
+        cpu.resize(n, None);
+        worked.resize(n, None);
+        at_work.resize(n, false);
+        for (i, (_, child, status)) in self.children.iter().enumerate() {
+            if status.is_some() {
+                at_work[i] = false;
+                continue;
+            }
+            let now = cpu_state(child.id());
+            // a stopped child is never at work, whatever it did before
+            let stopped = now.is_none_or(|(runnable, _)| !runnable) && self.is_stopped(child.id());
+            if working(cpu[i], now) && !stopped {
+                worked[i] = Some(Instant::now());
+            }
+            if stopped {
+                worked[i] = None;
+            }
+            at_work[i] = worked[i].is_some_and(|t| t.elapsed() < AT_WORK_WITHIN);
+            cpu[i] = now.map(|n| n.1);
+        }
+    }
+
+    fn is_stopped(&self, pid: u32) -> bool {
+        std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .ok()
+            .and_then(|s| {
+                s.rsplit_once(')').and_then(|(_, r)| r.split_whitespace().next().map(|x| matches!(x, "T" | "t")))
+            })
+            .unwrap_or(false)
+    }
+
+    /// Sends SIGKILL to every child still running that is not at work (`at_work`, by child).
+    fn kill_idle(&mut self, at_work: &[bool]) {
+        for (i, (_, child, status)) in self.children.iter().enumerate() {
+            if status.is_none() && !at_work.get(i).copied().unwrap_or(false) {
+                // SAFETY: plain kill(2) on our own child's pid.
+                unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGKILL) };
+            }
+        }
+    }
+
     /// Supervises until every child is reaped. `clock_owner` is the child whose exit is the
     /// normal end of the run; `stop` is the launcher's own stop signal.
     pub fn supervise(mut self, clock_owner: &str, stop: &AtomicBool, quiet: bool) -> Ended {
@@ -158,6 +247,8 @@ impl Group {
         let mut terminated = false;
         let mut stopped_since: Option<(&'static str, Instant)> = None;
         let mut last_stop_check = Instant::now();
+        let (mut cpu, mut worked, mut at_work) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut last_progress_check, mut patience_used) = (Instant::now(), Duration::ZERO);
         while self.running() > 0 {
             // a child held stopped (SIGSTOP) for 2 s (the logger in real time: logger.stall_ms
             // + 1 s) is as good as dead: a stopped plant would hold the others
@@ -224,6 +315,21 @@ impl Group {
                     }
                 }
             }
+            // the limits count time without progress: a child still at work moves the SIGTERM
+            // on, and is spared the SIGKILL (a stopped or idle one is not), for MAX_PATIENCE
+            if let Some((term, _)) = &mut deadlines {
+                let since = last_progress_check.elapsed();
+                if since >= PROGRESS_EVERY {
+                    last_progress_check = Instant::now();
+                    self.progress(&mut cpu, &mut worked, &mut at_work);
+                    if at_work.iter().any(|w| *w) && patience_used < MAX_PATIENCE {
+                        patience_used += since;
+                        *term += since;
+                    } else if patience_used >= MAX_PATIENCE {
+                        at_work.iter_mut().for_each(|w| *w = false);
+                    }
+                }
+            }
             if let Some((term, kill)) = deadlines {
                 let now = Instant::now();
                 if now >= term && !terminated {
@@ -231,7 +337,7 @@ impl Group {
                     terminated = true;
                 }
                 if now >= kill {
-                    self.signal(libc::SIGKILL);
+                    self.kill_idle(&at_work);
                 }
             }
             std::thread::sleep(Duration::from_millis(10));
@@ -258,6 +364,18 @@ impl Drop for Group {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_child_works_on_while_runnable_or_while_its_cpu_time_grows() {
+        assert!(working(None, Some((true, 5))), "runnable (waiting for a CPU)");
+        assert!(working(Some(4), Some((false, 5))), "it ran since the last look");
+        assert!(!working(Some(5), Some((false, 5))), "asleep and no CPU since: hung, or done");
+        assert!(!working(None, Some((false, 5))), "the first look of a sleeper");
+        assert!(!working(Some(5), None), "gone");
+        // this process runs now
+        let me = cpu_state(std::process::id()).unwrap();
+        assert!(me.0, "the test itself is running");
+    }
 
     #[test]
     fn exit_statuses_are_described() {

@@ -69,14 +69,15 @@ fn a_disk_without_room_is_refused_and_one_that_fills_is_named_and_leaves_a_reada
     let out = disk.0.join("run");
 
     // refused before anything starts, both figures named
-    let o = hil_run(&out, &["--duration", "6"]);
+    let o = hil_run(&out, &["--mode", "lockstep", "--duration", "6"]);
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("MiB free") && err.contains("needs about") && err.contains("--force"), "{err}");
     assert!(!out.exists(), "nothing written for a refused run");
 
     // --force: the disk fills during the run
-    let o = hil_run(&out, &["--duration", "6", "--force"]);
+    // (lockstep: what is tested is the disk, not this host's timing)
+    let o = hil_run(&out, &["--mode", "lockstep", "--duration", "6", "--force"]);
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(3), "{err}");
     assert!(err.contains("disk full"), "the cause is named:\n{err}");

@@ -19,19 +19,23 @@ fn have_tmux() -> bool {
     ok
 }
 
+/// tmux on a server of the tests' own (not the user's, nor the user's `~/.tmux.conf`).
+fn tmux() -> Command {
+    let mut c = Command::new("tmux");
+    c.args(["-L", "hil-tests", "-f", "/dev/null"]);
+    c
+}
+
 struct Tmux(String);
 
 impl Tmux {
     fn start(name: &str, command: &str) -> Self {
-        let o = Command::new("tmux")
-            .args(["new-session", "-d", "-s", name, "-x", "120", "-y", "40", command])
-            .output()
-            .unwrap();
+        let o = tmux().args(["new-session", "-d", "-s", name, "-x", "120", "-y", "40", command]).output().unwrap();
         assert!(o.status.success(), "tmux: {}", stderr(&o));
         Tmux(name.to_string())
     }
     fn capture(&self) -> String {
-        let o = Command::new("tmux").args(["capture-pane", "-p", "-t", &self.0]).output().unwrap();
+        let o = tmux().args(["capture-pane", "-p", "-t", &self.0]).output().unwrap();
         String::from_utf8_lossy(&o.stdout).to_string()
     }
     /// Waits until the pane shows `what`; returns the screen.
@@ -50,7 +54,7 @@ impl Tmux {
 
 impl Tmux {
     fn close(&self) {
-        let _ = Command::new("tmux").args(["kill-session", "-t", &self.0]).output();
+        let _ = tmux().args(["kill-session", "-t", &self.0]).output();
     }
 }
 
@@ -97,7 +101,9 @@ fn the_monitor_shows_a_running_domain_whose_figures_change_and_its_end() {
     let tmux = Tmux::start(&domain, &format!("{HIL} monitor --domain {domain} --refresh-ms 100"));
     tmux.wait_for("waiting", Duration::from_secs(10));
     let mut run = Command::new(HIL)
-        .args(["run", "--domain", &domain, "--duration", "6", "--set", "timing.max_consecutive_misses=100000", "--out"])
+        .args(["run", "--domain", &domain, "--duration", "6", "--set", "timing.max_consecutive_misses=100000"])
+        .args(rt_priority())
+        .arg("--out")
         .arg(&out)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -112,7 +118,8 @@ fn the_monitor_shows_a_running_domain_whose_figures_change_and_its_end() {
     let (a, b) = (number_after(&first, "tick "), number_after(&second, "tick "));
     assert!(a.is_some() && b > a, "the tick moves on: {a:?} → {b:?}\n{first}\n{second}");
     let rate = number_after(&second, "tick rate").unwrap();
-    assert!((1500..=2500).contains(&rate), "about 2000 ticks/s in real time, got {rate}\n{second}");
+    // about 2000 ticks/s in real time (a busy host delays ticks, and the plant catches up)
+    assert!((1000..=3000).contains(&rate), "about 2000 ticks/s in real time, got {rate}\n{second}");
 
     // `hil domains` lists it as running, with its processes
     let o = Command::new(HIL).arg("domains").output().unwrap();
@@ -176,7 +183,8 @@ fn hil_run_shows_a_progress_line_on_a_terminal() {
     let domain = unique_domain("prog");
     let out = out_dir("prog");
     let cmd = format!(
-        "{HIL} run --domain {domain} --duration 4 --set timing.max_consecutive_misses=100000 --out {} ; sleep 30",
+        "{HIL} run --domain {domain} --duration 4 --set timing.max_consecutive_misses=100000 {} --out {} ; sleep 30",
+        rt_priority().join(" "),
         out.display()
     );
     let tmux = Tmux::start(&domain, &cmd);

@@ -82,16 +82,9 @@ fn ctrl_c_stops_every_service_cleanly_and_keeps_the_record() {
     let domain = unique_domain("sigint");
     let mut child = Command::new(HIL)
         // a host stall must not end the run as "dead peer": this test is about Ctrl-C
-        .args([
-            "run",
-            "--domain",
-            &domain,
-            "--duration",
-            "60",
-            "--set",
-            "timing.max_consecutive_misses=100000",
-            "--out",
-        ])
+        .args(["run", "--domain", &domain, "--duration", "60", "--set", "timing.max_consecutive_misses=100000"])
+        .args(rt_priority())
+        .arg("--out")
         .arg(&out)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -126,7 +119,9 @@ fn retargeting_a_running_ruckig_scenario_across_processes() {
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/point-to-point.toml");
     let mut run = Command::new(HIL)
         .args(["run", "--scenario", scenario, "--duration", "3", "--domain", &domain])
-        .args(["--set", "timing.max_consecutive_misses=100000", "--out"])
+        .args(["--set", "timing.max_consecutive_misses=100000"])
+        .args(rt_priority())
+        .arg("--out")
         .arg(&out)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -174,7 +169,15 @@ fn bench_measures_every_figure_beside_its_baseline() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let out = out_dir("bench");
     let o = Command::new(HIL)
-        .args(["bench", "--seconds", "0.5", "--ticks", "4000", "--pin", "split", "--wait", "spin", "--out"])
+        .args(["bench", "--seconds", "0.5", "--ticks", "4000", "--pin", "split"])
+        // where SCHED_FIFO can be had (a busy host needs it for the real-time stages), with
+        // blocking waits: a spinning controller at SCHED_FIFO holds its CPU from the logger
+        .args(if rt_priority().is_empty() {
+            vec!["--wait", "spin"]
+        } else {
+            vec!["--priority", "80", "--wait", "block"]
+        })
+        .arg("--out")
         .arg(&out)
         .output()
         .unwrap();

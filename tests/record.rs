@@ -165,6 +165,7 @@ fn a_killed_logger_loses_at_most_one_flush_interval_and_the_record_is_summarised
     let domain = unique_domain("kill");
     let child = Command::new(HIL)
         .args(["run", "--domain", &domain, "--duration", "5", "--set", "timing.max_consecutive_misses=100000"])
+        .args(rt_priority())
         .args(["--set", "logger.flush_ms=100", "--out"])
         .arg(&out)
         .stdout(Stdio::piped())
@@ -274,7 +275,9 @@ fn a_killed_plant_leaves_every_tick_it_ran_in_the_record() {
     let out = out_dir("killplant");
     let domain = unique_domain("killplant");
     let child = Command::new(HIL)
-        .args(["run", "--domain", &domain, "--duration", "5", "--set", "timing.max_consecutive_misses=100000", "--out"])
+        .args(["run", "--domain", &domain, "--duration", "5", "--set", "timing.max_consecutive_misses=100000"])
+        .args(rt_priority())
+        .arg("--out")
         .arg(&out)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())

@@ -162,8 +162,9 @@ fn dead_controller(tag: &str, extra: &[&str]) {
     let (domain, out) = (unique_domain(tag), out_dir(tag));
     let args = [&["--duration", "600", "--set", "timing.watchdog_ms=300"][..], extra].concat();
     let mut procs = start_alone(&domain, &out, &args);
-    // let it run, then kill the controller without warning
-    std::thread::sleep(Duration::from_millis(800));
+    // let it run (past tick 200: a busy host may take long to start it), then kill the
+    // controller without warning
+    wait_for_ticks(&domain, 200, Duration::from_secs(30));
     let (_, ctrl) = &mut procs[1];
     assert!(ctrl.try_wait().unwrap().is_none(), "controller ended early");
     ctrl.kill().unwrap();

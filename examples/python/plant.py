@@ -160,9 +160,14 @@ def main():
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(1))
 
-    # Joining the domain: the host's global config (as the Rust side uses) with its prefix.
+    # Joining the domain: the host's global config (as the Rust side uses) with its prefix,
+    # and, where its root directory is another user's and closed to this one, the same
+    # per-user root as the Rust side (hil_interfaces::host_config)
     iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
     cfg = iox2.config.global_config()
+    root = cfg.global_cfg.root_path.to_string()
+    if os.path.exists(root.rstrip("/")) and not os.access(root.rstrip("/"), os.R_OK | os.W_OK | os.X_OK):
+        cfg.global_cfg.root_path = iox2.Path.new(root.rstrip("/") + "-uid" + str(os.geteuid()) + "/")
     cfg.global_cfg.prefix = iox2.FileName.new("hil_" + args.domain + "_")
     node = (iox2.NodeBuilder.new().name(iox2.NodeName.new("plant")).config(cfg)
             .signal_handling_mode(iox2.SignalHandlingMode.Disabled).create(iox2.ServiceType.Ipc))

@@ -60,8 +60,7 @@ pub fn domain_of(file_name: &str) -> Option<&str> {
 }
 
 fn iceoryx2_root() -> PathBuf {
-    set_log_level_from_env_or(LogLevel::Error);
-    PathBuf::from(Config::global_config().global.root_path().to_string())
+    PathBuf::from(crate::ports::host_config().global.root_path().to_string())
 }
 
 fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
@@ -91,8 +90,7 @@ fn files_by_domain() -> std::collections::BTreeMap<String, Vec<PathBuf>> {
 }
 
 fn domain_config(domain: &str) -> Option<Config> {
-    set_log_level_from_env_or(LogLevel::Error);
-    let mut config = Config::global_config().clone();
+    let mut config = crate::ports::host_config();
     config.global.prefix = FileName::new(domain_prefix(domain).as_bytes()).ok()?;
     Some(config)
 }

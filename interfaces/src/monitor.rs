@@ -162,9 +162,7 @@ pub fn list_nodes(domain: &Domain) -> Option<Vec<(String, bool)>> {
 /// The domains that have services on this host (alive or left behind by dead processes),
 /// from the names of iceoryx2's service files: `hil_<domain>_<40 hex digits>.service`.
 pub fn host_domains() -> Vec<String> {
-    // iceoryx2 warns that no config file exists; the defaults are what we want
-    set_log_level_from_env_or(LogLevel::Error);
-    let root = Config::global_config().global.root_path().to_string();
+    let root = crate::ports::host_config().global.root_path().to_string();
     let mut out: Vec<String> = std::fs::read_dir(std::path::Path::new(&root).join("services"))
         .into_iter()
         .flatten()

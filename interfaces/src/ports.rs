@@ -320,6 +320,57 @@ pub fn validate_domain(domain: &str) -> Result<(), Error> {
     }
 }
 
+/// iceoryx2's config as every process of this user uses it: the host's global config, except
+/// where its root directory (`/tmp/iceoryx2/`) exists and this user may not use it —
+/// iceoryx2 creates it mode 0750, so once another user has run anything (root, after a
+/// `sudo hil run` for real-time priority), everyone else would be refused. This user's
+/// runs then live under `<root>-uid<UID>/` instead (runs of different users never share
+/// a domain anyway; the shared-memory segments in `/dev/shm` are named per domain).
+pub fn host_config() -> Config {
+    // iceoryx2 warns that no config file exists; the defaults are what we want.
+    set_log_level_from_env_or(LogLevel::Error);
+    let mut config = Config::global_config().clone();
+    let root = config.global.root_path().to_string();
+    if !root_usable(&root) {
+        // SAFETY: plain getter.
+        let uid = unsafe { libc::geteuid() };
+        let own = format!("{}-uid{uid}/", root.trim_end_matches('/'));
+        if let Ok(p) = Path::new(own.as_bytes()) {
+            config.global.set_root_path(&p);
+        }
+    }
+    config
+}
+
+/// Whether this user may create, enter and write `root` (or it does not exist yet).
+fn root_usable(root: &str) -> bool {
+    let Ok(c) = std::ffi::CString::new(root.trim_end_matches('/')) else { return true };
+    // SAFETY: a NUL-terminated path; access(2) only reads it.
+    let missing = unsafe { libc::access(c.as_ptr(), libc::F_OK) } != 0;
+    // SAFETY: as above.
+    missing || unsafe { libc::access(c.as_ptr(), libc::R_OK | libc::W_OK | libc::X_OK) } == 0
+}
+
+/// How long a service's creation may race with another process's before it is an error.
+const CREATION_RACE_LIMIT: Duration = Duration::from_secs(10);
+
+/// Runs `open` again while it fails with an error of two processes creating the same
+/// service at once (`racing`): on a busy host the creating process can be starved in the
+/// middle of it for longer than iceoryx2's own creation time-out (seen: a logger at nice 19
+/// beside two busy programs, and the plant's `open_or_create` of its wake-up service
+/// answered `DoesNotExist`). Gives up after [`CREATION_RACE_LIMIT`].
+fn retry_creation_races<T, E>(racing: impl Fn(&E) -> bool, mut open: impl FnMut() -> Result<T, E>) -> Result<T, E> {
+    let start = std::time::Instant::now();
+    loop {
+        match open() {
+            Err(e) if racing(&e) && start.elapsed() < CREATION_RACE_LIMIT => {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            r => return r,
+        }
+    }
+}
+
 /// The iceoryx2 file prefix of a domain: every shared-memory object of the run is named
 /// `hil_<domain>_…`, so runs in different domains never see each other.
 pub fn domain_prefix(domain: &str) -> String {
@@ -429,10 +480,8 @@ impl Domain {
     /// Every process of a domain must agree, otherwise opening fails with a QoS mismatch.
     pub fn open(domain: &str, node_name: &str, lossless: bool) -> Result<Self, Error> {
         validate_domain(domain)?;
-        // iceoryx2 warns that no config file exists; the defaults are what we want.
-        set_log_level_from_env_or(LogLevel::Error);
         let fail = |detail| Error::Node { domain: domain.into(), detail };
-        let mut config = Config::global_config().clone();
+        let mut config = host_config();
         config.global.prefix = FileName::new(domain_prefix(domain).as_bytes()).map_err(|e| fail(detail(e)))?;
         let name = NodeName::new(node_name).map_err(|e| fail(detail(e)))?;
         // The processes of a run create their nodes in a fresh domain at the same instant,
@@ -494,23 +543,37 @@ impl Domain {
         &self,
         spec: &TopicSpec<T>,
     ) -> Result<PubSubService<T>, Error> {
+        use iceoryx2::service::builder::publish_subscribe::{
+            PublishSubscribeCreateError as C, PublishSubscribeOpenError as O, PublishSubscribeOpenOrCreateError as E,
+        };
         let q = &spec.qos;
         let safe_overflow = q.safe_overflow_always || !self.lossless;
-        self.node
-            .service_builder(&self.service_name(q.name)?)
-            .publish_subscribe::<T>()
-            .max_publishers(q.max_publishers)
-            .max_subscribers(q.max_subscribers)
-            .subscriber_max_buffer_size(q.subscriber_max_buffer_size)
-            .subscriber_max_borrowed_samples(2)
-            .history_size(q.history_size)
-            .enable_safe_overflow(safe_overflow)
-            .open_or_create()
-            .map_err(|e| Error::Service {
-                service: q.name,
-                domain: self.name.clone(),
-                detail: format!("{e:?} (do all processes of the domain run in the same mode?)"),
-            })
+        let service_name = self.service_name(q.name)?;
+        let racing = |e: &E| {
+            matches!(
+                e,
+                E::SystemInFlux
+                    | E::PublishSubscribeOpenError(O::DoesNotExist | O::HangsInCreation | O::InternalFailure)
+                    | E::PublishSubscribeCreateError(C::IsBeingCreatedByAnotherInstance | C::AlreadyExists)
+            )
+        };
+        retry_creation_races(racing, || {
+            self.node
+                .service_builder(&service_name)
+                .publish_subscribe::<T>()
+                .max_publishers(q.max_publishers)
+                .max_subscribers(q.max_subscribers)
+                .subscriber_max_buffer_size(q.subscriber_max_buffer_size)
+                .subscriber_max_borrowed_samples(2)
+                .history_size(q.history_size)
+                .enable_safe_overflow(safe_overflow)
+                .open_or_create()
+        })
+        .map_err(|e| Error::Service {
+            service: q.name,
+            domain: self.name.clone(),
+            detail: format!("{e:?} (do all processes of the domain run in the same mode?)"),
+        })
     }
 
     /// A publisher on `spec`; in lossless domains it retries until delivered.
@@ -570,15 +633,29 @@ impl Domain {
 
     /// Opens (or creates) the wake-up event service of `service`.
     pub fn event(&self, service: ServiceId) -> Result<EventService, Error> {
+        use iceoryx2::service::builder::event::{
+            EventCreateError as C, EventOpenError as O, EventOpenOrCreateError as E,
+        };
         let name = service.wake_service();
-        self.node
-            .service_builder(&self.service_name(name)?)
-            .event()
-            .max_listeners(EVENT_MAX_LISTENERS)
-            .max_notifiers(EVENT_MAX_NOTIFIERS)
-            .event_id_max_value(15)
-            .open_or_create()
-            .map_err(|e| Error::Service { service: name, domain: self.name.clone(), detail: detail(e) })
+        let service_name = self.service_name(name)?;
+        let racing = |e: &E| {
+            matches!(
+                e,
+                E::SystemInFlux
+                    | E::EventOpenError(O::DoesNotExist | O::HangsInCreation | O::InternalFailure)
+                    | E::EventCreateError(C::IsBeingCreatedByAnotherInstance | C::AlreadyExists)
+            )
+        };
+        retry_creation_races(racing, || {
+            self.node
+                .service_builder(&service_name)
+                .event()
+                .max_listeners(EVENT_MAX_LISTENERS)
+                .max_notifiers(EVENT_MAX_NOTIFIERS)
+                .event_id_max_value(15)
+                .open_or_create()
+        })
+        .map_err(|e| Error::Service { service: name, domain: self.name.clone(), detail: detail(e) })
     }
 
     /// The listener `service` blocks on.

@@ -12,7 +12,7 @@ use hil_plant::{Arrival, LoggerWatch, PlantCycle, PlantIo, TickResult};
 use hil_runtime::{monotonic_ns, MonotonicClock, Pacer};
 use hil_scenario::{Mode, WaitStrategy};
 
-use crate::{Barrier, Error, FollowerSchedule, Liveness, Node};
+use crate::{lockstep_silence_is_death, process_liveness, Barrier, Error, FollowerSchedule, Liveness, Node};
 
 /// Spinning lockstep: polls of the subscriber between two yields of the CPU.
 pub const SPIN_POLLS_PER_YIELD: u32 = 64;
@@ -246,8 +246,12 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
                 task.first_segment();
                 let compute = monotonic_ns() - c0;
 
-                let due = if lockstep { monotonic_ns() + watchdog_ns } else { deadline + tau_ns };
-                match await_command(node, &commands, &waker, k, due, spin_ns)? {
+                let awaited = if lockstep {
+                    await_command_lockstep(node, &commands, &waker, k, watchdog_ns, spin_ns)?
+                } else {
+                    await_command(node, &commands, &waker, k, deadline + tau_ns, spin_ns)?
+                };
+                match awaited {
                     Awaited::Command(c, at) => (Arrival::Command(c), at, compute),
                     Awaited::Missed => {
                         (Arrival::Missed { plant_late: !lockstep && published >= deadline + tau_ns }, 0, compute)
@@ -416,5 +420,38 @@ fn await_command(
             return Ok(Awaited::Missed);
         }
         waker.wait(Duration::from_nanos((due - now).min(100_000_000)));
+    }
+}
+
+/// Lockstep: command k until the watchdog (`watchdog_ns` from now) has run out with the
+/// controller's process — or another peer's, which the controller may be waiting for (the
+/// trajectory's setpoint) — gone, stopped or unknown ([`lockstep_silence_is_death`]);
+/// while every one still runs the controller is starved (a busy host, or its own send held
+/// back by a starved logger): the wait goes on, with a warning each watchdog period.
+fn await_command_lockstep(
+    node: &Node,
+    commands: &Inbox<Command>,
+    waker: &Waker,
+    k: u64,
+    watchdog_ns: u64,
+    spin_ns: Option<u64>,
+) -> Result<Awaited, Error> {
+    let started = monotonic_ns();
+    loop {
+        let awaited = await_command(node, commands, waker, k, monotonic_ns() + watchdog_ns, spin_ns)?;
+        if !matches!(awaited, Awaited::Missed) {
+            return Ok(awaited);
+        }
+        let silent_ns = monotonic_ns() - started;
+        let controller = node.peers.pid(ServiceId::Controller).map_or(Liveness::Unknown, process_liveness);
+        let others = node.peers.others(ServiceId::Plant).map(|(_, pid)| process_liveness(pid));
+        if std::iter::once(controller).chain(others).any(|l| lockstep_silence_is_death(silent_ns, watchdog_ns, l)) {
+            return Ok(Awaited::Missed);
+        }
+        tracing::warn!(
+            "plant: no command {k} for {} ms (timing.watchdog_ms); the controller's process still runs, so it is \
+             starved of CPU (a busy host): waiting",
+            silent_ns / 1_000_000
+        );
     }
 }

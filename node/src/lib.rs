@@ -527,7 +527,11 @@ pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Resu
         // past the limit, ask the host: a plant whose process still runs is starved, not dead
         let liveness = silent.map(|_| run.plant_pid.map_or(Liveness::Unknown, process_liveness));
         if let (Some(silent_ns), Some(l)) = (silent, liveness) {
-            if silence_is_death(silent_ns, silence_ns, l) {
+            let dead = match node.scenario.run.mode {
+                Mode::Realtime => silence_is_death(silent_ns, silence_ns, l),
+                Mode::Lockstep => lockstep_silence_is_death(silent_ns, silence_ns, l),
+            };
+            if dead {
                 let silence_ms = silent_ns / 1_000_000;
                 let why = match l {
                     Liveness::Alive => "its process still runs: hung, or starved of CPU",

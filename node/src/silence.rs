@@ -29,14 +29,25 @@ pub enum Liveness {
 /// been silent this many limits (1 s at the default 50 ms).
 pub const ALIVE_SILENCE_FACTOR: u64 = 20;
 
-/// What a silence past the limit means, given the plant's [`Liveness`]: dead at once when
-/// its process is gone, stopped or unknown; when it still runs, only after
-/// [`ALIVE_SILENCE_FACTOR`] limits (it is then hung, or starved beyond use).
+/// What a silence past the limit means in real time, given the plant's [`Liveness`]: dead
+/// at once when its process is gone, stopped or unknown; when it still runs, only after
+/// [`ALIVE_SILENCE_FACTOR`] limits (it is then hung, or starved beyond use: a real-time run
+/// has no use for a plant that far behind).
 pub fn silence_is_death(silent_ns: u64, limit_ns: u64, liveness: Liveness) -> bool {
     match liveness {
         Liveness::Alive => silent_ns > limit_ns.saturating_mul(ALIVE_SILENCE_FACTOR),
         Liveness::Gone | Liveness::Stopped | Liveness::Unknown => silent_ns > limit_ns,
     }
+}
+
+/// The same judgement in lockstep, where run time does not follow the wall clock: a peer
+/// silent past the limit (the plant for a woken service, the controller for the plant's
+/// watchdog) is lost when its process is gone, stopped or unknown; one that still runs is
+/// starved of CPU — a busy host, or a lossless send held back by a starved logger — and is
+/// waited for however long: a busy host slows a lockstep run down, it never ends it. (A
+/// peer that runs but is hung holds the run until it is interrupted.)
+pub fn lockstep_silence_is_death(silent_ns: u64, limit_ns: u64, liveness: Liveness) -> bool {
+    liveness != Liveness::Alive && silent_ns > limit_ns
 }
 
 /// The silence judge of one woken service.
@@ -119,6 +130,12 @@ mod tests {
         assert!(!silence_is_death(51 * MS, limit, Liveness::Alive), "a loaded host");
         assert!(!silence_is_death(1000 * MS, limit, Liveness::Alive));
         assert!(silence_is_death(1001 * MS, limit, Liveness::Alive), "hung");
+        // lockstep: a peer that still runs is starved, however long
+        for l in [Liveness::Gone, Liveness::Stopped, Liveness::Unknown] {
+            assert!(!lockstep_silence_is_death(50 * MS, limit, l));
+            assert!(lockstep_silence_is_death(51 * MS, limit, l), "{l:?}");
+        }
+        assert!(!lockstep_silence_is_death(u64::MAX, limit, Liveness::Alive));
     }
 
     #[test]

@@ -210,6 +210,9 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     base.realtime.cpu_logger = as_i(cpus[3]);
     base.timing.controller_wait = if a.wait == Wait::Spin { WaitStrategy::Spin } else { WaitStrategy::Block };
     base.timing.spin_us = a.spin_us;
+    // measured, not judged: the bench reports misses (a busy host has many), so a run of
+    // them must not end a stage early as a dead peer
+    base.timing.max_consecutive_misses = 100_000;
     let launch = |s: &Scenario, dir: &str| -> anyhow::Result<Option<Summary>> {
         Ok(crate::launch::launch(s, &out.join(dir), &crate::launch::fresh_domain(), true)?.summary)
     };
@@ -300,8 +303,6 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
                 // the same run time as at 500 µs, so the same wall time
                 let mut s = at(&rt);
                 s.run.duration_s = a.seconds;
-                // measured, not judged: misses in a row must not end it as a dead peer
-                s.timing.max_consecutive_misses = 100_000;
                 Some(launch(&s, &format!("realtime-T{period_us}us"))?)
             } else {
                 None

@@ -25,10 +25,36 @@ pub fn out_dir(tag: &str) -> PathBuf {
     dir
 }
 
-/// `hil run` with a fresh domain into `out`, plus `args`.
+/// `--set realtime.priority=80` where this process may use SCHED_FIFO (root, or an rtprio
+/// limit of at least 80), else nothing. A real-time run on a host whose cores other
+/// programs keep busy misses most of its deadlines without it (and the held commands then
+/// breach the safety envelope), so the tests of real-time runs that are not about the
+/// host's timing ask for it where it can be had.
+pub fn rt_priority() -> Vec<&'static str> {
+    let mut lim = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    // SAFETY: plain getters; `lim` is ours to fill.
+    let may =
+        unsafe { libc::geteuid() == 0 || (libc::getrlimit(libc::RLIMIT_RTPRIO, &mut lim) == 0 && lim.rlim_cur >= 80) };
+    if may {
+        vec!["--set", "realtime.priority=80"]
+    } else {
+        Vec::new()
+    }
+}
+
+/// `hil run` with a fresh domain into `out`, plus `args`; a real-time run (no `lockstep` in
+/// `args`) with [`rt_priority`].
 pub fn hil_run(out: &Path, args: &[&str]) -> Output {
     let domain = unique_domain("run");
-    Command::new(HIL).args(["run", "--domain", &domain, "--out"]).arg(out).args(args).output().expect("hil runs")
+    let realtime = !args.iter().any(|a| a.contains("lockstep"));
+    let rt = if realtime { rt_priority() } else { Vec::new() };
+    Command::new(HIL)
+        .args(["run", "--domain", &domain, "--out"])
+        .arg(out)
+        .args(args)
+        .args(rt)
+        .output()
+        .expect("hil runs")
 }
 
 pub fn summary(out: &Path) -> serde_json::Value {
@@ -86,6 +112,30 @@ pub fn f(row: &HashMap<String, String>, col: &str) -> f64 {
 
 pub fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).to_string()
+}
+
+/// Waits until the logger of `domain` reports more than `n` ticks done (its `hil/monitor`
+/// snapshots; a busy host may take long to start a run), at most `timeout`.
+pub fn wait_for_ticks(domain: &str, n: u64, timeout: std::time::Duration) {
+    let t = std::time::Instant::now();
+    let watcher = hil_interfaces::Domain::open(domain, "watcher", false).expect("joins the domain");
+    let mut reader = None;
+    loop {
+        assert!(t.elapsed() < timeout, "{domain}: not past tick {n} after {timeout:?}");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        if reader.is_none() {
+            reader = hil_interfaces::monitor::monitor_reader(&watcher, false).ok();
+        }
+        let mut past = false;
+        if let Some(r) = &reader {
+            while let Ok(Some(m)) = r.next() {
+                past |= m.ticks > n;
+            }
+        }
+        if past {
+            return;
+        }
+    }
 }
 
 /// Removes what a test's domain left in shared memory and checks nothing of it is left.

@@ -86,7 +86,8 @@ mod tests {
 
     #[test]
     fn an_atomic_write_replaces_the_file_whole_or_leaves_it() {
-        let dir = std::env::temp_dir().join(format!("hil-atomic-{}", std::process::id()));
+        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos();
+        let dir = std::env::temp_dir().join(format!("hil-atomic-{}-{nanos:x}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("summary.json");
         write_atomically(&path, b"{\"a\": 1}\n").unwrap();

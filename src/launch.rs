@@ -199,6 +199,8 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
     };
 
     let out_str = out.to_string_lossy().to_string();
+    // one iceoryx2 root for every process of the run, chosen here once
+    let root = hil_interfaces::host_config().global.root_path().to_string();
     let mut group = Group::new();
     if emulate {
         // the emulated device first: it must listen before the bridge's first trigger
@@ -213,6 +215,7 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
     {
         let mut cmd = Command::new(&exe);
         cmd.arg(name).arg("--domain").arg(domain).arg("--scenario").arg(&scenario_file).args(extra);
+        cmd.env(hil_interfaces::ROOT_ENV, &root);
         if let Some(f) = &log {
             cmd.stdout(Stdio::from(f.try_clone()?)).stderr(Stdio::from(f.try_clone()?));
         }

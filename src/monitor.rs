@@ -213,13 +213,21 @@ pub fn run(args: &Args) -> anyhow::Result<std::process::ExitCode> {
     }
     // before ratatui takes the terminal: the signals only raise a flag, checked every turn
     let stop = hil_runtime::shutdown_flag();
+    // the terminal crossterm reads: standard input when it is one, else /dev/tty
+    // SAFETY: isatty only reads its argument.
+    let input = if unsafe { libc::isatty(libc::STDIN_FILENO) } == 1 {
+        None
+    } else {
+        Some(
+            std::fs::File::open("/dev/tty")
+                .map_err(|e| crate::exit::invalid(format!("no terminal to draw on: {e}")))?,
+        )
+    };
+    let fd = input.as_ref().map_or(libc::STDIN_FILENO, std::os::fd::AsRawFd::as_raw_fd);
     let mut terminal = ratatui::init();
-    let result = show(&mut terminal, args, &stop);
-    match result {
-        // nothing to restore on a terminal that is gone
-        Err(Leave::TerminalGone) => {}
-        _ => ratatui::restore(),
-    }
+    let result = show(&mut terminal, args, &stop, fd);
+    // on a terminal that is gone the writes fail at once (EIO) and change nothing
+    ratatui::restore();
     match result {
         Ok(()) | Err(Leave::TerminalGone) => Ok(std::process::ExitCode::SUCCESS),
         Err(Leave::Error(e)) => Err(e),
@@ -261,11 +269,11 @@ enum Input {
     Gone,
 }
 
-/// Waits up to `timeout` for the terminal's input with poll(2) on standard input, which
-/// crossterm reads. crossterm's own wait reads a hung-up terminal's end of file in a busy
+/// Waits up to `timeout` for the terminal's input with poll(2) on `fd`, the one crossterm
+/// reads (standard input, or `/dev/tty`). crossterm's own wait reads a hung-up terminal's end of file in a busy
 /// loop for ever, so it is asked only once this says there is something to read.
-fn wait_input(timeout: Duration) -> Input {
-    let mut fd = libc::pollfd { fd: libc::STDIN_FILENO, events: libc::POLLIN, revents: 0 };
+fn wait_input(fd: libc::c_int, timeout: Duration) -> Input {
+    let mut fd = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
     let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
     // SAFETY: one valid pollfd, its count 1.
     let n = unsafe { libc::poll(&mut fd, 1, ms) };
@@ -287,6 +295,7 @@ fn show(
     terminal: &mut ratatui::DefaultTerminal,
     args: &Args,
     stop: &std::sync::atomic::AtomicBool,
+    input_fd: libc::c_int,
 ) -> Result<(), Leave> {
     let mut view = View { domain: args.domain.clone(), ..View::default() };
     let mut port: Option<(Domain, Inbox<Monitor>)> = None;
@@ -324,7 +333,7 @@ fn show(
         if leaving_in.is_some_and(|s| s <= 0.0) {
             return Ok(());
         }
-        match wait_input(refresh) {
+        match wait_input(input_fd, refresh) {
             Input::Gone => return Err(Leave::TerminalGone),
             Input::Idle => {}
             Input::Ready => {

@@ -77,6 +77,9 @@ pub struct Group {
 /// The longest the end-of-run limits wait on for children that still make progress.
 pub const MAX_PATIENCE: Duration = Duration::from_secs(600);
 
+/// The same after a stop signal (Ctrl-C): a stop must stay prompt.
+pub const INTERRUPT_PATIENCE: Duration = Duration::from_secs(20);
+
 /// How often the children's progress is looked at once the end is known.
 const PROGRESS_EVERY: Duration = Duration::from_millis(500);
 
@@ -249,6 +252,7 @@ impl Group {
         let mut last_stop_check = Instant::now();
         let (mut cpu, mut worked, mut at_work) = (Vec::new(), Vec::new(), Vec::new());
         let (mut last_progress_check, mut patience_used) = (Instant::now(), Duration::ZERO);
+        let mut limits_started = false;
         while self.running() > 0 {
             // a child held stopped (SIGSTOP) for 2 s (the logger in real time: logger.stall_ms
             // + 1 s) is as good as dead: a stopped plant would hold the others
@@ -315,17 +319,25 @@ impl Group {
                     }
                 }
             }
-            // the limits count time without progress: a child still at work moves the SIGTERM
-            // on, and is spared the SIGKILL (a stopped or idle one is not), for MAX_PATIENCE
-            if let Some((term, _)) = &mut deadlines {
+            // the limits count time without progress: a child still at work moves both on
+            // (and is spared the SIGKILL, a stopped or idle one is not), for MAX_PATIENCE at
+            // most — INTERRUPT_PATIENCE after a stop signal, so Ctrl-C stays prompt
+            if deadlines.is_some() && !limits_started {
+                // counted from when the end is known, not from the start of the run
+                limits_started = true;
+                last_progress_check = Instant::now();
+            }
+            let cap = if interrupted { INTERRUPT_PATIENCE } else { MAX_PATIENCE };
+            if let Some((term, kill)) = &mut deadlines {
                 let since = last_progress_check.elapsed();
                 if since >= PROGRESS_EVERY {
                     last_progress_check = Instant::now();
                     self.progress(&mut cpu, &mut worked, &mut at_work);
-                    if at_work.iter().any(|w| *w) && patience_used < MAX_PATIENCE {
+                    if at_work.iter().any(|w| *w) && patience_used < cap {
                         patience_used += since;
                         *term += since;
-                    } else if patience_used >= MAX_PATIENCE {
+                        *kill += since;
+                    } else if patience_used >= cap {
                         at_work.iter_mut().for_each(|w| *w = false);
                     }
                 }
@@ -336,7 +348,8 @@ impl Group {
                     self.signal(libc::SIGTERM);
                     terminated = true;
                 }
-                if now >= kill {
+                // never a SIGKILL before the SIGTERM
+                if now >= kill && terminated {
                     self.kill_idle(&at_work);
                 }
             }

@@ -188,6 +188,9 @@ fn a_process_of_another_user_cannot_publish_a_command() {
     let mut cmd = Command::new(&helper.exe);
     cmd.args(["--ignored", "--exact", "foreign_user_helper", "--nocapture", "--test-threads=1"])
         .current_dir("/")
+        // the run's own iceoryx2 root: what is tested is that its permissions keep the
+        // intruder out (left to itself, it would take a root of its own: another world)
+        .env(hil_interfaces::ROOT_ENV, hil_interfaces::host_config().global.root_path().to_string())
         .env("HIL_FOREIGN_DOMAIN", &domain)
         .env("HOME", "/");
     // SAFETY: setgroups/setgid/setuid are async-signal-safe; nothing else runs in the child.
@@ -217,14 +220,9 @@ fn a_process_of_another_user_cannot_publish_a_command() {
     }
     println!("{text}");
     assert!(text.contains(&format!("FOREIGN uid {NOBODY}")), "{text}");
-    // Where the run's iceoryx2 root is closed to it, the helper's runs live under a root of
-    // its own (`host_config`): a publisher there is in another world, not in this run.
     let ours = format!("FOREIGN root {}", hil_interfaces::host_config().global.root_path());
-    let same_root = text.lines().any(|l| l == ours);
-    assert!(
-        text.contains("FOREIGN refused") || !same_root,
-        "a process of user nobody published into the run's own services:\n{text}"
-    );
+    assert!(text.lines().any(|l| l == ours), "the helper tried the run's own root:\n{text}");
+    assert!(text.contains("FOREIGN refused"), "a process of user nobody published into the run:\n{text}");
     let o = launcher.wait_with_output().unwrap();
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
     let s = summary(&out);

@@ -326,10 +326,17 @@ pub fn validate_domain(domain: &str) -> Result<(), Error> {
 /// `sudo hil run` for real-time priority), everyone else would be refused. This user's
 /// runs then live under `<root>-uid<UID>/` instead (runs of different users never share
 /// a domain anyway; the shared-memory segments in `/dev/shm` are named per domain).
+///
+/// [`ROOT_ENV`] names the root outright: the launcher sets it for its children, so every
+/// process of a run uses the root the launcher chose, whatever changes meanwhile.
 pub fn host_config() -> Config {
     // iceoryx2 warns that no config file exists; the defaults are what we want.
     set_log_level_from_env_or(LogLevel::Error);
     let mut config = Config::global_config().clone();
+    if let Some(p) = std::env::var(ROOT_ENV).ok().and_then(|r| Path::new(r.as_bytes()).ok()) {
+        config.global.set_root_path(&p);
+        return config;
+    }
     let root = config.global.root_path().to_string();
     if !root_usable(&root) {
         // SAFETY: plain getter.
@@ -341,6 +348,10 @@ pub fn host_config() -> Config {
     }
     config
 }
+
+/// The environment variable that names iceoryx2's root directory for a process of a run
+/// (see [`host_config`]).
+pub const ROOT_ENV: &str = "HIL_ICEORYX2_ROOT";
 
 /// Whether this user may create, enter and write `root` (or it does not exist yet).
 fn root_usable(root: &str) -> bool {
@@ -553,7 +564,7 @@ impl Domain {
             matches!(
                 e,
                 E::SystemInFlux
-                    | E::PublishSubscribeOpenError(O::DoesNotExist | O::HangsInCreation | O::InternalFailure)
+                    | E::PublishSubscribeOpenError(O::DoesNotExist)
                     | E::PublishSubscribeCreateError(C::IsBeingCreatedByAnotherInstance | C::AlreadyExists)
             )
         };
@@ -642,7 +653,7 @@ impl Domain {
             matches!(
                 e,
                 E::SystemInFlux
-                    | E::EventOpenError(O::DoesNotExist | O::HangsInCreation | O::InternalFailure)
+                    | E::EventOpenError(O::DoesNotExist)
                     | E::EventCreateError(C::IsBeingCreatedByAnotherInstance | C::AlreadyExists)
             )
         };

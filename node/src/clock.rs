@@ -290,7 +290,8 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
                 match how {
                     Liveness::Stopped => "is stopped",
                     Liveness::Gone => "is gone",
-                    Liveness::Alive | Liveness::Unknown => "is not known to run",
+                    Liveness::Alive => "still runs but took nothing for 20 times as long: hung",
+                    Liveness::Unknown => "is not known to run",
                 }
             );
             if who == ServiceId::Logger {

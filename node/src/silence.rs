@@ -40,14 +40,14 @@ pub fn silence_is_death(silent_ns: u64, limit_ns: u64, liveness: Liveness) -> bo
     }
 }
 
-/// The same judgement in lockstep, where run time does not follow the wall clock: a peer
-/// silent past the limit (the plant for a woken service, the controller for the plant's
-/// watchdog) is lost when its process is gone, stopped or unknown; one that still runs is
-/// starved of CPU — a busy host, or a lossless send held back by a starved logger — and is
-/// waited for however long: a busy host slows a lockstep run down, it never ends it. (A
-/// peer that runs but is hung holds the run until it is interrupted.)
+/// The same judgement in lockstep (the plant for a woken service, the controller and its
+/// peers for the plant's watchdog): lost at once when the process is gone, stopped or
+/// unknown; one that still runs is starved of CPU — a busy host, or a lossless send held
+/// back by a starved logger — and waited for, up to [`ALIVE_SILENCE_FACTOR`] limits (40 s
+/// at the default 2 s watchdog): past that it is hung (a deadlock, a dead disk), and a run
+/// that waited on for ever would record no fault at all.
 pub fn lockstep_silence_is_death(silent_ns: u64, limit_ns: u64, liveness: Liveness) -> bool {
-    liveness != Liveness::Alive && silent_ns > limit_ns
+    silence_is_death(silent_ns, limit_ns, liveness)
 }
 
 /// The silence judge of one woken service.
@@ -130,12 +130,13 @@ mod tests {
         assert!(!silence_is_death(51 * MS, limit, Liveness::Alive), "a loaded host");
         assert!(!silence_is_death(1000 * MS, limit, Liveness::Alive));
         assert!(silence_is_death(1001 * MS, limit, Liveness::Alive), "hung");
-        // lockstep: a peer that still runs is starved, however long
+        // lockstep: the same rule
         for l in [Liveness::Gone, Liveness::Stopped, Liveness::Unknown] {
             assert!(!lockstep_silence_is_death(50 * MS, limit, l));
             assert!(lockstep_silence_is_death(51 * MS, limit, l), "{l:?}");
         }
-        assert!(!lockstep_silence_is_death(u64::MAX, limit, Liveness::Alive));
+        assert!(!lockstep_silence_is_death(1000 * MS, limit, Liveness::Alive), "starved");
+        assert!(lockstep_silence_is_death(1001 * MS, limit, Liveness::Alive), "hung");
     }
 
     #[test]

@@ -3,7 +3,9 @@
 //! silence ([`crate::silence_is_death`]), the host is asked why: a process that is gone or
 //! stopped is lost and the run ends at 0 V naming it; one that still runs is starved of CPU
 //! (a busy host, a follower in the background class) and is waited for — a busy host slows
-//! a lockstep run down, it never ends it. A stop signal ends every wait at once.
+//! a lockstep run down — up to [`crate::ALIVE_SILENCE_FACTOR`] limits (40 s at the default
+//! 2 s): a send held that long while every peer runs is held by a hung one (a deadlock, a
+//! dead disk), and the run ends as for a lost one. A stop signal ends every wait at once.
 //! Pure: the caller passes the time waited and what the host says of each peer.
 use std::sync::atomic::{AtomicU32, Ordering};
 
@@ -29,6 +31,11 @@ pub fn stalled_send_verdict(
     // the subscriber is not known by port; any peer the host cannot vouch for is the one
     match peers.into_iter().find(|(_, l)| *l != Liveness::Alive) {
         Some(lost) => (Stalled::GiveUp, Some(lost)),
+        // every peer runs, but the send has waited past the starved bound: a hung
+        // subscriber, the logger most likely (the one that must take every sample)
+        None if crate::silence_is_death(waited_ns, limit_ns, Liveness::Alive) => {
+            (Stalled::GiveUp, Some((ServiceId::Logger, Liveness::Alive)))
+        }
         None => (Stalled::Wait, None),
     }
 }
@@ -91,9 +98,14 @@ mod tests {
         // before the limit nothing is asked; a stop drops the sample at any time
         assert_eq!(stalled_send_verdict(1999 * MS, 2000 * MS, false, []), (Stalled::Wait, None));
         assert_eq!(stalled_send_verdict(MS, 2000 * MS, true, alive), (Stalled::Discard, None));
-        // past the limit, every peer's process runs: starved, not lost — however long
+        // past the limit, every peer's process runs: starved, not lost — up to 20 limits
         assert_eq!(stalled_send_verdict(2000 * MS, 2000 * MS, false, alive), (Stalled::Wait, None));
-        assert_eq!(stalled_send_verdict(3_600_000 * MS, 2000 * MS, false, alive), (Stalled::Wait, None));
+        assert_eq!(stalled_send_verdict(40_000 * MS, 2000 * MS, false, alive), (Stalled::Wait, None));
+        assert_eq!(
+            stalled_send_verdict(40_001 * MS, 2000 * MS, false, alive),
+            (Stalled::GiveUp, Some((ServiceId::Logger, Liveness::Alive))),
+            "hung"
+        );
         for how in [Stopped, Gone, Unknown] {
             let mut peers = alive;
             peers[2].1 = how;

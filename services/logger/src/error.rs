@@ -54,8 +54,11 @@ mod libc_enospc {
 /// leaves what was at `path` before, so no reader ever finds an empty or half-written file.
 pub fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
     use std::io::Write;
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static N: AtomicU32 = AtomicU32::new(0);
+    // a name of this write alone: two writers of one file never share a temporary copy
     let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(".tmp");
+    name.push(format!(".{}.{}.tmp", std::process::id(), N.fetch_add(1, Ordering::Relaxed)));
     let tmp = path.with_file_name(name);
     let written = (|| {
         let mut f = std::fs::File::create(&tmp)?;
@@ -92,16 +95,13 @@ mod tests {
         let path = dir.join("summary.json");
         write_atomically(&path, b"{\"a\": 1}\n").unwrap();
         assert_eq!(std::fs::read(&path).unwrap(), b"{\"a\": 1}\n");
-        // /dev/full refuses every write with ENOSPC: the old file stays, no temporary is left
-        if std::path::Path::new("/dev/full").exists() {
-            let e = write_atomically(std::path::Path::new("/dev/full/x"), b"y").unwrap_err();
-            assert!(e.raw_os_error().is_some());
-        }
-        let blocked = dir.join("blocked");
-        std::fs::create_dir_all(blocked.join("summary.json.tmp")).unwrap();
-        assert!(write_atomically(&blocked.join("summary.json"), b"z").is_err());
-        assert!(!blocked.join("summary.json").exists(), "nothing in place of a complete file");
-        assert!(std::fs::read_dir(&dir).unwrap().count() == 2);
+        // a rename that fails (the target is a folder) leaves the folder and no temporary file
+        let blocked = dir.join("blocked.json");
+        std::fs::create_dir_all(blocked.join("inside")).unwrap();
+        assert!(write_atomically(&blocked, b"z").is_err());
+        assert!(blocked.join("inside").is_dir(), "what was there stays");
+        let names: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.file_name()).collect();
+        assert_eq!(names.len(), 2, "no temporary file left: {names:?}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -28,6 +28,8 @@ fn case(victim: &str, signal: i32, mode: &str, seed: u64) -> bool {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
+    // the fault comes during the run: a busy host may take long to start one
+    wait_for_ticks(&domain, 10, Duration::from_secs(60));
     std::thread::sleep(Duration::from_millis(delay_ms));
     let pids = pids_of(&domain, Some(victim));
     if pids.is_empty() {

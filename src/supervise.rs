@@ -22,6 +22,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 pub use hil_logger::Failure;
+use hil_node::{process_liveness, Liveness};
 
 /// How the children ended.
 #[derive(Debug)]
@@ -182,12 +183,10 @@ impl Group {
 
     /// A child in the stopped state (SIGSTOP, or a debugger), if any.
     fn stopped_child(&self) -> Option<&'static str> {
-        self.children.iter().filter(|c| c.2.is_none()).find_map(|(name, child, _)| {
-            let stat = std::fs::read_to_string(format!("/proc/{}/stat", child.id())).ok()?;
-            // the state follows the command name in parentheses
-            let state = stat.rsplit_once(')')?.1.split_whitespace().next()?;
-            matches!(state, "T" | "t").then_some(*name)
-        })
+        self.children
+            .iter()
+            .filter(|c| c.2.is_none())
+            .find_map(|(name, child, _)| (process_liveness(child.id()) == Liveness::Stopped).then_some(*name))
     }
 
     fn running(&self) -> usize {
@@ -209,7 +208,7 @@ impl Group {
             }
             let now = cpu_state(child.id());
             // a stopped child is never at work, whatever it did before
-            let stopped = now.is_none_or(|(runnable, _)| !runnable) && self.is_stopped(child.id());
+            let stopped = process_liveness(child.id()) == Liveness::Stopped;
             if working(cpu[i], now) && !stopped {
                 worked[i] = Some(Instant::now());
             }
@@ -219,15 +218,6 @@ impl Group {
             at_work[i] = worked[i].is_some_and(|t| t.elapsed() < AT_WORK_WITHIN);
             cpu[i] = now.map(|n| n.1);
         }
-    }
-
-    fn is_stopped(&self, pid: u32) -> bool {
-        std::fs::read_to_string(format!("/proc/{pid}/stat"))
-            .ok()
-            .and_then(|s| {
-                s.rsplit_once(')').and_then(|(_, r)| r.split_whitespace().next().map(|x| matches!(x, "T" | "t")))
-            })
-            .unwrap_or(false)
     }
 
     /// Sends SIGKILL to every child still running that is not at work (`at_work`, by child).

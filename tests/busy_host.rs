@@ -8,7 +8,6 @@ mod common;
 use std::process::{Child, Command, Stdio};
 
 use common::*;
-use hil_scenario::Scenario;
 
 /// Two busy loops at the normal priority (another program's), stopped on drop.
 struct Hogs(Vec<Child>);
@@ -63,17 +62,7 @@ fn compare_beside_two_busy_loops_completes_every_run_with_the_idle_hosts_tables(
                 long_waits += sv["delivery_long_waits"].as_u64().unwrap_or(0);
             }
             // the idle host's answer: the in-process loop of the same scenario
-            let s = Scenario::from_toml(cell["scenario"].as_str().unwrap()).unwrap();
-            let ticks = s.ticks();
-            let start = ticks - (s.window_s() / (s.timing.period_us as f64 * 1e-6)).round() as u64;
-            let mut sim = hil_sim::Sim::new(hil_sim::SimConfig::from(&s));
-            let mut me = 0.0f64;
-            for k in 0..ticks {
-                let r = sim.step();
-                if k >= start {
-                    me = me.max((r.x_meas_m - r.x_d_m).abs());
-                }
-            }
+            let me = in_process_me_m(cell["scenario"].as_str().unwrap());
             let recorded = cell["me_mm"].as_f64().unwrap();
             assert!((me * 1e3 - recorded).abs() <= 4.0 * f64::EPSILON * recorded, "{}: {recorded} mm", cell["out_dir"]);
         }

@@ -57,17 +57,7 @@ fn the_paper_rig_ranks_the_five_controllers_as_the_paper() {
     // the processes computed what the in-process loop computes
     for (t, table) in v["tables"].as_array().unwrap().iter().enumerate() {
         for (c, cell) in table["cells"].as_array().unwrap().iter().enumerate() {
-            let s = Scenario::from_toml(cell["scenario"].as_str().unwrap()).unwrap();
-            let ticks = s.ticks();
-            let start = ticks - (s.window_s() / (s.timing.period_us as f64 * 1e-6)).round() as u64;
-            let mut sim = hil_sim::Sim::new(hil_sim::SimConfig::from(&s));
-            let mut me = 0.0f64;
-            for k in 0..ticks {
-                let r = sim.step();
-                if k >= start {
-                    me = me.max((r.x_meas_m - r.x_d_m).abs());
-                }
-            }
+            let me = in_process_me_m(cell["scenario"].as_str().unwrap());
             // equal bits; the JSON reader may round the last digit (1 ulp)
             let recorded = me_table(&v)[t][c];
             assert!((me * 1e3 - recorded).abs() <= 4.0 * f64::EPSILON * recorded, "table {} cell {c}", t + 2);

@@ -138,6 +138,23 @@ pub fn wait_for_ticks(domain: &str, n: u64, timeout: std::time::Duration) {
     }
 }
 
+/// ME (m) of the scenario `toml` through the in-process loop, over its tracking window:
+/// what the four processes must compute, bit for bit.
+pub fn in_process_me_m(toml: &str) -> f64 {
+    let s = hil_scenario::Scenario::from_toml(toml).unwrap();
+    let ticks = s.ticks();
+    let start = ticks - (s.window_s() / (s.timing.period_us as f64 * 1e-6)).round() as u64;
+    let mut sim = hil_sim::Sim::new(hil_sim::SimConfig::from(&s));
+    let mut me = 0.0f64;
+    for k in 0..ticks {
+        let r = sim.step();
+        if k >= start {
+            me = me.max((r.x_meas_m - r.x_d_m).abs());
+        }
+    }
+    me
+}
+
 /// Removes what a test's domain left in shared memory and checks nothing of it is left.
 pub fn remove_domain(domain: &str) {
     if let Err(e) = hil_interfaces::cleanup::remove(domain) {

@@ -14,11 +14,11 @@ use std::process::ExitCode;
 use anyhow::{bail, Context};
 use hil_interfaces::device::Channels;
 use hil_interfaces::FaultDetail;
-use hil_node::ScenarioArgs;
 use hil_plant::{Arrival, IoBackend, PlantCycle, PlantIo};
 use hil_plant_node::udp::UdpIo;
 use hil_runtime::{monotonic_ns, MonotonicClock, Pacer};
 use hil_scenario::Mode;
+use hil_scenario::ScenarioArgs;
 
 use crate::exit::invalid;
 

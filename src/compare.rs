@@ -8,7 +8,7 @@ use std::sync::Mutex;
 use anyhow::{anyhow, Context};
 use hil_controller::ControllerKind;
 use hil_logger::{Summary, TrackingSummary};
-use hil_node::ScenarioArgs;
+use hil_scenario::ScenarioArgs;
 use hil_scenario::{Mode, Scenario, WaitStrategy};
 use hil_trajectory::TrajectoryParams;
 use serde::Serialize;

@@ -29,8 +29,8 @@ use argmin::core::{CostFunction, Executor, State};
 use argmin::solver::neldermead::NelderMead;
 use hil_controller::ControllerKind;
 use hil_logger::Tracking;
-use hil_node::ScenarioArgs;
 use hil_scenario::Scenario;
+use hil_scenario::ScenarioArgs;
 use hil_sim::{Sim, SimConfig};
 
 use crate::compare::{cell_scenario, PROFILES, REALISTIC};

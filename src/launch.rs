@@ -7,8 +7,8 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use hil_logger::{Percentiles, Summary};
-use hil_node::ScenarioArgs;
 use hil_scenario::Scenario;
+use hil_scenario::ScenarioArgs;
 
 use crate::exit::invalid;
 use crate::supervise::{describe_exit, Failure, Group};

@@ -25,7 +25,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use hil_node::ScenarioArgs;
+use hil_scenario::ScenarioArgs;
 
 #[derive(Debug, Parser)]
 #[command(

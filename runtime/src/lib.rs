@@ -31,6 +31,9 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
+mod fake_clock;
+pub use fake_clock::FakeClock;
+
 /// A source of time for the paced loop: the real clock, or a simulated one in tests.
 pub trait Clock {
     /// Current time in ns.
@@ -307,28 +310,9 @@ impl RtGranted {
 mod tests {
     use super::*;
 
-    /// A simulated clock: sleeping jumps to the deadline plus a fixed lateness.
-    struct FakeClock {
-        now: u64,
-        lateness: u64,
-    }
-    impl Clock for FakeClock {
-        fn now_ns(&mut self) -> u64 {
-            self.now
-        }
-        fn sleep_until_ns(&mut self, d: u64) {
-            if d > self.now {
-                self.now = d + self.lateness;
-            }
-        }
-        fn spin_until_ns(&mut self, d: u64) {
-            self.now = self.now.max(d);
-        }
-    }
-
     #[test]
     fn pacing_is_absolute_and_does_not_drift() {
-        let mut c = FakeClock { now: 1_000, lateness: 70_000 };
+        let mut c = FakeClock::at(1_000).with_lateness(70_000);
         let p = Pacer::new(10_000, 500_000);
         for k in 0..1000 {
             let (d, w) = p.wait_for(&mut c, k);
@@ -340,14 +324,14 @@ mod tests {
     #[test]
     fn an_early_wake_absorbs_timer_lateness_below_it() {
         // the timer fires 70 µs late: woken 150 µs early, the spin reaches t_k exactly
-        let mut c = FakeClock { now: 0, lateness: 70_000 };
+        let mut c = FakeClock::at(0).with_lateness(70_000);
         let p = Pacer::new(1_000_000, 500_000).with_early_wake(150_000);
         for k in 0..100 {
             let (d, w) = p.wait_for(&mut c, k);
             assert_eq!((d, w), (1_000_000 + k * 500_000, d), "tick {k}");
         }
         // lateness beyond the early wake is still measured, not hidden
-        let mut c = FakeClock { now: 0, lateness: 200_000 };
+        let mut c = FakeClock::at(0).with_lateness(200_000);
         let p = Pacer::new(1_000_000, 500_000).with_early_wake(50_000);
         let (d, w) = p.wait_for(&mut c, 3);
         assert_eq!(w - d, 150_000);

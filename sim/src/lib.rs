@@ -124,7 +124,7 @@ impl Sim {
         Self {
             plant: PlantCycle::new(&cfg.model, &cfg.plant, &cfg.uncertainty, &cfg.sensor, cycle),
             controller: ControllerCycle::new(&cfg.controller, &cfg.model, cfg.period_s),
-            generator: cfg.trajectory.generator(cfg.period_s, &bounds),
+            generator: Generator::new(&cfg.trajectory, cfg.period_s, &bounds),
             plan: SetpointPlan::new(0, u64::MAX),
             period_ns: (cfg.period_s * 1e9).round() as u64,
             tick: 0,

@@ -40,28 +40,7 @@ pub const CHANNELS: [&str; 7] = [
     "/hil/ticks",
 ];
 
-/// How the messages of `run.mcap` are encoded (`logger.mcap_encoding`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum McapEncoding {
-    /// CDR (little endian, OMG CDR as ROS 2 writes it) with `ros2msg` schemas: no number
-    /// formatting and fewer bytes, so the logger's CPU per tick is about two thirds of
-    /// JSON's (`hil bench`'s logger stage). A missing value is NaN.
-    #[default]
-    Cdr,
-    /// JSON with JSON schemas (readable with any JSON tool); a missing value is `null`.
-    Json,
-}
-
-impl McapEncoding {
-    /// The MCAP names of the message and schema encodings.
-    pub fn names(self) -> (&'static str, &'static str) {
-        match self {
-            Self::Cdr => ("cdr", "ros2msg"),
-            Self::Json => ("json", "jsonschema"),
-        }
-    }
-}
+pub use hil_scenario::McapEncoding;
 
 /// The value of a message field.
 #[derive(Debug, Clone, Copy)]

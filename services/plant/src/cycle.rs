@@ -3,32 +3,15 @@
 //! hold (a miss) or fault, and integrate the rest of the period. No I/O, no clock, no
 //! allocation: the process shell and the in-process loop (`hil-sim`) drive the same code,
 //! which is what makes their streams bit-identical.
-use hil_interfaces::{plant_status, sensor_status, Command, EndReason, FaultDetail, PlantState, SensorSample};
+use hil_interfaces::{plant_status, sensor_status, FaultDetail, PlantState, SensorSample};
+// What a tick is given and returns belongs to the loop that runs it (`hil-node`).
 use hil_model::CylinderParams;
+pub use hil_node::{Arrival, LoggerWatch, TickResult};
 
 use crate::envelope::{Envelope, SafetyParams};
 use crate::io::{PlantIo, Read, SimIo};
-use crate::params::{PlantParams, SensorParams, UncertaintyParams};
 use crate::physics::StateVec;
-
-/// How command k turned out.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Arrival {
-    /// Command k arrived in time.
-    Command(Command),
-    /// It did not arrive by t_k + τ_io (real time) or within the watchdog (lockstep).
-    /// `plant_late`: the plant itself published sensor k after t_k + τ_io, so the deadline
-    /// was unreachable and the miss is not the peer's.
-    Missed {
-        /// See the variant.
-        plant_late: bool,
-    },
-    /// A sample on the command topic broke the contract (e.g. a tick not yet sampled).
-    Invalid(FaultDetail),
-    /// A peer the run needs is lost whatever command k was (e.g. the logger silent for
-    /// `logger.stall_ms`, see [`LoggerWatch`]): the valve goes to 0 V and the run ends.
-    PeerLost(FaultDetail),
-}
+use hil_scenario::plant::{PlantParams, SensorParams, UncertaintyParams};
 
 /// What the plant does over [t_k + τ_io, t_(k+1)).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -104,42 +87,6 @@ impl MissRules {
     }
 }
 
-/// Real time: whether the logger still lives, judged once per tick from its signs of life
-/// (its `hil/monitor` snapshots, one every 100 ms) against `logger.stall_ms`. A stalled
-/// logger is not fatal at once — its subscriber buffers absorb the stall and what
-/// overflows them is counted as lost — but one silent for `stall_ms` is taken for dead.
-/// Pure: the caller passes the time and whether a snapshot arrived since the last tick.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct LoggerWatch {
-    stall_ns: u64,
-    last_heard_ns: Option<u64>,
-}
-
-impl LoggerWatch {
-    /// A watch with `logger.stall_ms`.
-    pub fn new(stall_ms: u32) -> Self {
-        Self { stall_ns: stall_ms as u64 * 1_000_000, last_heard_ns: None }
-    }
-
-    /// One tick at `now_ns`; `heard`: a snapshot arrived since the last call. Silence is
-    /// counted from the last snapshot, or from the first call if none came yet. Returns how
-    /// long the logger has been silent once that reaches `stall_ms` (the logger is lost).
-    pub fn judge(&mut self, now_ns: u64, heard: bool) -> Option<u64> {
-        let last = *self.last_heard_ns.get_or_insert(now_ns);
-        if heard {
-            self.last_heard_ns = Some(now_ns.max(last));
-            return None;
-        }
-        let silent = now_ns.saturating_sub(last);
-        (silent >= self.stall_ns).then_some(silent)
-    }
-
-    /// The fault a lost logger gives the tick.
-    pub const fn fault() -> Arrival {
-        Arrival::PeerLost(FaultDetail::LoggerSilent)
-    }
-}
-
 /// The timing and fault settings of a [`PlantCycle`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CycleConfig {
@@ -155,15 +102,6 @@ pub struct CycleConfig {
     pub sensor_nan_at_tick: Option<u64>,
     /// `[safety]`: the envelope every sample is checked against.
     pub safety: SafetyParams,
-}
-
-/// The result of a completed tick.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct TickResult {
-    /// The true state at t_k and what was applied (for the logger).
-    pub state: PlantState,
-    /// Set when this tick ends the run (the valve is at 0 V from here on).
-    pub end: Option<EndReason>,
 }
 
 /// The clock owner's side of one tick, in the order the timing contract prescribes, over
@@ -349,10 +287,42 @@ impl<Io: PlantIo> PlantCycle<Io> {
     }
 }
 
+/// The plant's cycle is the clock owner's task in the harness's loop (`hil_node::run_clock_owner`,
+/// and the in-process loop of `hil-sim`).
+impl<Io: PlantIo> hil_node::ClockTask for PlantCycle<Io> {
+    fn sample(&mut self, k: u64) -> Option<SensorSample> {
+        PlantCycle::sample(self, k)
+    }
+    fn paced_by_device(&self) -> bool {
+        self.io().paced_by_device()
+    }
+    fn shutdown(&mut self) {
+        self.io_mut().shutdown()
+    }
+    fn report(&self) -> Option<String> {
+        self.io().report()
+    }
+    fn first_segment(&mut self) {
+        PlantCycle::first_segment(self)
+    }
+    fn complete(&mut self, arrival: &Arrival) -> TickResult {
+        PlantCycle::complete(self, arrival)
+    }
+    fn rehearse(&self) {
+        PlantCycle::rehearse(self)
+    }
+    fn misses(&self) -> u64 {
+        PlantCycle::misses(self)
+    }
+    fn safe_voltage_v(&self) -> f64 {
+        PlantCycle::safe_voltage_v(self)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use hil_interfaces::command_status;
+    use hil_interfaces::{command_status, Command, EndReason};
 
     fn cmd(k: u64, u: f64, status: u32) -> Arrival {
         Arrival::Command(Command {

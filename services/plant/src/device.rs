@@ -12,10 +12,10 @@
 use hil_interfaces::device::{command_flags, device_status, Channels, CommandFrame, SensorFrame};
 use hil_model::{CylinderParams, EndStop};
 
-use crate::bridge::{Calibration, Encoding};
 use crate::io::{PlantIo, Read, SimIo};
-use crate::params::{PlantParams, SensorParams, UncertaintyParams};
 use crate::physics::Plant;
+use hil_scenario::device::{Calibration, Encoding};
+use hil_scenario::plant::{PlantParams, SensorParams, UncertaintyParams};
 
 /// What the device counted.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]

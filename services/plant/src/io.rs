@@ -9,9 +9,9 @@
 use hil_interfaces::FaultDetail;
 use hil_model::{CylinderParams, EndStop};
 
-use crate::params::{PlantParams, SensorParams, UncertaintyParams};
 use crate::physics::{Plant, StateVec};
 use crate::sensor::{Reading, Sensors};
+use hil_scenario::plant::{PlantParams, SensorParams, UncertaintyParams};
 
 /// What a backend read at t_k.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -3,7 +3,7 @@
 //! spool dynamics.
 use hil_model::{CylinderParams, EndStop};
 
-use crate::params::{FrictionParams, PlantParams, UncertaintyParams};
+use hil_scenario::plant::{segment_steps, FrictionParams, PlantParams, UncertaintyParams};
 
 /// State [x_p, ẋ_p, P_1, P_2] in m, m/s, Pa, Pa.
 pub type StateVec = [f64; 4];
@@ -286,16 +286,6 @@ pub fn saturate_valve(u_v: f64, limit_v: f64) -> f64 {
     } else {
         u_v.clamp(-limit_v, limit_v)
     }
-}
-
-/// Sub-steps of the [t_k, t_k+τ) and [t_k+τ, t_(k+1)) segments.
-pub fn segment_steps(substeps: u32, period_s: f64, io_delay_s: f64) -> (u32, u32) {
-    if io_delay_s <= 0.0 {
-        return (0, substeps.max(1));
-    }
-    let n1 = ((substeps as f64 * io_delay_s / period_s).ceil() as u32).max(1);
-    let n2 = ((substeps as f64 * (period_s - io_delay_s) / period_s).ceil() as u32).max(1);
-    (n1, n2)
 }
 
 #[inline]

@@ -3,8 +3,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use crate::params::SensorParams;
 use crate::physics::StateVec;
+use hil_scenario::plant::SensorParams;
 
 /// One reading of the plant's sensors.
 #[derive(Debug, Clone, Copy, PartialEq)]

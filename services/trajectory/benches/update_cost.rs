@@ -26,7 +26,7 @@ fn point_to_point(dwell_s: f64, smoothing_s: f64) -> TrajectoryParams {
 fn ns_per_sample(p: &TrajectoryParams, n: u64, rounds: usize) -> f64 {
     (0..rounds)
         .map(|_| {
-            let mut g = p.generator(T, &BOUNDS);
+            let mut g = Generator::new(&p, T, &BOUNDS);
             let t0 = Instant::now();
             let mut acc = 0.0;
             for k in 0..n {
@@ -43,7 +43,7 @@ fn ns_per_replan(n: usize) -> f64 {
     let mut best = f64::INFINITY;
     for _ in 0..n {
         let p = point_to_point(0.0, 0.0);
-        let mut g = p.generator(T, &BOUNDS);
+        let mut g = Generator::new(&p, T, &BOUNDS);
         g.sample(0); // start state: arms the first move
         let t0 = Instant::now();
         black_box(g.sample(1)); // computes the profile of the first move

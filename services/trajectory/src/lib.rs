@@ -14,8 +14,8 @@ pub use arctan_sine::*;
 pub use cycle::*;
 pub use ruckig::*;
 
-use hil_model::{check_range, RangeError};
-use serde::{Deserialize, Serialize};
+// The trajectory's parameters are declared once, in the scenario crate (`[trajectory]`).
+pub use hil_scenario::trajectory::*;
 
 /// x_d and its derivatives at one instant.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -30,87 +30,6 @@ pub struct SetpointState {
     pub jerk_m_per_s3: f64,
 }
 
-/// The trajectory of a scenario.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum TrajectoryParams {
-    /// The paper's x_d = a·atan(sin 2πft)·(1 − e^(−t))/(π/4).
-    ArctanSine {
-        /// a: amplitude.
-        #[serde(default = "default_amplitude")]
-        amplitude_m: f64,
-        /// f: frequency.
-        #[serde(default = "default_frequency")]
-        frequency_hz: f64,
-    },
-    /// Jerk-limited point-to-point moves through waypoints (Ruckig), retargetable on line.
-    Ruckig(RuckigParams),
-}
-
-fn default_amplitude() -> f64 {
-    0.02
-}
-fn default_frequency() -> f64 {
-    0.5
-}
-
-impl Default for TrajectoryParams {
-    fn default() -> Self {
-        TrajectoryParams::ArctanSine { amplitude_m: default_amplitude(), frequency_hz: default_frequency() }
-    }
-}
-
-/// The three profiles of Section IV: (amplitude, frequency) of Tables 2, 3 and 4.
-pub const PAPER_PROFILES: [(f64, f64); 3] = [(0.02, 0.5), (0.02, 1.0), (0.01, 0.1)];
-
-/// What the trajectory must respect: the stroke and the valve's speed limit.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct MotionBounds {
-    /// Lower end stop.
-    pub stroke_min_m: f64,
-    /// Upper end stop.
-    pub stroke_max_m: f64,
-    /// k_t·u_max·√(P_s/2)/A: the largest speed the valve can deliver.
-    pub valve_velocity_limit_m_per_s: f64,
-}
-
-impl TrajectoryParams {
-    /// Range checks (keys relative to `trajectory`), for sample period `period_s`.
-    pub fn validate(&self, bounds: &MotionBounds, period_s: f64, errors: &mut Vec<RangeError>) {
-        match self {
-            TrajectoryParams::ArctanSine { amplitude_m, frequency_hz } => {
-                let reach = bounds.stroke_min_m.abs().min(bounds.stroke_max_m.abs());
-                check_range(errors, "amplitude_m", *amplitude_m, 0.0, reach, "m (inside the stroke)");
-                check_range(errors, "frequency_hz", *frequency_hz, 1e-3, 50.0, "Hz");
-            }
-            TrajectoryParams::Ruckig(r) => r.validate(bounds, period_s, errors),
-        }
-    }
-
-    /// The default tracking window: the last two periods of a periodic motion (the paper's
-    /// Tables 2 and 3 use two periods; Table 4 uses one), or the whole program of moves.
-    pub fn default_window_s(&self) -> f64 {
-        match self {
-            TrajectoryParams::ArctanSine { frequency_hz, .. } => 2.0 / frequency_hz,
-            TrajectoryParams::Ruckig(_) => f64::INFINITY,
-        }
-    }
-
-    /// A generator for this trajectory with sample period `period_s`, kept inside the stroke.
-    pub fn generator(&self, period_s: f64, bounds: &MotionBounds) -> Generator {
-        match self {
-            TrajectoryParams::ArctanSine { amplitude_m, frequency_hz } => {
-                Generator::ArctanSine(ArctanSine::new(*amplitude_m, *frequency_hz), period_s)
-            }
-            TrajectoryParams::Ruckig(r) => {
-                let mut g = RuckigGenerator::new(r, period_s);
-                g.set_position_limits(bounds.stroke_min_m, bounds.stroke_max_m);
-                Generator::Ruckig(Box::new(g))
-            }
-        }
-    }
-}
-
 /// A trajectory generator sampled at the tick times (enum dispatch).
 #[derive(Debug)]
 pub enum Generator {
@@ -121,6 +40,20 @@ pub enum Generator {
 }
 
 impl Generator {
+    /// A generator for trajectory `p` with sample period `period_s`, kept inside the stroke.
+    pub fn new(p: &TrajectoryParams, period_s: f64, bounds: &MotionBounds) -> Generator {
+        match p {
+            TrajectoryParams::ArctanSine { amplitude_m, frequency_hz } => {
+                Generator::ArctanSine(ArctanSine::new(*amplitude_m, *frequency_hz), period_s)
+            }
+            TrajectoryParams::Ruckig(r) => {
+                let mut g = RuckigGenerator::new(r, period_s);
+                g.set_position_limits(bounds.stroke_min_m, bounds.stroke_max_m);
+                Generator::Ruckig(Box::new(g))
+            }
+        }
+    }
+
     /// The setpoint at tick k. A Ruckig generator must be sampled at consecutive ticks.
     pub fn sample(&mut self, tick: u64) -> SetpointState {
         match self {

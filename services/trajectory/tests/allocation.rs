@@ -52,7 +52,7 @@ fn the_smoothed_path_allocates_nothing_per_tick() {
             waypoints: vec![w(0.01, 0.05, 0.0), w(0.02, 0.0, 0.05), w(-0.01, 0.0, 0.0), w(0.0, 0.0, 0.0)],
             smoothing_s,
         });
-        let mut g = p.generator(500e-6, &BOUNDS);
+        let mut g = Generator::new(&p, 500e-6, &BOUNDS);
         g.sample(0);
         let before = allocations();
         let mut acc = 0.0;

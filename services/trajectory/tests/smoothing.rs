@@ -15,7 +15,7 @@ fn generator(p: &RuckigParams) -> Generator {
     let mut e = Vec::new();
     p.validate(&BOUNDS, T, &mut e);
     assert!(e.is_empty(), "{e:?}");
-    TrajectoryParams::Ruckig(p.clone()).generator(T, &BOUNDS)
+    Generator::new(&TrajectoryParams::Ruckig(p.clone()), T, &BOUNDS)
 }
 
 /// A random program: limits, 1–4 waypoints (some with a dwell, some passed at speed).

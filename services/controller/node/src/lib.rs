@@ -8,6 +8,7 @@ use hil_controller::{controller_telemetry, spin_window, ControllerCycle, InputLi
 use hil_interfaces::*;
 use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, RunWatch, WaitPlan, Woken};
 use hil_runtime::monotonic_ns;
+use hil_scenario::ScenarioArgs;
 use hil_scenario::{Mode, WaitStrategy};
 
 /// Command line of the controller process.
@@ -16,12 +17,14 @@ use hil_scenario::{Mode, WaitStrategy};
 pub struct Args {
     #[command(flatten)]
     pub node: NodeArgs,
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
 }
 
 /// Entry point shared by `hil-controller` and `hil controller`.
 pub fn main(args: Args) -> ExitCode {
-    run_service("controller", &args.node.scenario, |s| {
-        let mut node = Node::join(ServiceId::Controller, &args.node.domain, s)?;
+    run_service("controller", args.scenario.load_or_report(), |s| {
+        let mut node = Node::join(ServiceId::Controller, &args.node.domain, &s.settings())?;
         let d = &node.domain;
         let waker = d.waker(ServiceId::Controller)?;
         let mut task = Task {

@@ -24,6 +24,7 @@ use crossbeam::channel::{bounded, unbounded, Receiver, RecvTimeoutError, Sender}
 use hil_interfaces::monitor::{Monitor, MonitorOutbox, PHASE_FINISHED};
 use hil_interfaces::*;
 use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, Woken};
+use hil_scenario::ScenarioArgs;
 
 pub use hil_logger::Sample;
 pub use record::{spec, McapItem, McapThread, Summary, TickWriter, MCAP_QUEUE};
@@ -34,6 +35,8 @@ pub use record::{spec, McapItem, McapThread, Summary, TickWriter, MCAP_QUEUE};
 pub struct Args {
     #[command(flatten)]
     pub node: NodeArgs,
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
     /// Output folder (created if missing): ticks.csv and summary.json.
     #[arg(long)]
     pub out: PathBuf,
@@ -41,7 +44,7 @@ pub struct Args {
 
 /// Entry point shared by `hil-logger` and `hil logger`.
 pub fn main(args: Args) -> ExitCode {
-    run_service("logger", &args.node.scenario, |s| {
+    run_service("logger", args.scenario.load_or_report(), |s| {
         std::fs::create_dir_all(&args.out)
             .map_err(|e| Error::Service(format!("cannot create {}: {e}", args.out.display())))?;
         let mcap = McapThread::start(&args.out, s).map_err(record_error)?;
@@ -151,7 +154,7 @@ fn receive(
     mcap: Option<Sender<McapItem>>,
     slot: Slot,
 ) -> Result<Ended, Error> {
-    let mut node = Node::join(ServiceId::Logger, &args.node.domain, s)?;
+    let mut node = Node::join(ServiceId::Logger, &args.node.domain, &s.settings())?;
     let d = &node.domain;
     let mut task = Task {
         sensor: d.subscriber(&topic::SENSOR, LOG_TICK_BUFFER)?,

@@ -23,7 +23,7 @@ use rand_chacha::ChaCha8Rng;
 #[command(name = "hil-device", about = "Emulated I/O device (cylinder physics behind UDP) for the DAQ bridge")]
 pub struct Args {
     #[command(flatten)]
-    pub scenario: hil_node::ScenarioArgs,
+    pub scenario: hil_scenario::ScenarioArgs,
     /// Address to listen on (default: the scenario's plant.device.addr).
     #[arg(long)]
     pub listen: Option<SocketAddr>,

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use hil_interfaces::ServiceId;
 use hil_node::{run_clock_owner, run_service, Exit, Node, NodeArgs};
 use hil_plant::{CycleConfig, IoBackend, PlantCycle};
+use hil_scenario::ScenarioArgs;
 use hil_scenario::{Mode, Scenario};
 
 pub mod device;
@@ -17,6 +18,8 @@ pub mod udp;
 pub struct Args {
     #[command(flatten)]
     pub node: NodeArgs,
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
     /// Do not wait for a logger before tick 0.
     #[arg(long)]
     pub no_logger: bool,
@@ -24,8 +27,8 @@ pub struct Args {
 
 /// Entry point shared by `hil-plant` and `hil plant`.
 pub fn main(args: Args) -> ExitCode {
-    run_service("plant", &args.node.scenario, |s| {
-        let mut node = Node::join(ServiceId::Plant, &args.node.domain, s)?;
+    run_service("plant", args.scenario.load_or_report(), |s| {
+        let mut node = Node::join(ServiceId::Plant, &args.node.domain, &s.settings())?;
         let mut peers = vec![ServiceId::Controller, ServiceId::Trajectory];
         if !args.no_logger {
             peers.push(ServiceId::Logger);

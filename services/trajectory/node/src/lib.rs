@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use hil_interfaces::*;
 use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, Woken};
 use hil_runtime::monotonic_ns;
+use hil_scenario::ScenarioArgs;
 use hil_trajectory::{batch_telemetry, retarget, Generator, MotionBounds, SetpointPlan};
 
 /// Command line of the trajectory process.
@@ -14,17 +15,19 @@ use hil_trajectory::{batch_telemetry, retarget, Generator, MotionBounds, Setpoin
 pub struct Args {
     #[command(flatten)]
     pub node: NodeArgs,
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
 }
 
 /// Entry point shared by `hil-trajectory` and `hil trajectory`.
 pub fn main(args: Args) -> ExitCode {
-    run_service("trajectory", &args.node.scenario, |s| {
-        let mut node = Node::join(ServiceId::Trajectory, &args.node.domain, s)?;
+    run_service("trajectory", args.scenario.load_or_report(), |s| {
+        let mut node = Node::join(ServiceId::Trajectory, &args.node.domain, &s.settings())?;
         let d = &node.domain;
         let bounds = s.motion_bounds();
         let lead = s.setpoint_lead_ticks();
         let mut task = Task {
-            generator: s.trajectory.generator(s.timing.period_s(), &bounds),
+            generator: Generator::new(&s.trajectory, s.timing.period_s(), &bounds),
             bounds,
             plan: SetpointPlan::new(lead, s.ticks()),
             period_ns: s.timing.period_ns(),

@@ -1,4 +1,5 @@
-//! Parameters of the emulated plant, with units and defaults in one place.
+//! `[plant]`, `[uncertainty]` and `[sensor]`: the emulated plant's parameters, with units
+//! and defaults in one place.
 use hil_model::{check_range, CylinderParams, RangeError};
 use serde::{Deserialize, Serialize};
 
@@ -25,15 +26,15 @@ pub struct PlantParams {
     pub valve: ValveDynamics,
     /// The I/O backend of the clock owner: `sim` (this emulated cylinder) or `udp` (a DAQ
     /// bridge to a device, `[plant.device]`).
-    pub io: crate::IoBackend,
+    pub io: crate::device::IoBackend,
     /// Who defines t_k with `io = "udp"`: `internal` (the bridge's timer) or `external`
     /// (the device's frames; real time only).
-    pub clock: crate::ClockSource,
+    pub clock: crate::device::ClockSource,
     /// `io = "udp"`: no valid frame from the device for this long and the bridge goes safe
     /// (0 V) and ends the run, naming the device. 1 ..= 60000 ms.
     pub device_timeout_ms: u32,
     /// `[plant.device]`: address, encoding, calibration.
-    pub device: crate::DeviceParams,
+    pub device: crate::device::DeviceParams,
 }
 
 /// Second-order spool dynamics of the servo valve between the command u and the spool
@@ -81,10 +82,10 @@ impl Default for PlantParams {
             initial_p1_pa: 5e6,
             initial_p2_pa: 5e6,
             valve: ValveDynamics::default(),
-            io: crate::IoBackend::Sim,
-            clock: crate::ClockSource::Internal,
+            io: crate::device::IoBackend::Sim,
+            clock: crate::device::ClockSource::Internal,
             device_timeout_ms: 100,
-            device: crate::DeviceParams::default(),
+            device: crate::device::DeviceParams::default(),
         }
     }
 }
@@ -149,7 +150,7 @@ impl PlantParams {
                 message: format!("{} is out of range: allowed 1 ..= 60000 ms", self.device_timeout_ms),
             });
         }
-        if self.clock == crate::ClockSource::External && self.io != crate::IoBackend::Udp {
+        if self.clock == crate::device::ClockSource::External && self.io != crate::device::IoBackend::Udp {
             errors.push(RangeError {
                 key: "clock".into(),
                 message: "\"external\" is allowed only with plant.io = \"udp\" (the device's frames define t_k)".into(),
@@ -165,7 +166,7 @@ impl PlantParams {
         if !self.valve.enabled() {
             return;
         }
-        let (n1, n2) = crate::segment_steps(self.substeps.max(1), period_s, io_delay_s);
+        let (n1, n2) = segment_steps(self.substeps.max(1), period_s, io_delay_s);
         let h1 = if n1 > 0 { io_delay_s / n1 as f64 } else { 0.0 };
         let h = h1.max((period_s - io_delay_s) / n2.max(1) as f64);
         let f_max = 1.0 / (2.0 * std::f64::consts::PI * h);
@@ -337,4 +338,15 @@ impl SensorParams {
             });
         }
     }
+}
+
+/// Sub-steps of the [t_k, t_k+τ) and [t_k+τ, t_(k+1)) segments of a tick: `substeps` per
+/// period, split in proportion (at least one each when τ_io > 0).
+pub fn segment_steps(substeps: u32, period_s: f64, io_delay_s: f64) -> (u32, u32) {
+    if io_delay_s <= 0.0 {
+        return (0, substeps.max(1));
+    }
+    let n1 = ((substeps as f64 * io_delay_s / period_s).ceil() as u32).max(1);
+    let n2 = ((substeps as f64 * (period_s - io_delay_s) / period_s).ceil() as u32).max(1);
+    (n1, n2)
 }

@@ -1,0 +1,44 @@
+//! The command-line selection of a scenario, shared by the launcher and every service.
+use std::process::ExitCode;
+
+use crate::{Scenario, ScenarioError};
+
+/// Command-line selection of a scenario, shared by the launcher and every service binary.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ScenarioArgs {
+    /// Scenario TOML file (default: the built-in `nominal` scenario).
+    #[arg(long, value_name = "FILE.toml")]
+    pub scenario: Option<std::path::PathBuf>,
+    /// Pacing mode, overrides `run.mode`.
+    #[arg(long, value_parser = ["realtime", "lockstep"])]
+    pub mode: Option<String>,
+    /// Run length in seconds, overrides `run.duration_s`.
+    #[arg(long, value_name = "S")]
+    pub duration: Option<String>,
+    /// Override one value: dotted key of the scenario TOML, e.g. `timing.io_delay_us=0`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+impl ScenarioArgs {
+    /// Loads and validates the scenario these arguments select.
+    pub fn load(&self) -> Result<Scenario, ScenarioError> {
+        let mut sets = self.set.clone();
+        if let Some(m) = &self.mode {
+            sets.push(format!("run.mode=\"{m}\""));
+        }
+        if let Some(d) = &self.duration {
+            sets.push(format!("run.duration_s={d}"));
+        }
+        Scenario::load(self.scenario.as_deref(), &sets)
+    }
+
+    /// As [`ScenarioArgs::load`] for a command line: a refused scenario is printed as
+    /// `error: …` and becomes exit code 2.
+    pub fn load_or_report(&self) -> Result<Scenario, ExitCode> {
+        self.load().map_err(|e| {
+            eprintln!("error: {e}");
+            ExitCode::from(hil_node::EXIT_INVALID)
+        })
+    }
+}

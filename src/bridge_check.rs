@@ -14,11 +14,11 @@ use std::process::ExitCode;
 use anyhow::{bail, Context};
 use hil_interfaces::device::Channels;
 use hil_interfaces::FaultDetail;
-use hil_plant::{Arrival, IoBackend, PlantCycle, PlantIo};
+use hil_node::{Awaited, CommandWait, Followers, OwnerLoop, OwnerPorts, Step};
+use hil_plant::{IoBackend, PlantCycle, PlantIo};
 use hil_plant_node::udp::UdpIo;
-use hil_runtime::{monotonic_ns, MonotonicClock, Pacer};
-use hil_scenario::Mode;
-use hil_scenario::ScenarioArgs;
+use hil_runtime::{monotonic_ns, Clock, MonotonicClock};
+use hil_scenario::{Mode, ScenarioArgs};
 
 use crate::exit::invalid;
 
@@ -126,42 +126,63 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     result
 }
 
+/// The open-loop "controller" of the check: command k is whatever voltage the check
+/// applies now; sample k and the tick's state are kept for it.
+#[derive(Default)]
+struct OpenLoop {
+    u_v: f64,
+    sample: Option<hil_interfaces::SensorSample>,
+    state: hil_interfaces::PlantState,
+}
+
+impl OwnerPorts for OpenLoop {
+    fn send_sensor(&mut self, sample: hil_interfaces::SensorSample) -> Result<(), hil_node::Error> {
+        self.sample = Some(sample);
+        Ok(())
+    }
+    fn await_command<C: Clock>(&mut self, k: u64, _: CommandWait, clock: &mut C) -> Result<Awaited, hil_node::Error> {
+        let command = hil_interfaces::Command { tick: k, valve_voltage_v: self.u_v, ..Default::default() };
+        Ok(Awaited::Command { command, received_ns: clock.now_ns() })
+    }
+    fn wake_followers(&mut self, _: Followers) {}
+    fn send_tick<C: Clock>(
+        &mut self,
+        state: &hil_interfaces::PlantState,
+        _: hil_interfaces::Telemetry,
+        _: &mut C,
+    ) -> Result<(), hil_node::Error> {
+        self.state = *state;
+        Ok(())
+    }
+    fn announce(&mut self, _: &hil_interfaces::RunStatus) -> Result<(), hil_node::Error> {
+        Ok(())
+    }
+}
+
 fn check(a: &Args, s: &hil_scenario::Scenario, cycle: &mut PlantCycle<UdpIo>) -> anyhow::Result<ExitCode> {
     let external = cycle.io().paced_by_device();
     let period_ns = s.timing.period_ns();
     let t_s = s.timing.period_s();
-    let pacer = Pacer::new(monotonic_ns() + 10_000_000, period_ns);
+    // the clock owner's own loop, paced in real time on the bridge's timer (or the
+    // device's frames), with the check's open-loop commands in the controller's place
+    let mut settings = s.settings();
+    settings.mode = Mode::Realtime;
+    let mut owner = OwnerLoop::new(&settings, external, monotonic_ns());
+    let mut ports = OpenLoop::default();
     let mut clock = MonotonicClock;
     let hold_ticks = (a.hold_ms as u64 * 1_000_000).div_ceil(period_ns);
     let step_ticks = a.step.map_or(0, |_| (a.ms as u64 * 1_000_000).div_ceil(period_ns));
     let mut read_tick = |k: u64, u: f64| -> anyhow::Result<Option<Tick>> {
-        if !external {
-            pacer.wait_for(&mut clock, k);
-        }
-        let sample = cycle.sample(k);
-        cycle.first_segment();
-        let arrival = match sample {
-            Some(_) => Arrival::Command(hil_interfaces::Command {
-                tick: k,
-                valve_voltage_v: u,
-                status: 0,
-                reserved: 0,
-                compute_ns: 0,
-                sensor_received_mono_ns: 0,
-                published_mono_ns: 0,
-            }),
-            None => Arrival::Missed { plant_late: true },
-        };
-        let r = cycle.complete(&arrival);
-        if r.end.is_some() {
-            let detail = FaultDetail::from_wire(r.state.fault_detail).unwrap_or(FaultDetail::None);
+        (ports.u_v, ports.sample) = (u, None);
+        if let Step::End(_) = owner.tick(k, &mut ports, &mut clock, cycle)? {
+            let detail = FaultDetail::from_wire(ports.state.fault_detail).unwrap_or(FaultDetail::None);
             bail!("tick {k}: {} — valve at 0 V", detail.describe());
         }
         let counts = cycle.io().last_frame().and_then(|f| match f.channels {
             Channels::Counts { position, p1, p2 } => Some([position, p1, p2]),
             Channels::Si { .. } => None,
         });
-        Ok(sample.map(|x| Tick { x: x.position_m, p1: x.p1_pa, p2: x.p2_pa, counts }))
+        Ok(ports.sample.map(|x| Tick { x: x.position_m, p1: x.p1_pa, p2: x.p2_pa, counts }))
     };
 
     // 1. hold at 0 V: every channel, and the drift of x

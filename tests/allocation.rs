@@ -78,9 +78,9 @@ fn per_tick_paths_allocate_nothing() {
                 ..Default::default()
             },
             trajectory: trajectory.clone(),
-            period_s: 500e-6,
-            io_delay_s: 100e-6,
+            settings: hil_scenario::Scenario::default().settings(),
             safety: hil_plant::SafetyParams::default(),
+            faults: Default::default(),
         };
         let mut sim = Sim::new(cfg);
         for _ in 0..10 {

@@ -70,7 +70,7 @@ pub mod plant_status {
 
 /// Sample of the plant's sensors taken at t_k (published by the plant, or a DAQ bridge).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("hil::SensorSample")]
 pub struct SensorSample {
     /// Tick index k.
@@ -113,7 +113,7 @@ impl SensorSample {
 
 /// Desired motion x_d and its first three derivatives at t_k (published by the trajectory).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("hil::Setpoint")]
 pub struct Setpoint {
     /// Tick index k this setpoint is valid for.
@@ -138,7 +138,7 @@ pub struct Setpoint {
 
 /// Valve command answering sensor sample `tick` (published by the controller).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("hil::Command")]
 pub struct Command {
     /// Tick index k of the sensor sample this command answers.
@@ -160,7 +160,7 @@ pub struct Command {
 /// The emulated plant's true state at t_k, for the logger (simulation only; a DAQ bridge
 /// does not publish it).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("hil::PlantState")]
 pub struct PlantState {
     /// Tick index k.
@@ -355,7 +355,7 @@ impl ServiceId {
 /// time. For the controller and trajectory: `deadline_mono_ns` is 0 and `peer_mono_ns` is
 /// the stamp of the message that woke them.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("hil::Telemetry")]
 pub struct Telemetry {
     /// Tick index k.
@@ -460,7 +460,7 @@ impl EndReason {
 
 /// Lifecycle of a run.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("hil::RunStatus")]
 pub struct RunStatus {
     /// [`RunPhase`] value.
@@ -498,7 +498,7 @@ impl RunStatus {
 /// starts the run once every peer it needs has published one (kept as history, so order
 /// does not matter).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
 #[type_name("hil::Ready")]
 pub struct Ready {
     /// [`ServiceId`] of the sender.
@@ -512,7 +512,7 @@ pub struct Ready {
 /// What a service was granted and what its tick loop cost, published once when the loop
 /// ends (plant, controller, trajectory), for the logger's summary and `hil bench`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("hil::ServiceInfo")]
 pub struct ServiceInfo {
     /// [`ServiceId`] of the sender.
@@ -551,7 +551,7 @@ pub mod target_flags {
 /// An on-line change of the trajectory's target (Ruckig trajectories only), from any tool
 /// (`hil target`). Answered by a [`TargetAck`] with the same `request_id`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("hil::TargetRequest")]
 pub struct TargetRequest {
     /// Chosen by the sender, echoed in the answer.
@@ -588,6 +588,13 @@ pub struct TargetAck {
     pub reason_len: u32,
     /// Why it was refused (UTF-8, not terminated).
     pub reason: [u8; TARGET_REASON_LEN],
+}
+
+impl Default for TargetAck {
+    /// A refusal without a reason (arrays this long have no derived `Default`).
+    fn default() -> Self {
+        Self::new(0, 0, false, "")
+    }
 }
 
 impl TargetAck {

@@ -1,17 +1,20 @@
-//! The plant, controller and trajectory cores stepped in one thread under the same timing
-//! contract as the multi-process stack (sensor at t_k, command k applied at t_k + τ_io),
-//! without IPC. It drives the very cycle cores the processes drive ([`PlantCycle`],
-//! [`ControllerCycle`]), so a lockstep run through the processes and a `Sim` of the same
-//! scenario compute the same ticks. It is the stack's compute limit and a quick way to try
-//! gains.
+//! The whole loop in one thread: the clock owner's loop of the processes
+//! ([`hil_node::OwnerLoop`], the same code `run_clock_owner` runs) over in-process ports —
+//! the trajectory and controller cores answer each sample at once — and a
+//! [`FakeClock`], with the scenario's own mode, timing and miss rules. It drives the very
+//! cycle cores the processes drive ([`PlantCycle`], [`ControllerCycle`], [`Generator`]), so a
+//! lockstep run through the processes and a `Sim` of the same scenario compute the same
+//! ticks. It is the stack's compute limit and a quick way to try gains.
 
 pub mod linear;
 
 use hil_controller::{ControllerCycle, ControllerParams};
-use hil_interfaces::{Command, EndReason, PlantState, SensorSample, Setpoint};
+use hil_interfaces::{Command, EndReason, PlantState, SensorSample, Setpoint, Telemetry};
 use hil_model::CylinderParams;
-use hil_plant::{Arrival, CycleConfig, PlantCycle, PlantParams, SafetyParams, SensorParams, UncertaintyParams};
-use hil_scenario::Scenario;
+use hil_node::{Awaited, CommandWait, Followers, OwnerLoop, OwnerPorts, RunSettings, Step};
+use hil_plant::{CycleConfig, PlantCycle, PlantParams, SafetyParams, SensorParams, UncertaintyParams};
+use hil_runtime::{Clock, FakeClock};
+use hil_scenario::{FaultParams, Mode, Scenario};
 use hil_trajectory::{Generator, SetpointPlan, TrajectoryParams};
 
 /// Everything one in-process run needs.
@@ -29,12 +32,24 @@ pub struct SimConfig {
     pub controller: ControllerParams,
     /// Desired motion.
     pub trajectory: TrajectoryParams,
-    /// Sample period T.
-    pub period_s: f64,
-    /// τ_io.
-    pub io_delay_s: f64,
+    /// The mode, timing contract (T, τ_io, the miss limits) of the run.
+    pub settings: RunSettings,
     /// The plant's safety envelope (as in the processes).
     pub safety: SafetyParams,
+    /// Deliberate faults (as in the processes).
+    pub faults: FaultParams,
+}
+
+impl SimConfig {
+    /// The sample period T in seconds.
+    pub fn period_s(&self) -> f64 {
+        self.settings.timing.period_s()
+    }
+
+    /// τ_io in seconds.
+    pub fn io_delay_s(&self) -> f64 {
+        self.settings.timing.io_delay_s()
+    }
 }
 
 impl From<&Scenario> for SimConfig {
@@ -46,9 +61,9 @@ impl From<&Scenario> for SimConfig {
             sensor: s.sensor,
             controller: s.controller,
             trajectory: s.trajectory.clone(),
-            period_s: s.timing.period_s(),
-            io_delay_s: s.timing.io_delay_s(),
+            settings: s.settings(),
             safety: s.safety,
+            faults: s.faults,
         }
     }
 }
@@ -82,8 +97,9 @@ pub struct SimTick {
     pub end: Option<EndReason>,
 }
 
-/// The samples of one tick, as the processes would publish them (unstamped).
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// The samples of one tick, as the processes would publish them (stamped on the loop's
+/// fake clock).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SimSamples {
     /// Sample k of the sensors.
     pub sensor: SensorSample,
@@ -95,43 +111,101 @@ pub struct SimSamples {
     pub state: PlantState,
 }
 
-/// The loop state.
-pub struct Sim {
-    plant: PlantCycle,
+/// The in-process peers of the clock owner: the trajectory's and the controller's cores
+/// answer sample k at once (setpoint k, then command k), and every sample of the tick is
+/// kept for the caller.
+struct Peers {
     controller: ControllerCycle,
     generator: Generator,
     plan: SetpointPlan,
     period_ns: u64,
+    x_d_m: f64,
+    samples: SimSamples,
+}
+
+impl OwnerPorts for Peers {
+    #[inline]
+    fn send_sensor(&mut self, sample: SensorSample) -> Result<(), hil_node::Error> {
+        self.samples.sensor = sample;
+        Ok(())
+    }
+
+    #[inline]
+    fn await_command<C: Clock>(&mut self, k: u64, _: CommandWait, clock: &mut C) -> Result<Awaited, hil_node::Error> {
+        let x = self.generator.sample(k);
+        self.x_d_m = x.position_m;
+        let setpoint = self.plan.setpoint(k, &x, self.period_ns);
+        self.samples.setpoint = setpoint;
+        self.controller.on_setpoint(setpoint);
+        self.controller.on_sensor(self.samples.sensor, 0);
+        Ok(match self.controller.answer() {
+            Some(command) => {
+                self.samples.command = command;
+                Awaited::Command { command, received_ns: clock.now_ns() }
+            }
+            None => Awaited::Missed,
+        })
+    }
+
+    #[inline]
+    fn wake_followers(&mut self, _: Followers) {}
+
+    #[inline]
+    fn send_tick<C: Clock>(&mut self, state: &PlantState, _: Telemetry, _: &mut C) -> Result<(), hil_node::Error> {
+        self.samples.state = *state;
+        Ok(())
+    }
+
+    #[inline]
+    fn announce(&mut self, _: &hil_interfaces::RunStatus) -> Result<(), hil_node::Error> {
+        Ok(())
+    }
+}
+
+/// The loop state.
+pub struct Sim {
+    plant: PlantCycle,
+    peers: Peers,
+    owner: OwnerLoop,
+    clock: FakeClock,
     tick: u64,
 }
 
 impl Sim {
     /// A loop at tick 0.
     pub fn new(cfg: SimConfig) -> Self {
+        let period_s = cfg.period_s();
         let bounds = hil_trajectory::MotionBounds {
             stroke_min_m: cfg.plant.stroke_min_m,
             stroke_max_m: cfg.plant.stroke_max_m,
             valve_velocity_limit_m_per_s: cfg.model.max_velocity_m_per_s(cfg.plant.valve_limit_v),
         };
         let cycle = CycleConfig {
-            period_s: cfg.period_s,
-            io_delay_s: cfg.io_delay_s,
-            lockstep: true,
-            max_consecutive_misses: 1,
-            sensor_nan_at_tick: None,
+            period_s,
+            io_delay_s: cfg.io_delay_s(),
+            lockstep: cfg.settings.mode == Mode::Lockstep,
+            max_consecutive_misses: cfg.settings.timing.max_consecutive_misses,
+            sensor_nan_at_tick: cfg.faults.sensor_nan_at_tick,
             safety: cfg.safety,
         };
         Self {
             plant: PlantCycle::new(&cfg.model, &cfg.plant, &cfg.uncertainty, &cfg.sensor, cycle),
-            controller: ControllerCycle::new(&cfg.controller, &cfg.model, cfg.period_s),
-            generator: Generator::new(&cfg.trajectory, cfg.period_s, &bounds),
-            plan: SetpointPlan::new(0, u64::MAX),
-            period_ns: (cfg.period_s * 1e9).round() as u64,
+            peers: Peers {
+                controller: ControllerCycle::new(&cfg.controller, &cfg.model, period_s),
+                generator: Generator::new(&cfg.trajectory, period_s, &bounds),
+                plan: SetpointPlan::new(0, u64::MAX),
+                period_ns: cfg.settings.timing.period_ns(),
+                x_d_m: 0.0,
+                samples: SimSamples::default(),
+            },
+            owner: OwnerLoop::new(&cfg.settings, false, 0),
+            clock: FakeClock::at(0),
             tick: 0,
         }
     }
 
-    /// Runs tick k: sample, control, apply over the period — the processes' order.
+    /// Runs tick k: sample, control, apply over the period — the processes' order, in the
+    /// processes' loop ([`OwnerLoop::tick`]).
     pub fn step(&mut self) -> SimTick {
         self.step_samples().0
     }
@@ -139,23 +213,21 @@ impl Sim {
     /// [`Sim::step`], with the samples the processes would have exchanged.
     pub fn step_samples(&mut self) -> (SimTick, SimSamples) {
         let k = self.tick;
-        let sensor = self.plant.sample(k).expect("the emulated plant always has a reading");
-        let x = self.generator.sample(k);
-        let setpoint = self.plan.setpoint(k, &x, self.period_ns);
-        self.controller.on_setpoint(setpoint);
-        self.controller.on_sensor(sensor, 0);
-        let command = self.controller.answer().expect("setpoint k was given before sample k");
-        self.plant.first_segment();
-        let r = self.plant.complete(&Arrival::Command(command));
+        let step = self.owner.tick(k, &mut self.peers, &mut self.clock, &mut self.plant);
         self.tick += 1;
-        let tick = SimTick {
-            x_d_m: x.position_m,
-            x_meas_m: sensor.position_m,
-            x_m: r.state.position_m,
-            u_v: command.valve_voltage_v,
-            end: r.end,
+        let end = match step.expect("the in-process ports cannot fail") {
+            Step::Next => None,
+            Step::End(reason) => Some(reason),
         };
-        (tick, SimSamples { sensor, setpoint, command, state: r.state })
+        let x = &self.peers.samples;
+        let tick = SimTick {
+            x_d_m: self.peers.x_d_m,
+            x_meas_m: x.sensor.position_m,
+            x_m: x.state.position_m,
+            u_v: x.command.valve_voltage_v,
+            end,
+        };
+        (tick, *x)
     }
 }
 
@@ -171,14 +243,22 @@ mod tests {
             sensor: SensorParams::default(),
             controller: ControllerParams::default(),
             trajectory: TrajectoryParams::default(),
-            period_s: 500e-6,
-            io_delay_s,
+            settings: RunSettings {
+                mode: Mode::Lockstep,
+                timing: hil_node::TimingParams {
+                    period_us: 500,
+                    io_delay_us: (io_delay_s * 1e6) as u32,
+                    ..Default::default()
+                },
+                ..Default::default()
+            },
             safety: hil_plant::SafetyParams::default(),
+            faults: FaultParams::default(),
         }
     }
 
     fn max_error_last_two_periods(cfg: SimConfig, seconds: f64) -> f64 {
-        let (n, window) = ((seconds / cfg.period_s) as usize, (4.0 / cfg.period_s) as usize);
+        let (n, window) = ((seconds / cfg.period_s()) as usize, (4.0 / cfg.period_s()) as usize);
         let mut sim = Sim::new(cfg);
         let mut me = 0.0f64;
         for k in 0..n {

@@ -19,6 +19,7 @@
 mod args;
 mod clock;
 mod followers;
+mod memory;
 mod owner;
 mod settings;
 mod silence;
@@ -29,6 +30,7 @@ mod woken;
 pub use args::*;
 pub use clock::*;
 pub use followers::*;
+pub use memory::*;
 pub use owner::*;
 pub use settings::*;
 pub use silence::*;

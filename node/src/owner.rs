@@ -395,3 +395,283 @@ impl OwnerLoop {
         Ok(Outcome { reason, ticks: self.done, misses, logger_lost: self.logger_lost })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{MemoryPorts, Reply, Sent, TickResult};
+    use hil_interfaces::{plant_status, RunPhase};
+    use hil_runtime::FakeClock;
+
+    const T_NS: u64 = 500_000;
+    const TAU_NS: u64 = 100_000;
+
+    /// What the loop asked of the task, in order.
+    #[derive(Debug, Clone, Copy, PartialEq)]
+    enum Call {
+        Sample(u64),
+        FirstSegment,
+        Complete(Arrival),
+        Rehearse,
+        Shutdown,
+    }
+
+    /// A task that records the loop's calls. It reads a sample every tick but `no_reading`,
+    /// applies every command, holds on a miss (ending the run on one when `end_on_miss`)
+    /// and, like the plant, ends the run on a broken contract or a lost peer.
+    #[derive(Default)]
+    struct Recorder {
+        calls: std::cell::RefCell<Vec<Call>>,
+        no_reading: Vec<u64>,
+        end_on_miss: bool,
+        tick: u64,
+        misses: u64,
+    }
+
+    impl Recorder {
+        fn calls(&self) -> Vec<Call> {
+            self.calls.borrow().clone()
+        }
+        fn completed(&self) -> Vec<Arrival> {
+            self.calls().into_iter().filter_map(|c| if let Call::Complete(a) = c { Some(a) } else { None }).collect()
+        }
+    }
+
+    impl ClockTask for Recorder {
+        fn sample(&mut self, k: u64) -> Option<SensorSample> {
+            self.calls.borrow_mut().push(Call::Sample(k));
+            self.tick = k;
+            (!self.no_reading.contains(&k)).then_some(SensorSample { tick: k, ..Default::default() })
+        }
+        fn first_segment(&mut self) {
+            self.calls.borrow_mut().push(Call::FirstSegment);
+        }
+        fn complete(&mut self, arrival: &Arrival) -> TickResult {
+            self.calls.borrow_mut().push(Call::Complete(*arrival));
+            let (status, detail) = match *arrival {
+                Arrival::Command(_) => (0, None),
+                Arrival::Missed { plant_late } => {
+                    self.misses += 1;
+                    let late = if plant_late { plant_status::PLANT_LATE } else { 0 };
+                    (plant_status::DEADLINE_MISS | late, self.end_on_miss.then_some(FaultDetail::DeadPeer))
+                }
+                Arrival::Invalid(d) | Arrival::PeerLost(d) => (plant_status::FAULT, Some(d)),
+            };
+            let state = PlantState {
+                tick: self.tick,
+                status,
+                fault_detail: detail.map_or(0, |d| d as u32),
+                applied_voltage_v: if let Arrival::Command(c) = arrival { c.valve_voltage_v } else { 0.0 },
+                ..Default::default()
+            };
+            TickResult { state, end: detail.map(FaultDetail::end_reason) }
+        }
+        fn rehearse(&self) {
+            self.calls.borrow_mut().push(Call::Rehearse);
+        }
+        fn misses(&self) -> u64 {
+            self.misses
+        }
+        fn safe_voltage_v(&self) -> f64 {
+            0.0
+        }
+        fn shutdown(&mut self) {
+            self.calls.borrow_mut().push(Call::Shutdown);
+        }
+    }
+
+    fn settings(mode: Mode, ticks: u64) -> RunSettings {
+        let mut s = RunSettings { mode, ticks, logger_stall_ms: 200, ..Default::default() };
+        s.timing.period_us = (T_NS / 1000) as u32;
+        s.timing.io_delay_us = (TAU_NS / 1000) as u32;
+        s.timing.wake_early_us = 0;
+        s
+    }
+
+    fn run<R: FnMut(&SensorSample) -> Reply>(
+        s: &RunSettings,
+        ports: &mut MemoryPorts<R>,
+        clock: &mut FakeClock,
+        task: &mut Recorder,
+    ) -> Outcome {
+        let mut owner = OwnerLoop::new(s, false, clock.peek_ns());
+        owner.run(ports, clock, task).expect("in-memory ports do not fail")
+    }
+
+    fn cmd(k: u64, u_v: f64) -> Arrival {
+        Arrival::Command(Command { tick: k, valve_voltage_v: u_v, ..Default::default() })
+    }
+
+    #[test]
+    fn a_tick_is_sample_first_segment_then_the_command_and_the_state_goes_out_after_the_sample() {
+        let (s, mut clock, mut task) = (settings(Mode::Lockstep, 3), FakeClock::at(1_000), Recorder::default());
+        let mut ports = MemoryPorts::new(|x: &SensorSample| Reply::at_once(x.tick as f64));
+        let out = run(&s, &mut ports, &mut clock, &mut task);
+        assert_eq!(out, Outcome { reason: EndReason::Completed, ticks: 3, misses: 0, logger_lost: false });
+        use Call::*;
+        #[rustfmt::skip]
+        let expected = vec![
+            Sample(0), FirstSegment, Complete(cmd(0, 0.0)),
+            Sample(1), FirstSegment, Complete(cmd(1, 1.0)),
+            Sample(2), FirstSegment, Complete(cmd(2, 2.0)),
+            Shutdown,
+        ];
+        assert_eq!(task.calls(), expected);
+        let kinds: Vec<String> = ports
+            .sent
+            .iter()
+            .map(|s| match s {
+                Sent::Status(st) => format!("{:?}", st.phase().unwrap()),
+                Sent::Sensor(x) => format!("sensor {}", x.tick),
+                Sent::Tick(st, tm) => format!("tick {} {}", st.tick, tm.tick),
+            })
+            .collect();
+        let expected = ["Running", "sensor 0", "tick 0 0", "sensor 1", "tick 1 1", "sensor 2", "tick 2 2", "Finished"];
+        assert_eq!(kinds, expected);
+        let fin = ports.finished().unwrap();
+        assert_eq!((fin.ticks, fin.deadline_misses, fin.valve_voltage_v), (3, 0, 0.0));
+        assert_eq!(EndReason::from_wire(fin.reason), Some(EndReason::Completed));
+        // lockstep: no pre-roll, and the trajectory woken only at half its lead
+        assert_eq!(ports.preroll_slots, 0);
+        assert_eq!(ports.woken.iter().filter(|w| w.trajectory).count(), 1);
+    }
+
+    #[test]
+    fn a_command_from_the_future_is_invalid_input_and_ends_the_run() {
+        let (s, mut clock, mut task) = (settings(Mode::Lockstep, 10), FakeClock::at(0), Recorder::default());
+        let mut ports = MemoryPorts::new(
+            |x: &SensorSample| if x.tick == 1 { Reply::FromTheFuture(5) } else { Reply::at_once(0.5) },
+        );
+        let out = run(&s, &mut ports, &mut clock, &mut task);
+        assert_eq!(task.completed(), vec![cmd(0, 0.5), Arrival::Invalid(FaultDetail::CommandFromTheFuture)]);
+        assert_eq!((out.reason, out.ticks), (EndReason::InvalidInput, 2));
+        assert_eq!(ports.end_reason(), Some(EndReason::InvalidInput));
+        assert_eq!(ports.states()[1].fault_detail, FaultDetail::CommandFromTheFuture as u32);
+    }
+
+    #[test]
+    fn in_real_time_a_command_after_t_k_plus_tau_is_a_miss_judged_at_the_deadline() {
+        let (s, mut clock, mut task) = (settings(Mode::Realtime, 4), FakeClock::at(0), Recorder::default());
+        let mut ports = MemoryPorts::new(|x: &SensorSample| Reply::Command {
+            u_v: 1.0,
+            after_ns: if x.tick == 2 { TAU_NS + 1 } else { TAU_NS - 1 },
+        });
+        let out = run(&s, &mut ports, &mut clock, &mut task);
+        assert_eq!(
+            task.completed(),
+            vec![cmd(0, 1.0), cmd(1, 1.0), Arrival::Missed { plant_late: false }, cmd(3, 1.0)]
+        );
+        assert_eq!((out.reason, out.ticks, out.misses), (EndReason::Completed, 4, 1));
+        // paced on the real schedule: t_k = t0 + k·T, sample k sent at t_k, the command
+        // taken τ_io − 1 ns later, the late one given up at t_k + τ_io exactly
+        let t0 = s.timing.start_delay_ms as u64 * 1_000_000;
+        for (k, tm) in ports.telemetry().iter().enumerate() {
+            let t_k = t0 + k as u64 * T_NS;
+            assert_eq!((tm.deadline_mono_ns, tm.wake_mono_ns), (t_k, t_k), "tick {k}");
+            if k == 2 {
+                assert_eq!((tm.peer_mono_ns, tm.done_mono_ns), (0, t_k + TAU_NS));
+            } else {
+                assert_eq!(tm.peer_mono_ns, t_k + TAU_NS - 1, "tick {k}");
+            }
+        }
+        // the pre-roll filled the start delay with empty slots, each with a rehearsal
+        let slots = (t0 / T_NS) - 1;
+        assert_eq!(ports.preroll_slots, slots);
+        assert_eq!(task.calls().iter().filter(|c| **c == Call::Rehearse).count() as u64, slots);
+    }
+
+    #[test]
+    fn a_sample_sent_after_the_deadline_makes_the_miss_the_plants_own() {
+        // the timer wakes the loop τ_io + 20 µs late: t_k + τ_io has passed before sample k
+        let (s, mut task) = (settings(Mode::Realtime, 3), Recorder::default());
+        let mut clock = FakeClock::at(0).with_lateness(TAU_NS + 20_000);
+        let mut ports = MemoryPorts::new(|_: &SensorSample| Reply::Command { u_v: 1.0, after_ns: 5_000 });
+        let out = run(&s, &mut ports, &mut clock, &mut task);
+        assert_eq!(task.completed(), vec![Arrival::Missed { plant_late: true }; 3]);
+        assert_eq!((out.reason, out.misses), (EndReason::Completed, 3));
+        assert!(ports.states().iter().all(|st| st.status & plant_status::PLANT_LATE != 0));
+    }
+
+    #[test]
+    fn in_lockstep_a_silent_controller_is_missed_after_the_watchdog() {
+        let (s, mut clock) = (settings(Mode::Lockstep, 10), FakeClock::at(0));
+        let mut task = Recorder { end_on_miss: true, ..Default::default() };
+        let mut ports =
+            MemoryPorts::new(|x: &SensorSample| if x.tick == 4 { Reply::Silent } else { Reply::at_once(0.0) });
+        let out = run(&s, &mut ports, &mut clock, &mut task);
+        assert_eq!(task.completed()[4], Arrival::Missed { plant_late: false });
+        assert_eq!((out.reason, out.ticks), (EndReason::DeadPeer, 5));
+        // the watchdog ran out: the clock moved by exactly timing.watchdog_ms
+        assert_eq!(ports.telemetry()[4].done_mono_ns, s.timing.watchdog_ms as u64 * 1_000_000);
+    }
+
+    #[test]
+    fn a_given_up_subscriber_overrides_the_command() {
+        for (who, detail) in
+            [(ServiceId::Logger, FaultDetail::LoggerSilent), (ServiceId::Trajectory, FaultDetail::DeadPeer)]
+        {
+            let (s, mut clock, mut task) = (settings(Mode::Lockstep, 10), FakeClock::at(0), Recorder::default());
+            let mut ports = MemoryPorts::new(|_: &SensorSample| Reply::at_once(2.0));
+            ports.give_up = Some((3, who, Liveness::Stopped));
+            let out = run(&s, &mut ports, &mut clock, &mut task);
+            let done = task.completed();
+            assert_eq!(done.len(), 4, "{who:?}");
+            assert_eq!(done[3], Arrival::PeerLost(detail), "{who:?}: whatever command 3 was");
+            assert_eq!((out.reason, out.ticks), (EndReason::DeadPeer, 4));
+            assert_eq!(out.logger_lost, who == ServiceId::Logger, "nobody waits for a lost logger to drain");
+        }
+    }
+
+    #[test]
+    fn a_logger_silent_for_stall_ms_is_lost_at_the_tick_the_limit_is_reached() {
+        let (s, mut clock, mut task) = (settings(Mode::Realtime, 1000), FakeClock::at(0), Recorder::default());
+        let mut ports = MemoryPorts::new(|_: &SensorSample| Reply::at_once(0.0));
+        ports.logger_speaks_until = Some(10);
+        let out = run(&s, &mut ports, &mut clock, &mut task);
+        // last heard at t_9; 200 ms = 400 periods later, at tick 409, it is lost
+        assert_eq!((out.reason, out.ticks, out.logger_lost), (EndReason::DeadPeer, 410, true));
+        assert_eq!(task.completed()[409], Arrival::PeerLost(FaultDetail::LoggerSilent));
+        assert!(task.completed()[..409].iter().all(|a| matches!(a, Arrival::Command(_))));
+    }
+
+    #[test]
+    fn a_tick_without_a_reading_sends_nothing_and_is_the_plants_miss() {
+        let (s, mut clock) = (settings(Mode::Lockstep, 3), FakeClock::at(0));
+        let mut task = Recorder { no_reading: vec![1], ..Default::default() };
+        let mut ports = MemoryPorts::new(|_: &SensorSample| Reply::at_once(1.0));
+        run(&s, &mut ports, &mut clock, &mut task);
+        use Call::*;
+        #[rustfmt::skip]
+        let expected = vec![
+            Sample(0), FirstSegment, Complete(cmd(0, 1.0)),
+            Sample(1), FirstSegment, Complete(Arrival::Missed { plant_late: true }),
+            Sample(2), FirstSegment, Complete(cmd(2, 1.0)),
+            Shutdown,
+        ];
+        assert_eq!(task.calls(), expected);
+        let sensors: Vec<u64> =
+            ports.sent.iter().filter_map(|s| if let Sent::Sensor(x) = s { Some(x.tick) } else { None }).collect();
+        assert_eq!(sensors, [0, 2], "no sample for tick 1, and no wait for its command");
+        assert_eq!(ports.states().len(), 3, "the tick is still completed and recorded");
+    }
+
+    #[test]
+    fn a_stop_signal_ends_the_run_interrupted_and_the_tick_it_came_in_is_not_counted() {
+        let (s, mut clock, mut task) = (settings(Mode::Lockstep, 10), FakeClock::at(0), Recorder::default());
+        let mut ports =
+            MemoryPorts::new(|x: &SensorSample| if x.tick == 2 { Reply::Stop } else { Reply::at_once(1.0) });
+        let out = run(&s, &mut ports, &mut clock, &mut task);
+        assert_eq!((out.reason, out.ticks), (EndReason::Interrupted, 2));
+        assert_eq!(task.calls().last(), Some(&Call::Shutdown));
+        assert_eq!(task.completed().len(), 2);
+        let fin = ports.finished().unwrap();
+        assert_eq!((fin.ticks, fin.phase()), (2, Some(RunPhase::Finished)));
+        // a stop seen between ticks: the next one does not start
+        let (mut clock, mut task) = (FakeClock::at(0), Recorder::default());
+        let mut ports = MemoryPorts::new(|_: &SensorSample| Reply::at_once(1.0));
+        ports.stop_before = Some(3);
+        let out = run(&s, &mut ports, &mut clock, &mut task);
+        assert_eq!((out.reason, out.ticks), (EndReason::Interrupted, 3));
+        assert!(!task.calls().contains(&Call::Sample(3)));
+    }
+}

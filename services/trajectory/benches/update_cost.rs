@@ -26,7 +26,7 @@ fn point_to_point(dwell_s: f64, smoothing_s: f64) -> TrajectoryParams {
 fn ns_per_sample(p: &TrajectoryParams, n: u64, rounds: usize) -> f64 {
     (0..rounds)
         .map(|_| {
-            let mut g = Generator::new(&p, T, &BOUNDS);
+            let mut g = Generator::new(p, T, &BOUNDS);
             let t0 = Instant::now();
             let mut acc = 0.0;
             for k in 0..n {

@@ -1,0 +1,192 @@
+//! In-memory ports for the clock owner's loop: the controller's side is a script (what it
+//! does about each command), the logger's side a schedule of signs of life, and everything
+//! the loop sends is logged in order. With `hil_runtime::FakeClock` they run the loop's
+//! real code — [`crate::OwnerLoop`] — without a process, the same way every time: the loop's
+//! rules are unit-tested on them (here and in `hil-plant`, with the plant's own cycle).
+//!
+//! The log grows with the run: these ports are for tests and short scripted runs, not for
+//! the allocation-free in-process loop (`hil-sim` has its own ports).
+use hil_interfaces::{Command, EndReason, PlantState, RunPhase, RunStatus, SensorSample, ServiceId, Telemetry};
+use hil_runtime::Clock;
+
+use crate::{Awaited, CommandWait, Error, Followers, Liveness, OwnerPorts};
+
+/// What the controller's side does about command k.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Reply {
+    /// Command k with this voltage, `after_ns` after sample k was sent. Later than the
+    /// deadline (real time) or the watchdog (lockstep), it is a miss.
+    Command {
+        /// The valve voltage.
+        u_v: f64,
+        /// Its latency.
+        after_ns: u64,
+    },
+    /// No command k.
+    Silent,
+    /// A command for this later tick instead (not the contract).
+    FromTheFuture(u64),
+    /// A stop signal comes while the loop waits.
+    Stop,
+}
+
+impl Reply {
+    /// Command k with `u_v`, at once.
+    pub const fn at_once(u_v: f64) -> Self {
+        Reply::Command { u_v, after_ns: 0 }
+    }
+}
+
+/// What the loop sent, in order.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Sent {
+    /// A run status (RUNNING, FINISHED).
+    Status(RunStatus),
+    /// Sensor sample k.
+    Sensor(SensorSample),
+    /// The state of a completed tick, then its telemetry.
+    Tick(PlantState, Telemetry),
+}
+
+/// In-memory [`OwnerPorts`] (see the module). `R` decides the reply to each sample.
+pub struct MemoryPorts<R: FnMut(&SensorSample) -> Reply> {
+    reply: R,
+    /// Everything sent, in order.
+    pub sent: Vec<Sent>,
+    /// The followers' wake-ups, one entry per tick.
+    pub woken: Vec<Followers>,
+    /// Pre-roll slots opened.
+    pub preroll_slots: u64,
+    /// From this tick on, a stalled lossless send has given this subscriber up (lockstep).
+    pub give_up: Option<(u64, ServiceId, Liveness)>,
+    /// Real time: the logger is watched, and gives a sign of life before every tick below
+    /// this one (`None`: not watched).
+    pub logger_speaks_until: Option<u64>,
+    /// A stop signal is seen before this tick.
+    pub stop_before: Option<u64>,
+    stopped: bool,
+    tick: u64,
+}
+
+impl<R: FnMut(&SensorSample) -> Reply> MemoryPorts<R> {
+    /// Ports whose controller answers each sample with `reply(sample)`.
+    pub fn new(reply: R) -> Self {
+        Self {
+            reply,
+            sent: Vec::new(),
+            woken: Vec::new(),
+            preroll_slots: 0,
+            give_up: None,
+            logger_speaks_until: None,
+            stop_before: None,
+            stopped: false,
+            tick: 0,
+        }
+    }
+
+    /// The states of the completed ticks, in order.
+    pub fn states(&self) -> Vec<PlantState> {
+        self.sent.iter().filter_map(|s| if let Sent::Tick(st, _) = s { Some(*st) } else { None }).collect()
+    }
+
+    /// The telemetry of the completed ticks, in order.
+    pub fn telemetry(&self) -> Vec<Telemetry> {
+        self.sent.iter().filter_map(|s| if let Sent::Tick(_, t) = s { Some(*t) } else { None }).collect()
+    }
+
+    /// The FINISHED announcement, if the run got there.
+    pub fn finished(&self) -> Option<RunStatus> {
+        self.sent.iter().rev().find_map(|s| match s {
+            Sent::Status(st) if st.phase() == Some(RunPhase::Finished) => Some(*st),
+            _ => None,
+        })
+    }
+
+    /// The reason of the FINISHED announcement.
+    pub fn end_reason(&self) -> Option<EndReason> {
+        self.finished().and_then(|st| EndReason::from_wire(st.reason))
+    }
+}
+
+impl<R: FnMut(&SensorSample) -> Reply> OwnerPorts for MemoryPorts<R> {
+    fn send_sensor(&mut self, sample: SensorSample) -> Result<(), Error> {
+        self.tick = sample.tick;
+        self.sent.push(Sent::Sensor(sample));
+        Ok(())
+    }
+
+    fn await_command<C: Clock>(&mut self, k: u64, wait: CommandWait, clock: &mut C) -> Result<Awaited, Error> {
+        let Some(Sent::Sensor(sample)) = self.sent.last().copied() else {
+            return Ok(Awaited::Missed);
+        };
+        let now = clock.now_ns();
+        // how long the loop would wait before it calls the command missing
+        let limit = match wait {
+            CommandWait::Until { due_ns } => due_ns.saturating_sub(now),
+            CommandWait::Watchdog { watchdog_ns } => watchdog_ns,
+        };
+        Ok(match (self.reply)(&sample) {
+            Reply::Command { u_v, after_ns } if after_ns <= limit => {
+                clock.spin_until_ns(now + after_ns);
+                let command = Command { tick: k, valve_voltage_v: u_v, ..Default::default() };
+                Awaited::Command { command, received_ns: now + after_ns }
+            }
+            Reply::Command { .. } | Reply::Silent => {
+                clock.spin_until_ns(now + limit);
+                Awaited::Missed
+            }
+            Reply::FromTheFuture(tick) => Awaited::FromTheFuture(tick),
+            Reply::Stop => {
+                self.stopped = true;
+                Awaited::Interrupted
+            }
+        })
+    }
+
+    fn wake_followers(&mut self, due: Followers) {
+        self.woken.push(due);
+    }
+
+    fn given_up(&self) -> Option<(ServiceId, Liveness)> {
+        self.give_up.filter(|(from, ..)| self.tick >= *from).map(|(_, who, how)| (who, how))
+    }
+
+    fn logger_heard(&mut self) -> Result<Option<bool>, Error> {
+        Ok(self.logger_speaks_until.map(|until| self.tick < until))
+    }
+
+    fn send_tick<C: Clock>(
+        &mut self,
+        state: &PlantState,
+        mut telemetry: Telemetry,
+        clock: &mut C,
+    ) -> Result<(), Error> {
+        telemetry.done_mono_ns = clock.now_ns();
+        self.sent.push(Sent::Tick(*state, telemetry));
+        Ok(())
+    }
+
+    fn announce(&mut self, status: &RunStatus) -> Result<(), Error> {
+        self.sent.push(Sent::Status(*status));
+        Ok(())
+    }
+
+    fn stopping(&self) -> bool {
+        self.stopped || self.stop_before.is_some_and(|k| self.next_tick() >= k)
+    }
+
+    fn preroll_wake(&mut self) {
+        self.preroll_slots += 1;
+    }
+}
+
+impl<R: FnMut(&SensorSample) -> Reply> MemoryPorts<R> {
+    /// The tick the loop is about to start: one past the last completed.
+    fn next_tick(&self) -> u64 {
+        self.sent
+            .iter()
+            .rev()
+            .find_map(|s| if let Sent::Tick(st, _) = s { Some(st.tick + 1) } else { None })
+            .unwrap_or(0)
+    }
+}

@@ -306,53 +306,6 @@ impl Barrier {
     }
 }
 
-/// The run's lifecycle as the plant announces it on `hil/run_status`.
-pub struct RunWatch {
-    inbox: Inbox<RunStatus>,
-    /// The RUNNING announcement, once seen.
-    pub running: Option<RunStatus>,
-    /// The FINISHED announcement, once seen.
-    pub finished: Option<RunStatus>,
-    /// The plant's process id, from its [`Ready`] (for the liveness probe of a silence).
-    pub plant_pid: Option<u32>,
-    ready: Inbox<Ready>,
-}
-
-impl RunWatch {
-    /// Subscribes (with history: a late joiner sees the current phase).
-    pub fn new(domain: &Domain) -> Result<Self, Error> {
-        Ok(Self {
-            inbox: domain.subscriber(&topic::RUN_STATUS, 4)?,
-            running: None,
-            finished: None,
-            plant_pid: None,
-            ready: domain.subscriber(&topic::READY, 4)?,
-        })
-    }
-
-    /// Takes new announcements (every service's pid into `table`); `true` when RUNNING was
-    /// seen for the first time.
-    pub fn poll(&mut self, table: &PeerTable) -> Result<bool, Error> {
-        let was_running = self.running.is_some();
-        let pid = &mut self.plant_pid;
-        self.ready.drain(|r| {
-            if let Some(s) = ServiceId::from_wire(r.service) {
-                table.set(s, r.pid);
-            }
-            if r.service == ServiceId::Plant as u32 {
-                *pid = Some(r.pid);
-            }
-        })?;
-        let (running, finished) = (&mut self.running, &mut self.finished);
-        self.inbox.drain(|st| match st.phase() {
-            Some(RunPhase::Running) => *running = Some(st),
-            Some(RunPhase::Finished) => *finished = Some(st),
-            None => {}
-        })?;
-        Ok(!was_running && self.running.is_some())
-    }
-}
-
 /// The state of process `pid` on this host, from `/proc/<pid>/stat` (iceoryx2 runs on one
 /// host, so the plant's pid from its [`Ready`] is ours to look up).
 pub fn process_liveness(pid: u32) -> Liveness {

@@ -1,15 +1,56 @@
-//! The loop of a service woken by others (controller, trajectory, logger): wait, drain the
-//! run status, warm the ports on RUNNING, hand the wake-up to the task, and end on FINISHED,
-//! on a stop signal, on a start-up time-out (naming the peer) or when the plant falls silent.
+//! The loop of a service woken by others (controller, trajectory, logger), written once:
+//! wait, take the run's announcements, warm the ports on RUNNING, hand the wake-up to the
+//! task, and end on FINISHED, on a stop signal, on a start-up time-out (naming the peer) or
+//! when the plant falls silent. [`WokenLoop`] is generic over its ports ([`WokenPorts`]:
+//! the iceoryx2 listener and subscriptions of a run, [`run_woken`]; in-memory ones in the
+//! tests) and its clock, so its rules are unit-tested without a process.
 use std::time::Duration;
 
 use hil_interfaces::*;
-use hil_runtime::monotonic_ns;
+use hil_runtime::{Clock, MonotonicClock};
 
 use crate::{
-    lockstep_silence_is_death, process_liveness, silence_is_death, Error, Liveness, Mode, Node, PlantSilence, RunWatch,
-    Spinner,
+    lockstep_silence_is_death, process_liveness, silence_is_death, Error, Liveness, Mode, Node, PeerTable,
+    PlantSilence, RunSettings, Spinner,
 };
+
+/// The run's lifecycle as the plant announced it on `hil/run_status`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RunWatch {
+    /// The RUNNING announcement, once seen.
+    pub running: Option<RunStatus>,
+    /// The FINISHED announcement, once seen.
+    pub finished: Option<RunStatus>,
+    /// The plant's process id, from its [`Ready`] (for the liveness probe of a silence).
+    pub plant_pid: Option<u32>,
+}
+
+impl RunWatch {
+    /// Takes one announcement of the plant's.
+    pub fn take(&mut self, st: RunStatus) {
+        match st.phase() {
+            Some(RunPhase::Running) => self.running = Some(st),
+            Some(RunPhase::Finished) => self.finished = Some(st),
+            None => {}
+        }
+    }
+}
+
+/// What the loop of a woken service needs from the rest of the run.
+pub trait WokenPorts {
+    /// Blocks until a wake-up comes, at most `timeout`.
+    fn wait(&mut self, timeout: Duration) -> Wakes;
+    /// The wake-ups pending now, without blocking.
+    fn poll(&mut self) -> Wakes;
+    /// Takes the plant's new announcements into `run` (and every service's pid).
+    fn update(&mut self, run: &mut RunWatch) -> Result<(), Error>;
+    /// Before RUNNING: keeps this service's Ready reaching a plant that starts later.
+    fn refresh_ready(&mut self) {}
+    /// Whether SIGINT or SIGTERM asked the process to stop.
+    fn stopping(&self) -> bool;
+    /// The state of the plant's process, asked once its silence has reached the limit.
+    fn plant_liveness(&self, run: &RunWatch) -> Liveness;
+}
 
 /// How a woken service waits for its next wake-up.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -94,124 +135,412 @@ pub trait Woken {
     }
 }
 
-/// The loop of a woken service. Call it once the task's ports exist: it subscribes to the
-/// run status, announces [`Ready`], and runs until the task is done. Before RUNNING it
-/// gives up after `timing.startup_timeout_ms` naming the plant; once running, a plant that
-/// gives no sign of life (a tick or a pre-roll slot) for `timing.plant_silence_ms` in real
-/// time, `timing.watchdog_ms` + 0.5 s in lockstep, is dead (killed, or stopped); a
-/// wake-up of this service's own that came late by half that limit (a host stall) restarts
-/// the count instead ([`PlantSilence`]).
-pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Result<Ended, Error> {
-    let mut run = RunWatch::new(&node.domain)?;
-    node.ready()?;
-    let t = &node.settings.timing;
-    let silence_ns = match node.settings.mode {
-        Mode::Realtime => t.plant_silence_ms as u64 * 1_000_000,
-        // the plant itself waits up to the watchdog for a command: give it the time to
-        // name a dead controller before the others take the silence for the plant's death
-        Mode::Lockstep => (t.watchdog_ms as u64 + 500) * 1_000_000,
-    };
-    let started = monotonic_ns();
-    let mut silence = PlantSilence::new(silence_ns, started);
-    // blocked no longer than the judge needs to tell its own stall from the plant's silence
-    let poll = task.poll_interval().min(Duration::from_nanos(silence.poll_ns()));
-    // spinning: the wake-ups that came with a sample are read after the sample is answered,
-    // off the loop's critical path (each read is a system call), and count for the next turn
-    let mut deferred = Wakes::default();
-    loop {
-        // a sample answered straight out of the spin: the wake-ups are read afterwards
-        let mut answered_from_spin = false;
-        let mut wakes = match task.wait_plan(&run) {
+/// The loop of a woken service (see the module): set-up ([`WokenLoop::new`]), then one turn
+/// per wake-up ([`WokenLoop::turn`]) until the task is done or the run is over for it.
+#[derive(Debug, Clone)]
+pub struct WokenLoop {
+    id: ServiceId,
+    mode: Mode,
+    domain: String,
+    startup_timeout_ms: u32,
+    started_ns: u64,
+    silence_ns: u64,
+    silence: PlantSilence,
+    run: RunWatch,
+    /// Spinning: the wake-ups that came with a sample are read after the sample is
+    /// answered, off the loop's critical path (each read is a system call), and count for
+    /// the next turn.
+    deferred: Wakes,
+}
+
+impl WokenLoop {
+    /// The loop of service `id` in domain `domain` of a run with `settings`, started at
+    /// `now_ns`. Before RUNNING it gives up after `timing.startup_timeout_ms` naming the
+    /// plant; once running, a plant that gives no sign of life (a tick or a pre-roll slot)
+    /// for `timing.plant_silence_ms` in real time, `timing.watchdog_ms` + 0.5 s in lockstep,
+    /// is dead (killed, or stopped); a wake-up of this service's own that came late by half
+    /// that limit (a host stall) restarts the count instead ([`PlantSilence`]).
+    pub fn new(id: ServiceId, settings: &RunSettings, domain: &str, now_ns: u64) -> Self {
+        let t = &settings.timing;
+        let silence_ns = match settings.mode {
+            Mode::Realtime => t.plant_silence_ms as u64 * 1_000_000,
+            // the plant itself waits up to the watchdog for a command: give it the time to
+            // name a dead controller before the others take the silence for the plant's death
+            Mode::Lockstep => (t.watchdog_ms as u64 + 500) * 1_000_000,
+        };
+        Self {
+            id,
+            mode: settings.mode,
+            domain: domain.into(),
+            startup_timeout_ms: t.startup_timeout_ms,
+            started_ns: now_ns,
+            silence_ns,
+            silence: PlantSilence::new(silence_ns, now_ns),
+            run: RunWatch::default(),
+            deferred: Wakes::default(),
+        }
+    }
+
+    /// The run as announced so far.
+    pub fn run_watch(&self) -> &RunWatch {
+        &self.run
+    }
+
+    /// Runs turns until the task is done or the plant is dead.
+    pub fn run<P: WokenPorts, C: Clock, T: Woken>(
+        &mut self,
+        ports: &mut P,
+        clock: &mut C,
+        task: &mut T,
+    ) -> Result<Ended, Error> {
+        loop {
+            if let Some(ended) = self.turn(ports, clock, task)? {
+                return Ok(ended);
+            }
+        }
+    }
+
+    /// One turn: wait as the task's plan says, take the announcements, hand the wake-up to
+    /// the task, then judge the time-outs. `Some` when the loop is over.
+    pub fn turn<P: WokenPorts, C: Clock, T: Woken>(
+        &mut self,
+        ports: &mut P,
+        clock: &mut C,
+        task: &mut T,
+    ) -> Result<Option<Ended>, Error> {
+        // blocked no longer than the judge needs to tell its own stall from the plant's silence
+        let poll = task.poll_interval().min(Duration::from_nanos(self.silence.poll_ns()));
+        let (mut wakes, answered_from_spin) = self.wait(ports, clock, task, poll);
+        wakes.merge(std::mem::take(&mut self.deferred));
+        let now = clock.now_ns();
+        let was_running = self.run.running.is_some();
+        ports.update(&mut self.run)?;
+        if !was_running && self.run.running.is_some() {
+            task.warm();
+            self.silence.restart(now);
+        }
+        let heard = wakes.contains(WakeReason::Tick) || wakes.contains(WakeReason::Preroll);
+        let cx = Cx { now_ns: now, wakes, run: &self.run, stopping: ports.stopping() };
+        if task.on_wake(&cx)? == Flow::Done {
+            return Ok(Some(Ended::Done));
+        }
+        let stopping = cx.stopping;
+        if answered_from_spin {
+            self.deferred = ports.poll();
+        }
+        if self.run.running.is_none() && !stopping && now - self.started_ns > self.startup_timeout_ms as u64 * 1_000_000
+        {
+            return Err(Error::Startup {
+                domain: self.domain.clone(),
+                ms: self.startup_timeout_ms,
+                waiting_for: "the plant to announce RUNNING".into(),
+            });
+        }
+        let on = self.run.running.is_some() && self.run.finished.is_none();
+        let Some(silent_ns) = self.silence.judge(now, heard).filter(|_| on) else {
+            return Ok(None);
+        };
+        // past the limit, ask the host: a plant whose process still runs is starved, not dead
+        let l = ports.plant_liveness(&self.run);
+        let dead = match self.mode {
+            Mode::Realtime => silence_is_death(silent_ns, self.silence_ns, l),
+            Mode::Lockstep => lockstep_silence_is_death(silent_ns, self.silence_ns, l),
+        };
+        if !dead {
+            return Ok(None);
+        }
+        let silence_ms = silent_ns / 1_000_000;
+        let why = match l {
+            Liveness::Alive => "its process still runs: hung, or starved of CPU",
+            Liveness::Gone => "its process is gone",
+            Liveness::Stopped => "its process is stopped",
+            Liveness::Unknown => "its process is not known",
+        };
+        tracing::error!("{}: no tick from the plant for {silence_ms} ms ({why}): the plant is dead", self.id.name());
+        Ok(Some(Ended::PlantSilent { silence_ms }))
+    }
+
+    /// Waits for the next wake-up as the task's plan says; `true` with it when a sample was
+    /// found by spinning (its wake-ups are read after the answer).
+    fn wait<P: WokenPorts, C: Clock, T: Woken>(
+        &self,
+        ports: &mut P,
+        clock: &mut C,
+        task: &mut T,
+        poll: Duration,
+    ) -> (Wakes, bool) {
+        let run = &self.run;
+        match task.wait_plan(run) {
             WaitPlan::SpinWindow { open_ns, close_ns } if run.running.is_some() => {
-                let now = monotonic_ns();
+                let now = clock.now_ns();
                 let mut w =
-                    if now < open_ns { waker.wait(Duration::from_nanos(open_ns - now)) } else { Wakes::default() };
-                while !task.sample_waiting() && monotonic_ns() < close_ns {
+                    if now < open_ns { ports.wait(Duration::from_nanos(open_ns - now)) } else { Wakes::default() };
+                while !task.sample_waiting() && clock.now_ns() < close_ns {
                     std::hint::spin_loop();
                 }
-                let p = waker.poll();
-                for r in WakeReason::ALL {
-                    if p.contains(r) {
-                        w.insert(r);
-                    }
-                }
-                w
+                w.merge(ports.poll());
+                (w, false)
             }
             // a wake-up read after the last answer (the run's end, say) is handled first
-            WaitPlan::Poll { .. } if deferred.without(WakeReason::Tick).any() => Wakes::default(),
+            WaitPlan::Poll { .. } if self.deferred.without(WakeReason::Tick).any() => (Wakes::default(), false),
             WaitPlan::Poll { until_ns } if run.running.is_some() => {
                 let mut spinner = Spinner::default();
                 loop {
                     if task.sample_waiting() {
-                        answered_from_spin = true;
                         let mut w = Wakes::default();
                         w.insert(WakeReason::Tick);
-                        break w;
+                        return (w, true);
                     }
                     if !spinner.pause() {
                         continue;
                     }
-                    let w = waker.poll();
-                    if w.any() || node.stopping() {
-                        break w;
+                    let w = ports.poll();
+                    if w.any() || ports.stopping() {
+                        return (w, false);
                     }
-                    if monotonic_ns() >= until_ns {
+                    if clock.now_ns() >= until_ns {
                         // nothing within the spin: block as usual
-                        break waker.wait(poll);
+                        return (ports.wait(poll), false);
                     }
                 }
             }
             // before RUNNING: keep the Ready announcement reaching a plant that starts later
             _ if run.running.is_none() => {
-                node.refresh_ready();
-                waker.wait(Duration::from_millis(2))
+                ports.refresh_ready();
+                (ports.wait(Duration::from_millis(2)), false)
             }
-            _ => waker.wait(poll),
-        };
-        wakes.merge(std::mem::take(&mut deferred));
-        let now = monotonic_ns();
-        if run.poll(&node.peers)? {
-            task.warm();
-            silence.restart(now);
+            _ => (ports.wait(poll), false),
         }
-        let heard = wakes.contains(WakeReason::Tick) || wakes.contains(WakeReason::Preroll);
-        let cx = Cx { now_ns: now, wakes, run: &run, stopping: node.stopping() };
-        let flow = task.on_wake(&cx)?;
-        if flow == Flow::Done {
-            return Ok(Ended::Done);
+    }
+}
+
+/// A woken service's iceoryx2 ports: its listener, and its subscriptions to the run status
+/// and the Ready announcements.
+struct IpcWoken<'a> {
+    node: &'a Node,
+    waker: &'a Waker,
+    status: Inbox<RunStatus>,
+    ready: Inbox<Ready>,
+}
+
+impl WokenPorts for IpcWoken<'_> {
+    fn wait(&mut self, timeout: Duration) -> Wakes {
+        self.waker.wait(timeout)
+    }
+    fn poll(&mut self) -> Wakes {
+        self.waker.poll()
+    }
+    fn update(&mut self, run: &mut RunWatch) -> Result<(), Error> {
+        take_ready(&self.ready, &self.node.peers, run)?;
+        self.status.drain(|st| run.take(st))?;
+        Ok(())
+    }
+    fn refresh_ready(&mut self) {
+        self.node.refresh_ready()
+    }
+    fn stopping(&self) -> bool {
+        self.node.stopping()
+    }
+    fn plant_liveness(&self, run: &RunWatch) -> Liveness {
+        run.plant_pid.map_or(Liveness::Unknown, process_liveness)
+    }
+}
+
+/// Takes new Ready announcements: every service's pid into `table`, the plant's into `run`.
+fn take_ready(ready: &Inbox<Ready>, table: &PeerTable, run: &mut RunWatch) -> Result<(), Error> {
+    ready.drain(|r| {
+        if let Some(s) = ServiceId::from_wire(r.service) {
+            table.set(s, r.pid);
         }
-        if answered_from_spin {
-            deferred = waker.poll();
+        if r.service == ServiceId::Plant as u32 {
+            run.plant_pid = Some(r.pid);
         }
-        if run.running.is_none() && !cx.stopping && now - started > node.startup_timeout_ns() {
-            return Err(Error::Startup {
-                domain: node.domain.name().into(),
-                ms: t.startup_timeout_ms,
-                waiting_for: "the plant to announce RUNNING".into(),
-            });
+    })?;
+    Ok(())
+}
+
+/// The loop of a woken service in its process. Call it once the task's ports exist: it
+/// subscribes to the run status (with history: a late joiner sees the current phase),
+/// announces [`Ready`], and runs [`WokenLoop`] until the task is done.
+pub fn run_woken<T: Woken>(node: &mut Node, waker: &Waker, task: &mut T) -> Result<Ended, Error> {
+    let status = node.domain.subscriber(&topic::RUN_STATUS, 4)?;
+    let ready = node.domain.subscriber(&topic::READY, 4)?;
+    node.ready()?;
+    let mut clock = MonotonicClock;
+    let mut woken = WokenLoop::new(node.id, &node.settings, node.domain.name(), clock.now_ns());
+    let mut ports = IpcWoken { node, waker, status, ready };
+    woken.run(&mut ports, &mut clock, task)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::cell::Cell;
+    use std::rc::Rc;
+
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    /// A fake clock the ports share: a wait lets its whole time-out pass.
+    #[derive(Clone, Default)]
+    struct Shared(Rc<Cell<u64>>);
+
+    impl Clock for Shared {
+        fn now_ns(&mut self) -> u64 {
+            self.0.get()
         }
-        let silent = silence.judge(now, heard).filter(|_| run.running.is_some() && run.finished.is_none());
-        // past the limit, ask the host: a plant whose process still runs is starved, not dead
-        let liveness = silent.map(|_| run.plant_pid.map_or(Liveness::Unknown, process_liveness));
-        if let (Some(silent_ns), Some(l)) = (silent, liveness) {
-            let dead = match node.settings.mode {
-                Mode::Realtime => silence_is_death(silent_ns, silence_ns, l),
-                Mode::Lockstep => lockstep_silence_is_death(silent_ns, silence_ns, l),
-            };
-            if dead {
-                let silence_ms = silent_ns / 1_000_000;
-                let why = match l {
-                    Liveness::Alive => "its process still runs: hung, or starved of CPU",
-                    Liveness::Gone => "its process is gone",
-                    Liveness::Stopped => "its process is stopped",
-                    Liveness::Unknown => "its process is not known",
-                };
-                tracing::error!(
-                    "{}: no tick from the plant for {silence_ms} ms ({why}): the plant is dead",
-                    node.id.name()
-                );
-                return Ok(Ended::PlantSilent { silence_ms });
+        fn sleep_until_ns(&mut self, d: u64) {
+            self.0.set(self.0.get().max(d));
+        }
+    }
+
+    /// In-memory ports: the plant announces RUNNING at `running_at`, ticks every 0.5 ms
+    /// until `ticks_until`, announces FINISHED at `finished_at`; its process is `plant`.
+    struct Script {
+        clock: Shared,
+        running_at: Option<u64>,
+        ticks_until: u64,
+        finished_at: Option<u64>,
+        plant: Liveness,
+    }
+
+    impl Script {
+        fn ticking(clock: &Shared, until_ns: u64) -> Self {
+            Script {
+                clock: clock.clone(),
+                running_at: Some(0),
+                ticks_until: until_ns,
+                finished_at: None,
+                plant: Liveness::Gone,
             }
         }
+    }
+
+    impl WokenPorts for Script {
+        fn wait(&mut self, timeout: Duration) -> Wakes {
+            let now = self.clock.0.get();
+            let mut w = Wakes::default();
+            if now < self.ticks_until {
+                // the next tick comes within the period
+                self.clock.0.set(now + (500_000u64).min(timeout.as_nanos() as u64));
+                w.insert(WakeReason::Tick);
+            } else {
+                self.clock.0.set(now + timeout.as_nanos() as u64);
+            }
+            w
+        }
+        fn poll(&mut self) -> Wakes {
+            Wakes::default()
+        }
+        fn update(&mut self, run: &mut RunWatch) -> Result<(), Error> {
+            let now = self.clock.0.get();
+            let status = |phase: RunPhase| RunStatus { phase: phase as u32, ..Default::default() };
+            if self.running_at.is_some_and(|t| now >= t) && run.running.is_none() {
+                run.take(status(RunPhase::Running));
+                run.plant_pid = Some(1);
+            }
+            if self.finished_at.is_some_and(|t| now >= t) {
+                run.take(status(RunPhase::Finished));
+            }
+            Ok(())
+        }
+        fn stopping(&self) -> bool {
+            false
+        }
+        fn plant_liveness(&self, _: &RunWatch) -> Liveness {
+            self.plant
+        }
+    }
+
+    /// A task that counts its wake-ups and leaves on FINISHED.
+    #[derive(Default)]
+    struct Counter {
+        warmed: Cell<u32>,
+        ticks: u32,
+    }
+
+    impl Woken for Counter {
+        fn warm(&self) {
+            self.warmed.set(self.warmed.get() + 1);
+        }
+        fn on_wake(&mut self, cx: &Cx) -> Result<Flow, Error> {
+            self.ticks += cx.wakes.contains(WakeReason::Tick) as u32;
+            Ok(if cx.run.finished.is_some() { Flow::Done } else { Flow::Continue })
+        }
+    }
+
+    fn settings(mode: Mode) -> RunSettings {
+        let mut s = RunSettings { mode, ..Default::default() };
+        s.timing.plant_silence_ms = 50;
+        s.timing.watchdog_ms = 2000;
+        s.timing.startup_timeout_ms = 1000;
+        s
+    }
+
+    fn run(s: &RunSettings, ports: &mut Script, task: &mut Counter) -> Result<Ended, Error> {
+        let mut clock = ports.clock.clone();
+        WokenLoop::new(ServiceId::Controller, s, "test", clock.now_ns()).run(ports, &mut clock, task)
+    }
+
+    #[test]
+    fn finished_is_handed_to_the_task_and_ends_the_loop() {
+        let clock = Shared::default();
+        let mut ports = Script { finished_at: Some(20 * MS), ..Script::ticking(&clock, 20 * MS) };
+        let mut task = Counter::default();
+        assert_eq!(run(&settings(Mode::Realtime), &mut ports, &mut task).unwrap(), Ended::Done);
+        assert_eq!(task.ticks, 40, "one wake-up per tick of the 20 ms");
+        assert_eq!(task.warmed.get(), 1, "the ports are warmed once, on RUNNING");
+        assert_eq!(clock.0.get(), 20 * MS);
+    }
+
+    #[test]
+    fn a_plant_whose_process_is_gone_is_dead_one_silence_limit_after_its_last_tick() {
+        let clock = Shared::default();
+        let mut ports = Script::ticking(&clock, 10 * MS);
+        let ended = run(&settings(Mode::Realtime), &mut ports, &mut Counter::default()).unwrap();
+        // last tick at 10 ms; blocked a quarter limit (12.5 ms) at a time, the loop judges
+        // at 22.5, 35, 47.5, 60 (silent 50 ms: not past the limit) and 72.5 ms
+        assert_eq!(ended, Ended::PlantSilent { silence_ms: 62 });
+        assert_eq!(clock.0.get(), 72_500_000);
+    }
+
+    #[test]
+    fn a_plant_that_still_runs_is_starved_and_waited_for_twenty_limits() {
+        for (mode, limit_ms) in [(Mode::Realtime, 50), (Mode::Lockstep, 2500)] {
+            let clock = Shared::default();
+            let mut ports = Script { plant: Liveness::Alive, ..Script::ticking(&clock, 10 * MS) };
+            let ended = run(&settings(mode), &mut ports, &mut Counter::default()).unwrap();
+            let Ended::PlantSilent { silence_ms } = ended else { panic!("{ended:?}") };
+            let twenty = 20 * limit_ms;
+            assert!((twenty..=twenty + limit_ms / 4 + 1).contains(&silence_ms), "{mode:?}: {silence_ms} ms");
+        }
+    }
+
+    #[test]
+    fn a_stall_of_the_judge_itself_is_no_evidence() {
+        // the service is woken once after 40 ms (a host stall longer than half the limit):
+        // that wake-up restarts the count instead of judging
+        let clock = Shared::default();
+        let mut ports = Script::ticking(&clock, 0);
+        let s = settings(Mode::Realtime);
+        let mut woken = WokenLoop::new(ServiceId::Logger, &s, "test", 0);
+        let mut task = Counter::default();
+        let mut c = clock.clone();
+        assert_eq!(woken.turn(&mut ports, &mut c, &mut task).unwrap(), None);
+        clock.0.set(clock.0.get() + 40 * MS);
+        assert_eq!(woken.turn(&mut ports, &mut c, &mut task).unwrap(), None, "restarted, not judged");
+        let ended = woken.run(&mut ports, &mut c, &mut task).unwrap();
+        assert!(matches!(ended, Ended::PlantSilent { silence_ms } if silence_ms > 50));
+        assert!(clock.0.get() > 40 * MS + 50 * MS);
+    }
+
+    #[test]
+    fn before_running_the_start_up_time_out_names_the_plant() {
+        let clock = Shared::default();
+        let mut ports = Script { running_at: None, ..Script::ticking(&clock, 0) };
+        let err = run(&settings(Mode::Realtime), &mut ports, &mut Counter::default()).unwrap_err();
+        let Error::Startup { ms, waiting_for, .. } = &err else { panic!("{err}") };
+        assert_eq!((*ms, waiting_for.as_str()), (1000, "the plant to announce RUNNING"));
+        assert!(clock.0.get() > 1000 * MS && clock.0.get() <= 1003 * MS, "{} ns", clock.0.get());
     }
 }

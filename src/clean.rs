@@ -4,6 +4,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use hil_interfaces::cleanup::{remove, scan, DomainResources};
+use hil_runtime::ExitStatus;
 
 /// A domain with no live node and no file touched for this long is stale (a run that is
 /// just starting creates files before its first node is registered).
@@ -60,7 +61,7 @@ pub fn run(a: &Args) -> ExitCode {
         println!("(a dry run: `hil clean --yes` removes the stale domains)");
     }
     if failed {
-        ExitCode::from(1)
+        ExitStatus::Error.into()
     } else {
         ExitCode::SUCCESS
     }

@@ -13,7 +13,7 @@ use hil_scenario::{Mode, Scenario, WaitStrategy};
 use hil_trajectory::TrajectoryParams;
 use serde::Serialize;
 
-use crate::exit::invalid;
+use crate::exit::{invalid, ExitStatus};
 use crate::report::{esc, line_chart, page, read_ticks, Series, TickRow};
 
 /// The `realistic` preset, compiled in so `hil compare` works from any directory.
@@ -339,7 +339,7 @@ pub fn run(
     println!("files: {}, {}", json.display(), html.display());
     if failures > 0 {
         eprintln!("hil: {failures} of {} runs did not complete; see services.log in their folders", work.len());
-        return Ok(ExitCode::from(3));
+        return Ok(ExitStatus::Fault.into());
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -10,7 +10,7 @@ use hil_logger::{Percentiles, Summary};
 use hil_node::ScenarioArgs;
 use hil_scenario::Scenario;
 
-use crate::exit::invalid;
+use crate::exit::{invalid, ExitStatus};
 use crate::supervise::{describe_exit, Failure, Group};
 
 /// How a run went.
@@ -61,7 +61,7 @@ pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, fo
             Err(e) => eprintln!("hil: cannot write report.html: {e}"),
         }
     }
-    Ok(if outcome.ok { ExitCode::SUCCESS } else { ExitCode::from(3) })
+    Ok(if outcome.ok { ExitCode::SUCCESS } else { ExitStatus::Fault.into() })
 }
 
 /// The estimated size of a run's record (`hil_logger::record_size_estimate_bytes`).
@@ -251,7 +251,7 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
                 // a plant that exited by itself (0 or 3) announced FINISHED at 0 V first
                 // (an announcement that fails is exit 1): its last act is known
                 let plant_orderly =
-                    ended.statuses.iter().any(|(n, st)| *n == "plant" && matches!(st.code(), Some(0) | Some(3)));
+                    ended.statuses.iter().any(|(n, st)| *n == "plant" && crate::supervise::orderly(*st));
                 if plant_orderly {
                     summary.final_valve_voltage_v = Some(0.0);
                     if let Ok(text) = serde_json::to_string_pretty(&summary) {

@@ -26,6 +26,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use hil_node::ScenarioArgs;
+use hil_runtime::ExitStatus;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -159,7 +160,7 @@ fn check_gains(args: &ScenarioArgs, delta: Option<Vec<f64>>, all: bool, json: bo
         Some([a, b, c]) if [a, b, c].iter().all(|v| v.is_finite() && **v >= 0.0) => Some([*a, *b, *c]),
         Some(d) => {
             eprintln!("error: --delta: expected three non-negative numbers δ1,δ2,δ3, got {d:?}");
-            return ExitCode::from(2);
+            return ExitStatus::Invalid.into();
         }
         None => None,
     };
@@ -183,7 +184,7 @@ fn check_gains(args: &ScenarioArgs, delta: Option<Vec<f64>>, all: bool, json: bo
     if stable {
         ExitCode::SUCCESS
     } else {
-        ExitCode::from(3)
+        ExitStatus::Fault.into()
     }
 }
 

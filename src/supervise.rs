@@ -55,7 +55,9 @@ pub fn describe(status: ExitStatus) -> String {
 /// logger's own exit code for a full disk.
 pub fn describe_exit(name: &str, status: ExitStatus) -> String {
     match status.code() {
-        Some(c) if name == "logger" && c == i32::from(hil_node::EXIT_DISK_FULL) => {
+        Some(c)
+            if name == "logger" && hil_runtime::ExitStatus::from_code(c) == Some(hil_runtime::ExitStatus::DiskFull) =>
+        {
             format!("could not write its record: disk full (exited with code {c})")
         }
         _ => describe(status),
@@ -64,8 +66,9 @@ pub fn describe_exit(name: &str, status: ExitStatus) -> String {
 
 /// Whether an exit status is a service's own, orderly end (0: clean, 3: it ended the run
 /// for a fault it detected and reported).
-fn orderly(status: ExitStatus) -> bool {
-    matches!(status.code(), Some(0) | Some(3))
+pub fn orderly(status: ExitStatus) -> bool {
+    use hil_runtime::ExitStatus as S;
+    matches!(status.code().and_then(S::from_code), Some(S::Clean | S::Fault))
 }
 
 /// The services of one run.

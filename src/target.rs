@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 use anyhow::anyhow;
 use hil_interfaces::*;
 
-use crate::exit::invalid;
+use crate::exit::{invalid, ExitStatus};
 
 /// Command line of `hil target`.
 #[derive(Debug, Clone, clap::Args)]
@@ -38,7 +38,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         Ok(ExitCode::SUCCESS)
     } else {
         eprintln!("refused: {}", ack.reason());
-        Ok(ExitCode::from(3))
+        Ok(ExitStatus::Fault.into())
     }
 }
 

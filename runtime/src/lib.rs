@@ -2,6 +2,9 @@
 //! (no cumulative drift), optional SCHED_FIFO / CPU pinning / mlockall with one logged
 //! warning when refused, logging and a shutdown flag for SIGINT/SIGTERM.
 
+pub mod exit;
+pub use exit::ExitStatus;
+
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
@@ -233,11 +236,11 @@ pub fn shutdown_flag() -> Arc<AtomicBool> {
 }
 
 /// The exit code of a command: `Ok(code)` as it is; an error is printed as
-/// `error: <context>: …` and gives exit code 1.
+/// `error: <context>: …` and gives [`ExitStatus::Error`].
 pub fn exit_code<E: std::fmt::Display>(context: &str, r: Result<std::process::ExitCode, E>) -> std::process::ExitCode {
     r.unwrap_or_else(|e| {
         eprintln!("error: {context}: {e}");
-        std::process::ExitCode::from(1)
+        ExitStatus::Error.into()
     })
 }
 

@@ -6,14 +6,14 @@
 //! samples. It answers the address the bridge's frames come from.
 //!
 //! Its own watchdog: once started, no frame from the bridge for `plant.device_timeout_ms`
-//! and it drives its valve to 0 V and exits (code 3). A `SAFE` command (the bridge's last
+//! and it drives its valve to 0 V and exits ([`ExitStatus::Fault`], code 3). A `SAFE` command (the bridge's last
 //! frame) puts it at 0 V; it exits 200 ms later, or on SIGTERM/SIGINT/SIGHUP.
 use std::net::{SocketAddr, UdpSocket};
 use std::process::ExitCode;
 
 use hil_interfaces::device::*;
 use hil_plant::{ClockSource, DeviceCore, NetFaultParams};
-use hil_runtime::{monotonic_ns, shutdown_flag, Pacer};
+use hil_runtime::{monotonic_ns, shutdown_flag, ExitStatus, Pacer};
 use hil_scenario::{Mode, Scenario};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -248,7 +248,7 @@ pub fn main(args: Args) -> ExitCode {
         Ok(s) => s,
         Err(e) => {
             eprintln!("error: device: {e}");
-            return ExitCode::from(2);
+            return ExitStatus::Invalid.into();
         }
     };
     let wanted = args.faults(&s);
@@ -256,7 +256,7 @@ pub fn main(args: Args) -> ExitCode {
         Ok(f) => f,
         Err(e) => {
             eprintln!("error: device: {e}");
-            return ExitCode::from(2);
+            return ExitStatus::Invalid.into();
         }
     };
     let listen = args.listen.unwrap_or(s.plant.device.addr);
@@ -264,7 +264,7 @@ pub fn main(args: Args) -> ExitCode {
         Ok(s) => s,
         Err(e) => {
             eprintln!("error: device: cannot listen on {listen} (plant.device.addr): {e}");
-            return ExitCode::from(1);
+            return ExitStatus::Error.into();
         }
     };
     // the emulated device is the plant's physics: it runs where and as the plant would
@@ -283,7 +283,7 @@ pub fn main(args: Args) -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: device: {e}");
-            ExitCode::from(1)
+            ExitStatus::Error.into()
         }
     }
 }
@@ -340,7 +340,7 @@ fn serve(
             tracing::error!(
                 "device: no frame from the bridge for {timeout_ms} ms (plant.device_timeout_ms): valve at 0 V"
             );
-            return Ok(ExitCode::from(3));
+            return Ok(ExitStatus::Fault.into());
         }
         if let Some(to) = bridge {
             out.send_due(sock, to, now);

@@ -4,6 +4,7 @@ use std::path::Path;
 use std::sync::Once;
 
 use hil_logger::Summary;
+use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
 use plotters::prelude::*;
 use serde::Deserialize;
 
@@ -96,9 +97,109 @@ fn register_font() {
     });
 }
 
-/// A line chart as an SVG string.
-pub fn line_chart(title: &str, x_label: &str, y_label: &str, series: &[Series]) -> Result<String, String> {
+/// The size of every figure in pixels.
+const FIGURE_SIZE: (u32, u32) = (900, 340);
+
+/// What drawing a figure can fail with: plotters' error behind the figure's title.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot draw the figure '{title}'")]
+pub struct ChartError {
+    /// The figure's title.
+    pub title: String,
+    /// What plotters reported.
+    #[source]
+    pub source: DrawingAreaErrorKind<std::io::Error>,
+}
+
+impl From<ChartError> for String {
+    fn from(e: ChartError) -> String {
+        format!("{:?}", e.source)
+    }
+}
+
+/// The result of a drawing step of a figure.
+type Drawn = Result<(), DrawingAreaErrorKind<std::io::Error>>;
+
+/// The plotting area of a figure, both axes in f64 (linear or log).
+type Chart<'a, 'b, X, Y> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<X, Y>>;
+
+/// The axis texts of a figure.
+struct Axes<'a> {
+    /// Description of the x axis.
+    x: &'a str,
+    /// Description of the y axis.
+    y: &'a str,
+    /// How the y axis labels its ticks (default: plotters' own).
+    y_labels: Option<&'a dyn Fn(&f64) -> String>,
+}
+
+/// One figure as an SVG string: the frame every figure shares (white background, title,
+/// margins, label areas, light mesh, legend at the upper right) around what `draw` puts on
+/// the plotting area spanned by `x_spec` × `y_spec`.
+fn svg_chart<XS, YS>(
+    title: &str,
+    x_spec: XS,
+    y_spec: YS,
+    axes: Axes<'_>,
+    draw: impl FnOnce(&mut Chart<'_, '_, XS::CoordDescType, YS::CoordDescType>) -> Drawn,
+) -> Result<String, ChartError>
+where
+    XS: AsRangedCoord<Value = f64>,
+    YS: AsRangedCoord<Value = f64>,
+    XS::CoordDescType: ValueFormatter<f64>,
+    YS::CoordDescType: ValueFormatter<f64>,
+{
     register_font();
+    let mut svg = String::new();
+    let drawn = (|| -> Drawn {
+        let root = SVGBackend::with_string(&mut svg, FIGURE_SIZE).into_drawing_area();
+        root.fill(&WHITE)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 17))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(x_spec, y_spec)?;
+        let mut mesh = chart.configure_mesh();
+        mesh.x_desc(axes.x).y_desc(axes.y);
+        if let Some(f) = axes.y_labels {
+            mesh.y_label_formatter(f);
+        }
+        mesh.label_style(("sans-serif", 12)).light_line_style(RGBColor(235, 235, 235)).draw()?;
+        draw(&mut chart)?;
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 12))
+            .draw()?;
+        root.present()
+    })();
+    drawn.map_err(|source| ChartError { title: title.into(), source })?;
+    Ok(svg)
+}
+
+/// Draws `points` as a line of `color` with its legend entry `name`.
+fn draw_line<X, Y>(
+    chart: &mut Chart<'_, '_, X, Y>,
+    name: &str,
+    points: impl IntoIterator<Item = (f64, f64)>,
+    color: RGBColor,
+) -> Drawn
+where
+    X: Ranged<ValueType = f64>,
+    Y: Ranged<ValueType = f64>,
+{
+    chart
+        .draw_series(LineSeries::new(points, color.stroke_width(1)))?
+        .label(name.to_string())
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+    Ok(())
+}
+
+/// A line chart as an SVG string.
+pub fn line_chart(title: &str, x_label: &str, y_label: &str, series: &[Series]) -> Result<String, ChartError> {
     let all = series.iter().flat_map(|s| s.points.iter());
     let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
     for &(x, y) in all {
@@ -115,44 +216,13 @@ pub fn line_chart(title: &str, x_label: &str, y_label: &str, series: &[Series]) 
     }
     let pad = if y1 > y0 { 0.05 * (y1 - y0) } else { y0.abs().max(1e-9) * 0.1 };
     let (y0, y1) = (y0 - pad, y1 + pad);
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (900, 340)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| format!("{e:?}"))?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 17))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(70)
-            .build_cartesian_2d(x0..x1, y0..y1)
-            .map_err(|e| format!("{e:?}"))?;
-        chart
-            .configure_mesh()
-            .x_desc(x_label)
-            .y_desc(y_label)
-            .label_style(("sans-serif", 12))
-            .light_line_style(RGBColor(235, 235, 235))
-            .draw()
-            .map_err(|e| format!("{e:?}"))?;
+    let axes = Axes { x: x_label, y: y_label, y_labels: None };
+    svg_chart(title, x0..x1, y0..y1, axes, |chart| {
         for (i, s) in series.iter().enumerate() {
-            let color = COLORS[i % COLORS.len()];
-            chart
-                .draw_series(LineSeries::new(s.points.iter().copied(), color.stroke_width(1)))
-                .map_err(|e| format!("{e:?}"))?
-                .label(s.name.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+            draw_line(chart, &s.name, s.points.iter().copied(), COLORS[i % COLORS.len()])?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 12))
-            .draw()
-            .map_err(|e| format!("{e:?}"))?;
-        root.present().map_err(|e| format!("{e:?}"))?;
-    }
-    Ok(svg)
+        Ok(())
+    })
 }
 
 /// Points of the exceedance curve P(X > x) of `values` (x > 0 only, as a log axis needs):
@@ -172,8 +242,7 @@ pub fn exceedance_points(values: &[f64]) -> Vec<(f64, f64)> {
 
 /// A log-log chart of exceedance curves: x (µs) on a log axis so the region below 200 µs is
 /// as readable as the tail, P(X > x) on a log axis down to 1/N.
-pub fn exceedance_chart(title: &str, x_label: &str, series: &[(&str, &[f64])]) -> Result<String, String> {
-    register_font();
+pub fn exceedance_chart(title: &str, x_label: &str, series: &[(&str, &[f64])]) -> Result<String, ChartError> {
     let curves: Vec<(String, Vec<(f64, f64)>)> =
         series.iter().map(|(n, v)| (n.to_string(), exceedance_points(v))).filter(|c| !c.1.is_empty()).collect();
     let pts = curves.iter().flat_map(|c| c.1.iter());
@@ -187,45 +256,14 @@ pub fn exceedance_chart(title: &str, x_label: &str, series: &[(&str, &[f64])]) -
         return Ok(format!("<p>{}: no data</p>", esc(title)));
     }
     let (x0, x1) = (x0 / 1.3, (x1 * 1.3).max(x0 * 2.0));
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (900, 340)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| format!("{e:?}"))?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 17))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(70)
-            .build_cartesian_2d((x0..x1).log_scale(), (y0 / 2.0..1.5).log_scale())
-            .map_err(|e| format!("{e:?}"))?;
-        chart
-            .configure_mesh()
-            .x_desc(x_label)
-            .y_desc("P(X > x)")
-            .y_label_formatter(&|y| format!("{y:.0e}"))
-            .label_style(("sans-serif", 12))
-            .light_line_style(RGBColor(235, 235, 235))
-            .draw()
-            .map_err(|e| format!("{e:?}"))?;
+    let powers = |y: &f64| format!("{y:.0e}");
+    let axes = Axes { x: x_label, y: "P(X > x)", y_labels: Some(&powers) };
+    svg_chart(title, (x0..x1).log_scale(), (y0 / 2.0..1.5).log_scale(), axes, |chart| {
         for (i, (name, points)) in curves.iter().enumerate() {
-            let color = COLORS[i % COLORS.len()];
-            chart
-                .draw_series(LineSeries::new(points.iter().copied(), color.stroke_width(1)))
-                .map_err(|e| format!("{e:?}"))?
-                .label(name.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+            draw_line(chart, name, points.iter().copied(), COLORS[i % COLORS.len()])?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 12))
-            .draw()
-            .map_err(|e| format!("{e:?}"))?;
-        root.present().map_err(|e| format!("{e:?}"))?;
-    }
-    Ok(svg)
+        Ok(())
+    })
 }
 
 /// Escapes text for HTML.
@@ -423,8 +461,7 @@ fn time_chart_with_misses(
     points: &[(f64, f64)],
     miss_t: &[f64],
     t_end: f64,
-) -> Result<String, String> {
-    register_font();
+) -> Result<String, ChartError> {
     let pos: Vec<(f64, f64)> = points.iter().map(|&(t, v)| (t, v.max(0.1))).collect();
     if pos.is_empty() && miss_t.is_empty() {
         return Ok(format!("<p>{}: no data</p>", esc(title)));
@@ -432,52 +469,20 @@ fn time_chart_with_misses(
     let y1 = pos.iter().map(|p| p.1).fold(1.0f64, f64::max) * 1.5;
     let y0 = (pos.iter().map(|p| p.1).fold(f64::INFINITY, f64::min) / 3.0).clamp(0.05, 1.0);
     let x1 = t_end.max(pos.last().map_or(0.0, |p| p.0)).max(1e-3);
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (900, 340)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| format!("{e:?}"))?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 17))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(70)
-            .build_cartesian_2d(0.0..x1, (y0..y1).log_scale())
-            .map_err(|e| format!("{e:?}"))?;
-        chart
-            .configure_mesh()
-            .x_desc("t [s]")
-            .y_desc(y_label)
-            .label_style(("sans-serif", 12))
-            .light_line_style(RGBColor(235, 235, 235))
-            .draw()
-            .map_err(|e| format!("{e:?}"))?;
-        let blue = COLORS[0];
-        chart
-            .draw_series(LineSeries::new(pos.iter().copied(), blue.stroke_width(1)))
-            .map_err(|e| format!("{e:?}"))?
-            .label(name.to_string())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], blue.stroke_width(2)));
+    let axes = Axes { x: "t [s]", y: y_label, y_labels: None };
+    svg_chart(title, 0.0..x1, (y0..y1).log_scale(), axes, |chart| {
+        draw_line(chart, name, pos.iter().copied(), COLORS[0])?;
         let red = COLORS[1];
         // one mark per pixel column is enough to show where misses are
         let mut marks: Vec<f64> = miss_t.iter().map(|t| (t / x1 * 800.0).round() / 800.0 * x1).collect();
         marks.dedup();
         let top = y0 * (y1 / y0).powf(0.08);
         chart
-            .draw_series(marks.iter().map(|&t| PathElement::new(vec![(t, y0), (t, top)], red.stroke_width(1))))
-            .map_err(|e| format!("{e:?}"))?
+            .draw_series(marks.iter().map(|&t| PathElement::new(vec![(t, y0), (t, top)], red.stroke_width(1))))?
             .label(format!("deadline miss ({})", miss_t.len()))
             .legend(move |(x, y)| PathElement::new(vec![(x + 9, y - 6), (x + 9, y + 6)], red.stroke_width(2)));
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 12))
-            .draw()
-            .map_err(|e| format!("{e:?}"))?;
-        root.present().map_err(|e| format!("{e:?}"))?;
-    }
-    Ok(svg)
+        Ok(())
+    })
 }
 
 /// The timing section of a run's report, from the summary and one pass over `ticks.csv`.

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
-use anyhow::{anyhow, Context};
+use anyhow::Context;
 use hil_controller::ControllerKind;
 use hil_logger::{Summary, TrackingSummary};
 use hil_node::ScenarioArgs;
@@ -14,7 +14,7 @@ use hil_trajectory::TrajectoryParams;
 use serde::Serialize;
 
 use crate::exit::{invalid, ExitStatus};
-use crate::report::{esc, line_chart, page, read_ticks, Series, TickRow};
+use crate::report::{esc, line_chart, page, read_ticks, ChartError, Series, TickRow};
 
 /// The `realistic` preset, compiled in so `hil compare` works from any directory.
 pub const REALISTIC: &str = include_str!("../scenarios/realistic.toml");
@@ -334,7 +334,7 @@ pub fn run(
     hil_logger::write_atomically(&json, (serde_json::to_string_pretty(&result)? + "\n").as_bytes())
         .with_context(|| json.display().to_string())?;
     let html = out.join("report.html");
-    hil_logger::write_atomically(&html, compare_report(&result).map_err(|e| anyhow!(e))?.as_bytes())
+    hil_logger::write_atomically(&html, compare_report(&result)?.as_bytes())
         .with_context(|| html.display().to_string())?;
     println!("files: {}, {}", json.display(), html.display());
     if failures > 0 {
@@ -377,7 +377,7 @@ fn print_table(t: &TableResult) {
     );
 }
 
-fn compare_report(r: &CompareResult) -> Result<String, String> {
+fn compare_report(r: &CompareResult) -> Result<String, ChartError> {
     let mut body = String::from(
         "<p>Five controllers on the emulated rig, each run through the four-process stack in lockstep. \
 Indices of eqs (31)–(33) over the paper's windows; the paper's experimental values and ranks in grey.</p>",

@@ -49,10 +49,24 @@ pub struct Param {
     pub start: Option<f64>,
 }
 
+/// A `--param` that does not parse, naming what is wrong with it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ParamError {
+    /// Not of the form `KEY=LO..HI[@START]`.
+    #[error("--param '{0}': expected KEY=LO..HI or KEY=LO..HI@START")]
+    Syntax(String),
+    /// LO or HI not finite, or LO ≥ HI.
+    #[error("--param '{0}': bounds must be finite with LO < HI")]
+    Bounds(String),
+    /// START outside LO..HI.
+    #[error("--param '{0}': START must lie within LO..HI")]
+    Start(String),
+}
+
 impl Param {
     /// Parses `KEY=LO..HI` or `KEY=LO..HI@START`.
-    pub fn parse(s: &str) -> Result<Param, String> {
-        let err = || format!("--param '{s}': expected KEY=LO..HI or KEY=LO..HI@START");
+    pub fn parse(s: &str) -> Result<Param, ParamError> {
+        let err = || ParamError::Syntax(s.into());
         let (key, range) = s.split_once('=').ok_or_else(err)?;
         let (range, start) = match range.split_once('@') {
             Some((r, st)) => (r, Some(st.trim().parse::<f64>().map_err(|_| err())?)),
@@ -61,10 +75,10 @@ impl Param {
         let (lo, hi) = range.split_once("..").ok_or_else(err)?;
         let (lo, hi) = (lo.trim().parse::<f64>().map_err(|_| err())?, hi.trim().parse::<f64>().map_err(|_| err())?);
         if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-            return Err(format!("--param '{s}': bounds must be finite with LO < HI"));
+            return Err(ParamError::Bounds(s.into()));
         }
         if start.is_some_and(|v| !(lo..=hi).contains(&v)) {
-            return Err(format!("--param '{s}': START must lie within LO..HI"));
+            return Err(ParamError::Start(s.into()));
         }
         Ok(Param { key: key.trim().to_string(), lo, hi, start })
     }
@@ -475,7 +489,8 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     if a.scenario.mode.is_some() || a.scenario.duration.is_some() {
         return Err(invalid("--mode/--duration: the fit runs each target cell in process with its own length"));
     }
-    let params = a.params.iter().map(|p| Param::parse(p)).collect::<Result<Vec<_>, _>>().map_err(invalid)?;
+    let params =
+        a.params.iter().map(|p| Param::parse(p)).collect::<Result<Vec<_>, _>>().map_err(|e| invalid(e.to_string()))?;
     let indices = a
         .indices
         .iter()
@@ -574,6 +589,12 @@ mod tests {
         for bad in ["x", "x=1", "x=2..1", "x=0..1@3", "x=a..b"] {
             assert!(Param::parse(bad).is_err(), "{bad}");
         }
+        assert_eq!(Param::parse("x=2..1"), Err(ParamError::Bounds("x=2..1".into())));
+        assert_eq!(Param::parse("x=0..1@3"), Err(ParamError::Start("x=0..1@3".into())));
+        assert_eq!(
+            Param::parse("x=a..b").unwrap_err().to_string(),
+            "--param 'x=a..b': expected KEY=LO..HI or KEY=LO..HI@START"
+        );
     }
 
     #[test]

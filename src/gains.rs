@@ -47,18 +47,33 @@ pub fn one_line(c: &GainCheck) -> String {
     )
 }
 
+/// A run refused by [`preflight`]: its gains are predicted unstable.
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "{check}\nthe linearised sampled loop (controller.kind = {controller}, timing.io_delay_us = {io_delay_us}, timing.period_us = {period_us}) is predicted unstable: \
+     lower the gains, shorten timing.io_delay_us, or pass --force to run anyway"
+)]
+pub struct Unstable {
+    /// The gain check in one line.
+    pub check: String,
+    /// `controller.kind`.
+    pub controller: &'static str,
+    /// `timing.io_delay_us`.
+    pub io_delay_us: u32,
+    /// `timing.period_us`.
+    pub period_us: u32,
+}
+
 /// Refuses a run whose gains are predicted unstable, unless forced.
-pub fn preflight(s: &Scenario, force: bool) -> Result<GainCheck, String> {
+pub fn preflight(s: &Scenario, force: bool) -> Result<GainCheck, Unstable> {
     let c = check_scenario(s, None);
     if !c.stable && !force {
-        return Err(format!(
-            "{}\nthe linearised sampled loop (controller.kind = {}, timing.io_delay_us = {}, timing.period_us = {}) is predicted unstable: \
-             lower the gains, shorten timing.io_delay_us, or pass --force to run anyway",
-            one_line(&c),
-            s.controller.kind.key(),
-            s.timing.io_delay_us,
-            s.timing.period_us
-        ));
+        return Err(Unstable {
+            check: one_line(&c),
+            controller: s.controller.kind.key(),
+            io_delay_us: s.timing.io_delay_us,
+            period_us: s.timing.period_us,
+        });
     }
     Ok(c)
 }

@@ -41,7 +41,7 @@ fn default_out(s: &Scenario) -> PathBuf {
 /// `hil run`: 0 completed, 2 refused before start, 3 the run failed, 1 it could not be run.
 pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, force: bool) -> anyhow::Result<ExitCode> {
     let scenario = args.load().map_err(|e| invalid(e.to_string()))?;
-    let check = crate::gains::preflight(&scenario, force).map_err(invalid)?;
+    let check = crate::gains::preflight(&scenario, force).map_err(|e| invalid(e.to_string()))?;
     eprintln!("hil: {}", crate::gains::one_line(&check));
     let domain = domain.unwrap_or_else(fresh_domain);
     hil_interfaces::validate_domain(&domain).map_err(|e| invalid(e.to_string()))?;
@@ -58,7 +58,7 @@ pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, fo
         }
         match crate::report::write_run_report(&out, summary, &scenario.to_toml()) {
             Ok(()) => println!("report: {}", out.join("report.html").display()),
-            Err(e) => eprintln!("hil: cannot write report.html: {e}"),
+            Err(e) => eprintln!("hil: cannot write report.html: {:#}", anyhow::Error::from(e)),
         }
     }
     Ok(if outcome.ok { ExitCode::SUCCESS } else { ExitStatus::Fault.into() })

@@ -1,6 +1,6 @@
 //! Self-contained HTML reports with SVG figures (plotters' SVG backend; the DejaVu font is
 //! compiled in for text layout, so nothing is read from the system or the network).
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Once;
 
 use hil_logger::Summary;
@@ -27,16 +27,36 @@ pub struct TickRow {
     pub p2_pa: Option<f64>,
 }
 
+/// What can keep a run's report from being written.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    /// `ticks.csv` cannot be opened, or a line of it (not the last) does not parse.
+    #[error("{}", path.display())]
+    Ticks {
+        /// The file.
+        path: PathBuf,
+        /// What the CSV reader said.
+        #[source]
+        source: csv::Error,
+    },
+    /// A figure cannot be drawn.
+    #[error(transparent)]
+    Chart(#[from] ChartError),
+    /// `report.html` cannot be written.
+    #[error("report.html")]
+    Write(#[source] std::io::Error),
+}
+
 /// Reads `ticks.csv` of a run folder. A torn last line (the logger killed in the middle of
 /// a write) is left out; a malformed line anywhere else is an error.
-pub fn read_ticks(dir: &Path) -> Result<Vec<TickRow>, String> {
+pub fn read_ticks(dir: &Path) -> Result<Vec<TickRow>, ReportError> {
     let path = dir.join("ticks.csv");
-    let mut r = csv::Reader::from_path(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut r = csv::Reader::from_path(&path).map_err(|source| ReportError::Ticks { path: path.clone(), source })?;
     let mut rows: Vec<Result<TickRow, csv::Error>> = r.deserialize().collect();
     if matches!(rows.last(), Some(Err(_))) {
         rows.pop();
     }
-    rows.into_iter().map(|row| row.map_err(|e| format!("{}: {e}", path.display()))).collect()
+    rows.into_iter().map(|row| row.map_err(|source| ReportError::Ticks { path: path.clone(), source })).collect()
 }
 
 /// One line of a figure.
@@ -109,12 +129,6 @@ pub struct ChartError {
     /// What plotters reported.
     #[source]
     pub source: DrawingAreaErrorKind<std::io::Error>,
-}
-
-impl From<ChartError> for String {
-    fn from(e: ChartError) -> String {
-        format!("{:?}", e.source)
-    }
 }
 
 /// The result of a drawing step of a figure.
@@ -285,7 +299,7 @@ figure{{margin:1em 0}}pre{{background:#f6f6f6;padding:8px;overflow:auto}}\
 }
 
 /// The figures of one run: position tracking, tracking error, control input, pressures.
-pub fn run_figures(rows: &[TickRow]) -> Result<String, String> {
+pub fn run_figures(rows: &[TickRow]) -> Result<String, ChartError> {
     let mut html = String::new();
     html += &line_chart(
         "Position tracking",
@@ -486,10 +500,10 @@ fn time_chart_with_misses(
 }
 
 /// The timing section of a run's report, from the summary and one pass over `ticks.csv`.
-pub fn timing_section(dir: &Path, summary: &Summary) -> Result<String, String> {
+pub fn timing_section(dir: &Path, summary: &Summary) -> Result<String, ReportError> {
     let realtime = summary.mode == "realtime";
     let path = dir.join("ticks.csv");
-    let mut r = csv::Reader::from_path(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut r = csv::Reader::from_path(&path).map_err(|source| ReportError::Ticks { path: path.clone(), source })?;
     let mut c = TimingColumns { per_bucket: summary.ticks.div_ceil(1500).max(1), ..Default::default() };
     for row in r.deserialize::<TimingRow>() {
         match row {
@@ -586,7 +600,7 @@ pub fn timing_section(dir: &Path, summary: &Summary) -> Result<String, String> {
 }
 
 /// `report.html` of a single run.
-pub fn write_run_report(dir: &Path, summary: &Summary, scenario_toml: &str) -> Result<(), String> {
+pub fn write_run_report(dir: &Path, summary: &Summary, scenario_toml: &str) -> Result<(), ReportError> {
     let rows = read_ticks(dir)?;
     let f = |v: Option<f64>| v.map_or("–".into(), |v| format!("{v:.5}"));
     let t = &summary.tracking;
@@ -608,7 +622,7 @@ pub fn write_run_report(dir: &Path, summary: &Summary, scenario_toml: &str) -> R
         &dir.join("report.html"),
         page(&format!("HIL run: {}", summary.scenario), &body).as_bytes(),
     )
-    .map_err(|e| format!("report.html: {e}"))
+    .map_err(ReportError::Write)
 }
 
 #[cfg(test)]
@@ -628,8 +642,8 @@ mod tests {
         let rows = read_ticks(&dir).unwrap();
         assert_eq!(rows.len(), 2);
         std::fs::write(dir.join("ticks.csv"), format!("{HEADER}\n{ROW0}\n{torn}\n{ROW1}\n")).unwrap();
-        let e = read_ticks(&dir).unwrap_err();
-        assert!(e.contains("ticks.csv"), "{e}");
+        let e = anyhow::Error::from(read_ticks(&dir).unwrap_err());
+        assert!(format!("{e:#}").contains("ticks.csv: "), "{e:#}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -67,7 +67,7 @@ pub fn run(dir: &Path, force: bool) -> anyhow::Result<ExitCode> {
     };
     crate::launch::print_summary(&summary, dir);
     let toml = scenario_of(dir).map(|s| s.to_toml()).unwrap_or_default();
-    crate::report::write_run_report(dir, &summary, &toml).map_err(|e| anyhow!("cannot write report.html: {e}"))?;
+    crate::report::write_run_report(dir, &summary, &toml).context("cannot write report.html")?;
     println!("report: {}", dir.join("report.html").display());
     Ok(ExitCode::SUCCESS)
 }

@@ -143,16 +143,35 @@ pub fn inspect(domain: &str) -> DomainResources {
     describe(domain, files)
 }
 
+/// Why [`remove`] left a domain as it was.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum RemoveError {
+    /// The name is not a domain name.
+    #[error("domain '{domain}': not a valid domain name")]
+    InvalidName {
+        /// The name given.
+        domain: String,
+    },
+    /// A node of the domain is alive, or cannot be read: the domain may be in use.
+    #[error("domain '{domain}' is in use ({alive} live nodes, {inaccessible} unreadable): not removed")]
+    InUse {
+        /// The domain.
+        domain: String,
+        /// Its live nodes.
+        alive: usize,
+        /// Its nodes that cannot be read.
+        inaccessible: usize,
+    },
+}
+
 /// Removes what `domain` left behind: first iceoryx2's own clean-up of its dead nodes,
 /// then every file still named for it. Refuses while a node of the domain is alive (or
 /// cannot be read). Returns the number of files removed.
-pub fn remove(domain: &str) -> Result<usize, String> {
-    let config = domain_config(domain).ok_or_else(|| format!("domain '{domain}': not a valid domain name"))?;
+pub fn remove(domain: &str) -> Result<usize, RemoveError> {
+    let config = domain_config(domain).ok_or_else(|| RemoveError::InvalidName { domain: domain.into() })?;
     let (alive, _, inaccessible) = node_counts(&config);
     if alive + inaccessible > 0 {
-        return Err(format!(
-            "domain '{domain}' is in use ({alive} live nodes, {inaccessible} unreadable): not removed"
-        ));
+        return Err(RemoveError::InUse { domain: domain.into(), alive, inaccessible });
     }
     let _ = Node::<ipc::Service>::list(&config, |state| {
         if let NodeState::Dead(view) = state {

@@ -559,30 +559,67 @@ fn zero_status() -> RunStatus {
     RunStatus { phase: 0, reason: 0, t0_mono_ns: 0, period_ns: 0, ticks: 0, deadline_misses: 0, valve_voltage_v: 0.0 }
 }
 
+/// Why [`read_message`] cannot read a message back.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadMessageError {
+    /// A JSON message that does not parse.
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+    /// A schema (or a string field) that is not UTF-8.
+    #[error(transparent)]
+    Utf8(#[from] std::str::Utf8Error),
+    /// A CDR message without the little-endian CDR header.
+    #[error("not CDR little endian")]
+    NotCdrLittleEndian,
+    /// The message ends before the fields of its schema.
+    #[error("message shorter than its schema")]
+    Short,
+    /// A schema line that is not `TYPE NAME`.
+    #[error("schema line {0:?}")]
+    SchemaLine(String),
+    /// A string field without its terminating NUL.
+    #[error("string {0}: not ended by a NUL")]
+    Unterminated(String),
+    /// A field type the recorder does not write.
+    #[error("type {ty} of {name}: not one the recorder writes")]
+    FieldType {
+        /// The type.
+        ty: String,
+        /// The field.
+        name: String,
+    },
+    /// Bytes left after the last field of the schema.
+    #[error("{0} bytes after the last field")]
+    Trailing(usize),
+    /// A message encoding other than `json` and `cdr`.
+    #[error("message encoding {0:?}")]
+    Encoding(String),
+}
+
 /// One message of `run.mcap` read back as a JSON object, whichever its encoding (the
 /// inverse of this recorder, for tests and scripts; not a general ROS 2 reader: it knows
 /// only the types the recorder writes and wants no byte after the last field): a CDR
 /// message is read along its `ros2msg` schema, NaN becomes `null` as in the JSON encoding.
-pub fn read_message(message_encoding: &str, schema: &[u8], data: &[u8]) -> Result<serde_json::Value, String> {
+pub fn read_message(message_encoding: &str, schema: &[u8], data: &[u8]) -> Result<serde_json::Value, ReadMessageError> {
     match message_encoding {
-        "json" => serde_json::from_slice(data).map_err(|e| e.to_string()),
+        "json" => Ok(serde_json::from_slice(data)?),
         "cdr" => {
-            let text = std::str::from_utf8(schema).map_err(|e| e.to_string())?;
+            let text = std::str::from_utf8(schema)?;
             if data.get(..4) != Some(&[0x00, 0x01, 0x00, 0x00][..]) {
-                return Err("not CDR little endian".into());
+                return Err(ReadMessageError::NotCdrLittleEndian);
             }
             let (body, mut at) = (&data[4..], 0usize);
-            let mut take = |n: usize, align: bool| -> Result<&[u8], String> {
+            let mut take = |n: usize, align: bool| -> Result<&[u8], ReadMessageError> {
                 if align {
                     at = at.div_ceil(n) * n;
                 }
-                let b = body.get(at..at + n).ok_or("message shorter than its schema")?;
+                let b = body.get(at..at + n).ok_or(ReadMessageError::Short)?;
                 at += n;
                 Ok(b)
             };
             let mut out = serde_json::Map::new();
             for line in text.lines().map(|l| l.split('#').next().unwrap_or("").trim()).filter(|l| !l.is_empty()) {
-                let (ty, name) = line.split_once(' ').ok_or_else(|| format!("schema line {line:?}"))?;
+                let (ty, name) = line.split_once(' ').ok_or_else(|| ReadMessageError::SchemaLine(line.into()))?;
                 let u64_at = |b: &[u8]| u64::from_le_bytes(b.try_into().expect("8 bytes"));
                 let v = match ty {
                     "uint64" => serde_json::json!(u64_at(take(8, true)?)),
@@ -592,20 +629,20 @@ pub fn read_message(message_encoding: &str, schema: &[u8], data: &[u8]) -> Resul
                         let n = u32::from_le_bytes(take(4, true)?.try_into().expect("4 bytes")) as usize;
                         let b = take(n, false)?;
                         let Some((0, text)) = b.split_last() else {
-                            return Err(format!("string {name}: not ended by a NUL"));
+                            return Err(ReadMessageError::Unterminated(name.into()));
                         };
-                        serde_json::json!(std::str::from_utf8(text).map_err(|e| e.to_string())?)
+                        serde_json::json!(std::str::from_utf8(text)?)
                     }
-                    _ => return Err(format!("type {ty} of {name}: not one the recorder writes")),
+                    _ => return Err(ReadMessageError::FieldType { ty: ty.into(), name: name.into() }),
                 };
                 out.insert(name.trim().to_string(), v);
             }
             if at != body.len() {
-                return Err(format!("{} bytes after the last field", body.len() - at));
+                return Err(ReadMessageError::Trailing(body.len() - at));
             }
             Ok(serde_json::Value::Object(out))
         }
-        other => Err(format!("message encoding {other:?}")),
+        other => Err(ReadMessageError::Encoding(other.into())),
     }
 }
 

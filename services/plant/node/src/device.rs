@@ -116,14 +116,31 @@ pub enum Fate {
     },
 }
 
+/// A share of datagrams (`--loss`, `--duplicate`, `--reorder`, `--garbage`) outside 0 ..= 1.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ShareOutOfRange {
+    /// The option.
+    pub option: &'static str,
+    /// Its value.
+    pub value: f64,
+}
+
+impl std::fmt::Display for ShareOutOfRange {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} {} is out of range: allowed 0 ..= 1", self.option, self.value)
+    }
+}
+
+impl std::error::Error for ShareOutOfRange {}
+
 impl NetFaults {
     /// Faults of the command line; refuses shares outside 0 ..= 1, naming the option.
-    pub fn new(a: &NetFaultParams) -> Result<Self, String> {
-        for (name, p) in
+    pub fn new(a: &NetFaultParams) -> Result<Self, ShareOutOfRange> {
+        for (option, value) in
             [("--loss", a.loss), ("--duplicate", a.duplicate), ("--reorder", a.reorder), ("--garbage", a.garbage)]
         {
-            if !(0.0..=1.0).contains(&p) {
-                return Err(format!("{name} {p} is out of range: allowed 0 ..= 1"));
+            if !(0.0..=1.0).contains(&value) {
+                return Err(ShareOutOfRange { option, value });
             }
         }
         Ok(Self {
@@ -451,6 +468,8 @@ mod tests {
             Fate::Lost => true,
         }));
         let bad = Args::parse_from(["hil-device", "--loss", "1.5"]).faults(&Scenario::default());
-        assert_eq!(NetFaults::new(&bad).unwrap_err(), "--loss 1.5 is out of range: allowed 0 ..= 1");
+        let e = NetFaults::new(&bad).unwrap_err();
+        assert_eq!(e, ShareOutOfRange { option: "--loss", value: 1.5 });
+        assert_eq!(e.to_string(), "--loss 1.5 is out of range: allowed 0 ..= 1");
     }
 }

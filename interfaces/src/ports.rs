@@ -20,49 +20,146 @@ use iceoryx2::service::port_factory::{event, publish_subscribe};
 use crate::wire::*;
 
 /// What went wrong while joining a domain or using its ports.
+///
+/// The variants that come from iceoryx2 keep its error whole, as its own type
+/// ([`Iceoryx2Error`], from [`Error::iceoryx2`]), so a caller can match on it:
+/// `e.iceoryx2().and_then(|i| i.downcast_ref::<PublisherCreateError>())`. Its name ends
+/// the message (`cannot create a publisher on 'hil/sensor': ExceedsMaxSupportedPublishers`),
+/// so every `{}` of the error — and of the chains that hold it — shows the cause once; it is
+/// therefore not also returned by `source()`, which would show it twice in a `{:#}` chain.
+///
+/// [`PublisherCreateError`]: iceoryx2::port::publisher::PublisherCreateError
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// The domain name is not usable.
     #[error("domain '{0}': expected 1 to 64 characters of A-Z, a-z, 0-9, '_' or '-'")]
     DomainName(String),
     /// The iceoryx2 node could not be created.
-    #[error("cannot join domain '{domain}': {detail}")]
+    #[error("cannot join domain '{domain}': {cause}")]
     Node {
         /// Domain.
         domain: String,
         /// iceoryx2's error.
-        detail: String,
+        cause: Iceoryx2Error,
     },
-    /// A service could not be opened or created.
+    /// A service could not be opened or created: iceoryx2 refused it.
+    #[error("cannot open service '{service}' in domain '{domain}': {cause}{hint}")]
+    OpenService {
+        /// Service name.
+        service: &'static str,
+        /// Domain.
+        domain: String,
+        /// iceoryx2's error.
+        cause: Iceoryx2Error,
+        /// A hint at the likely cause (empty, or ` (…)`).
+        hint: &'static str,
+    },
+    /// A service could not be opened, for a cause given as text (not an iceoryx2 error).
     #[error("cannot open service '{service}' in domain '{domain}': {detail}")]
     Service {
         /// Service name.
         service: &'static str,
         /// Domain.
         domain: String,
-        /// iceoryx2's error and a hint.
+        /// The cause.
         detail: String,
     },
-    /// A port (publisher, subscriber, listener, notifier) could not be created.
+    /// A port (publisher, subscriber, listener, notifier) could not be created: iceoryx2
+    /// refused it.
+    #[error("cannot create a {port} on '{service}': {cause}")]
+    CreatePort {
+        /// Kind of port.
+        port: &'static str,
+        /// Service name.
+        service: &'static str,
+        /// iceoryx2's error.
+        cause: Iceoryx2Error,
+    },
+    /// A port could not be created, for a cause given as text. For an iceoryx2 error prefer
+    /// [`Error::port`], which keeps it as its type.
     #[error("cannot create a {port} on '{service}': {detail}")]
     Port {
         /// Kind of port.
         port: &'static str,
         /// Service name.
         service: &'static str,
-        /// iceoryx2's error.
+        /// The cause.
         detail: String,
     },
     /// Sending or receiving failed at run time.
-    #[error("{op} on '{service}' failed: {detail}")]
+    #[error("{op} on '{service}' failed: {cause}")]
     Transfer {
         /// `send` or `receive`.
         op: &'static str,
         /// Service name.
         service: &'static str,
         /// iceoryx2's error.
-        detail: String,
+        cause: Iceoryx2Error,
     },
+}
+
+impl Error {
+    /// [`Error::CreatePort`] for iceoryx2's error `e`.
+    pub fn port(port: &'static str, service: &'static str, e: impl std::error::Error + Send + Sync + 'static) -> Self {
+        Error::CreatePort { port, service, cause: Iceoryx2Error::new(e) }
+    }
+
+    /// [`Error::OpenService`] (without a hint) for iceoryx2's error `e`.
+    pub fn open_service(
+        service: &'static str,
+        domain: &str,
+        e: impl std::error::Error + Send + Sync + 'static,
+    ) -> Self {
+        Error::OpenService { service, domain: domain.into(), cause: Iceoryx2Error::new(e), hint: "" }
+    }
+
+    /// iceoryx2's error behind this one, if it came from iceoryx2.
+    pub fn iceoryx2(&self) -> Option<&Iceoryx2Error> {
+        match self {
+            Error::Node { cause, .. }
+            | Error::OpenService { cause, .. }
+            | Error::CreatePort { cause, .. }
+            | Error::Transfer { cause, .. } => Some(cause),
+            Error::DomainName(_) | Error::Service { .. } | Error::Port { .. } => None,
+        }
+    }
+}
+
+/// An iceoryx2 error (any of its error types) behind an [`Error`], kept as its type. Shown
+/// as iceoryx2's name of the case (`ExceedsMaxSupportedPublishers`);
+/// [`Iceoryx2Error::downcast_ref`] gives the iceoryx2 type to match on.
+#[derive(Debug)]
+pub struct Iceoryx2Error(Box<dyn std::error::Error + Send + Sync>);
+
+impl Iceoryx2Error {
+    /// Keeps iceoryx2's error `e`.
+    pub fn new(e: impl std::error::Error + Send + Sync + 'static) -> Self {
+        Iceoryx2Error(Box::new(e))
+    }
+
+    /// The iceoryx2 error as its own type, e.g.
+    /// `e.downcast_ref::<iceoryx2::port::publisher::PublisherCreateError>()`.
+    pub fn downcast_ref<E: std::error::Error + 'static>(&self) -> Option<&E> {
+        self.0.downcast_ref::<E>()
+    }
+
+    /// The iceoryx2 error.
+    pub fn get_ref(&self) -> &(dyn std::error::Error + Send + Sync + 'static) {
+        &*self.0
+    }
+}
+
+impl core::fmt::Display for Iceoryx2Error {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        // iceoryx2's Debug is the case's name, as the messages have always shown it
+        write!(f, "{:?}", self.0)
+    }
+}
+
+impl std::error::Error for Iceoryx2Error {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        self.0.source()
+    }
 }
 
 /// Service names inside a run's domain.
@@ -477,10 +574,6 @@ pub type PubSubService<T> = publish_subscribe::PortFactory<ipc::Service, T, ()>;
 /// Event service.
 pub type EventService = event::PortFactory<ipc::Service>;
 
-fn detail(e: impl Debug) -> String {
-    format!("{e:?}")
-}
-
 impl Domain {
     /// Joins `domain` as node `node_name`.
     ///
@@ -491,10 +584,11 @@ impl Domain {
     /// Every process of a domain must agree, otherwise opening fails with a QoS mismatch.
     pub fn open(domain: &str, node_name: &str, lossless: bool) -> Result<Self, Error> {
         validate_domain(domain)?;
-        let fail = |detail| Error::Node { domain: domain.into(), detail };
+        let fail = |cause: Iceoryx2Error| Error::Node { domain: domain.into(), cause };
         let mut config = host_config();
-        config.global.prefix = FileName::new(domain_prefix(domain).as_bytes()).map_err(|e| fail(detail(e)))?;
-        let name = NodeName::new(node_name).map_err(|e| fail(detail(e)))?;
+        config.global.prefix =
+            FileName::new(domain_prefix(domain).as_bytes()).map_err(|e| fail(Iceoryx2Error::new(e)))?;
+        let name = NodeName::new(node_name).map_err(|e| fail(Iceoryx2Error::new(e)))?;
         // The processes of a run create their nodes in a fresh domain at the same instant,
         // and iceoryx2 0.10 can answer one of them `InternalError` while another is setting
         // the domain's shared structures up (seen once, in a `hil compare` of the test
@@ -512,7 +606,7 @@ impl Domain {
                     attempt += 1;
                     std::thread::sleep(Duration::from_millis(20));
                 }
-                Err(e) => return Err(fail(detail(e))),
+                Err(e) => return Err(fail(Iceoryx2Error::new(e))),
             }
         };
         Ok(Self { node, lossless, name: domain.to_string(), stall: None })
@@ -546,7 +640,7 @@ impl Domain {
     }
 
     fn service_name(&self, name: &'static str) -> Result<ServiceName, Error> {
-        name.try_into().map_err(|e| Error::Service { service: name, domain: self.name.clone(), detail: detail(e) })
+        name.try_into().map_err(|e| Error::open_service(name, &self.name, e))
     }
 
     /// Opens (or creates) the publish-subscribe service of `spec` with its QoS.
@@ -580,10 +674,11 @@ impl Domain {
                 .enable_safe_overflow(safe_overflow)
                 .open_or_create()
         })
-        .map_err(|e| Error::Service {
+        .map_err(|e| Error::OpenService {
             service: q.name,
             domain: self.name.clone(),
-            detail: format!("{e:?} (do all processes of the domain run in the same mode?)"),
+            cause: Iceoryx2Error::new(e),
+            hint: " (do all processes of the domain run in the same mode?)",
         })
     }
 
@@ -599,8 +694,7 @@ impl Domain {
                 watch.on_retry(info.retries, info.elapsed_time, limit, &judge)
             });
         }
-        let publisher =
-            builder.create().map_err(|e| Error::Port { port: "publisher", service: spec.name(), detail: detail(e) })?;
+        let publisher = builder.create().map_err(|e| Error::port("publisher", spec.name(), e))?;
         Ok(Outbox { publisher, service: spec.name(), notify: Vec::new() })
     }
 
@@ -617,8 +711,7 @@ impl Domain {
         if q.history_size > 0 {
             b = b.history_request(q.history_size);
         }
-        let subscriber =
-            b.create().map_err(|e| Error::Port { port: "subscriber", service: spec.name(), detail: detail(e) })?;
+        let subscriber = b.create().map_err(|e| Error::port("subscriber", spec.name(), e))?;
         Ok(Inbox { subscriber, service: spec.name() })
     }
 
@@ -633,11 +726,11 @@ impl Domain {
         spec: &TopicSpec<T>,
     ) -> Result<(), Error> {
         let service = self.topic(spec)?;
-        let probe = service.subscriber_builder().buffer_size(1).create().map_err(|e| Error::Port {
-            port: "subscriber",
-            service: spec.name(),
-            detail: detail(e),
-        })?;
+        let probe = service
+            .subscriber_builder()
+            .buffer_size(1)
+            .create()
+            .map_err(|e| Error::port("subscriber", spec.name(), e))?;
         drop(probe);
         Ok(())
     }
@@ -666,26 +759,26 @@ impl Domain {
                 .event_id_max_value(15)
                 .open_or_create()
         })
-        .map_err(|e| Error::Service { service: name, domain: self.name.clone(), detail: detail(e) })
+        .map_err(|e| Error::open_service(name, &self.name, e))
     }
 
     /// The listener `service` blocks on.
     pub fn waker(&self, service: ServiceId) -> Result<Waker, Error> {
-        let listener = self.event(service)?.listener_builder().create().map_err(|e| Error::Port {
-            port: "listener",
-            service: service.wake_service(),
-            detail: detail(e),
-        })?;
+        let listener = self
+            .event(service)?
+            .listener_builder()
+            .create()
+            .map_err(|e| Error::port("listener", service.wake_service(), e))?;
         Ok(Waker { listener })
     }
 
     /// A notifier that wakes `service` with `reason`.
     pub fn notifier(&self, service: ServiceId, reason: WakeReason) -> Result<Notify, Error> {
-        let notifier = self.event(service)?.notifier_builder().create().map_err(|e| Error::Port {
-            port: "notifier",
-            service: service.wake_service(),
-            detail: detail(e),
-        })?;
+        let notifier = self
+            .event(service)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| Error::port("notifier", service.wake_service(), e))?;
         Ok(Notify { notifier, reason })
     }
 }
@@ -791,7 +884,7 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Outbox<T> {
         self.publisher.send_copy(x).map(|_| ()).map_err(|e| Error::Transfer {
             op: "send",
             service: self.service,
-            detail: detail(e),
+            cause: Iceoryx2Error::new(e),
         })
     }
     /// Publishes `x` and wakes every reader.
@@ -831,7 +924,7 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
     pub fn next(&self) -> Result<Option<T>, Error> {
         match self.subscriber.receive() {
             Ok(s) => Ok(s.map(|s| *s)),
-            Err(e) => Err(Error::Transfer { op: "receive", service: self.service, detail: detail(e) }),
+            Err(e) => Err(Error::Transfer { op: "receive", service: self.service, cause: Iceoryx2Error::new(e) }),
         }
     }
     /// Hands every waiting sample to `f`; returns how many there were.
@@ -907,6 +1000,21 @@ pub fn listener_count(event: &EventService) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_iceoryx2_error_is_kept_as_its_type_and_named_in_the_message() {
+        use iceoryx2::port::publisher::PublisherCreateError;
+        let e = Error::port("publisher", names::COMMAND, PublisherCreateError::ExceedsMaxSupportedPublishers);
+        assert_eq!(e.to_string(), "cannot create a publisher on 'hil/command': ExceedsMaxSupportedPublishers");
+        let cause = e.iceoryx2().expect("from iceoryx2");
+        assert_eq!(
+            cause.downcast_ref::<PublisherCreateError>(),
+            Some(&PublisherCreateError::ExceedsMaxSupportedPublishers)
+        );
+        assert!(std::error::Error::source(&e).is_none(), "named once, in the message");
+        let text = Error::Port { port: "publisher", service: names::COMMAND, detail: "refused".into() };
+        assert!(text.iceoryx2().is_none());
+    }
 
     #[test]
     fn a_stalled_send_waits_for_a_slow_subscriber_gives_a_lost_one_up_and_counts_the_waits() {

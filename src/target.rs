@@ -61,7 +61,7 @@ fn send(a: &Args, limits: Option<[f64; 3]>) -> anyhow::Result<TargetAck> {
         max_acceleration_m_per_s2: acc,
         max_jerk_m_per_s3: j,
         flags: if limits.is_some() { target_flags::LIMITS_VALID } else { 0 },
-        reserved: 0,
+        ..Default::default()
     })?;
     let until = Instant::now() + Duration::from_millis(a.timeout_ms);
     while Instant::now() < until {

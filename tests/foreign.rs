@@ -114,15 +114,7 @@ fn foreign_user_helper() {
         Err(e) => format!("refused: {e}"),
         Ok(d) => match d.publisher(&topic::COMMAND) {
             Err(e) => format!("refused: {e}"),
-            Ok(p) => match p.publish(hil_interfaces::Command {
-                tick: 0,
-                valve_voltage_v: 9.9,
-                status: 0,
-                reserved: 0,
-                compute_ns: 0,
-                sensor_received_mono_ns: 0,
-                published_mono_ns: 0,
-            }) {
+            Ok(p) => match p.publish(hil_interfaces::Command { valve_voltage_v: 9.9, ..Default::default() }) {
                 Err(e) => format!("refused: {e}"),
                 Ok(()) => "published".into(),
             },
@@ -278,8 +270,7 @@ fn a_foreign_plants_malformed_samples_are_answered_with_0v_and_named() {
             t0_mono_ns: hil_runtime::monotonic_ns(),
             period_ns: 500_000,
             ticks: 120_000,
-            deadline_misses: 0,
-            valve_voltage_v: 0.0,
+            ..Default::default()
         };
         status.publish(st).unwrap();
         wake.iter().for_each(|n| n.notify_with(WakeReason::RunStatus));
@@ -306,13 +297,11 @@ fn a_foreign_plants_malformed_samples_are_answered_with_0v_and_named() {
         let mut s = SensorSample {
             tick: k,
             sample_time_ns: k * 500_000,
-            position_m: 0.0,
             p1_pa: 5.0e6,
             p2_pa: 5.0e6,
-            velocity_m_per_s: 0.0,
             status: sensor_status::VELOCITY_VALID,
-            reserved: 0,
             published_mono_ns: hil_runtime::monotonic_ns(),
+            ..Default::default()
         };
         match k {
             40 => s.position_m = f64::NAN,

@@ -70,7 +70,7 @@ pub mod plant_status {
 
 /// Sample of the plant's sensors taken at t_k (published by the plant, or a DAQ bridge).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("hil::SensorSample")]
 pub struct SensorSample {
     /// Tick index k.
@@ -113,7 +113,7 @@ impl SensorSample {
 
 /// Desired motion x_d and its first three derivatives at t_k (published by the trajectory).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("hil::Setpoint")]
 pub struct Setpoint {
     /// Tick index k this setpoint is valid for.
@@ -138,7 +138,7 @@ pub struct Setpoint {
 
 /// Valve command answering sensor sample `tick` (published by the controller).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("hil::Command")]
 pub struct Command {
     /// Tick index k of the sensor sample this command answers.
@@ -160,7 +160,7 @@ pub struct Command {
 /// The emulated plant's true state at t_k, for the logger (simulation only; a DAQ bridge
 /// does not publish it).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("hil::PlantState")]
 pub struct PlantState {
     /// Tick index k.
@@ -355,7 +355,7 @@ impl ServiceId {
 /// time. For the controller and trajectory: `deadline_mono_ns` is 0 and `peer_mono_ns` is
 /// the stamp of the message that woke them.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("hil::Telemetry")]
 pub struct Telemetry {
     /// Tick index k.
@@ -460,7 +460,7 @@ impl EndReason {
 
 /// Lifecycle of a run.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("hil::RunStatus")]
 pub struct RunStatus {
     /// [`RunPhase`] value.
@@ -498,7 +498,7 @@ impl RunStatus {
 /// starts the run once every peer it needs has published one (kept as history, so order
 /// does not matter).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[type_name("hil::Ready")]
 pub struct Ready {
     /// [`ServiceId`] of the sender.
@@ -542,6 +542,27 @@ pub struct ServiceInfo {
     pub delivery_long_waits: u64,
 }
 
+/// Nothing granted, nothing counted: every field 0 but `cpu`, −1 (not pinned: 0 would
+/// name CPU 0).
+impl Default for ServiceInfo {
+    fn default() -> Self {
+        Self {
+            service: 0,
+            pid: 0,
+            priority: 0,
+            cpu: -1,
+            lock_memory: 0,
+            allocations_counted: 0,
+            loop_ticks: 0,
+            loop_allocations: 0,
+            resident_bytes_start: 0,
+            resident_bytes_end: 0,
+            delivery_wait_ns: 0,
+            delivery_long_waits: 0,
+        }
+    }
+}
+
 /// Bits of [`TargetRequest::flags`].
 pub mod target_flags {
     /// The three limits of the request replace the current ones.
@@ -551,7 +572,7 @@ pub mod target_flags {
 /// An on-line change of the trajectory's target (Ruckig trajectories only), from any tool
 /// (`hil target`). Answered by a [`TargetAck`] with the same `request_id`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("hil::TargetRequest")]
 pub struct TargetRequest {
     /// Chosen by the sender, echoed in the answer.

@@ -170,12 +170,9 @@ fn peer_loop(a: &PeerArgs) -> anyhow::Result<()> {
                 &publ,
                 Command {
                     tick: s.tick,
-                    valve_voltage_v: 0.0,
-                    status: 0,
-                    reserved: 0,
-                    compute_ns: 0,
                     sensor_received_mono_ns: woke,
                     published_mono_ns: monotonic_ns(),
+                    ..Default::default()
                 },
             )?;
             expected = Some(s.published_mono_ns + period);

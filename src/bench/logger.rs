@@ -58,13 +58,11 @@ pub fn writer_cost(ticks: u64, dir: &Path, mcap: Option<McapEncoding>) -> anyhow
             let tm = |service: ServiceId, wake: u64, done: u64| Telemetry {
                 tick: k,
                 service: service as u32,
-                status: 0,
-                deadline_mono_ns: 0,
                 wake_mono_ns: wake,
                 peer_mono_ns: if service == ServiceId::Plant { at + 4_100 } else { at + 1_300 },
                 done_mono_ns: done,
                 compute_ns: 800 + (k * 31) % 200,
-                misses_total: 0,
+                ..Default::default()
             };
             let mut sensor = x.sensor;
             sensor.published_mono_ns = at + 900;
@@ -91,8 +89,7 @@ pub fn writer_cost(ticks: u64, dir: &Path, mcap: Option<McapEncoding>) -> anyhow
         t0_mono_ns: t0,
         period_ns,
         ticks,
-        deadline_misses: 0,
-        valve_voltage_v: 0.0,
+        ..Default::default()
     };
     let thread = McapThread::start(dir, &s).context("run.mcap")?;
     let to_mcap = thread.as_ref().map(McapThread::sender);

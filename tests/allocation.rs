@@ -1,43 +1,21 @@
 //! The per-tick paths of the plant, sensors, controller, velocity estimator and trajectory
-//! allocate nothing: counted with a global allocator that counts this thread's allocations.
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
+//! allocate nothing: counted with the stack's own global allocator
+//! ([`hil_runtime::CountingAllocator`]). Its count is process-wide, so this file holds one
+//! test: no other test thread allocates while it counts.
 use hil_controller::ControllerParams;
 use hil_model::CylinderParams;
 use hil_plant::{PlantParams, SensorParams, UncertaintyParams};
 use hil_sim::{Sim, SimConfig};
 use hil_trajectory::TrajectoryParams;
 
-struct Counting;
-
-thread_local! {
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-// SAFETY: forwards to the system allocator; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.with(|c| c.set(c.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: hil_runtime::CountingAllocator = hil_runtime::CountingAllocator;
 
 fn allocations() -> u64 {
-    ALLOCATIONS.with(|c| c.get())
+    hil_runtime::allocations().expect("the counting allocator is installed")
 }
 
-#[test]
+/// The counter sees an allocation (so a count of 0 below means something).
 fn the_counter_sees_allocations() {
     let before = allocations();
     let v: Vec<u64> = std::hint::black_box(Vec::with_capacity(16));
@@ -61,6 +39,10 @@ fn point_to_point() -> TrajectoryParams {
 
 #[test]
 fn per_tick_paths_allocate_nothing() {
+    the_counter_sees_allocations();
+    // the harness's own thread books the test in as it starts (a few allocations of its
+    // own, counted too): let it finish before counting
+    std::thread::sleep(std::time::Duration::from_millis(200));
     for (ideal, trajectory) in
         [(true, TrajectoryParams::default()), (false, TrajectoryParams::default()), (true, point_to_point())]
     {

@@ -2,8 +2,6 @@
 //! trajectories — through the real four-process stack in lockstep, beside Tables 2–4.
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 use anyhow::Context;
 use hil_controller::ControllerKind;
@@ -14,6 +12,7 @@ use hil_trajectory::TrajectoryParams;
 use serde::Serialize;
 
 use crate::exit::{invalid, ExitStatus};
+use crate::jobs::run_jobs;
 use crate::report::{esc, line_chart, page, read_ticks, ChartError, Series, TickRow};
 
 /// The `realistic` preset, compiled in so `hil compare` works from any directory.
@@ -245,33 +244,20 @@ pub fn run(
         indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} runs  {elapsed_precise}  {msg}")
             .expect("valid template"),
     );
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<RunResult>>> = Mutex::new(vec![None; work.len()]);
     let stop = hil_runtime::shutdown_flag();
-    std::thread::scope(|scope| {
-        for _ in 0..jobs {
-            scope.spawn(|| loop {
-                let i = next.fetch_add(1, Ordering::SeqCst);
-                if i >= work.len() || stop.load(Ordering::SeqCst) {
-                    break;
-                }
-                let (_, _, s, dir) = &work[i];
-                bar.set_message(s.name.clone());
-                let r = crate::launch::launch(s, dir, &crate::launch::fresh_domain(), true);
-                let r = match r {
-                    Ok(o) => (o.ok, o.summary),
-                    Err(e) => {
-                        bar.println(format!("{}: {e:#}", s.name));
-                        (false, None)
-                    }
-                };
-                results.lock().unwrap()[i] = Some(r);
-                bar.inc(1);
-            });
-        }
+    let results: Vec<Option<RunResult>> = run_jobs(jobs, &work, Some(&stop), |(_, _, s, dir)| {
+        bar.set_message(s.name.clone());
+        let r = match crate::launch::launch(s, dir, &crate::launch::fresh_domain(), true) {
+            Ok(o) => (o.ok, o.summary),
+            Err(e) => {
+                bar.println(format!("{}: {e:#}", s.name));
+                (false, None)
+            }
+        };
+        bar.inc(1);
+        r
     });
     bar.finish_and_clear();
-    let results = results.into_inner().unwrap();
 
     let mut tables = Vec::new();
     let mut failures = 0;

@@ -22,7 +22,6 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 use anyhow::Context;
 use argmin::core::{CostFunction, Executor, State};
@@ -35,6 +34,7 @@ use hil_sim::{Sim, SimConfig};
 
 use crate::compare::{cell_scenario, PROFILES, REALISTIC};
 use crate::exit::invalid;
+use crate::jobs::run_jobs;
 
 /// A value to fit: a dotted scenario key and its bounds.
 #[derive(Debug, Clone, PartialEq)]
@@ -261,22 +261,10 @@ impl Problem {
                     .map_err(|e| anyhow::anyhow!("{} {}: {e}", t.table, t.controller))
             })
             .collect::<anyhow::Result<Vec<_>>>()?;
-        let next = AtomicUsize::new(0);
-        let out = Mutex::new(vec![None; scenarios.len()]);
-        std::thread::scope(|scope| {
-            for _ in 0..self.jobs.min(scenarios.len()).max(1) {
-                scope.spawn(|| loop {
-                    let i = next.fetch_add(1, Ordering::SeqCst);
-                    if i >= scenarios.len() {
-                        break;
-                    }
-                    let r = simulate(&scenarios[i]);
-                    out.lock().unwrap()[i] = r;
-                });
-            }
-        });
+        let out = run_jobs(self.jobs, &scenarios, None, simulate);
         self.evaluations.fetch_add(1, Ordering::SeqCst);
-        Ok(out.into_inner().unwrap())
+        // (no stop flag: every cell ran)
+        Ok(out.into_iter().map(Option::flatten).collect())
     }
 
     /// J of the module docs for the cells' indices.

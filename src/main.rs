@@ -13,6 +13,7 @@ mod domains;
 mod exit;
 mod fit;
 mod gains;
+mod jobs;
 mod launch;
 mod monitor;
 mod progress;

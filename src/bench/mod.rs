@@ -26,28 +26,15 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use hil_logger::{LatencyStats, Percentiles, Summary, TimingSummary};
+use hil_logger::{LatencyStats, McapEncoding, Percentiles, Summary, TimingSummary};
 use hil_runtime::RtRequest;
 use hil_scenario::{Mode, Scenario, WaitStrategy};
 use serde::Serialize;
 
 pub use ipc::peer;
-use report::{figure, BenchResult, EarlyWake, Figure, Ratio, Scale};
+use report::{BenchResult, EarlyWake, Figure, Ratio, Scale};
 
 use crate::exit::invalid;
-
-/// Figures the ratios pick by name.
-const TIMER: &str = "timer baseline: wake-up lateness";
-const IPC: &str = "IPC baseline: round trip 64 B → 48 B";
-const RT_WAKE: &str = "stack RT: plant wake-up lateness";
-const RT_LOOP: &str = "stack RT: loop latency sensor→command";
-const RT_MON_WAKE: &str = "stack RT + monitor: plant wake-up lateness";
-const RT_MON_LOOP: &str = "stack RT + monitor: loop latency sensor→command";
-const IPC_SPIN: &str = "IPC baseline spinning, back to back";
-const IPC_PAIR: &str = "IPC baseline, both on one CPU";
-const UDP: &str = "bare UDP round trip on loopback";
-const LS_UDP: &str = "stack lockstep through UDP: wall time per tick";
-const LOGGER_CPU: &str = "logger: CPU per tick, ";
 
 /// The early wake-ups compared (`timing.wake_early_us`).
 const EARLY_WAKES_US: [u32; 3] = [0, 50, 150];
@@ -82,20 +69,21 @@ pub struct Args {
     /// Length of each real-time measurement (timer, IPC, stack) in seconds.
     #[arg(long, default_value_t = 5.0)]
     pub seconds: f64,
-    /// Ticks of the lockstep and compute-limit measurements.
-    #[arg(long, default_value_t = 100_000)]
+    /// Ticks of the lockstep and compute-limit measurements (1000 ..= 100000000).
+    #[arg(long, default_value_t = 100_000, value_parser = clap::value_parser!(u64).range(1000..=100_000_000))]
     pub ticks: u64,
     /// Pinning of every measured process.
     #[arg(long, value_enum, default_value_t = Pin::None)]
     pub pin: Pin,
-    /// SCHED_FIFO priority (0: the default scheduler); with a priority, memory is locked too.
-    #[arg(long, default_value_t = 0)]
+    /// SCHED_FIFO priority (0: the default scheduler, up to 99); with a priority, memory is
+    /// locked too.
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=99))]
     pub priority: u32,
     /// Wait strategy of the controller.
     #[arg(long, value_enum, default_value_t = Wait::Block)]
     pub wait: Wait,
-    /// Half-width of the spin window with `--wait spin`, in µs.
-    #[arg(long, default_value_t = 50)]
+    /// Half-width of the spin window with `--wait spin`, in µs (1 ..= 250).
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=250))]
     pub spin_us: u32,
     /// Output folder (default: runs/bench-<id>).
     #[arg(long, value_name = "DIR")]
@@ -144,65 +132,175 @@ fn stats(values_us: &[f64]) -> Option<Percentiles> {
     s.percentiles_us()
 }
 
-/// `hil bench`.
-pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
-    if !(a.seconds.is_finite() && (0.1..=3600.0).contains(&a.seconds)) {
-        return Err(invalid(format!("--seconds {}: allowed 0.1 ..= 3600", a.seconds)));
-    }
-    if !(1000..=100_000_000).contains(&a.ticks) {
-        return Err(invalid(format!("--ticks {}: allowed 1000 ..= 100000000", a.ticks)));
-    }
-    if a.priority > 99 {
-        return Err(invalid(format!("--priority {}: allowed 0 ..= 99", a.priority)));
-    }
-    if !(1..=250).contains(&a.spin_us) {
-        return Err(invalid(format!("--spin-us {}: allowed 1 ..= 250", a.spin_us)));
-    }
-    let ncpu = std::thread::available_parallelism().map_or(1, |n| n.get());
-    if a.pin == Pin::Split && ncpu < 2 {
-        return Err(invalid("--pin split needs two CPUs"));
-    }
-    let cpus = layout(a.pin);
-    let lock = a.priority > 0;
-    let out =
-        a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("bench-{}", crate::launch::fresh_domain())));
-    std::fs::create_dir_all(&out).with_context(|| out.display().to_string())?;
-    let n = (a.seconds * 1e9 / PERIOD_NS as f64).round() as u64;
-    eprintln!(
-        "hil bench: pin {:?}, priority {}, wait {:?}, {} s per real-time stage, {} ticks lockstep/compute, into {}",
-        a.pin,
-        a.priority,
-        a.wait,
-        a.seconds,
-        a.ticks,
-        out.display()
-    );
+/// A goal a ratio of the table is judged against.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Goal {
+    /// The value is at most this.
+    AtMost(f64),
+    /// The value is at least this.
+    AtLeast(f64),
+    /// The value is above this.
+    Above(f64),
+    /// The value is exactly this.
+    Exactly(f64),
+}
 
-    let defaults = Scenario::default().timing;
-    let w_default = defaults.wake_early_us;
+impl Goal {
+    /// The goal as the table shows it (`≤ 1.5`).
+    fn text(self) -> String {
+        match self {
+            Goal::AtMost(t) => format!("≤ {t}"),
+            Goal::AtLeast(t) => format!("≥ {t}"),
+            Goal::Above(t) => format!("> {t}"),
+            Goal::Exactly(t) => format!("{t}"),
+        }
+    }
+
+    /// Whether `v` meets it.
+    fn met(self, v: f64) -> bool {
+        match self {
+            Goal::AtMost(t) => v <= t,
+            Goal::AtLeast(t) => v >= t,
+            Goal::Above(t) => v > t,
+            Goal::Exactly(t) => v == t,
+        }
+    }
+}
+
+/// The goals of the bench's ratios: what the stack is expected to achieve beside its
+/// baselines on any host.
+struct Targets {
+    /// The plant's wake-up lateness p99 in the stack over the bare timer's p99: the stack
+    /// adds little to the host's own wake-up limit.
+    wake_p99_vs_timer: Goal,
+    /// The real-time loop latency p50 over the bare IPC round trip p50.
+    loop_p50_vs_ipc: Goal,
+    /// The share of deadline misses with the default early wake-up.
+    miss_fraction: Goal,
+    /// Lockstep wall time per tick over (IPC round trip p50 + compute per tick).
+    lockstep_vs_limit: Goal,
+    /// Spinning lockstep ticks per second.
+    spinning_ticks_per_s: Goal,
+    /// Lockstep ticks per second over the compute limit's.
+    lockstep_vs_compute: Goal,
+    /// Deadline misses with a monitor attached minus without: a dashboard costs nothing.
+    monitor_extra_misses: Goal,
+    /// Loop latency p99 with a monitor attached over without.
+    monitor_loop_p99: Goal,
+    /// Lockstep ticks per second with a monitor attached over without.
+    monitor_lockstep_rate: Goal,
+    /// Monitor snapshots read in both monitored runs: the monitor sees the run.
+    monitor_snapshots: Goal,
+    /// Heap allocations per tick of the loop's services (plant, controller, trajectory).
+    allocations_per_tick: Goal,
+}
+
+/// The goals [`ratios`] judges against.
+const TARGETS: Targets = Targets {
+    wake_p99_vs_timer: Goal::AtMost(1.5),
+    loop_p50_vs_ipc: Goal::AtMost(1.5),
+    miss_fraction: Goal::AtMost(0.005),
+    lockstep_vs_limit: Goal::AtMost(1.3),
+    spinning_ticks_per_s: Goal::AtLeast(100_000.0),
+    lockstep_vs_compute: Goal::AtLeast(0.25),
+    monitor_extra_misses: Goal::AtMost(0.0),
+    monitor_loop_p99: Goal::AtMost(1.2),
+    monitor_lockstep_rate: Goal::AtLeast(0.9),
+    monitor_snapshots: Goal::Above(0.0),
+    allocations_per_tick: Goal::Exactly(0.0),
+};
+
+/// A ratio against its goal.
+fn ratio(name: &str, value: Option<f64>, goal: Goal) -> Ratio {
+    Ratio { name: name.into(), value, target: goal.text(), met: value.map(|v| goal.met(v)) }
+}
+
+/// A ratio reported without a goal.
+fn reported(name: &str, value: Option<f64>) -> Ratio {
+    Ratio { name: name.into(), value, target: "reported".into(), met: None }
+}
+
+/// What every stage shares: the command line and where its runs go.
+struct Bench<'a> {
+    a: &'a Args,
+    out: PathBuf,
+    /// The baselines' (and compute limit's) real-time request: the plant's.
+    rt_plant: RtRequest,
+    /// Real-time iterations of a baseline: `--seconds` at T.
+    n: u64,
+    /// The default `timing.wake_early_us`.
+    w_default: u32,
+}
+
+impl Bench<'_> {
+    /// Runs `s` into `out/dir` in a fresh domain: its summary, if the logger left one.
+    fn launch(&self, s: &Scenario, dir: &str) -> anyhow::Result<Option<Summary>> {
+        Ok(crate::launch::launch(s, &self.out.join(dir), &crate::launch::fresh_domain(), true)?.summary)
+    }
+
+    /// Runs `s` into `out/dir` with a headless monitor attached: its summary and the
+    /// snapshots the monitor read.
+    fn launch_monitored(&self, s: &Scenario, dir: &str) -> anyhow::Result<(Option<Summary>, u64)> {
+        let domain = crate::launch::fresh_domain();
+        let reader = crate::monitor::Headless::attach(&domain, std::time::Duration::from_millis(50));
+        let summary = crate::launch::launch(s, &self.out.join(dir), &domain, true)?.summary;
+        Ok((summary, reader.detach()))
+    }
+}
+
+/// Stage 1: the bare timer, woken at t_k and `w_default` early.
+struct TimerStage {
+    /// Wake-up lateness at t_k, µs.
+    lateness: Vec<f64>,
+    /// Woken early.
+    lateness_early: Vec<f64>,
+    /// What the baseline's thread was granted.
+    granted: (u32, Option<usize>, bool),
+}
+
+fn timer_stage(b: &Bench) -> TimerStage {
     eprintln!("[1/7] timer baselines");
-    let rt_plant = RtRequest { priority: a.priority, cpu: cpus[0], lock_memory: lock, background: false };
-    let (timer, granted) = timer::timer_baseline(n, rt_plant, 0);
-    let (timer_early, _) = timer::timer_baseline(n, rt_plant, w_default as u64 * 1000);
+    let (lateness, granted) = timer::timer_baseline(b.n, b.rt_plant, 0);
+    let (lateness_early, _) = timer::timer_baseline(b.n, b.rt_plant, b.w_default as u64 * 1000);
+    TimerStage { lateness, lateness_early, granted }
+}
 
+/// Stage 2: the IPC ping-pong.
+struct IpcStage {
+    /// Paced round trips, µs.
+    rtt: Vec<f64>,
+    /// Round trips that got no answer.
+    unanswered: u64,
+    /// Spinning back to back.
+    rtt_spin: Vec<f64>,
+    /// Both sides on the CPU the launcher gives the loop's pair (unpinned, blocking only).
+    rtt_pair: Option<Vec<f64>>,
+}
+
+fn ipc_stage(b: &Bench, cpus: &[Option<usize>; 4]) -> anyhow::Result<IpcStage> {
+    let a = b.a;
     eprintln!("[2/7] IPC baselines");
     let spin = if a.wait == Wait::Spin { a.spin_us } else { 0 };
-    let (rtt, unanswered) = ipc::ipc_baseline(n, rt_plant, cpus[1], a.priority, spin, false)?;
-    let (rtt_spin, _) = ipc::ipc_baseline(a.ticks, rt_plant, cpus[1], a.priority, 0, true)?;
+    let (rtt, unanswered) = ipc::ipc_baseline(b.n, b.rt_plant, cpus[1], a.priority, spin, false)?;
+    let (rtt_spin, _) = ipc::ipc_baseline(a.ticks, b.rt_plant, cpus[1], a.priority, 0, true)?;
     // unpinned, the launcher puts plant and controller on one CPU (`launch::place_loop_pair`)
     // unless a wait spins: the same placement for the baseline the loop is judged against
     let pair_cpu = crate::launch::allowed_cpus().first().copied().filter(|_| a.pin == Pin::None);
     let rtt_pair = match pair_cpu {
         Some(c) if a.wait == Wait::Block => {
-            let rt = RtRequest { cpu: Some(c), ..rt_plant };
-            Some(ipc::ipc_baseline(n, rt, Some(c), a.priority, 0, false)?.0)
+            let rt = RtRequest { cpu: Some(c), ..b.rt_plant };
+            Some(ipc::ipc_baseline(b.n, rt, Some(c), a.priority, 0, false)?.0)
         }
         _ => None,
     };
+    Ok(IpcStage { rtt, unanswered, rtt_spin, rtt_pair })
+}
 
+/// The scenario every stack stage starts from: the bench's priority, pinning and wait.
+fn base_scenario(a: &Args, cpus: &[Option<usize>; 4]) -> Scenario {
     let mut base = Scenario::default();
     base.realtime.priority = a.priority;
-    base.realtime.lock_memory = lock;
+    base.realtime.lock_memory = a.priority > 0;
     let as_i = |c: Option<usize>| c.map_or(-1, |c| c as i32);
     base.realtime.cpu_plant = as_i(cpus[0]);
     base.realtime.cpu_controller = as_i(cpus[1]);
@@ -213,75 +311,125 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     // measured, not judged: the bench reports misses (a busy host has many), so a run of
     // them must not end a stage early as a dead peer
     base.timing.max_consecutive_misses = 100_000;
-    let launch = |s: &Scenario, dir: &str| -> anyhow::Result<Option<Summary>> {
-        Ok(crate::launch::launch(s, &out.join(dir), &crate::launch::fresh_domain(), true)?.summary)
-    };
+    base
+}
 
+/// Stage 3: the stack in real time.
+struct RealtimeStage {
+    /// Its scenario.
+    scenario: Scenario,
+    /// The run.
+    summary: Option<Summary>,
+    /// The same run with a monitor attached.
+    monitored: Option<Summary>,
+    /// Snapshots that monitor read.
+    snapshots: u64,
+    /// The runs with each early wake-up.
+    early_wake: Vec<EarlyWake>,
+}
+
+fn realtime_stage(b: &Bench, base: &Scenario) -> anyhow::Result<RealtimeStage> {
     eprintln!("[3/7] stack, real time");
     let mut rt = base.clone();
     rt.name = "bench-realtime".into();
     rt.run.mode = Mode::Realtime;
-    rt.run.duration_s = a.seconds;
-    let rt_dir = out.join("realtime");
-    let rt_sum = launch(&rt, "realtime")?;
+    rt.run.duration_s = b.a.seconds;
+    let summary = b.launch(&rt, "realtime")?;
 
     // the same run with a dashboard attached (what `hil monitor` does): it must cost nothing
     eprintln!("[3/7] stack, real time, monitor attached");
-    let rt_mon_domain = crate::launch::fresh_domain();
-    let reader = crate::monitor::Headless::attach(&rt_mon_domain, std::time::Duration::from_millis(50));
-    let rt_mon = crate::launch::launch(&rt, &out.join("realtime-monitored"), &rt_mon_domain, true)?.summary;
-    let rt_mon_snapshots = reader.detach();
+    let (monitored, snapshots) = b.launch_monitored(&rt, "realtime-monitored")?;
 
     // the clock owner's early wake-up: w = 0, 50, 150 µs (the default's run is the one above)
     let mut early_wake = Vec::new();
     for w in EARLY_WAKES_US {
-        let sum = if w == w_default {
-            rt_sum.clone()
+        let sum = if w == b.w_default {
+            summary.clone()
         } else {
             eprintln!("[3/7] stack, real time, timing.wake_early_us = {w}");
             let mut s = rt.clone();
             s.timing.wake_early_us = w;
-            launch(&s, &format!("realtime-wake-early-{w}us"))?
+            b.launch(&s, &format!("realtime-wake-early-{w}us"))?
         };
         early_wake.push(EarlyWake::of(w, PERIOD_NS, sum.as_ref()));
     }
+    Ok(RealtimeStage { scenario: rt, summary, monitored, snapshots, early_wake })
+}
 
+/// Stage 4: the stack in lockstep.
+struct LockstepStage {
+    /// Its scenario.
+    scenario: Scenario,
+    /// The run, blocking.
+    summary: Option<Summary>,
+    /// The same run with a monitor attached.
+    monitored: Option<Summary>,
+    /// Snapshots that monitor read.
+    snapshots: u64,
+    /// The run with `timing.lockstep_wait = "spin"`.
+    spinning: Option<Summary>,
+}
+
+fn lockstep_stage(b: &Bench, base: &Scenario) -> anyhow::Result<LockstepStage> {
     eprintln!("[4/7] stack, lockstep");
     let mut ls = base.clone();
     ls.name = "bench-lockstep".into();
     ls.run.mode = Mode::Lockstep;
-    ls.run.duration_s = a.ticks as f64 * PERIOD_NS as f64 * 1e-9;
-    let ls_sum = launch(&ls, "lockstep")?;
+    ls.run.duration_s = b.a.ticks as f64 * PERIOD_NS as f64 * 1e-9;
+    let summary = b.launch(&ls, "lockstep")?;
     eprintln!("[4/7] stack, lockstep, monitor attached");
-    let ls_mon_domain = crate::launch::fresh_domain();
-    let reader = crate::monitor::Headless::attach(&ls_mon_domain, std::time::Duration::from_millis(50));
-    let ls_mon = crate::launch::launch(&ls, &out.join("lockstep-monitored"), &ls_mon_domain, true)?.summary;
-    let ls_mon_snapshots = reader.detach();
+    let (monitored, snapshots) = b.launch_monitored(&ls, "lockstep-monitored")?;
     eprintln!("[4/7] stack, lockstep, timing.lockstep_wait = spin");
     let mut ls_spin = ls.clone();
     ls_spin.timing.lockstep_wait = WaitStrategy::Spin;
-    let ls_spin_sum = launch(&ls_spin, "lockstep-spin")?;
+    let spinning = b.launch(&ls_spin, "lockstep-spin")?;
+    Ok(LockstepStage { scenario: ls, summary, monitored, snapshots, spinning })
+}
 
+/// Stage 5: the DAQ bridge.
+struct BridgeStage {
+    /// Bare UDP round trips on loopback, µs.
+    udp_rtt: Vec<f64>,
+    /// Lockstep through UDP to the emulated device.
+    lockstep_udp: Option<Summary>,
+}
+
+fn bridge_stage(b: &Bench, ls: &Scenario) -> anyhow::Result<BridgeStage> {
     // the DAQ bridge: lockstep through UDP to the emulated device, against a bare UDP round
     // trip on loopback
     eprintln!("[5/7] DAQ bridge: bare UDP round trip, lockstep through UDP");
-    let udp_rtt = udp::udp_baseline(a.ticks.min(100_000))?;
+    let udp_rtt = udp::udp_baseline(b.a.ticks.min(100_000))?;
     let mut ls_udp = ls.clone();
     ls_udp.plant.io = hil_plant::IoBackend::Udp;
     ls_udp.run.duration_s = ls.run.duration_s.min(20.0);
-    let ls_udp_sum = launch(&ls_udp, "lockstep-udp")?;
+    let lockstep_udp = b.launch(&ls_udp, "lockstep-udp")?;
+    Ok(BridgeStage { udp_rtt, lockstep_udp })
+}
 
+/// Stage 6: the compute limit and the logger's cost.
+struct ComputeStage {
+    /// Ticks per second of the cores stepped in one thread.
+    ticks_per_s: f64,
+    /// The logger's cost per tick for each of [`logger::RECORDINGS`], in its order.
+    recording: Vec<(&'static str, logger::WriterCost)>,
+}
+
+fn compute_stage(b: &Bench) -> anyhow::Result<ComputeStage> {
     eprintln!("[6/7] compute limit, the logger's cost per tick");
-    let compute_tps = timer::compute_limit(a.ticks, rt_plant);
+    let ticks_per_s = timer::compute_limit(b.a.ticks, b.rt_plant);
     let mut recording = Vec::new();
     for (encoding, name) in logger::RECORDINGS {
-        let dir = out.join(format!("logger-{}", encoding.map_or("csv", |e| e.names().0)));
-        let cost = logger::writer_cost(a.ticks, &dir, encoding)?;
+        let dir = b.out.join(format!("logger-{}", encoding.map_or("csv", |e| e.names().0)));
+        let cost = logger::writer_cost(b.a.ticks, &dir, encoding)?;
         std::fs::remove_dir_all(&dir).with_context(|| dir.display().to_string())?;
         recording.push((name, cost));
     }
+    Ok(ComputeStage { ticks_per_s, recording })
+}
 
-    // the same physics per tick (substeps per period) at T = 500, 250, 100 µs, τ_io = T/5
+/// Stage 7: the same physics per tick (substeps per period) at T = 500, 250, 100 µs,
+/// τ_io = T/5; the runs at 500 µs are those of stages 3 and 4.
+fn scale_stage(b: &Bench, rt: &RealtimeStage, ls: &LockstepStage) -> anyhow::Result<Vec<Scale>> {
     let mut scale = Vec::new();
     for period_us in SCALE_PERIODS_US {
         let at = |s: &Scenario| {
@@ -294,151 +442,259 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             s
         };
         let (lockstep, realtime) = if period_us as u64 * 1000 == PERIOD_NS {
-            (ls_sum.clone(), Some(rt_sum.clone()))
+            (ls.summary.clone(), Some(rt.summary.clone()))
         } else {
             eprintln!("[7/7] scale: lockstep at T = {period_us} µs");
-            let l = launch(&at(&ls), &format!("lockstep-T{period_us}us"))?;
+            let l = b.launch(&at(&ls.scenario), &format!("lockstep-T{period_us}us"))?;
             let r = if period_us == SCALE_PERIODS_US[2] {
                 eprintln!("[7/7] scale: real time at T = {period_us} µs");
                 // the same run time as at 500 µs, so the same wall time
-                let mut s = at(&rt);
-                s.run.duration_s = a.seconds;
-                Some(launch(&s, &format!("realtime-T{period_us}us"))?)
+                let mut s = at(&rt.scenario);
+                s.run.duration_s = b.a.seconds;
+                Some(b.launch(&s, &format!("realtime-T{period_us}us"))?)
             } else {
                 None
             };
             (l, r)
         };
-        let w_at = w_default.min(period_us / 2);
+        let w_at = b.w_default.min(period_us / 2);
         scale.push(Scale::of(period_us, lockstep.as_ref(), realtime.as_ref().map(|r| (w_at, r.as_ref()))));
     }
+    Ok(scale)
+}
 
-    let rt_timing = rt_sum.as_ref().map(|s| &s.timing);
-    let rt_fig = |pick: fn(&TimingSummary) -> Option<Percentiles>| rt_timing.and_then(pick);
-    let single = |us: f64| Percentiles { avg: us, min: us, p50: us, p95: us, p99: us, p999: us, max: us, count: 1 };
-    let tps = |s: &Option<Summary>| s.as_ref().and_then(|s| s.timing.ticks_per_s);
-    let ls_tps = tps(&ls_sum);
-    let ls_spin_tps = tps(&ls_spin_sum);
-    let fig = |name: &str, us: Option<Percentiles>| Figure { name: name.into(), us };
-    let mut figures = vec![
-        fig(TIMER, stats(&timer)),
-        fig(&format!("timer baseline woken {w_default} µs early: lateness"), stats(&timer_early)),
-        fig(IPC, stats(&rtt)),
-        fig(IPC_SPIN, stats(&rtt_spin)),
-        fig(RT_WAKE, rt_fig(|t| t.wake_lateness_us)),
-        fig(RT_LOOP, rt_fig(|t| t.loop_latency_us)),
-        fig("stack RT:   sensor → controller woke", rt_fig(|t| t.stage_sensor_to_controller_us)),
-        fig("stack RT:   controller woke → command", rt_fig(|t| t.stage_controller_us)),
-        fig("stack RT:   command → plant received", rt_fig(|t| t.stage_command_to_plant_us)),
-        fig("stack RT: controller compute", rt_fig(|t| t.controller_compute_us)),
-        fig("stack RT: plant physics", rt_fig(|t| t.plant_compute_us)),
-        fig(RT_MON_WAKE, rt_mon.as_ref().and_then(|s| s.timing.wake_lateness_us)),
-        fig(RT_MON_LOOP, rt_mon.as_ref().and_then(|s| s.timing.loop_latency_us)),
-        fig("stack lockstep: wall time per tick", ls_tps.map(|t| single(1e6 / t))),
-        fig(
-            "stack lockstep + monitor: wall time per tick",
-            ls_mon.as_ref().and_then(|s| s.timing.ticks_per_s).map(|t| single(1e6 / t)),
-        ),
-        fig("stack lockstep spin: wall time per tick", ls_spin_tps.map(|t| single(1e6 / t))),
-        fig("compute limit: wall time per tick", Some(single(1e6 / compute_tps))),
-        // (measured where the stack's pair shares a CPU: unpinned, blocking)
-        fig(IPC_PAIR, rtt_pair.as_deref().and_then(stats)),
-        fig(UDP, stats(&udp_rtt)),
-        fig(LS_UDP, tps(&ls_udp_sum).map(|t| single(1e6 / t))),
-    ];
-    for (name, cost) in &recording {
-        figures.push(fig(&format!("{LOGGER_CPU}{name}"), Some(single(cost.cpu_us))));
-        figures.push(fig(&format!("logger: wall time per tick, {name}"), Some(single(cost.wall_us))));
+/// The figures of the table, each under its own name (the table's rows in [`Figures::table`]).
+struct Figures {
+    timer: Option<Percentiles>,
+    timer_early: Option<Percentiles>,
+    ipc: Option<Percentiles>,
+    ipc_spin: Option<Percentiles>,
+    rt_wake: Option<Percentiles>,
+    rt_loop: Option<Percentiles>,
+    rt_sensor_to_controller: Option<Percentiles>,
+    rt_controller: Option<Percentiles>,
+    rt_command_to_plant: Option<Percentiles>,
+    rt_controller_compute: Option<Percentiles>,
+    rt_plant_physics: Option<Percentiles>,
+    rt_monitored_wake: Option<Percentiles>,
+    rt_monitored_loop: Option<Percentiles>,
+    lockstep_tick: Option<Percentiles>,
+    lockstep_monitored_tick: Option<Percentiles>,
+    lockstep_spin_tick: Option<Percentiles>,
+    compute_tick: Option<Percentiles>,
+    /// (measured where the stack's pair shares a CPU: unpinned, blocking)
+    ipc_pair: Option<Percentiles>,
+    udp: Option<Percentiles>,
+    lockstep_udp_tick: Option<Percentiles>,
+    /// The logger's CPU and wall time per tick for each recording.
+    logger: Vec<(&'static str, Percentiles, Percentiles)>,
+}
+
+/// A figure of a single value.
+fn single(us: f64) -> Percentiles {
+    Percentiles { avg: us, min: us, p50: us, p95: us, p99: us, p999: us, max: us, count: 1 }
+}
+
+/// Lockstep ticks per second of a run.
+fn ticks_per_s(s: &Option<Summary>) -> Option<f64> {
+    s.as_ref().and_then(|s| s.timing.ticks_per_s)
+}
+
+impl Figures {
+    fn of(
+        timer: &TimerStage,
+        ipc: &IpcStage,
+        rt: &RealtimeStage,
+        ls: &LockstepStage,
+        bridge: &BridgeStage,
+        compute: &ComputeStage,
+    ) -> Self {
+        let rt_fig =
+            |pick: fn(&TimingSummary) -> Option<Percentiles>| rt.summary.as_ref().and_then(|s| pick(&s.timing));
+        let per_tick = |s: &Option<Summary>| ticks_per_s(s).map(|t| single(1e6 / t));
+        Figures {
+            timer: stats(&timer.lateness),
+            timer_early: stats(&timer.lateness_early),
+            ipc: stats(&ipc.rtt),
+            ipc_spin: stats(&ipc.rtt_spin),
+            rt_wake: rt_fig(|t| t.wake_lateness_us),
+            rt_loop: rt_fig(|t| t.loop_latency_us),
+            rt_sensor_to_controller: rt_fig(|t| t.stage_sensor_to_controller_us),
+            rt_controller: rt_fig(|t| t.stage_controller_us),
+            rt_command_to_plant: rt_fig(|t| t.stage_command_to_plant_us),
+            rt_controller_compute: rt_fig(|t| t.controller_compute_us),
+            rt_plant_physics: rt_fig(|t| t.plant_compute_us),
+            rt_monitored_wake: rt.monitored.as_ref().and_then(|s| s.timing.wake_lateness_us),
+            rt_monitored_loop: rt.monitored.as_ref().and_then(|s| s.timing.loop_latency_us),
+            lockstep_tick: per_tick(&ls.summary),
+            lockstep_monitored_tick: per_tick(&ls.monitored),
+            lockstep_spin_tick: per_tick(&ls.spinning),
+            compute_tick: Some(single(1e6 / compute.ticks_per_s)),
+            ipc_pair: ipc.rtt_pair.as_deref().and_then(stats),
+            udp: stats(&bridge.udp_rtt),
+            lockstep_udp_tick: per_tick(&bridge.lockstep_udp),
+            logger: compute.recording.iter().map(|(n, c)| (*n, single(c.cpu_us), single(c.wall_us))).collect(),
+        }
     }
-    let p = |name: &str| figure(&figures, name);
-    let ratio = |name: &str, v: Option<f64>, target: &str, ok: &dyn Fn(f64) -> bool| Ratio {
-        name: name.into(),
-        value: v,
-        target: target.into(),
-        met: v.map(ok),
-    };
+
+    /// The rows of the table (bench.json's `figures`, bench.csv), in their order.
+    fn table(&self, w_default: u32) -> Vec<Figure> {
+        let fig = |name: &str, us: Option<Percentiles>| Figure { name: name.into(), us };
+        let mut rows = vec![
+            fig("timer baseline: wake-up lateness", self.timer),
+            fig(&format!("timer baseline woken {w_default} µs early: lateness"), self.timer_early),
+            fig("IPC baseline: round trip 64 B → 48 B", self.ipc),
+            fig("IPC baseline spinning, back to back", self.ipc_spin),
+            fig("stack RT: plant wake-up lateness", self.rt_wake),
+            fig("stack RT: loop latency sensor→command", self.rt_loop),
+            fig("stack RT:   sensor → controller woke", self.rt_sensor_to_controller),
+            fig("stack RT:   controller woke → command", self.rt_controller),
+            fig("stack RT:   command → plant received", self.rt_command_to_plant),
+            fig("stack RT: controller compute", self.rt_controller_compute),
+            fig("stack RT: plant physics", self.rt_plant_physics),
+            fig("stack RT + monitor: plant wake-up lateness", self.rt_monitored_wake),
+            fig("stack RT + monitor: loop latency sensor→command", self.rt_monitored_loop),
+            fig("stack lockstep: wall time per tick", self.lockstep_tick),
+            fig("stack lockstep + monitor: wall time per tick", self.lockstep_monitored_tick),
+            fig("stack lockstep spin: wall time per tick", self.lockstep_spin_tick),
+            fig("compute limit: wall time per tick", self.compute_tick),
+            fig("IPC baseline, both on one CPU", self.ipc_pair),
+            fig("bare UDP round trip on loopback", self.udp),
+            fig("stack lockstep through UDP: wall time per tick", self.lockstep_udp_tick),
+        ];
+        for (name, cpu, wall) in &self.logger {
+            rows.push(fig(&format!("logger: CPU per tick, {name}"), Some(*cpu)));
+            rows.push(fig(&format!("logger: wall time per tick, {name}"), Some(*wall)));
+        }
+        rows
+    }
+
+    /// The logger's CPU per tick with `encoding`'s recording.
+    fn logger_cpu(&self, encoding: McapEncoding) -> Option<Percentiles> {
+        let name = logger::RECORDINGS.iter().find(|(e, _)| *e == Some(encoding))?.1;
+        self.logger.iter().find(|(n, _, _)| *n == name).map(|(_, cpu, _)| *cpu)
+    }
+}
+
+/// The ratios of the table against [`TARGETS`].
+fn ratios(f: &Figures, b: &Bench, rt: &RealtimeStage, ls: &LockstepStage, compute: &ComputeStage) -> Vec<Ratio> {
+    let t = &TARGETS;
+    let compute_tps = compute.ticks_per_s;
+    let ls_tps = ticks_per_s(&ls.summary);
     let allocs = |svc: &str| -> Option<f64> {
-        rt_sum.as_ref()?.services.iter().find(|s| s.service == svc)?.allocations_per_tick
+        rt.summary.as_ref()?.services.iter().find(|s| s.service == svc)?.allocations_per_tick
     };
     // the loop against the baseline placed as its plant and controller were
-    let limit_us = p(IPC_PAIR).or(p(IPC)).map(|i| i.p50 + 1e6 / compute_tps);
-    let default_wake = early_wake.iter().find(|e| e.wake_early_us == w_default);
-    let ratios = vec![
+    let limit_us = f.ipc_pair.or(f.ipc).map(|i| i.p50 + 1e6 / compute_tps);
+    let default_wake = rt.early_wake.iter().find(|e| e.wake_early_us == b.w_default);
+    vec![
         ratio(
             "stack wake-up lateness p99 / timer baseline p99",
-            p(RT_WAKE).zip(p(TIMER)).map(|(s, t)| s.p99 / t.p99),
-            "≤ 1.5",
-            &|r| r <= 1.5,
+            f.rt_wake.zip(f.timer).map(|(s, t)| s.p99 / t.p99),
+            t.wake_p99_vs_timer,
         ),
         ratio(
             "stack loop latency p50 / IPC round trip p50",
-            p(RT_LOOP).zip(p(IPC)).map(|(s, t)| s.p50 / t.p50),
-            "≤ 1.5",
-            &|r| r <= 1.5,
+            f.rt_loop.zip(f.ipc).map(|(s, t)| s.p50 / t.p50),
+            t.loop_p50_vs_ipc,
         ),
         ratio(
-            &format!("deadline misses / ticks, wake_early_us = {w_default} (default)"),
+            &format!("deadline misses / ticks, wake_early_us = {} (default)", b.w_default),
             default_wake.and_then(|e| e.miss_fraction),
-            "≤ 0.005",
-            &|r| r <= 0.005,
+            t.miss_fraction,
         ),
         ratio(
             "lockstep wall time per tick / (IPC round trip p50, placed alike, + compute per tick)",
             ls_tps.zip(limit_us).map(|(t, l)| 1e6 / t / l),
-            "≤ 1.3",
-            &|r| r <= 1.3,
+            t.lockstep_vs_limit,
         ),
-        ratio("spinning lockstep ticks per second", ls_spin_tps, "≥ 100000", &|t| t >= 100_000.0),
+        ratio("spinning lockstep ticks per second", ticks_per_s(&ls.spinning), t.spinning_ticks_per_s),
         // what the bridge adds per tick (one trigger → frame round trip and a command
         // datagram, through a third process) in bare UDP round trips
         // (no target: a figure to report, not a limit)
-        Ratio {
-            name: "(lockstep through UDP − lockstep) per tick / bare UDP round trip p50".into(),
-            value: p(LS_UDP).zip(ls_tps).zip(p(UDP)).map(|((u, l), b)| (u.p50 - 1e6 / l) / b.p50),
-            target: "reported".into(),
-            met: None,
-        },
-        ratio("lockstep / compute limit", ls_tps.map(|t| t / compute_tps), "≥ 0.25", &|r| r >= 0.25),
+        reported(
+            "(lockstep through UDP − lockstep) per tick / bare UDP round trip p50",
+            f.lockstep_udp_tick.zip(ls_tps).zip(f.udp).map(|((u, l), b)| (u.p50 - 1e6 / l) / b.p50),
+        ),
+        ratio("lockstep / compute limit", ls_tps.map(|t| t / compute_tps), t.lockstep_vs_compute),
         // what the encoding of run.mcap buys (no target: a figure to report)
-        Ratio {
-            name: "logger CPU per tick, run.mcap in CDR / in JSON".into(),
-            value: p(&format!("{LOGGER_CPU}{}", logger::RECORDINGS[1].1))
-                .zip(p(&format!("{LOGGER_CPU}{}", logger::RECORDINGS[2].1)))
-                .map(|(c, j)| c.p50 / j.p50),
-            target: "reported".into(),
-            met: None,
-        },
+        reported(
+            "logger CPU per tick, run.mcap in CDR / in JSON",
+            f.logger_cpu(McapEncoding::Cdr).zip(f.logger_cpu(McapEncoding::Json)).map(|(c, j)| c.p50 / j.p50),
+        ),
         ratio(
             "deadline misses with a monitor attached − without",
-            rt_mon
+            rt.monitored
                 .as_ref()
-                .zip(rt_sum.as_ref())
+                .zip(rt.summary.as_ref())
                 .map(|(m, s)| m.timing.deadline_misses as f64 - s.timing.deadline_misses as f64),
-            "≤ 0",
-            &|d| d <= 0.0,
+            t.monitor_extra_misses,
         ),
         ratio(
             "loop latency p99 with a monitor attached / without",
-            p(RT_MON_LOOP).zip(p(RT_LOOP)).map(|(m, s)| m.p99 / s.p99),
-            "≤ 1.2",
-            &|r| r <= 1.2,
+            f.rt_monitored_loop.zip(f.rt_loop).map(|(m, s)| m.p99 / s.p99),
+            t.monitor_loop_p99,
         ),
         ratio(
             "lockstep ticks per second with a monitor attached / without",
-            ls_mon.as_ref().and_then(|s| s.timing.ticks_per_s).zip(ls_tps).map(|(m, s)| m / s),
-            "≥ 0.9",
-            &|r| r >= 0.9,
+            ticks_per_s(&ls.monitored).zip(ls_tps).map(|(m, s)| m / s),
+            t.monitor_lockstep_rate,
         ),
         ratio(
             "monitor snapshots read (real time + lockstep)",
-            Some((rt_mon_snapshots + ls_mon_snapshots) as f64),
-            "> 0",
-            &|n| n > 0.0,
+            Some((rt.snapshots + ls.snapshots) as f64),
+            t.monitor_snapshots,
         ),
-        ratio("plant heap allocations per tick", allocs("plant"), "0", &|v| v == 0.0),
-        ratio("controller heap allocations per tick", allocs("controller"), "0", &|v| v == 0.0),
-        ratio("trajectory heap allocations per tick", allocs("trajectory"), "0", &|v| v == 0.0),
-    ];
+        ratio("plant heap allocations per tick", allocs("plant"), t.allocations_per_tick),
+        ratio("controller heap allocations per tick", allocs("controller"), t.allocations_per_tick),
+        ratio("trajectory heap allocations per tick", allocs("trajectory"), t.allocations_per_tick),
+    ]
+}
+
+/// `hil bench`: the seven stages, then the table and its files.
+pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
+    // (--ticks, --priority and --spin-us are range-checked by clap; a float range is not)
+    if !(a.seconds.is_finite() && (0.1..=3600.0).contains(&a.seconds)) {
+        return Err(invalid(format!("--seconds {}: allowed 0.1 ..= 3600", a.seconds)));
+    }
+    let ncpu = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if a.pin == Pin::Split && ncpu < 2 {
+        return Err(invalid("--pin split needs two CPUs"));
+    }
+    let cpus = layout(a.pin);
+    let out =
+        a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("bench-{}", crate::launch::fresh_domain())));
+    std::fs::create_dir_all(&out).with_context(|| out.display().to_string())?;
+    eprintln!(
+        "hil bench: pin {:?}, priority {}, wait {:?}, {} s per real-time stage, {} ticks lockstep/compute, into {}",
+        a.pin,
+        a.priority,
+        a.wait,
+        a.seconds,
+        a.ticks,
+        out.display()
+    );
+    let b = Bench {
+        a,
+        rt_plant: RtRequest { priority: a.priority, cpu: cpus[0], lock_memory: a.priority > 0, background: false },
+        n: (a.seconds * 1e9 / PERIOD_NS as f64).round() as u64,
+        w_default: Scenario::default().timing.wake_early_us,
+        out,
+    };
+
+    let timer = timer_stage(&b);
+    let ipc = ipc_stage(&b, &cpus)?;
+    let base = base_scenario(a, &cpus);
+    let rt = realtime_stage(&b, &base)?;
+    let ls = lockstep_stage(&b, &base)?;
+    let bridge = bridge_stage(&b, &ls.scenario)?;
+    let compute = compute_stage(&b)?;
+    let scale = scale_stage(&b, &rt, &ls)?;
+
+    let figures = Figures::of(&timer, &ipc, &rt, &ls, &bridge, &compute);
+    let ratios = ratios(&figures, &b, &rt, &ls, &compute);
+    let ls_tps = ticks_per_s(&ls.summary);
+    let compute_tps = compute.ticks_per_s;
     let result = BenchResult {
         pin: a.pin,
         priority: a.priority,
@@ -446,21 +702,64 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         spin_us: a.spin_us,
         seconds: a.seconds,
         ticks: a.ticks,
-        baseline_granted: granted,
-        figures,
+        baseline_granted: timer.granted,
+        figures: figures.table(b.w_default),
         lockstep_ticks_per_s: ls_tps,
-        lockstep_spin_ticks_per_s: ls_spin_tps,
-        early_wake,
+        lockstep_spin_ticks_per_s: ticks_per_s(&ls.spinning),
+        early_wake: rt.early_wake,
         scale,
         compute_ticks_per_s: compute_tps,
         lockstep_ipc_us_per_tick: ls_tps.map(|t| 1e6 / t - 1e6 / compute_tps),
-        ipc_unanswered: unanswered,
-        stack_deadline_misses: rt_timing.map(|t| t.deadline_misses),
+        ipc_unanswered: ipc.unanswered,
+        stack_deadline_misses: rt.summary.as_ref().map(|s| s.timing.deadline_misses),
         ratios,
-        services_realtime: rt_sum.map(|s| s.services),
-        services_lockstep: ls_sum.map(|s| s.services),
+        services_realtime: rt.summary.map(|s| s.services),
+        services_lockstep: ls.summary.map(|s| s.services),
     };
     report::print_result(&result);
-    report::write_files(&out, &result, &timer, &rtt, &rt_dir)?;
+    report::write_files(&b.out, &result, &timer.lateness, &ipc.rtt, &b.out.join("realtime"))?;
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn goals_read_and_judge_as_the_table_always_showed_them() {
+        let texts = [
+            TARGETS.wake_p99_vs_timer,
+            TARGETS.miss_fraction,
+            TARGETS.lockstep_vs_limit,
+            TARGETS.spinning_ticks_per_s,
+            TARGETS.lockstep_vs_compute,
+            TARGETS.monitor_extra_misses,
+            TARGETS.monitor_loop_p99,
+            TARGETS.monitor_lockstep_rate,
+            TARGETS.monitor_snapshots,
+            TARGETS.allocations_per_tick,
+        ]
+        .map(Goal::text);
+        assert_eq!(texts, ["≤ 1.5", "≤ 0.005", "≤ 1.3", "≥ 100000", "≥ 0.25", "≤ 0", "≤ 1.2", "≥ 0.9", "> 0", "0"]);
+        assert!(Goal::AtMost(1.5).met(1.5) && !Goal::AtMost(1.5).met(1.6));
+        assert!(Goal::AtLeast(0.9).met(0.9) && !Goal::AtLeast(0.9).met(0.8));
+        assert!(Goal::Above(0.0).met(1.0) && !Goal::Above(0.0).met(0.0));
+        assert!(Goal::Exactly(0.0).met(0.0) && !Goal::Exactly(0.0).met(0.5));
+    }
+
+    #[test]
+    fn out_of_range_options_are_refused_by_the_command_line() {
+        use clap::Parser;
+        #[derive(Debug, Parser)]
+        struct Cli {
+            #[command(flatten)]
+            bench: Args,
+        }
+        for bad in [["--ticks", "999"], ["--priority", "100"], ["--spin-us", "0"], ["--spin-us", "251"]] {
+            let e = Cli::try_parse_from(std::iter::once("bench").chain(bad)).unwrap_err();
+            assert!(e.to_string().contains(bad[0]), "{bad:?}: {e}");
+        }
+        let ok = Cli::try_parse_from(["bench", "--ticks", "1000", "--priority", "99", "--spin-us", "250"]).unwrap();
+        assert_eq!((ok.bench.ticks, ok.bench.priority, ok.bench.spin_us), (1000, 99, 250));
+    }
 }

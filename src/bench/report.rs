@@ -143,11 +143,6 @@ fn as_json_value<S: serde::Serializer>(v: &Option<Vec<ServiceReport>>, s: S) -> 
     serde_json::to_value(v).map_err(serde::ser::Error::custom)?.serialize(s)
 }
 
-/// The distribution of the figure called `name`.
-pub fn figure(figures: &[Figure], name: &str) -> Option<Percentiles> {
-    figures.iter().find(|f| f.name == name).and_then(|f| f.us)
-}
-
 pub fn print_result(r: &BenchResult) {
     println!();
     println!(

@@ -6,11 +6,12 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
-use hil_logger::{Percentiles, Summary};
+use hil_logger::Summary;
 use hil_node::ScenarioArgs;
 use hil_scenario::Scenario;
 
 use crate::exit::{invalid, ExitStatus};
+use crate::summary_table::print_summary;
 use crate::supervise::{describe_exit, Failure, Group};
 
 /// How a run went.
@@ -321,52 +322,4 @@ fn record_failure(out: &Path, f: &Failure) {
             eprintln!("hil: cannot add the failure to {}: {e}", path.display());
         }
     }
-}
-
-pub(crate) fn print_summary(v: &Summary, out: &Path) {
-    let fmt = |x: Option<f64>, prec: usize| x.map_or("-".to_string(), |x| format!("{x:.prec$}"));
-    println!();
-    println!("run {}  mode {}  ticks {}/{}  end {}", out.display(), v.mode, v.ticks, v.ticks_planned, v.end_reason);
-    let t = &v.tracking;
-    println!(
-        "tracking over the last {} s:  ME {} mm   mu {} mm   sigma {} mm",
-        fmt(Some(t.window_s), 3),
-        fmt(t.me_mm, 5),
-        fmt(t.mu_mm, 5),
-        fmt(t.sigma_mm, 5)
-    );
-    println!("{:<34}{:>10}{:>10}{:>10}{:>10}{:>10}", "timing (µs)", "p50", "p99", "p99.9", "max", "avg");
-    let tm = &v.timing;
-    let rows: [(&str, Option<Percentiles>); 8] = [
-        ("plant wake-up lateness", tm.wake_lateness_us),
-        ("plant period error |Δ|", tm.period_error_us),
-        ("loop latency sensor→command", tm.loop_latency_us),
-        ("  sensor → controller woke", tm.stage_sensor_to_controller_us),
-        ("  controller woke → command", tm.stage_controller_us),
-        ("  command → plant received", tm.stage_command_to_plant_us),
-        ("controller compute", tm.controller_compute_us),
-        ("plant physics", tm.plant_compute_us),
-    ];
-    for (label, p) in rows {
-        let Some(p) = p else {
-            println!("{label:<34}{:>10}", "n/a");
-            continue;
-        };
-        println!(
-            "{label:<34}{:>10}{:>10}{:>10}{:>10}{:>10}",
-            fmt(Some(p.p50), 1),
-            fmt(Some(p.p99), 1),
-            fmt(Some(p.p999), 1),
-            fmt(Some(p.max), 1),
-            fmt(Some(p.avg), 1)
-        );
-    }
-    println!(
-        "deadline misses {} (longest run {})   samples lost {}   ticks/s {}",
-        tm.deadline_misses,
-        tm.max_consecutive_misses,
-        v.samples.lost,
-        fmt(tm.ticks_per_s, 0)
-    );
-    println!("files: {}/summary.json, ticks.csv, run.mcap, scenario.toml, report.html", out.display());
 }

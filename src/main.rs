@@ -19,6 +19,7 @@ mod monitor;
 mod progress;
 mod report;
 mod summarize;
+mod summary_table;
 mod supervise;
 mod target;
 

@@ -65,7 +65,7 @@ pub fn run(dir: &Path, force: bool) -> anyhow::Result<ExitCode> {
             s
         }
     };
-    crate::launch::print_summary(&summary, dir);
+    crate::summary_table::print_summary(&summary, dir);
     let toml = scenario_of(dir).map(|s| s.to_toml()).unwrap_or_default();
     crate::report::write_run_report(dir, &summary, &toml).context("cannot write report.html")?;
     println!("report: {}", dir.join("report.html").display());

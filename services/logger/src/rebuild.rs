@@ -3,10 +3,9 @@
 use std::io::Read;
 
 use crate::error::RecordError;
-use crate::record::RecordSpec;
 use crate::run_stats::RunStats;
 use crate::stats::SequenceTracker;
-use crate::summary::{SampleCounts, Summary, TopicCounts};
+use crate::summary::{RecordSpec, SampleCounts, Summary, TopicCounts};
 use crate::ticks_csv::TicksRow;
 
 /// `end_reason` of a summary rebuilt from the rows on disk: the record may end before the

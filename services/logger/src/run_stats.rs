@@ -3,9 +3,8 @@
 use hil_interfaces::plant_status;
 
 use crate::join::Tick;
-use crate::record::RecordSpec;
 use crate::stats::{LatencyStats, RunLength, Tracking};
-use crate::summary::{TimingSummary, TrackingSummary};
+use crate::summary::{RecordSpec, TimingSummary, TrackingSummary};
 use crate::ticks_csv::TicksRow;
 
 /// Streaming statistics over the rows of a run.

@@ -3,8 +3,54 @@
 use hil_interfaces::{EndReason, ServiceId, ServiceInfo};
 use serde::{Deserialize, Serialize};
 
-use crate::record::LoggerProcess;
 use crate::stats::{Percentiles, TrackingIndices};
+
+/// What a record needs to know of its scenario.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordSpec {
+    /// Scenario name.
+    pub scenario: String,
+    /// Real time (wake-up lateness and period error are measured) or lockstep.
+    pub realtime: bool,
+    /// Sample period T in µs.
+    pub period_us: u32,
+    /// Ticks the scenario asks for.
+    pub ticks_planned: u64,
+    /// Window of the tracking indices: the last `window_s` of the planned run.
+    pub window_s: f64,
+}
+
+impl RecordSpec {
+    /// T in ns.
+    pub fn period_ns(&self) -> u64 {
+        self.period_us as u64 * 1000
+    }
+
+    /// `mode` of the summary.
+    pub fn mode(&self) -> &'static str {
+        if self.realtime {
+            "realtime"
+        } else {
+            "lockstep"
+        }
+    }
+
+    /// First tick of the window, counted back from the planned end (T in s as the scenario
+    /// computes it, so the rounding is the same).
+    pub fn window_start_tick(&self) -> u64 {
+        let window_ticks = (self.window_s / (self.period_us as f64 * 1e-6)).round() as u64;
+        self.ticks_planned.saturating_sub(window_ticks)
+    }
+}
+
+/// The logger process itself, for its own line in `services`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoggerProcess {
+    /// Process id.
+    pub pid: u32,
+    /// Resident memory, if known.
+    pub resident_bytes: Option<u64>,
+}
 
 /// Per-topic sample accounting.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]

@@ -176,16 +176,20 @@ pub fn cell_scenario(base: &Scenario, p: &Profile, kind: ControllerKind, duratio
     s
 }
 
-/// `hil compare`: 0 all runs completed, 2 refused before any run, 3 a run failed, 1 the
-/// results could not be written.
-pub fn run(
-    args: &ScenarioArgs,
-    durations: &[f64],
-    jobs: Option<usize>,
-    wait: Option<WaitStrategy>,
-    out: Option<PathBuf>,
-    force: bool,
-) -> anyhow::Result<ExitCode> {
+/// One run of the comparison: a cell of a table.
+struct Run {
+    /// Index into [`PROFILES`].
+    profile: usize,
+    /// Index into [`ControllerKind::ALL`].
+    controller: usize,
+    /// Its scenario.
+    scenario: Scenario,
+    /// Its output folder.
+    dir: PathBuf,
+}
+
+/// Refuses the options a comparison cannot take.
+fn check_options(args: &ScenarioArgs, durations: &[f64]) -> anyhow::Result<()> {
     if args.mode.as_deref() == Some("realtime") {
         return Err(invalid(
             "--mode: compare always runs in lockstep (the comparison must not depend on this machine's timing)",
@@ -197,22 +201,29 @@ pub fn run(
     if durations.len() != 3 || durations.iter().any(|d| !d.is_finite() || *d <= 0.0) {
         return Err(invalid(format!("--durations: expected three positive run lengths in s, got {durations:?}")));
     }
-    let base = match &args.scenario {
+    Ok(())
+}
+
+/// The scenario every run derives from: the given one, or the built-in realistic preset.
+fn base_scenario(args: &ScenarioArgs, wait: Option<WaitStrategy>) -> anyhow::Result<Scenario> {
+    let mut base = match &args.scenario {
         Some(_) => args.load(),
         None => Scenario::load_text(Some((REALISTIC, "the built-in realistic preset")), &args.set),
     }
     .map_err(|e| invalid(e.to_string()))?;
-    let mut base = base;
     if let Some(w) = wait {
         base.timing.lockstep_wait = w;
     }
+    Ok(base)
+}
 
-    // Every run's scenario is validated and gain-checked before any process starts.
-    let mut work = Vec::new();
-    let out = out.unwrap_or_else(|| PathBuf::from("runs").join(format!("compare-{}", crate::launch::fresh_domain())));
+/// Every run of the tables, each scenario validated and gain-checked before any process
+/// starts, in table order.
+fn plan_runs(base: &Scenario, durations: &[f64], out: &Path, force: bool) -> anyhow::Result<Vec<Run>> {
+    let mut runs = Vec::new();
     for (pi, p) in PROFILES.iter().enumerate() {
         for (ki, kind) in ControllerKind::ALL.iter().enumerate() {
-            let s = cell_scenario(&base, p, *kind, durations[pi]);
+            let s = cell_scenario(base, p, *kind, durations[pi]);
             s.validate().map_err(|e| {
                 invalid(
                     e.iter()
@@ -222,10 +233,129 @@ pub fn run(
                 )
             })?;
             crate::gains::preflight(&s, force).map_err(|e| invalid(format!("{} with {}: {e}", p.key, kind.label())))?;
-            work.push((pi, ki, s, out.join(p.key).join(kind.key())));
+            runs.push(Run { profile: pi, controller: ki, scenario: s, dir: out.join(p.key).join(kind.key()) });
         }
     }
-    let need = work.iter().map(|(_, _, s, _)| crate::launch::record_bytes(s)).fold(0u64, u64::saturating_add);
+    Ok(runs)
+}
+
+/// Runs every run through the stack, `jobs` at a time, with a progress bar: the results in
+/// the order of `runs` (`None`: not started, the user stopped the comparison).
+fn run_all(runs: &[Run], jobs: usize) -> Vec<Option<RunResult>> {
+    let bar = indicatif::ProgressBar::new(runs.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} runs  {elapsed_precise}  {msg}")
+            .expect("valid template"),
+    );
+    let stop = hil_runtime::shutdown_flag();
+    let results = run_jobs(jobs, runs, Some(&stop), |r| {
+        let s = &r.scenario;
+        bar.set_message(s.name.clone());
+        let result = match crate::launch::launch(s, &r.dir, &crate::launch::fresh_domain(), true) {
+            Ok(o) => (o.ok, o.summary),
+            Err(e) => {
+                bar.println(format!("{}: {e:#}", s.name));
+                (false, None)
+            }
+        };
+        bar.inc(1);
+        result
+    });
+    bar.finish_and_clear();
+    results
+}
+
+/// Table `pi` of the results: our indices and ranks beside the paper's; also counts the
+/// runs that did not complete into `failures`.
+fn table(
+    pi: usize,
+    durations: &[f64],
+    runs: &[Run],
+    results: &[Option<RunResult>],
+    failures: &mut usize,
+) -> TableResult {
+    let p = &PROFILES[pi];
+    let idx: Vec<usize> = (0..runs.len()).filter(|&i| runs[i].profile == pi).collect();
+    let summary = |i: usize| results[i].as_ref().and_then(|(_, s)| s.as_ref());
+    let cols: Vec<Vec<Option<f64>>> = INDICES
+        .iter()
+        .map(|index| idx.iter().map(|&i| summary(i).and_then(|s| index(&s.tracking))).collect())
+        .collect();
+    let our_ranks: Vec<Vec<usize>> = cols.iter().map(|c| ranks(c)).collect();
+    let paper_ranks: Vec<Vec<usize>> =
+        (0..3).map(|c| ranks(&p.paper.iter().map(|row| Some(row[c])).collect::<Vec<_>>())).collect();
+    let mut cells = Vec::new();
+    for (row, &i) in idx.iter().enumerate() {
+        let (ok, summary) = results[i].clone().unwrap_or((false, None));
+        if !ok {
+            *failures += 1;
+        }
+        let r = &runs[i];
+        let kind = ControllerKind::ALL[r.controller];
+        cells.push(Cell {
+            controller: kind.label().into(),
+            law: kind.law().into(),
+            me_mm: cols[0][row],
+            mu_mm: cols[1][row],
+            sigma_mm: cols[2][row],
+            rank: [our_ranks[0][row], our_ranks[1][row], our_ranks[2][row]],
+            paper_mm: p.paper[row],
+            paper_rank: [paper_ranks[0][row], paper_ranks[1][row], paper_ranks[2][row]],
+            end_reason: summary.as_ref().map_or("failed".into(), |v| v.end_reason.clone()),
+            samples_lost: summary.as_ref().map(|v| v.samples.lost),
+            out_dir: r.dir.display().to_string(),
+            scenario: r.scenario.to_toml(),
+        });
+    }
+    let best = |ranks: &Vec<usize>| ranks.iter().position(|&r| r == 1);
+    TableResult {
+        profile: p.key.into(),
+        table: p.table.into(),
+        amplitude_m: p.amplitude_m,
+        frequency_hz: p.frequency_hz,
+        duration_s: durations[pi],
+        window_s: p.window_periods / p.frequency_hz,
+        ranking_matches_paper: [0, 1, 2].map(|c| our_ranks[c] == paper_ranks[c]),
+        best_matches_paper: [0, 1, 2].map(|c| best(&our_ranks[c]) == best(&paper_ranks[c])),
+        cells,
+    }
+}
+
+/// Prints the tables and writes `compare.json` and `report.html` into `out`.
+fn write_results(result: &CompareResult, out: &Path) -> anyhow::Result<()> {
+    for t in &result.tables {
+        print_table(t);
+    }
+    println!();
+    for (label, law) in &result.laws {
+        println!("{label:<6}{law}");
+    }
+    std::fs::create_dir_all(out).with_context(|| out.display().to_string())?;
+    let json = out.join("compare.json");
+    hil_logger::write_atomically(&json, (serde_json::to_string_pretty(result)? + "\n").as_bytes())
+        .with_context(|| json.display().to_string())?;
+    let html = out.join("report.html");
+    hil_logger::write_atomically(&html, compare_report(result)?.as_bytes())
+        .with_context(|| html.display().to_string())?;
+    println!("files: {}, {}", json.display(), html.display());
+    Ok(())
+}
+
+/// `hil compare`: 0 all runs completed, 2 refused before any run, 3 a run failed, 1 the
+/// results could not be written.
+pub fn run(
+    args: &ScenarioArgs,
+    durations: &[f64],
+    jobs: Option<usize>,
+    wait: Option<WaitStrategy>,
+    out: Option<PathBuf>,
+    force: bool,
+) -> anyhow::Result<ExitCode> {
+    check_options(args, durations)?;
+    let base = base_scenario(args, wait)?;
+    let out = out.unwrap_or_else(|| PathBuf::from("runs").join(format!("compare-{}", crate::launch::fresh_domain())));
+    let runs = plan_runs(&base, durations, &out, force)?;
+    let need = runs.iter().map(|r| crate::launch::record_bytes(&r.scenario)).fold(0u64, u64::saturating_add);
     crate::launch::check_room(&out, need, force)?;
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
     // a spinning run keeps its plant and controller busy: one run per two CPUs
@@ -235,96 +365,19 @@ pub fn run(
         "hil: comparing {} controllers on {} trajectories ({} runs, {jobs} at a time, lockstep, {} waits) into {}",
         ControllerKind::ALL.len(),
         PROFILES.len(),
-        work.len(),
+        runs.len(),
         if spinning { "spinning" } else { "blocking" },
         out.display()
     );
-    let bar = indicatif::ProgressBar::new(work.len() as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} runs  {elapsed_precise}  {msg}")
-            .expect("valid template"),
-    );
-    let stop = hil_runtime::shutdown_flag();
-    let results: Vec<Option<RunResult>> = run_jobs(jobs, &work, Some(&stop), |(_, _, s, dir)| {
-        bar.set_message(s.name.clone());
-        let r = match crate::launch::launch(s, dir, &crate::launch::fresh_domain(), true) {
-            Ok(o) => (o.ok, o.summary),
-            Err(e) => {
-                bar.println(format!("{}: {e:#}", s.name));
-                (false, None)
-            }
-        };
-        bar.inc(1);
-        r
-    });
-    bar.finish_and_clear();
+    let results = run_all(&runs, jobs);
 
-    let mut tables = Vec::new();
     let mut failures = 0;
-    for (pi, p) in PROFILES.iter().enumerate() {
-        let idx: Vec<usize> = (0..work.len()).filter(|&i| work[i].0 == pi).collect();
-        let summary = |i: usize| results[i].as_ref().and_then(|(_, s)| s.as_ref());
-        let cols: Vec<Vec<Option<f64>>> = INDICES
-            .iter()
-            .map(|index| idx.iter().map(|&i| summary(i).and_then(|s| index(&s.tracking))).collect())
-            .collect();
-        let our_ranks: Vec<Vec<usize>> = cols.iter().map(|c| ranks(c)).collect();
-        let paper_ranks: Vec<Vec<usize>> =
-            (0..3).map(|c| ranks(&p.paper.iter().map(|row| Some(row[c])).collect::<Vec<_>>())).collect();
-        let mut cells = Vec::new();
-        for (row, &i) in idx.iter().enumerate() {
-            let (ok, summary) = results[i].clone().unwrap_or((false, None));
-            if !ok {
-                failures += 1;
-            }
-            let (_, ki, s, dir) = &work[i];
-            cells.push(Cell {
-                controller: ControllerKind::ALL[*ki].label().into(),
-                law: ControllerKind::ALL[*ki].law().into(),
-                me_mm: cols[0][row],
-                mu_mm: cols[1][row],
-                sigma_mm: cols[2][row],
-                rank: [our_ranks[0][row], our_ranks[1][row], our_ranks[2][row]],
-                paper_mm: p.paper[row],
-                paper_rank: [paper_ranks[0][row], paper_ranks[1][row], paper_ranks[2][row]],
-                end_reason: summary.as_ref().map_or("failed".into(), |v| v.end_reason.clone()),
-                samples_lost: summary.as_ref().map(|v| v.samples.lost),
-                out_dir: dir.display().to_string(),
-                scenario: s.to_toml(),
-            });
-        }
-        let best = |ranks: &Vec<usize>| ranks.iter().position(|&r| r == 1);
-        tables.push(TableResult {
-            profile: p.key.into(),
-            table: p.table.into(),
-            amplitude_m: p.amplitude_m,
-            frequency_hz: p.frequency_hz,
-            duration_s: durations[pi],
-            window_s: p.window_periods / p.frequency_hz,
-            ranking_matches_paper: [0, 1, 2].map(|c| our_ranks[c] == paper_ranks[c]),
-            best_matches_paper: [0, 1, 2].map(|c| best(&our_ranks[c]) == best(&paper_ranks[c])),
-            cells,
-        });
-    }
+    let tables = (0..PROFILES.len()).map(|pi| table(pi, durations, &runs, &results, &mut failures)).collect();
     let laws = ControllerKind::ALL.iter().map(|k| (k.label().to_string(), k.law().to_string())).collect();
     let result = CompareResult { base_scenario: base.to_toml(), laws, tables };
-    for t in &result.tables {
-        print_table(t);
-    }
-    println!();
-    for (label, law) in &result.laws {
-        println!("{label:<6}{law}");
-    }
-    std::fs::create_dir_all(&out).with_context(|| out.display().to_string())?;
-    let json = out.join("compare.json");
-    hil_logger::write_atomically(&json, (serde_json::to_string_pretty(&result)? + "\n").as_bytes())
-        .with_context(|| json.display().to_string())?;
-    let html = out.join("report.html");
-    hil_logger::write_atomically(&html, compare_report(&result)?.as_bytes())
-        .with_context(|| html.display().to_string())?;
-    println!("files: {}, {}", json.display(), html.display());
+    write_results(&result, &out)?;
     if failures > 0 {
-        eprintln!("hil: {failures} of {} runs did not complete; see services.log in their folders", work.len());
+        eprintln!("hil: {failures} of {} runs did not complete; see services.log in their folders", runs.len());
         return Ok(ExitStatus::Fault.into());
     }
     Ok(ExitCode::SUCCESS)

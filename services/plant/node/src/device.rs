@@ -305,6 +305,186 @@ pub fn main(args: Args) -> ExitCode {
     }
 }
 
+/// How long the device keeps answering after a `SAFE` command before it exits.
+const SAFE_LINGER_NS: u64 = 200_000_000;
+
+/// The longest one wait for a datagram lasts (the loop then checks its stop flag again).
+const MAX_WAIT_NS: u64 = 20_000_000;
+
+/// The device while it serves: the physics, its outgoing datagrams and what it knows of the
+/// bridge.
+struct Device<'a> {
+    sock: &'a UdpSocket,
+    faults: &'a mut NetFaults,
+    /// Fault: no sensor frame after this tick.
+    silent_after: Option<u64>,
+    /// Whether the device owns the clock (samples on its own timer).
+    external: bool,
+    period_ns: u64,
+    /// The watchdog's limit on the bridge's silence.
+    timeout_ms: u64,
+    core: DeviceCore,
+    out: Outgoing,
+    /// Where the bridge's frames come from, once one came.
+    bridge: Option<SocketAddr>,
+    /// The own clock, from the first trigger on (external clock only).
+    pacer: Option<Pacer>,
+    last_heard: u64,
+    /// When a `SAFE` command put the valve at 0 V.
+    safe_since: Option<u64>,
+}
+
+impl<'a> Device<'a> {
+    fn new(s: &Scenario, sock: &'a UdpSocket, faults: &'a mut NetFaults, silent_after: Option<u64>) -> Self {
+        // lockstep: the bridge may wait up to the watchdog for a command and up to
+        // `logger.stall_ms` for a full logger without sending anything; only a silence beyond
+        // both is the bridge's death
+        let timeout_ms = match s.run.mode {
+            Mode::Realtime => s.plant.device_timeout_ms as u64,
+            Mode::Lockstep => {
+                (s.plant.device_timeout_ms as u64).max(s.timing.watchdog_ms as u64 + s.logger.stall_ms as u64 + 1000)
+            }
+        };
+        Self {
+            sock,
+            faults,
+            silent_after,
+            external: s.plant.clock == ClockSource::External && s.run.mode == Mode::Realtime,
+            period_ns: s.timing.period_ns(),
+            timeout_ms,
+            core: DeviceCore::new(
+                &s.model,
+                &s.plant,
+                &s.uncertainty,
+                &s.sensor,
+                s.timing.period_s(),
+                s.timing.io_delay_s(),
+            ),
+            out: Outgoing { queue: Vec::new(), held: None },
+            bridge: None,
+            pacer: None,
+            last_heard: monotonic_ns(),
+            safe_since: None,
+        }
+    }
+
+    /// Queues a sensor frame through the network faults (none after a silent tick).
+    fn send(&mut self, f: &SensorFrame, now: u64) {
+        if self.silent_after.is_some_and(|n| f.tick > n) {
+            return;
+        }
+        let mut b = [0u8; SENSOR_FRAME_BYTES];
+        f.encode(&mut b);
+        self.out.push(self.faults, b, now);
+    }
+
+    /// Samples tick `k` and sends its frame.
+    fn sample_and_send(&mut self, k: u64, now: u64) {
+        let f = self.core.sample(k, now);
+        self.send(&f, now);
+    }
+
+    /// Whether the valve has been at 0 V for a `SAFE` command long enough to exit.
+    fn safe_long_enough(&self, now: u64) -> bool {
+        self.safe_since.is_some_and(|t| now - t > SAFE_LINGER_NS)
+    }
+
+    /// Whether the bridge, once heard, has been silent past the watchdog's limit.
+    fn bridge_lost(&self, now: u64) -> bool {
+        self.bridge.is_some() && self.safe_since.is_none() && now - self.last_heard > self.timeout_ms * 1_000_000
+    }
+
+    /// The next tick on the own clock, once it runs.
+    fn next_own_tick(&self) -> Option<(u64, u64)> {
+        let k = self.core.tick().map_or(0, |k| k + 1);
+        self.pacer.map(|p| (k, p.deadline_ns(k)))
+    }
+
+    /// External clock: samples tick k+1 when the own timer reaches it. Until then the
+    /// socket is read (a command arriving up to t_(k+1) still acts from t_k + τ_io in the
+    /// emulation). Whether it sampled.
+    fn own_tick(&mut self, now: u64) -> bool {
+        match self.next_own_tick() {
+            Some((k, due)) if now >= due => {
+                self.sample_and_send(k, now);
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// A datagram from the socket, or `None` after waiting for one until the next thing is
+    /// due (an own tick, an outgoing datagram, at most [`MAX_WAIT_NS`]).
+    fn receive(&self, buf: &mut [u8], now: u64) -> Option<(usize, SocketAddr)> {
+        match self.sock.recv_from(buf) {
+            Ok(x) => Some(x),
+            Err(_) => {
+                let next_tick = self.next_own_tick().map(|(_, due)| due);
+                let until = [next_tick, self.out.next_due(), Some(now + MAX_WAIT_NS)]
+                    .into_iter()
+                    .flatten()
+                    .min()
+                    .unwrap_or(now);
+                let wait = until.saturating_sub(monotonic_ns());
+                crate::udp::wait_readable(self.sock, wait.clamp(1_000, MAX_WAIT_NS));
+                None
+            }
+        }
+    }
+
+    /// Acts on a frame from the bridge at `from`.
+    fn on_frame(&mut self, frame: Frame, from: SocketAddr, now: u64) {
+        self.last_heard = now;
+        self.bridge = Some(from);
+        match frame {
+            Frame::Command(c) => {
+                self.core.command(&c);
+                if self.core.is_safe() && self.safe_since.is_none() {
+                    self.safe_since = Some(now);
+                }
+            }
+            Frame::Trigger(k) if self.external => {
+                if self.pacer.is_none() && k == 0 {
+                    // start of the run: tick 0 now, then every T on the own clock
+                    self.pacer = Some(Pacer::new(now, self.period_ns));
+                    self.sample_and_send(0, now);
+                }
+            }
+            Frame::Trigger(k) => match self.core.tick() {
+                // a repeated trigger (its answer was lost): the same frame again
+                Some(t) if t == k => {
+                    if let Some(f) = self.core.last_frame() {
+                        self.send(&f, now);
+                    }
+                }
+                Some(t) if k < t => {}
+                last => {
+                    // triggers lost on the way: the physics still runs through those ticks
+                    for j in last.map_or(0, |t| t + 1)..k {
+                        self.core.sample(j, now);
+                    }
+                    self.sample_and_send(k, now);
+                }
+            },
+            Frame::Sensor(_) => {}
+        }
+    }
+
+    fn log_counters(&self) {
+        let c = self.core.counters();
+        tracing::info!(
+            "device: {} samples, {} commands applied, {} periods held (command missing), {} stale and {} future commands dropped; valve at {} V",
+            c.samples,
+            c.commands,
+            c.commands_missed,
+            c.commands_stale,
+            c.commands_future,
+            self.core.valve_v()
+        );
+    }
+}
+
+/// Serves the bridge until a stop signal, the end after a `SAFE` command, or the watchdog.
 fn serve(
     s: &Scenario,
     sock: &UdpSocket,
@@ -312,128 +492,40 @@ fn serve(
     silent_after: Option<u64>,
 ) -> std::io::Result<ExitCode> {
     let stop = shutdown_flag();
-    let period_ns = s.timing.period_ns();
-    let external = s.plant.clock == ClockSource::External && s.run.mode == Mode::Realtime;
-    let mut core =
-        DeviceCore::new(&s.model, &s.plant, &s.uncertainty, &s.sensor, s.timing.period_s(), s.timing.io_delay_s());
-    // lockstep: the bridge may wait up to the watchdog for a command and up to
-    // `logger.stall_ms` for a full logger without sending anything; only a silence beyond
-    // both is the bridge's death
-    let timeout_ms = match s.run.mode {
-        Mode::Realtime => s.plant.device_timeout_ms as u64,
-        Mode::Lockstep => {
-            (s.plant.device_timeout_ms as u64).max(s.timing.watchdog_ms as u64 + s.logger.stall_ms as u64 + 1000)
-        }
-    };
-    let timeout_ns = timeout_ms * 1_000_000;
-    let mut out = Outgoing { queue: Vec::new(), held: None };
-    let mut bridge: Option<SocketAddr> = None;
-    let mut pacer: Option<Pacer> = None;
-    let mut last_heard = monotonic_ns();
-    let mut safe_since: Option<u64> = None;
+    let mut d = Device::new(s, sock, faults, silent_after);
     let mut buf = [0u8; MAX_FRAME_BYTES + 1];
-    tracing::info!("device: listening on {} ({} clock)", sock.local_addr()?, if external { "own" } else { "bridge's" });
-    let send = |core: &DeviceCore, f: &SensorFrame, out: &mut Outgoing, faults: &mut NetFaults, now| {
-        let _ = core;
-        if silent_after.is_some_and(|n| f.tick > n) {
-            return;
-        }
-        let mut b = [0u8; SENSOR_FRAME_BYTES];
-        f.encode(&mut b);
-        out.push(faults, b, now);
-    };
+    tracing::info!(
+        "device: listening on {} ({} clock)",
+        sock.local_addr()?,
+        if d.external { "own" } else { "bridge's" }
+    );
     loop {
         let now = monotonic_ns();
-        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+        if stop.load(std::sync::atomic::Ordering::SeqCst) || d.safe_long_enough(now) {
             break;
         }
-        if let Some(t) = safe_since {
-            if now - t > 200_000_000 {
-                break;
-            }
-        }
-        if bridge.is_some() && safe_since.is_none() && now - last_heard > timeout_ns {
-            core.go_safe();
+        if d.bridge_lost(now) {
+            d.core.go_safe();
             tracing::error!(
-                "device: no frame from the bridge for {timeout_ms} ms (plant.device_timeout_ms): valve at 0 V"
+                "device: no frame from the bridge for {} ms (plant.device_timeout_ms): valve at 0 V",
+                d.timeout_ms
             );
             return Ok(ExitStatus::Fault.into());
         }
-        if let Some(to) = bridge {
-            out.send_due(sock, to, now);
+        if let Some(to) = d.bridge {
+            d.out.send_due(sock, to, now);
         }
-        // external clock: tick k+1 on the own timer; until then the socket is read (a
-        // command arriving up to t_(k+1) still acts from t_k + τ_io in the emulation)
-        if let Some(p) = pacer {
-            let k = core.tick().map_or(0, |k| k + 1);
-            if now >= p.deadline_ns(k) {
-                let f = core.sample(k, now);
-                send(&core, &f, &mut out, faults, now);
-                continue;
-            }
+        if d.own_tick(now) {
+            continue;
         }
-        let next_tick = pacer.map(|p| p.deadline_ns(core.tick().map_or(0, |k| k + 1)));
-        let until = [next_tick, out.next_due(), Some(now + 20_000_000)].into_iter().flatten().min().unwrap_or(now);
-        let wait = until.saturating_sub(monotonic_ns());
-        let (n, from) = match sock.recv_from(&mut buf) {
-            Ok(x) => x,
-            Err(_) => {
-                crate::udp::wait_readable(sock, wait.clamp(1_000, 20_000_000));
-                continue;
-            }
-        };
-        if faults.lose_incoming() {
+        let Some((n, from)) = d.receive(&mut buf, now) else { continue };
+        if d.faults.lose_incoming() {
             continue;
         }
         let Ok(frame) = decode(&buf[..n]) else { continue };
-        let now = monotonic_ns();
-        last_heard = now;
-        bridge = Some(from);
-        match frame {
-            Frame::Command(c) => {
-                core.command(&c);
-                if core.is_safe() && safe_since.is_none() {
-                    safe_since = Some(now);
-                }
-            }
-            Frame::Trigger(k) if external => {
-                if pacer.is_none() && k == 0 {
-                    // start of the run: tick 0 now, then every T on the own clock
-                    pacer = Some(Pacer::new(now, period_ns));
-                    let f = core.sample(0, now);
-                    send(&core, &f, &mut out, faults, now);
-                }
-            }
-            Frame::Trigger(k) => match core.tick() {
-                // a repeated trigger (its answer was lost): the same frame again
-                Some(t) if t == k => {
-                    if let Some(f) = core.last_frame() {
-                        send(&core, &f, &mut out, faults, now);
-                    }
-                }
-                Some(t) if k < t => {}
-                last => {
-                    // triggers lost on the way: the physics still runs through those ticks
-                    for j in last.map_or(0, |t| t + 1)..k {
-                        core.sample(j, now);
-                    }
-                    let f = core.sample(k, now);
-                    send(&core, &f, &mut out, faults, now);
-                }
-            },
-            Frame::Sensor(_) => {}
-        }
+        d.on_frame(frame, from, monotonic_ns());
     }
-    let c = core.counters();
-    tracing::info!(
-        "device: {} samples, {} commands applied, {} periods held (command missing), {} stale and {} future commands dropped; valve at {} V",
-        c.samples,
-        c.commands,
-        c.commands_missed,
-        c.commands_stale,
-        c.commands_future,
-        core.valve_v()
-    );
+    d.log_counters();
     Ok(ExitCode::SUCCESS)
 }
 

@@ -22,7 +22,6 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 use anyhow::Context;
 use argmin::core::{CostFunction, Executor, State};
@@ -35,6 +34,7 @@ use hil_sim::{Sim, SimConfig};
 
 use crate::compare::{cell_scenario, PROFILES, REALISTIC};
 use crate::exit::invalid;
+use crate::jobs::run_jobs;
 
 /// A value to fit: a dotted scenario key and its bounds.
 #[derive(Debug, Clone, PartialEq)]
@@ -49,10 +49,24 @@ pub struct Param {
     pub start: Option<f64>,
 }
 
+/// A `--param` that does not parse, naming what is wrong with it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ParamError {
+    /// Not of the form `KEY=LO..HI[@START]`.
+    #[error("--param '{0}': expected KEY=LO..HI or KEY=LO..HI@START")]
+    Syntax(String),
+    /// LO or HI not finite, or LO ≥ HI.
+    #[error("--param '{0}': bounds must be finite with LO < HI")]
+    Bounds(String),
+    /// START outside LO..HI.
+    #[error("--param '{0}': START must lie within LO..HI")]
+    Start(String),
+}
+
 impl Param {
     /// Parses `KEY=LO..HI` or `KEY=LO..HI@START`.
-    pub fn parse(s: &str) -> Result<Param, String> {
-        let err = || format!("--param '{s}': expected KEY=LO..HI or KEY=LO..HI@START");
+    pub fn parse(s: &str) -> Result<Param, ParamError> {
+        let err = || ParamError::Syntax(s.into());
         let (key, range) = s.split_once('=').ok_or_else(err)?;
         let (range, start) = match range.split_once('@') {
             Some((r, st)) => (r, Some(st.trim().parse::<f64>().map_err(|_| err())?)),
@@ -61,10 +75,10 @@ impl Param {
         let (lo, hi) = range.split_once("..").ok_or_else(err)?;
         let (lo, hi) = (lo.trim().parse::<f64>().map_err(|_| err())?, hi.trim().parse::<f64>().map_err(|_| err())?);
         if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-            return Err(format!("--param '{s}': bounds must be finite with LO < HI"));
+            return Err(ParamError::Bounds(s.into()));
         }
         if start.is_some_and(|v| !(lo..=hi).contains(&v)) {
-            return Err(format!("--param '{s}': START must lie within LO..HI"));
+            return Err(ParamError::Start(s.into()));
         }
         Ok(Param { key: key.trim().to_string(), lo, hi, start })
     }
@@ -247,22 +261,10 @@ impl Problem {
                     .map_err(|e| anyhow::anyhow!("{} {}: {e}", t.table, t.controller))
             })
             .collect::<anyhow::Result<Vec<_>>>()?;
-        let next = AtomicUsize::new(0);
-        let out = Mutex::new(vec![None; scenarios.len()]);
-        std::thread::scope(|scope| {
-            for _ in 0..self.jobs.min(scenarios.len()).max(1) {
-                scope.spawn(|| loop {
-                    let i = next.fetch_add(1, Ordering::SeqCst);
-                    if i >= scenarios.len() {
-                        break;
-                    }
-                    let r = simulate(&scenarios[i]);
-                    out.lock().unwrap()[i] = r;
-                });
-            }
-        });
+        let out = run_jobs(self.jobs, &scenarios, None, simulate);
         self.evaluations.fetch_add(1, Ordering::SeqCst);
-        Ok(out.into_inner().unwrap())
+        // (no stop flag: every cell ran)
+        Ok(out.into_iter().map(Option::flatten).collect())
     }
 
     /// J of the module docs for the cells' indices.
@@ -475,7 +477,8 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     if a.scenario.mode.is_some() || a.scenario.duration.is_some() {
         return Err(invalid("--mode/--duration: the fit runs each target cell in process with its own length"));
     }
-    let params = a.params.iter().map(|p| Param::parse(p)).collect::<Result<Vec<_>, _>>().map_err(invalid)?;
+    let params =
+        a.params.iter().map(|p| Param::parse(p)).collect::<Result<Vec<_>, _>>().map_err(|e| invalid(e.to_string()))?;
     let indices = a
         .indices
         .iter()
@@ -574,6 +577,12 @@ mod tests {
         for bad in ["x", "x=1", "x=2..1", "x=0..1@3", "x=a..b"] {
             assert!(Param::parse(bad).is_err(), "{bad}");
         }
+        assert_eq!(Param::parse("x=2..1"), Err(ParamError::Bounds("x=2..1".into())));
+        assert_eq!(Param::parse("x=0..1@3"), Err(ParamError::Start("x=0..1@3".into())));
+        assert_eq!(
+            Param::parse("x=a..b").unwrap_err().to_string(),
+            "--param 'x=a..b': expected KEY=LO..HI or KEY=LO..HI@START"
+        );
     }
 
     #[test]

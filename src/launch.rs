@@ -6,11 +6,12 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
-use hil_logger::{Percentiles, Summary};
+use hil_logger::Summary;
 use hil_scenario::Scenario;
 use hil_scenario::ScenarioArgs;
 
-use crate::exit::invalid;
+use crate::exit::{invalid, ExitStatus};
+use crate::summary_table::print_summary;
 use crate::supervise::{describe_exit, Failure, Group};
 
 /// How a run went.
@@ -41,7 +42,7 @@ fn default_out(s: &Scenario) -> PathBuf {
 /// `hil run`: 0 completed, 2 refused before start, 3 the run failed, 1 it could not be run.
 pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, force: bool) -> anyhow::Result<ExitCode> {
     let scenario = args.load().map_err(|e| invalid(e.to_string()))?;
-    let check = crate::gains::preflight(&scenario, force).map_err(invalid)?;
+    let check = crate::gains::preflight(&scenario, force).map_err(|e| invalid(e.to_string()))?;
     eprintln!("hil: {}", crate::gains::one_line(&check));
     let domain = domain.unwrap_or_else(fresh_domain);
     hil_interfaces::validate_domain(&domain).map_err(|e| invalid(e.to_string()))?;
@@ -58,10 +59,10 @@ pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, fo
         }
         match crate::report::write_run_report(&out, summary, &scenario.to_toml()) {
             Ok(()) => println!("report: {}", out.join("report.html").display()),
-            Err(e) => eprintln!("hil: cannot write report.html: {e}"),
+            Err(e) => eprintln!("hil: cannot write report.html: {:#}", anyhow::Error::from(e)),
         }
     }
-    Ok(if outcome.ok { ExitCode::SUCCESS } else { ExitCode::from(3) })
+    Ok(if outcome.ok { ExitCode::SUCCESS } else { ExitStatus::Fault.into() })
 }
 
 /// The estimated size of a run's record (`hil_logger::record_size_estimate_bytes`).
@@ -251,7 +252,7 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
                 // a plant that exited by itself (0 or 3) announced FINISHED at 0 V first
                 // (an announcement that fails is exit 1): its last act is known
                 let plant_orderly =
-                    ended.statuses.iter().any(|(n, st)| *n == "plant" && matches!(st.code(), Some(0) | Some(3)));
+                    ended.statuses.iter().any(|(n, st)| *n == "plant" && crate::supervise::orderly(*st));
                 if plant_orderly {
                     summary.final_valve_voltage_v = Some(0.0);
                     if let Ok(text) = serde_json::to_string_pretty(&summary) {
@@ -321,52 +322,4 @@ fn record_failure(out: &Path, f: &Failure) {
             eprintln!("hil: cannot add the failure to {}: {e}", path.display());
         }
     }
-}
-
-pub(crate) fn print_summary(v: &Summary, out: &Path) {
-    let fmt = |x: Option<f64>, prec: usize| x.map_or("-".to_string(), |x| format!("{x:.prec$}"));
-    println!();
-    println!("run {}  mode {}  ticks {}/{}  end {}", out.display(), v.mode, v.ticks, v.ticks_planned, v.end_reason);
-    let t = &v.tracking;
-    println!(
-        "tracking over the last {} s:  ME {} mm   mu {} mm   sigma {} mm",
-        fmt(Some(t.window_s), 3),
-        fmt(t.me_mm, 5),
-        fmt(t.mu_mm, 5),
-        fmt(t.sigma_mm, 5)
-    );
-    println!("{:<34}{:>10}{:>10}{:>10}{:>10}{:>10}", "timing (µs)", "p50", "p99", "p99.9", "max", "avg");
-    let tm = &v.timing;
-    let rows: [(&str, Option<Percentiles>); 8] = [
-        ("plant wake-up lateness", tm.wake_lateness_us),
-        ("plant period error |Δ|", tm.period_error_us),
-        ("loop latency sensor→command", tm.loop_latency_us),
-        ("  sensor → controller woke", tm.stage_sensor_to_controller_us),
-        ("  controller woke → command", tm.stage_controller_us),
-        ("  command → plant received", tm.stage_command_to_plant_us),
-        ("controller compute", tm.controller_compute_us),
-        ("plant physics", tm.plant_compute_us),
-    ];
-    for (label, p) in rows {
-        let Some(p) = p else {
-            println!("{label:<34}{:>10}", "n/a");
-            continue;
-        };
-        println!(
-            "{label:<34}{:>10}{:>10}{:>10}{:>10}{:>10}",
-            fmt(Some(p.p50), 1),
-            fmt(Some(p.p99), 1),
-            fmt(Some(p.p999), 1),
-            fmt(Some(p.max), 1),
-            fmt(Some(p.avg), 1)
-        );
-    }
-    println!(
-        "deadline misses {} (longest run {})   samples lost {}   ticks/s {}",
-        tm.deadline_misses,
-        tm.max_consecutive_misses,
-        v.samples.lost,
-        fmt(tm.ticks_per_s, 0)
-    );
-    println!("files: {}/summary.json, ticks.csv, run.mcap, scenario.toml, report.html", out.display());
 }

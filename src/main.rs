@@ -13,11 +13,13 @@ mod domains;
 mod exit;
 mod fit;
 mod gains;
+mod jobs;
 mod launch;
 mod monitor;
 mod progress;
 mod report;
 mod summarize;
+mod summary_table;
 mod supervise;
 mod target;
 
@@ -25,6 +27,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use hil_runtime::ExitStatus;
 use hil_scenario::ScenarioArgs;
 
 #[derive(Debug, Parser)]
@@ -159,7 +162,7 @@ fn check_gains(args: &ScenarioArgs, delta: Option<Vec<f64>>, all: bool, json: bo
         Some([a, b, c]) if [a, b, c].iter().all(|v| v.is_finite() && **v >= 0.0) => Some([*a, *b, *c]),
         Some(d) => {
             eprintln!("error: --delta: expected three non-negative numbers δ1,δ2,δ3, got {d:?}");
-            return ExitCode::from(2);
+            return ExitStatus::Invalid.into();
         }
         None => None,
     };
@@ -183,7 +186,7 @@ fn check_gains(args: &ScenarioArgs, delta: Option<Vec<f64>>, all: bool, json: bo
     if stable {
         ExitCode::SUCCESS
     } else {
-        ExitCode::from(3)
+        ExitStatus::Fault.into()
     }
 }
 

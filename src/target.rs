@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 use anyhow::anyhow;
 use hil_interfaces::*;
 
-use crate::exit::invalid;
+use crate::exit::{invalid, ExitStatus};
 
 /// Command line of `hil target`.
 #[derive(Debug, Clone, clap::Args)]
@@ -38,7 +38,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         Ok(ExitCode::SUCCESS)
     } else {
         eprintln!("refused: {}", ack.reason());
-        Ok(ExitCode::from(3))
+        Ok(ExitStatus::Fault.into())
     }
 }
 
@@ -61,7 +61,7 @@ fn send(a: &Args, limits: Option<[f64; 3]>) -> anyhow::Result<TargetAck> {
         max_acceleration_m_per_s2: acc,
         max_jerk_m_per_s3: j,
         flags: if limits.is_some() { target_flags::LIMITS_VALID } else { 0 },
-        reserved: 0,
+        ..Default::default()
     })?;
     let until = Instant::now() + Duration::from_millis(a.timeout_ms);
     while Instant::now() < until {

@@ -2,25 +2,17 @@
 //! allocation-free; iceoryx2 0.10 allocates one reference-counted handle per loaned
 //! sample (`ChunkMutSharedState`), which is why the services report one allocation per
 //! published sample. This guards both facts.
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use hil_interfaces::*;
 
-struct Counting;
-static N: AtomicU64 = AtomicU64::new(0);
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        N.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-}
 #[global_allocator]
-static A: Counting = Counting;
+static A: hil_runtime::CountingAllocator = hil_runtime::CountingAllocator;
+
+/// This thread's allocations (the stack's own counting allocator).
+fn allocated() -> u64 {
+    hil_runtime::thread_allocations().expect("the counting allocator is installed")
+}
 
 #[test]
 fn probe() {
@@ -38,11 +30,11 @@ fn probe() {
         let _ = l.wait(Duration::from_millis(1));
     }
     let count = |name: &str, f: &mut dyn FnMut()| -> f64 {
-        let b = N.load(Ordering::Relaxed);
+        let b = allocated();
         for _ in 0..200 {
             f();
         }
-        let per = (N.load(Ordering::Relaxed) - b) as f64 / 200.0;
+        let per = (allocated() - b) as f64 / 200.0;
         println!("{name}: {per:.2} allocations per call");
         per
     };

@@ -1,6 +1,8 @@
 //! The command line every service shares, and the one shape of a service's `main`.
 use std::process::ExitCode;
 
+use hil_runtime::ExitStatus;
+
 /// The command line of every service process.
 #[derive(Debug, Clone, clap::Args)]
 pub struct NodeArgs {
@@ -31,15 +33,11 @@ pub fn run_service<S>(
         Err(code) => return code,
     };
     match body(&s) {
-        Ok(Exit::Clean) => ExitCode::from(crate::EXIT_CLEAN),
-        Ok(Exit::Fault) => ExitCode::from(crate::EXIT_FAULT),
+        Ok(Exit::Clean) => ExitStatus::Clean.into(),
+        Ok(Exit::Fault) => ExitStatus::Fault.into(),
         Err(e) => {
             eprintln!("error: {service}: {e}");
-            ExitCode::from(if matches!(e, crate::Error::DiskFull(_)) {
-                crate::EXIT_DISK_FULL
-            } else {
-                crate::EXIT_ERROR
-            })
+            if matches!(e, crate::Error::DiskFull { .. }) { ExitStatus::DiskFull } else { ExitStatus::Error }.into()
         }
     }
 }

@@ -30,6 +30,8 @@ mod woken;
 pub use args::*;
 pub use clock::*;
 pub use followers::*;
+/// The exit status of every service process (one table, `hil_runtime::ExitStatus`).
+pub use hil_runtime::ExitStatus;
 pub use memory::*;
 pub use owner::*;
 pub use settings::*;
@@ -44,6 +46,16 @@ use std::time::Duration;
 
 use hil_interfaces::*;
 use hil_runtime::{apply_realtime, monotonic_ns, shutdown_flag, RtGranted, RtRequest};
+
+/// Any error, boxed (the cause kept as the source).
+pub type BoxError = Box<dyn std::error::Error + Send + Sync>;
+
+impl Error {
+    /// The service's own work `what` failed for `source`.
+    pub fn service(what: impl Into<String>, source: impl Into<BoxError>) -> Self {
+        Error::Service { what: what.into(), source: source.into() }
+    }
+}
 
 /// What can end a service with an error.
 #[derive(Debug, thiserror::Error)]
@@ -61,25 +73,29 @@ pub enum Error {
         /// Who is missing.
         waiting_for: String,
     },
-    /// The service's own work failed (e.g. the record could not be written).
-    #[error("{0}")]
-    Service(String),
+    /// The service's own work failed: what it was doing, and why.
+    #[error("{what}: {source}")]
+    Service {
+        /// What failed (e.g. `cannot create runs/x`).
+        what: String,
+        /// Why.
+        #[source]
+        source: BoxError,
+    },
+    /// One of the service's threads panicked.
+    #[error("the {0} thread panicked")]
+    Panicked(&'static str),
     /// The record could not be written: the disk (or the quota) is full. Exit code
-    /// [`EXIT_DISK_FULL`], so the launcher names the cause.
-    #[error("{0}: the disk is full")]
-    DiskFull(String),
+    /// `ExitStatus::DiskFull`, so the launcher names the cause.
+    #[error("{what}: {source}: the disk is full")]
+    DiskFull {
+        /// What could not be written.
+        what: String,
+        /// The write's own error.
+        #[source]
+        source: BoxError,
+    },
 }
-
-/// A service's exit code when the run ended cleanly.
-pub const EXIT_CLEAN: u8 = 0;
-/// A service's exit code for an error (a port, a peer missing at start-up, its own work).
-pub const EXIT_ERROR: u8 = 1;
-/// A service's exit code for refused input (a bad scenario or option).
-pub const EXIT_INVALID: u8 = 2;
-/// A service's exit code when the run ended by a fault it detected and reported.
-pub const EXIT_FAULT: u8 = 3;
-/// The logger's exit code when its record could not be written for a full disk.
-pub const EXIT_DISK_FULL: u8 = 4;
 
 /// The real-time request of a service: SCHED_FIFO `realtime.priority` for the loop's two
 /// processes (plant, controller), one less for the trajectory and logger; the CPU of

@@ -2,6 +2,9 @@
 //! (no cumulative drift), optional SCHED_FIFO / CPU pinning / mlockall with one logged
 //! warning when refused, logging and a shutdown flag for SIGINT/SIGTERM.
 
+pub mod exit;
+pub use exit::ExitStatus;
+
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
@@ -236,11 +239,11 @@ pub fn shutdown_flag() -> Arc<AtomicBool> {
 }
 
 /// The exit code of a command: `Ok(code)` as it is; an error is printed as
-/// `error: <context>: …` and gives exit code 1.
+/// `error: <context>: …` and gives [`ExitStatus::Error`].
 pub fn exit_code<E: std::fmt::Display>(context: &str, r: Result<std::process::ExitCode, E>) -> std::process::ExitCode {
     r.unwrap_or_else(|e| {
         eprintln!("error: {context}: {e}");
-        std::process::ExitCode::from(1)
+        ExitStatus::Error.into()
     })
 }
 
@@ -269,22 +272,38 @@ pub struct CountingAllocator;
 static ALLOCATIONS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 static COUNTING: AtomicBool = AtomicBool::new(false);
 
+thread_local! {
+    /// This thread's allocations (const-initialised, no destructor: safe to touch from the
+    /// allocator at any point of a thread's life).
+    static THREAD_ALLOCATIONS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+
+#[inline]
+fn count_allocation() {
+    ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+    let _ = THREAD_ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+}
+
 // SAFETY: forwards every call to the system allocator unchanged; only counts.
 unsafe impl std::alloc::GlobalAlloc for CountingAllocator {
     unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count_allocation();
         COUNTING.store(true, Ordering::Relaxed);
+        // SAFETY: the caller upholds GlobalAlloc's contract for this call; it is passed on as is.
         unsafe { std::alloc::System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+        // SAFETY: the caller upholds GlobalAlloc's contract for this call; it is passed on as is.
         unsafe { std::alloc::System.dealloc(ptr, layout) }
     }
     unsafe fn alloc_zeroed(&self, layout: std::alloc::Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count_allocation();
+        // SAFETY: the caller upholds GlobalAlloc's contract for this call; it is passed on as is.
         unsafe { std::alloc::System.alloc_zeroed(layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count_allocation();
+        // SAFETY: the caller upholds GlobalAlloc's contract for this call; it is passed on as is.
         unsafe { std::alloc::System.realloc(ptr, layout, new_size) }
     }
 }
@@ -292,6 +311,12 @@ unsafe impl std::alloc::GlobalAlloc for CountingAllocator {
 /// Allocations so far in this process, or `None` when [`CountingAllocator`] is not installed.
 pub fn allocations() -> Option<u64> {
     COUNTING.load(Ordering::Relaxed).then(|| ALLOCATIONS.load(Ordering::Relaxed))
+}
+
+/// Allocations so far by the calling thread, or `None` when [`CountingAllocator`] is not
+/// installed: what a test counts, whatever other threads (the test harness's) do meanwhile.
+pub fn thread_allocations() -> Option<u64> {
+    COUNTING.load(Ordering::Relaxed).then(|| THREAD_ALLOCATIONS.with(|c| c.get()))
 }
 
 /// (allocations so far, resident bytes) of this process, each when available.

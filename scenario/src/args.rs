@@ -38,7 +38,7 @@ impl ScenarioArgs {
     pub fn load_or_report(&self) -> Result<Scenario, ExitCode> {
         self.load().map_err(|e| {
             eprintln!("error: {e}");
-            ExitCode::from(hil_node::EXIT_INVALID)
+            hil_node::ExitStatus::Invalid.into()
         })
     }
 }

@@ -69,7 +69,7 @@ pub fn retarget(generator: &mut Generator, req: &TargetRequest, bounds: &MotionB
     ]);
     match generator.retarget(&Retarget { position_m: req.position_m, limits }, bounds) {
         Ok(()) => TargetAck::new(req.request_id, from, true, ""),
-        Err(why) => TargetAck::new(req.request_id, 0, false, &why),
+        Err(why) => TargetAck::new(req.request_id, 0, false, &why.to_string()),
     }
 }
 

@@ -64,9 +64,9 @@ impl Generator {
 
     /// Applies an on-line retarget (Ruckig only); `Err` says why it was refused, and the
     /// current motion then continues unchanged.
-    pub fn retarget(&mut self, request: &Retarget, bounds: &MotionBounds) -> Result<(), String> {
+    pub fn retarget(&mut self, request: &Retarget, bounds: &MotionBounds) -> Result<(), Refused> {
         match self {
-            Generator::ArctanSine(..) => Err("retargeting needs trajectory.kind = \"ruckig\"".into()),
+            Generator::ArctanSine(..) => Err(Refused::NotRuckig),
             Generator::Ruckig(r) => r.retarget(request, bounds),
         }
     }

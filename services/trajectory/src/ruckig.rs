@@ -30,6 +30,44 @@ use rsruckig::prelude::*;
 use crate::smoothing::BoxSmoother;
 use crate::{check_limits, whole_periods, MotionBounds, RuckigParams, SetpointState, Waypoint};
 
+/// Why a retarget was refused (the motion then continues unchanged).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Refused {
+    /// Not a Ruckig trajectory: an arctan-sine cannot be retargeted.
+    NotRuckig,
+    /// A value of the request is out of its range.
+    OutOfRange {
+        /// The field (`target position_m`, …).
+        key: String,
+        /// The value and the allowed range.
+        message: String,
+    },
+    /// The new limits cannot hold from this tick on.
+    BelowTheMotion {
+        /// The current velocity.
+        v: f64,
+        /// The current acceleration.
+        acc: f64,
+        /// The velocity reached while the acceleration is brought to zero at the new j_max.
+        v_peak: f64,
+    },
+}
+
+impl std::fmt::Display for Refused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Refused::NotRuckig => write!(f, "retargeting needs trajectory.kind = \"ruckig\""),
+            Refused::OutOfRange { key, message } => write!(f, "{key}: {message}"),
+            Refused::BelowTheMotion { v, acc, v_peak } => write!(
+                f,
+                "new limits below the current motion (v = {v:.4} m/s, a = {acc:.4} m/s², velocity peak under the new jerk limit {v_peak:.4} m/s)"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for Refused {}
+
 /// An on-line change of target (and optionally of limits).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Retarget {
@@ -368,14 +406,14 @@ impl RuckigGenerator {
     }
 
     /// Validates and applies a retarget from the current raw state (that of the last tick).
-    pub fn retarget(&mut self, r: &Retarget, b: &MotionBounds) -> Result<(), String> {
+    pub fn retarget(&mut self, r: &Retarget, b: &MotionBounds) -> Result<(), Refused> {
         let mut errors = Vec::new();
         check_range(&mut errors, "position_m", r.position_m, b.stroke_min_m, b.stroke_max_m, "m (inside the stroke)");
         if let Some(l) = r.limits {
             check_limits(&mut errors, "", l, b.valve_velocity_limit_m_per_s);
         }
         if let Some(e) = errors.first() {
-            return Err(format!("target {}: {}", e.key, e.message));
+            return Err(Refused::OutOfRange { key: format!("target {}", e.key), message: e.message.clone() });
         }
         if let Some(l) = r.limits {
             // The new limits must hold from this tick on: |a| within a_max, and the velocity
@@ -384,9 +422,7 @@ impl RuckigGenerator {
             let (v, acc) = (self.raw.velocity_m_per_s, self.raw.acceleration_m_per_s2);
             let v_peak = v + acc * acc.abs() / (2.0 * l[2]);
             if acc.abs() > l[1] || v.abs() > l[0] || v_peak.abs() > l[0] {
-                return Err(format!(
-                    "new limits below the current motion (v = {v:.4} m/s, a = {acc:.4} m/s², velocity peak under the new jerk limit {v_peak:.4} m/s)"
-                ));
+                return Err(Refused::BelowTheMotion { v, acc, v_peak });
             }
             self.input.max_velocity[0] = l[0];
             self.input.max_acceleration[0] = l[1];
@@ -494,8 +530,12 @@ mod tests {
         assert!(g
             .retarget(&Retarget { position_m: -0.02, limits: Some([0.05, 1.0, 20.0]) }, &BOUNDS)
             .unwrap_err()
+            .to_string()
             .contains("peak"));
-        let err = g.retarget(&Retarget { position_m: -0.02, limits: Some([0.001, 0.5, 20.0]) }, &BOUNDS).unwrap_err();
+        let err = g
+            .retarget(&Retarget { position_m: -0.02, limits: Some([0.001, 0.5, 20.0]) }, &BOUNDS)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("below the current motion"), "{err}");
         g.retarget(&Retarget { position_m: -0.02, limits: Some(slow) }, &BOUNDS).unwrap();
         s.extend(run(&mut g, 100, 6000));
@@ -542,7 +582,11 @@ mod tests {
         assert!(e.iter().any(|x| x.message.contains("valve")));
         let mut g = RuckigGenerator::new(&preset(), T);
         run(&mut g, 0, 10);
-        assert!(g.retarget(&Retarget { position_m: 0.1, limits: None }, &BOUNDS).unwrap_err().contains("stroke"));
+        assert!(g
+            .retarget(&Retarget { position_m: 0.1, limits: None }, &BOUNDS)
+            .unwrap_err()
+            .to_string()
+            .contains("stroke"));
         assert!(g.retarget(&Retarget { position_m: 0.01, limits: Some([f64::NAN, 1.0, 1.0]) }, &BOUNDS).is_err());
         // and the motion continues as before
         let mut h = RuckigGenerator::new(&preset(), T);

@@ -1,36 +1,13 @@
 //! The smoothed Ruckig path allocates nothing per tick, replans, fly-by waypoints and
 //! retargets included (its ring is allocated at construction).
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use hil_trajectory::*;
 
-struct Counting;
-
-thread_local! {
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-// SAFETY: forwards to the system allocator; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.with(|c| c.set(c.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: hil_runtime::CountingAllocator = hil_runtime::CountingAllocator;
 
+/// This thread's allocations (the stack's own counting allocator).
 fn allocations() -> u64 {
-    ALLOCATIONS.with(|c| c.get())
+    hil_runtime::thread_allocations().expect("the counting allocator is installed")
 }
 
 #[test]

@@ -46,7 +46,7 @@ pub struct Args {
 pub fn main(args: Args) -> ExitCode {
     run_service("logger", args.scenario.load_or_report(), |s| {
         std::fs::create_dir_all(&args.out)
-            .map_err(|e| Error::Service(format!("cannot create {}: {e}", args.out.display())))?;
+            .map_err(|e| Error::service(format!("cannot create {}", args.out.display()), e))?;
         let mcap = McapThread::start(&args.out, s).map_err(record_error)?;
         let to_mcap = mcap.as_ref().map(McapThread::sender);
         let writer = TickWriter::create(&args.out, s, to_mcap.clone()).map_err(record_error)?;
@@ -66,14 +66,14 @@ pub fn main(args: Args) -> ExitCode {
                 place();
                 write_all(writer, rx, out, every, slot)
             })
-            .map_err(|e| Error::Service(format!("writer thread: {e}")))?;
+            .map_err(|e| Error::service("cannot start the writer thread", e))?;
         let received = receive(&args, s, tx, to_mcap, to_publish);
-        let written = handle.join().map_err(|_| Error::Service("writer thread panicked".into()))?;
+        let written = handle.join().map_err(|_| Error::Panicked("writer"))?;
         let recorded = mcap.map(McapThread::finish).transpose();
         let ended = received?;
         // a full disk first: it is the cause, whichever writer met it
         match (written, recorded) {
-            (Err(e @ Error::DiskFull(_)), _) | (_, Err(e @ Error::DiskFull(_))) => return Err(e),
+            (Err(e @ Error::DiskFull { .. }), _) | (_, Err(e @ Error::DiskFull { .. })) => return Err(e),
             (Err(e), _) | (_, Err(e)) => return Err(e),
             _ => {}
         }
@@ -85,9 +85,9 @@ pub fn main(args: Args) -> ExitCode {
 /// [`Error::DiskFull`] (the logger's exit code then names it to the launcher).
 pub fn record_error(e: hil_logger::RecordError) -> Error {
     if e.is_disk_full() {
-        Error::DiskFull(e.to_string())
+        Error::DiskFull { what: "the record".into(), source: e.into() }
     } else {
-        Error::Service(e.to_string())
+        Error::service("the record", e)
     }
 }
 
@@ -133,14 +133,14 @@ fn write_all(
     }
     let summary = writer.finish().map_err(record_error)?;
     let path = out.join("summary.json");
-    let text = serde_json::to_string_pretty(&summary).map_err(|e| Error::Service(e.to_string()))? + "\n";
+    let text = serde_json::to_string_pretty(&summary).map_err(|e| Error::service("summary.json", e))? + "\n";
     // whole or not at all: a reader never finds an empty summary.json
     hil_logger::write_atomically(&path, text.as_bytes()).map_err(|e| {
-        let what = format!("cannot write {}: {e}", path.display());
+        let what = format!("cannot write {}", path.display());
         if hil_logger::disk_full(&e) {
-            Error::DiskFull(what)
+            Error::DiskFull { what, source: e.into() }
         } else {
-            Error::Service(what)
+            Error::service(what, e)
         }
     })?;
     tracing::info!("logger: wrote {} ({} ticks, {} samples lost)", path.display(), summary.ticks, summary.samples.lost);

@@ -113,7 +113,7 @@ impl McapThread {
     /// gone); the messages written.
     pub fn finish(self) -> Result<u64, hil_node::Error> {
         drop(self.tx);
-        self.handle.join().map_err(|_| hil_node::Error::Service("run.mcap thread panicked".into()))?
+        self.handle.join().map_err(|_| hil_node::Error::Panicked("run.mcap"))?
     }
 }
 

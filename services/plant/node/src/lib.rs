@@ -37,7 +37,7 @@ pub fn main(args: Args) -> ExitCode {
             IoBackend::Sim => run_clock_owner(&mut node, &mut cycle(s), &peers)?,
             IoBackend::Udp => {
                 let io = udp::UdpIo::open(s)
-                    .map_err(|e| hil_node::Error::Service(format!("plant.device.bind {}: {e}", s.plant.device.bind)))?;
+                    .map_err(|e| hil_node::Error::service(format!("plant.device.bind {}", s.plant.device.bind), e))?;
                 let mut bridge = PlantCycle::with_io(io, s.plant.valve_limit_v, &s.model, config(s));
                 run_clock_owner(&mut node, &mut bridge, &peers)?
             }

@@ -71,7 +71,8 @@ fn a_second_publisher_on_a_one_publisher_service_is_refused_and_the_run_goes_on(
             ("hil/sensor", intruder.publisher(&topic::SENSOR).map(|_| ())),
             ("hil/setpoint", intruder.publisher(&topic::SETPOINT).map(|_| ())),
         ] {
-            let e = r.err().unwrap_or_else(|| panic!("a second publisher on {name} was admitted")).to_string();
+            let e = r.err().unwrap_or_else(|| panic!("a second publisher on {name} was admitted"));
+            let e = Chain(&e).to_string();
             println!("{name}: {e}");
             assert!(e.contains("publisher") && e.contains(name), "{name}: not named: {e}");
             assert!(e.contains("ExceedsMaxSupportedPublishers"), "{name}: the reason is named: {e}");

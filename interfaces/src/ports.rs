@@ -22,11 +22,10 @@ use crate::wire::*;
 /// What went wrong while joining a domain or using its ports.
 ///
 /// The variants that come from iceoryx2 keep its error whole, as its own type
-/// ([`Iceoryx2Error`], from [`Error::iceoryx2`]), so a caller can match on it:
-/// `e.iceoryx2().and_then(|i| i.downcast_ref::<PublisherCreateError>())`. Its name ends
-/// the message (`cannot create a publisher on 'hil/sensor': ExceedsMaxSupportedPublishers`),
-/// so every `{}` of the error — and of the chains that hold it — shows the cause once; it is
-/// therefore not also returned by `source()`, which would show it twice in a `{:#}` chain.
+/// ([`Iceoryx2Error`], from [`Error::iceoryx2`]), and as their `source()`, so a caller can
+/// match on it — `e.iceoryx2().and_then(|i| i.downcast_ref::<PublisherCreateError>())` —
+/// and a chain shows it after the context: [`Chain`] (or anyhow's `{:#}`) prints
+/// `cannot create a publisher on 'hil/sensor': ExceedsMaxSupportedPublishers`.
 ///
 /// [`PublisherCreateError`]: iceoryx2::port::publisher::PublisherCreateError
 #[derive(Debug, thiserror::Error)]
@@ -35,21 +34,23 @@ pub enum Error {
     #[error("domain '{0}': expected 1 to 64 characters of A-Z, a-z, 0-9, '_' or '-'")]
     DomainName(String),
     /// The iceoryx2 node could not be created.
-    #[error("cannot join domain '{domain}': {cause}")]
+    #[error("cannot join domain '{domain}'")]
     Node {
         /// Domain.
         domain: String,
         /// iceoryx2's error.
+        #[source]
         cause: Iceoryx2Error,
     },
     /// A service could not be opened or created: iceoryx2 refused it.
-    #[error("cannot open service '{service}' in domain '{domain}': {cause}{hint}")]
+    #[error("cannot open service '{service}' in domain '{domain}'{hint}")]
     OpenService {
         /// Service name.
         service: &'static str,
         /// Domain.
         domain: String,
         /// iceoryx2's error.
+        #[source]
         cause: Iceoryx2Error,
         /// A hint at the likely cause (empty, or ` (…)`).
         hint: &'static str,
@@ -66,13 +67,14 @@ pub enum Error {
     },
     /// A port (publisher, subscriber, listener, notifier) could not be created: iceoryx2
     /// refused it.
-    #[error("cannot create a {port} on '{service}': {cause}")]
+    #[error("cannot create a {port} on '{service}'")]
     CreatePort {
         /// Kind of port.
         port: &'static str,
         /// Service name.
         service: &'static str,
         /// iceoryx2's error.
+        #[source]
         cause: Iceoryx2Error,
     },
     /// A port could not be created, for a cause given as text. For an iceoryx2 error prefer
@@ -87,13 +89,14 @@ pub enum Error {
         detail: String,
     },
     /// Sending or receiving failed at run time.
-    #[error("{op} on '{service}' failed: {cause}")]
+    #[error("{op} on '{service}' failed")]
     Transfer {
         /// `send` or `receive`.
         op: &'static str,
         /// Service name.
         service: &'static str,
         /// iceoryx2's error.
+        #[source]
         cause: Iceoryx2Error,
     },
 }
@@ -159,6 +162,22 @@ impl core::fmt::Display for Iceoryx2Error {
 impl std::error::Error for Iceoryx2Error {
     fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
         self.0.source()
+    }
+}
+
+/// An error and its causes on one line, `context: cause: cause…` (what a service prints
+/// for an error it ends with).
+pub struct Chain<'a>(pub &'a (dyn std::error::Error + 'static));
+
+impl core::fmt::Display for Chain<'_> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "{}", self.0)?;
+        let mut next = self.0.source();
+        while let Some(e) = next {
+            write!(f, ": {e}")?;
+            next = e.source();
+        }
+        Ok(())
     }
 }
 
@@ -1005,13 +1024,15 @@ mod tests {
     fn an_iceoryx2_error_is_kept_as_its_type_and_named_in_the_message() {
         use iceoryx2::port::publisher::PublisherCreateError;
         let e = Error::port("publisher", names::COMMAND, PublisherCreateError::ExceedsMaxSupportedPublishers);
-        assert_eq!(e.to_string(), "cannot create a publisher on 'hil/command': ExceedsMaxSupportedPublishers");
+        assert_eq!(e.to_string(), "cannot create a publisher on 'hil/command'");
+        assert_eq!(Chain(&e).to_string(), "cannot create a publisher on 'hil/command': ExceedsMaxSupportedPublishers");
         let cause = e.iceoryx2().expect("from iceoryx2");
         assert_eq!(
             cause.downcast_ref::<PublisherCreateError>(),
             Some(&PublisherCreateError::ExceedsMaxSupportedPublishers)
         );
-        assert!(std::error::Error::source(&e).is_none(), "named once, in the message");
+        let source = std::error::Error::source(&e).expect("iceoryx2's error is the source");
+        assert_eq!(source.to_string(), "ExceedsMaxSupportedPublishers");
         let text = Error::Port { port: "publisher", service: names::COMMAND, detail: "refused".into() };
         assert!(text.iceoryx2().is_none());
     }

@@ -11,7 +11,11 @@ fn a_second_publisher_on_a_one_publisher_service_is_refused() {
         let b = Domain::open(&name, "second", false).unwrap();
         let _first = a.publisher(&topic::COMMAND).unwrap();
         for attempt in 0..2 {
-            let e = b.publisher(&topic::COMMAND).err().expect("a second publisher was admitted").to_string();
+            let e = b.publisher(&topic::COMMAND).err().expect("a second publisher was admitted");
+            let iceoryx2 =
+                e.iceoryx2().and_then(|i| i.downcast_ref::<iceoryx2::port::publisher::PublisherCreateError>());
+            assert!(iceoryx2.is_some(), "{attempt}: iceoryx2's own error is kept: {e:?}");
+            let e = Chain(&e).to_string();
             assert!(e.contains("hil/command") && e.contains("ExceedsMaxSupportedPublishers"), "{attempt}: {e}");
         }
         assert_eq!(pubsub_counts(&b.topic(&topic::COMMAND).unwrap()).0, 1);

@@ -36,7 +36,7 @@ pub fn run_service<S>(
         Ok(Exit::Clean) => ExitStatus::Clean.into(),
         Ok(Exit::Fault) => ExitStatus::Fault.into(),
         Err(e) => {
-            eprintln!("error: {service}: {e}");
+            eprintln!("error: {service}: {}", hil_interfaces::Chain(&e));
             if matches!(e, crate::Error::DiskFull { .. }) { ExitStatus::DiskFull } else { ExitStatus::Error }.into()
         }
     }

@@ -188,7 +188,7 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         d.rescan_publishers(&topic::TELEMETRY),
     ] {
         if let Err(e) = r {
-            tracing::warn!("plant: {e}");
+            tracing::warn!("plant: {}", Chain(&e));
         }
     }
     warm_up(&[&sensor, &state, &telemetry, &status, &commands, &controller, &followers[0], &followers[1]]);

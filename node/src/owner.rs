@@ -269,7 +269,7 @@ impl OwnerLoop {
                 // a send that fails at run time (a subscriber died inside a blocked lossless
                 // send) must not skip the safe state: it ends the run like a dead peer
                 if let Err(e) = ports.send_sensor(sample) {
-                    tracing::error!("plant: {e} at tick {k}: ending the run");
+                    tracing::error!("plant: {} at tick {k}: ending the run", hil_interfaces::Chain(&e));
                     return Ok(Step::End(EndReason::DeadPeer));
                 }
                 let c0 = clock.now_ns();
@@ -316,7 +316,7 @@ impl OwnerLoop {
         let sent = ports.send_tick(&r.state, telemetry, clock);
         self.done = k + 1;
         if let Err(e) = sent {
-            tracing::error!("plant: {e} at tick {k}: ending the run");
+            tracing::error!("plant: {} at tick {k}: ending the run", hil_interfaces::Chain(&e));
             return Ok(Step::End(r.end.unwrap_or(EndReason::DeadPeer)));
         }
         ports.ticked(k);

@@ -107,7 +107,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
     // the link waits for each frame (retrying triggers) unless the device owns the clock
     let mut link = s.clone();
-    if s.plant.clock != hil_plant::ClockSource::External {
+    if !s.device_clock() {
         link.run.mode = Mode::Lockstep;
     }
     // a device that takes its time to start (or answer the first trigger) is not silent yet

@@ -249,6 +249,12 @@ impl Scenario {
         (self.run.duration_s / self.timing.period_s()).round() as u64
     }
 
+    /// The device's frames define t_k (`plant.clock = "external"`, real time only): the one
+    /// statement of that rule, for the bridge, the emulated device and `hil bridge check`.
+    pub fn device_clock(&self) -> bool {
+        self.plant.clock == device::ClockSource::External && self.run.mode == Mode::Realtime
+    }
+
     /// What the harness (`hil-node`) needs of this scenario.
     pub fn settings(&self) -> RunSettings {
         RunSettings {

@@ -12,7 +12,7 @@ use std::net::{SocketAddr, UdpSocket};
 use std::process::ExitCode;
 
 use hil_interfaces::device::*;
-use hil_plant::{ClockSource, DeviceCore, NetFaultParams};
+use hil_plant::{DeviceCore, NetFaultParams};
 use hil_runtime::{monotonic_ns, shutdown_flag, ExitStatus, Pacer};
 use hil_scenario::{Mode, Scenario};
 use rand::{Rng, SeedableRng};
@@ -349,7 +349,7 @@ impl<'a> Device<'a> {
             sock,
             faults,
             silent_after,
-            external: s.plant.clock == ClockSource::External && s.run.mode == Mode::Realtime,
+            external: s.device_clock(),
             period_ns: s.timing.period_ns(),
             timeout_ms,
             core: DeviceCore::new(

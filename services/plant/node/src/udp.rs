@@ -16,7 +16,7 @@ use std::net::{SocketAddr, UdpSocket};
 use hil_interfaces::device::*;
 use hil_interfaces::FaultDetail;
 use hil_model::EndStop;
-use hil_plant::{Calibration, ClockSource, PlantIo, Read, Reading, Sampled};
+use hil_plant::{Calibration, PlantIo, Read, Reading, Sampled};
 use hil_runtime::monotonic_ns;
 use hil_scenario::{Mode, Scenario};
 
@@ -93,7 +93,7 @@ impl UdpIo {
         Ok(Self {
             sock,
             device: p.device.addr,
-            external: p.clock == ClockSource::External && s.run.mode == Mode::Realtime,
+            external: s.device_clock(),
             lockstep: s.run.mode == Mode::Lockstep,
             calibration: p.device.calibration,
             valve_limit_v: p.valve_limit_v,

@@ -1,7 +1,10 @@
-//! A scenario is every parameter of one run, as one TOML document. Each component declares
-//! its own parameter block (units in the names, defaults = the paper's); this crate puts
-//! them together, applies `--set key=value` overrides and validates the whole before any
-//! process starts. Every error names the dotted key and the allowed range.
+//! A scenario is every parameter of one run, as one TOML document. Every block is declared
+//! here once, with its units in the names and the paper's defaults (`[plant]`, `[safety]`,
+//! `[controller]`, `[trajectory]`, `[logger]`, …; the loop's own `[timing]` and
+//! `[realtime]` beside the loop, in `hil-node`), below the services that use them, so each
+//! process links only what it runs. This crate puts them together, applies `--set key=value`
+//! overrides and validates the whole before any process starts. Every error names the
+//! dotted key and the allowed range.
 
 use std::fmt;
 use std::path::Path;

@@ -14,7 +14,7 @@ pub const TICKS_CSV: &str = "ticks.csv";
 
 /// One row of `ticks.csv`. Every float is written in the shortest form that reads back
 /// to the same bits, so two runs can be compared bit for bit from their CSV files. The
-/// columns are those of the README's table of output files. Every statistic of the summary
+/// columns are those of the table of output files in docs/src/record.md. Every statistic of the summary
 /// but the wall-clock tick rate follows from the rows alone, so a record whose logger died
 /// can be summarised again from the file ([`crate::rebuild`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

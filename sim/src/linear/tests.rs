@@ -16,7 +16,7 @@ fn spec(kind: ControllerKind, io_delay_s: f64) -> LoopSpec {
     }
 }
 
-/// The realistic plant of the README without Q_bias (a constant flow, not in the Jacobian):
+/// The realistic plant (docs/src/scenarios.md) without Q_bias (a constant flow, not in the Jacobian):
 /// friction, leakage and parameter errors, estimated velocity.
 fn realistic(kind: ControllerKind, io_delay_s: f64) -> LoopSpec {
     let mut s = spec(kind, io_delay_s);

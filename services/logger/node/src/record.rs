@@ -286,20 +286,7 @@ mod tests {
             fault_detail: 0,
         };
         assert!(stamped(Sample::State(state)).is_some_and(|now| now > 0));
-        let info = ServiceInfo {
-            service: 2,
-            pid: 1,
-            priority: 0,
-            cpu: -1,
-            lock_memory: 0,
-            allocations_counted: 0,
-            loop_ticks: 0,
-            loop_allocations: 0,
-            resident_bytes_start: 0,
-            resident_bytes_end: 0,
-            delivery_wait_ns: 0,
-            delivery_long_waits: 0,
-        };
+        let info = ServiceInfo { service: 2, pid: 1, ..Default::default() };
         assert!(McapItem::of_sample(Sample::Info(info)).is_none());
     }
 

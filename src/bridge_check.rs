@@ -167,6 +167,9 @@ fn check(a: &Args, s: &hil_scenario::Scenario, cycle: &mut PlantCycle<UdpIo>) ->
     // device's frames), with the check's open-loop commands in the controller's place
     let mut settings = s.settings();
     settings.mode = Mode::Realtime;
+    // as a commissioning check always paced: tick 0 10 ms from now, no early wake-up (its
+    // spin would cost a third of a CPU beside the emulated device)
+    (settings.timing.start_delay_ms, settings.timing.wake_early_us) = (10, 0);
     let mut owner = OwnerLoop::new(&settings, external, monotonic_ns());
     let mut ports = OpenLoop::default();
     let mut clock = MonotonicClock;

@@ -1,5 +1,5 @@
 //! The launcher's exit codes: [`hil_runtime::ExitStatus`], the one table of them every
-//! process of the stack uses (the README lists the same):
+//! process of the stack uses (docs/src/cli.md lists the same):
 //!
 //! | code | status     | `hil` ended because                                                   |
 //! |------|------------|-----------------------------------------------------------------------|

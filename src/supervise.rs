@@ -307,7 +307,10 @@ impl Group {
                             eprintln!("hil: the {} process is {}: stopping the run", f.process, f.how);
                         }
                     }
-                    if name == clock_owner || status.code() == Some(3) {
+                    if name == clock_owner
+                        || status.code().and_then(hil_runtime::ExitStatus::from_code)
+                            == Some(hil_runtime::ExitStatus::Fault)
+                    {
                         deadlines = Some((now + Duration::from_secs(3), now + Duration::from_secs(5)));
                     }
                 }

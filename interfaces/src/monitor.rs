@@ -129,7 +129,7 @@ impl MonitorOutbox {
             .max_loaned_samples(2)
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
-            .map_err(|e| Error::Port { port: "publisher", service: MONITOR_NAME, detail: format!("{e:?}") })?;
+            .map_err(|e| Error::port("publisher", MONITOR_NAME, e))?;
         Ok(Self { publisher })
     }
 
@@ -184,11 +184,8 @@ pub fn host_domains() -> Vec<String> {
 /// (so listing domains creates nothing in them).
 pub fn monitor_reader(domain: &Domain, create: bool) -> Result<crate::Inbox<Monitor>, Error> {
     if !create {
-        let name: ServiceName = MONITOR_NAME.try_into().map_err(|e| Error::Service {
-            service: MONITOR_NAME,
-            domain: domain.name().into(),
-            detail: format!("{e:?}"),
-        })?;
+        let name: ServiceName =
+            MONITOR_NAME.try_into().map_err(|e| Error::open_service(MONITOR_NAME, domain.name(), e))?;
         let exists = ipc::Service::does_exist(&name, domain.node().config(), MessagingPattern::PublishSubscribe)
             .unwrap_or(false);
         if !exists {

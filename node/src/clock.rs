@@ -9,8 +9,8 @@ use hil_interfaces::*;
 use hil_runtime::{monotonic_ns, Clock, MonotonicClock};
 
 use crate::{
-    lockstep_silence_is_death, process_liveness, Awaited, Barrier, ClockTask, CommandWait, Error, Followers, Liveness,
-    Mode, Node, OwnerLoop, OwnerPorts, WaitStrategy,
+    process_liveness, taken, Awaited, Barrier, ClockTask, CommandWait, Error, Followers, Liveness, LoopEvent, Mode,
+    Node, OwnerLoop, OwnerPorts, Taken, WaitStrategy,
 };
 
 /// Spinning lockstep: polls of the subscriber between two yields of the CPU.
@@ -67,14 +67,61 @@ impl OwnerPorts for IpcOwner<'_> {
         Ok(())
     }
 
-    fn await_command<C: Clock>(&mut self, k: u64, wait: CommandWait, _clock: &mut C) -> Result<Awaited, Error> {
-        match wait {
-            CommandWait::Until { due_ns } => {
-                await_command(self.node, &self.commands, &self.waker, k, due_ns, self.spin_ns)
+    fn await_command<C: Clock>(&mut self, k: u64, wait: CommandWait, clock: &mut C) -> Result<Awaited, Error> {
+        let due = match wait {
+            CommandWait::Until { due_ns } => due_ns,
+            CommandWait::Watchdog { watchdog_ns } => clock.now_ns() + watchdog_ns,
+        };
+        await_command(self.node, &self.commands, &self.waker, k, due, self.spin_ns)
+    }
+
+    fn peer_liveness(&self) -> Liveness {
+        // the controller's process — or another peer's, which the controller may be
+        // waiting for (the trajectory's setpoint)
+        let controller = self.node.peers.pid(ServiceId::Controller).map_or(Liveness::Unknown, process_liveness);
+        std::iter::once(controller)
+            .chain(self.node.peers.others(ServiceId::Plant).map(|(_, pid)| process_liveness(pid)))
+            .find(|l| *l != Liveness::Alive)
+            .unwrap_or(Liveness::Alive)
+    }
+
+    fn event(&mut self, event: LoopEvent<'_>) {
+        match event {
+            LoopEvent::SendFailed { tick, error } => {
+                tracing::error!("plant: {} at tick {tick}: ending the run", Chain(error))
             }
-            CommandWait::Watchdog { watchdog_ns } => {
-                await_command_lockstep(self.node, &self.commands, &self.waker, k, watchdog_ns, self.spin_ns)
-            }
+            LoopEvent::FromTheFuture { tick, command_tick } => tracing::error!(
+                "plant: a command for tick {command_tick} arrived while waiting for tick {tick}: not the contract"
+            ),
+            LoopEvent::Starved { tick, silent_ms } => tracing::warn!(
+                "plant: no command {tick} for {silent_ms} ms (timing.watchdog_ms); the controller's process still \
+                 runs, so it is starved of CPU (a busy host): waiting"
+            ),
+            LoopEvent::GivenUp { who, how, stall_ms } => tracing::error!(
+                "plant: a subscriber of the data topics took no sample for {stall_ms} ms (logger.stall_ms): the {} \
+                 process {}",
+                who.name(),
+                match how {
+                    Liveness::Stopped => "is stopped",
+                    Liveness::Gone => "is gone",
+                    Liveness::Alive => "still runs but took nothing for 20 times as long: hung",
+                    Liveness::Unknown => "is not known to run",
+                }
+            ),
+            LoopEvent::LoggerSilent { silent_ms, stall_ms } => tracing::error!(
+                "plant: the logger has published nothing for {silent_ms} ms (logger.stall_ms = {stall_ms}): stopped \
+                 or stalled"
+            ),
+            LoopEvent::Fault { tick, detail, end } => tracing::error!(
+                "plant: fault at tick {tick}: {}; valve forced to 0 V ({})",
+                detail.describe(),
+                end.describe()
+            ),
+            LoopEvent::BackendReport(r) => tracing::info!("plant: {r}"),
+            LoopEvent::Finished { reason, ticks, misses } => tracing::info!(
+                "plant: {} after {ticks} ticks, {misses} deadline misses; valve at 0 V",
+                reason.describe()
+            ),
         }
     }
 
@@ -242,11 +289,10 @@ fn await_command(
     let mut spinner = Spinner::default();
     loop {
         while let Some(c) = commands.next()? {
-            if c.tick == k {
-                return Ok(Awaited::Command { command: c, received_ns: monotonic_ns() });
-            }
-            if c.tick > k {
-                return Ok(Awaited::FromTheFuture(c.tick));
+            match taken(c.tick, k) {
+                Taken::ThisTick => return Ok(Awaited::Command { command: c, received_ns: monotonic_ns() }),
+                Taken::FromTheFuture => return Ok(Awaited::FromTheFuture(c.tick)),
+                Taken::Late => {}
             }
         }
         if node.stopping() {
@@ -261,38 +307,5 @@ fn await_command(
             return Ok(Awaited::Missed);
         }
         waker.wait(Duration::from_nanos((due - now).min(100_000_000)));
-    }
-}
-
-/// Lockstep: command k until the watchdog (`watchdog_ns` from now) has run out with the
-/// controller's process — or another peer's, which the controller may be waiting for (the
-/// trajectory's setpoint) — gone, stopped or unknown ([`lockstep_silence_is_death`]);
-/// while every one still runs the controller is starved (a busy host, or its own send held
-/// back by a starved logger): the wait goes on, with a warning each watchdog period.
-fn await_command_lockstep(
-    node: &Node,
-    commands: &Inbox<Command>,
-    waker: &Waker,
-    k: u64,
-    watchdog_ns: u64,
-    spin_ns: Option<u64>,
-) -> Result<Awaited, Error> {
-    let started = monotonic_ns();
-    loop {
-        let awaited = await_command(node, commands, waker, k, monotonic_ns() + watchdog_ns, spin_ns)?;
-        if !matches!(awaited, Awaited::Missed) {
-            return Ok(awaited);
-        }
-        let silent_ns = monotonic_ns() - started;
-        let controller = node.peers.pid(ServiceId::Controller).map_or(Liveness::Unknown, process_liveness);
-        let others = node.peers.others(ServiceId::Plant).map(|(_, pid)| process_liveness(pid));
-        if std::iter::once(controller).chain(others).any(|l| lockstep_silence_is_death(silent_ns, watchdog_ns, l)) {
-            return Ok(Awaited::Missed);
-        }
-        tracing::warn!(
-            "plant: no command {k} for {} ms (timing.watchdog_ms); the controller's process still runs, so it is \
-             starved of CPU (a busy host): waiting",
-            silent_ns / 1_000_000
-        );
     }
 }

@@ -1,20 +1,23 @@
 //! The harness every service process runs in, so the service crates only say what they do
-//! per wake-up (copper-rs style: the runtime owns the loop, a task implements
-//! [`Woken::on_wake`]):
+//! per tick or wake-up (copper-rs style: the runtime owns the loop, a task implements
+//! [`ClockTask`] or [`Woken::on_wake`]). It knows the contract (`hil-interfaces`) and the
+//! runtime, nothing of the services:
 //!
-//! * [`NodeArgs`] / [`ScenarioArgs`]: the command line every service shares, and
-//!   [`run_service`], the one shape of a service's `main` (exit 2 refused input, 1 error,
-//!   3 the run ended by a fault);
-//! * [`Node`]: the process's membership in a run — its domain, scenario, real-time settings
+//! * the loops, each written once, generic over its ports and a clock
+//!   (`hil_runtime::Clock`): [`OwnerLoop`] (the clock owner's: pre-roll, tick, finish; its
+//!   rules are unit-tested on [`MemoryPorts`]) and [`WokenLoop`] (the woken services'), run in
+//!   a process by [`run_clock_owner`] and [`run_woken`] over the iceoryx2 ports, and in one
+//!   thread by `hil-sim`;
+//! * the clock owner's contract: [`ClockTask`], [`Arrival`], [`TickResult`], [`LoggerWatch`];
+//! * the loop's own parameter blocks, [`Mode`], [`TimingParams`], [`RealtimeParams`], and
+//!   what a process needs of a scenario, [`RunSettings`];
+//! * [`NodeArgs`] and [`run_service`], the one shape of a service's `main` (exit statuses:
+//!   `hil_runtime::ExitStatus` — 0 clean, 1 error, 2 refused input, 3 a fault, 4 disk full);
+//! * [`Node`]: the process's membership in a run — its domain, settings, real-time request
 //!   (one rule for all services, [`rt_request`]) and its end-of-loop report;
 //! * the lifecycle: an explicit start-up barrier (every service announces [`Ready`] once
 //!   its ports exist; the clock owner waits for the peers it needs, [`Barrier`]) instead of
-//!   counting ports, and the run status ([`RunWatch`]: RUNNING / FINISHED);
-//! * [`run_woken`]: the loop of a service woken by others (controller, trajectory,
-//!   logger): wait, drain the run status, warm the ports on RUNNING, hand the wake-up to
-//!   the task, and end on FINISHED, on a stop signal, on a start-up time-out (naming the
-//!   peer) or when the plant falls silent;
-//! * [`run_clock_owner`]: the loop of the clock owner (the plant) around a [`ClockTask`].
+//!   counting ports, and the run status ([`RunWatch`]: RUNNING / FINISHED).
 
 mod args;
 mod clock;
@@ -74,7 +77,7 @@ pub enum Error {
         waiting_for: String,
     },
     /// The service's own work failed: what it was doing, and why.
-    #[error("{what}: {source}")]
+    #[error("{what}")]
     Service {
         /// What failed (e.g. `cannot create runs/x`).
         what: String,
@@ -87,7 +90,7 @@ pub enum Error {
     Panicked(&'static str),
     /// The record could not be written: the disk (or the quota) is full. Exit code
     /// `ExitStatus::DiskFull`, so the launcher names the cause.
-    #[error("{what}: {source}: the disk is full")]
+    #[error("{what}: the disk is full")]
     DiskFull {
         /// What could not be written.
         what: String,
@@ -335,5 +338,19 @@ pub fn process_liveness(pid: u32) -> Liveness {
         },
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Liveness::Gone,
         Err(_) => Liveness::Unknown,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_error_names_its_cause_once_in_its_chain() {
+        let full = std::io::Error::other("No space left on device");
+        let e = Error::DiskFull { what: "the record".into(), source: full.into() };
+        assert_eq!(Chain(&e).to_string(), "the record: the disk is full: No space left on device");
+        let e = Error::service("cannot create runs/x", std::io::Error::other("Permission denied"));
+        assert_eq!(Chain(&e).to_string(), "cannot create runs/x: Permission denied");
     }
 }

@@ -9,13 +9,15 @@
 use hil_interfaces::{Command, EndReason, PlantState, RunPhase, RunStatus, SensorSample, ServiceId, Telemetry};
 use hil_runtime::Clock;
 
-use crate::{Awaited, CommandWait, Error, Followers, Liveness, OwnerPorts};
+use crate::{taken, Awaited, CommandWait, Error, Followers, Liveness, LoopEvent, OwnerPorts, Taken};
 
 /// What the controller's side does about command k.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Reply {
-    /// Command k with this voltage, `after_ns` after sample k was sent. Later than the
-    /// deadline (real time) or the watchdog (lockstep), it is a miss.
+    /// Command k with this voltage, `after_ns` after the loop first waited for it. Later
+    /// than the deadline (real time) it is a miss, and arrives during a later tick as a late
+    /// command; later than the watchdog (lockstep), the loop asks about the peers
+    /// ([`MemoryPorts::peers`]) and may wait on.
     Command {
         /// The valve voltage.
         u_v: f64,
@@ -64,6 +66,14 @@ pub struct MemoryPorts<R: FnMut(&SensorSample) -> Reply> {
     pub logger_speaks_until: Option<u64>,
     /// A stop signal is seen before this tick.
     pub stop_before: Option<u64>,
+    /// What the host says of the peers once a lockstep watchdog ran out.
+    pub peers: Liveness,
+    /// What the loop had to say, in order (`Debug` of each [`LoopEvent`]).
+    pub events: Vec<String>,
+    /// Commands on their way: (arrival time, command).
+    pending: Vec<(u64, Command)>,
+    /// The tick the controller was last asked about.
+    asked: Option<u64>,
     stopped: bool,
     tick: u64,
 }
@@ -79,6 +89,10 @@ impl<R: FnMut(&SensorSample) -> Reply> MemoryPorts<R> {
             give_up: None,
             logger_speaks_until: None,
             stop_before: None,
+            peers: Liveness::Unknown,
+            events: Vec::new(),
+            pending: Vec::new(),
+            asked: None,
             stopped: false,
             tick: 0,
         }
@@ -116,31 +130,48 @@ impl<R: FnMut(&SensorSample) -> Reply> OwnerPorts for MemoryPorts<R> {
     }
 
     fn await_command<C: Clock>(&mut self, k: u64, wait: CommandWait, clock: &mut C) -> Result<Awaited, Error> {
-        let Some(Sent::Sensor(sample)) = self.sent.last().copied() else {
-            return Ok(Awaited::Missed);
-        };
         let now = clock.now_ns();
-        // how long the loop would wait before it calls the command missing
-        let limit = match wait {
-            CommandWait::Until { due_ns } => due_ns.saturating_sub(now),
-            CommandWait::Watchdog { watchdog_ns } => watchdog_ns,
+        if self.asked != Some(k) {
+            self.asked = Some(k);
+            if let Some(Sent::Sensor(sample)) = self.sent.last().copied() {
+                let command = |tick, u_v| Command { tick, valve_voltage_v: u_v, ..Default::default() };
+                match (self.reply)(&sample) {
+                    Reply::Command { u_v, after_ns } => self.pending.push((now + after_ns, command(k, u_v))),
+                    Reply::FromTheFuture(tick) => self.pending.push((now, command(tick, 0.0))),
+                    Reply::Silent => {}
+                    Reply::Stop => {
+                        self.stopped = true;
+                        return Ok(Awaited::Interrupted);
+                    }
+                }
+            }
+        }
+        // a real wait returns after its deadline, never at it
+        let until = match wait {
+            CommandWait::Until { due_ns } => due_ns,
+            CommandWait::Watchdog { watchdog_ns } => now + watchdog_ns + 1,
         };
-        Ok(match (self.reply)(&sample) {
-            Reply::Command { u_v, after_ns } if after_ns <= limit => {
-                clock.spin_until_ns(now + after_ns);
-                let command = Command { tick: k, valve_voltage_v: u_v, ..Default::default() };
-                Awaited::Command { command, received_ns: now + after_ns }
+        // what arrives by then, in order of arrival, sorted as every port sorts it
+        self.pending.sort_by_key(|(at, _)| *at);
+        while let Some(&(at, command)) = self.pending.first().filter(|(at, _)| *at <= until) {
+            self.pending.remove(0);
+            clock.spin_until_ns(at);
+            match taken(command.tick, k) {
+                Taken::ThisTick => return Ok(Awaited::Command { command, received_ns: at.max(now) }),
+                Taken::FromTheFuture => return Ok(Awaited::FromTheFuture(command.tick)),
+                Taken::Late => self.events.push(format!("dropped the late command {}", command.tick)),
             }
-            Reply::Command { .. } | Reply::Silent => {
-                clock.spin_until_ns(now + limit);
-                Awaited::Missed
-            }
-            Reply::FromTheFuture(tick) => Awaited::FromTheFuture(tick),
-            Reply::Stop => {
-                self.stopped = true;
-                Awaited::Interrupted
-            }
-        })
+        }
+        clock.spin_until_ns(until);
+        Ok(Awaited::Missed)
+    }
+
+    fn peer_liveness(&self) -> Liveness {
+        self.peers
+    }
+
+    fn event(&mut self, event: LoopEvent<'_>) {
+        self.events.push(format!("{event:?}"));
     }
 
     fn wake_followers(&mut self, due: Followers) {

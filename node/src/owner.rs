@@ -9,13 +9,17 @@
 //! them, and are unit-tested here without a process.
 //!
 //! What a tick *decides* lives in the task ([`ClockTask`]); this loop only moves samples
-//! and reads the clock. It allocates nothing per tick.
+//! and reads the clock. It allocates nothing per tick and logs nothing itself: what it has
+//! to say goes to the ports as a [`LoopEvent`] (the process logs it).
 use hil_interfaces::{
     Command, EndReason, FaultDetail, PlantState, RunPhase, RunStatus, SensorSample, ServiceId, Telemetry,
 };
 use hil_runtime::{Clock, Pacer};
 
-use crate::{Arrival, ClockTask, Error, FollowerSchedule, Followers, Liveness, LoggerWatch, Mode, RunSettings};
+use crate::{
+    lockstep_silence_is_death, Arrival, ClockTask, Error, FollowerSchedule, Followers, Liveness, LoggerWatch, Mode,
+    RunSettings,
+};
 
 /// How the loop waits for command k.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -25,8 +29,8 @@ pub enum CommandWait {
         /// t_k + τ_io.
         due_ns: u64,
     },
-    /// Lockstep: until it arrives. After `watchdog_ns` of silence the ports decide whether
-    /// the peer is dead (a miss, hence a dead peer) or starved (wait on).
+    /// Lockstep: for up to `watchdog_ns`; the loop then asks the host whether the peer is
+    /// dead (a miss, hence a dead peer) or starved (it waits on).
     Watchdog {
         /// `timing.watchdog_ms` in ns.
         watchdog_ns: u64,
@@ -52,13 +56,107 @@ pub enum Awaited {
     Interrupted,
 }
 
+/// What a command taken while waiting for command k is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Taken {
+    /// Command k.
+    ThisTick,
+    /// A late answer to a tick already counted as missed: dropped.
+    Late,
+    /// A command for a tick not yet sampled: not the contract.
+    FromTheFuture,
+}
+
+/// Sorts a command for `command_tick` taken while the loop waits for command `k` (every
+/// port's wait uses this rule).
+#[inline]
+pub fn taken(command_tick: u64, k: u64) -> Taken {
+    match command_tick.cmp(&k) {
+        core::cmp::Ordering::Equal => Taken::ThisTick,
+        core::cmp::Ordering::Less => Taken::Late,
+        core::cmp::Ordering::Greater => Taken::FromTheFuture,
+    }
+}
+
+/// What the loop has to say about the run: the process logs it, the in-process loop and
+/// the tests keep quiet or keep it.
+#[derive(Debug)]
+pub enum LoopEvent<'a> {
+    /// A send failed at run time at tick `tick`: the run ends as a dead peer.
+    SendFailed {
+        /// The tick.
+        tick: u64,
+        /// The failure.
+        error: &'a Error,
+    },
+    /// A command for `command_tick` came while the loop waited for `tick`.
+    FromTheFuture {
+        /// The tick waited for.
+        tick: u64,
+        /// The command's.
+        command_tick: u64,
+    },
+    /// Lockstep: no command `tick` for `silent_ms` (`timing.watchdog_ms` and more), but
+    /// the peers' processes still run: they are starved of CPU, and waited for.
+    Starved {
+        /// The tick waited for.
+        tick: u64,
+        /// How long so far.
+        silent_ms: u64,
+    },
+    /// A subscriber a stalled lossless send gave up (lockstep).
+    GivenUp {
+        /// Whom.
+        who: ServiceId,
+        /// What the host says of its process.
+        how: Liveness,
+        /// `logger.stall_ms`.
+        stall_ms: u32,
+    },
+    /// The logger silent for `logger.stall_ms` (real time).
+    LoggerSilent {
+        /// How long.
+        silent_ms: u64,
+        /// `logger.stall_ms`.
+        stall_ms: u32,
+    },
+    /// Tick `tick` ended the run with a fault; the valve is at 0 V.
+    Fault {
+        /// The tick.
+        tick: u64,
+        /// The cause.
+        detail: FaultDetail,
+        /// The end reason.
+        end: EndReason,
+    },
+    /// The backend's counters at the end of the run.
+    BackendReport(&'a str),
+    /// The run is over.
+    Finished {
+        /// Why.
+        reason: EndReason,
+        /// Ticks completed.
+        ticks: u64,
+        /// Deadline misses.
+        misses: u64,
+    },
+}
+
 /// Everything the clock owner's loop exchanges with the rest of the run.
 pub trait OwnerPorts {
     /// Sends sensor sample k (stamped) and wakes the controller. An error (a send that
     /// failed at run time) ends the run as a dead peer, through the safe state.
     fn send_sensor(&mut self, sample: SensorSample) -> Result<(), Error>;
-    /// Waits for command k as `wait` says.
+    /// Waits for command k as `wait` says, sorting what comes by [`taken`].
     fn await_command<C: Clock>(&mut self, k: u64, wait: CommandWait, clock: &mut C) -> Result<Awaited, Error>;
+    /// Lockstep, once the watchdog ran out: what the host says of the processes command k
+    /// waits on (the controller's, and the peers it may wait for itself) — the first that
+    /// is not alive, else [`Liveness::Alive`]. Unknown by default: a silent peer is dead.
+    fn peer_liveness(&self) -> Liveness {
+        Liveness::Unknown
+    }
+    /// Something the loop has to say (see [`LoopEvent`]); nothing by default.
+    fn event(&mut self, _event: LoopEvent<'_>) {}
     /// Wakes the services off the critical path that are due ([`FollowerSchedule`]).
     fn wake_followers(&mut self, due: Followers);
     /// Lockstep: a subscriber that a stalled lossless send gave up, and why.
@@ -269,27 +367,25 @@ impl OwnerLoop {
                 // a send that fails at run time (a subscriber died inside a blocked lossless
                 // send) must not skip the safe state: it ends the run like a dead peer
                 if let Err(e) = ports.send_sensor(sample) {
-                    tracing::error!("plant: {} at tick {k}: ending the run", hil_interfaces::Chain(&e));
+                    ports.event(LoopEvent::SendFailed { tick: k, error: &e });
                     return Ok(Step::End(EndReason::DeadPeer));
                 }
                 let c0 = clock.now_ns();
                 task.first_segment();
                 let compute = clock.now_ns() - c0;
                 let due_ns = deadline + self.tau_ns;
-                let wait = if self.lockstep {
-                    CommandWait::Watchdog { watchdog_ns: self.watchdog_ns }
+                let awaited = if self.lockstep {
+                    self.await_lockstep(k, ports, clock)?
                 } else {
-                    CommandWait::Until { due_ns }
+                    ports.await_command(k, CommandWait::Until { due_ns }, clock)?
                 };
-                match ports.await_command(k, wait, clock)? {
+                match awaited {
                     Awaited::Command { command, received_ns } => (Arrival::Command(command), received_ns, compute),
                     Awaited::Missed => {
                         (Arrival::Missed { plant_late: !self.lockstep && published >= due_ns }, 0, compute)
                     }
                     Awaited::FromTheFuture(tick) => {
-                        tracing::error!(
-                            "plant: a command for tick {tick} arrived while waiting for tick {k}: not the contract"
-                        );
+                        ports.event(LoopEvent::FromTheFuture { tick: k, command_tick: tick });
                         (Arrival::Invalid(FaultDetail::CommandFromTheFuture), 0, compute)
                     }
                     Awaited::Interrupted => return Ok(Step::End(EndReason::Interrupted)),
@@ -316,21 +412,37 @@ impl OwnerLoop {
         let sent = ports.send_tick(&r.state, telemetry, clock);
         self.done = k + 1;
         if let Err(e) = sent {
-            tracing::error!("plant: {} at tick {k}: ending the run", hil_interfaces::Chain(&e));
+            ports.event(LoopEvent::SendFailed { tick: k, error: &e });
             return Ok(Step::End(r.end.unwrap_or(EndReason::DeadPeer)));
         }
         ports.ticked(k);
         if let Some(end) = r.end {
             let detail = FaultDetail::from_wire(r.state.fault_detail).unwrap_or(FaultDetail::None);
-            tracing::error!(
-                "plant: fault at tick {k}: {}; valve forced to 0 V ({})",
-                detail.describe(),
-                end.describe()
-            );
+            ports.event(LoopEvent::Fault { tick: k, detail, end });
             self.logger_lost = detail == FaultDetail::LoggerSilent;
             return Ok(Step::End(end));
         }
         Ok(Step::Next)
+    }
+
+    /// Lockstep: command k, waited for up to the watchdog at a time. When it has run out,
+    /// the host is asked about the peers ([`OwnerPorts::peer_liveness`]): one gone, stopped or
+    /// unknown is dead (a miss, hence a dead peer); while every one still runs they are
+    /// starved of CPU (a busy host, or a send held back by a starved logger) and waited
+    /// for, up to twenty watchdogs ([`lockstep_silence_is_death`]).
+    fn await_lockstep<P: OwnerPorts, C: Clock>(&self, k: u64, ports: &mut P, clock: &mut C) -> Result<Awaited, Error> {
+        let started = clock.now_ns();
+        loop {
+            let awaited = ports.await_command(k, CommandWait::Watchdog { watchdog_ns: self.watchdog_ns }, clock)?;
+            if awaited != Awaited::Missed {
+                return Ok(awaited);
+            }
+            let silent_ns = clock.now_ns() - started;
+            if lockstep_silence_is_death(silent_ns, self.watchdog_ns, ports.peer_liveness()) {
+                return Ok(Awaited::Missed);
+            }
+            ports.event(LoopEvent::Starved { tick: k, silent_ms: silent_ns / 1_000_000 });
+        }
     }
 
     /// A lost peer overrides whatever command k was: a subscriber a stalled lossless send
@@ -343,17 +455,7 @@ impl OwnerLoop {
         clock: &mut C,
     ) -> Result<Arrival, Error> {
         if let Some((who, how)) = ports.given_up() {
-            tracing::error!(
-                "plant: a subscriber of the data topics took no sample for {} ms (logger.stall_ms): the {} process {}",
-                self.stall_ms,
-                who.name(),
-                match how {
-                    Liveness::Stopped => "is stopped",
-                    Liveness::Gone => "is gone",
-                    Liveness::Alive => "still runs but took nothing for 20 times as long: hung",
-                    Liveness::Unknown => "is not known to run",
-                }
-            );
+            ports.event(LoopEvent::GivenUp { who, how, stall_ms: self.stall_ms });
             return Ok(if who == ServiceId::Logger {
                 LoggerWatch::fault()
             } else {
@@ -362,11 +464,7 @@ impl OwnerLoop {
         }
         if let Some(heard) = ports.logger_heard()? {
             if let Some(silent_ns) = self.logger_watch.judge(clock.now_ns(), heard) {
-                tracing::error!(
-                    "plant: the logger has published nothing for {} ms (logger.stall_ms = {}): stopped or stalled",
-                    silent_ns / 1_000_000,
-                    self.stall_ms
-                );
+                ports.event(LoopEvent::LoggerSilent { silent_ms: silent_ns / 1_000_000, stall_ms: self.stall_ms });
                 return Ok(LoggerWatch::fault());
             }
         }
@@ -382,16 +480,12 @@ impl OwnerLoop {
     ) -> Result<Outcome, Error> {
         task.shutdown();
         if let Some(r) = task.report() {
-            tracing::info!("plant: {r}");
+            ports.event(LoopEvent::BackendReport(&r));
         }
         ports.finishing(self.done);
         let misses = task.misses();
         ports.announce(&self.status(RunPhase::Finished, reason, self.done, misses, task.safe_voltage_v()))?;
-        tracing::info!(
-            "plant: {} after {} ticks, {misses} deadline misses; valve at 0 V",
-            reason.describe(),
-            self.done
-        );
+        ports.event(LoopEvent::Finished { reason, ticks: self.done, misses });
         Ok(Outcome { reason, ticks: self.done, misses, logger_lost: self.logger_lost })
     }
 }
@@ -601,8 +695,69 @@ mod tests {
         let out = run(&s, &mut ports, &mut clock, &mut task);
         assert_eq!(task.completed()[4], Arrival::Missed { plant_late: false });
         assert_eq!((out.reason, out.ticks), (EndReason::DeadPeer, 5));
-        // the watchdog ran out: the clock moved by exactly timing.watchdog_ms
-        assert_eq!(ports.telemetry()[4].done_mono_ns, s.timing.watchdog_ms as u64 * 1_000_000);
+        // the watchdog ran out (the wait returns just after it), and the host does not know
+        // the controller: it is dead
+        assert_eq!(ports.telemetry()[4].done_mono_ns, s.timing.watchdog_ms as u64 * 1_000_000 + 1);
+        assert!(!ports.events.iter().any(|e| e.starts_with("Starved")), "{:?}", ports.events);
+    }
+
+    #[test]
+    fn commands_are_sorted_against_the_tick_waited_for() {
+        assert_eq!(taken(7, 7), Taken::ThisTick);
+        assert_eq!(taken(6, 7), Taken::Late);
+        assert_eq!(taken(0, 7), Taken::Late);
+        assert_eq!(taken(8, 7), Taken::FromTheFuture);
+    }
+
+    #[test]
+    fn a_late_command_arriving_during_the_next_tick_is_dropped_and_that_ticks_applied() {
+        let (s, mut clock, mut task) = (settings(Mode::Realtime, 5), FakeClock::at(0), Recorder::default());
+        let mut ports = MemoryPorts::new(|x: &SensorSample| Reply::Command {
+            u_v: x.tick as f64,
+            after_ns: if x.tick == 2 { TAU_NS + 50_000 } else { 1_000 },
+        });
+        run(&s, &mut ports, &mut clock, &mut task);
+        assert_eq!(
+            task.completed(),
+            vec![cmd(0, 0.0), cmd(1, 1.0), Arrival::Missed { plant_late: false }, cmd(3, 3.0), cmd(4, 4.0)]
+        );
+        assert_eq!(
+            ports.events.iter().filter(|e| e.starts_with("dropped")).collect::<Vec<_>>(),
+            ["dropped the late command 2"]
+        );
+    }
+
+    #[test]
+    fn in_lockstep_a_starved_controller_is_waited_for_and_its_command_applied() {
+        let (s, mut clock, mut task) = (settings(Mode::Lockstep, 3), FakeClock::at(0), Recorder::default());
+        let watchdog = s.timing.watchdog_ms as u64 * 1_000_000;
+        let mut ports = MemoryPorts::new(move |x: &SensorSample| Reply::Command {
+            u_v: 1.0,
+            after_ns: if x.tick == 1 { 3 * watchdog + watchdog / 2 } else { 0 },
+        });
+        ports.peers = Liveness::Alive;
+        let out = run(&s, &mut ports, &mut clock, &mut task);
+        assert_eq!(out.reason, EndReason::Completed);
+        assert_eq!(task.completed(), vec![cmd(0, 1.0), cmd(1, 1.0), cmd(2, 1.0)]);
+        let starved: Vec<&String> = ports.events.iter().filter(|e| e.starts_with("Starved")).collect();
+        assert_eq!(starved.len(), 3, "one warning per watchdog: {starved:?}");
+        assert_eq!(ports.telemetry()[1].peer_mono_ns, 3 * watchdog + watchdog / 2);
+    }
+
+    #[test]
+    fn in_lockstep_a_controller_that_runs_but_stays_silent_is_dead_after_twenty_watchdogs() {
+        let (s, mut clock) = (settings(Mode::Lockstep, 3), FakeClock::at(0));
+        let mut task = Recorder { end_on_miss: true, ..Default::default() };
+        let mut ports =
+            MemoryPorts::new(|x: &SensorSample| if x.tick == 1 { Reply::Silent } else { Reply::at_once(1.0) });
+        ports.peers = Liveness::Alive;
+        let out = run(&s, &mut ports, &mut clock, &mut task);
+        assert_eq!((out.reason, out.ticks), (EndReason::DeadPeer, 2));
+        assert_eq!(task.completed()[1], Arrival::Missed { plant_late: false });
+        let watchdog = s.timing.watchdog_ms as u64 * 1_000_000;
+        // waits of a watchdog (+1 ns) each: past 20 watchdogs at the 20th
+        assert_eq!(ports.events.iter().filter(|e| e.starts_with("Starved")).count(), 19);
+        assert_eq!(ports.telemetry()[1].done_mono_ns, 20 * (watchdog + 1));
     }
 
     #[test]

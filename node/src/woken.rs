@@ -276,7 +276,7 @@ impl WokenLoop {
                 let mut w =
                     if now < open_ns { ports.wait(Duration::from_nanos(open_ns - now)) } else { Wakes::default() };
                 while !task.sample_waiting() && clock.now_ns() < close_ns {
-                    std::hint::spin_loop();
+                    clock.spin_pause();
                 }
                 w.merge(ports.poll());
                 (w, false)
@@ -291,6 +291,7 @@ impl WokenLoop {
                         w.insert(WakeReason::Tick);
                         return (w, true);
                     }
+                    clock.spin_pause();
                     if !spinner.pause() {
                         continue;
                     }
@@ -392,6 +393,9 @@ mod tests {
         fn sleep_until_ns(&mut self, d: u64) {
             self.0.set(self.0.get().max(d));
         }
+        fn spin_pause(&mut self) {
+            self.0.set(self.0.get() + 100);
+        }
     }
 
     /// In-memory ports: the plant announces RUNNING at `running_at`, ticks every 0.5 ms
@@ -402,6 +406,7 @@ mod tests {
         ticks_until: u64,
         finished_at: Option<u64>,
         plant: Liveness,
+        polled: u32,
     }
 
     impl Script {
@@ -412,6 +417,7 @@ mod tests {
                 ticks_until: until_ns,
                 finished_at: None,
                 plant: Liveness::Gone,
+                polled: 0,
             }
         }
     }
@@ -430,6 +436,7 @@ mod tests {
             w
         }
         fn poll(&mut self) -> Wakes {
+            self.polled += 1;
             Wakes::default()
         }
         fn update(&mut self, run: &mut RunWatch) -> Result<(), Error> {
@@ -542,5 +549,68 @@ mod tests {
         let Error::Startup { ms, waiting_for, .. } = &err else { panic!("{err}") };
         assert_eq!((*ms, waiting_for.as_str()), (1000, "the plant to announce RUNNING"));
         assert!(clock.0.get() > 1000 * MS && clock.0.get() <= 1003 * MS, "{} ns", clock.0.get());
+    }
+
+    /// A task that waits by `plan` and whose sample is there when `waiting`.
+    struct Spinner {
+        plan: WaitPlan,
+        waiting: bool,
+        ticks: u32,
+    }
+
+    impl Woken for Spinner {
+        fn warm(&self) {}
+        fn on_wake(&mut self, cx: &Cx) -> Result<Flow, Error> {
+            self.ticks += cx.wakes.contains(WakeReason::Tick) as u32;
+            Ok(Flow::Continue)
+        }
+        fn wait_plan(&self, _: &RunWatch) -> WaitPlan {
+            self.plan
+        }
+        fn sample_waiting(&self) -> bool {
+            self.waiting
+        }
+    }
+
+    #[test]
+    fn a_spin_window_blocks_until_it_opens_polls_until_it_closes_then_takes_the_listener() {
+        let clock = Shared::default();
+        let mut ports = Script::ticking(&clock, 0);
+        let mut c = clock.clone();
+        let s = settings(Mode::Realtime);
+        let mut woken = WokenLoop::new(ServiceId::Controller, &s, "test", 0);
+        let mut task = Spinner { plan: WaitPlan::Block, waiting: false, ticks: 0 };
+        // before RUNNING the plan is not used: a short wait, then RUNNING is seen
+        woken.turn(&mut ports, &mut c, &mut task).unwrap();
+        assert!(woken.run_watch().running.is_some());
+        let t = clock.0.get();
+        task.plan = WaitPlan::SpinWindow { open_ns: t + MS, close_ns: t + MS + 200_000 };
+        let polled = ports.polled;
+        assert_eq!(woken.turn(&mut ports, &mut c, &mut task).unwrap(), None);
+        assert_eq!(clock.0.get(), t + MS + 200_000, "blocked to the opening, spun to the close");
+        assert_eq!(ports.polled, polled + 1, "then the listener is read once");
+    }
+
+    #[test]
+    fn a_sample_found_by_polling_is_answered_first_and_its_wake_ups_read_after() {
+        let clock = Shared::default();
+        let mut ports = Script::ticking(&clock, 0);
+        let mut c = clock.clone();
+        let s = settings(Mode::Lockstep);
+        let mut woken = WokenLoop::new(ServiceId::Controller, &s, "test", 0);
+        let mut task = Spinner { plan: WaitPlan::Block, waiting: true, ticks: 0 };
+        woken.turn(&mut ports, &mut c, &mut task).unwrap();
+        let (t, polled) = (clock.0.get(), ports.polled);
+        task.plan = WaitPlan::Poll { until_ns: t + MS };
+        woken.turn(&mut ports, &mut c, &mut task).unwrap();
+        assert_eq!(task.ticks, 1, "the sample counts as a tick");
+        assert_eq!(clock.0.get(), t, "found before the first pause");
+        assert_eq!(ports.polled, polled + 1, "the listener is read after the answer");
+        // nothing waiting: polled until `until_ns`, then the listener is blocked on
+        task.waiting = false;
+        let t = clock.0.get();
+        task.plan = WaitPlan::Poll { until_ns: t + 100_000 };
+        woken.turn(&mut ports, &mut c, &mut task).unwrap();
+        assert!(clock.0.get() > t + 100_000, "spun to until_ns, then blocked");
     }
 }

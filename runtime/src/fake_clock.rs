@@ -4,7 +4,8 @@ use crate::Clock;
 
 /// Simulated CLOCK_MONOTONIC: `sleep_until_ns` jumps to the deadline (plus a fixed
 /// `lateness_ns`, the timer's wake-up lateness), spinning jumps to it exactly, and nothing
-/// else moves it but [`FakeClock::advance`].
+/// else moves it but [`FakeClock::advance`] and the pauses of a busy wait
+/// ([`FakeClock::PAUSE_NS`] each).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct FakeClock {
     now_ns: u64,
@@ -12,6 +13,9 @@ pub struct FakeClock {
 }
 
 impl FakeClock {
+    /// What one pause of a busy wait lets pass.
+    pub const PAUSE_NS: u64 = 100;
+
     /// A clock at `now_ns`, waking exactly at its deadlines.
     pub const fn at(now_ns: u64) -> Self {
         Self { now_ns, lateness_ns: 0 }
@@ -47,5 +51,9 @@ impl Clock for FakeClock {
     #[inline]
     fn spin_until_ns(&mut self, deadline_ns: u64) {
         self.now_ns = self.now_ns.max(deadline_ns);
+    }
+    #[inline]
+    fn spin_pause(&mut self) {
+        self.now_ns += Self::PAUSE_NS;
     }
 }

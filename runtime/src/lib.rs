@@ -46,8 +46,14 @@ pub trait Clock {
     /// Busy-waits until `deadline_ns` (the last stretch of an early wake-up).
     fn spin_until_ns(&mut self, deadline_ns: u64) {
         while self.now_ns() < deadline_ns {
-            std::hint::spin_loop();
+            self.spin_pause();
         }
+    }
+    /// One pause of a busy wait: a spin-loop hint on a real clock; a simulated clock lets a
+    /// little time pass, so that a spin bounded by the clock ends on it too.
+    #[inline]
+    fn spin_pause(&mut self) {
+        std::hint::spin_loop();
     }
 }
 

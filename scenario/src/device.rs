@@ -10,7 +10,7 @@ use std::net::SocketAddr;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum IoBackend {
-    /// The emulated cylinder in the plant process (`crate::SimIo`).
+    /// The emulated cylinder in the plant process (`hil_plant::SimIo`).
     #[default]
     Sim,
     /// A device behind UDP datagrams (`hil_interfaces::device`): `hil device`, or hardware.

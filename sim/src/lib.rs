@@ -14,7 +14,7 @@ use hil_model::CylinderParams;
 use hil_node::{Awaited, CommandWait, Followers, OwnerLoop, OwnerPorts, RunSettings, Step};
 use hil_plant::{CycleConfig, PlantCycle, PlantParams, SafetyParams, SensorParams, UncertaintyParams};
 use hil_runtime::{Clock, FakeClock};
-use hil_scenario::{FaultParams, Mode, Scenario};
+use hil_scenario::{FaultParams, Scenario};
 use hil_trajectory::{Generator, SetpointPlan, TrajectoryParams};
 
 /// Everything one in-process run needs.
@@ -180,14 +180,7 @@ impl Sim {
             stroke_max_m: cfg.plant.stroke_max_m,
             valve_velocity_limit_m_per_s: cfg.model.max_velocity_m_per_s(cfg.plant.valve_limit_v),
         };
-        let cycle = CycleConfig {
-            period_s,
-            io_delay_s: cfg.io_delay_s(),
-            lockstep: cfg.settings.mode == Mode::Lockstep,
-            max_consecutive_misses: cfg.settings.timing.max_consecutive_misses,
-            sensor_nan_at_tick: cfg.faults.sensor_nan_at_tick,
-            safety: cfg.safety,
-        };
+        let cycle = CycleConfig::of(&cfg.settings, &cfg.faults, cfg.safety);
         Self {
             plant: PlantCycle::new(&cfg.model, &cfg.plant, &cfg.uncertainty, &cfg.sensor, cycle),
             peers: Peers {
@@ -244,7 +237,7 @@ mod tests {
             controller: ControllerParams::default(),
             trajectory: TrajectoryParams::default(),
             settings: RunSettings {
-                mode: Mode::Lockstep,
+                mode: hil_scenario::Mode::Lockstep,
                 timing: hil_node::TimingParams {
                     period_us: 500,
                     io_delay_us: (io_delay_s * 1e6) as u32,

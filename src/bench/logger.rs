@@ -119,7 +119,7 @@ pub fn writer_cost(ticks: u64, dir: &Path, mcap: Option<McapEncoding>) -> anyhow
     drop(to_mcap);
     w.finish()?;
     if let Some(t) = thread {
-        t.finish().map_err(anyhow::Error::msg)?;
+        t.finish().map_err(|e| anyhow::anyhow!("{}", hil_interfaces::Chain(&e)))?;
     }
     let per_tick = |ns: u64| ns as f64 * 1e-3 / ticks as f64;
     Ok(WriterCost { cpu_us: per_tick(process_cpu_ns() - cpu), wall_us: per_tick(monotonic_ns() - start) })

@@ -411,7 +411,7 @@ struct ComputeStage {
     /// Ticks per second of the cores stepped in one thread.
     ticks_per_s: f64,
     /// The logger's cost per tick for each of [`logger::RECORDINGS`], in its order.
-    recording: Vec<(&'static str, logger::WriterCost)>,
+    recording: Vec<(Option<McapEncoding>, &'static str, logger::WriterCost)>,
 }
 
 fn compute_stage(b: &Bench) -> anyhow::Result<ComputeStage> {
@@ -422,7 +422,7 @@ fn compute_stage(b: &Bench) -> anyhow::Result<ComputeStage> {
         let dir = b.out.join(format!("logger-{}", encoding.map_or("csv", |e| e.names().0)));
         let cost = logger::writer_cost(b.a.ticks, &dir, encoding)?;
         std::fs::remove_dir_all(&dir).with_context(|| dir.display().to_string())?;
-        recording.push((name, cost));
+        recording.push((encoding, name, cost));
     }
     Ok(ComputeStage { ticks_per_s, recording })
 }
@@ -487,7 +487,7 @@ struct Figures {
     udp: Option<Percentiles>,
     lockstep_udp_tick: Option<Percentiles>,
     /// The logger's CPU and wall time per tick for each recording.
-    logger: Vec<(&'static str, Percentiles, Percentiles)>,
+    logger: Vec<(Option<McapEncoding>, &'static str, Percentiles, Percentiles)>,
 }
 
 /// A figure of a single value.
@@ -533,7 +533,7 @@ impl Figures {
             ipc_pair: ipc.rtt_pair.as_deref().and_then(stats),
             udp: stats(&bridge.udp_rtt),
             lockstep_udp_tick: per_tick(&bridge.lockstep_udp),
-            logger: compute.recording.iter().map(|(n, c)| (*n, single(c.cpu_us), single(c.wall_us))).collect(),
+            logger: compute.recording.iter().map(|(e, n, c)| (*e, *n, single(c.cpu_us), single(c.wall_us))).collect(),
         }
     }
 
@@ -562,7 +562,7 @@ impl Figures {
             fig("bare UDP round trip on loopback", self.udp),
             fig("stack lockstep through UDP: wall time per tick", self.lockstep_udp_tick),
         ];
-        for (name, cpu, wall) in &self.logger {
+        for (_, name, cpu, wall) in &self.logger {
             rows.push(fig(&format!("logger: CPU per tick, {name}"), Some(*cpu)));
             rows.push(fig(&format!("logger: wall time per tick, {name}"), Some(*wall)));
         }
@@ -571,8 +571,7 @@ impl Figures {
 
     /// The logger's CPU per tick with `encoding`'s recording.
     fn logger_cpu(&self, encoding: McapEncoding) -> Option<Percentiles> {
-        let name = logger::RECORDINGS.iter().find(|(e, _)| *e == Some(encoding))?.1;
-        self.logger.iter().find(|(n, _, _)| *n == name).map(|(_, cpu, _)| *cpu)
+        self.logger.iter().find(|(e, ..)| *e == Some(encoding)).map(|(_, _, cpu, _)| *cpu)
     }
 }
 

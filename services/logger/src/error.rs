@@ -1,11 +1,12 @@
 //! Errors of the record.
 use std::path::PathBuf;
 
-/// Why the record could not be written.
+/// Why the record could not be written: the file in the message, the cause as the source
+/// (print it with its chain: `hil_interfaces::Chain`).
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
     /// `ticks.csv` could not be created.
-    #[error("cannot create {}: {source}", path.display())]
+    #[error("cannot create {}", path.display())]
     Create {
         /// The file.
         path: PathBuf,
@@ -13,13 +14,13 @@ pub enum RecordError {
         source: std::io::Error,
     },
     /// A row could not be written.
-    #[error("ticks.csv: {0}")]
+    #[error("ticks.csv")]
     Csv(#[from] csv::Error),
     /// The rows could not be flushed.
-    #[error("ticks.csv: {0}")]
+    #[error("ticks.csv")]
     Flush(#[from] std::io::Error),
     /// The MCAP recording could not be written.
-    #[error("run.mcap: {0}")]
+    #[error("run.mcap")]
     Mcap(#[from] mcap::McapError),
 }
 
@@ -103,5 +104,18 @@ mod tests {
         let names: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.file_name()).collect();
         assert_eq!(names.len(), 2, "no temporary file left: {names:?}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
+
+#[cfg(test)]
+mod chain_tests {
+    use super::*;
+
+    #[test]
+    fn the_file_is_the_message_and_the_cause_its_source() {
+        let e = RecordError::Flush(std::io::Error::other("No space left on device"));
+        assert_eq!(e.to_string(), "ticks.csv");
+        let source = std::error::Error::source(&e).map(|s| s.to_string());
+        assert_eq!(source.as_deref(), Some("No space left on device"));
     }
 }

@@ -104,6 +104,21 @@ pub struct CycleConfig {
     pub safety: SafetyParams,
 }
 
+impl CycleConfig {
+    /// The cycle of a run with `settings` (mode, T, τ_io, the miss limit), its deliberate
+    /// `faults` and its envelope: one rule for the process, the in-process loop and tests.
+    pub fn of(settings: &hil_node::RunSettings, faults: &hil_scenario::FaultParams, safety: SafetyParams) -> Self {
+        Self {
+            period_s: settings.timing.period_s(),
+            io_delay_s: settings.timing.io_delay_s(),
+            lockstep: settings.mode == hil_node::Mode::Lockstep,
+            max_consecutive_misses: settings.timing.max_consecutive_misses,
+            sensor_nan_at_tick: faults.sensor_nan_at_tick,
+            safety,
+        }
+    }
+}
+
 /// The clock owner's side of one tick, in the order the timing contract prescribes, over
 /// an I/O backend: the emulated plant ([`SimIo`], the default) or a DAQ bridge.
 #[derive(Debug, Clone)]

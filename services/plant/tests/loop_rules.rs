@@ -19,14 +19,7 @@ fn settings(mode: Mode, ticks: u64, max_misses: u32) -> RunSettings {
 }
 
 fn config(s: &RunSettings, safety: SafetyParams) -> CycleConfig {
-    CycleConfig {
-        period_s: s.timing.period_s(),
-        io_delay_s: s.timing.io_delay_s(),
-        lockstep: s.mode == Mode::Lockstep,
-        max_consecutive_misses: s.timing.max_consecutive_misses,
-        sensor_nan_at_tick: None,
-        safety,
-    }
+    CycleConfig::of(s, &Default::default(), safety)
 }
 
 fn sim_io(s: &RunSettings) -> SimIo {

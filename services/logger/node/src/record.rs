@@ -96,7 +96,7 @@ impl McapThread {
                 let recorded = record_mcap(recorder, rx, every);
                 if let Err(e) = &recorded {
                     // the other threads carry on (their sends to this one fail from now on)
-                    tracing::error!("logger: run.mcap: {e}; the rest of the run is not in it");
+                    tracing::error!("logger: {}; the rest of the run is not in it", hil_interfaces::Chain(e));
                 }
                 recorded
             })

@@ -6,8 +6,8 @@ use std::process::ExitCode;
 use hil_interfaces::ServiceId;
 use hil_node::{run_clock_owner, run_service, Exit, Node, NodeArgs};
 use hil_plant::{CycleConfig, IoBackend, PlantCycle};
+use hil_scenario::Scenario;
 use hil_scenario::ScenarioArgs;
-use hil_scenario::{Mode, Scenario};
 
 pub mod device;
 pub mod udp;
@@ -58,12 +58,5 @@ pub fn cycle(s: &Scenario) -> PlantCycle {
 
 /// The timing and fault settings of a scenario's clock owner, whatever its I/O.
 pub fn config(s: &Scenario) -> CycleConfig {
-    CycleConfig {
-        period_s: s.timing.period_s(),
-        io_delay_s: s.timing.io_delay_s(),
-        lockstep: s.run.mode == Mode::Lockstep,
-        max_consecutive_misses: s.timing.max_consecutive_misses,
-        sensor_nan_at_tick: s.faults.sensor_nan_at_tick,
-        safety: s.safety,
-    }
+    CycleConfig::of(&s.settings(), &s.faults, s.safety)
 }

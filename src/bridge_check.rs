@@ -115,7 +115,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let io = UdpIo::open(&link).with_context(|| format!("plant.device.bind {}", s.plant.device.bind))?;
     // the clock owner's own cycle, driven open loop: the envelope, the safe state and the
     // device faults are the run's, not re-implemented here
-    let mut cycle = PlantCycle::with_io(io, s.plant.valve_limit_v, &s.model, hil_plant_node::config(&s));
+    let mut cycle = PlantCycle::with_io(io, s.plant.valve_limit_v, &s.model, hil_plant::CycleConfig::of_scenario(&s));
     let result = check(a, &s, &mut cycle);
     cycle.io_mut().shutdown();
     if let Some(mut d) = device {

@@ -535,16 +535,7 @@ pub fn timing_section(dir: &Path, summary: &Summary) -> Result<String, ReportErr
         esc(&spread)
     );
     html += "<table><tr><th>µs</th><th>p50</th><th>p99</th><th>p99.9</th><th>max</th><th>avg</th><th>count</th></tr>";
-    let rows: [(&str, Option<hil_logger::Percentiles>); 8] = [
-        ("plant wake-up lateness", tm.wake_lateness_us),
-        ("plant period error |Δ|", tm.period_error_us),
-        ("loop latency sensor → command", tm.loop_latency_us),
-        ("  sensor → controller woke", tm.stage_sensor_to_controller_us),
-        ("  controller woke → command", tm.stage_controller_us),
-        ("  command → plant received", tm.stage_command_to_plant_us),
-        ("controller compute", tm.controller_compute_us),
-        ("plant physics", tm.plant_compute_us),
-    ];
+    let rows = tm.latency_rows();
     for (name, p) in rows {
         html += &format!("<tr><td>{}</td>", esc(name));
         match p {

@@ -1,7 +1,7 @@
 //! The summary of a run as the launcher prints it (after `hil run`, and `hil summarize`).
 use std::path::Path;
 
-use hil_logger::{Percentiles, Summary};
+use hil_logger::Summary;
 
 /// Prints the tracking indices and the timing table of `v`, the record in `out`.
 pub fn print_summary(v: &Summary, out: &Path) {
@@ -18,16 +18,7 @@ pub fn print_summary(v: &Summary, out: &Path) {
     );
     println!("{:<34}{:>10}{:>10}{:>10}{:>10}{:>10}", "timing (µs)", "p50", "p99", "p99.9", "max", "avg");
     let tm = &v.timing;
-    let rows: [(&str, Option<Percentiles>); 8] = [
-        ("plant wake-up lateness", tm.wake_lateness_us),
-        ("plant period error |Δ|", tm.period_error_us),
-        ("loop latency sensor→command", tm.loop_latency_us),
-        ("  sensor → controller woke", tm.stage_sensor_to_controller_us),
-        ("  controller woke → command", tm.stage_controller_us),
-        ("  command → plant received", tm.stage_command_to_plant_us),
-        ("controller compute", tm.controller_compute_us),
-        ("plant physics", tm.plant_compute_us),
-    ];
+    let rows = tm.latency_rows();
     for (label, p) in rows {
         let Some(p) = p else {
             println!("{label:<34}{:>10}", "n/a");

@@ -129,6 +129,23 @@ pub struct TimingSummary {
     pub ticks_per_s: Option<f64>,
 }
 
+impl TimingSummary {
+    /// The latency figures with their labels, in the order the summary table and the
+    /// report show them (the stages indented under the loop latency they make up).
+    pub fn latency_rows(&self) -> [(&'static str, Option<Percentiles>); 8] {
+        [
+            ("plant wake-up lateness", self.wake_lateness_us),
+            ("plant period error |Δ|", self.period_error_us),
+            ("loop latency sensor→command", self.loop_latency_us),
+            ("  sensor → controller woke", self.stage_sensor_to_controller_us),
+            ("  controller woke → command", self.stage_controller_us),
+            ("  command → plant received", self.stage_command_to_plant_us),
+            ("controller compute", self.controller_compute_us),
+            ("plant physics", self.plant_compute_us),
+        ]
+    }
+}
+
 /// Why a run did not end as planned: which process, and how (the launcher's view of its
 /// children, or the logger's own when it took the plant for dead).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]

@@ -117,6 +117,11 @@ impl CycleConfig {
             safety,
         }
     }
+
+    /// The cycle of a scenario's clock owner, whatever its I/O.
+    pub fn of_scenario(s: &hil_scenario::Scenario) -> Self {
+        Self::of(&s.settings(), &s.faults, s.safety)
+    }
 }
 
 /// The clock owner's side of one tick, in the order the timing contract prescribes, over

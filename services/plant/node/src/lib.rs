@@ -38,7 +38,7 @@ pub fn main(args: Args) -> ExitCode {
             IoBackend::Udp => {
                 let io = udp::UdpIo::open(s)
                     .map_err(|e| hil_node::Error::service(format!("plant.device.bind {}", s.plant.device.bind), e))?;
-                let mut bridge = PlantCycle::with_io(io, s.plant.valve_limit_v, &s.model, config(s));
+                let mut bridge = PlantCycle::with_io(io, s.plant.valve_limit_v, &s.model, CycleConfig::of_scenario(s));
                 run_clock_owner(&mut node, &mut bridge, &peers)?
             }
         };
@@ -53,10 +53,5 @@ pub fn main(args: Args) -> ExitCode {
 
 /// The emulated plant of a scenario.
 pub fn cycle(s: &Scenario) -> PlantCycle {
-    PlantCycle::new(&s.model, &s.plant, &s.uncertainty, &s.sensor, config(s))
-}
-
-/// The timing and fault settings of a scenario's clock owner, whatever its I/O.
-pub fn config(s: &Scenario) -> CycleConfig {
-    CycleConfig::of(&s.settings(), &s.faults, s.safety)
+    PlantCycle::new(&s.model, &s.plant, &s.uncertainty, &s.sensor, CycleConfig::of_scenario(s))
 }

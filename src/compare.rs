@@ -32,8 +32,15 @@ pub struct Profile {
     pub window_periods: f64,
     /// Default run length.
     pub duration_s: f64,
-    /// The paper's (ME, μ, σ) in mm, in the order of [`ControllerKind::ALL`]: RFC, PI, FLC, VFPI, CIRC.
+    /// The paper's (ME, μ, σ) in mm, in the order of [`ControllerKind::PAPER`]: RFC, PI, FLC, VFPI, CIRC.
     pub paper: [[f64; 3]; 5],
+}
+
+impl Profile {
+    /// The paper's (ME, μ, σ) of `kind`, if the paper has the controller.
+    pub fn paper_row(&self, kind: ControllerKind) -> Option<[f64; 3]> {
+        ControllerKind::PAPER.iter().position(|&k| k == kind).map(|i| self.paper[i])
+    }
 }
 
 /// Tables 2, 3 and 4 of the paper.
@@ -98,12 +105,12 @@ pub struct Cell {
     pub mu_mm: Option<f64>,
     /// σ.
     pub sigma_mm: Option<f64>,
-    /// Our rank per index (1 = smallest).
+    /// Our rank per index (1 = smallest) among the compared controllers.
     pub rank: [usize; 3],
-    /// The paper's indices.
-    pub paper_mm: [f64; 3],
-    /// The paper's rank per index.
-    pub paper_rank: [usize; 3],
+    /// The paper's indices (none for a controller the paper does not have).
+    pub paper_mm: Option<[f64; 3]>,
+    /// The paper's rank per index, among the compared controllers the paper has.
+    pub paper_rank: Option<[usize; 3]>,
     /// How the run ended.
     pub end_reason: String,
     /// Samples lost.
@@ -131,9 +138,9 @@ pub struct TableResult {
     pub window_s: f64,
     /// Cells in the paper's row order.
     pub cells: Vec<Cell>,
-    /// Columns (ME, μ, σ) whose complete ranking equals the paper's.
+    /// Columns (ME, μ, σ) whose complete ranking of the paper's controllers equals the paper's.
     pub ranking_matches_paper: [bool; 3],
-    /// Columns whose best controller is the paper's best.
+    /// Columns whose best of the paper's controllers is the paper's best.
     pub best_matches_paper: [bool; 3],
 }
 
@@ -180,8 +187,8 @@ pub fn cell_scenario(base: &Scenario, p: &Profile, kind: ControllerKind, duratio
 struct Run {
     /// Index into [`PROFILES`].
     profile: usize,
-    /// Index into [`ControllerKind::ALL`].
-    controller: usize,
+    /// The controller.
+    controller: ControllerKind,
     /// Its scenario.
     scenario: Scenario,
     /// Its output folder.
@@ -219,10 +226,16 @@ fn base_scenario(args: &ScenarioArgs, wait: Option<WaitStrategy>) -> anyhow::Res
 
 /// Every run of the tables, each scenario validated and gain-checked before any process
 /// starts, in table order.
-fn plan_runs(base: &Scenario, durations: &[f64], out: &Path, force: bool) -> anyhow::Result<Vec<Run>> {
+fn plan_runs(
+    base: &Scenario,
+    controllers: &[ControllerKind],
+    durations: &[f64],
+    out: &Path,
+    force: bool,
+) -> anyhow::Result<Vec<Run>> {
     let mut runs = Vec::new();
     for (pi, p) in PROFILES.iter().enumerate() {
-        for (ki, kind) in ControllerKind::ALL.iter().enumerate() {
+        for kind in controllers {
             let s = cell_scenario(base, p, *kind, durations[pi]);
             s.validate().map_err(|e| {
                 invalid(
@@ -233,7 +246,7 @@ fn plan_runs(base: &Scenario, durations: &[f64], out: &Path, force: bool) -> any
                 )
             })?;
             crate::gains::preflight(&s, force).map_err(|e| invalid(format!("{} with {}: {e}", p.key, kind.label())))?;
-            runs.push(Run { profile: pi, controller: ki, scenario: s, dir: out.join(p.key).join(kind.key()) });
+            runs.push(Run { profile: pi, controller: *kind, scenario: s, dir: out.join(p.key).join(kind.key()) });
         }
     }
     Ok(runs)
@@ -282,8 +295,13 @@ fn table(
         .map(|index| idx.iter().map(|&i| summary(i).and_then(|s| index(&s.tracking))).collect())
         .collect();
     let our_ranks: Vec<Vec<usize>> = cols.iter().map(|c| ranks(c)).collect();
+    // the paper's side: the compared controllers it has, ranked among themselves
+    let paper: Vec<Option<[f64; 3]>> = idx.iter().map(|&i| p.paper_row(runs[i].controller)).collect();
+    let in_paper: Vec<usize> = (0..idx.len()).filter(|&row| paper[row].is_some()).collect();
     let paper_ranks: Vec<Vec<usize>> =
-        (0..3).map(|c| ranks(&p.paper.iter().map(|row| Some(row[c])).collect::<Vec<_>>())).collect();
+        (0..3).map(|c| ranks(&in_paper.iter().map(|&row| paper[row].map(|v| v[c])).collect::<Vec<_>>())).collect();
+    let ours_among_paper: Vec<Vec<usize>> =
+        cols.iter().map(|col| ranks(&in_paper.iter().map(|&row| col[row]).collect::<Vec<_>>())).collect();
     let mut cells = Vec::new();
     for (row, &i) in idx.iter().enumerate() {
         let (ok, summary) = results[i].clone().unwrap_or((false, None));
@@ -291,7 +309,8 @@ fn table(
             *failures += 1;
         }
         let r = &runs[i];
-        let kind = ControllerKind::ALL[r.controller];
+        let kind = r.controller;
+        let paper_at = in_paper.iter().position(|&q| q == row);
         cells.push(Cell {
             controller: kind.label().into(),
             law: kind.law().into(),
@@ -299,8 +318,8 @@ fn table(
             mu_mm: cols[1][row],
             sigma_mm: cols[2][row],
             rank: [our_ranks[0][row], our_ranks[1][row], our_ranks[2][row]],
-            paper_mm: p.paper[row],
-            paper_rank: [paper_ranks[0][row], paper_ranks[1][row], paper_ranks[2][row]],
+            paper_mm: paper[row],
+            paper_rank: paper_at.map(|q| [paper_ranks[0][q], paper_ranks[1][q], paper_ranks[2][q]]),
             end_reason: summary.as_ref().map_or("failed".into(), |v| v.end_reason.clone()),
             samples_lost: summary.as_ref().map(|v| v.samples.lost),
             out_dir: r.dir.display().to_string(),
@@ -315,10 +334,29 @@ fn table(
         frequency_hz: p.frequency_hz,
         duration_s: durations[pi],
         window_s: p.window_periods / p.frequency_hz,
-        ranking_matches_paper: [0, 1, 2].map(|c| our_ranks[c] == paper_ranks[c]),
-        best_matches_paper: [0, 1, 2].map(|c| best(&our_ranks[c]) == best(&paper_ranks[c])),
+        ranking_matches_paper: [0, 1, 2].map(|c| ours_among_paper[c] == paper_ranks[c]),
+        best_matches_paper: [0, 1, 2].map(|c| best(&ours_among_paper[c]) == best(&paper_ranks[c])),
         cells,
     }
+}
+
+/// The `--controllers` list (default: the paper's five, in its table order).
+pub fn controllers(keys: Option<&[String]>) -> anyhow::Result<Vec<ControllerKind>> {
+    let Some(keys) = keys else { return Ok(ControllerKind::PAPER.to_vec()) };
+    let mut kinds = Vec::new();
+    for key in keys {
+        let kind = ControllerKind::from_key(key.trim()).ok_or_else(|| {
+            invalid(format!("--controllers: unknown controller '{key}': allowed {}", ControllerKind::keys()))
+        })?;
+        if kinds.contains(&kind) {
+            return Err(invalid(format!("--controllers: '{key}' is listed twice")));
+        }
+        kinds.push(kind);
+    }
+    if kinds.is_empty() {
+        return Err(invalid("--controllers: give at least one controller"));
+    }
+    Ok(kinds)
 }
 
 /// Prints the tables and writes `compare.json` and `report.html` into `out`.
@@ -345,6 +383,7 @@ fn write_results(result: &CompareResult, out: &Path) -> anyhow::Result<()> {
 /// results could not be written.
 pub fn run(
     args: &ScenarioArgs,
+    controllers: &[ControllerKind],
     durations: &[f64],
     jobs: Option<usize>,
     wait: Option<WaitStrategy>,
@@ -354,7 +393,7 @@ pub fn run(
     check_options(args, durations)?;
     let base = base_scenario(args, wait)?;
     let out = out.unwrap_or_else(|| PathBuf::from("runs").join(format!("compare-{}", crate::launch::fresh_domain())));
-    let runs = plan_runs(&base, durations, &out, force)?;
+    let runs = plan_runs(&base, controllers, durations, &out, force)?;
     let need = runs.iter().map(|r| crate::launch::record_bytes(&r.scenario)).fold(0u64, u64::saturating_add);
     crate::launch::check_room(&out, need, force)?;
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -363,7 +402,7 @@ pub fn run(
     let jobs = jobs.unwrap_or(if spinning { (cpus / 2).max(1) } else { cpus }).clamp(1, 16);
     eprintln!(
         "hil: comparing {} controllers on {} trajectories ({} runs, {jobs} at a time, lockstep, {} waits) into {}",
-        ControllerKind::ALL.len(),
+        controllers.len(),
         PROFILES.len(),
         runs.len(),
         if spinning { "spinning" } else { "blocking" },
@@ -373,7 +412,7 @@ pub fn run(
 
     let mut failures = 0;
     let tables = (0..PROFILES.len()).map(|pi| table(pi, durations, &runs, &results, &mut failures)).collect();
-    let laws = ControllerKind::ALL.iter().map(|k| (k.label().to_string(), k.law().to_string())).collect();
+    let laws = controllers.iter().map(|k| (k.label().to_string(), k.law().to_string())).collect();
     let result = CompareResult { base_scenario: base.to_toml(), laws, tables };
     write_results(&result, &out)?;
     if failures > 0 {
@@ -399,8 +438,9 @@ fn print_table(t: &TableResult) {
     );
     println!("{:<6}{:>26}{:>26}{:>26}", "", "ME", "μ", "σ");
     for c in &t.cells {
-        let col = |i: usize, v: Option<f64>| {
-            format!("{} [{}] ({:.4} [{}])", fmt(v), c.rank[i], c.paper_mm[i], c.paper_rank[i])
+        let col = |i: usize, v: Option<f64>| match (c.paper_mm, c.paper_rank) {
+            (Some(mm), Some(rank)) => format!("{} [{}] ({:.4} [{}])", fmt(v), c.rank[i], mm[i], rank[i]),
+            _ => format!("{} [{}] ({:^10})", fmt(v), c.rank[i], "–"),
         };
         println!("{:<6}{:>26}{:>26}{:>26}", c.controller, col(0, c.me_mm), col(1, c.mu_mm), col(2, c.sigma_mm));
     }
@@ -418,8 +458,9 @@ fn print_table(t: &TableResult) {
 
 fn compare_report(r: &CompareResult) -> Result<String, ChartError> {
     let mut body = String::from(
-        "<p>Five controllers on the emulated rig, each run through the four-process stack in lockstep. \
-Indices of eqs (31)–(33) over the paper's windows; the paper's experimental values and ranks in grey.</p>",
+        "<p>The controllers on the emulated rig, each run through the four-process stack in lockstep. \
+Indices of eqs (31)–(33) over the paper's windows; the paper's experimental values and ranks in grey \
+(– for a controller the paper does not have).</p>",
     );
     for t in &r.tables {
         body += &format!(
@@ -433,12 +474,14 @@ Indices of eqs (31)–(33) over the paper's windows; the paper's experimental va
         for c in &t.cells {
             body += &format!("<tr><td>{}</td>", esc(&c.controller));
             for (i, v) in [c.me_mm, c.mu_mm, c.sigma_mm].into_iter().enumerate() {
+                let paper = match (c.paper_mm, c.paper_rank) {
+                    (Some(mm), Some(rank)) => format!("{:.4} #{}", mm[i], rank[i]),
+                    _ => "–".into(),
+                };
                 body += &format!(
-                    "<td>{} <span class=\"rank\">#{}</span><br><span class=\"paper\">{:.4} #{}</span></td>",
+                    "<td>{} <span class=\"rank\">#{}</span><br><span class=\"paper\">{paper}</span></td>",
                     fmt(v),
                     c.rank[i],
-                    c.paper_mm[i],
-                    c.paper_rank[i]
                 );
             }
             body += "</tr>";

@@ -133,7 +133,7 @@ pub struct Target {
 pub fn paper_targets(base: &Scenario, durations: &[f64]) -> Vec<Target> {
     let mut v = Vec::new();
     for (pi, p) in PROFILES.iter().enumerate() {
-        for (ki, kind) in ControllerKind::ALL.iter().enumerate() {
+        for (ki, kind) in ControllerKind::PAPER.iter().enumerate() {
             v.push(Target {
                 table: p.table.into(),
                 controller: kind.label().into(),
@@ -157,13 +157,13 @@ pub fn compare_targets(base: &Scenario, json: &serde_json::Value) -> anyhow::Res
         let duration = t["duration_s"].as_f64().unwrap_or(p.duration_s);
         for c in t["cells"].as_array().context("compare.json: a table without 'cells'")? {
             let label = c["controller"].as_str().context("compare.json: a cell without 'controller'")?;
-            let Some(kind) = ControllerKind::ALL.iter().find(|k| k.label() == label) else { continue };
+            let Some(kind) = ControllerKind::from_label(label) else { continue };
             let get = |k: &str| c[k].as_f64();
             let (Some(me), Some(mu), Some(sigma)) = (get("me_mm"), get("mu_mm"), get("sigma_mm")) else { continue };
             v.push(Target {
                 table: p.table.into(),
                 controller: label.into(),
-                scenario: cell_scenario(base, p, *kind, duration).to_toml(),
+                scenario: cell_scenario(base, p, kind, duration).to_toml(),
                 indices: [me, mu, sigma],
             });
         }

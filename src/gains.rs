@@ -1,9 +1,9 @@
 //! `hil check-gains` and the check every run passes before it starts.
 use hil_scenario::Scenario;
-use hil_sim::linear::{check, GainCheck, Mode};
+use hil_sim::linear::{check, GainCheck, LinearisationError, Mode};
 
 /// The check for a scenario.
-pub fn check_scenario(s: &Scenario, delta: Option<[f64; 3]>) -> GainCheck {
+pub fn check_scenario(s: &Scenario, delta: Option<[f64; 3]>) -> Result<GainCheck, LinearisationError> {
     check(&hil_sim::linear::LoopSpec::from(s), delta)
 }
 
@@ -47,6 +47,17 @@ pub fn one_line(c: &GainCheck) -> String {
     )
 }
 
+/// A run refused by [`preflight`].
+#[derive(Debug, thiserror::Error)]
+pub enum Refused {
+    /// Its gains are predicted unstable.
+    #[error(transparent)]
+    Unstable(#[from] Unstable),
+    /// The law cannot be linearised (it reads the mean pressure, or its declarations are wrong).
+    #[error(transparent)]
+    Linearisation(#[from] LinearisationError),
+}
+
 /// A run refused by [`preflight`]: its gains are predicted unstable.
 #[derive(Debug, thiserror::Error)]
 #[error(
@@ -64,18 +75,23 @@ pub struct Unstable {
     pub period_us: u32,
 }
 
-/// Refuses a run whose gains are predicted unstable, unless forced.
-pub fn preflight(s: &Scenario, force: bool) -> Result<GainCheck, Unstable> {
-    let c = check_scenario(s, None);
+/// Refuses a run whose gains are predicted unstable, or whose law the check cannot
+/// linearise, unless forced; the line to print at the start of the run.
+pub fn preflight(s: &Scenario, force: bool) -> Result<String, Refused> {
+    let c = match check_scenario(s, None) {
+        Ok(c) => c,
+        Err(e) if force => return Ok(format!("gain check skipped (--force): {e}")),
+        Err(e) => return Err(e.into()),
+    };
     if !c.stable && !force {
-        return Err(Unstable {
+        return Err(Refused::Unstable(Unstable {
             check: one_line(&c),
             controller: s.controller.kind.key(),
             io_delay_us: s.timing.io_delay_us,
             period_us: s.timing.period_us,
-        });
+        }));
     }
-    Ok(c)
+    Ok(one_line(&c))
 }
 
 /// The full report of `hil check-gains`.
@@ -103,7 +119,7 @@ pub fn print_report(s: &Scenario, c: &GainCheck) {
     }
     let states: Vec<&str> = c.states.iter().map(|s| s.label()).collect();
     println!(
-        "  sampled loop linearised at mid-stroke (exact Jacobian of one tick: ZOH, τ_io, RK4, law; β·sign(z2) left out),\n  \
+        "  sampled loop linearised at mid-stroke (exact Jacobian of one tick: ZOH, τ_io, RK4, and the law's own step differentiated; β·sign(z2) left out),\n  \
          states [{}]: spectral radius {:.6} → {}",
         states.join(", "),
         c.spectral_radius,

@@ -43,7 +43,7 @@ fn default_out(s: &Scenario) -> PathBuf {
 pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, force: bool) -> anyhow::Result<ExitCode> {
     let scenario = args.load().map_err(|e| invalid(e.to_string()))?;
     let check = crate::gains::preflight(&scenario, force).map_err(|e| invalid(e.to_string()))?;
-    eprintln!("hil: {}", crate::gains::one_line(&check));
+    eprintln!("hil: {check}");
     let domain = domain.unwrap_or_else(fresh_domain);
     hil_interfaces::validate_domain(&domain).map_err(|e| invalid(e.to_string()))?;
     let out = out.unwrap_or_else(|| default_out(&scenario));

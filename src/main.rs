@@ -73,6 +73,10 @@ enum Command {
         /// Run lengths of the 0.5 Hz, 1 Hz and 0.1 Hz trajectories in s (default 10,8,20).
         #[arg(long, value_delimiter = ',')]
         durations: Option<Vec<f64>>,
+        /// The controllers to compare, by `controller.kind` (default: the paper's five,
+        /// rfc,pi,flc,vfpi,circ); any registered law, e.g. `circ,pi,pdff`.
+        #[arg(long, value_delimiter = ',', value_name = "KIND,…")]
+        controllers: Option<Vec<String>>,
         /// Runs at a time (default: the number of CPUs; half of them with `--wait spin`,
         /// where every run keeps two CPUs busy).
         #[arg(long)]
@@ -92,7 +96,8 @@ enum Command {
     /// Fit plant options (any numeric scenario keys, within bounds) to target indices —
     /// Tables 2–4 by default — by running the loop in process; writes the fitted scenario.
     Fit(fit::Args),
-    /// Check the gains: Theorem 1 (Λ of eq. 29, β of eq. 26) and the sampled-data loop.
+    /// Check the gains: Theorem 1 (Λ of eq. 29, β of eq. 26) and the sampled-data loop,
+    /// linearised from the law's own step.
     CheckGains {
         #[command(flatten)]
         scenario: ScenarioArgs,
@@ -166,13 +171,19 @@ fn check_gains(args: &ScenarioArgs, delta: Option<Vec<f64>>, all: bool, json: bo
         }
         None => None,
     };
-    let kinds = if all { hil_controller::ControllerKind::ALL.to_vec() } else { vec![s.controller.kind] };
+    let kinds = if all { hil_controller::ControllerKind::REGISTERED.to_vec() } else { vec![s.controller.kind] };
     let mut stable = true;
     let mut checks = Vec::new();
     for k in kinds {
         let mut sk = s.clone();
         sk.controller.kind = k;
-        let c = gains::check_scenario(&sk, delta);
+        let c = match gains::check_scenario(&sk, delta) {
+            Ok(c) => c,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitStatus::Invalid.into();
+            }
+        };
         if !json {
             gains::print_report(&sk, &c);
         }
@@ -212,13 +223,17 @@ fn main() -> ExitCode {
     }
     match cli.command {
         Command::Run { scenario, out, domain, force } => exit::code(None, launch::run(&scenario, out, domain, force)),
-        Command::Compare { scenario, durations, jobs, wait, out, force } => {
+        Command::Compare { scenario, durations, controllers, jobs, wait, out, force } => {
             let durations = durations.unwrap_or_else(|| compare::PROFILES.iter().map(|p| p.duration_s).collect());
             let wait = wait.map(|w| match w {
                 LockstepWait::Block => hil_scenario::WaitStrategy::Block,
                 LockstepWait::Spin => hil_scenario::WaitStrategy::Spin,
             });
-            exit::code(None, compare::run(&scenario, &durations, jobs, wait, out, force))
+            let controllers = match compare::controllers(controllers.as_deref()) {
+                Ok(c) => c,
+                Err(e) => return exit::code(None, Err(e)),
+            };
+            exit::code(None, compare::run(&scenario, &controllers, &durations, jobs, wait, out, force))
         }
         Command::Fit(a) => exit::code(Some("fit"), fit::run(&a)),
         Command::CheckGains { scenario, delta, all, json } => check_gains(&scenario, delta, all, json),

@@ -7,6 +7,8 @@
 
 use serde::{Deserialize, Serialize};
 
+pub use num_dual;
+
 /// Physical parameters of the cylinder and servo valve (Table 1 defaults), SI units.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -116,8 +118,8 @@ impl CylinderParams {
 
     /// V_1 = V_01 + A·x_p and V_2 = V_02 − A·x_p (eq. 2).
     #[inline]
-    pub fn volumes_m3(&self, position_m: f64) -> (f64, f64) {
-        (self.v01_m3 + self.area_m2 * position_m, self.v02_m3 - self.area_m2 * position_m)
+    pub fn volumes_m3<S: Real>(&self, position_m: S) -> (S, S) {
+        (S::from(self.v01_m3) + position_m * self.area_m2, S::from(self.v02_m3) - position_m * self.area_m2)
     }
 
     /// Position at which chamber 1 (`lower`) or chamber 2 would have zero volume.
@@ -129,8 +131,8 @@ impl CylinderParams {
     /// square-root argument clamped at zero (outside Assumption 1 the flow term vanishes
     /// instead of becoming NaN).
     #[inline]
-    pub fn chi(&self, opening_positive: bool, p1_pa: f64, p2_pa: f64) -> (f64, f64) {
-        let (ps, pr) = (self.supply_pressure_pa, self.return_pressure_pa);
+    pub fn chi<S: Real>(&self, opening_positive: bool, p1_pa: S, p2_pa: S) -> (S, S) {
+        let (ps, pr) = (S::from(self.supply_pressure_pa), self.return_pressure_pa);
         if opening_positive {
             (sqrt0(ps - p1_pa), sqrt0(p2_pa - pr))
         } else {
@@ -163,30 +165,34 @@ impl CylinderParams {
 
     /// x_3 = A·P_L/m of eq. (6).
     #[inline]
-    pub fn x3(&self, p1_pa: f64, p2_pa: f64) -> f64 {
-        self.area_m2 * (p1_pa - p2_pa) / self.mass_kg
+    pub fn x3<S: Real>(&self, p1_pa: S, p2_pa: S) -> S {
+        (p1_pa - p2_pa) * self.area_m2 / self.mass_kg
     }
 
     /// g_1(u, x_3) of eq. (6) for the sign of u.
     #[inline]
-    pub fn g1(&self, opening_positive: bool, position_m: f64, p1_pa: f64, p2_pa: f64) -> f64 {
+    pub fn g1<S: Real>(&self, opening_positive: bool, position_m: S, p1_pa: S, p2_pa: S) -> S {
         let (v1, v2) = self.volumes_m3(position_m);
         let (c1, c2) = self.chi(opening_positive, p1_pa, p2_pa);
-        self.area_m2 * self.bulk_modulus_pa * self.flow_gain_m3_per_s_v_sqrt_pa * (c1 / v1 + c2 / v2) / self.mass_kg
+        S::from(self.area_m2 * self.bulk_modulus_pa * self.flow_gain_m3_per_s_v_sqrt_pa) * (c1 / v1 + c2 / v2)
+            / self.mass_kg
     }
 
     /// g_2(x_2) of eq. (6).
     #[inline]
-    pub fn g2(&self, position_m: f64, velocity_m_per_s: f64) -> f64 {
+    pub fn g2<S: Real>(&self, position_m: S, velocity_m_per_s: S) -> S {
         let (v1, v2) = self.volumes_m3(position_m);
-        self.bulk_modulus_pa * self.area_m2 * self.area_m2 * (1.0 / v1 + 1.0 / v2) * velocity_m_per_s / self.mass_kg
+        let one = S::from(1.0);
+        S::from(self.bulk_modulus_pa * self.area_m2 * self.area_m2) * (one / v1 + one / v2) * velocity_m_per_s
+            / self.mass_kg
     }
 
     /// g_3(x_3) of eq. (6).
     #[inline]
-    pub fn g3(&self, position_m: f64, x3: f64) -> f64 {
+    pub fn g3<S: Real>(&self, position_m: S, x3: S) -> S {
         let (v1, v2) = self.volumes_m3(position_m);
-        self.bulk_modulus_pa * self.leakage_m3_per_s_pa * (1.0 / v1 + 1.0 / v2) * x3
+        let one = S::from(1.0);
+        S::from(self.bulk_modulus_pa * self.leakage_m3_per_s_pa) * (one / v1 + one / v2) * x3
     }
 
     /// The largest piston speed the valve can sustain at full opening with the load
@@ -199,13 +205,21 @@ impl CylinderParams {
 
 /// √max(x, 0).
 #[inline]
-pub fn sqrt0(x: f64) -> f64 {
+pub fn sqrt0<S: Real>(x: S) -> S {
     if x > 0.0 {
         x.sqrt()
     } else {
-        0.0
+        S::from(0.0)
     }
 }
+
+/// The number type of the model's and the laws' formulas: `f64` in every run, a dual
+/// number (`num_dual::Dual64`) when the gain check differentiates a law's own step. Write a
+/// formula once, generic over `S: Real`, keeping constants as `S::from(c)` or on the right of
+/// `*`, `/`, `+`, `−` (`x * k`): for `f64` the code is the plain arithmetic, bit for bit.
+pub trait Real: num_dual::DualNum<Primitive = f64> + Copy {}
+
+impl<T: num_dual::DualNum<Primitive = f64> + Copy> Real for T {}
 
 /// sgn(x)·√|x|.
 #[inline]

@@ -13,6 +13,13 @@
 //! integral moves the pressures by less than one ulp of 5 MPa, which cuts the integral out
 //! of the loop and leaves a spurious mode at |z| ≈ 1.)
 //!
+//! The law's part is the derivative of the law's own [`ControlLaw::step`] at the operating
+//! point, by forward-mode automatic differentiation (dual numbers, `num_dual::Dual64`): one
+//! pass per input direction (x, the velocity the law reads, P_L, each dynamic state), exact
+//! to rounding. No law has a hand-written linearisation here; any registered law is
+//! analysed from its code. (The closed-form matrices of the paper's laws survive only as the
+//! tests' oracle: they agree with the differentiated step to ≤ 10⁻⁸ in every entry.)
+//!
 //! Accuracy: a test checks the Jacobian entry by entry against a Richardson-extrapolated
 //! central difference of the real `Plant::tick`, `VelocityEstimator::update` and
 //! `Controller::update`; they agree to ≤ 5·10⁻¹⁰ of each column (states in their natural
@@ -25,22 +32,24 @@
 //! RK4 runs on all five plant states, as in `Plant::advance`), plus, where they act on the
 //! loop, u_(k−1) (only if
 //! τ_io > 0), the estimator's x_(k−1) and v_f (only if the law reads an estimated
-//! velocity) and the controller's integral (CIRC, RFC-I, PI, VFPI). Removed by a
+//! velocity, [`ControlLaw::READS_VELOCITY`]) and the law's dynamic states
+//! ([`StateRole::Dynamic`]: the integral of CIRC, RFC-I, PI, VFPI). Removed by a
 //! transformation, not by a tolerance:
 //! * the mean chamber pressure: at u = 0, the direction δP_1 = δP_2 is in the kernel of
 //!   the linearised eqs (2), (5) (the valve's two orifices have equal gains at
 //!   (P_s + P_r)/2 and leakage depends on P_L only) and no law reads it, so it is an exact
 //!   eigenvalue 1 that nothing controls or observes. The map is taken on the quotient by that direction: the state
-//!   carries P_L = P_1 − P_2;
-//! * z_2(0) of eq. (18), taken at the first tick: a constant of the run (its row would be
-//!   the unit row, an exact eigenvalue 1). It is held at its operating value 0, i.e. the map
-//!   is restricted to the invariant subspace z_2(0) = 0;
+//!   carries P_L = P_1 − P_2. A law whose step does depend on the mean pressure is refused
+//!   ([`LinearisationError::ReadsMeanPressure`]) rather than analysed wrongly;
+//! * a law's run constants ([`StateRole::RunConstant`], z_2(0) of eq. (18), taken at the
+//!   first tick; its row would be the unit row, an exact eigenvalue 1). They are held at
+//!   their operating value 0, i.e. the map is restricted to the invariant subspace z_2(0) = 0;
 //! * states with no effect on u (u_(k−1) at τ_io = 0, the estimator when the velocity is
 //!   measured or not used): they only add eigenvalues 0 and a.
 //!
 //! Left out, and said so:
 //! * β·sign(z_2): a relay has no linearisation at z_2 = 0 (it adds a small limit cycle,
-//!   not an exponential mode);
+//!   not an exponential mode); differentiated, `signum0` has derivative 0;
 //! * Q_bias of the leakage error: a constant flow; it moves the operating point (the
 //!   integral cancels it) and only changes the modes at second order;
 //! * the valve's overlap (a dead band: zero slope exactly at null, which would cut the
@@ -51,7 +60,10 @@
 
 use std::f64::consts::PI;
 
-use hil_controller::{ControllerKind, ControllerParams};
+use hil_controller::{
+    ControlLaw, ControllerParams, LawVisitor, Measurement, Reference, StateRole, Theorem1, MAX_LAW_STATES,
+};
+use hil_model::num_dual::Dual64;
 use hil_model::CylinderParams;
 use hil_plant::{segment_steps, PlantParams, SensorParams, UncertaintyParams};
 use nalgebra::{Complex, DMatrix, DVector, Matrix3, SMatrix, SVector, SymmetricEigen, Vector3};
@@ -77,8 +89,7 @@ pub struct LoopSpec {
 }
 
 /// A state of the linearised loop.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LoopState {
     /// x: piston position.
     Position,
@@ -96,8 +107,26 @@ pub enum LoopState {
     EstimatorPosition,
     /// v_f: the estimator's filtered velocity.
     FilteredVelocity,
-    /// The controller's integral (eq. 18 for CIRC/RFC-I, ∫z_1 for PI/VFPI).
-    Integral,
+    /// A dynamic state of the law, by its [`hil_controller::LawState`] name (`integral`:
+    /// eq. 18 for CIRC/RFC-I, ∫z_1 for PI/VFPI).
+    Law(&'static str),
+}
+
+/// As a snake-case name (`position`, `load_pressure`) or a law state's own (`integral`).
+impl Serialize for LoopState {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(match self {
+            LoopState::Position => "position",
+            LoopState::Velocity => "velocity",
+            LoopState::LoadPressure => "load_pressure",
+            LoopState::SpoolPosition => "spool_position",
+            LoopState::SpoolVelocity => "spool_velocity",
+            LoopState::PreviousCommand => "previous_command",
+            LoopState::EstimatorPosition => "estimator_position",
+            LoopState::FilteredVelocity => "filtered_velocity",
+            LoopState::Law(name) => name,
+        })
+    }
 }
 
 impl LoopState {
@@ -112,15 +141,123 @@ impl LoopState {
             LoopState::PreviousCommand => "u(k−1)",
             LoopState::EstimatorPosition => "x(k−1)",
             LoopState::FilteredVelocity => "v_f",
-            LoopState::Integral => "integral",
+            LoopState::Law(name) => name,
         }
     }
 }
 
+/// Why a law could not be linearised.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LinearisationError {
+    /// The step depends on the mean chamber pressure, which the loop's quotient removes.
+    #[error("controller.kind = {law}: the law depends on the mean chamber pressure (P_1 + P_2)/2 at the operating point, which the gain check's linearisation removes as uncontrollable; it cannot analyse this law")]
+    ReadsMeanPressure {
+        /// `controller.kind`.
+        law: &'static str,
+    },
+    /// The step depends on an input the law declares it does not read.
+    #[error("controller.kind = {law}: the law declares {constant} = false but its step depends on {input}; fix the declaration")]
+    UndeclaredInput {
+        /// `controller.kind`.
+        law: &'static str,
+        /// The constant that is wrong.
+        constant: &'static str,
+        /// The input it depends on.
+        input: &'static str,
+    },
+}
+
+/// The law at the operating point (x = ẋ = 0, P_1 = P_2 = (P_s + P_r)/2, x_d ≡ 0, states
+/// 0), from its own step: rows u_k and each dynamic state's next value, columns x, the
+/// velocity the law reads, P_L and each dynamic state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearLaw {
+    /// `controller.kind`.
+    pub key: &'static str,
+    /// The law's label.
+    pub label: &'static str,
+    /// [`ControlLaw::READS_VELOCITY`].
+    pub reads_velocity: bool,
+    /// Names of the dynamic states, in the order of the rows and columns.
+    pub states: Vec<&'static str>,
+    /// Where each dynamic state sits in the law's [`hil_controller::LawMemory`].
+    pub memory_index: Vec<usize>,
+    /// (1 + states) × (3 + states).
+    pub d: DMatrix<f64>,
+    /// Theorem 1's gains, for the backstepping family.
+    pub theorem1: Option<Theorem1>,
+}
+
+struct Linearise<'a>(&'a LoopSpec);
+
+impl LawVisitor for Linearise<'_> {
+    type Output = Result<LinearLaw, LinearisationError>;
+
+    fn visit<L: ControlLaw>(self, gains: &L::Gains) -> Self::Output {
+        let spec = self.0;
+        let law = L::new(gains, &spec.model, spec.period_s);
+        let dynamic: Vec<usize> = (0..L::STATES.len()).filter(|&i| L::STATES[i].role == StateRole::Dynamic).collect();
+        let mid = 0.5 * (spec.model.supply_pressure_pa + spec.model.return_pressure_pa);
+        let zero = Dual64::from(0.0);
+        // one forward pass along (dx, dv, dP_1, dP_2, d state_j): (du, d next state_i)
+        let pass = |dx: f64, dv: f64, dp1: f64, dp2: f64, dstate: Option<usize>| {
+            let m = Measurement {
+                position_m: Dual64::new(0.0, dx),
+                velocity_m_per_s: Dual64::new(0.0, dv),
+                p1_pa: Dual64::new(mid, dp1),
+                p2_pa: Dual64::new(mid, dp2),
+            };
+            let r = Reference {
+                position_m: zero,
+                velocity_m_per_s: zero,
+                acceleration_m_per_s2: zero,
+                jerk_m_per_s3: zero,
+            };
+            let mut state = [zero; MAX_LAW_STATES];
+            if let Some(j) = dstate {
+                state[j].eps = 1.0;
+            }
+            let u = law.step(&mut state, &m, &r, false);
+            std::iter::once(u.eps).chain(dynamic.iter().map(|&i| state[i].eps)).collect::<Vec<f64>>()
+        };
+        let mut columns = vec![pass(1.0, 0.0, 0.0, 0.0, None), pass(0.0, 1.0, 0.0, 0.0, None)];
+        columns.push(pass(0.0, 0.0, 0.5, -0.5, None));
+        columns.extend(dynamic.iter().map(|&j| pass(0.0, 0.0, 0.0, 0.0, Some(j))));
+        let rows = 1 + dynamic.len();
+        let d = DMatrix::from_fn(rows, columns.len(), |r, c| columns[c][r]);
+        // the quotient by the mean pressure must lose nothing: each row's sensitivity to it
+        // is zero (to rounding, against the row's sensitivity to P_L)
+        let mean = pass(0.0, 0.0, 1.0, 1.0, None);
+        if (0..rows).any(|r| mean[r].abs() > 1e-9 * d[(r, 2)].abs()) {
+            return Err(LinearisationError::ReadsMeanPressure { law: L::KEY });
+        }
+        let undeclared = |constant, input| Err(LinearisationError::UndeclaredInput { law: L::KEY, constant, input });
+        if !L::READS_VELOCITY && d.column(1).iter().any(|&v| v != 0.0) {
+            return undeclared("READS_VELOCITY", "the velocity");
+        }
+        if !L::READS_PRESSURES && d.column(2).iter().any(|&v| v != 0.0) {
+            return undeclared("READS_PRESSURES", "the load pressure");
+        }
+        Ok(LinearLaw {
+            key: L::KEY,
+            label: L::LABEL,
+            reads_velocity: L::READS_VELOCITY,
+            states: dynamic.iter().map(|&i| L::STATES[i].name).collect(),
+            memory_index: dynamic,
+            d,
+            theorem1: L::theorem1(gains),
+        })
+    }
+}
+
+/// The law of `p` linearised from its own step (see [`LinearLaw`]).
+pub fn linear_law(spec: &LoopSpec, p: &ControllerParams) -> Result<LinearLaw, LinearisationError> {
+    p.visit(Linearise(spec))
+}
+
 /// Whether the law reads the velocity estimate (not the sensor's velocity).
-fn velocity_estimated(spec: &LoopSpec, p: &ControllerParams) -> bool {
-    let reads_velocity = !matches!(p.kind, ControllerKind::Pi | ControllerKind::Vfpi);
-    reads_velocity && !measured_velocity(spec, p)
+fn velocity_estimated(spec: &LoopSpec, law: &LinearLaw) -> bool {
+    law.reads_velocity && !measured_velocity(spec, &spec.controller)
 }
 
 /// The controller's own rule for its velocity source, applied to the sensor set's flag.
@@ -129,13 +266,8 @@ fn measured_velocity(spec: &LoopSpec, p: &ControllerParams) -> bool {
     hil_controller::use_measured_velocity(p.velocity.use_sensor, status)
 }
 
-/// Whether the law keeps an integral state (FLC and the paper's RFC do not).
-fn has_integral(kind: ControllerKind) -> bool {
-    !matches!(kind, ControllerKind::Flc | ControllerKind::Rfc)
-}
-
-/// The states of the loop for controller parameters `p`, in the Jacobian's order.
-pub fn loop_states(spec: &LoopSpec, p: &ControllerParams) -> Vec<LoopState> {
+/// The states of the loop for the linearised law `law`, in the Jacobian's order.
+pub fn loop_states(spec: &LoopSpec, law: &LinearLaw) -> Vec<LoopState> {
     let mut s = vec![LoopState::Position, LoopState::Velocity, LoopState::LoadPressure];
     if spec.plant.valve.enabled() {
         s.extend([LoopState::SpoolPosition, LoopState::SpoolVelocity]);
@@ -143,12 +275,10 @@ pub fn loop_states(spec: &LoopSpec, p: &ControllerParams) -> Vec<LoopState> {
     if spec.io_delay_s > 0.0 {
         s.push(LoopState::PreviousCommand);
     }
-    if velocity_estimated(spec, p) {
+    if velocity_estimated(spec, law) {
         s.extend([LoopState::EstimatorPosition, LoopState::FilteredVelocity]);
     }
-    if has_integral(p.kind) {
-        s.push(LoopState::Integral);
-    }
+    s.extend(law.states.iter().map(|&n| LoopState::Law(n)));
     s
 }
 
@@ -248,72 +378,21 @@ fn plant_tick(spec: &LoopSpec) -> (DMatrix<f64>, DVector<f64>, DVector<f64>) {
     }
 }
 
-/// The law at the operating point as u_k = c_x·x + c_v·v + c_P·P_L + c_I·I with the
-/// integral update I ← I + d_x·x + d_v·v (v: the velocity the law reads). β = 0 (see the
-/// module docs); x_d ≡ 0, so the feed-forward terms vanish.
-struct LinearLaw {
-    c: [f64; 4],
-    d: [f64; 2],
-}
-
-fn linear_law(spec: &LoopSpec, p: &ControllerParams) -> LinearLaw {
-    let t = spec.period_s;
-    let n = &spec.model;
-    match p.kind {
-        ControllerKind::Pi | ControllerKind::Vfpi => {
-            // u = −(k_p·z_1 + k_i·I), I ← I + T·z_1 (eq. 30 with ẋ_d = 0)
-            LinearLaw { c: [-p.pi.kp_v_per_m, 0.0, 0.0, -p.pi.ki_v_per_m_s], d: [t, 0.0] }
-        }
-        kind => {
-            let g = p.circ;
-            let (k1, k2, k3, kr) = (g.k1, g.k2, g.k3, g.kr);
-            let b = n.b();
-            let mid = 0.5 * (n.supply_pressure_pa + n.return_pressure_pa);
-            // g_1 at mid-stroke; both χ branches of eq. (7) agree there, and N = 0 at the
-            // operating point, so ∂(N/g_1) = ∂N/g_1 (the law's g_1 and RFC's fixed one).
-            let g1 = n.g1(true, 0.0, mid, mid);
-            let x3_per_pl = n.area_m2 / n.mass_kg;
-            // eq. (10): z_2 = v + k_1·x; eq. (12): α_2 = (b − k_1 − k_2)·v − k_1·k_2·x;
-            // z_3 = x_3 − α_2. Coefficients on [x, v, P_L].
-            let bk = b - k1 - k2;
-            let z2 = [k1, 1.0, 0.0];
-            let z3 = [k1 * k2, -bk, x3_per_pl];
-            // u_a numerator (eqs 6, 15, 16): g_2 + g_3 + α̇_2c, linear in v and x_3.
-            let cv = 1.0 / n.v01_m3 + 1.0 / n.v02_m3;
-            let g2_per_v = n.bulk_modulus_pa * n.area_m2 * n.area_m2 * cv / n.mass_kg;
-            let g3_per_x3 = n.bulk_modulus_pa * n.leakage_m3_per_s_pa * cv;
-            let comp = match kind {
-                ControllerKind::Rfc | ControllerKind::RfcIntegral => [0.0; 3],
-                _ => [0.0, g2_per_v - k1 * k2 - bk * b, (g3_per_x3 + bk) * x3_per_pl],
-            };
-            // robust term of eq. (18): k_r·(z_2 − z_2(0)) + I, z_2(0) = 0 (RFC: no I)
-            let (robust, i_coef) = match kind {
-                ControllerKind::Flc => ([0.0; 3], 0.0),
-                ControllerKind::Rfc => ([kr * z2[0], kr * z2[1], 0.0], 0.0),
-                _ => ([kr * z2[0], kr * z2[1], 0.0], 1.0),
-            };
-            let c = |j: usize| (comp[j] - k3 * z3[j] - robust[j]) / g1;
-            LinearLaw { c: [c(0), c(1), c(2), -i_coef / g1], d: [t * kr * k2 * z2[0], t * kr * k2 * z2[1]] }
-        }
-    }
-}
-
-/// Exact Jacobian of one tick at mid-stroke for the given controller parameters, in the
-/// order of [`loop_states`] (see the module docs for what it contains and its accuracy).
-pub fn jacobian(spec: &LoopSpec, controller_params: &ControllerParams) -> DMatrix<f64> {
-    let states = loop_states(spec, controller_params);
+/// Exact Jacobian of one tick at mid-stroke for the linearised law `law`, in the order of
+/// [`loop_states`] (see the module docs for what it contains and its accuracy).
+pub fn jacobian(spec: &LoopSpec, law: &LinearLaw) -> DMatrix<f64> {
+    let states = loop_states(spec, law);
     let n = states.len();
     let at = |s: LoopState| states.iter().position(|&x| x == s);
     let (phi, gamma_prev, gamma2) = plant_tick(spec);
     let np = phi.nrows();
-    let law = linear_law(spec, controller_params);
 
     // the velocity the law reads, as a row over the state
     let mut v_row = DVector::zeros(n);
     match (at(LoopState::EstimatorPosition), at(LoopState::FilteredVelocity)) {
         (Some(ixp), Some(ivf)) => {
             // v_est = a·v_f + (1 − a)·(x_k − x_(k−1))/T (VelocityEstimator)
-            let pole = (-2.0 * PI * controller_params.velocity.filter_cutoff_hz * spec.period_s).exp();
+            let pole = (-2.0 * PI * spec.controller.velocity.filter_cutoff_hz * spec.period_s).exp();
             let g = (1.0 - pole) / spec.period_s;
             v_row[0] = g;
             v_row[ixp] = -g;
@@ -321,12 +400,18 @@ pub fn jacobian(spec: &LoopSpec, controller_params: &ControllerParams) -> DMatri
         }
         _ => v_row[1] = 1.0,
     }
-    let mut u_row = v_row.clone() * law.c[1];
-    u_row[0] += law.c[0];
-    u_row[2] += law.c[2];
-    if let Some(i) = at(LoopState::Integral) {
-        u_row[i] += law.c[3];
-    }
+    let first_state = n - law.states.len();
+    // row r of the law (u, then each state's next value) over the loop's state
+    let law_row = |r: usize| {
+        let mut row = v_row.clone() * law.d[(r, 1)];
+        row[0] += law.d[(r, 0)];
+        row[2] += law.d[(r, 2)];
+        for j in 0..law.states.len() {
+            row[first_state + j] += law.d[(r, 3 + j)];
+        }
+        row
+    };
+    let u_row = law_row(0);
 
     let mut j = DMatrix::zeros(n, n);
     // plant: p_(k+1) = Φ_2·(Φ_1·p_k + Γ_1·u_(k−1)) + Γ_2·u_k
@@ -348,11 +433,8 @@ pub fn jacobian(spec: &LoopSpec, controller_params: &ControllerParams) -> DMatri
         j[(ixp, 0)] = 1.0;
         j.row_mut(ivf).copy_from(&v_row.transpose());
     }
-    if let Some(i) = at(LoopState::Integral) {
-        let mut row = v_row * law.d[1];
-        row[0] += law.d[0];
-        row[i] += 1.0;
-        j.row_mut(i).copy_from(&row.transpose());
+    for i in 0..law.states.len() {
+        j.row_mut(first_state + i).copy_from(&law_row(1 + i).transpose());
     }
     j
 }
@@ -498,23 +580,10 @@ pub fn beta_bound(k2: f64, k3: f64, delta: [f64; 3]) -> f64 {
     delta[0] + (delta[2] + (k2 + k3) * delta[1]) / (k2 * k3)
 }
 
-/// The controller parameters with every feedback gain multiplied by `s`.
+/// The controller parameters with every feedback gain of the selected law multiplied by
+/// `s` (the law's own [`GainsBlock::scaled`](hil_controller::GainsBlock::scaled)).
 pub fn scaled(p: &ControllerParams, s: f64) -> ControllerParams {
-    let mut q = *p;
-    match p.kind {
-        ControllerKind::Circ | ControllerKind::Flc | ControllerKind::Rfc | ControllerKind::RfcIntegral => {
-            q.circ.k1 *= s;
-            q.circ.k2 *= s;
-            q.circ.k3 *= s;
-            q.circ.kr *= s;
-            q.circ.beta *= s;
-        }
-        ControllerKind::Pi | ControllerKind::Vfpi => {
-            q.pi.kp_v_per_m *= s;
-            q.pi.ki_v_per_m_s *= s;
-        }
-    }
-    q
+    p.scaled(s)
 }
 
 /// Result of the gain check.
@@ -558,35 +627,45 @@ impl GainCheck {
 }
 
 /// Runs the whole check for `spec`; `delta` are δ_1…δ_3 of Assumption 2 if known.
-pub fn check(spec: &LoopSpec, delta: Option<[f64; 3]>) -> GainCheck {
+pub fn check(spec: &LoopSpec, delta: Option<[f64; 3]>) -> Result<GainCheck, LinearisationError> {
+    check_with(spec, delta, &|p| linear_law(spec, p))
+}
+
+/// [`check`] with the law's linearisation from `law_of` (the tests' closed-form oracle).
+pub fn check_with(
+    spec: &LoopSpec,
+    delta: Option<[f64; 3]>,
+    law_of: &dyn Fn(&ControllerParams) -> Result<LinearLaw, LinearisationError>,
+) -> Result<GainCheck, LinearisationError> {
     let p = spec.controller;
-    let family = matches!(
-        p.kind,
-        ControllerKind::Circ | ControllerKind::Flc | ControllerKind::Rfc | ControllerKind::RfcIntegral
-    );
-    let rho = |s: f64| spectral_radius(&jacobian(spec, &scaled(&p, s)));
-    let j = jacobian(spec, &p);
+    let law = law_of(&p)?;
+    let rho = |s: f64| match law_of(&scaled(&p, s)) {
+        Ok(l) => spectral_radius(&jacobian(spec, &l)),
+        Err(_) => f64::INFINITY,
+    };
+    let j = jacobian(spec, &law);
     let rho1 = spectral_radius(&j);
     let stable = rho1 < 1.0;
     let (min_scale, max_scale) =
         if stable { (Some(boundary(&rho, 1.0, 1e-3)), Some(boundary(&rho, 1.0, 100.0))) } else { (None, None) };
-    let lambda = family.then(|| lambda_eigenvalues(p.circ.k1, p.circ.k2, p.circ.k3));
-    let states = loop_states(spec, &p);
-    GainCheck {
-        controller: p.kind.label().into(),
+    let theorem = law.theorem1;
+    let lambda = theorem.map(|t| lambda_eigenvalues(t.k[0], t.k[1], t.k[2]));
+    let states = loop_states(spec, &law);
+    Ok(GainCheck {
+        controller: law.label.into(),
         period_s: spec.period_s,
         io_delay_s: spec.io_delay_s,
         lambda_eigenvalues: lambda,
         lambda_positive_definite: lambda.map(|e| e[0] > 0.0),
-        beta: (family && delta.is_some()).then_some(p.circ.beta),
-        beta_required: delta.filter(|_| family).map(|d| beta_bound(p.circ.k2, p.circ.k3, d)),
+        beta: theorem.filter(|_| delta.is_some()).map(|t| t.beta),
+        beta_required: delta.and_then(|d| theorem.map(|t| beta_bound(t.k[1], t.k[2], d))),
         spectral_radius: rho1,
         stable,
         stable_scale_min: min_scale,
         stable_scale_max: max_scale,
         modes: modes(&j, &states, spec.period_s),
         states,
-    }
+    })
 }
 
 /// From the stable scale `from`, walks geometrically towards `to` and returns the last

@@ -1,8 +1,17 @@
 use super::*;
-use hil_controller::{Controller, Measurement, Reference, VelocityEstimator};
+use hil_controller::{Controller, ControllerKind, Measurement, Reference, VelocityEstimator};
 use hil_plant::{FrictionParams, Plant};
 
 const T: f64 = 500e-6;
+
+/// The law of `spec` linearised from its step.
+fn lin(spec: &LoopSpec) -> LinearLaw {
+    lin_of(spec, &spec.controller)
+}
+
+fn lin_of(spec: &LoopSpec, p: &ControllerParams) -> LinearLaw {
+    linear_law(spec, p).expect("the built-in laws linearise")
+}
 
 fn spec(kind: ControllerKind, io_delay_s: f64) -> LoopSpec {
     LoopSpec {
@@ -52,7 +61,12 @@ fn code_step(
     let mut est = VelocityEstimator::new(spec.period_s, params.velocity.filter_cutoff_hz);
     est.set_state([get(LoopState::EstimatorPosition), get(LoopState::FilteredVelocity)]);
     let mut ctrl = Controller::new(params, &spec.model, spec.period_s);
-    ctrl.set_memory([get(LoopState::Integral), 0.0]);
+    let law = lin_of(spec, params);
+    let mut memory = [0.0; hil_controller::MAX_LAW_STATES];
+    for (name, &i) in law.states.iter().zip(&law.memory_index) {
+        memory[i] = get(LoopState::Law(name));
+    }
+    ctrl.set_state(memory);
     let v_est = est.update(x);
     let v_read = if measured_velocity(spec, params) { v } else { v_est };
     let m = Measurement { position_m: x, velocity_m_per_s: v_read, p1_pa: p1, p2_pa: p2 };
@@ -71,7 +85,7 @@ fn code_step(
             LoopState::PreviousCommand => u,
             LoopState::EstimatorPosition => e[0],
             LoopState::FilteredVelocity => e[1],
-            LoopState::Integral => ctrl.memory()[0],
+            LoopState::Law(name) => ctrl.state()[law.memory_index[law.states.iter().position(|n| n == name).unwrap()]],
         })
         .collect()
 }
@@ -80,13 +94,13 @@ fn code_step(
 /// rounding of a 5 MPa pressure, far below the nonlinearities.
 fn step_size(kind: ControllerKind, w: LoopState) -> f64 {
     match w {
-        LoopState::Integral if matches!(kind, ControllerKind::Pi | ControllerKind::Vfpi) => 1e-7,
+        LoopState::Law(_) if matches!(kind, ControllerKind::Pi | ControllerKind::Vfpi) => 1e-7,
         LoopState::Position | LoopState::EstimatorPosition => 1e-6,
         LoopState::Velocity | LoopState::FilteredVelocity => 1e-5,
         LoopState::LoadPressure => 1e3,
         LoopState::PreviousCommand | LoopState::SpoolPosition => 1e-2,
         LoopState::SpoolVelocity => 10.0,
-        LoopState::Integral => 30.0,
+        LoopState::Law(_) => 30.0,
     }
 }
 
@@ -97,7 +111,7 @@ fn step_size(kind: ControllerKind, w: LoopState) -> f64 {
 fn code_jacobian(spec: &LoopSpec) -> (DMatrix<f64>, DVector<f64>) {
     let mut params = spec.controller;
     params.circ.beta = 0.0;
-    let states = loop_states(spec, &params);
+    let states = loop_states(spec, &lin_of(spec, &params));
     let n = states.len();
     let column = |c: Option<usize>| -> Vec<f64> {
         let h0 = c.map_or(1e3, |c| step_size(spec.controller.kind, states[c]));
@@ -138,7 +152,7 @@ fn code_jacobian(spec: &LoopSpec) -> (DMatrix<f64>, DVector<f64>) {
 /// max over columns of |ΔJ| / |J| in the column, both scaled by the step sizes (so
 /// that a column compares a state's response in the units it moves in).
 fn scaled_column_error(spec: &LoopSpec, a: &DMatrix<f64>, b: &DMatrix<f64>) -> f64 {
-    let states = loop_states(spec, &spec.controller);
+    let states = loop_states(spec, &lin(spec));
     let n = states.len();
     (0..n)
         .map(|c| {
@@ -164,6 +178,8 @@ fn cases() -> Vec<(&'static str, LoopSpec)> {
         ("CIRC spool 800 Hz τ=100µs", spool(ControllerKind::Circ, 800.0, 100e-6)),
         ("PI spool 300 Hz, valve errors, τ=100µs", valve_errors(spool(ControllerKind::Pi, 300.0, 100e-6))),
         ("RFC valve errors realistic τ=100µs", valve_errors(realistic(ControllerKind::Rfc, 100e-6))),
+        ("PD-FF nominal τ=100µs", spec(ControllerKind::PdFf, 100e-6)),
+        ("PD-FF realistic τ=100µs", realistic(ControllerKind::PdFf, 100e-6)),
     ]
 }
 
@@ -195,12 +211,12 @@ fn lambda_eigenvalues_have_the_known_closed_form() {
     assert!((beta_bound(600.0, 100.0, [1.0, 2.0, 3.0]) - (1.0 + (3.0 + 700.0 * 2.0) / 60000.0)).abs() < 1e-15);
 }
 
-/// The closed-form Jacobian is the derivative of the code's tick: entry by entry against a
+/// The Jacobian is the derivative of the code's tick: entry by entry against a
 /// Richardson-extrapolated difference of `Plant::tick` and `Controller::update`.
 #[test]
-fn analytic_jacobian_matches_the_code() {
+fn jacobian_matches_the_code() {
     for (name, s) in cases() {
-        let a = jacobian(&s, &s.controller);
+        let a = jacobian(&s, &lin(&s));
         let (fd, _) = code_jacobian(&s);
         let err = scaled_column_error(&s, &a, &fd);
         println!("{name}: {} states, max scaled column error {err:.2e}", a.nrows());
@@ -214,7 +230,7 @@ fn analytic_jacobian_matches_the_code() {
 fn mean_chamber_pressure_does_not_act_on_the_loop() {
     for (name, s) in cases() {
         let (fd, mean) = code_jacobian(&s);
-        let states = loop_states(&s, &s.controller);
+        let states = loop_states(&s, &lin(&s));
         // the response to 1 kPa of mean pressure against that to 1 kPa of P_L
         let worst = (0..states.len())
             .map(|r| (mean[r] / (fd[(r, 2)].abs() + 1e-300)).abs())
@@ -230,7 +246,7 @@ fn mean_chamber_pressure_does_not_act_on_the_loop() {
 #[test]
 fn every_eigenvalue_matches_the_differentiated_code() {
     let s = spec(ControllerKind::Circ, 100e-6);
-    let a = balanced(&jacobian(&s, &s.controller)).complex_eigenvalues();
+    let a = balanced(&jacobian(&s, &lin(&s))).complex_eigenvalues();
     let (fd, _) = code_jacobian(&s);
     let mut b: Vec<_> = balanced(&fd).complex_eigenvalues().iter().copied().collect();
     assert_eq!(a.len(), b.len());
@@ -255,7 +271,7 @@ fn zero_gain_loop_is_the_rk4_discretised_plant() {
     let mut s = spec(ControllerKind::Pi, 0.0);
     s.controller.pi.kp_v_per_m = 0.0;
     s.controller.pi.ki_v_per_m_s = 0.0;
-    let j = jacobian(&s, &s.controller);
+    let j = jacobian(&s, &lin(&s));
     let c = CylinderParams::default();
     let (a, m, b, ct, be, v0) =
         (c.area_m2, c.mass_kg, c.viscous_friction_n_s_per_m, c.leakage_m3_per_s_pa, c.bulk_modulus_pa, c.v01_m3);
@@ -291,8 +307,8 @@ fn zero_gain_loop_is_the_rk4_discretised_plant() {
 fn paper_gains_are_stable_without_and_with_the_io_delay() {
     let g = hil_controller::CircGains::default();
     let slow = 0.5 * (-g.k3 + (g.k3 * g.k3 - 4.0 * g.kr).sqrt());
-    let c0 = check(&spec(ControllerKind::Circ, 0.0), None);
-    let c100 = check(&spec(ControllerKind::Circ, 100e-6), None);
+    let c0 = check(&spec(ControllerKind::Circ, 0.0), None).unwrap();
+    let c100 = check(&spec(ControllerKind::Circ, 100e-6), None).unwrap();
     for c in [&c0, &c100] {
         println!(
             "CIRC τ_io = {} µs: ρ = {:.6}, scale {:.4} … {:.4}",
@@ -323,7 +339,7 @@ fn known_unstable_loops_are_refused() {
         ("VFPI nominal", spec(ControllerKind::Vfpi, 100e-6)),
         ("CIRC τ_io = 499 µs", spec(ControllerKind::Circ, 499e-6)),
     ] {
-        let c = check(&s, None);
+        let c = check(&s, None).unwrap();
         println!("{name}: ρ = {:.5}", c.spectral_radius);
         assert!(!c.stable() && c.stable_scale_max.is_none(), "{name}: {c:?}");
     }
@@ -336,8 +352,8 @@ fn known_unstable_loops_are_refused() {
 #[test]
 fn slow_spool_dynamics_are_predicted_unstable() {
     for kind in [ControllerKind::Circ, ControllerKind::Flc] {
-        let fast = check(&spool(kind, 2000.0, 100e-6), None);
-        let slow = check(&spool(kind, 150.0, 100e-6), None);
+        let fast = check(&spool(kind, 2000.0, 100e-6), None).unwrap();
+        let slow = check(&spool(kind, 150.0, 100e-6), None).unwrap();
         println!("{}: ρ = {:.5} at 2 kHz, {:.5} at 150 Hz", kind.label(), fast.spectral_radius, slow.spectral_radius);
         assert!(fast.stable(), "{fast:?}");
         assert!(!slow.stable(), "{slow:?}");
@@ -350,7 +366,7 @@ fn slow_spool_dynamics_are_predicted_unstable() {
         );
     }
     // the boundary in f_n for CIRC, by bisection on the check
-    let rho = |hz: f64| check(&spool(ControllerKind::Circ, hz, 100e-6), None).spectral_radius;
+    let rho = |hz: f64| check(&spool(ControllerKind::Circ, hz, 100e-6), None).unwrap().spectral_radius;
     let (mut lo, mut hi) = (150.0, 2000.0);
     while hi - lo > 1.0 {
         let mid = 0.5 * (lo + hi);
@@ -362,4 +378,119 @@ fn slow_spool_dynamics_are_predicted_unstable() {
     }
     println!("CIRC at the paper's gains needs f_n ≥ {hi:.0} Hz (ζ = 0.7, τ_io = 100 µs)");
     assert!(hi > 200.0 && hi < 1500.0, "{hi}");
+}
+
+/// The closed-form linearisation of the paper's laws (and RFC-I), written by hand from
+/// eqs (10)–(18) and (30): the oracle the differentiated step is checked against. u_k =
+/// c_x·x + c_v·v + c_P·P_L + c_I·I with I ← I + d_x·x + d_v·v (v: the velocity the law
+/// reads); β = 0; x_d ≡ 0, so the feed-forward terms vanish.
+fn closed_form(spec: &LoopSpec, p: &ControllerParams) -> Result<LinearLaw, LinearisationError> {
+    let t = spec.period_s;
+    let n = &spec.model;
+    let (c, d): ([f64; 4], Option<[f64; 2]>) = match p.kind {
+        ControllerKind::Pi | ControllerKind::Vfpi => {
+            // u = −(k_p·z_1 + k_i·I), I ← I + T·z_1 (eq. 30 with ẋ_d = 0)
+            ([-p.pi.kp_v_per_m, 0.0, 0.0, -p.pi.ki_v_per_m_s], Some([t, 0.0]))
+        }
+        kind @ (ControllerKind::Circ | ControllerKind::Flc | ControllerKind::Rfc | ControllerKind::RfcIntegral) => {
+            let g = p.circ;
+            let (k1, k2, k3, kr) = (g.k1, g.k2, g.k3, g.kr);
+            let b = n.b();
+            let mid = 0.5 * (n.supply_pressure_pa + n.return_pressure_pa);
+            // g_1 at mid-stroke; both χ branches of eq. (7) agree there, and N = 0 at the
+            // operating point, so ∂(N/g_1) = ∂N/g_1 (the law's g_1 and RFC's fixed one).
+            let g1 = n.g1(true, 0.0, mid, mid);
+            let x3_per_pl = n.area_m2 / n.mass_kg;
+            // eq. (10): z_2 = v + k_1·x; eq. (12): α_2 = (b − k_1 − k_2)·v − k_1·k_2·x;
+            // z_3 = x_3 − α_2. Coefficients on [x, v, P_L].
+            let bk = b - k1 - k2;
+            let z2 = [k1, 1.0, 0.0];
+            let z3 = [k1 * k2, -bk, x3_per_pl];
+            // u_a numerator (eqs 6, 15, 16): g_2 + g_3 + α̇_2c, linear in v and x_3.
+            let cv = 1.0 / n.v01_m3 + 1.0 / n.v02_m3;
+            let g2_per_v = n.bulk_modulus_pa * n.area_m2 * n.area_m2 * cv / n.mass_kg;
+            let g3_per_x3 = n.bulk_modulus_pa * n.leakage_m3_per_s_pa * cv;
+            let comp = match kind {
+                ControllerKind::Rfc | ControllerKind::RfcIntegral => [0.0; 3],
+                _ => [0.0, g2_per_v - k1 * k2 - bk * b, (g3_per_x3 + bk) * x3_per_pl],
+            };
+            // robust term of eq. (18): k_r·(z_2 − z_2(0)) + I, z_2(0) = 0 (RFC: no I)
+            let (robust, i_coef) = match kind {
+                ControllerKind::Flc => ([0.0; 3], 0.0),
+                ControllerKind::Rfc => ([kr * z2[0], kr * z2[1], 0.0], 0.0),
+                _ => ([kr * z2[0], kr * z2[1], 0.0], 1.0),
+            };
+            let c = |j: usize| (comp[j] - k3 * z3[j] - robust[j]) / g1;
+            let integral = matches!(kind, ControllerKind::Circ | ControllerKind::RfcIntegral);
+            ([c(0), c(1), c(2), -i_coef / g1], integral.then_some([t * kr * k2 * z2[0], t * kr * k2 * z2[1]]))
+        }
+        ControllerKind::PdFf => unreachable!("the oracle covers the paper's laws and RFC-I only"),
+    };
+    let mut law = linear_law(spec, p)?;
+    law.d = match d {
+        Some(d) => DMatrix::from_row_slice(2, 4, &[c[0], c[1], c[2], c[3], d[0], d[1], 0.0, 1.0]),
+        None => DMatrix::from_row_slice(1, 3, &c[..3]),
+    };
+    Ok(law)
+}
+
+/// The gain check reads the law's own code: for every built-in law with a closed form, the
+/// differentiated step and the hand-written matrices agree to ≤ 10⁻⁸ in every entry of the
+/// law's and the loop's Jacobian, and ρ, the stable-scale interval and the modes agree to the
+/// printed digits.
+#[test]
+fn the_differentiated_step_matches_the_closed_form_oracle() {
+    let rel = |a: f64, b: f64| if a == b { 0.0 } else { (a - b).abs() / a.abs().max(b.abs()) };
+    for (name, base) in cases() {
+        for kind in ControllerKind::REGISTERED.iter().copied().filter(|k| *k != ControllerKind::PdFf) {
+            let mut s = base;
+            s.controller.kind = kind;
+            let (auto, oracle) = (lin(&s), closed_form(&s, &s.controller).unwrap());
+            assert_eq!(auto.d.shape(), oracle.d.shape(), "{name} {kind:?}");
+            let law_err = auto.d.iter().zip(oracle.d.iter()).map(|(a, b)| rel(*a, *b)).fold(0.0, f64::max);
+            let (ja, jo) = (jacobian(&s, &auto), jacobian(&s, &oracle));
+            let jac_err = ja.iter().zip(jo.iter()).map(|(a, b)| rel(*a, *b)).fold(0.0, f64::max);
+            println!("{name}, {}: law {law_err:.1e}, loop Jacobian {jac_err:.1e}", kind.label());
+            assert!(law_err <= 1e-8 && jac_err <= 1e-8, "{name} {kind:?}\n{}\n{}", auto.d, oracle.d);
+            let (ca, co) = (check(&s, None).unwrap(), check_with(&s, None, &|p| closed_form(&s, p)).unwrap());
+            let printed = |c: &GainCheck| {
+                let modes: Vec<String> = c
+                    .modes
+                    .iter()
+                    .map(|m| {
+                        let f = m.frequency_hz.map_or("-".into(), |f| format!("{f:.3}"));
+                        let z = m.damping_ratio.map_or("-".into(), |z| format!("{z:.3}"));
+                        format!("{:.6} {f} {z}", m.magnitude)
+                    })
+                    .collect();
+                let scale = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.4}"));
+                format!(
+                    "{:.6} {} {} {} {modes:?}",
+                    c.spectral_radius,
+                    c.stable,
+                    scale(c.stable_scale_min),
+                    scale(c.stable_scale_max)
+                )
+            };
+            assert_eq!(printed(&ca), printed(&co), "{name} {kind:?}");
+        }
+    }
+}
+
+/// The example law is analysed from its code like the built-ins: it reads the velocity (so
+/// an estimated one brings the estimator's states), has no state of its own, and its loop's
+/// Jacobian is that of the differentiated code (in [`jacobian_matches_the_code`]'s cases).
+#[test]
+fn the_example_law_is_checked_from_its_own_step() {
+    let s = realistic(ControllerKind::PdFf, 100e-6);
+    let law = lin(&s);
+    assert!(law.reads_velocity && law.states.is_empty() && law.theorem1.is_none());
+    let g = hil_controller::PdFfGains::default();
+    // ∂u/∂x = −k_p, ∂u/∂v = −k_d, ∂u/∂P_L = −k_L
+    assert_eq!(law.d.row(0).iter().copied().collect::<Vec<_>>(), [-g.kp_v_per_m, -g.kd_v_s_per_m, -g.kl_v_per_pa]);
+    let states = loop_states(&s, &law);
+    assert!(states.contains(&LoopState::FilteredVelocity), "{states:?}");
+    let c = check(&s, None).unwrap();
+    println!("PD-FF realistic τ = 100 µs: ρ = {:.6}, stable {}", c.spectral_radius, c.stable);
+    assert!(c.stable && c.lambda_eigenvalues.is_none(), "{c:?}");
 }

@@ -107,6 +107,9 @@ pub struct Cell {
     pub sigma_mm: Option<f64>,
     /// Our rank per index (1 = smallest) among the compared controllers.
     pub rank: [usize; 3],
+    /// Our rank among the compared controllers the paper has (beside `paper_rank`; none for
+    /// a controller the paper does not have).
+    pub rank_among_paper: Option<[usize; 3]>,
     /// The paper's indices (none for a controller the paper does not have).
     pub paper_mm: Option<[f64; 3]>,
     /// The paper's rank per index, among the compared controllers the paper has.
@@ -136,12 +139,14 @@ pub struct TableResult {
     pub duration_s: f64,
     /// Window of the indices (last … s).
     pub window_s: f64,
-    /// Cells in the paper's row order.
+    /// Cells in the order of `--controllers` (default: the paper's row order).
     pub cells: Vec<Cell>,
-    /// Columns (ME, μ, σ) whose complete ranking of the paper's controllers equals the paper's.
-    pub ranking_matches_paper: [bool; 3],
-    /// Columns whose best of the paper's controllers is the paper's best.
-    pub best_matches_paper: [bool; 3],
+    /// Columns (ME, μ, σ) whose complete ranking of the paper's controllers equals the
+    /// paper's (none when fewer than two of them are compared).
+    pub ranking_matches_paper: Option<[bool; 3]>,
+    /// Columns whose best of the paper's controllers is the paper's best (none when fewer
+    /// than two of them are compared).
+    pub best_matches_paper: Option<[bool; 3]>,
 }
 
 /// `compare.json`.
@@ -320,6 +325,8 @@ fn table(
             rank: [our_ranks[0][row], our_ranks[1][row], our_ranks[2][row]],
             paper_mm: paper[row],
             paper_rank: paper_at.map(|q| [paper_ranks[0][q], paper_ranks[1][q], paper_ranks[2][q]]),
+            rank_among_paper: paper_at
+                .map(|q| [ours_among_paper[0][q], ours_among_paper[1][q], ours_among_paper[2][q]]),
             end_reason: summary.as_ref().map_or("failed".into(), |v| v.end_reason.clone()),
             samples_lost: summary.as_ref().map(|v| v.samples.lost),
             out_dir: r.dir.display().to_string(),
@@ -327,6 +334,7 @@ fn table(
         });
     }
     let best = |ranks: &Vec<usize>| ranks.iter().position(|&r| r == 1);
+    let comparable = in_paper.len() >= 2;
     TableResult {
         profile: p.key.into(),
         table: p.table.into(),
@@ -334,8 +342,8 @@ fn table(
         frequency_hz: p.frequency_hz,
         duration_s: durations[pi],
         window_s: p.window_periods / p.frequency_hz,
-        ranking_matches_paper: [0, 1, 2].map(|c| ours_among_paper[c] == paper_ranks[c]),
-        best_matches_paper: [0, 1, 2].map(|c| best(&ours_among_paper[c]) == best(&paper_ranks[c])),
+        ranking_matches_paper: comparable.then(|| [0, 1, 2].map(|c| ours_among_paper[c] == paper_ranks[c])),
+        best_matches_paper: comparable.then(|| [0, 1, 2].map(|c| best(&ours_among_paper[c]) == best(&paper_ranks[c]))),
         cells,
     }
 }
@@ -445,15 +453,18 @@ fn print_table(t: &TableResult) {
         println!("{:<6}{:>26}{:>26}{:>26}", c.controller, col(0, c.me_mm), col(1, c.mu_mm), col(2, c.sigma_mm));
     }
     let yes = |b: bool| if b { "same" } else { "differs" };
-    println!(
-        "ranking vs paper: ME {}, μ {}, σ {} (best: ME {}, μ {}, σ {})",
-        yes(t.ranking_matches_paper[0]),
-        yes(t.ranking_matches_paper[1]),
-        yes(t.ranking_matches_paper[2]),
-        yes(t.best_matches_paper[0]),
-        yes(t.best_matches_paper[1]),
-        yes(t.best_matches_paper[2])
-    );
+    match (t.ranking_matches_paper, t.best_matches_paper) {
+        (Some(r), Some(b)) => println!(
+            "ranking vs paper: ME {}, μ {}, σ {} (best: ME {}, μ {}, σ {})",
+            yes(r[0]),
+            yes(r[1]),
+            yes(r[2]),
+            yes(b[0]),
+            yes(b[1]),
+            yes(b[2])
+        ),
+        _ => println!("ranking vs paper: fewer than two of the paper's controllers compared"),
+    }
 }
 
 fn compare_report(r: &CompareResult) -> Result<String, ChartError> {

@@ -173,15 +173,18 @@ fn check_gains(args: &ScenarioArgs, delta: Option<Vec<f64>>, all: bool, json: bo
     };
     let kinds = if all { hil_controller::ControllerKind::REGISTERED.to_vec() } else { vec![s.controller.kind] };
     let mut stable = true;
+    let mut refused = false;
     let mut checks = Vec::new();
     for k in kinds {
         let mut sk = s.clone();
         sk.controller.kind = k;
+        // a law the check cannot linearise is named; the others are still checked
         let c = match gains::check_scenario(&sk, delta) {
             Ok(c) => c,
             Err(e) => {
                 eprintln!("error: {e}");
-                return ExitStatus::Invalid.into();
+                refused = true;
+                continue;
             }
         };
         if !json {
@@ -190,11 +193,13 @@ fn check_gains(args: &ScenarioArgs, delta: Option<Vec<f64>>, all: bool, json: bo
         stable &= c.stable && c.lambda_positive_definite != Some(false);
         checks.push(c);
     }
-    if json {
+    if json && (all || !checks.is_empty()) {
         let text = if all { serde_json::to_string_pretty(&checks) } else { serde_json::to_string_pretty(&checks[0]) };
         println!("{}", text.expect("a gain check serialises"));
     }
-    if stable {
+    if refused {
+        ExitStatus::Invalid.into()
+    } else if stable {
         ExitCode::SUCCESS
     } else {
         ExitStatus::Fault.into()

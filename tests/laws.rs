@@ -1,6 +1,7 @@
 //! A law the paper does not have (the registry's example, `pdff`) works everywhere a
-//! built-in does: a lockstep run through the four processes (bit for bit what the
-//! in-process loop computes), `hil compare --controllers` beside CIRC, and `hil check-gains`.
+//! built-in does: a lockstep run through the four processes (what the in-process loop
+//! computes, to the last digit JSON keeps), `hil compare --controllers` beside CIRC, and
+//! `hil check-gains`.
 mod common;
 
 use std::process::Command;
@@ -45,8 +46,10 @@ fn compare_takes_any_registered_law_beside_the_papers() {
         assert!(circ["paper_mm"].is_array() && circ["paper_rank"] == serde_json::json!([1, 1, 1]), "{circ}");
         assert!(pdff["paper_mm"].is_null() && pdff["paper_rank"].is_null(), "{pdff}");
         assert!(pdff["me_mm"].as_f64().unwrap() > 0.0 && pdff["end_reason"] == "completed", "{pdff}");
-        // one paper controller: its ranking is trivially the paper's
-        assert_eq!(t["ranking_matches_paper"], serde_json::json!([true, true, true]));
+        // one paper controller: no ranking to compare with the paper's
+        assert!(t["ranking_matches_paper"].is_null() && t["best_matches_paper"].is_null(), "{t}");
+        assert_eq!(circ["rank_among_paper"], serde_json::json!([1, 1, 1]));
+        assert!(pdff["rank_among_paper"].is_null());
     }
     let o = Command::new(HIL).args(["compare", "--controllers", "circ,mine"]).output().unwrap();
     assert_eq!(o.status.code(), Some(2));
@@ -68,6 +71,18 @@ fn check_gains_analyses_the_example_law_from_its_step() {
     // a law without state: the loop is the plant, u(k−1) and (estimated velocity) nothing else
     let states: Vec<&str> = v["states"].as_array().unwrap().iter().map(|s| s.as_str().unwrap()).collect();
     assert_eq!(states, ["position", "velocity", "load_pressure", "previous_command"]);
+    // without the load-pressure feedback the hydraulic resonance is unstable, as the docs say
+    let o = Command::new(HIL)
+        .args(["check-gains", "--set", "controller.kind=pdff", "--set", "controller.pdff.kl_v_per_pa=0", "--json"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rho = v["spectral_radius"].as_f64().unwrap();
+    let m = &v["modes"][0];
+    println!("PD-FF without k_L: ρ = {rho:.6}, {} Hz", m["frequency_hz"]);
+    assert!(v["stable"] == false && (rho - 1.026).abs() < 5e-4, "{rho}");
+    assert!((m["frequency_hz"].as_f64().unwrap() - 172.0).abs() < 2.0, "{m}");
     let o = Command::new(HIL).args(["check-gains", "--set", "controller.kind=pdff"]).output().unwrap();
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.contains("Theorem 1 does not apply to PD-FF") && text.contains("law's own step"), "{text}");

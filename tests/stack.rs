@@ -286,7 +286,7 @@ fn the_undelayed_nominal_loop_passes_and_the_check_lists_its_modes() {
     let o = Command::new(HIL).args(["check-gains", "--all", "--json"]).output().unwrap();
     let all: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     // every registered law: the paper's five, RFC-I and the example PD-FF
-    assert_eq!(all.as_array().map(Vec::len), Some(7));
+    assert_eq!(all.as_array().map(Vec::len), Some(hil_controller::ControllerKind::REGISTERED.len()));
     assert_eq!(o.status.code(), Some(3), "PI and VFPI are unstable on the nominal plant");
     let out = out_dir("undelayed");
     let o = hil_run(&out, &["--mode", "lockstep", "--duration", "0.5", "--set", "timing.io_delay_us=0"]);

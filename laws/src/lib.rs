@@ -161,7 +161,7 @@ pub struct Theorem1 {
 /// number, so the linearisation is the derivative of this code. A law may branch on values
 /// (`x > 0.0` compares the value); a relay such as `signum0` then has derivative 0, which is
 /// the linearisation's convention for β·sign(z_2) (see `hil_sim::linear`).
-pub trait ControlLaw: Clone + Debug + Send + Sync + 'static {
+pub trait ControlLaw: Clone + Debug + PartialEq + Send + Sync + 'static {
     /// Its gains block, `[controller.<module>]` (shared by the laws of one registry line).
     type Gains: GainsBlock;
     /// `controller.kind` in the scenario (lower case).

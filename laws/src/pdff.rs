@@ -4,10 +4,11 @@
 //! u = −k_p·z_1 − k_d·ż_1 − k_L·P_L + k_f·ẋ_d,  z_1 = x_1 − x_1d, ż_1 = x_2 − ẋ_d,
 //! P_L = P_1 − P_2.
 //!
-//! The load-pressure term is the servo-hydraulic engineer's classic damper: the nominal
-//! cylinder's hydraulic resonance (≈ 150 Hz, ζ ≈ 0.01) makes plain PD or PI unstable at these
-//! gains with τ_io = 100 µs (`hil check-gains`: ρ = 1.026 without it), k_L = 3·10⁻⁷ V/Pa
-//! brings ρ to 0.959 (gains ×0.001 … ×20.6).
+//! The load-pressure term is the servo-hydraulic engineer's classic damper: without it the
+//! nominal cylinder's barely damped hydraulic resonance makes this PD unstable at these gains
+//! with τ_io = 100 µs (`hil check-gains`: ρ = 1.026, a growing 172 Hz mode), as it does PI;
+//! k_L = 3·10⁻⁷ V/Pa brings ρ to 0.959 (gains ×0.001 … ×20.6). Both figures are checked by
+//! `tests/laws.rs`.
 //!
 //! This file and the line `pdff::{PdFf};` of the registry are all it takes: the gains block
 //! `[controller.pdff]`, `controller.kind = "pdff"`, `hil run`, `hil compare --controllers`,

@@ -7,7 +7,7 @@ macro_rules! registry {
     ($( $m:ident :: { $first:ident $(, $rest:ident)* $(,)? } );+ $(;)?) => {
         $(
             pub mod $m;
-            pub use $m::*;
+            pub use $m::{$first $(, $rest)*};
             // the laws of one line share its gains block
             $( const _: fn(<$rest as $crate::ControlLaw>::Gains) -> <$first as $crate::ControlLaw>::Gains = |g| g; )*
         )+

@@ -84,18 +84,32 @@ proptest! {
     }
 }
 
-/// The declarations are not vacuous: the laws that say they read an input do depend on it.
+/// The declarations are not vacuous: the built-in laws that say they read an input do
+/// depend on it (at one of a few points).
 #[test]
-fn the_laws_that_read_velocity_and_pressures_depend_on_them() {
-    let probe = Probe {
-        m: Measurement { position_m: 0.001, velocity_m_per_s: 0.01, p1_pa: 5.3e6, p2_pa: 4.8e6 },
-        r: Reference { position_m: 0.0012, velocity_m_per_s: 0.02, ..Default::default() },
-        first: false,
-    };
-    for &kind in ControllerKind::REGISTERED {
-        let (s, _, reads_v, reads_p) = ControllerParams { kind, ..Default::default() }.visit(&probe);
-        assert_eq!(s.du_dv != 0.0, reads_v, "{}", kind.key());
-        assert_eq!(s.du_dp1 != 0.0 && s.du_dp2 != 0.0, reads_p, "{}", kind.key());
+fn the_built_in_laws_that_read_velocity_and_pressures_depend_on_them() {
+    use ControllerKind::*;
+    let points = [(0.001, 0.01, 5.3e6, 4.8e6), (-0.004, -0.03, 4.1e6, 6.2e6)];
+    for kind in [Circ, Flc, Rfc, RfcIntegral, Pi, Vfpi, PdFf] {
+        let (mut dv, mut dp) = (false, false);
+        for (x, v, p1, p2) in points {
+            let probe = Probe {
+                m: Measurement { position_m: x, velocity_m_per_s: v, p1_pa: p1, p2_pa: p2 },
+                r: Reference { position_m: 0.0012, velocity_m_per_s: 0.02, ..Default::default() },
+                first: false,
+            };
+            let (s, _, reads_v, reads_p) = ControllerParams { kind, ..Default::default() }.visit(&probe);
+            dv |= s.du_dv != 0.0;
+            dp |= s.du_dp1 != 0.0 || s.du_dp2 != 0.0;
+            assert!(reads_v || s.du_dv == 0.0, "{}", kind.key());
+            assert!(reads_p || (s.du_dp1, s.du_dp2) == (0.0, 0.0), "{}", kind.key());
+        }
+        let (_, _, reads_v, reads_p) = ControllerParams { kind, ..Default::default() }.visit(&Probe {
+            m: Measurement { position_m: 0.0, velocity_m_per_s: 0.0, p1_pa: 5e6, p2_pa: 5e6 },
+            r: Reference::default(),
+            first: false,
+        });
+        assert_eq!((dv, dp), (reads_v, reads_p), "{}", kind.key());
     }
 }
 

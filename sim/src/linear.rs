@@ -155,6 +155,12 @@ pub enum LinearisationError {
         /// `controller.kind`.
         law: &'static str,
     },
+    /// The law's derivative at the operating point is not finite.
+    #[error("controller.kind = {law}: the law's derivative at the operating point (x = 0, ẋ = 0, P_1 = P_2 = (P_s + P_r)/2, x_d ≡ 0) is not finite; the gain check cannot analyse it")]
+    NotFinite {
+        /// `controller.kind`.
+        law: &'static str,
+    },
     /// The step depends on an input the law declares it does not read.
     #[error("controller.kind = {law}: the law declares {constant} = false but its step depends on {input}; fix the declaration")]
     UndeclaredInput {
@@ -167,8 +173,8 @@ pub enum LinearisationError {
     },
 }
 
-/// The law at the operating point (x = ẋ = 0, P_1 = P_2 = (P_s + P_r)/2, x_d ≡ 0, states
-/// 0), from its own step: rows u_k and each dynamic state's next value, columns x, the
+/// The law at the operating point (x = ẋ = 0, P_1 = P_2 = (P_s + P_r)/2, x_d ≡ 0; dynamic
+/// states 0, run constants as the law's first tick takes them there), from its own step: rows u_k and each dynamic state's next value, columns x, the
 /// velocity the law reads, P_L and each dynamic state.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LinearLaw {
@@ -199,6 +205,21 @@ impl LawVisitor for Linearise<'_> {
         let dynamic: Vec<usize> = (0..L::STATES.len()).filter(|&i| L::STATES[i].role == StateRole::Dynamic).collect();
         let mid = 0.5 * (spec.model.supply_pressure_pa + spec.model.return_pressure_pa);
         let zero = Dual64::from(0.0);
+        let r =
+            Reference { position_m: zero, velocity_m_per_s: zero, acceleration_m_per_s2: zero, jerk_m_per_s3: zero };
+        // the run constants (z_2(0)) as the first tick at the operating point takes them; the
+        // dynamic states start at 0 (the integrals' equilibrium at rest)
+        let mut start = [zero; MAX_LAW_STATES];
+        let at_rest = Measurement {
+            position_m: zero,
+            velocity_m_per_s: zero,
+            p1_pa: Dual64::from(mid),
+            p2_pa: Dual64::from(mid),
+        };
+        law.step(&mut start, &at_rest, &r, true);
+        for &j in &dynamic {
+            start[j] = zero;
+        }
         // one forward pass along (dx, dv, dP_1, dP_2, d state_j): (du, d next state_i)
         let pass = |dx: f64, dv: f64, dp1: f64, dp2: f64, dstate: Option<usize>| {
             let m = Measurement {
@@ -207,13 +228,7 @@ impl LawVisitor for Linearise<'_> {
                 p1_pa: Dual64::new(mid, dp1),
                 p2_pa: Dual64::new(mid, dp2),
             };
-            let r = Reference {
-                position_m: zero,
-                velocity_m_per_s: zero,
-                acceleration_m_per_s2: zero,
-                jerk_m_per_s3: zero,
-            };
-            let mut state = [zero; MAX_LAW_STATES];
+            let mut state = start;
             if let Some(j) = dstate {
                 state[j].eps = 1.0;
             }
@@ -225,18 +240,21 @@ impl LawVisitor for Linearise<'_> {
         columns.extend(dynamic.iter().map(|&j| pass(0.0, 0.0, 0.0, 0.0, Some(j))));
         let rows = 1 + dynamic.len();
         let d = DMatrix::from_fn(rows, columns.len(), |r, c| columns[c][r]);
-        // the quotient by the mean pressure must lose nothing: each row's sensitivity to it
-        // is zero (to rounding, against the row's sensitivity to P_L)
         let mean = pass(0.0, 0.0, 1.0, 1.0, None);
-        if (0..rows).any(|r| mean[r].abs() > 1e-9 * d[(r, 2)].abs()) {
-            return Err(LinearisationError::ReadsMeanPressure { law: L::KEY });
+        if d.iter().chain(&mean).any(|v| !v.is_finite()) {
+            return Err(LinearisationError::NotFinite { law: L::KEY });
         }
         let undeclared = |constant, input| Err(LinearisationError::UndeclaredInput { law: L::KEY, constant, input });
         if !L::READS_VELOCITY && d.column(1).iter().any(|&v| v != 0.0) {
             return undeclared("READS_VELOCITY", "the velocity");
         }
-        if !L::READS_PRESSURES && d.column(2).iter().any(|&v| v != 0.0) {
-            return undeclared("READS_PRESSURES", "the load pressure");
+        if !L::READS_PRESSURES && d.column(2).iter().chain(&mean).any(|&v| v != 0.0) {
+            return undeclared("READS_PRESSURES", "the pressures");
+        }
+        // the quotient by the mean pressure must lose nothing: each row's sensitivity to it
+        // is zero (to rounding, against the row's sensitivity to P_L)
+        if (0..rows).any(|r| mean[r].abs() > 1e-9 * d[(r, 2)].abs()) {
+            return Err(LinearisationError::ReadsMeanPressure { law: L::KEY });
         }
         Ok(LinearLaw {
             key: L::KEY,

@@ -305,7 +305,7 @@ fn zero_gain_loop_is_the_rk4_discretised_plant() {
 /// the nominal loop at τ_io = 0: ρ = e^(−11.27·T).
 #[test]
 fn paper_gains_are_stable_without_and_with_the_io_delay() {
-    let g = hil_controller::CircGains::default();
+    let g = hil_controller::circ::CircGains::default();
     let slow = 0.5 * (-g.k3 + (g.k3 * g.k3 - 4.0 * g.kr).sqrt());
     let c0 = check(&spec(ControllerKind::Circ, 0.0), None).unwrap();
     let c100 = check(&spec(ControllerKind::Circ, 100e-6), None).unwrap();
@@ -380,11 +380,22 @@ fn slow_spool_dynamics_are_predicted_unstable() {
     assert!(hi > 200.0 && hi < 1500.0, "{hi}");
 }
 
+/// The laws with a closed-form linearisation below.
+const CLOSED_FORM: [ControllerKind; 6] = [
+    ControllerKind::Circ,
+    ControllerKind::Flc,
+    ControllerKind::Rfc,
+    ControllerKind::RfcIntegral,
+    ControllerKind::Pi,
+    ControllerKind::Vfpi,
+];
+
 /// The closed-form linearisation of the paper's laws (and RFC-I), written by hand from
 /// eqs (10)–(18) and (30): the oracle the differentiated step is checked against. u_k =
 /// c_x·x + c_v·v + c_P·P_L + c_I·I with I ← I + d_x·x + d_v·v (v: the velocity the law
-/// reads); β = 0; x_d ≡ 0, so the feed-forward terms vanish.
-fn closed_form(spec: &LoopSpec, p: &ControllerParams) -> Result<LinearLaw, LinearisationError> {
+/// reads); β = 0; x_d ≡ 0, so the feed-forward terms vanish. Every field is written here,
+/// none taken from [`linear_law`]; `None` for a law without a closed form.
+fn closed_form(spec: &LoopSpec, p: &ControllerParams) -> Option<LinearLaw> {
     let t = spec.period_s;
     let n = &spec.model;
     let (c, d): ([f64; 4], Option<[f64; 2]>) = match p.kind {
@@ -410,28 +421,41 @@ fn closed_form(spec: &LoopSpec, p: &ControllerParams) -> Result<LinearLaw, Linea
             let cv = 1.0 / n.v01_m3 + 1.0 / n.v02_m3;
             let g2_per_v = n.bulk_modulus_pa * n.area_m2 * n.area_m2 * cv / n.mass_kg;
             let g3_per_x3 = n.bulk_modulus_pa * n.leakage_m3_per_s_pa * cv;
-            let comp = match kind {
-                ControllerKind::Rfc | ControllerKind::RfcIntegral => [0.0; 3],
-                _ => [0.0, g2_per_v - k1 * k2 - bk * b, (g3_per_x3 + bk) * x3_per_pl],
-            };
+            let compensates = matches!(kind, ControllerKind::Circ | ControllerKind::Flc);
+            let comp =
+                if compensates { [0.0, g2_per_v - k1 * k2 - bk * b, (g3_per_x3 + bk) * x3_per_pl] } else { [0.0; 3] };
             // robust term of eq. (18): k_r·(z_2 − z_2(0)) + I, z_2(0) = 0 (RFC: no I)
-            let (robust, i_coef) = match kind {
-                ControllerKind::Flc => ([0.0; 3], 0.0),
-                ControllerKind::Rfc => ([kr * z2[0], kr * z2[1], 0.0], 0.0),
-                _ => ([kr * z2[0], kr * z2[1], 0.0], 1.0),
+            let (robust, i_coef) = if kind == ControllerKind::Flc {
+                ([0.0; 3], 0.0)
+            } else if kind == ControllerKind::Rfc {
+                ([kr * z2[0], kr * z2[1], 0.0], 0.0)
+            } else {
+                ([kr * z2[0], kr * z2[1], 0.0], 1.0)
             };
             let c = |j: usize| (comp[j] - k3 * z3[j] - robust[j]) / g1;
             let integral = matches!(kind, ControllerKind::Circ | ControllerKind::RfcIntegral);
             ([c(0), c(1), c(2), -i_coef / g1], integral.then_some([t * kr * k2 * z2[0], t * kr * k2 * z2[1]]))
         }
-        ControllerKind::PdFf => unreachable!("the oracle covers the paper's laws and RFC-I only"),
+        _ => return None,
     };
-    let mut law = linear_law(spec, p)?;
-    law.d = match d {
-        Some(d) => DMatrix::from_row_slice(2, 4, &[c[0], c[1], c[2], c[3], d[0], d[1], 0.0, 1.0]),
-        None => DMatrix::from_row_slice(1, 3, &c[..3]),
-    };
-    Ok(law)
+    let pi = matches!(p.kind, ControllerKind::Pi | ControllerKind::Vfpi);
+    let g = p.circ;
+    Some(LinearLaw {
+        key: p.kind.key(),
+        label: p.kind.label(),
+        reads_velocity: !pi,
+        states: if d.is_some() { vec!["integral"] } else { vec![] },
+        memory_index: match (d.is_some(), pi) {
+            (false, _) => vec![],
+            (true, true) => vec![0],
+            (true, false) => vec![1],
+        },
+        d: match d {
+            Some(d) => DMatrix::from_row_slice(2, 4, &[c[0], c[1], c[2], c[3], d[0], d[1], 0.0, 1.0]),
+            None => DMatrix::from_row_slice(1, 3, &c[..3]),
+        },
+        theorem1: (!pi).then_some(hil_controller::Theorem1 { k: [g.k1, g.k2, g.k3], beta: g.beta }),
+    })
 }
 
 /// The gain check reads the law's own code: for every built-in law with a closed form, the
@@ -442,17 +466,21 @@ fn closed_form(spec: &LoopSpec, p: &ControllerParams) -> Result<LinearLaw, Linea
 fn the_differentiated_step_matches_the_closed_form_oracle() {
     let rel = |a: f64, b: f64| if a == b { 0.0 } else { (a - b).abs() / a.abs().max(b.abs()) };
     for (name, base) in cases() {
-        for kind in ControllerKind::REGISTERED.iter().copied().filter(|k| *k != ControllerKind::PdFf) {
+        for kind in CLOSED_FORM {
             let mut s = base;
             s.controller.kind = kind;
             let (auto, oracle) = (lin(&s), closed_form(&s, &s.controller).unwrap());
+            assert_eq!(auto, LinearLaw { d: auto.d.clone(), ..oracle.clone() }, "{name} {kind:?}: all but d");
             assert_eq!(auto.d.shape(), oracle.d.shape(), "{name} {kind:?}");
             let law_err = auto.d.iter().zip(oracle.d.iter()).map(|(a, b)| rel(*a, *b)).fold(0.0, f64::max);
             let (ja, jo) = (jacobian(&s, &auto), jacobian(&s, &oracle));
             let jac_err = ja.iter().zip(jo.iter()).map(|(a, b)| rel(*a, *b)).fold(0.0, f64::max);
             println!("{name}, {}: law {law_err:.1e}, loop Jacobian {jac_err:.1e}", kind.label());
             assert!(law_err <= 1e-8 && jac_err <= 1e-8, "{name} {kind:?}\n{}\n{}", auto.d, oracle.d);
-            let (ca, co) = (check(&s, None).unwrap(), check_with(&s, None, &|p| closed_form(&s, p)).unwrap());
+            let (ca, co) = (
+                check(&s, None).unwrap(),
+                check_with(&s, None, &|p| Ok(closed_form(&s, p).expect("a closed form"))).unwrap(),
+            );
             let printed = |c: &GainCheck| {
                 let modes: Vec<String> = c
                     .modes
@@ -485,7 +513,7 @@ fn the_example_law_is_checked_from_its_own_step() {
     let s = realistic(ControllerKind::PdFf, 100e-6);
     let law = lin(&s);
     assert!(law.reads_velocity && law.states.is_empty() && law.theorem1.is_none());
-    let g = hil_controller::PdFfGains::default();
+    let g = hil_controller::pdff::PdFfGains::default();
     // ∂u/∂x = −k_p, ∂u/∂v = −k_d, ∂u/∂P_L = −k_L
     assert_eq!(law.d.row(0).iter().copied().collect::<Vec<_>>(), [-g.kp_v_per_m, -g.kd_v_s_per_m, -g.kl_v_per_pa]);
     let states = loop_states(&s, &law);

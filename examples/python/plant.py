@@ -57,6 +57,7 @@ for t, size in [(SensorSample, 64), (Command, 48), (PlantState, 64), (Telemetry,
                 (Ready, 16), (ServiceInfo, 72)]:
     assert ctypes.sizeof(t) == size and ctypes.alignment(t) == 8, t
 
+CONTRACT_VERSION, CONTRACT_ATTRIBUTE = 2, "hil.contract_version"  # interfaces/README.md, "Contract version"
 PLANT, CONTROLLER, TRAJECTORY, LOGGER = 1, 2, 3, 4
 TICK, RUN_STATUS, COMMAND, PREROLL, READY = 1, 2, 4, 5, 7  # WakeReason event ids
 RUNNING, FINISHED = 1, 2
@@ -172,11 +173,26 @@ def main():
     node = (iox2.NodeBuilder.new().name(iox2.NodeName.new("plant")).config(cfg)
             .signal_handling_mode(iox2.SignalHandlingMode.Disabled).create(iox2.ServiceType.Ipc))
 
+    # Every service of the contract carries its version as an attribute, and is opened
+    # requiring it: a peer of another version is refused at once (IncompatibleAttributes)
+    # instead of failing later on a setting that changed between versions.
+    contract = iox2.AttributeVerifier.new().require(iox2.AttributeKey.new(CONTRACT_ATTRIBUTE),
+                                                     iox2.AttributeValue.new(str(CONTRACT_VERSION)))
+
+    def opened(name, build):
+        """A service of the run; refused (another contract version, other settings): one line, exit 1."""
+        try:
+            return build()
+        except Exception as e:  # the binding's error types differ per call
+            raise SystemExit(f"error: plant: domain '{args.domain}': cannot open service '{name}': "
+                             f"{type(e).__name__} {e} (this plant speaks contract version {CONTRACT_VERSION}, "
+                             f"service attribute {CONTRACT_ATTRIBUTE})")
+
     def topic(name, t, max_pub, max_sub, buffer, history, safe_overflow):
-        return (node.service_builder(iox2.ServiceName.new(name)).publish_subscribe(t)
-                .max_publishers(max_pub).max_subscribers(max_sub).subscriber_max_buffer_size(buffer)
-                .subscriber_max_borrowed_samples(2).history_size(history)
-                .enable_safe_overflow(safe_overflow).open_or_create())
+        return opened(name, lambda: node.service_builder(iox2.ServiceName.new(name)).publish_subscribe(t)
+                      .max_publishers(max_pub).max_subscribers(max_sub).subscriber_max_buffer_size(buffer)
+                      .subscriber_max_borrowed_samples(2).history_size(history)
+                      .enable_safe_overflow(safe_overflow).open_or_create_with_attributes(contract))
 
     # data rule: lossless in lockstep, overwrite (and never block) in real time
     lossy = not s.lockstep
@@ -192,8 +208,10 @@ def main():
     }
     events = {}
     for who in ("plant", "controller", "trajectory", "logger"):
-        events[who] = (node.service_builder(iox2.ServiceName.new("hil/wake/" + who)).event()
-                       .max_listeners(8).max_notifiers(8).event_id_max_value(15).open_or_create())
+        name = "hil/wake/" + who
+        events[who] = opened(name, lambda: node.service_builder(iox2.ServiceName.new(name)).event()
+                             .max_listeners(8).max_notifiers(8).event_id_max_value(15)
+                             .open_or_create_with_attributes(contract))
 
     def publisher(name):
         return services[name].publisher_builder().max_loaned_samples(2).backpressure_strategy(strategy).create()

@@ -15,6 +15,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
 use crate::wire::*;
@@ -54,6 +55,23 @@ pub enum Error {
         cause: Iceoryx2Error,
         /// A hint at the likely cause (empty, or ` (…)`).
         hint: &'static str,
+    },
+    /// A service exists in the domain, made by a peer of another contract version (its
+    /// [`CONTRACT_ATTRIBUTE`] differs, or is missing: a peer of the contract before version
+    /// 2). Refused before iceoryx2 compares the settings that changed between versions.
+    #[error(
+        "domain '{domain}': service '{service}' was created by a peer of contract version {found}, this build \
+         speaks contract version {CONTRACT_VERSION}: build that peer against the contract version {CONTRACT_VERSION} \
+         of interfaces/README.md (service attribute {CONTRACT_ATTRIBUTE} = \"{CONTRACT_VERSION}\")"
+    )]
+    Contract {
+        /// Service name.
+        service: &'static str,
+        /// Domain.
+        domain: String,
+        /// The peer's version as its attribute says (`1 (no hil.contract_version attribute)`
+        /// for one without the attribute).
+        found: String,
     },
     /// A service could not be opened, for a cause given as text (not an iceoryx2 error).
     #[error("cannot open service '{service}' in domain '{domain}': {detail}")]
@@ -123,7 +141,7 @@ impl Error {
             | Error::OpenService { cause, .. }
             | Error::CreatePort { cause, .. }
             | Error::Transfer { cause, .. } => Some(cause),
-            Error::DomainName(_) | Error::Service { .. } | Error::Port { .. } => None,
+            Error::DomainName(_) | Error::Contract { .. } | Error::Service { .. } | Error::Port { .. } => None,
         }
     }
 }
@@ -424,6 +442,38 @@ pub const EVENT_MAX_LISTENERS: usize = 8;
 /// Most notifiers of every event service.
 pub const EVENT_MAX_NOTIFIERS: usize = 8;
 
+/// The version of this contract: the payloads, service names, QoS and event settings of this
+/// crate and `interfaces/README.md`. Raised whenever a peer built against the previous one
+/// could not take part in a run. Version 1 was the contract before it was versioned (its
+/// event services admitted 4 notifiers, and its services carry no [`CONTRACT_ATTRIBUTE`]).
+pub const CONTRACT_VERSION: u32 = 2;
+
+/// The iceoryx2 service attribute every service of a run is created with, its value
+/// [`CONTRACT_VERSION`] in decimal. Every process opens every service requiring it, so a peer
+/// of another version is refused by name ([`Error::Contract`]) at start-up, before
+/// iceoryx2 compares the settings that differ between versions.
+pub const CONTRACT_ATTRIBUTE: &str = "hil.contract_version";
+
+/// The attribute requirement every service is opened (or created) with: [`CONTRACT_ATTRIBUTE`]
+/// = [`CONTRACT_VERSION`].
+fn contract_verifier() -> AttributeVerifier {
+    let key = AttributeKey::new(CONTRACT_ATTRIBUTE.as_bytes()).expect("a valid attribute key");
+    let value = AttributeValue::new(CONTRACT_VERSION.to_string().as_bytes()).expect("a valid attribute value");
+    AttributeVerifier::new().require(&key, &value).expect("one attribute fits")
+}
+
+/// The contract version a service's attributes name, as text: `None` when it is this
+/// build's, else the other (`1 (no hil.contract_version attribute)` for a service without the
+/// attribute: the contract before it was versioned).
+fn other_contract(attributes: &AttributeSet) -> Option<String> {
+    let key = AttributeKey::new(CONTRACT_ATTRIBUTE.as_bytes()).expect("a valid attribute key");
+    match attributes.key_value(&key, 0) {
+        Some(v) if v.to_string() == CONTRACT_VERSION.to_string() => None,
+        Some(v) => Some(v.to_string()),
+        None => Some(format!("1 (no {CONTRACT_ATTRIBUTE} attribute)")),
+    }
+}
+
 /// Checks a domain name: 1–64 characters of `[A-Za-z0-9_-]`.
 pub fn validate_domain(domain: &str) -> Result<(), Error> {
     let ok = !domain.is_empty()
@@ -691,14 +741,26 @@ impl Domain {
                 .subscriber_max_borrowed_samples(2)
                 .history_size(q.history_size)
                 .enable_safe_overflow(safe_overflow)
-                .open_or_create()
+                .open_or_create_with_attributes(&contract_verifier())
         })
-        .map_err(|e| Error::OpenService {
-            service: q.name,
-            domain: self.name.clone(),
-            cause: Iceoryx2Error::new(e),
-            hint: " (do all processes of the domain run in the same mode?)",
+        .map_err(|e| {
+            self.contract_error(q.name, MessagingPattern::PublishSubscribe).unwrap_or_else(|| Error::OpenService {
+                service: q.name,
+                domain: self.name.clone(),
+                cause: Iceoryx2Error::new(e),
+                hint: " (do all processes of the domain run in the same mode?)",
+            })
         })
+    }
+
+    /// [`Error::Contract`] if the service `name` of `pattern` exists with another contract
+    /// version than this build's (asked after iceoryx2 refused to open it, so that a peer of
+    /// another version is named as such rather than by the setting that differs).
+    fn contract_error(&self, name: &'static str, pattern: MessagingPattern) -> Option<Error> {
+        let service_name = ServiceName::new(name).ok()?;
+        let details = ipc::Service::details(&service_name, self.node.config(), pattern).ok()??;
+        let found = other_contract(details.static_details.attributes())?;
+        Some(Error::Contract { service: name, domain: self.name.clone(), found })
     }
 
     /// A publisher on `spec`; in lossless domains it retries until delivered.
@@ -776,9 +838,12 @@ impl Domain {
                 .max_listeners(EVENT_MAX_LISTENERS)
                 .max_notifiers(EVENT_MAX_NOTIFIERS)
                 .event_id_max_value(15)
-                .open_or_create()
+                .open_or_create_with_attributes(&contract_verifier())
         })
-        .map_err(|e| Error::open_service(name, &self.name, e))
+        .map_err(|e| {
+            self.contract_error(name, MessagingPattern::Event)
+                .unwrap_or_else(|| Error::open_service(name, &self.name, e))
+        })
     }
 
     /// The listener `service` blocks on.
@@ -1097,6 +1162,85 @@ mod tests {
             w.without(WakeReason::Tick).without(WakeReason::RunStatus).without(WakeReason::Preroll),
             Wakes::default()
         );
+    }
+
+    /// A domain name of this test process.
+    fn test_domain(tag: &str) -> String {
+        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos();
+        format!("u{tag}_{}_{nanos:x}", std::process::id())
+    }
+
+    #[test]
+    fn a_peer_of_another_contract_version_is_refused_by_name_before_its_settings() {
+        // the contract before versioning: 4 notifiers and no attribute (iceoryx2 alone would
+        // answer DoesNotSupportRequestedAmountOfNotifiers); then a peer that claims version 1
+        let old = |attribute: Option<&str>, notifiers: usize, service: &'static str| {
+            let domain = test_domain("contract");
+            let d = Domain::open(&domain, "old", false).unwrap();
+            let b = d.node.service_builder(&service.try_into().unwrap()).event();
+            let b = b.max_listeners(EVENT_MAX_LISTENERS).max_notifiers(notifiers).event_id_max_value(15);
+            let created = match attribute {
+                None => b.create().unwrap(),
+                Some(v) => {
+                    let key = AttributeKey::new(CONTRACT_ATTRIBUTE.as_bytes()).unwrap();
+                    let spec = AttributeSpecifier::new().define(&key, &AttributeValue::new(v.as_bytes()).unwrap());
+                    b.create_with_attributes(&spec.unwrap()).unwrap()
+                }
+            };
+            let new = Domain::open(&domain, "new", false).unwrap();
+            let e = new.notifier(ServiceId::Plant, WakeReason::Ready).err().expect("refused");
+            drop((created, d, new));
+            crate::cleanup::remove(&domain).unwrap();
+            e
+        };
+        let e = old(None, 4, names::WAKE_PLANT);
+        assert!(matches!(e, Error::Contract { service: names::WAKE_PLANT, .. }), "{e:?}");
+        let text = Chain(&e).to_string();
+        assert!(!text.contains('\n'), "one line: {text}");
+        assert!(
+            text.contains("contract version 1 (no hil.contract_version attribute)")
+                && text.contains("this build speaks contract version 2")
+                && text.contains("hil.contract_version = \"2\""),
+            "both versions and the attribute named: {text}"
+        );
+        assert!(!text.contains("DoesNotSupportRequestedAmountOfNotifiers"), "{text}");
+        // same settings, another version: refused too
+        let e = old(Some("3"), EVENT_MAX_NOTIFIERS, names::WAKE_PLANT);
+        assert!(Chain(&e).to_string().contains("created by a peer of contract version 3,"), "{e}");
+        // this build's version: admitted
+        let domain = test_domain("contract_ok");
+        let a = Domain::open(&domain, "a", true).unwrap();
+        let _n = a.notifier(ServiceId::Plant, WakeReason::Ready).unwrap();
+        let _p = a.publisher(&topic::SENSOR).unwrap();
+        let b = Domain::open(&domain, "b", true).unwrap();
+        assert!(b.waker(ServiceId::Plant).is_ok() && b.subscriber(&topic::SENSOR, 8).is_ok());
+        drop((_n, _p, a, b));
+        crate::cleanup::remove(&domain).unwrap();
+    }
+
+    #[test]
+    fn a_topic_of_another_contract_version_is_refused_by_name() {
+        let domain = test_domain("contract_topic");
+        let d = Domain::open(&domain, "old", false).unwrap();
+        // an old peer's topic: the same settings, no attribute
+        let q = topic::RUN_STATUS.qos;
+        let old = d
+            .node
+            .service_builder(&q.name.try_into().unwrap())
+            .publish_subscribe::<RunStatus>()
+            .max_publishers(q.max_publishers)
+            .max_subscribers(q.max_subscribers)
+            .subscriber_max_buffer_size(q.subscriber_max_buffer_size)
+            .subscriber_max_borrowed_samples(2)
+            .history_size(q.history_size)
+            .enable_safe_overflow(true)
+            .create()
+            .unwrap();
+        let new = Domain::open(&domain, "new", false).unwrap();
+        let e = new.subscriber(&topic::RUN_STATUS, 4).err().expect("refused");
+        assert!(matches!(e, Error::Contract { service: names::RUN_STATUS, .. }), "{e:?}");
+        drop((old, d, new));
+        crate::cleanup::remove(&domain).unwrap();
     }
 
     #[test]

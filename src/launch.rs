@@ -22,6 +22,8 @@ pub struct Outcome {
     pub summary: Option<Summary>,
     /// The process that died and how, if one did.
     pub failure: Option<Failure>,
+    /// The external service never joined the run (`hil run --external`).
+    pub outsider_missing: bool,
 }
 
 /// A fresh domain name: never shared by two runs on one host.
@@ -39,8 +41,15 @@ fn default_out(s: &Scenario) -> PathBuf {
     PathBuf::from("runs").join(format!("{secs}-{safe}-{}", s.run.mode.as_str()))
 }
 
-/// `hil run`: 0 completed, 2 refused before start, 3 the run failed, 1 it could not be run.
-pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, force: bool) -> anyhow::Result<ExitCode> {
+/// `hil run`: 0 completed, 2 refused before start, 3 the run failed, 1 it could not be run
+/// (also: the `external` service never joined).
+pub fn run(
+    args: &ScenarioArgs,
+    out: Option<PathBuf>,
+    domain: Option<String>,
+    force: bool,
+    external: Option<&'static str>,
+) -> anyhow::Result<ExitCode> {
     let scenario = args.load().map_err(|e| invalid(e.to_string()))?;
     let check = crate::gains::preflight(&scenario, force).map_err(|e| invalid(e.to_string()))?;
     eprintln!("hil: {}", crate::gains::one_line(&check));
@@ -48,7 +57,10 @@ pub fn run(args: &ScenarioArgs, out: Option<PathBuf>, domain: Option<String>, fo
     hil_interfaces::validate_domain(&domain).map_err(|e| invalid(e.to_string()))?;
     let out = out.unwrap_or_else(|| default_out(&scenario));
     check_room(&out, record_bytes(&scenario), force)?;
-    let outcome = launch(&scenario, &out, &domain, false)?;
+    let outcome = launch_with(&scenario, &out, &domain, false, external)?;
+    if outcome.outsider_missing {
+        return Ok(ExitStatus::Error.into());
+    }
     if let Some(f) = &outcome.failure {
         record_failure(&out, f);
     }
@@ -169,6 +181,23 @@ pub fn device_command(scenario_file: &Path) -> anyhow::Result<Command> {
 /// Runs one scenario through the four processes in `domain`, writing into `out`. With
 /// `quiet`, the services' output goes to `out/services.log` instead of the terminal.
 pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Result<Outcome> {
+    launch_with(s, out, domain, quiet, None)
+}
+
+/// The services `hil run --external` may leave to a process started by someone else.
+pub const EXTERNAL_SERVICES: [&str; 4] = ["plant", "controller", "trajectory", "logger"];
+
+/// [`launch`], with the service `external` (one of [`EXTERNAL_SERVICES`]) left to a process
+/// of someone else's making: the launcher starts the others, waits for the outsider's
+/// `Ready` within `timing.startup_timeout_ms` (else stops the run, naming it), and records
+/// the run as usual; an outside plant's exit is the end of the run.
+pub fn launch_with(
+    s: &Scenario,
+    out: &Path,
+    domain: &str,
+    quiet: bool,
+    external: Option<&'static str>,
+) -> anyhow::Result<Outcome> {
     let mut placed = place_loop_pair(s);
     let emulate = placed.plant.io == hil_plant::IoBackend::Udp && placed.plant.device.addr.ip().is_loopback();
     if emulate && placed.plant.device.addr.port() == 0 {
@@ -203,6 +232,22 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
     // one iceoryx2 root for every process of the run, chosen here once
     let root = hil_interfaces::host_config().global.root_path().to_string();
     let mut group = Group::new();
+    // the outsider's announcement is looked for from before the others start, so the
+    // launcher's time-out runs out no later than theirs
+    let outsider = match external {
+        Some(name) => Some(ReadyWatch::open(domain, name, s)?),
+        None => None,
+    };
+    if let (Some(w), false) = (&outsider, quiet) {
+        let more = if w.name == "logger" { format!(" --out {}", out.display()) } else { String::new() };
+        eprintln!(
+            "hil: waiting up to {} ms (timing.startup_timeout_ms) for the external {}: start it with --domain \
+             {domain} --scenario {}{more}",
+            s.timing.startup_timeout_ms,
+            w.name,
+            scenario_file.display()
+        );
+    }
     if emulate {
         // the emulated device first: it must listen before the bridge's first trigger
         let mut cmd = device_command(&scenario_file)?;
@@ -214,6 +259,9 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
     for (name, extra) in
         [("logger", vec!["--out", out_str.as_str()]), ("controller", vec![]), ("trajectory", vec![]), ("plant", vec![])]
     {
+        if external == Some(name) {
+            continue;
+        }
         let mut cmd = Command::new(&exe);
         cmd.arg(name).arg("--domain").arg(domain).arg("--scenario").arg(&scenario_file).args(extra);
         cmd.env(hil_interfaces::ROOT_ENV, &root);
@@ -227,9 +275,14 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
     // when its buffers are full); step in only after that
     group.allow_stopped("logger", Duration::from_millis(s.logger.stall_ms as u64 + 2000));
     let progress = if quiet { None } else { crate::progress::start(domain) };
-    let ended = group.supervise("plant", &stop, quiet);
+    let mut watch = outsider;
+    let outside = watch.as_mut().map(|w| w.outsider());
+    let ended = group.supervise("plant", outside, &stop, quiet);
     if let Some(p) = progress {
         p.stop();
+    }
+    if let Some(w) = watch.take() {
+        w.wait_gone(quiet);
     }
     // every process of the run is gone: what it left in shared memory goes too
     if let Err(e) = hil_interfaces::cleanup::remove(domain) {
@@ -274,8 +327,72 @@ pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Re
         }
     }
     // a child that died is named by the launcher; else what the logger saw, if anything
+    let named = ended.failure.is_some();
     let failure = ended.failure.or_else(|| summary.as_ref().and_then(|s| s.failure.clone()));
-    Ok(Outcome { ok: all_ok && summary.is_some(), summary, failure })
+    // a failure the launcher named (a child stopped at the end, then ended cleanly) fails
+    // the run even where every exit status was clean
+    let ok = all_ok && summary.is_some() && !named;
+    Ok(Outcome { ok, summary, failure, outsider_missing: ended.outsider_missing })
+}
+
+/// The launcher's look-out for an external service: a subscriber of `hil/ready` in the
+/// run's domain (opened before the others start), and the outsider's pid once announced.
+struct ReadyWatch {
+    name: &'static str,
+    id: hil_interfaces::ServiceId,
+    inbox: hil_interfaces::Inbox<hil_interfaces::Ready>,
+    pid: Option<u32>,
+    deadline: std::time::Instant,
+    timeout_ms: u32,
+    // the node goes last: the subscriber lives in it
+    _domain: hil_interfaces::Domain,
+}
+
+impl ReadyWatch {
+    fn open(domain: &str, name: &'static str, s: &Scenario) -> anyhow::Result<Self> {
+        let id = hil_interfaces::ServiceId::ALL
+            .into_iter()
+            .find(|i| i.name() == name)
+            .ok_or_else(|| invalid(format!("--external {name}: expected one of {}", EXTERNAL_SERVICES.join(", "))))?;
+        let lossless = s.run.mode == hil_scenario::Mode::Lockstep;
+        let d = hil_interfaces::Domain::open(domain, "launcher", lossless)
+            .map_err(|e| anyhow::anyhow!("{}", hil_interfaces::Chain(&e)))?;
+        let inbox = d
+            .subscriber(&hil_interfaces::topic::READY, 4)
+            .map_err(|e| anyhow::anyhow!("{}", hil_interfaces::Chain(&e)))?;
+        let timeout_ms = s.timing.startup_timeout_ms;
+        let deadline = std::time::Instant::now() + Duration::from_millis(timeout_ms as u64);
+        Ok(Self { name, id, inbox, pid: None, deadline, timeout_ms, _domain: d })
+    }
+
+    /// The outsider's pid, once it announced `Ready`.
+    fn find(&mut self) -> Option<u32> {
+        let (id, pid) = (self.id as u32, &mut self.pid);
+        let _ = self.inbox.drain(|r| {
+            if r.service == id {
+                *pid = Some(r.pid);
+            }
+        });
+        self.pid
+    }
+
+    fn outsider(&mut self) -> crate::supervise::Outsider<'_> {
+        let (name, deadline, timeout_ms) = (self.name, self.deadline, self.timeout_ms);
+        crate::supervise::Outsider { name, find: Box::new(move || self.find()), deadline, timeout_ms }
+    }
+
+    /// Waits (at most 5 s) for the outsider to leave the domain, so that what the run left
+    /// in shared memory can go.
+    fn wait_gone(self, quiet: bool) {
+        let Some(pid) = self.pid else { return };
+        let until = std::time::Instant::now() + Duration::from_secs(5);
+        while hil_node::process_liveness(pid) != hil_node::Liveness::Gone && std::time::Instant::now() < until {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        if hil_node::process_liveness(pid) != hil_node::Liveness::Gone && !quiet {
+            eprintln!("hil: the external {} (pid {pid}) is still running", self.name);
+        }
+    }
 }
 
 /// A file of [`Reserve::BYTES`] in the output folder for the length of a run, removed before

@@ -65,6 +65,11 @@ enum Command {
         /// folder has less free space than the record's estimated size.
         #[arg(long)]
         force: bool,
+        /// Leave this service to a process started by someone else (e.g. a plant in
+        /// another language): start the others, wait for it to join within
+        /// `timing.startup_timeout_ms`, record the run as usual.
+        #[arg(long, value_enum, value_name = "SERVICE")]
+        external: Option<External>,
     },
     /// Rerun the paper's comparison: 5 controllers × 3 trajectories, Tables 2–4 side by side.
     Compare {
@@ -194,6 +199,30 @@ fn check_gains(args: &ScenarioArgs, delta: Option<Vec<f64>>, all: bool, json: bo
 #[global_allocator]
 static ALLOCATOR: hil_runtime::CountingAllocator = hil_runtime::CountingAllocator;
 
+/// `hil run --external`: the service left to an outside process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum External {
+    /// The clock owner (a plant or DAQ bridge of another making).
+    Plant,
+    /// The controller.
+    Controller,
+    /// The trajectory.
+    Trajectory,
+    /// The logger (start it with `--out` the run's folder).
+    Logger,
+}
+
+impl External {
+    fn name(self) -> &'static str {
+        match self {
+            External::Plant => "plant",
+            External::Controller => "controller",
+            External::Trajectory => "trajectory",
+            External::Logger => "logger",
+        }
+    }
+}
+
 /// `hil compare --wait`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 enum LockstepWait {
@@ -211,7 +240,9 @@ fn main() -> ExitCode {
         clean::sweep();
     }
     match cli.command {
-        Command::Run { scenario, out, domain, force } => exit::code(None, launch::run(&scenario, out, domain, force)),
+        Command::Run { scenario, out, domain, force, external } => {
+            exit::code(None, launch::run(&scenario, out, domain, force, external.map(External::name)))
+        }
         Command::Compare { scenario, durations, jobs, wait, out, force } => {
             let durations = durations.unwrap_or_else(|| compare::PROFILES.iter().map(|p| p.duration_s).collect());
             let wait = wait.map(|w| match w {

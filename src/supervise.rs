@@ -16,6 +16,14 @@
 //!   starved of CPU on a busy host, still writing the record) the SIGTERM waits, and the
 //!   SIGKILL spares it (not a stopped or idle one), for [`MAX_PATIENCE`] at most. A child held stopped for 2 s ends the run — the logger in real
 //!   time only after `logger.stall_ms` + 1 s: until then it is the plant's to judge.
+//! * Once the clock owner has ended the run (it exited), a child found stopped then cannot
+//!   follow the end by itself: it is named as the failure and gets SIGTERM and SIGCONT at
+//!   once, SIGKILL [`STOPPED_GRACE`] later, so the launcher exits within a second of the
+//!   plant (it waited for the 5 s SIGKILL before).
+//! * A service the launcher did not start (`hil run --external NAME`, an [`Outsider`]) must
+//!   announce itself within `timing.startup_timeout_ms`, else the run is stopped with it
+//!   named; an outside clock owner is then watched by its pid, and its exit is the end of
+//!   the run as a child's would be.
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::process::{Child, Command, ExitStatus};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -29,8 +37,10 @@ use hil_node::{process_liveness, Liveness};
 pub struct Ended {
     /// (name, exit status) of every child, in start order.
     pub statuses: Vec<(&'static str, ExitStatus)>,
-    /// The first child that died, if one did.
+    /// The first child that died (or an outsider that never joined), if one did.
     pub failure: Option<Failure>,
+    /// An [`Outsider`] never announced itself: the run did not start.
+    pub outsider_missing: bool,
 }
 
 /// What an exit status says, in words.
@@ -118,6 +128,35 @@ fn working(before: Option<u64>, now: Option<(bool, u64)>) -> bool {
         (_, Some((true, _))) => true,
         (Some(b), Some((false, c))) => c > b,
         _ => false,
+    }
+}
+
+/// How long a child found stopped after the end of the run (SIGTERM and SIGCONT sent) has to
+/// exit before it gets SIGKILL.
+pub const STOPPED_GRACE: Duration = Duration::from_millis(500);
+
+/// A service of the run the launcher did not start (`hil run --external NAME`): it is looked
+/// for in the run's domain until it announces itself, then watched by its pid.
+pub struct Outsider<'a> {
+    /// The service (`plant`, `controller`, `trajectory`, `logger`).
+    pub name: &'static str,
+    /// Its pid once it announced itself (`hil::Ready`), asked every 100 ms until it did.
+    pub find: Box<dyn FnMut() -> Option<u32> + 'a>,
+    /// By when it must have appeared (`timing.startup_timeout_ms` after the launcher began
+    /// to look for it, before it started the others).
+    pub deadline: Instant,
+    /// `timing.startup_timeout_ms`, for the message.
+    pub timeout_ms: u32,
+}
+
+impl Outsider<'_> {
+    /// The failure of an outsider that never announced itself (printed unless `quiet`).
+    fn missing(&self, quiet: bool) -> Failure {
+        let how = format!("did not join the run within timing.startup_timeout_ms = {} ms", self.timeout_ms);
+        if !quiet {
+            eprintln!("hil: the external {} {how}: stopping the run", self.name);
+        }
+        Failure { process: self.name.into(), how }
     }
 }
 
@@ -233,10 +272,43 @@ impl Group {
         }
     }
 
-    /// Supervises until every child is reaped. `clock_owner` is the child whose exit is the
-    /// normal end of the run; `stop` is the launcher's own stop signal.
-    pub fn supervise(mut self, clock_owner: &str, stop: &AtomicBool, quiet: bool) -> Ended {
+    /// SIGTERM and SIGCONT to every child still running that is stopped (state T): it cannot
+    /// follow the end of the run by itself. Returns them, for a SIGKILL after
+    /// [`STOPPED_GRACE`].
+    fn wake_stopped_to_end(&mut self) -> Vec<usize> {
+        let mut woken = Vec::new();
+        for (i, (_, child, status)) in self.children.iter().enumerate() {
+            if status.is_none() && process_liveness(child.id()) == Liveness::Stopped {
+                let pid = child.id() as libc::pid_t;
+                // SIGTERM first, so that it is pending when the child resumes
+                // SAFETY: plain kill(2) on our own child's pid.
+                unsafe {
+                    libc::kill(pid, libc::SIGTERM);
+                    libc::kill(pid, libc::SIGCONT);
+                }
+                woken.push(i);
+            }
+        }
+        woken
+    }
+
+    /// Supervises until every child is reaped. `clock_owner` is the service whose exit is the
+    /// normal end of the run (a child, or the `outsider`); `stop` is the launcher's own stop
+    /// signal.
+    pub fn supervise(
+        mut self,
+        clock_owner: &str,
+        mut outsider: Option<Outsider<'_>>,
+        stop: &AtomicBool,
+        quiet: bool,
+    ) -> Ended {
         let mut failure: Option<Failure> = None;
+        let started = Instant::now();
+        // the outsider's pid once it announced itself; whether it never did
+        let (mut outsider_pid, mut outsider_missing, mut outsider_gone) = (None::<u32>, false, false);
+        // the children found stopped at the end of the run, and when they get SIGKILL
+        let mut stopped_end: Option<(Instant, Vec<usize>)> = None;
+        let mut last_outsider_check = started - Duration::from_secs(1);
         let mut interrupted = false;
         // (when SIGTERM, when SIGKILL) once the end is known
         let mut deadlines: Option<(Instant, Instant)> = None;
@@ -281,12 +353,64 @@ impl Group {
                 let now = Instant::now();
                 deadlines.get_or_insert((now, now + Duration::from_secs(5)));
             }
+            // an outsider: announced within its time-out, then (the clock owner) watched
+            let mut outside_end = false;
+            if let Some(o) = outsider.as_mut().filter(|_| last_outsider_check.elapsed() >= Duration::from_millis(100)) {
+                last_outsider_check = Instant::now();
+                if outsider_pid.is_none() && !outsider_missing {
+                    outsider_pid = (o.find)();
+                    if let (Some(pid), false) = (outsider_pid, quiet) {
+                        eprintln!("hil: the external {} joined (pid {pid})", o.name);
+                    }
+                    if outsider_pid.is_none() && Instant::now() >= o.deadline && !interrupted {
+                        outsider_missing = true;
+                        failure = failure.or_else(|| Some(o.missing(quiet)));
+                        self.signal(libc::SIGTERM);
+                        terminated = true;
+                        let now = Instant::now();
+                        deadlines = Some((now, now + Duration::from_secs(3)));
+                    }
+                }
+                if let Some(pid) = outsider_pid {
+                    if !outsider_gone && o.name == clock_owner && process_liveness(pid) == Liveness::Gone {
+                        outsider_gone = true;
+                        outside_end = true;
+                    }
+                }
+            }
             let mut ended = self.poll();
             // the clock owner first: its exit makes the others' exits orderly
             ended.sort_by_key(|(name, _)| *name != clock_owner);
+            let owner_ended = outside_end || ended.iter().any(|(name, _)| *name == clock_owner);
+            if outside_end && deadlines.is_none() {
+                // the outside clock owner's exit: the end of the run, as a child's would be
+                if failure.is_none() && !interrupted {
+                    failure = self
+                        .stopped_child()
+                        .map(|p| Failure { process: p.into(), how: "stopped (SIGSTOP?) and not responding".into() });
+                    if let (Some(f), false) = (&failure, quiet) {
+                        eprintln!("hil: the {} process is {}: stopping the run", f.process, f.how);
+                    }
+                }
+                let now = Instant::now();
+                deadlines = Some((now + Duration::from_secs(3), now + Duration::from_secs(5)));
+            }
             for (name, status) in ended {
                 let now = Instant::now();
                 if !orderly(status) && failure.is_none() && !interrupted {
+                    // a service that gave up waiting for an outsider that never joined
+                    // (its own start-up time-out, as long as the launcher's): the outsider
+                    if let Some(o) = outsider.as_mut().filter(|_| outsider_pid.is_none()) {
+                        outsider_pid = (o.find)();
+                        if outsider_pid.is_none() {
+                            outsider_missing = true;
+                            failure = Some(o.missing(quiet));
+                            self.signal(libc::SIGTERM);
+                            terminated = true;
+                            deadlines = Some((now, now + Duration::from_secs(3)));
+                            continue;
+                        }
+                    }
                     failure = Some(Failure { process: name.into(), how: describe_exit(name, status) });
                     if !quiet {
                         eprintln!("hil: the {name} process {}: stopping the run", describe_exit(name, status));
@@ -313,6 +437,22 @@ impl Group {
                     {
                         deadlines = Some((now + Duration::from_secs(3), now + Duration::from_secs(5)));
                     }
+                }
+            }
+            // the clock owner has ended the run: a child stopped now cannot follow it by itself
+            if owner_ended && stopped_end.is_none() {
+                stopped_end = Some((Instant::now() + STOPPED_GRACE, self.wake_stopped_to_end()));
+            }
+            if let Some((at, woken)) = &stopped_end {
+                if Instant::now() >= *at {
+                    for &i in woken {
+                        let (_, child, status) = &self.children[i];
+                        if status.is_none() {
+                            // SAFETY: plain kill(2) on our own child's pid.
+                            unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGKILL) };
+                        }
+                    }
+                    stopped_end = Some((Instant::now() + MAX_PATIENCE, Vec::new()));
                 }
             }
             // the limits count time without progress: a child still at work moves both on
@@ -352,7 +492,7 @@ impl Group {
             std::thread::sleep(Duration::from_millis(10));
         }
         let statuses = self.children.iter().map(|(n, _, s)| (*n, s.expect("reaped"))).collect();
-        Ended { statuses, failure }
+        Ended { statuses, failure, outsider_missing }
     }
 }
 

@@ -264,3 +264,57 @@ fn a_stalled_logger_is_absorbed_for_stall_ms_then_the_plant_ends_the_run_at_0v()
     assert!(pids_of(&domain, None).is_empty());
     assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());
 }
+
+/// A controller held stopped (SIGSTOP) makes the plant end the run at 0 V (lockstep: its
+/// watchdog); the launcher then ends the stopped child at once (SIGTERM + SIGCONT, SIGKILL
+/// after a short grace) instead of after its 5 s limit: it exits within a second of the
+/// plant (asserted with a generous 3 s bound on a shared host; the figure is printed).
+#[test]
+fn a_stopped_controller_is_ended_right_after_the_plant_ends_the_run() {
+    let (domain, out) = (unique_domain("stopc"), out_dir("stopc"));
+    let mut launcher = Command::new(HIL)
+        .args(["run", "--domain", &domain, "--out"])
+        .arg(&out)
+        .args(["--mode", "lockstep", "--duration", "600", "--set", "timing.watchdog_ms=500"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for_ticks(&domain, 10, Duration::from_secs(60));
+    let (controller, plant) = (pids_of(&domain, Some("controller")), pids_of(&domain, Some("plant")));
+    assert!(controller.len() == 1 && plant.len() == 1, "{controller:?} {plant:?}");
+    // SAFETY: kill(2) on a process of this test's run.
+    unsafe { libc::kill(controller[0], libc::SIGSTOP) };
+    let stopped = Instant::now();
+    // the plant ends the run by itself (a zombie until the launcher reaps it counts as gone)
+    while hil_node::process_liveness(plant[0] as u32) != hil_node::Liveness::Gone {
+        assert!(stopped.elapsed() < Duration::from_secs(30), "the plant did not end the run");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let plant_ended = Instant::now();
+    let status = loop {
+        if let Some(s) = launcher.try_wait().unwrap() {
+            break s;
+        }
+        assert!(plant_ended.elapsed() < Duration::from_secs(60), "the launcher did not exit");
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let after = plant_ended.elapsed();
+    let o = launcher.wait_with_output().unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    println!(
+        "controller stopped: the plant ended the run {:.3} s later, the launcher exited {:.3} s after the plant",
+        (plant_ended - stopped).as_secs_f64(),
+        after.as_secs_f64()
+    );
+    assert_eq!(status.code(), Some(3), "{stderr}");
+    assert!(after < Duration::from_secs(3), "the launcher exited {after:?} after the plant\n{stderr}");
+    assert!(stderr.contains("the controller process is stopped"), "{stderr}");
+    assert!(stdout.contains("failed: the controller process stopped"), "{stdout}");
+    let s = summary(&out);
+    assert_eq!(s["end_reason"], "dead_peer");
+    assert_eq!(s["failure"]["process"], "controller");
+    assert_eq!(s["final_valve_voltage_v"], 0.0, "the plant's last act is 0 V");
+    assert!(pids_of(&domain, None).is_empty(), "processes left: {:?}", pids_of(&domain, None));
+    assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());
+}

@@ -4,7 +4,11 @@
 //! * a second publisher on a one-publisher service is refused by iceoryx2, named, and the
 //!   run goes on undisturbed;
 //! * a process of another user (`nobody`, when the tests run as root) cannot open the run's
-//!   services at all, so it cannot publish a command into it.
+//!   services at all, so it cannot publish a command into it;
+//! * a peer of another contract version is refused at start-up in one line naming both
+//!   versions and the attribute, not with iceoryx2's raw error;
+//! * `hil run --external NAME` leaves one service to a process started by hand, records the
+//!   run as usual, and names the outsider when it never comes.
 mod common;
 
 use std::os::unix::process::CommandExt;
@@ -349,4 +353,120 @@ fn a_foreign_plants_malformed_samples_are_answered_with_0v_and_named() {
     }
     assert!(c.status.success(), "controller: {err}");
     assert!(tr.status.success(), "trajectory: {}", String::from_utf8_lossy(&tr.stderr));
+}
+
+/// A peer built against the contract before it was versioned (event services of 4
+/// notifiers, no `hil.contract_version` attribute) started first: a Rust service refuses it
+/// at start-up with one line naming both versions and the attribute (it used to die with
+/// `EventOpenError(DoesNotSupportRequestedAmountOfNotifiers)`), non-zero exit.
+#[test]
+fn a_peer_of_another_contract_version_is_refused_in_one_line() {
+    let domain = unique_domain("contract");
+    let old = Domain::open(&domain, "old-plant", true).unwrap();
+    let wake: Vec<_> = ServiceId::ALL
+        .iter()
+        .map(|s| {
+            old.node()
+                .service_builder(&s.wake_service().try_into().unwrap())
+                .event()
+                .max_listeners(8)
+                .max_notifiers(4)
+                .event_id_max_value(15)
+                .create()
+                .unwrap()
+        })
+        .collect();
+    for service in ["controller", "trajectory", "logger", "plant"] {
+        let out = out_dir("contract");
+        let mut cmd = Command::new(HIL);
+        cmd.args([service, "--domain", &domain, "--mode", "lockstep", "--duration", "1"]);
+        if service == "logger" {
+            cmd.arg("--out").arg(&out);
+        }
+        let o = cmd.args(["--set", "timing.startup_timeout_ms=2000"]).output().unwrap();
+        let e = stderr(&o);
+        println!("{service}: {e}");
+        assert!(!o.status.success(), "{service}: admitted a peer of another version\n{e}");
+        let lines: Vec<&str> = e.lines().filter(|l| l.contains("contract version")).collect();
+        assert_eq!(lines.len(), 1, "{service}: one line\n{e}");
+        assert!(
+            lines[0].contains("contract version 1 (no hil.contract_version attribute)")
+                && lines[0].contains("this build speaks contract version 2")
+                && lines[0].contains("hil.contract_version = \"2\""),
+            "{service}: both versions and the attribute named: {}",
+            lines[0]
+        );
+        assert!(!e.contains("DoesNotSupportRequestedAmountOfNotifiers"), "{service}: the raw error\n{e}");
+    }
+    drop(wake);
+    drop(old);
+    remove_domain(&domain);
+}
+
+/// Starts `hil run --external <service>` with `args`; returns (launcher, domain, out) once
+/// the launcher has written the run's scenario (what the outsider is started with).
+fn start_external(service: &str, args: &[&str]) -> (std::process::Child, String, std::path::PathBuf) {
+    let (domain, out) = (unique_domain("ext"), out_dir("ext"));
+    let launcher = Command::new(HIL)
+        .args(["run", "--external", service, "--domain", &domain, "--out"])
+        .arg(&out)
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t = Instant::now();
+    while !out.join("scenario.toml").exists() {
+        assert!(t.elapsed() < Duration::from_secs(30), "no scenario.toml in {}", out.display());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    (launcher, domain, out)
+}
+
+/// `hil run --external controller`: the launcher starts plant, trajectory and logger, the
+/// test starts the controller by hand with the run's scenario; the run is recorded as
+/// usual and computes what the in-process loop computes, bit for bit.
+#[test]
+fn a_controller_started_by_hand_joins_a_run_with_external_controller() {
+    let (launcher, domain, out) = start_external("controller", &["--mode", "lockstep", "--duration", "1"]);
+    let controller = Command::new(HIL)
+        .args(["controller", "--domain", &domain, "--scenario"])
+        .arg(out.join("scenario.toml"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let o = launcher.wait_with_output().unwrap();
+    let c = controller.wait_with_output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(0), "{e}\ncontroller: {}", String::from_utf8_lossy(&c.stderr));
+    assert!(c.status.success(), "{}", String::from_utf8_lossy(&c.stderr));
+    assert!(e.contains("waiting up to 10000 ms (timing.startup_timeout_ms) for the external controller"), "{e}");
+    assert!(e.contains("the external controller joined"), "{e}");
+    let s = summary(&out);
+    assert_eq!(s["end_reason"], "completed");
+    assert_eq!((s["ticks"].as_u64(), s["ticks_planned"].as_u64()), (Some(2000), Some(2000)));
+    assert_eq!(s["samples"]["lost"], 0);
+    let me = in_process_me_m(&std::fs::read_to_string(out.join("scenario.toml")).unwrap());
+    let recorded = s["tracking"]["me_mm"].as_f64().unwrap();
+    assert!((me * 1e3 - recorded).abs() <= 4.0 * f64::EPSILON * recorded, "{recorded} mm, in process {} mm", me * 1e3);
+    assert!(pids_of(&domain, None).is_empty(), "processes left: {:?}", pids_of(&domain, None));
+    assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());
+}
+
+/// An external plant that never comes: the launcher stops the others once
+/// `timing.startup_timeout_ms` has passed, naming the plant and the time-out, exits 1, and
+/// leaves no process and no shared memory behind.
+#[test]
+fn an_external_plant_that_never_joins_is_named_with_the_timeout() {
+    let started = Instant::now();
+    let (launcher, domain, _out) =
+        start_external("plant", &["--mode", "lockstep", "--duration", "1", "--set", "timing.startup_timeout_ms=1500"]);
+    let o = launcher.wait_with_output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    println!("launcher exit {} after {:.2} s\n{e}", o.status, started.elapsed().as_secs_f64());
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains("the external plant did not join the run within timing.startup_timeout_ms = 1500 ms"), "{e}");
+    assert!(pids_of(&domain, None).is_empty(), "processes left: {:?}", pids_of(&domain, None));
+    assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());
 }

@@ -1,6 +1,7 @@
 //! A plant in another language: `examples/python/plant.py`, written from the wire contract
 //! alone, is the clock owner of a lockstep run with the Rust controller, trajectory and
-//! logger. Needs the iceoryx2 Python package (`HIL_PYTHON`, set by .ci/run).
+//! logger — started by hand, or by `hil run --external plant`. Needs the iceoryx2 Python
+//! package (`HIL_PYTHON`, set by .ci/run).
 mod common;
 
 use std::path::{Path, PathBuf};
@@ -189,4 +190,54 @@ fn a_plant_without_velocity_makes_the_controller_warn_once_and_estimate() {
     // the controller's own estimate closes the loop too, if less tightly
     assert!(rms < 0.05 && max < 0.1, "RMS {rms} mm, max {max} mm");
     assert_eq!(r.logs.matches(FALLBACK_WARNING).count(), 1, "{}", r.logs);
+}
+
+/// `hil run --external plant` with the Python plant: the launcher starts controller,
+/// trajectory and logger, waits for the plant to join (it is started with the domain and
+/// the scenario the launcher printed), and records the run as usual; the launcher's own
+/// summary and report follow, and nothing is left behind.
+#[test]
+fn hil_run_with_an_external_python_plant_records_the_run() {
+    let Some(python) = python_with_iceoryx2() else { return };
+    let (domain, out) = (unique_domain("pyext"), out_dir("pyext"));
+    let mut run = Run { domain: domain.clone(), children: Vec::new() };
+    let launcher = Command::new(HIL)
+        .args(["run", "--external", "plant", "--mode", "lockstep", "--duration", "2", "--domain", &domain, "--out"])
+        .arg(&out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let scenario = out.join("scenario.toml");
+    let t = Instant::now();
+    while !scenario.exists() {
+        assert!(t.elapsed() < Duration::from_secs(30), "no {}", scenario.display());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let plant = Command::new(&python)
+        .arg(plant_script())
+        .args(["--domain", &domain, "--scenario"])
+        .arg(&scenario)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start {python}: {e}"));
+    run.children.push(("plant", plant));
+    let o = launcher.wait_with_output().unwrap();
+    let ended = run.wait_all(Duration::from_secs(30));
+    let plant = run.children.pop().unwrap().1.wait_with_output().unwrap();
+    let logs = format!(
+        "--- launcher:\n{}\n--- plant:\n{}",
+        String::from_utf8_lossy(&o.stderr),
+        String::from_utf8_lossy(&plant.stderr)
+    );
+    assert_eq!(o.status.code(), Some(0), "{logs}");
+    assert!(ended[0].1.is_some_and(|s| s.success()), "the plant ended {:?}\n{logs}", ended[0].1);
+    assert!(logs.contains("the external plant joined"), "{logs}");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("report:"), "the launcher's summary and report: {stdout}");
+    let (rms, max) = tracking_mm(&Record { out: out.clone(), logs: logs.clone() }, 4000);
+    assert!(rms < 0.005 && max < 0.01, "RMS {rms} mm, max {max} mm");
+    assert!(processes_in(&domain).is_empty(), "left running: {:?}", processes_in(&domain));
+    assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty(), "the launcher removes the domain's files");
 }

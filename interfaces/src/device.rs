@@ -3,7 +3,9 @@
 //!
 //! One UDP datagram is one frame: a 16-byte [`Header`] and a body fixed by the kind. All
 //! fields are little-endian; byte offsets are from the start of the datagram and are the
-//! ones `interfaces/README.md` tabulates (the tests here assert them). Version 1:
+//! ones `interfaces/README.md` tabulates per frame (offset, type, unit, field), which
+//! `tests/readme_tables.rs` checks against [`SensorFrame::encode`], [`CommandFrame::encode`]
+//! and the bit constants here. Version 1:
 //!
 //! | kind | from | frame | bytes |
 //! |---|---|---|---|

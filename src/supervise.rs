@@ -18,8 +18,9 @@
 //!   time only after `logger.stall_ms` + 1 s: until then it is the plant's to judge.
 //! * Once the clock owner has ended the run (it exited), a child found stopped then cannot
 //!   follow the end by itself: it is named as the failure and gets SIGTERM and SIGCONT at
-//!   once, SIGKILL [`STOPPED_GRACE`] later, so the launcher exits within a second of the
-//!   plant (it waited for the 5 s SIGKILL before).
+//!   once, SIGKILL [`STOPPED_GRACE`] later unless it is at work by then (a resumed logger
+//!   writing its record keeps the usual limits), so the launcher exits within a second of
+//!   the plant (it waited for the 5 s SIGKILL before).
 //! * A service the launcher did not start (`hil run --external NAME`, an [`Outsider`]) must
 //!   announce itself within `timing.startup_timeout_ms`, else the run is stopped with it
 //!   named; an outside clock owner is then watched by its pid, and its exit is the end of
@@ -130,6 +131,9 @@ fn working(before: Option<u64>, now: Option<(bool, u64)>) -> bool {
         _ => false,
     }
 }
+
+/// A child woken from the stopped state at the end of the run: (its index, its CPU time then).
+type Woken = (usize, Option<u64>);
 
 /// How long a child found stopped after the end of the run (SIGTERM and SIGCONT sent) has to
 /// exit before it gets SIGKILL.
@@ -273,9 +277,9 @@ impl Group {
     }
 
     /// SIGTERM and SIGCONT to every child still running that is stopped (state T): it cannot
-    /// follow the end of the run by itself. Returns them, for a SIGKILL after
-    /// [`STOPPED_GRACE`].
-    fn wake_stopped_to_end(&mut self) -> Vec<usize> {
+    /// follow the end of the run by itself. Returns them with their CPU time then, for a
+    /// SIGKILL after [`STOPPED_GRACE`] unless they work by then ([`Group::kill_woken_idle`]).
+    fn wake_stopped_to_end(&mut self) -> Vec<Woken> {
         let mut woken = Vec::new();
         for (i, (_, child, status)) in self.children.iter().enumerate() {
             if status.is_none() && process_liveness(child.id()) == Liveness::Stopped {
@@ -286,10 +290,22 @@ impl Group {
                     libc::kill(pid, libc::SIGTERM);
                     libc::kill(pid, libc::SIGCONT);
                 }
-                woken.push(i);
+                woken.push((i, cpu_state(child.id()).map(|c| c.1)));
             }
         }
         woken
+    }
+
+    /// SIGKILL to the children of `woken` ([`Group::wake_stopped_to_end`]) still running and
+    /// not at work: a resumed logger still writing its record is left to the usual limits.
+    fn kill_woken_idle(&mut self, woken: &[Woken]) {
+        for &(i, cpu) in woken {
+            let (_, child, status) = &self.children[i];
+            if status.is_none() && !working(cpu, cpu_state(child.id())) {
+                // SAFETY: plain kill(2) on our own child's pid.
+                unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGKILL) };
+            }
+        }
     }
 
     /// Supervises until every child is reaped. `clock_owner` is the service whose exit is the
@@ -307,7 +323,7 @@ impl Group {
         // the outsider's pid once it announced itself; whether it never did
         let (mut outsider_pid, mut outsider_missing, mut outsider_gone) = (None::<u32>, false, false);
         // the children found stopped at the end of the run, and when they get SIGKILL
-        let mut stopped_end: Option<(Instant, Vec<usize>)> = None;
+        let mut stopped_end: Option<(Instant, Vec<Woken>)> = None;
         let mut last_outsider_check = started - Duration::from_secs(1);
         let mut interrupted = false;
         // (when SIGTERM, when SIGKILL) once the end is known
@@ -400,7 +416,10 @@ impl Group {
                 if !orderly(status) && failure.is_none() && !interrupted {
                     // a service that gave up waiting for an outsider that never joined
                     // (its own start-up time-out, as long as the launcher's): the outsider
-                    if let Some(o) = outsider.as_mut().filter(|_| outsider_pid.is_none()) {
+                    // (an early exit 1 is the service's own: e.g. a peer of another contract)
+                    let gave_up = status.code() == Some(hil_runtime::ExitStatus::Error as i32);
+                    let late = |o: &Outsider| now + Duration::from_millis(200) >= o.deadline;
+                    if let Some(o) = outsider.as_mut().filter(|o| outsider_pid.is_none() && gave_up && late(o)) {
                         outsider_pid = (o.find)();
                         if outsider_pid.is_none() {
                             outsider_missing = true;
@@ -443,17 +462,9 @@ impl Group {
             if owner_ended && stopped_end.is_none() {
                 stopped_end = Some((Instant::now() + STOPPED_GRACE, self.wake_stopped_to_end()));
             }
-            if let Some((at, woken)) = &stopped_end {
-                if Instant::now() >= *at {
-                    for &i in woken {
-                        let (_, child, status) = &self.children[i];
-                        if status.is_none() {
-                            // SAFETY: plain kill(2) on our own child's pid.
-                            unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGKILL) };
-                        }
-                    }
-                    stopped_end = Some((Instant::now() + MAX_PATIENCE, Vec::new()));
-                }
+            if stopped_end.as_ref().is_some_and(|(at, woken)| Instant::now() >= *at && !woken.is_empty()) {
+                let woken = stopped_end.as_mut().map(|(_, w)| std::mem::take(w)).unwrap_or_default();
+                self.kill_woken_idle(&woken);
             }
             // the limits count time without progress: a child still at work moves both on
             // (and is spared the SIGKILL, a stopped or idle one is not), for MAX_PATIENCE at

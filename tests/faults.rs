@@ -225,6 +225,8 @@ fn a_stalled_logger_is_absorbed_for_stall_ms_then_the_plant_ends_the_run_at_0v()
         std::thread::sleep(Duration::from_millis(50));
     };
     assert!(logger.len() == 1 && plant.len() == 1, "{logger:?} {plant:?}");
+    // the ticks recorded when the logger is stopped (its last snapshot: at most that many)
+    let before = monitor_ticks(&domain, Duration::from_secs(10));
     // SAFETY: kill(2) on a process of this test's run.
     unsafe { libc::kill(logger[0], libc::SIGSTOP) };
     let stopped = Instant::now();
@@ -250,17 +252,21 @@ fn a_stalled_logger_is_absorbed_for_stall_ms_then_the_plant_ends_the_run_at_0v()
     let s = summary(&out);
     assert_eq!(s["failure"]["process"], "logger");
     assert_eq!(s["final_valve_voltage_v"], 0.0, "the plant's last act is 0 V, in the record");
-    // the plant kept ticking through the stall: its tick count is past the record's end
+    // the plant kept ticking through the stall: its tick count is past the ticks recorded
+    // at the stop by the stall's length (the logger, resumed once the plant has ended the
+    // run, then writes what its buffers held)
     let ran: u64 = stderr
         .lines()
         .filter(|l| l.contains("plant:") && l.contains("valve at 0 V"))
         .find_map(|l| l.split(" after ").nth(1)?.split(" ticks").next()?.trim().parse().ok())
         .unwrap_or_else(|| panic!("no tick count in\n{stderr}"));
     let recorded = ticks(&out).len() as u64;
+    println!("{before} ticks recorded at the stop, the plant ran {ran}, the record holds {recorded}");
     assert!(
-        ran >= recorded + (stall_ms - 150) * 2,
-        "the plant ran {ran} ticks, the record holds {recorded}: it did not go on through the stall"
+        ran >= before + (stall_ms - 150) * 2,
+        "the plant ran {ran} ticks, {before} were recorded at the stop: it did not go on through the stall"
     );
+    assert!(recorded >= before, "the record lost ticks it held at the stop: {recorded} < {before}");
     assert!(pids_of(&domain, None).is_empty());
     assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());
 }

@@ -138,6 +138,30 @@ pub fn wait_for_ticks(domain: &str, n: u64, timeout: std::time::Duration) {
     }
 }
 
+/// The ticks the logger of `domain` had recorded by the first `hil/monitor` snapshot this
+/// reads (one every 100 ms), waiting at most `timeout` for one.
+pub fn monitor_ticks(domain: &str, timeout: std::time::Duration) -> u64 {
+    let t = std::time::Instant::now();
+    let watcher = hil_interfaces::Domain::open(domain, "watcher", false).expect("joins the domain");
+    let mut reader = None;
+    loop {
+        assert!(t.elapsed() < timeout, "{domain}: no monitor snapshot after {timeout:?}");
+        if reader.is_none() {
+            reader = hil_interfaces::monitor::monitor_reader(&watcher, false).ok();
+        }
+        if let Some(r) = &reader {
+            let mut newest = None;
+            while let Ok(Some(m)) = r.next() {
+                newest = Some(m.ticks);
+            }
+            if let Some(n) = newest {
+                return n;
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
 /// ME (m) of the scenario `toml` through the in-process loop, over its tracking window:
 /// what the four processes must compute, bit for bit.
 pub fn in_process_me_m(toml: &str) -> f64 {

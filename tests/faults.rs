@@ -252,6 +252,8 @@ fn a_stalled_logger_is_absorbed_for_stall_ms_then_the_plant_ends_the_run_at_0v()
     let s = summary(&out);
     assert_eq!(s["failure"]["process"], "logger");
     assert_eq!(s["final_valve_voltage_v"], 0.0, "the plant's last act is 0 V, in the record");
+    // the logger, resumed at the end of the run, wrote its own summary (not a rebuild)
+    assert_eq!(s["end_reason"], "dead_peer", "{s}");
     // the plant kept ticking through the stall: its tick count is past the ticks recorded
     // at the stop by the stall's length (the logger, resumed once the plant has ended the
     // run, then writes what its buffers held)

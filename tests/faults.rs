@@ -225,6 +225,8 @@ fn a_stalled_logger_is_absorbed_for_stall_ms_then_the_plant_ends_the_run_at_0v()
         std::thread::sleep(Duration::from_millis(50));
     };
     assert!(logger.len() == 1 && plant.len() == 1, "{logger:?} {plant:?}");
+    // the ticks recorded when the logger is stopped (its last snapshot: at most that many)
+    let before = monitor_ticks(&domain, Duration::from_secs(10));
     // SAFETY: kill(2) on a process of this test's run.
     unsafe { libc::kill(logger[0], libc::SIGSTOP) };
     let stopped = Instant::now();
@@ -250,17 +252,77 @@ fn a_stalled_logger_is_absorbed_for_stall_ms_then_the_plant_ends_the_run_at_0v()
     let s = summary(&out);
     assert_eq!(s["failure"]["process"], "logger");
     assert_eq!(s["final_valve_voltage_v"], 0.0, "the plant's last act is 0 V, in the record");
-    // the plant kept ticking through the stall: its tick count is past the record's end
+    // the logger, resumed at the end of the run, wrote its own summary (not a rebuild)
+    assert_eq!(s["end_reason"], "dead_peer", "{s}");
+    // the plant kept ticking through the stall: its tick count is past the ticks recorded
+    // at the stop by the stall's length (the logger, resumed once the plant has ended the
+    // run, then writes what its buffers held)
     let ran: u64 = stderr
         .lines()
         .filter(|l| l.contains("plant:") && l.contains("valve at 0 V"))
         .find_map(|l| l.split(" after ").nth(1)?.split(" ticks").next()?.trim().parse().ok())
         .unwrap_or_else(|| panic!("no tick count in\n{stderr}"));
     let recorded = ticks(&out).len() as u64;
+    println!("{before} ticks recorded at the stop, the plant ran {ran}, the record holds {recorded}");
     assert!(
-        ran >= recorded + (stall_ms - 150) * 2,
-        "the plant ran {ran} ticks, the record holds {recorded}: it did not go on through the stall"
+        ran >= before + (stall_ms - 150) * 2,
+        "the plant ran {ran} ticks, {before} were recorded at the stop: it did not go on through the stall"
     );
+    assert!(recorded >= before, "the record lost ticks it held at the stop: {recorded} < {before}");
     assert!(pids_of(&domain, None).is_empty());
+    assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());
+}
+
+/// A controller held stopped (SIGSTOP) makes the plant end the run at 0 V (lockstep: its
+/// watchdog); the launcher then ends the stopped child at once (SIGTERM + SIGCONT, SIGKILL
+/// after a short grace) instead of after its 5 s limit: it exits within a second of the
+/// plant (asserted with a generous 3 s bound on a shared host; the figure is printed).
+#[test]
+fn a_stopped_controller_is_ended_right_after_the_plant_ends_the_run() {
+    let (domain, out) = (unique_domain("stopc"), out_dir("stopc"));
+    let mut launcher = Command::new(HIL)
+        .args(["run", "--domain", &domain, "--out"])
+        .arg(&out)
+        .args(["--mode", "lockstep", "--duration", "600", "--set", "timing.watchdog_ms=500"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for_ticks(&domain, 10, Duration::from_secs(60));
+    let (controller, plant) = (pids_of(&domain, Some("controller")), pids_of(&domain, Some("plant")));
+    assert!(controller.len() == 1 && plant.len() == 1, "{controller:?} {plant:?}");
+    // SAFETY: kill(2) on a process of this test's run.
+    unsafe { libc::kill(controller[0], libc::SIGSTOP) };
+    let stopped = Instant::now();
+    // the plant ends the run by itself (a zombie until the launcher reaps it counts as gone)
+    while hil_node::process_liveness(plant[0] as u32) != hil_node::Liveness::Gone {
+        assert!(stopped.elapsed() < Duration::from_secs(30), "the plant did not end the run");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let plant_ended = Instant::now();
+    let status = loop {
+        if let Some(s) = launcher.try_wait().unwrap() {
+            break s;
+        }
+        assert!(plant_ended.elapsed() < Duration::from_secs(60), "the launcher did not exit");
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let after = plant_ended.elapsed();
+    let o = launcher.wait_with_output().unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    println!(
+        "controller stopped: the plant ended the run {:.3} s later, the launcher exited {:.3} s after the plant",
+        (plant_ended - stopped).as_secs_f64(),
+        after.as_secs_f64()
+    );
+    assert_eq!(status.code(), Some(3), "{stderr}");
+    assert!(after < Duration::from_secs(3), "the launcher exited {after:?} after the plant\n{stderr}");
+    assert!(stderr.contains("the controller process is stopped"), "{stderr}");
+    assert!(stdout.contains("failed: the controller process stopped"), "{stdout}");
+    let s = summary(&out);
+    assert_eq!(s["end_reason"], "dead_peer");
+    assert_eq!(s["failure"]["process"], "controller");
+    assert_eq!(s["final_valve_voltage_v"], 0.0, "the plant's last act is 0 V");
+    assert!(pids_of(&domain, None).is_empty(), "processes left: {:?}", pids_of(&domain, None));
     assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());
 }

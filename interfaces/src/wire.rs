@@ -199,7 +199,7 @@ pub enum FaultDetail {
     Velocity = 4,
     /// The readings did not change for N ticks with the valve open (safety envelope).
     SensorFrozen = 5,
-    /// A raw count outside its channel's valid counts (`plant.device.calibration`): a
+    /// A raw count outside its channel's valid counts (`plant.io.calibration`): a
     /// saturated A/D or a broken encoder (DAQ bridge).
     SensorCountRange = 6,
     /// Command k carried `FAULT_NON_FINITE` or a non-finite voltage.
@@ -218,18 +218,24 @@ pub enum FaultDetail {
     /// a lossless send waited that long for its full buffer (lockstep): stopped, or
     /// stalled on its disk.
     LoggerSilent = 49,
-    /// The device sent no valid frame for `plant.device_timeout_ms` (DAQ bridge).
+    /// The device sent no valid frame for `plant.io.timeout_ms` (DAQ bridge; in lockstep at
+    /// least `timing.watchdog_ms`).
     DeviceSilent = 50,
     /// The device reported its own fault state (`DEVICE_FAULT`, DAQ bridge).
     DeviceFault = 51,
     /// No reading for `timing.max_consecutive_misses` ticks in a row: the device's frames
     /// lost or late (DAQ bridge, real time).
     NoReading = 52,
+    /// The I/O backend could not write the valve command (a failed send, a driver error):
+    /// the output is no longer known to follow the loop.
+    DeviceWrite = 53,
+    /// The I/O backend was read or written outside its active state (a harness error).
+    IoNotActive = 54,
 }
 
 impl FaultDetail {
     /// Every detail, for look-ups.
-    pub const ALL: [FaultDetail; 17] = [
+    pub const ALL: [FaultDetail; 19] = [
         FaultDetail::None,
         FaultDetail::SensorNonFinite,
         FaultDetail::Position,
@@ -247,6 +253,8 @@ impl FaultDetail {
         FaultDetail::DeviceSilent,
         FaultDetail::DeviceFault,
         FaultDetail::NoReading,
+        FaultDetail::DeviceWrite,
+        FaultDetail::IoNotActive,
     ];
 
     /// A sentence naming the fault (and the scenario key of a limit).
@@ -267,10 +275,12 @@ impl FaultDetail {
             FaultDetail::PlantNonFinite => "the plant state became non-finite",
             FaultDetail::DeadPeer => "command missing (dead or stopped peer)",
             FaultDetail::LoggerSilent => "the logger silent for logger.stall_ms (stopped or stalled)",
-            FaultDetail::SensorCountRange => "a raw count outside plant.device.calibration's min_count ..= max_count",
-            FaultDetail::DeviceSilent => "the device sent no valid frame for plant.device_timeout_ms",
+            FaultDetail::SensorCountRange => "a raw count outside plant.io.calibration's min_count ..= max_count",
+            FaultDetail::DeviceSilent => "the device sent no valid frame for plant.io.timeout_ms",
             FaultDetail::DeviceFault => "the device reported its own fault state",
             FaultDetail::NoReading => "no reading from the device for timing.max_consecutive_misses ticks in a row",
+            FaultDetail::DeviceWrite => "the I/O backend failed to write the valve command",
+            FaultDetail::IoNotActive => "the I/O backend was read or written outside its active state",
         }
     }
 
@@ -289,11 +299,11 @@ impl FaultDetail {
             FaultDetail::CommandOutOfRange | FaultDetail::CommandFromTheFuture | FaultDetail::SensorRefused => {
                 EndReason::InvalidInput
             }
-            FaultDetail::DeadPeer
-            | FaultDetail::LoggerSilent
-            | FaultDetail::DeviceSilent
-            | FaultDetail::DeviceFault
-            | FaultDetail::NoReading => EndReason::DeadPeer,
+            FaultDetail::DeadPeer | FaultDetail::LoggerSilent | FaultDetail::DeviceSilent | FaultDetail::NoReading => {
+                EndReason::DeadPeer
+            }
+            // the device is there and says it is broken: not a lost peer
+            FaultDetail::DeviceFault | FaultDetail::DeviceWrite | FaultDetail::IoNotActive => EndReason::DeviceFault,
         }
     }
 
@@ -407,11 +417,14 @@ pub enum EndReason {
     Envelope = 5,
     /// A peer broke the wire contract (a command out of range or for a future tick).
     InvalidInput = 6,
+    /// The I/O device reported its own fault (`DEVICE_FAULT`), or the backend failed to
+    /// write to it.
+    DeviceFault = 7,
 }
 
 impl EndReason {
     /// Every reason, in wire order.
-    pub const ALL: [EndReason; 7] = [
+    pub const ALL: [EndReason; 8] = [
         EndReason::None,
         EndReason::Completed,
         EndReason::Interrupted,
@@ -419,6 +432,7 @@ impl EndReason {
         EndReason::NonFinite,
         EndReason::Envelope,
         EndReason::InvalidInput,
+        EndReason::DeviceFault,
     ];
 
     /// The key written to `summary.json` (`end_reason`).
@@ -431,6 +445,7 @@ impl EndReason {
             EndReason::NonFinite => "non_finite",
             EndReason::Envelope => "envelope",
             EndReason::InvalidInput => "invalid_input",
+            EndReason::DeviceFault => "device_fault",
         }
     }
 
@@ -444,6 +459,7 @@ impl EndReason {
             EndReason::NonFinite => "non-finite value or controller fault",
             EndReason::Envelope => "safety envelope breached",
             EndReason::InvalidInput => "invalid input from a peer",
+            EndReason::DeviceFault => "the I/O device reported a fault, or a write to it failed",
         }
     }
 

@@ -15,7 +15,7 @@ use anyhow::{bail, Context};
 use hil_interfaces::device::Channels;
 use hil_interfaces::FaultDetail;
 use hil_node::{Awaited, CommandWait, Followers, OwnerLoop, OwnerPorts, Step};
-use hil_plant::{IoBackend, PlantCycle, PlantIo};
+use hil_plant::{IoParams, PlantCycle, PlantIo};
 use hil_plant_node::udp::UdpIo;
 use hil_runtime::{monotonic_ns, Clock, MonotonicClock};
 use hil_scenario::{Mode, ScenarioArgs};
@@ -79,9 +79,13 @@ struct Tick {
 }
 
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
-    let mut s = a.scenario.load().map_err(|e| invalid(e.to_string()))?;
-    if s.plant.io != IoBackend::Udp {
-        s.plant.io = IoBackend::Udp;
+    // the check is of a UDP device: the scenario's `[plant.io]` block taken as a udp one,
+    // so that `--set plant.io.encoding=counts` needs no `--set plant.io=udp`
+    let mut args = a.scenario.clone();
+    args.set.insert(0, "plant.io=udp".into());
+    let mut s = args.load().map_err(|e| invalid(e.to_string()))?;
+    if s.plant.io.udp().is_none() {
+        s.plant.io = IoParams::Udp(Default::default());
     }
     let limit = s.plant.valve_limit_v;
     if let Some(v) = a.step {
@@ -99,7 +103,8 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
     let mut device = None;
     if a.emulate {
-        s.plant.device.addr = crate::launch::free_udp_port(std::net::Ipv4Addr::LOCALHOST.into())?;
+        let addr = crate::launch::free_udp_port(std::net::Ipv4Addr::LOCALHOST.into())?;
+        s.plant.io.udp_mut().expect("set above").addr = addr;
         let file = std::env::temp_dir().join(format!("hil-bridge-check-{}.toml", std::process::id()));
         std::fs::write(&file, s.to_toml()).with_context(|| format!("cannot write {}", file.display()))?;
         device = Some(crate::launch::device_command(&file)?.spawn().context("hil device")?);
@@ -111,13 +116,15 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         link.run.mode = Mode::Lockstep;
     }
     // a device that takes its time to start (or answer the first trigger) is not silent yet
-    link.plant.device_timeout_ms = link.plant.device_timeout_ms.max(2000);
-    let io = UdpIo::open(&link).with_context(|| format!("plant.device.bind {}", s.plant.device.bind))?;
-    // the clock owner's own cycle, driven open loop: the envelope, the safe state and the
-    // device faults are the run's, not re-implemented here
-    let mut cycle = PlantCycle::with_io(io, s.plant.valve_limit_v, &s.model, hil_plant::CycleConfig::of_scenario(&s));
+    let udp = link.plant.io.udp_mut().expect("set above");
+    udp.timeout_ms = udp.timeout_ms.max(2000);
+    let params = *udp;
+    // the clock owner's own cycle over the run's backend, driven open loop: the envelope,
+    // the safe state and the device faults are the run's, not re-implemented here
+    let mut cycle = PlantCycle::<UdpIo>::configure(&params, &link).context("plant.io")?;
+    cycle.activate().context("plant.io")?;
     let result = check(a, &s, &mut cycle);
-    cycle.io_mut().shutdown();
+    cycle.deactivate();
     if let Some(mut d) = device {
         std::thread::sleep(std::time::Duration::from_millis(300));
         let _ = d.kill();
@@ -160,7 +167,8 @@ impl OwnerPorts for OpenLoop {
 }
 
 fn check(a: &Args, s: &hil_scenario::Scenario, cycle: &mut PlantCycle<UdpIo>) -> anyhow::Result<ExitCode> {
-    let external = cycle.io().paced_by_device();
+    let external = cycle.io().paces_loop();
+    let udp = s.plant.io.udp().copied().unwrap_or_default();
     let period_ns = s.timing.period_ns();
     let t_s = s.timing.period_s();
     // the clock owner's own loop, paced in real time on the bridge's timer (or the
@@ -214,13 +222,13 @@ fn check(a: &Args, s: &hil_scenario::Scenario, cycle: &mut PlantCycle<UdpIo>) ->
         }
     }
     if n < 2.0 {
-        bail!("no reading from the device at {}", s.plant.device.addr);
+        bail!("no reading from the device at {}", udp.addr);
     }
     println!(
         "bridge check: device {} ({} clock, {:?} frames), {} ticks at 0 V, {} without a reading",
-        s.plant.device.addr,
+        udp.addr,
         if external { "external" } else { "internal" },
-        s.plant.device.encoding,
+        udp.encoding,
         hold_ticks,
         missing
     );

@@ -170,10 +170,12 @@ pub fn device_command(scenario_file: &Path) -> anyhow::Result<Command> {
 /// `quiet`, the services' output goes to `out/services.log` instead of the terminal.
 pub fn launch(s: &Scenario, out: &Path, domain: &str, quiet: bool) -> anyhow::Result<Outcome> {
     let mut placed = place_loop_pair(s);
-    let emulate = placed.plant.io == hil_plant::IoBackend::Udp && placed.plant.device.addr.ip().is_loopback();
-    if emulate && placed.plant.device.addr.port() == 0 {
+    // the emulated device: asked for (`plant.io.emulate`, the default) at a loopback address
+    let emulated = placed.plant.io.udp_mut().filter(|u| u.emulated());
+    let emulate = emulated.is_some();
+    if let Some(udp) = emulated.filter(|u| u.addr.port() == 0) {
         // a free port for this run's emulated device (parallel runs each get their own)
-        placed.plant.device.addr = free_udp_port(placed.plant.device.addr.ip())?;
+        udp.addr = free_udp_port(udp.addr.ip())?;
     }
     let s = &placed;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;

@@ -1,10 +1,10 @@
-//! The DAQ bridge (`plant.io = "udp"`) against the emulated device (`hil device`), through
+//! The DAQ bridge (`[plant.io] kind = "udp"`) against the emulated device (`hil device`), through
 //! `hil run`: the loop closes through datagrams in lockstep and in real time, with either
 //! clock, SI frames or raw counts, and faults on the link.
 mod common;
 use common::*;
 
-/// With SI frames, a lockstep run through UDP is the `plant.io = "sim"` run, bit for bit.
+/// With SI frames, a lockstep run through UDP is the `plant.io.kind = "sim"` run, bit for bit.
 #[test]
 fn lockstep_through_udp_with_si_frames_is_bit_identical_to_the_sim_backend() {
     let (a, b) = (out_dir("udp_si"), out_dir("sim_si"));
@@ -30,7 +30,7 @@ fn lockstep_through_udp_with_si_frames_is_bit_identical_to_the_sim_backend() {
 fn lockstep_through_udp_with_raw_counts_tracks_within_the_quantisation() {
     let (a, b) = (out_dir("udp_counts"), out_dir("sim_counts"));
     let common = ["--mode", "lockstep", "--duration", "2", "--set", "sensor.ideal=false"];
-    let o = hil_run(&a, &[&common[..], &["--set", "plant.io=udp", "--set", "plant.device.encoding=counts"]].concat());
+    let o = hil_run(&a, &[&common[..], &["--set", "plant.io=udp", "--set", "plant.io.encoding=counts"]].concat());
     assert!(o.status.success(), "{}", stderr(&o));
     let o = hil_run(&b, &common);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -59,7 +59,7 @@ fn lockstep_through_udp_with_raw_counts_tracks_within_the_quantisation() {
     }
 }
 
-/// A device that falls silent: the bridge goes safe within `plant.device_timeout_ms` (or
+/// A device that falls silent: the bridge goes safe within `plant.io.timeout_ms` (or
 /// after `timing.max_consecutive_misses` ticks without a reading, if sooner) and names
 /// the device.
 #[test]
@@ -75,9 +75,9 @@ fn a_silent_device_ends_the_run_at_0v_with_the_cause_named() {
             "--set",
             "plant.io=udp",
             "--set",
-            "plant.device.faults.silent_after_tick=600",
+            "plant.io.faults.silent_after_tick=600",
             "--set",
-            "plant.device_timeout_ms=50",
+            "plant.io.timeout_ms=50",
         ],
     );
     assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
@@ -91,7 +91,7 @@ fn a_silent_device_ends_the_run_at_0v_with_the_cause_named() {
     let e = stderr(&o);
     assert!(
         e.contains("no reading from the device for timing.max_consecutive_misses ticks in a row")
-            || e.contains("the device sent no valid frame for plant.device_timeout_ms"),
+            || e.contains("the device sent no valid frame for plant.io.timeout_ms"),
         "{e}"
     );
 }
@@ -111,13 +111,13 @@ fn five_percent_loss_is_counted_and_the_run_completes() {
             "--set",
             "plant.io=udp",
             "--set",
-            "plant.clock=external",
+            "plant.io.clock=external",
             "--set",
-            "plant.device.faults.loss=0.05",
+            "plant.io.faults.loss=0.05",
             "--set",
-            "plant.device.faults.duplicate=0.05",
+            "plant.io.faults.duplicate=0.05",
             "--set",
-            "plant.device.faults.reorder=0.02",
+            "plant.io.faults.reorder=0.02",
         ],
     );
     assert!(o.status.success(), "{}", stderr(&o));
@@ -132,6 +132,85 @@ fn five_percent_loss_is_counted_and_the_run_completes() {
     assert!(e.contains("replayed"), "{e}");
 }
 
+/// A device that reports its own fault (`DEVICE_FAULT` in its frames) ends the run as what
+/// it is — `device_fault`, detail 51, at 0 V — not as a lost peer.
+#[test]
+fn a_device_fault_ends_the_run_as_device_fault_at_0v() {
+    let out = out_dir("udp_device_fault");
+    let o = hil_run(
+        &out,
+        &[
+            "--mode",
+            "lockstep",
+            "--duration",
+            "1",
+            "--set",
+            "plant.io=udp",
+            "--set",
+            "plant.io.faults.fault_after_tick=300",
+        ],
+    );
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    let s = summary(&out);
+    assert_eq!(s["end_reason"], "device_fault");
+    assert_eq!(s["final_valve_voltage_v"], 0.0);
+    assert_eq!(s["ticks"], 302, "frame 301 is the first flagged");
+    let e = stderr(&o);
+    assert!(e.contains("the device reported its own fault state"), "{e}");
+    assert!(e.contains("device_fault") || e.contains("the I/O device reported a fault"), "{e}");
+}
+
+/// Pids of the emulated devices (`hil device --scenario <out>/scenario.toml`) of the run
+/// writing into `out`.
+fn device_pids(out: &std::path::Path) -> Vec<i32> {
+    let scenario = out.join("scenario.toml").to_string_lossy().to_string();
+    let mut v = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else { continue };
+        let Ok(raw) = std::fs::read(e.path().join("cmdline")) else { continue };
+        let args: Vec<String> = raw.split(|b| *b == 0).map(|a| String::from_utf8_lossy(a).to_string()).collect();
+        if args.get(1).is_some_and(|a| a == "device") && args.contains(&scenario) {
+            v.push(pid);
+        }
+    }
+    v
+}
+
+/// In lockstep the bridge waits for a frame as long as the rest of the stack waits for a
+/// peer (`timing.watchdog_ms`), not `plant.io.timeout_ms`: a device held up for 5 × that
+/// (SIGSTOP, as a host stall would) delays the run and does not end it.
+#[test]
+fn a_device_held_up_in_lockstep_delays_the_run_and_does_not_end_it() {
+    let out = out_dir("udp_stall");
+    let domain = unique_domain("udpstall");
+    let launcher = std::process::Command::new(HIL)
+        .args(["run", "--domain", &domain, "--out"])
+        .arg(&out)
+        .args(["--mode", "lockstep", "--duration", "20", "--set", "plant.io=udp"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for_ticks(&domain, 1000, std::time::Duration::from_secs(30));
+    let pids = device_pids(&out);
+    assert_eq!(pids.len(), 1, "one emulated device: {pids:?}");
+    let held = std::time::Duration::from_millis(500);
+    // SAFETY: signals to the test's own child's child
+    unsafe { libc::kill(pids[0], libc::SIGSTOP) };
+    std::thread::sleep(held);
+    // SAFETY: as above
+    unsafe { libc::kill(pids[0], libc::SIGCONT) };
+    let o = launcher.wait_with_output().unwrap();
+    let e = stderr(&o);
+    assert!(o.status.success(), "{e}");
+    let s = summary(&out);
+    assert_eq!(s["end_reason"], "completed");
+    assert_eq!(s["ticks"], 40_000);
+    let line = e.lines().find(|l| l.contains("udp bridge to")).expect("the bridge's report").to_string();
+    println!("held {held:?}: {line}");
+    assert!(!line.contains(" 0 retries"), "the bridge retried its trigger while the device was held: {line}");
+}
+
 /// Commissioning: every channel at 0 V in counts and SI, then a pulse each way: the sign
 /// check passes and the motion follows the command; a pulse beyond the valve's range is
 /// refused before anything moves.
@@ -140,7 +219,7 @@ fn bridge_check_reads_every_channel_and_checks_the_sign_of_a_pulse() {
     for step in ["1.5", "-1.5"] {
         let o = std::process::Command::new(HIL)
             .args(["bridge", "check", "--emulate", "--step", step, "--ms", "20"])
-            .args(["--set", "plant.device.encoding=counts", "--set", "sensor.ideal=false"])
+            .args(["--set", "plant.io.encoding=counts", "--set", "sensor.ideal=false"])
             .output()
             .unwrap();
         let out = String::from_utf8_lossy(&o.stdout);
@@ -182,14 +261,8 @@ fn bridge_check_estimates_the_valve_null_offset() {
 fn garbage_and_duplicates_on_the_link_are_counted_and_change_nothing() {
     let (a, b) = (out_dir("udp_garbage"), out_dir("sim_garbage"));
     let common = ["--mode", "lockstep", "--duration", "1"];
-    let faults = [
-        "--set",
-        "plant.io=udp",
-        "--set",
-        "plant.device.faults.garbage=0.2",
-        "--set",
-        "plant.device.faults.duplicate=0.1",
-    ];
+    let faults =
+        ["--set", "plant.io=udp", "--set", "plant.io.faults.garbage=0.2", "--set", "plant.io.faults.duplicate=0.1"];
     let o = hil_run(&a, &[&common[..], &faults].concat());
     assert!(o.status.success(), "{}", stderr(&o));
     let e = stderr(&o);

@@ -1,23 +1,78 @@
-//! The DAQ bridge's settings: which I/O backend the clock owner drives (`plant.io`), who
-//! owns the clock (`plant.clock`), and `[plant.device]`: the device's address, the frame
-//! encoding and the calibration from raw counts to SI, as on the paper's rig (16-bit A/D
-//! and D/A, an incremental encoder). Pure: conversions and range checks only.
+//! `[plant.io]`: the I/O backend the clock owner drives, as one tagged block — `kind`
+//! names the backend, the rest of the block is that backend's own parameters. [`IoParams`]
+//! is the one list of backends (a variant each); each block validates itself. The `udp`
+//! block is the DAQ bridge's: who owns the clock, the device's address, the frame encoding
+//! and the calibration from raw counts to SI, as on the paper's rig (16-bit A/D and D/A, an
+//! incremental encoder). Pure: conversions and range checks only.
 use hil_model::{check_range, RangeError};
+use hil_node::Mode;
 use serde::{Deserialize, Serialize};
 use std::net::SocketAddr;
 
-/// `plant.io`: what the clock owner's loop reads and drives.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum IoBackend {
-    /// The emulated cylinder in the plant process (`hil_plant::SimIo`).
-    #[default]
-    Sim,
-    /// A device behind UDP datagrams (`hil_interfaces::device`): `hil device`, or hardware.
-    Udp,
+/// `[plant.io]`: what the clock owner's loop reads and drives. The registry of backends: a
+/// new one is a variant here (its parameter block) and its `PlantIo` implementation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+// a parameter block, read once at start-up: a box would cost `Copy` and save nothing
+#[allow(clippy::large_enum_variant)]
+pub enum IoParams {
+    /// `kind = "sim"`: the emulated cylinder in the plant process (`hil_plant::SimIo`).
+    Sim(SimIoParams),
+    /// `kind = "udp"`: a device behind UDP datagrams (`hil_interfaces::device`): `hil
+    /// device`, or hardware.
+    Udp(UdpParams),
 }
 
-/// `plant.clock`: who defines t_k.
+impl Default for IoParams {
+    fn default() -> Self {
+        Self::Sim(SimIoParams {})
+    }
+}
+
+/// The backends' names, as `kind` takes them.
+pub const IO_KINDS: [&str; 2] = ["sim", "udp"];
+
+impl IoParams {
+    /// The backend's name (`kind`).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::Sim(_) => "sim",
+            Self::Udp(_) => "udp",
+        }
+    }
+
+    /// The UDP bridge's block, if that is the backend.
+    pub fn udp(&self) -> Option<&UdpParams> {
+        match self {
+            Self::Udp(p) => Some(p),
+            Self::Sim(_) => None,
+        }
+    }
+
+    /// The UDP bridge's block, mutably.
+    pub fn udp_mut(&mut self) -> Option<&mut UdpParams> {
+        match self {
+            Self::Udp(p) => Some(p),
+            Self::Sim(_) => None,
+        }
+    }
+
+    /// Range checks of the backend's block (keys under `io.`); `mode` is the run's.
+    pub fn validate(&self, valve_limit_v: f64, mode: Mode, errors: &mut Vec<RangeError>) {
+        match self {
+            Self::Sim(_) => {}
+            Self::Udp(p) => p.validate(valve_limit_v, mode, errors),
+        }
+    }
+}
+
+/// `[plant.io] kind = "sim"`: the emulated cylinder has no block of its own — its
+/// parameters are `[plant]`, `[uncertainty]` and `[sensor]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct SimIoParams {}
+
+/// `plant.io.clock`: who defines t_k.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum ClockSource {
@@ -28,14 +83,14 @@ pub enum ClockSource {
     External,
 }
 
-/// `plant.device.encoding`: what the device's sensor frames carry.
+/// `plant.io.encoding`: what the device's sensor frames carry.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Encoding {
     /// Readings in SI units: the device calibrates.
     #[default]
     Si,
-    /// Raw counts: the bridge calibrates with `plant.device.calibration`.
+    /// Raw counts: the bridge calibrates with `plant.io.calibration`.
     Counts,
 }
 
@@ -168,7 +223,7 @@ impl OutputChannel {
     }
 }
 
-/// `[plant.device.calibration]`: raw counts ↔ SI per channel.
+/// `[plant.io.calibration]`: raw counts ↔ SI per channel.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Calibration {
@@ -196,7 +251,7 @@ impl Default for Calibration {
     }
 }
 
-/// `[plant.device.faults]`: seeded network faults of the emulated device (`hil device`;
+/// `[plant.io.faults]`: seeded network faults of the emulated device (`hil device`;
 /// its command-line options override them). All off by default.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
@@ -218,57 +273,120 @@ pub struct NetFaultParams {
     pub seed: u64,
     /// The device falls silent after this tick (a crashed device).
     pub silent_after_tick: Option<u64>,
+    /// The device goes to its own fault state after this tick: valve at 0 V, every later
+    /// frame flagged `DEVICE_FAULT` (a device that detected a fault of its own).
+    pub fault_after_tick: Option<u64>,
 }
 
-/// `[plant.device]`: where the device is and how it speaks.
+/// `[plant.io] kind = "udp"`: the DAQ bridge — where the device is, how it speaks, who
+/// owns the clock and how long a silence the bridge and the device each accept.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct DeviceParams {
-    /// The device's UDP address. On loopback, `hil run` starts the emulated device
-    /// (`hil device`) there, on a free port when the port is 0; elsewhere it is hardware.
+pub struct UdpParams {
+    /// Who defines t_k: `internal` (the bridge's timer) or `external` (the device's frames;
+    /// real time only).
+    pub clock: ClockSource,
+    /// No valid frame from the device for this long and the bridge goes safe (0 V) and ends
+    /// the run, naming the device (real time; lockstep waits at least `timing.watchdog_ms`,
+    /// [`UdpParams::bridge_silence_ms`]). 1 ..= 60000 ms.
+    pub timeout_ms: u32,
+    /// The device's UDP address.
     pub addr: SocketAddr,
     /// The bridge's own address (port 0: any free port).
     pub bind: SocketAddr,
+    /// Whether `hil run` starts the emulated device (`hil device`) when `addr` is on
+    /// loopback (on a free port when the port is 0). `false`: never — a device under test
+    /// may then listen on 127.0.0.x. An address off loopback is always taken for hardware.
+    pub emulate: bool,
     /// What the sensor frames carry.
     pub encoding: Encoding,
+    /// Internal clock and lockstep: a trigger not answered within this long is sent again
+    /// (lockstep), or the tick is a miss (real time: capped at τ_io). 1 ..= 10000 ms.
+    pub retry_ms: u32,
     /// Counts ↔ SI.
     pub calibration: Calibration,
-    /// Internal clock and lockstep: a trigger not answered within this long is sent again
-    /// (lockstep), or the tick is a miss (real time: capped at τ_io).
-    pub retry_ms: u32,
     /// The emulated device's network faults.
     pub faults: NetFaultParams,
 }
 
-impl Default for DeviceParams {
+impl Default for UdpParams {
     fn default() -> Self {
         Self {
+            clock: ClockSource::Internal,
+            timeout_ms: 100,
             addr: SocketAddr::from(([127, 0, 0, 1], 0)),
             bind: SocketAddr::from(([127, 0, 0, 1], 0)),
+            emulate: true,
             encoding: Encoding::Si,
-            calibration: Calibration::default(),
             retry_ms: 20,
+            calibration: Calibration::default(),
             faults: NetFaultParams::default(),
         }
     }
 }
 
-impl DeviceParams {
-    /// Range checks (keys under `device.`).
-    pub fn validate(&self, valve_limit_v: f64, errors: &mut Vec<RangeError>) {
+/// The device's watchdog is this many times the bridge's silence limit: a device that
+/// follows the rule is still there, listening, when the bridge's `SAFE` comes.
+pub const DEVICE_WATCHDOG_FACTOR: u64 = 2;
+
+impl UdpParams {
+    /// Whether `hil run` starts the emulated device for this block.
+    pub fn emulated(&self) -> bool {
+        self.emulate && self.addr.ip().is_loopback()
+    }
+
+    /// How long the bridge accepts no valid frame before the device is lost (ms). Real
+    /// time: `timeout_ms`. Lockstep: at least `timing.watchdog_ms` — as long as the rest of
+    /// the stack waits for a peer whose process it cannot see (a device is on the other end
+    /// of a socket), so a busy host does not end a lockstep run.
+    pub fn bridge_silence_ms(&self, mode: Mode, watchdog_ms: u32) -> u64 {
+        match mode {
+            Mode::Realtime => self.timeout_ms as u64,
+            Mode::Lockstep => (self.timeout_ms as u64).max(watchdog_ms as u64),
+        }
+    }
+
+    /// The device's own watchdog on the bridge (ms): [`DEVICE_WATCHDOG_FACTOR`] times the
+    /// bridge's silence limit. In lockstep the bridge may also send nothing while it waits
+    /// for a starved controller (up to `ALIVE_SILENCE_FACTOR` watchdogs) or a full logger
+    /// (`logger.stall_ms`): the device waits at least that long, and 1 s more.
+    pub fn device_watchdog_ms(&self, mode: Mode, watchdog_ms: u32, logger_stall_ms: u32) -> u64 {
+        let rule = DEVICE_WATCHDOG_FACTOR * self.bridge_silence_ms(mode, watchdog_ms);
+        match mode {
+            Mode::Realtime => rule,
+            Mode::Lockstep => {
+                rule.max(hil_node::ALIVE_SILENCE_FACTOR * watchdog_ms as u64 + logger_stall_ms as u64 + 1000)
+            }
+        }
+    }
+
+    /// Range checks (keys under `io.`).
+    pub fn validate(&self, valve_limit_v: f64, mode: Mode, errors: &mut Vec<RangeError>) {
         let c = &self.calibration;
-        c.position.validate("device.calibration.position", 1e-2, errors);
-        c.p1.validate("device.calibration.p1", 1e6, errors);
-        c.p2.validate("device.calibration.p2", 1e6, errors);
-        c.valve.validate("device.calibration.valve", valve_limit_v, errors);
+        c.position.validate("io.calibration.position", 1e-2, errors);
+        c.p1.validate("io.calibration.p1", 1e6, errors);
+        c.p2.validate("io.calibration.p2", 1e6, errors);
+        c.valve.validate("io.calibration.valve", valve_limit_v, errors);
         let f = &self.faults;
         for (key, p) in [("loss", f.loss), ("duplicate", f.duplicate), ("reorder", f.reorder), ("garbage", f.garbage)] {
-            check_range(errors, &format!("device.faults.{key}"), p, 0.0, 1.0, "(a share)");
+            check_range(errors, &format!("io.faults.{key}"), p, 0.0, 1.0, "(a share)");
         }
         if !(1..=10_000).contains(&self.retry_ms) {
             errors.push(RangeError {
-                key: "device.retry_ms".into(),
+                key: "io.retry_ms".into(),
                 message: format!("{} is out of range: allowed 1 ..= 10000 ms", self.retry_ms),
+            });
+        }
+        if !(1..=60_000).contains(&self.timeout_ms) {
+            errors.push(RangeError {
+                key: "io.timeout_ms".into(),
+                message: format!("{} is out of range: allowed 1 ..= 60000 ms", self.timeout_ms),
+            });
+        }
+        if self.clock == ClockSource::External && mode == Mode::Lockstep {
+            errors.push(RangeError {
+                key: "io.clock".into(),
+                message: "\"external\" is allowed only with run.mode = \"realtime\" (in lockstep the bridge steps the device)".into(),
             });
         }
     }
@@ -311,16 +429,14 @@ mod tests {
             assert!((v.volts(v.code(u)) - u).abs() <= 0.5 * v.gain_v_per_count + 1e-12, "{u}");
         }
         let mut e = Vec::new();
-        DeviceParams::default().validate(10.0, &mut e);
+        UdpParams::default().validate(10.0, Mode::Realtime, &mut e);
         assert!(e.is_empty(), "{e:?}");
         let narrow = OutputChannel { gain_v_per_count: 10.0 / 65535.0, ..v };
-        let p = DeviceParams {
-            calibration: Calibration { valve: narrow, ..Calibration::default() },
-            ..DeviceParams::default()
-        };
-        p.validate(10.0, &mut e);
+        let p =
+            UdpParams { calibration: Calibration { valve: narrow, ..Calibration::default() }, ..UdpParams::default() };
+        p.validate(10.0, Mode::Realtime, &mut e);
         assert_eq!(e.len(), 1);
-        assert_eq!(e[0].key, "device.calibration.valve.offset");
+        assert_eq!(e[0].key, "io.calibration.valve.offset");
         assert!(e[0].message.contains("±plant.valve_limit_v"), "{}", e[0].message);
     }
 }

@@ -217,14 +217,21 @@ impl Scenario {
                 .map_err(|e| ScenarioError::Parse { key: String::new(), message: format!("{origin}: {e}") })?,
             None => toml::Table::new(),
         };
+        refuse_moved_keys(&table)?;
+        io_shorthand(&mut table);
         for o in overrides {
             apply_override(&mut table, o)?;
         }
+        refuse_moved_keys(&table)?;
+        io_shorthand(&mut table);
         // a trajectory block without `kind` refines the default kind
         if let Some(toml::Value::Table(t)) = table.get_mut("trajectory") {
             t.entry("kind").or_insert_with(|| toml::Value::String("arctan_sine".into()));
         }
-        let defaults = toml::Table::try_from(Scenario::default()).expect("defaults serialise");
+        // every backend's block has its floats coerced: the defaults carry the udp block
+        let mut with_udp = Scenario::default();
+        with_udp.plant.io = device::IoParams::Udp(device::UdpParams::default());
+        let defaults = toml::Table::try_from(with_udp).expect("defaults serialise");
         coerce_integers_to_floats(&mut table, &defaults);
         let scenario: Scenario = serde_path_to_error::deserialize(toml::Value::Table(table))
             .map_err(|e| ScenarioError::Parse { key: e.path().to_string(), message: e.inner().to_string() })?;
@@ -252,10 +259,20 @@ impl Scenario {
         (self.run.duration_s / self.timing.period_s()).round() as u64
     }
 
-    /// The device's frames define t_k (`plant.clock = "external"`, real time only): the one
-    /// statement of that rule, for the bridge, the emulated device and `hil bridge check`.
+    /// The device's frames define t_k (`plant.io.clock = "external"`, real time only): the
+    /// one statement of that rule, for the bridge, the emulated device and `hil bridge check`.
     pub fn device_clock(&self) -> bool {
-        self.plant.clock == device::ClockSource::External && self.run.mode == Mode::Realtime
+        self.plant.io.udp().is_some_and(|u| u.clock == device::ClockSource::External) && self.run.mode == Mode::Realtime
+    }
+
+    /// The UDP bridge's silence limit in this run (ms, [`device::UdpParams::bridge_silence_ms`]).
+    pub fn bridge_silence_ms(&self, udp: &device::UdpParams) -> u64 {
+        udp.bridge_silence_ms(self.run.mode, self.timing.watchdog_ms)
+    }
+
+    /// The device's own watchdog in this run (ms, [`device::UdpParams::device_watchdog_ms`]).
+    pub fn device_watchdog_ms(&self, udp: &device::UdpParams) -> u64 {
+        udp.device_watchdog_ms(self.run.mode, self.timing.watchdog_ms, self.logger.stall_ms)
     }
 
     /// What the harness (`hil-node`) needs of this scenario.
@@ -374,12 +391,7 @@ impl Scenario {
         let mut e = Vec::new();
         self.plant.validate(&self.model, &mut e);
         self.plant.validate_step(self.timing.period_s(), self.timing.io_delay_s(), &mut e);
-        if self.plant.clock == device::ClockSource::External && self.run.mode == Mode::Lockstep {
-            e.push(RangeError {
-                key: "clock".into(),
-                message: "\"external\" is allowed only with run.mode = \"realtime\" (in lockstep the bridge steps the device)".into(),
-            });
-        }
+        self.plant.io.validate(self.plant.valve_limit_v, self.run.mode, &mut e);
         section("plant", e);
         let mut e = Vec::new();
         self.uncertainty.validate(&mut e);
@@ -419,6 +431,34 @@ impl Scenario {
     }
 }
 
+/// Where the UDP bridge's keys were before `[plant.io]` held each backend's own block: an
+/// old spelling is refused with the new one named.
+const MOVED_KEYS: [(&str, &str); 3] = [
+    ("device", "plant.device.X is now plant.io.X, with plant.io.kind = \"udp\""),
+    ("clock", "plant.clock is now plant.io.clock, with plant.io.kind = \"udp\""),
+    ("device_timeout_ms", "plant.device_timeout_ms is now plant.io.timeout_ms, with plant.io.kind = \"udp\""),
+];
+
+fn refuse_moved_keys(table: &toml::Table) -> Result<(), ScenarioError> {
+    let Some(toml::Value::Table(plant)) = table.get("plant") else { return Ok(()) };
+    for (key, moved) in MOVED_KEYS {
+        if plant.contains_key(key) {
+            return Err(ScenarioError::Parse { key: format!("plant.{key}"), message: format!("moved: {moved}") });
+        }
+    }
+    Ok(())
+}
+
+/// `plant.io = "udp"` is short for `[plant.io] kind = "udp"`.
+fn io_shorthand(table: &mut toml::Table) {
+    if let Some(toml::Value::Table(plant)) = table.get_mut("plant") {
+        if let Some(toml::Value::String(kind)) = plant.get("io") {
+            let kind = kind.clone();
+            plant.insert("io".into(), toml::Value::Table(toml::Table::from_iter([("kind".into(), kind.into())])));
+        }
+    }
+}
+
 /// Applies one `key=value` override to the TOML table.
 fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), ScenarioError> {
     let (key, raw) = spec.split_once('=').ok_or_else(|| ScenarioError::Parse {
@@ -432,6 +472,19 @@ fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), ScenarioErr
     if parts.iter().any(|p| p.is_empty()) {
         return Err(ScenarioError::Parse { key: key.into(), message: "empty key segment".into() });
     }
+    // `plant.io=KIND` keeps the rest of a block already given, and a block given by its
+    // kind alone takes further keys
+    if parts == ["plant", "io"] {
+        if let toml::Value::String(kind) = &value {
+            if let Some(toml::Value::Table(io)) =
+                table.get_mut("plant").and_then(|p| p.as_table_mut()).and_then(|p| p.get_mut("io"))
+            {
+                io.insert("kind".into(), toml::Value::String(kind.clone()));
+                return Ok(());
+            }
+        }
+    }
+    io_shorthand(table);
     let mut cur = table;
     for p in &parts[..parts.len() - 1] {
         let entry = cur.entry(p.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
@@ -555,5 +608,63 @@ mod tests {
         }
         let e = load(&["nokey"]).unwrap_err().to_string();
         assert!(e.contains("key=value"), "{e}");
+    }
+
+    #[test]
+    fn plant_io_is_one_tagged_block_per_backend_and_the_old_keys_name_the_new_ones() {
+        use device::{ClockSource, IoParams};
+        assert_eq!(load(&[]).unwrap().plant.io, IoParams::default());
+        // the shorthand, a key of the block before or after it, and the block in a file
+        for o in [
+            &["plant.io=udp", "plant.io.clock=external"][..],
+            &["plant.io.clock=external", "plant.io=udp"],
+            &["plant.io.kind=udp", "plant.io.clock=external"],
+        ] {
+            let s = load(o).unwrap();
+            let u = s.plant.io.udp().unwrap_or_else(|| panic!("{o:?}"));
+            assert_eq!(u.clock, ClockSource::External, "{o:?}");
+            assert!(s.device_clock());
+        }
+        let text = "[plant.io]\nkind = \"udp\"\nemulate = false\n[plant.io.calibration.p1]\noffset = 3\n";
+        let s = Scenario::load_text(Some((text, "t.toml")), &[]).unwrap();
+        let u = s.plant.io.udp().unwrap();
+        assert!(!u.emulate && !u.emulated());
+        assert_eq!(u.calibration.p1.offset, 3.0, "an integer where a float is meant");
+        assert_eq!(Scenario::from_toml(&s.to_toml()).unwrap(), s, "round trip");
+        // the sim backend has no block of its own; an unknown backend names the known ones
+        let e = load(&["plant.io.kind=sim", "plant.io.retry_ms=5"]).unwrap_err().to_string();
+        assert!(e.contains("retry_ms"), "{e}");
+        let e = load(&["plant.io=comedi"]).unwrap_err().to_string();
+        assert!(e.contains("plant.io") && e.contains("sim") && e.contains("udp"), "{e}");
+        // each block's keys are validated with their names and ranges
+        let e = load(&["plant.io=udp", "plant.io.timeout_ms=0"]).unwrap_err().to_string();
+        assert!(e.contains("plant.io.timeout_ms") && e.contains("1 ..= 60000 ms"), "{e}");
+        let e = load(&["plant.io=udp", "plant.io.clock=external", "run.mode=lockstep"]).unwrap_err().to_string();
+        assert!(e.contains("plant.io.clock") && e.contains("realtime"), "{e}");
+        // the old spellings: refused, the new key named
+        for (old, new) in [
+            ("plant.device.encoding=counts", "plant.io.encoding"),
+            ("plant.clock=external", "plant.io.clock"),
+            ("plant.device_timeout_ms=50", "plant.io.timeout_ms"),
+        ] {
+            let e = load(&["plant.io=udp", old]).unwrap_err().to_string();
+            assert!(e.contains(new) && e.contains("moved"), "{old}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_devices_watchdog_outlasts_the_bridges_silence_limit_by_rule() {
+        let udp = device::UdpParams::default();
+        for mode in ["realtime", "lockstep"] {
+            let s = load(&["plant.io=udp", &format!("run.mode={mode}")]).unwrap();
+            let (bridge, device) = (s.bridge_silence_ms(&udp), s.device_watchdog_ms(&udp));
+            println!("{mode}: bridge {bridge} ms, device {device} ms");
+            assert!(device >= device::DEVICE_WATCHDOG_FACTOR * bridge, "{mode}");
+        }
+        let s = load(&["plant.io=udp"]).unwrap();
+        assert_eq!((s.bridge_silence_ms(&udp), s.device_watchdog_ms(&udp)), (100, 200));
+        // lockstep: the bridge waits for a frame as long as the watchdog of the rest of the stack
+        let s = load(&["plant.io=udp", "run.mode=lockstep"]).unwrap();
+        assert_eq!(s.bridge_silence_ms(&udp), s.timing.watchdog_ms as u64);
     }
 }

@@ -24,17 +24,10 @@ pub struct PlantParams {
     /// `[plant.valve]`: the servo valve's spool dynamics (off by default: eq. 5's
     /// proportional valve).
     pub valve: ValveDynamics,
-    /// The I/O backend of the clock owner: `sim` (this emulated cylinder) or `udp` (a DAQ
-    /// bridge to a device, `[plant.device]`).
-    pub io: crate::device::IoBackend,
-    /// Who defines t_k with `io = "udp"`: `internal` (the bridge's timer) or `external`
-    /// (the device's frames; real time only).
-    pub clock: crate::device::ClockSource,
-    /// `io = "udp"`: no valid frame from the device for this long and the bridge goes safe
-    /// (0 V) and ends the run, naming the device. 1 ..= 60000 ms.
-    pub device_timeout_ms: u32,
-    /// `[plant.device]`: address, encoding, calibration.
-    pub device: crate::device::DeviceParams,
+    /// `[plant.io]`: the I/O backend of the clock owner and its own block — `kind = "sim"`
+    /// (this emulated cylinder) or `kind = "udp"` (a DAQ bridge to a device). `plant.io =
+    /// "udp"` is short for `[plant.io] kind = "udp"`.
+    pub io: crate::device::IoParams,
 }
 
 /// Second-order spool dynamics of the servo valve between the command u and the spool
@@ -82,10 +75,7 @@ impl Default for PlantParams {
             initial_p1_pa: 5e6,
             initial_p2_pa: 5e6,
             valve: ValveDynamics::default(),
-            io: crate::device::IoBackend::Sim,
-            clock: crate::device::ClockSource::Internal,
-            device_timeout_ms: 100,
-            device: crate::device::DeviceParams::default(),
+            io: crate::device::IoParams::default(),
         }
     }
 }
@@ -95,7 +85,8 @@ impl Default for PlantParams {
 pub const MIN_CHAMBER_VOLUME_FRACTION: f64 = 0.05;
 
 impl PlantParams {
-    /// Range checks, including the stroke against the chamber volumes of `model`.
+    /// Range checks, including the stroke against the chamber volumes of `model` (the I/O
+    /// backend's block is checked with the run's mode: [`crate::device::IoParams::validate`]).
     pub fn validate(&self, model: &CylinderParams, errors: &mut Vec<RangeError>) {
         let (zero_lo, zero_hi) = model.zero_volume_positions_m();
         let lo_limit = zero_lo * (1.0 - MIN_CHAMBER_VOLUME_FRACTION);
@@ -144,19 +135,6 @@ impl PlantParams {
             check_range(errors, "valve.natural_frequency_hz", v.natural_frequency_hz, 1.0, 20000.0, "Hz (0 = static)");
         }
         check_range(errors, "valve.damping", v.damping, 0.05, 5.0, "(damping ratio)");
-        if !(1..=60_000).contains(&self.device_timeout_ms) {
-            errors.push(RangeError {
-                key: "device_timeout_ms".into(),
-                message: format!("{} is out of range: allowed 1 ..= 60000 ms", self.device_timeout_ms),
-            });
-        }
-        if self.clock == crate::device::ClockSource::External && self.io != crate::device::IoBackend::Udp {
-            errors.push(RangeError {
-                key: "clock".into(),
-                message: "\"external\" is allowed only with plant.io = \"udp\" (the device's frames define t_k)".into(),
-            });
-        }
-        self.device.validate(self.valve_limit_v, errors);
     }
 
     /// The spool's step-size condition ω_n·h ≤ 1 for the longest RK4 sub-step h of a tick

@@ -400,7 +400,7 @@ fn bridge_stage(b: &Bench, ls: &Scenario) -> anyhow::Result<BridgeStage> {
     eprintln!("[5/7] DAQ bridge: bare UDP round trip, lockstep through UDP");
     let udp_rtt = udp::udp_baseline(b.a.ticks.min(100_000))?;
     let mut ls_udp = ls.clone();
-    ls_udp.plant.io = hil_plant::IoBackend::Udp;
+    ls_udp.plant.io = hil_plant::IoParams::Udp(Default::default());
     ls_udp.run.duration_s = ls.run.duration_s.min(20.0);
     let lockstep_udp = b.launch(&ls_udp, "lockstep-udp")?;
     Ok(BridgeStage { udp_rtt, lockstep_udp })

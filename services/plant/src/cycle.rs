@@ -9,7 +9,7 @@ use hil_model::CylinderParams;
 pub use hil_node::{Arrival, LoggerWatch, TickResult};
 
 use crate::envelope::{Envelope, SafetyParams};
-use crate::io::{PlantIo, Read, SimIo};
+use crate::io::{Emulation, IoError, Lifecycle, PlantIo, Read, SimIo};
 use crate::physics::StateVec;
 use hil_scenario::plant::{PlantParams, SensorParams, UncertaintyParams};
 
@@ -124,11 +124,17 @@ impl CycleConfig {
     }
 }
 
+/// The valve voltage of the safe state: 0 V, the spool centred.
+pub const SAFE_VOLTAGE_V: f64 = 0.0;
+
 /// The clock owner's side of one tick, in the order the timing contract prescribes, over
-/// an I/O backend: the emulated plant ([`SimIo`], the default) or a DAQ bridge.
+/// an I/O backend: the emulated plant ([`SimIo`], the default) or a DAQ bridge. The policy
+/// is the cycle's, whatever the backend: the valve's saturation, the miss rules, the
+/// envelope, the safe state.
 #[derive(Debug, Clone)]
-pub struct PlantCycle<Io: PlantIo = SimIo> {
-    io: Io,
+pub struct PlantCycle<Io: PlantIo + Emulation = SimIo> {
+    io: Lifecycle<Io>,
+    valve_limit_v: f64,
     rules: MissRules,
     envelope: Envelope,
     breach: Option<FaultDetail>,
@@ -142,7 +148,7 @@ pub struct PlantCycle<Io: PlantIo = SimIo> {
 }
 
 impl PlantCycle<SimIo> {
-    /// The emulated plant at rest at tick 0.
+    /// The emulated plant at rest at tick 0, active.
     pub fn new(
         model: &CylinderParams,
         plant: &PlantParams,
@@ -151,21 +157,36 @@ impl PlantCycle<SimIo> {
         cfg: CycleConfig,
     ) -> Self {
         let io = SimIo::new(model, plant, uncertainty, sensor, cfg.period_s, cfg.io_delay_s);
-        Self::with_io(io, plant.valve_limit_v, &uncertainty.true_cylinder(model), cfg)
+        let mut c = Self::with_io(io, plant.valve_limit_v, &uncertainty.true_cylinder(model), cfg);
+        c.activate().expect("the emulated plant has nothing to start");
+        c
     }
 
     /// The emulated plant.
     pub fn plant(&self) -> &crate::Plant {
-        self.io.plant()
+        self.io.io().plant()
     }
 }
 
-impl<Io: PlantIo> PlantCycle<Io> {
-    /// The cycle over `io`: `valve_limit_v` is the valve's range, `cylinder` the one the
-    /// envelope's pressure limits come from (P_r, P_s).
+impl<Io: PlantIo + Emulation> PlantCycle<Io> {
+    /// The cycle of scenario `s` over the backend configured from its block `params`,
+    /// inactive ([`PlantCycle::activate`] before tick 0).
+    pub fn configure(params: &Io::Params, s: &hil_scenario::Scenario) -> Result<Self, IoError> {
+        let io = Io::configure(params, s)?;
+        Ok(Self::with_io(
+            io,
+            s.plant.valve_limit_v,
+            &s.uncertainty.true_cylinder(&s.model),
+            CycleConfig::of_scenario(s),
+        ))
+    }
+
+    /// The cycle over the configured backend `io`, inactive: `valve_limit_v` is the valve's
+    /// range, `cylinder` the one the envelope's pressure limits come from (P_r, P_s).
     pub fn with_io(io: Io, valve_limit_v: f64, cylinder: &CylinderParams, cfg: CycleConfig) -> Self {
         Self {
-            io,
+            io: Lifecycle::new(io),
+            valve_limit_v,
             rules: MissRules::new(cfg.lockstep, cfg.max_consecutive_misses, valve_limit_v),
             envelope: Envelope::new(&cfg.safety, cylinder, cfg.period_s),
             breach: None,
@@ -177,6 +198,11 @@ impl<Io: PlantIo> PlantCycle<Io> {
             tick: 0,
             at_sample: ([0.0; 4], 0),
         }
+    }
+
+    /// Activates the backend (just before tick 0).
+    pub fn activate(&mut self) -> Result<(), IoError> {
+        self.io.activate()
     }
 
     /// t_k: reads the sensors for tick `k`; `None` when the backend has no reading for it
@@ -198,6 +224,12 @@ impl<Io: PlantIo> PlantCycle<Io> {
                 self.at_sample.1 = plant_status::NO_READING;
                 self.breach = Some(FaultDetail::NoReading);
                 self.io_fault = true;
+                return None;
+            }
+            // the bridge's own lateness (a dropped stale frame): held, not counted
+            Read::Stale => {
+                self.at_sample.1 = plant_status::NO_READING;
+                self.breach = None;
                 return None;
             }
             Read::Fault(detail) => {
@@ -238,7 +270,7 @@ impl<Io: PlantIo> PlantCycle<Io> {
 
     /// [t_k, t_k + τ_io): command k−1 still acts.
     pub fn first_segment(&mut self) {
-        self.io.hold(self.u_prev);
+        self.io.io_mut().hold(self.u_prev);
     }
 
     /// Judges command k, integrates [t_k + τ_io, t_(k+1)) with what was decided and reports
@@ -252,13 +284,19 @@ impl<Io: PlantIo> PlantCycle<Io> {
             status |= plant_status::FAULT;
         }
         status |= self.at_sample.1;
-        let (u_k, mut detail) = match verdict {
-            Verdict::Apply(u) => (self.io.saturate(u), None),
+        let (mut u_k, mut detail) = match verdict {
+            Verdict::Apply(u) => (crate::physics::saturate_valve(u, self.valve_limit_v), None),
             Verdict::Hold => (self.u_prev, None),
-            Verdict::Fault(detail) => (self.io.safe_voltage_v(), Some(detail)),
+            Verdict::Fault(detail) => (SAFE_VOLTAGE_V, Some(detail)),
         };
-        self.io.apply(self.tick, u_k);
-        if !self.io.is_finite() {
+        if let Err(e) = self.io.write(self.tick, u_k) {
+            // the output no longer follows the loop: the run ends here, the backend is
+            // deactivated (its safe output) by the loop's shutdown
+            status |= plant_status::FAULT;
+            detail = detail.or(Some(e.detail()));
+            u_k = SAFE_VOLTAGE_V;
+        }
+        if !self.io.io().is_finite() {
             status |= plant_status::FAULT;
             detail = detail.or(Some(FaultDetail::PlantNonFinite));
         }
@@ -283,7 +321,7 @@ impl<Io: PlantIo> PlantCycle<Io> {
 
     /// A throw-away step (the pre-roll's rehearsal: warm caches, no effect).
     pub fn rehearse(&self) {
-        self.io.rehearse();
+        self.io.io().rehearse();
     }
 
     /// Deadline misses so far.
@@ -293,31 +331,41 @@ impl<Io: PlantIo> PlantCycle<Io> {
 
     /// The valve voltage of the safe state (0 V: the spool centred).
     pub fn safe_voltage_v(&self) -> f64 {
-        self.io.safe_voltage_v()
+        SAFE_VOLTAGE_V
     }
 
     /// The backend.
     pub fn io(&self) -> &Io {
+        self.io.io()
+    }
+
+    /// The backend, mutably.
+    pub fn io_mut(&mut self) -> &mut Io {
+        self.io.io_mut()
+    }
+
+    /// The backend's lifecycle.
+    pub fn lifecycle(&self) -> &Lifecycle<Io> {
         &self.io
     }
 
-    /// The backend, mutably (its shutdown at the end of the run).
-    pub fn io_mut(&mut self) -> &mut Io {
-        &mut self.io
+    /// The end of the run: the backend deactivated, its output safe, for good.
+    pub fn deactivate(&mut self) {
+        self.io.deactivate()
     }
 }
 
 /// The plant's cycle is the clock owner's task in the harness's loop (`hil_node::run_clock_owner`,
 /// and the in-process loop of `hil-sim`).
-impl<Io: PlantIo> hil_node::ClockTask for PlantCycle<Io> {
+impl<Io: PlantIo + Emulation> hil_node::ClockTask for PlantCycle<Io> {
     fn sample(&mut self, k: u64) -> Option<SensorSample> {
         PlantCycle::sample(self, k)
     }
     fn paced_by_device(&self) -> bool {
-        self.io().paced_by_device()
+        self.io().paces_loop()
     }
     fn shutdown(&mut self) {
-        self.io_mut().shutdown()
+        self.deactivate()
     }
     fn report(&self) -> Option<String> {
         self.io().report()
@@ -564,6 +612,10 @@ mod tests {
         applied: Vec<f64>,
     }
     impl PlantIo for Lossy {
+        type Params = u64;
+        fn configure(missing_from: &u64, _: &hil_scenario::Scenario) -> Result<Self, IoError> {
+            Ok(Self { missing_from: *missing_from, applied: Vec::new() })
+        }
         fn read(&mut self, k: u64) -> Read {
             if k >= self.missing_from {
                 return Read::Missing;
@@ -571,19 +623,20 @@ mod tests {
             let reading = crate::Reading { position_m: 0.0, p1_pa: 5e6, p2_pa: 5e6, velocity_m_per_s: Some(0.0) };
             Read::Sampled(crate::Sampled { reading, end_stop: hil_model::EndStop::Free, truth: None })
         }
-        fn apply(&mut self, _k: u64, u_v: f64) {
+        fn write(&mut self, _k: u64, u_v: f64) -> Result<(), IoError> {
             self.applied.push(u_v);
+            Ok(())
         }
-        fn saturate(&self, u_v: f64) -> f64 {
-            u_v
-        }
+        fn deactivate(&mut self) {}
     }
+    impl Emulation for Lossy {}
 
     #[test]
     fn ticks_without_a_reading_hold_the_valve_until_the_miss_limit_then_0v() {
         let io = Lossy { missing_from: 2, applied: Vec::new() };
         let cfg = CycleConfig { max_consecutive_misses: 3, ..CFG };
         let mut c = PlantCycle::with_io(io, 10.0, &CylinderParams::default(), cfg);
+        c.activate().unwrap();
         let mut ends = Vec::new();
         for k in 0..5 {
             let s = c.sample(k);

@@ -8,13 +8,13 @@
 //! [t_k, t_k + τ_io) with command k−1. A command therefore acts from t_k + τ_io in the
 //! emulated physics if it arrives any time before the next sample, which is what the bridge's
 //! own deadline (t_k + τ_io) guarantees. The cylinder *is* a [`SimIo`], stepped in the same
-//! order, so over SI frames a lockstep run through UDP is bit-identical to `plant.io = "sim"`.
+//! order, so over SI frames a lockstep run through UDP is bit-identical to `plant.io.kind = "sim"`.
 use hil_interfaces::device::{command_flags, device_status, Channels, CommandFrame, SensorFrame};
 use hil_model::{CylinderParams, EndStop};
 
-use crate::io::{PlantIo, Read, SimIo};
+use crate::io::{Emulation, PlantIo, Read, SimIo};
 use crate::physics::Plant;
-use hil_scenario::device::{Calibration, Encoding};
+use hil_scenario::device::{Calibration, Encoding, UdpParams};
 use hil_scenario::plant::{PlantParams, SensorParams, UncertaintyParams};
 
 /// What the device counted.
@@ -48,19 +48,21 @@ pub struct DeviceCore {
 }
 
 impl DeviceCore {
-    /// The device's cylinder at rest, before its first sample.
+    /// The device's cylinder at rest, before its first sample; `udp` is the link's block
+    /// (its encoding and calibration).
     pub fn new(
         model: &CylinderParams,
         plant: &PlantParams,
         uncertainty: &UncertaintyParams,
         sensor: &SensorParams,
+        udp: &UdpParams,
         period_s: f64,
         io_delay_s: f64,
     ) -> Self {
         Self {
             sim: SimIo::new(model, plant, uncertainty, sensor, period_s, io_delay_s),
-            encoding: plant.device.encoding,
-            calibration: plant.device.calibration,
+            encoding: udp.encoding,
+            calibration: udp.calibration,
             tick: None,
             u_prev: 0.0,
             pending: None,
@@ -101,7 +103,7 @@ impl DeviceCore {
     }
 
     /// Samples tick `k` (`device_time_ns`: the device clock now): completes the previous
-    /// tick, reads the sensors, starts [t_k, t_k + τ_io) — [`SimIo`]'s `apply`, `read` and
+    /// tick, reads the sensors, starts [t_k, t_k + τ_io) — [`SimIo`]'s `write`, `read` and
     /// `hold`, in the plant process's order. Ticks go up by one; the caller
     /// never asks for a tick twice (a repeated trigger gets [`DeviceCore::last_frame`]).
     pub fn sample(&mut self, k: u64, device_time_ns: u64) -> SensorFrame {
@@ -118,7 +120,7 @@ impl DeviceCore {
                 }
             };
             let u = if self.safe { 0.0 } else { u };
-            self.sim.apply(prev, u);
+            self.sim.write(prev, u).expect("the emulated valve takes every command");
             self.u_prev = u;
         }
         let Read::Sampled(sampled) = self.sim.read(k) else { unreachable!("the emulated plant always has a reading") };
@@ -171,7 +173,7 @@ impl DeviceCore {
                     // a D/A device outputs the code's voltage (the quantisation is real)
                     Encoding::Counts => self.calibration.valve.volts(c.dac_code),
                 };
-                self.pending = Some(self.sim.saturate(u));
+                self.pending = Some(self.sim.plant().saturate(u));
                 self.counters.commands += 1;
             }
             Some(k) if c.tick <= k => self.counters.commands_stale += 1,
@@ -192,13 +194,12 @@ mod tests {
     use super::*;
 
     fn core(encoding: Encoding) -> DeviceCore {
-        let mut p = PlantParams::default();
-        p.device.encoding = encoding;
         DeviceCore::new(
             &CylinderParams::default(),
-            &p,
+            &PlantParams::default(),
             &UncertaintyParams::default(),
             &SensorParams::default(),
+            &UdpParams { encoding, ..UdpParams::default() },
             500e-6,
             100e-6,
         )
@@ -228,11 +229,11 @@ mod tests {
             let u = (k as f64 * 0.02).sin() * 2.0;
             if k % 11 != 5 {
                 d.command(&cmd(k, u));
-                sim.apply(k, u);
+                sim.write(k, u).unwrap();
                 u_prev = u;
             } else {
                 // a command that never came: both hold
-                sim.apply(k, u_prev);
+                sim.write(k, u_prev).unwrap();
             }
         }
         assert_eq!(d.counters().commands_missed, (0..399).filter(|k| k % 11 == 5).count() as u64);

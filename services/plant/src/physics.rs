@@ -278,7 +278,7 @@ impl Plant {
 }
 
 /// A valve command saturated at ±`limit_v`; NaN becomes 0 V, the safe state. Every
-/// backend's valve saturates this way (`PlantIo::saturate`).
+/// backend's valve saturates this way (`PlantCycle` saturates before it writes).
 #[inline]
 pub fn saturate_valve(u_v: f64, limit_v: f64) -> f64 {
     if u_v.is_nan() {

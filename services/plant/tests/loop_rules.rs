@@ -5,7 +5,8 @@ use hil_interfaces::{plant_status, EndReason, FaultDetail, PlantState, SensorSam
 use hil_model::CylinderParams;
 use hil_node::{Liveness, MemoryPorts, Mode, Outcome, OwnerLoop, Reply, RunSettings, Sent};
 use hil_plant::{
-    CycleConfig, PlantCycle, PlantIo, PlantParams, Read, SafetyParams, SensorParams, SimIo, UncertaintyParams,
+    CycleConfig, Emulation, IoError, PlantCycle, PlantIo, PlantParams, Read, SafetyParams, SensorParams, SimIo,
+    UncertaintyParams,
 };
 use hil_runtime::FakeClock;
 
@@ -30,10 +31,12 @@ fn sim_io(s: &RunSettings) -> SimIo {
 
 fn plant(s: &RunSettings, safety: SafetyParams) -> PlantCycle {
     let p = PlantParams::default();
-    PlantCycle::with_io(sim_io(s), p.valve_limit_v, &CylinderParams::default(), config(s, safety))
+    let mut c = PlantCycle::with_io(sim_io(s), p.valve_limit_v, &CylinderParams::default(), config(s, safety));
+    c.activate().unwrap();
+    c
 }
 
-fn run<Io: PlantIo, R: FnMut(&SensorSample) -> Reply>(
+fn run<Io: PlantIo + Emulation, R: FnMut(&SensorSample) -> Reply>(
     s: &RunSettings,
     cycle: &mut PlantCycle<Io>,
     ports: &mut MemoryPorts<R>,
@@ -133,6 +136,10 @@ struct Gaps {
 }
 
 impl PlantIo for Gaps {
+    type Params = std::ops::Range<u64>;
+    fn configure(missing: &Self::Params, s: &hil_scenario::Scenario) -> Result<Self, IoError> {
+        Ok(Self { io: SimIo::configure(&Default::default(), s)?, missing: missing.clone() })
+    }
     fn read(&mut self, k: u64) -> Read {
         if self.missing.contains(&k) {
             Read::Missing
@@ -140,14 +147,15 @@ impl PlantIo for Gaps {
             self.io.read(k)
         }
     }
+    fn write(&mut self, k: u64, u_v: f64) -> Result<(), IoError> {
+        self.io.write(k, u_v)
+    }
+    fn deactivate(&mut self) {}
+}
+
+impl Emulation for Gaps {
     fn hold(&mut self, u_prev_v: f64) {
         self.io.hold(u_prev_v)
-    }
-    fn apply(&mut self, k: u64, u_v: f64) {
-        self.io.apply(k, u_v)
-    }
-    fn saturate(&self, u_v: f64) -> f64 {
-        self.io.saturate(u_v)
     }
 }
 
@@ -158,6 +166,7 @@ fn ticks_without_a_reading_hold_the_valve_until_the_miss_limit_then_0v() {
     let io = Gaps { io: sim_io(&s), missing: 10..40 };
     let mut cycle =
         PlantCycle::with_io(io, p.valve_limit_v, &CylinderParams::default(), config(&s, SafetyParams::DEFAULT));
+    cycle.activate().unwrap();
     let mut ports = MemoryPorts::new(|_: &SensorSample| Reply::at_once(0.5));
     let out = run(&s, &mut cycle, &mut ports, &mut FakeClock::at(0));
     // three ticks without a reading hold 0.5 V; the fourth in a row is the device lost

@@ -5,16 +5,19 @@
 //! its own absolute-deadline timer from the first trigger on; otherwise every trigger
 //! samples. It answers the address the bridge's frames come from.
 //!
-//! Its own watchdog: once started, no frame from the bridge for `plant.device_timeout_ms`
-//! and it drives its valve to 0 V and exits ([`ExitStatus::Fault`], code 3). A `SAFE` command (the bridge's last
-//! frame) puts it at 0 V; it exits 200 ms later, or on SIGTERM/SIGINT/SIGHUP.
+//! Its own watchdog: once started, no frame from the bridge for twice the bridge's silence
+//! limit (`Scenario::device_watchdog_ms`: 2 × `plant.io.timeout_ms` in real time) and it
+//! drives its valve to 0 V and exits ([`ExitStatus::Fault`], code 3) — longer than the
+//! bridge's own limit, so the bridge's `SAFE` finds it still listening. A `SAFE` command
+//! (the bridge's last frame) puts it at 0 V; it exits 200 ms later, or on
+//! SIGTERM/SIGINT/SIGHUP.
 use std::net::{SocketAddr, UdpSocket};
 use std::process::ExitCode;
 
 use hil_interfaces::device::*;
 use hil_plant::{DeviceCore, NetFaultParams};
 use hil_runtime::{monotonic_ns, shutdown_flag, ExitStatus, Pacer};
-use hil_scenario::{Mode, Scenario};
+use hil_scenario::Scenario;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -24,34 +27,34 @@ use rand_chacha::ChaCha8Rng;
 pub struct Args {
     #[command(flatten)]
     pub scenario: hil_scenario::ScenarioArgs,
-    /// Address to listen on (default: the scenario's plant.device.addr).
+    /// Address to listen on (default: the scenario's plant.io.addr).
     #[arg(long)]
     pub listen: Option<SocketAddr>,
-    /// Share of datagrams lost, each way (0 ..= 1) [plant.device.faults.loss].
+    /// Share of datagrams lost, each way (0 ..= 1) [plant.io.faults.loss].
     #[arg(long)]
     pub loss: Option<f64>,
-    /// Delay added to every sensor frame, µs [plant.device.faults.delay_us].
+    /// Delay added to every sensor frame, µs [plant.io.faults.delay_us].
     #[arg(long)]
     pub delay_us: Option<u64>,
-    /// Uniform random extra delay 0 ..= this, µs [plant.device.faults.jitter_us].
+    /// Uniform random extra delay 0 ..= this, µs [plant.io.faults.jitter_us].
     #[arg(long)]
     pub jitter_us: Option<u64>,
-    /// Share of sensor frames sent twice (0 ..= 1) [plant.device.faults.duplicate].
+    /// Share of sensor frames sent twice (0 ..= 1) [plant.io.faults.duplicate].
     #[arg(long)]
     pub duplicate: Option<f64>,
     /// Share of sensor frames held back and sent after the next one (0 ..= 1)
-    /// [plant.device.faults.reorder].
+    /// [plant.io.faults.reorder].
     #[arg(long)]
     pub reorder: Option<f64>,
     /// Share of sensor frames preceded by a damaged datagram (truncated, wrong version,
-    /// wrong magic, random bytes) [plant.device.faults.garbage].
+    /// wrong magic, random bytes) [plant.io.faults.garbage].
     #[arg(long)]
     pub garbage: Option<f64>,
-    /// Seed of the fault generator [plant.device.faults.seed].
+    /// Seed of the fault generator [plant.io.faults.seed].
     #[arg(long)]
     pub seed: Option<u64>,
     /// Fault: stop sending after this tick (the device falls silent)
-    /// [plant.device.faults.silent_after_tick].
+    /// [plant.io.faults.silent_after_tick].
     #[arg(long)]
     pub silent_after: Option<u64>,
 }
@@ -59,7 +62,7 @@ pub struct Args {
 impl Args {
     /// The scenario's faults with the command line's overrides.
     pub fn faults(&self, s: &Scenario) -> NetFaultParams {
-        let f = s.plant.device.faults;
+        let f = link(s).faults;
         NetFaultParams {
             loss: self.loss.unwrap_or(f.loss),
             delay_us: self.delay_us.unwrap_or(f.delay_us),
@@ -69,8 +72,14 @@ impl Args {
             garbage: self.garbage.unwrap_or(f.garbage),
             seed: self.seed.unwrap_or(f.seed),
             silent_after_tick: self.silent_after.or(f.silent_after_tick),
+            fault_after_tick: f.fault_after_tick,
         }
     }
+}
+
+/// The scenario's UDP block (the defaults when its backend is another).
+pub fn link(s: &Scenario) -> hil_plant::UdpParams {
+    s.plant.io.udp().copied().unwrap_or_default()
 }
 
 /// What the network does to one datagram. Pure and seeded.
@@ -261,7 +270,11 @@ impl Outgoing {
 
 /// Entry point of `hil device`.
 pub fn main(args: Args) -> ExitCode {
-    let s = match args.scenario.load() {
+    // the emulator is a UDP device whatever the scenario's backend: its `[plant.io]` block
+    // taken as a udp one
+    let mut chosen = args.scenario.clone();
+    chosen.set.insert(0, "plant.io=udp".into());
+    let s = match chosen.load() {
         Ok(s) => s,
         Err(e) => {
             eprintln!("error: device: {e}");
@@ -276,11 +289,11 @@ pub fn main(args: Args) -> ExitCode {
             return ExitStatus::Invalid.into();
         }
     };
-    let listen = args.listen.unwrap_or(s.plant.device.addr);
+    let listen = args.listen.unwrap_or(link(&s).addr);
     let sock = match UdpSocket::bind(listen).and_then(|s| s.set_nonblocking(true).map(|()| s)) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("error: device: cannot listen on {listen} (plant.device.addr): {e}");
+            eprintln!("error: device: cannot listen on {listen} (plant.io.addr): {e}");
             return ExitStatus::Error.into();
         }
     };
@@ -318,6 +331,8 @@ struct Device<'a> {
     faults: &'a mut NetFaults,
     /// Fault: no sensor frame after this tick.
     silent_after: Option<u64>,
+    /// Fault: the device's own fault state after this tick.
+    fault_after: Option<u64>,
     /// Whether the device owns the clock (samples on its own timer).
     external: bool,
     period_ns: u64,
@@ -336,19 +351,15 @@ struct Device<'a> {
 
 impl<'a> Device<'a> {
     fn new(s: &Scenario, sock: &'a UdpSocket, faults: &'a mut NetFaults, silent_after: Option<u64>) -> Self {
-        // lockstep: the bridge may wait up to the watchdog for a command and up to
-        // `logger.stall_ms` for a full logger without sending anything; only a silence beyond
-        // both is the bridge's death
-        let timeout_ms = match s.run.mode {
-            Mode::Realtime => s.plant.device_timeout_ms as u64,
-            Mode::Lockstep => {
-                (s.plant.device_timeout_ms as u64).max(s.timing.watchdog_ms as u64 + s.logger.stall_ms as u64 + 1000)
-            }
-        };
+        // longer than the bridge's own silence limit by rule; in lockstep beyond what the
+        // bridge may wait for a starved controller or a full logger without sending
+        let udp = link(s);
+        let timeout_ms = s.device_watchdog_ms(&udp);
         Self {
             sock,
             faults,
             silent_after,
+            fault_after: udp.faults.fault_after_tick,
             external: s.device_clock(),
             period_ns: s.timing.period_ns(),
             timeout_ms,
@@ -357,6 +368,7 @@ impl<'a> Device<'a> {
                 &s.plant,
                 &s.uncertainty,
                 &s.sensor,
+                &udp,
                 s.timing.period_s(),
                 s.timing.io_delay_s(),
             ),
@@ -380,6 +392,12 @@ impl<'a> Device<'a> {
 
     /// Samples tick `k` and sends its frame.
     fn sample_and_send(&mut self, k: u64, now: u64) {
+        if self.fault_after.is_some_and(|n| k > n) && !self.core.is_safe() {
+            tracing::warn!(
+                "device: its own fault state from tick {k} (plant.io.faults.fault_after_tick): valve at 0 V"
+            );
+            self.core.go_safe();
+        }
         let f = self.core.sample(k, now);
         self.send(&f, now);
     }
@@ -507,7 +525,7 @@ fn serve(
         if d.bridge_lost(now) {
             d.core.go_safe();
             tracing::error!(
-                "device: no frame from the bridge for {} ms (plant.device_timeout_ms): valve at 0 V",
+                "device: no frame from the bridge for {} ms (its watchdog: twice the bridge's silence limit, plant.io.timeout_ms): valve at 0 V",
                 d.timeout_ms
             );
             return Ok(ExitStatus::Fault.into());

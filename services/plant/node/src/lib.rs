@@ -3,9 +3,9 @@
 //! harness's ([`hil_node::run_clock_owner`]); what a tick decides is the plant core's.
 use std::process::ExitCode;
 
-use hil_interfaces::ServiceId;
+use hil_interfaces::{EndReason, ServiceId};
 use hil_node::{run_clock_owner, run_service, Exit, Node, NodeArgs};
-use hil_plant::{CycleConfig, IoBackend, PlantCycle};
+use hil_plant::{CycleConfig, Emulation, IoParams, PlantCycle, PlantIo, SimIo};
 use hil_scenario::Scenario;
 use hil_scenario::ScenarioArgs;
 
@@ -33,15 +33,7 @@ pub fn main(args: Args) -> ExitCode {
         if !args.no_logger {
             peers.push(ServiceId::Logger);
         }
-        let reason = match s.plant.io {
-            IoBackend::Sim => run_clock_owner(&mut node, &mut cycle(s), &peers)?,
-            IoBackend::Udp => {
-                let io = udp::UdpIo::open(s)
-                    .map_err(|e| hil_node::Error::service(format!("plant.device.bind {}", s.plant.device.bind), e))?;
-                let mut bridge = PlantCycle::with_io(io, s.plant.valve_limit_v, &s.model, CycleConfig::of_scenario(s));
-                run_clock_owner(&mut node, &mut bridge, &peers)?
-            }
-        };
+        let reason = run_backend(s, &mut node, &peers)?;
         if reason.is_clean() {
             Ok(Exit::Clean)
         } else {
@@ -49,6 +41,31 @@ pub fn main(args: Args) -> ExitCode {
             Ok(Exit::Fault)
         }
     })
+}
+
+/// Runs the clock owner over the backend `plant.io` selects: the process's list of
+/// backends, a line each (the scenario's list is `hil_scenario::device::IoParams`).
+fn run_backend(s: &Scenario, node: &mut Node, peers: &[ServiceId]) -> Result<EndReason, hil_node::Error> {
+    match &s.plant.io {
+        IoParams::Sim(p) => run_over::<SimIo>(p, s, node, peers),
+        IoParams::Udp(p) => run_over::<udp::UdpIo>(p, s, node, peers),
+    }
+}
+
+/// The backend's lifecycle around the run: configured from its block, activated as the
+/// process enters its loop, deactivated (safe output) by the loop's end whatever ended it.
+fn run_over<Io: PlantIo + Emulation>(
+    params: &Io::Params,
+    s: &Scenario,
+    node: &mut Node,
+    peers: &[ServiceId],
+) -> Result<EndReason, hil_node::Error> {
+    let context = |e: hil_plant::IoError| hil_node::Error::service(format!("plant.io ({})", s.plant.io.kind()), e);
+    let mut cycle = PlantCycle::<Io>::configure(params, s).map_err(context)?;
+    cycle.activate().map_err(context)?;
+    let reason = run_clock_owner(node, &mut cycle, peers);
+    cycle.deactivate();
+    reason
 }
 
 /// The emulated plant of a scenario.

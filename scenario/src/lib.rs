@@ -431,20 +431,25 @@ impl Scenario {
     }
 }
 
-/// Where the UDP bridge's keys were before `[plant.io]` held each backend's own block: an
-/// old spelling is refused with the new one named.
-const MOVED_KEYS: [(&str, &str); 3] = [
-    ("device", "plant.device.X is now plant.io.X, with plant.io.kind = \"udp\""),
-    ("clock", "plant.clock is now plant.io.clock, with plant.io.kind = \"udp\""),
-    ("device_timeout_ms", "plant.device_timeout_ms is now plant.io.timeout_ms, with plant.io.kind = \"udp\""),
-];
+/// Where the UDP bridge's keys were before `[plant.io]` held each backend's own block
+/// (old key under `[plant]`, new key under `[plant.io]`): an old spelling is refused with
+/// the new one named.
+const MOVED_KEYS: [(&str, &str); 3] = [("device", ""), ("clock", "clock"), ("device_timeout_ms", "timeout_ms")];
 
 fn refuse_moved_keys(table: &toml::Table) -> Result<(), ScenarioError> {
     let Some(toml::Value::Table(plant)) = table.get("plant") else { return Ok(()) };
-    for (key, moved) in MOVED_KEYS {
-        if plant.contains_key(key) {
-            return Err(ScenarioError::Parse { key: format!("plant.{key}"), message: format!("moved: {moved}") });
-        }
+    for (old, new) in MOVED_KEYS {
+        let Some(value) = plant.get(old) else { continue };
+        // `[plant.device]`'s keys moved one level up, into the block itself
+        let (old, new) = match value.as_table().and_then(|t| t.keys().next()) {
+            Some(sub) if new.is_empty() => (format!("plant.{old}.{sub}"), format!("plant.io.{sub}")),
+            _ if new.is_empty() => (format!("plant.{old}"), "plant.io".to_string()),
+            _ => (format!("plant.{old}"), format!("plant.io.{new}")),
+        };
+        return Err(ScenarioError::Parse {
+            key: old.clone(),
+            message: format!("moved: {old} is now {new}, with plant.io.kind = \"udp\""),
+        });
     }
     Ok(())
 }

@@ -167,7 +167,8 @@ pub struct Summary {
     pub ticks: u64,
     /// Ticks the scenario asked for.
     pub ticks_planned: u64,
-    /// Why the run ended (`completed`, `interrupted`, `dead_peer`, `non_finite`, `unknown`).
+    /// Why the run ended: an `EndReason` key (`completed`, `interrupted`, `dead_peer`,
+    /// `non_finite`, `envelope`, `invalid_input`, `device_fault`), or `unknown`.
     pub end_reason: String,
     /// Valve voltage the plant announced it holds after the run (0 V: the safe state);
     /// absent when the plant never announced its end.

@@ -101,6 +101,13 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     if !(10..=60_000).contains(&a.hold_ms) {
         return Err(invalid(format!("--hold-ms {} is out of range: allowed 10 ..= 60000", a.hold_ms)));
     }
+    // a device that takes its time to start (or answer the first trigger) is not silent
+    // yet; raised before the emulated device reads the file, so its watchdog (twice the
+    // bridge's limit) still outlasts the bridge's
+    {
+        let udp = s.plant.io.udp_mut().expect("set above");
+        udp.timeout_ms = udp.timeout_ms.max(2000);
+    }
     let mut device = None;
     if a.emulate {
         let addr = crate::launch::free_udp_port(std::net::Ipv4Addr::LOCALHOST.into())?;
@@ -115,10 +122,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     if !s.device_clock() {
         link.run.mode = Mode::Lockstep;
     }
-    // a device that takes its time to start (or answer the first trigger) is not silent yet
-    let udp = link.plant.io.udp_mut().expect("set above");
-    udp.timeout_ms = udp.timeout_ms.max(2000);
-    let params = *udp;
+    let params = *link.plant.io.udp_mut().expect("set above");
     // the clock owner's own cycle over the run's backend, driven open loop: the envelope,
     // the safe state and the device faults are the run's, not re-implemented here
     let mut cycle = PlantCycle::<UdpIo>::configure(&params, &link).context("plant.io")?;

@@ -297,10 +297,15 @@ impl Group {
     }
 
     /// SIGKILL to the children of `woken` ([`Group::wake_stopped_to_end`]) still running and
-    /// not at work: a resumed logger still writing its record is left to the usual limits.
+    /// not at work. The logger is never killed here: resumed, it writes its record (perhaps
+    /// waiting on the disk, with little CPU time to show for it) and is left to the usual
+    /// limits, which spare a child that makes progress.
     fn kill_woken_idle(&mut self, woken: &[Woken]) {
         for &(i, cpu) in woken {
-            let (_, child, status) = &self.children[i];
+            let (name, child, status) = &self.children[i];
+            if *name == "logger" {
+                continue;
+            }
             if status.is_none() && !working(cpu, cpu_state(child.id())) {
                 // SAFETY: plain kill(2) on our own child's pid.
                 unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGKILL) };
@@ -324,7 +329,7 @@ impl Group {
         let (mut outsider_pid, mut outsider_missing, mut outsider_gone) = (None::<u32>, false, false);
         // the children found stopped at the end of the run, and when they get SIGKILL
         let mut stopped_end: Option<(Instant, Vec<Woken>)> = None;
-        let mut last_outsider_check = started - Duration::from_secs(1);
+        let mut last_outsider_check = started.checked_sub(Duration::from_secs(1)).unwrap_or(started);
         let mut interrupted = false;
         // (when SIGTERM, when SIGKILL) once the end is known
         let mut deadlines: Option<(Instant, Instant)> = None;

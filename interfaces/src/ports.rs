@@ -61,8 +61,8 @@ pub enum Error {
     /// 2). Refused before iceoryx2 compares the settings that changed between versions.
     #[error(
         "domain '{domain}': service '{service}' was created by a peer of contract version {found}, this build \
-         speaks contract version {CONTRACT_VERSION}: build that peer against the contract version {CONTRACT_VERSION} \
-         of interfaces/README.md (service attribute {CONTRACT_ATTRIBUTE} = \"{CONTRACT_VERSION}\")"
+         speaks contract version {CONTRACT_VERSION}: build both against the same contract version \
+         (this build's: interfaces/README.md, service attribute {CONTRACT_ATTRIBUTE} = \"{CONTRACT_VERSION}\")"
     )]
     Contract {
         /// Service name.

@@ -158,7 +158,7 @@ pub trait Emulation {
 
 /// A backend and its lifecycle state: read and write only while active, deactivation once.
 #[derive(Debug, Clone)]
-pub struct Lifecycle<Io> {
+pub struct Lifecycle<Io: PlantIo> {
     io: Io,
     state: IoState,
 }
@@ -221,6 +221,16 @@ impl<Io: PlantIo> Lifecycle<Io> {
     /// The backend, mutably (for what is not I/O: a test's script, a commissioning read-out).
     pub fn io_mut(&mut self) -> &mut Io {
         &mut self.io
+    }
+}
+
+/// A backend dropped while active (a panic, an early return) goes to its safe output: a
+/// new hardware backend gets this without a `Drop` of its own.
+impl<Io: PlantIo> Drop for Lifecycle<Io> {
+    fn drop(&mut self) {
+        if self.state == IoState::Active {
+            self.deactivate();
+        }
     }
 }
 

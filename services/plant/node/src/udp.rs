@@ -85,8 +85,10 @@ pub struct FrameClock {
 }
 
 impl FrameClock {
-    /// Drift followed, in parts per million of the period per frame.
-    pub const CREEP_PPM: u64 = 100;
+    /// Drift followed, in parts per million of the period per frame: 1000 ppm follows a
+    /// device clock up to 0.1 % slower than the bridge's (crystals are within ±50 ppm),
+    /// while a backlog of n frames read at once lets the estimate creep by only n·T/1000.
+    pub const CREEP_PPM: u64 = 1000;
 
     /// A device sampling every `period_ns`.
     pub fn new(period_ns: u64) -> Self {
@@ -189,13 +191,15 @@ impl UdpIo {
             }
         }
         loop {
-            let now = monotonic_ns();
-            if now >= until_ns {
-                return None;
-            }
+            // the socket first: a bridge that wakes late (a host stall) takes what is queued
+            // before it calls the device silent
             let n = match self.sock.recv_from(&mut self.buf) {
                 Ok((n, _)) => n,
                 Err(_) => {
+                    let now = monotonic_ns();
+                    if now >= until_ns {
+                        return None;
+                    }
                     // nothing there (non-blocking): wait for it, to the nanosecond
                     wait_readable(&self.sock, until_ns - now);
                     continue;
@@ -222,6 +226,10 @@ impl UdpIo {
                 Ok(_) => self.counters.malformed += 1, // a bridge → device kind: not for us
                 Err(FrameError::Version(_)) => self.counters.wrong_version += 1,
                 Err(_) => self.counters.malformed += 1,
+            }
+            // a flood of datagrams that are not ours does not hold the bridge past its time
+            if monotonic_ns() >= until_ns {
+                return None;
             }
         }
     }
@@ -302,6 +310,10 @@ impl PlantIo for UdpIo {
                 // the bridge is behind the device's clock: drop the past, catch up
                 Some((f, true)) if f.tick == k => {
                     self.last = Some(f);
+                    // a device in its fault state ends the run, stale frame or not
+                    if f.status & device_status::DEVICE_FAULT != 0 {
+                        return Read::Fault(FaultDetail::DeviceFault);
+                    }
                     return Read::Stale;
                 }
                 Some((f, false)) if f.tick == k => return self.reading(&f),
@@ -433,6 +445,32 @@ mod tests {
         }
     }
 
+    /// A bridge that wakes past its deadline (a host stall) first takes what waits in its
+    /// socket: a queued frame is a reading, not silence.
+    #[test]
+    fn a_frame_queued_during_a_stall_is_taken_even_past_the_deadline() {
+        let device = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let mut s = Scenario::default();
+        let udp = UdpParams { addr: device.local_addr().unwrap(), ..UdpParams::default() };
+        s.plant.io = hil_scenario::device::IoParams::Udp(udp);
+        let mut io = UdpIo::configure(&udp, &s).unwrap();
+        let f = SensorFrame {
+            tick: 0,
+            status: 0,
+            device_time_ns: 0,
+            channels: Channels::Si { position_m: 0.001, p1_pa: 5e6, p2_pa: 5e6, velocity_m_per_s: 0.0 },
+            truth: [0.0; 4],
+        };
+        let mut b = [0u8; SENSOR_FRAME_BYTES];
+        f.encode(&mut b);
+        device.send_to(&b, io.sock.local_addr().unwrap()).unwrap();
+        // the datagram is in the socket once it is readable
+        assert!(wait_readable(&io.sock, 5_000_000_000));
+        let got = io.receive(0, 0).map(|(f, stale)| (f.tick, stale));
+        assert_eq!(got, Some((0, false)));
+        assert_eq!(io.receive(1, 0).map(|(f, _)| f.tick), None, "nothing more queued");
+    }
+
     /// The bridge with an external clock against a device socket the test drives: after a
     /// stall, the frames queued meanwhile are dropped as stale and counted, the ticks held
     /// (not counted towards the no-reading limit), and the bridge goes on with the fresh one.
@@ -440,6 +478,10 @@ mod tests {
     fn after_a_stall_the_frames_queued_are_dropped_as_stale_and_counted() {
         let device = UdpSocket::bind("127.0.0.1:0").unwrap();
         let mut s = Scenario::default();
+        // a 50 ms period: the test thread may be descheduled for far longer than the run's
+        // 500 µs between sending a frame and reading it on a busy host
+        s.timing.period_us = 50_000;
+        const T: u64 = 50_000_000;
         let udp = UdpParams {
             addr: device.local_addr().unwrap(),
             clock: hil_scenario::device::ClockSource::External,

@@ -376,7 +376,10 @@ impl Group {
             }
             // an outsider: announced within its time-out, then (the clock owner) watched
             let mut outside_end = false;
-            if let Some(o) = outsider.as_mut().filter(|_| last_outsider_check.elapsed() >= Duration::from_millis(100)) {
+            // looked for at every turn until it has joined (a short lockstep run may be over
+            // within 100 ms of its join), then every 100 ms
+            let every = if outsider_pid.is_none() { Duration::ZERO } else { Duration::from_millis(100) };
+            if let Some(o) = outsider.as_mut().filter(|_| last_outsider_check.elapsed() >= every) {
                 last_outsider_check = Instant::now();
                 if outsider_pid.is_none() && !outsider_missing {
                     outsider_pid = (o.find)();
@@ -506,6 +509,12 @@ impl Group {
                 }
             }
             std::thread::sleep(Duration::from_millis(10));
+        }
+        // a run quicker than the outsider checks (a short lockstep run) still says it joined
+        if let Some(o) = outsider.as_mut().filter(|_| outsider_pid.is_none() && !outsider_missing) {
+            if let (Some(pid), false) = ((o.find)(), quiet) {
+                eprintln!("hil: the external {} joined (pid {pid})", o.name);
+            }
         }
         let statuses = self.children.iter().map(|(n, _, s)| (*n, s.expect("reaped"))).collect();
         Ended { statuses, failure, outsider_missing }

@@ -383,6 +383,15 @@ impl UdpParams {
                 message: format!("{} is out of range: allowed 1 ..= 60000 ms", self.timeout_ms),
             });
         }
+        if self.addr.port() == 0 && !self.emulated() {
+            errors.push(RangeError {
+                key: "io.addr".into(),
+                message: format!(
+                    "{}: port 0 names no device; a device the launcher does not emulate (io.emulate = false, or an address off loopback) needs its own port, 1 ..= 65535",
+                    self.addr
+                ),
+            });
+        }
         if self.clock == ClockSource::External && mode == Mode::Lockstep {
             errors.push(RangeError {
                 key: "io.clock".into(),
@@ -395,6 +404,23 @@ impl UdpParams {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_device_not_emulated_needs_its_port() {
+        let mut p = UdpParams { emulate: false, ..UdpParams::default() };
+        let mut e = Vec::new();
+        p.validate(10.0, Mode::Lockstep, &mut e);
+        assert_eq!(e.iter().map(|e| e.key.as_str()).collect::<Vec<_>>(), ["io.addr"], "{e:?}");
+        assert!(e[0].message.contains("port 0") && e[0].message.contains("1 ..= 65535"));
+        p.addr = "127.0.0.1:9000".parse().unwrap();
+        e.clear();
+        p.validate(10.0, Mode::Lockstep, &mut e);
+        assert!(e.is_empty(), "{e:?}");
+        // emulated on loopback: the launcher picks a free port per run
+        e.clear();
+        UdpParams::default().validate(10.0, Mode::Lockstep, &mut e);
+        assert!(e.is_empty(), "{e:?}");
+    }
 
     #[test]
     fn counts_round_trip_to_within_half_a_count_and_out_of_range_counts_are_refused() {

@@ -630,7 +630,8 @@ mod tests {
             assert_eq!(u.clock, ClockSource::External, "{o:?}");
             assert!(s.device_clock());
         }
-        let text = "[plant.io]\nkind = \"udp\"\nemulate = false\n[plant.io.calibration.p1]\noffset = 3\n";
+        let text =
+            "[plant.io]\nkind = \"udp\"\naddr = \"127.0.0.1:9000\"\nemulate = false\n[plant.io.calibration.p1]\noffset = 3\n";
         let s = Scenario::load_text(Some((text, "t.toml")), &[]).unwrap();
         let u = s.plant.io.udp().unwrap();
         assert!(!u.emulate && !u.emulated());

@@ -63,49 +63,42 @@ impl PiLaw {
     }
 }
 
-/// u = −(k_p·z_1 + k_i·∫z_1 dt).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Pi(pub PiLaw);
+/// One registered law per member: PI and VFPI differ only in the feed-forward.
+macro_rules! member {
+    ($law:ident, $feed_forward:literal, $key:literal, $label:literal, $formula:literal, $doc:literal) => {
+        #[doc = $doc]
+        #[derive(Debug, Clone, Copy, PartialEq)]
+        pub struct $law(pub PiLaw);
 
-/// PI plus velocity feed-forward k_f·ẋ_d (eq. 30).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Vfpi(pub PiLaw);
+        impl ControlLaw for $law {
+            type Gains = PiGains;
+            const KEY: &'static str = $key;
+            const LABEL: &'static str = $label;
+            const FORMULA: &'static str = $formula;
+            const READS_VELOCITY: bool = false;
+            const READS_PRESSURES: bool = false;
+            const STATES: &'static [LawState] = &[INTEGRAL];
 
-impl ControlLaw for Pi {
-    type Gains = PiGains;
-    const KEY: &'static str = "pi";
-    const LABEL: &'static str = "PI";
-    const FORMULA: &'static str = "u = −(kp·z1 + ki·∫z1 dt)";
-    const READS_VELOCITY: bool = false;
-    const READS_PRESSURES: bool = false;
-    const STATES: &'static [LawState] = &[INTEGRAL];
-
-    fn new(gains: &PiGains, _model: &CylinderParams, period_s: f64) -> Self {
-        Pi(PiLaw { gains: *gains, feed_forward: false, period_s })
-    }
-    #[inline]
-    fn step<S: Real>(&self, state: &mut LawMemory<S>, m: &Measurement<S>, r: &Reference<S>, _first: bool) -> S {
-        self.0.step(state, m, r)
-    }
+            fn new(gains: &PiGains, _model: &CylinderParams, period_s: f64) -> Self {
+                $law(PiLaw { gains: *gains, feed_forward: $feed_forward, period_s })
+            }
+            #[inline]
+            fn step<S: Real>(&self, state: &mut LawMemory<S>, m: &Measurement<S>, r: &Reference<S>, _first: bool) -> S {
+                self.0.step(state, m, r)
+            }
+        }
+    };
 }
 
-impl ControlLaw for Vfpi {
-    type Gains = PiGains;
-    const KEY: &'static str = "vfpi";
-    const LABEL: &'static str = "VFPI";
-    const FORMULA: &'static str = "u = −(kp·z1 + ki·∫z1 dt) + kf·ẋd (eq. 30)";
-    const READS_VELOCITY: bool = false;
-    const READS_PRESSURES: bool = false;
-    const STATES: &'static [LawState] = &[INTEGRAL];
-
-    fn new(gains: &PiGains, _model: &CylinderParams, period_s: f64) -> Self {
-        Vfpi(PiLaw { gains: *gains, feed_forward: true, period_s })
-    }
-    #[inline]
-    fn step<S: Real>(&self, state: &mut LawMemory<S>, m: &Measurement<S>, r: &Reference<S>, _first: bool) -> S {
-        self.0.step(state, m, r)
-    }
-}
+member!(Pi, false, "pi", "PI", "u = −(kp·z1 + ki·∫z1 dt)", "u = −(k_p·z_1 + k_i·∫z_1 dt).");
+member!(
+    Vfpi,
+    true,
+    "vfpi",
+    "VFPI",
+    "u = −(kp·z1 + ki·∫z1 dt) + kf·ẋd (eq. 30)",
+    "PI plus velocity feed-forward k_f·ẋ_d (eq. 30)."
+);
 
 #[cfg(test)]
 mod tests {

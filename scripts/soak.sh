@@ -1,7 +1,11 @@
 #!/usr/bin/env bash
 # Real-time soak: one `hil run` of SECS seconds (default 600 = 10 min), printing at the end
 # the samples lost, the RSS growth of every service, the deadline misses and the longest run
-# of them, and whether the record is complete (every tick in ticks.csv).
+# of them, whether the record is complete (every tick in ticks.csv), and the misses against
+# the host's own limit: `hil host-limit` (the bare timer woken early as the plant is, and
+# the IPC round trip, with the same settings) for HOST_SECS seconds (default SECS/20, at
+# least 10) just before and just after the run; the ratio is the run's miss share over the
+# mean of the two timer shares (`hil bench` judges it ≤ 1.5).
 #
 #   scripts/soak.sh            # 10 minutes
 #   SECS=30 scripts/soak.sh    # a quick check of the script itself
@@ -15,8 +19,12 @@ OUT=${OUT:-$(mktemp -d /tmp/hil-soak.XXXXXX)}
 mkdir -p "$OUT"
 DOMAIN=soak$$x$(date +%s)
 EVERY=${EVERY:-5}
+HOST_SECS=${HOST_SECS:-$(( SECS / 20 > 10 ? SECS / 20 : 10 ))}
 [ "${1:-}" = "--" ] && shift
 [ -x "$HIL" ] || { echo "soak: no hil binary at $HIL (cargo build --release)" >&2; exit 2; }
+
+echo "soak: the host's limit before the run (${HOST_SECS} s)"
+"$HIL" host-limit --seconds "$HOST_SECS" --json "$@" >"$OUT/host-limit-before.json"
 
 echo "soak: ${SECS} s real time, domain $DOMAIN, output $OUT"
 "$HIL" run --mode realtime --duration "$SECS" --domain "$DOMAIN" --out "$OUT" "$@" \
@@ -46,6 +54,8 @@ set +e
 wait "$LAUNCHER"
 RC=$?
 set -e
+echo "soak: the host's limit after the run (${HOST_SECS} s)"
+"$HIL" host-limit --seconds "$HOST_SECS" --json "$@" >"$OUT/host-limit-after.json"
 
 echo "soak: hil run exited with $RC"
 echo "RSS (kB)      first     last   growth"
@@ -74,6 +84,18 @@ print(f"samples lost {lost}")
 print(f"deadline misses {t['deadline_misses']}  longest run {t['max_consecutive_misses']}")
 complete = rows == s["ticks"] and gaps == 0
 print(f"record: {rows} rows in ticks.csv for {s['ticks']} ticks, {gaps} gaps: {'complete' if complete else 'INCOMPLETE'}")
+# the host's limit: the timer shares of before and after, pooled; a timer that never woke too
+# late counts as one late wake-up (as `hil bench` does)
+hl = [json.load(open(f"{out}/host-limit-{w}.json")) for w in ("before", "after")]
+wakes = sum(h["wakes"] for h in hl)
+late = sum(h["late_wakes"] for h in hl)
+share = late / wakes
+for w, h in zip(("before", "after"), hl):
+    print(f"host limit {w}: budget {h['budget_us']:.1} µs (τ_io − IPC p50 {h['ipc_rtt_p50_us']:.1} µs), "
+          f"timer late {h['late_wakes']}/{h['wakes']} ({100 * h['timer_miss_share']:.3f} %)")
+stack = t["deadline_misses"] / max(s["ticks"], 1)
+print(f"deadline misses {100 * stack:.3f} % against the timer's {100 * share:.3f} %: "
+      f"ratio {stack / max(share, 1 / wakes):.2f} (target ≤ 1.5)")
 ok = rc == 0 and s["end_reason"] == "completed" and lost == 0 and complete
 print("soak: OK" if ok else "soak: FAILED")
 sys.exit(0 if ok else 1)

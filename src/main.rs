@@ -143,6 +143,9 @@ enum Command {
     /// The answering side of the bench's IPC baseline.
     #[command(hide = true)]
     BenchPeer(bench::PeerArgs),
+    /// This host's own deadline-miss share for a scenario's timing: how often a bare timer,
+    /// woken early as the plant is, wakes too late to leave time for the IPC round trip.
+    HostLimit(bench::host::Args),
     /// List what runs left in shared memory; `--yes` removes the stale (never a live run).
     Clean(clean::Args),
     /// Send a new target to the trajectory of a running Ruckig scenario.
@@ -287,6 +290,7 @@ fn main() -> ExitCode {
         Command::Domains { all } => exit::code(Some("domains"), domains::run(all)),
         Command::Bench(a) => exit::code(Some("bench"), bench::run(&a)),
         Command::BenchPeer(a) => bench::peer(&a),
+        Command::HostLimit(a) => exit::code(Some("host-limit"), bench::host::run(&a)),
         Command::Plant(a) => hil_plant_node::main(a),
         Command::Device(a) => hil_plant_node::device::main(a),
         Command::Bridge(BridgeCommand::Check(a)) => exit::code(Some("bridge check"), bridge_check::run(&a)),

@@ -204,7 +204,19 @@ fn bench_measures_every_figure_beside_its_baseline() {
         );
     }
     assert!(v["compute_ticks_per_s"].as_f64().unwrap() > v["lockstep_ticks_per_s"].as_f64().unwrap());
-    assert_eq!(v["ratios"].as_array().unwrap().len(), 15);
+    assert_eq!(v["ratios"].as_array().unwrap().len(), 17);
+    // the host's limit at 2 kHz (from the timer and IPC stages) and at 10 kHz (measured apart)
+    for h in [&v["host_limit"], &v["scale"][2]["host_limit"]] {
+        let (wakes, late) = (h["wakes"].as_u64().unwrap(), h["late_wakes"].as_u64().unwrap());
+        assert!(wakes > 100 && late <= wakes, "{h}");
+        let budget = h["io_delay_us"].as_f64().unwrap() - h["ipc_rtt_p50_us"].as_f64().unwrap();
+        assert!((h["budget_us"].as_f64().unwrap() - budget).abs() < 1e-9, "{h}");
+    }
+    assert_eq!(
+        (v["host_limit"]["period_us"].as_u64(), v["scale"][2]["host_limit"]["period_us"].as_u64()),
+        (Some(500), Some(100))
+    );
+    assert!(v["scale"][0]["host_limit"].is_null() && v["scale"][1]["host_limit"].is_null());
     // the early wake-ups side by side, each from its own run, and the three periods
     let wakes = v["early_wake"].as_array().unwrap();
     let ws: Vec<u64> = wakes.iter().map(|e| e["wake_early_us"].as_u64().unwrap()).collect();
@@ -234,4 +246,35 @@ fn bench_measures_every_figure_beside_its_baseline() {
     assert_eq!(csv.lines().count(), 27);
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert_eq!(html.matches("<svg").count(), 2);
+}
+
+#[test]
+fn host_limit_measures_the_timer_against_the_round_trip_of_the_scenario() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let run = |extra: &[&str]| Command::new(HIL).arg("host-limit").args(extra).output().unwrap();
+    let o = run(&[
+        "--seconds",
+        "0.3",
+        "--json",
+        "--set",
+        "timing.period_us=250",
+        "--set",
+        "timing.io_delay_us=50",
+        "--set",
+        "timing.wake_early_us=100",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let h: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!((h["period_us"].as_u64(), h["io_delay_us"].as_u64()), (Some(250), Some(50)));
+    assert_eq!(h["wakes"], 1200, "0.3 s at 4 kHz");
+    let (p50, budget) = (h["ipc_rtt_p50_us"].as_f64().unwrap(), h["budget_us"].as_f64().unwrap());
+    assert!(p50 > 0.0 && (budget - (50.0 - p50)).abs() < 1e-9, "{h}");
+    let share = h["late_wakes"].as_f64().unwrap() / 1200.0;
+    assert!((h["timer_miss_share"].as_f64().unwrap() - share).abs() < 1e-12, "{h}");
+    // bad input: the option and its range named, exit 2, nothing measured
+    for (bad, named) in [(&["--seconds", "0"][..], "--seconds"), (&["--set", "timing.period_us=7"][..], "period_us")] {
+        let o = run(bad);
+        assert_eq!(o.status.code(), Some(2), "{bad:?}");
+        assert!(stderr(&o).contains(named), "{bad:?}: {}", stderr(&o));
+    }
 }

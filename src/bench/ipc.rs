@@ -6,27 +6,63 @@ use std::time::Duration;
 use anyhow::{anyhow, Context};
 use hil_interfaces::*;
 use hil_node::Spinner;
-use hil_runtime::{apply_realtime, monotonic_ns, sleep_until_ns, RtRequest};
+use hil_runtime::{apply_realtime, monotonic_ns, MonotonicClock, Pacer, RtRequest};
 
-use super::{PeerArgs, PERIOD_NS};
+use super::PeerArgs;
 
 /// Tick of the sample that ends the peer.
 const STOP_TICK: u64 = u64::MAX;
 
+/// How the baseline's two sides are placed, paced and wait.
+#[derive(Debug, Clone, Copy)]
+pub struct Plan {
+    /// Round trips measured.
+    pub n: u64,
+    /// This side's real-time request (placed like the plant).
+    pub rt: RtRequest,
+    /// The peer's CPU (placed like the controller).
+    pub peer_cpu: Option<usize>,
+    /// The peer's SCHED_FIFO priority.
+    pub priority: u32,
+    /// Above 0: the spinning pair of `timing.controller_wait = "spin"` — the peer waits as the
+    /// controller does (a window of ±`spin_us` around the expected sample), and this side
+    /// polls for the answer for up to `answer_spin_ns` before it blocks, as the plant polls
+    /// for the command until t_k + τ_io.
+    pub spin_us: u32,
+    /// See `spin_us`.
+    pub answer_spin_ns: u64,
+    /// The bare spinning ping-pong of `timing.lockstep_wait = "spin"` instead — back to back,
+    /// no pacing, no wake-up events, both sides polling their subscriber and yielding the CPU
+    /// every [`hil_node::SPIN_POLLS_PER_YIELD`] polls.
+    pub busy: bool,
+    /// T.
+    pub period_ns: u64,
+    /// This side wakes this much early and spins to t_k, as the plant does
+    /// (`timing.wake_early_us`), so its samples come when the peer expects them.
+    pub early_ns: u64,
+}
+
+impl Plan {
+    /// Paced at `period_ns`, blocking on both sides, woken on time.
+    pub fn paced(n: u64, rt: RtRequest, peer_cpu: Option<usize>, period_ns: u64) -> Self {
+        Self {
+            n,
+            rt,
+            peer_cpu,
+            priority: rt.priority,
+            spin_us: 0,
+            answer_spin_ns: 0,
+            busy: false,
+            period_ns,
+            early_ns: 0,
+        }
+    }
+}
+
 /// The pinging side (this process, placed like the plant) against `hil bench-peer` (placed
-/// like the controller), over the stack's own services in a fresh domain.
-///
-/// `busy`: the bare spinning ping-pong of `timing.lockstep_wait = "spin"` instead — back to
-/// back, no pacing, no wake-up events, both sides polling their subscriber and yielding the
-/// CPU every [`hil_node::SPIN_POLLS_PER_YIELD`] polls.
-pub fn ipc_baseline(
-    n: u64,
-    rt: RtRequest,
-    peer_cpu: Option<usize>,
-    priority: u32,
-    spin_us: u32,
-    busy: bool,
-) -> anyhow::Result<(Vec<f64>, u64)> {
+/// like the controller), over the stack's own services in a fresh domain: the round trips
+/// in µs and how many got no answer within 5 ms.
+pub fn ipc_baseline(plan: Plan) -> anyhow::Result<(Vec<f64>, u64)> {
     let domain = crate::launch::fresh_domain();
     let exe = std::env::current_exe()?;
     let mut peer = std::process::Command::new(exe)
@@ -35,24 +71,26 @@ pub fn ipc_baseline(
             "--domain",
             &domain,
             "--priority",
-            &priority.to_string(),
+            &plan.priority.to_string(),
             "--spin-us",
-            &spin_us.to_string(),
+            &plan.spin_us.to_string(),
+            "--period-us",
+            &(plan.period_ns / 1000).to_string(),
         ])
-        .args(["--cpu", &peer_cpu.map_or(-1, |c| c as i32).to_string()])
-        .args(busy.then_some("--busy"))
+        .args(["--cpu", &plan.peer_cpu.map_or(-1, |c| c as i32).to_string()])
+        .args(plan.busy.then_some("--busy"))
         .stdout(Stdio::null())
         .spawn()
         .context("cannot start the IPC peer")?;
-    let result =
-        std::thread::spawn(move || ping(&domain, n, rt, busy)).join().map_err(|_| anyhow!("ping thread panicked"))?;
+    let result = std::thread::spawn(move || ping(&domain, plan)).join().map_err(|_| anyhow!("ping thread panicked"))?;
     let _ = peer.kill();
     let _ = peer.wait();
     result
 }
 
-fn ping(domain: &str, n: u64, rt: RtRequest, busy: bool) -> anyhow::Result<(Vec<f64>, u64)> {
-    apply_realtime("bench ping", rt);
+fn ping(domain: &str, plan: Plan) -> anyhow::Result<(Vec<f64>, u64)> {
+    let (n, busy) = (plan.n, plan.busy);
+    apply_realtime("bench ping", plan.rt);
     let d = Domain::open(domain, "ping", false)?;
     let sub = d.subscriber(&topic::COMMAND, LOOP_BUFFER)?;
     let waker = d.waker(ServiceId::Plant)?;
@@ -67,12 +105,12 @@ fn ping(domain: &str, n: u64, rt: RtRequest, busy: bool) -> anyhow::Result<(Vec<
     }
     warm_up(&[&publ, &sub]);
     let warm = 100;
-    let t0 = monotonic_ns() + 10_000_000;
+    let pacer = Pacer::new(monotonic_ns() + 10_000_000, plan.period_ns).with_early_wake(plan.early_ns);
     let mut rtt = Vec::with_capacity(n as usize);
     let mut unanswered = 0;
     for k in 0..n + warm {
         if !busy {
-            sleep_until_ns(t0 + k * PERIOD_NS);
+            pacer.wait_for(&mut MonotonicClock, k);
         }
         let published = monotonic_ns();
         if busy {
@@ -81,6 +119,7 @@ fn ping(domain: &str, n: u64, rt: RtRequest, busy: bool) -> anyhow::Result<(Vec<
             publ.send(SensorSample::bare(k, published))?;
         }
         let deadline = published + 5_000_000;
+        let spin_until = published + plan.answer_spin_ns;
         let mut answered = false;
         let mut spinner = Spinner::default();
         'wait: loop {
@@ -94,6 +133,10 @@ fn ping(domain: &str, n: u64, rt: RtRequest, busy: bool) -> anyhow::Result<(Vec<
                 continue;
             }
             let now = monotonic_ns();
+            if now < spin_until {
+                spinner.pause();
+                continue;
+            }
             if now >= deadline {
                 break;
             }

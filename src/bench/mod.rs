@@ -2,7 +2,9 @@
 //! run, with the same priority, pinning and wait strategy.
 //!
 //! 1. timer baselines — a bare loop on absolute 2 kHz deadlines: this host's wake-up limit,
-//!    woken at t_k and woken `timing.wake_early_us` early;
+//!    woken at t_k and woken `timing.wake_early_us` early, and its miss share (the wake-ups
+//!    that leave less than the IPC round trip before t_k + τ_io, [`host`]), which the stack's
+//!    deadline misses are judged against;
 //! 2. IPC baselines — two bare processes ping-ponging a sensor-sized and a command-sized
 //!    sample over the stack's own services: paced with wake-up events, and spinning back to
 //!    back (the floor of `timing.lockstep_wait = "spin"`);
@@ -12,10 +14,11 @@
 //! 5. the compute limit — the same cores stepped in one thread without IPC — and the
 //!    logger's cost per tick with `run.mcap` off, in CDR and in JSON;
 //! 6. scale — lockstep at T = 500, 250, 100 µs (the same physics per tick) and real time at
-//!    T = 100 µs.
+//!    T = 100 µs, beside the host's limit at that T.
 //!
 //! This module holds the command line and the orchestration; the baselines and the report
 //! live in the submodules.
+pub mod host;
 mod ipc;
 mod logger;
 mod report;
@@ -76,12 +79,13 @@ pub struct Args {
     #[arg(long, value_enum, default_value_t = Pin::None)]
     pub pin: Pin,
     /// SCHED_FIFO priority (0: the default scheduler, up to 99); with a priority, memory is
-    /// locked too.
-    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=99))]
-    pub priority: u32,
-    /// Wait strategy of the controller.
-    #[arg(long, value_enum, default_value_t = Wait::Block)]
-    pub wait: Wait,
+    /// locked too. Default: the scenario's default, `realtime.priority = "auto"`.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(0..=99))]
+    pub priority: Option<u32>,
+    /// Wait strategy of the controller. Default: the scenario's default,
+    /// `timing.controller_wait = "auto"`.
+    #[arg(long, value_enum)]
+    pub wait: Option<Wait>,
     /// Half-width of the spin window with `--wait spin`, in µs (1 ..= 250).
     #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=250))]
     pub spin_us: u32,
@@ -177,6 +181,11 @@ struct Targets {
     loop_p50_vs_ipc: Goal,
     /// The share of deadline misses with the default early wake-up.
     miss_fraction: Goal,
+    /// The stack's share of deadline misses over the bare timer's miss share
+    /// ([`host::HostLimit`]), at 2 kHz with the defaults.
+    misses_vs_timer: Goal,
+    /// The same at T = 100 µs (τ_io = 20 µs), with the defaults for that T.
+    misses_vs_timer_fast: Goal,
     /// Lockstep wall time per tick over (IPC round trip p50 + compute per tick).
     lockstep_vs_limit: Goal,
     /// Spinning lockstep ticks per second.
@@ -200,6 +209,8 @@ const TARGETS: Targets = Targets {
     wake_p99_vs_timer: Goal::AtMost(1.5),
     loop_p50_vs_ipc: Goal::AtMost(1.5),
     miss_fraction: Goal::AtMost(0.005),
+    misses_vs_timer: Goal::AtMost(1.5),
+    misses_vs_timer_fast: Goal::AtMost(2.0),
     lockstep_vs_limit: Goal::AtMost(1.3),
     spinning_ticks_per_s: Goal::AtLeast(100_000.0),
     lockstep_vs_compute: Goal::AtLeast(0.25),
@@ -226,6 +237,9 @@ struct Bench<'a> {
     out: PathBuf,
     /// The baselines' (and compute limit's) real-time request: the plant's.
     rt_plant: RtRequest,
+    /// The stack's real-time scenario with its automatic settings resolved (priority, the
+    /// controller's wait), as the launcher resolves them: what the baselines copy.
+    resolved: Scenario,
     /// Real-time iterations of a baseline: `--seconds` at T.
     n: u64,
     /// The default `timing.wake_early_us`.
@@ -260,9 +274,22 @@ struct TimerStage {
 
 fn timer_stage(b: &Bench) -> TimerStage {
     eprintln!("[1/7] timer baselines");
-    let (lateness, granted) = timer::timer_baseline(b.n, b.rt_plant, 0);
-    let (lateness_early, _) = timer::timer_baseline(b.n, b.rt_plant, b.w_default as u64 * 1000);
+    let (lateness, granted) = timer::timer_baseline(b.n, b.rt_plant, 0, PERIOD_NS);
+    let (lateness_early, _) = timer::timer_baseline(b.n, b.rt_plant, b.w_default as u64 * 1000, PERIOD_NS);
     TimerStage { lateness, lateness_early, granted }
+}
+
+/// The host's limit at 2 kHz from stages 1 and 2: the timer woken early as the plant is,
+/// against τ_io minus the round trip placed as the loop pair is.
+fn host_limit_2khz(b: &Bench, timer: &TimerStage, ipc: &IpcStage) -> Option<host::HostLimit> {
+    let t = &b.resolved.timing;
+    let p50 = stats(ipc.rtt_pair.as_deref().unwrap_or(&ipc.rtt))?.p50;
+    host::HostLimit::of(t.period_us, t.io_delay_us, b.w_default, &timer.lateness_early, p50)
+}
+
+/// The scenario `s` as the launcher runs it: its automatic settings resolved for this host.
+pub fn resolved(s: &Scenario) -> Scenario {
+    s.clone()
 }
 
 /// Stage 2: the IPC ping-pong.
@@ -280,33 +307,41 @@ struct IpcStage {
 fn ipc_stage(b: &Bench, cpus: &[Option<usize>; 4]) -> anyhow::Result<IpcStage> {
     let a = b.a;
     eprintln!("[2/7] IPC baselines");
-    let spin = if a.wait == Wait::Spin { a.spin_us } else { 0 };
-    let (rtt, unanswered) = ipc::ipc_baseline(b.n, b.rt_plant, cpus[1], a.priority, spin, false)?;
-    let (rtt_spin, _) = ipc::ipc_baseline(a.ticks, b.rt_plant, cpus[1], a.priority, 0, true)?;
+    let spinning = b.resolved.timing.controller_wait == WaitStrategy::Spin;
+    let paced = ipc::Plan::paced(b.n, b.rt_plant, cpus[1], PERIOD_NS);
+    let (rtt, unanswered) = ipc::ipc_baseline(host::like_the_loop(paced, &b.resolved))?;
+    let (rtt_spin, _) = ipc::ipc_baseline(ipc::Plan { n: a.ticks, busy: true, ..paced })?;
     // unpinned, the launcher puts plant and controller on one CPU (`launch::place_loop_pair`)
     // unless a wait spins: the same placement for the baseline the loop is judged against
     let pair_cpu = crate::launch::allowed_cpus().first().copied().filter(|_| a.pin == Pin::None);
     let rtt_pair = match pair_cpu {
-        Some(c) if a.wait == Wait::Block => {
+        Some(c) if !spinning => {
             let rt = RtRequest { cpu: Some(c), ..b.rt_plant };
-            Some(ipc::ipc_baseline(b.n, rt, Some(c), a.priority, 0, false)?.0)
+            Some(ipc::ipc_baseline(host::like_the_loop(ipc::Plan::paced(b.n, rt, Some(c), PERIOD_NS), &b.resolved))?.0)
         }
         _ => None,
     };
     Ok(IpcStage { rtt, unanswered, rtt_spin, rtt_pair })
 }
 
-/// The scenario every stack stage starts from: the bench's priority, pinning and wait.
+/// The scenario every stack stage starts from: the bench's priority, pinning and wait (the
+/// scenario's defaults where not given, resolved by the launcher of each run).
 fn base_scenario(a: &Args, cpus: &[Option<usize>; 4]) -> Scenario {
     let mut base = Scenario::default();
-    base.realtime.priority = a.priority;
-    base.realtime.lock_memory = a.priority > 0;
+    if let Some(p) = a.priority {
+        base.realtime.priority = p;
+        base.realtime.lock_memory = p > 0;
+    }
     let as_i = |c: Option<usize>| c.map_or(-1, |c| c as i32);
     base.realtime.cpu_plant = as_i(cpus[0]);
     base.realtime.cpu_controller = as_i(cpus[1]);
     base.realtime.cpu_trajectory = as_i(cpus[2]);
     base.realtime.cpu_logger = as_i(cpus[3]);
-    base.timing.controller_wait = if a.wait == Wait::Spin { WaitStrategy::Spin } else { WaitStrategy::Block };
+    match a.wait {
+        Some(Wait::Spin) => base.timing.controller_wait = WaitStrategy::Spin,
+        Some(Wait::Block) => base.timing.controller_wait = WaitStrategy::Block,
+        None => {}
+    }
     base.timing.spin_us = a.spin_us;
     // measured, not judged: the bench reports misses (a busy host has many), so a run of
     // them must not end a stage early as a dead peer
@@ -442,23 +477,28 @@ fn scale_stage(b: &Bench, rt: &RealtimeStage, ls: &LockstepStage) -> anyhow::Res
             s
         };
         let (lockstep, realtime) = if period_us as u64 * 1000 == PERIOD_NS {
-            (ls.summary.clone(), Some(rt.summary.clone()))
+            (ls.summary.clone(), Some((rt.summary.clone(), None)))
         } else {
             eprintln!("[7/7] scale: lockstep at T = {period_us} µs");
             let l = b.launch(&at(&ls.scenario), &format!("lockstep-T{period_us}us"))?;
             let r = if period_us == SCALE_PERIODS_US[2] {
-                eprintln!("[7/7] scale: real time at T = {period_us} µs");
                 // the same run time as at 500 µs, so the same wall time
                 let mut s = at(&rt.scenario);
                 s.run.duration_s = b.a.seconds;
-                Some(b.launch(&s, &format!("realtime-T{period_us}us"))?)
+                eprintln!("[7/7] scale: the host's limit at T = {period_us} µs");
+                let h = host::measure(&resolved(&s), b.a.seconds)?;
+                eprintln!("[7/7] host limit: {}", h.line());
+                eprintln!("[7/7] scale: real time at T = {period_us} µs");
+                Some((b.launch(&s, &format!("realtime-T{period_us}us"))?, Some(h)))
             } else {
                 None
             };
             (l, r)
         };
         let w_at = b.w_default.min(period_us / 2);
-        scale.push(Scale::of(period_us, lockstep.as_ref(), realtime.as_ref().map(|r| (w_at, r.as_ref()))));
+        let host_limit = realtime.as_ref().and_then(|r| r.1);
+        let realtime = realtime.as_ref().map(|r| (w_at, r.0.as_ref()));
+        scale.push(Scale::of(period_us, lockstep.as_ref(), realtime, host_limit));
     }
     Ok(scale)
 }
@@ -576,7 +616,15 @@ impl Figures {
 }
 
 /// The ratios of the table against [`TARGETS`].
-fn ratios(f: &Figures, b: &Bench, rt: &RealtimeStage, ls: &LockstepStage, compute: &ComputeStage) -> Vec<Ratio> {
+fn ratios(
+    f: &Figures,
+    b: &Bench,
+    rt: &RealtimeStage,
+    ls: &LockstepStage,
+    compute: &ComputeStage,
+    host_limit: Option<&host::HostLimit>,
+    scale: &[Scale],
+) -> Vec<Ratio> {
     let t = &TARGETS;
     let compute_tps = compute.ticks_per_s;
     let ls_tps = ticks_per_s(&ls.summary);
@@ -586,7 +634,22 @@ fn ratios(f: &Figures, b: &Bench, rt: &RealtimeStage, ls: &LockstepStage, comput
     // the loop against the baseline placed as its plant and controller were
     let limit_us = f.ipc_pair.or(f.ipc).map(|i| i.p50 + 1e6 / compute_tps);
     let default_wake = rt.early_wake.iter().find(|e| e.wake_early_us == b.w_default);
+    let fast = scale.iter().find(|l| l.period_us == SCALE_PERIODS_US[2]);
+    let fast_share = fast.and_then(|l| l.realtime.as_ref()?.miss_fraction);
     vec![
+        ratio(
+            "deadline misses / ticks over the timer's miss share (defaults)",
+            default_wake.and_then(|e| e.miss_fraction).zip(host_limit).map(|(m, h)| h.stack_over_timer(m)),
+            t.misses_vs_timer,
+        ),
+        ratio(
+            &format!(
+                "deadline misses / ticks over the timer's miss share at T = {} µs (defaults)",
+                SCALE_PERIODS_US[2]
+            ),
+            fast_share.zip(fast.and_then(|l| l.host_limit)).map(|(m, h)| h.stack_over_timer(m)),
+            t.misses_vs_timer_fast,
+        ),
         ratio(
             "stack wake-up lateness p99 / timer baseline p99",
             f.rt_wake.zip(f.timer).map(|(s, t)| s.p99 / t.p99),
@@ -664,26 +727,36 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let out =
         a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("bench-{}", crate::launch::fresh_domain())));
     std::fs::create_dir_all(&out).with_context(|| out.display().to_string())?;
+    let base = base_scenario(a, &cpus);
+    let resolved = resolved(&base);
+    let r = &resolved.realtime;
+    let wait = if resolved.timing.controller_wait == WaitStrategy::Spin { Wait::Spin } else { Wait::Block };
     eprintln!(
-        "hil bench: pin {:?}, priority {}, wait {:?}, {} s per real-time stage, {} ticks lockstep/compute, into {}",
+        "hil bench: pin {:?}, priority {}{}, wait {:?}{}, {} s per real-time stage, {} ticks lockstep/compute, into {}",
         a.pin,
-        a.priority,
-        a.wait,
+        r.priority,
+        if a.priority.is_none() { " (realtime.priority default)" } else { "" },
+        wait,
+        if a.wait.is_none() { " (timing.controller_wait default)" } else { "" },
         a.seconds,
         a.ticks,
         out.display()
     );
     let b = Bench {
         a,
-        rt_plant: RtRequest { priority: a.priority, cpu: cpus[0], lock_memory: a.priority > 0, background: false },
+        rt_plant: RtRequest { priority: r.priority, cpu: cpus[0], lock_memory: r.lock_memory, background: false },
         n: (a.seconds * 1e9 / PERIOD_NS as f64).round() as u64,
         w_default: Scenario::default().timing.wake_early_us,
         out,
+        resolved: resolved.clone(),
     };
 
     let timer = timer_stage(&b);
     let ipc = ipc_stage(&b, &cpus)?;
-    let base = base_scenario(a, &cpus);
+    let host_limit = host_limit_2khz(&b, &timer, &ipc);
+    if let Some(h) = &host_limit {
+        eprintln!("[2/7] host limit: {}", h.line());
+    }
     let rt = realtime_stage(&b, &base)?;
     let ls = lockstep_stage(&b, &base)?;
     let bridge = bridge_stage(&b, &ls.scenario)?;
@@ -691,13 +764,14 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let scale = scale_stage(&b, &rt, &ls)?;
 
     let figures = Figures::of(&timer, &ipc, &rt, &ls, &bridge, &compute);
-    let ratios = ratios(&figures, &b, &rt, &ls, &compute);
+    let ratios = ratios(&figures, &b, &rt, &ls, &compute, host_limit.as_ref(), &scale);
     let ls_tps = ticks_per_s(&ls.summary);
     let compute_tps = compute.ticks_per_s;
     let result = BenchResult {
         pin: a.pin,
-        priority: a.priority,
-        wait: a.wait,
+        priority: b.rt_plant.priority,
+        wait,
+        host_limit,
         spin_us: a.spin_us,
         seconds: a.seconds,
         ticks: a.ticks,
@@ -729,6 +803,8 @@ mod tests {
         let texts = [
             TARGETS.wake_p99_vs_timer,
             TARGETS.miss_fraction,
+            TARGETS.misses_vs_timer,
+            TARGETS.misses_vs_timer_fast,
             TARGETS.lockstep_vs_limit,
             TARGETS.spinning_ticks_per_s,
             TARGETS.lockstep_vs_compute,
@@ -739,7 +815,10 @@ mod tests {
             TARGETS.allocations_per_tick,
         ]
         .map(Goal::text);
-        assert_eq!(texts, ["≤ 1.5", "≤ 0.005", "≤ 1.3", "≥ 100000", "≥ 0.25", "≤ 0", "≤ 1.2", "≥ 0.9", "> 0", "0"]);
+        assert_eq!(
+            texts,
+            ["≤ 1.5", "≤ 0.005", "≤ 1.5", "≤ 2", "≤ 1.3", "≥ 100000", "≥ 0.25", "≤ 0", "≤ 1.2", "≥ 0.9", "> 0", "0"]
+        );
         assert!(Goal::AtMost(1.5).met(1.5) && !Goal::AtMost(1.5).met(1.6));
         assert!(Goal::AtLeast(0.9).met(0.9) && !Goal::AtLeast(0.9).met(0.8));
         assert!(Goal::Above(0.0).met(1.0) && !Goal::Above(0.0).met(0.0));
@@ -759,6 +838,6 @@ mod tests {
             assert!(e.to_string().contains(bad[0]), "{bad:?}: {e}");
         }
         let ok = Cli::try_parse_from(["bench", "--ticks", "1000", "--priority", "99", "--spin-us", "250"]).unwrap();
-        assert_eq!((ok.bench.ticks, ok.bench.priority, ok.bench.spin_us), (1000, 99, 250));
+        assert_eq!((ok.bench.ticks, ok.bench.priority, ok.bench.spin_us), (1000, Some(99), 250));
     }
 }

@@ -5,6 +5,7 @@ use anyhow::{anyhow, Context};
 use hil_logger::{Percentiles, ServiceReport, Summary};
 use serde::Serialize;
 
+use super::host::HostLimit;
 use super::{Pin, Wait};
 use crate::report::{esc, exceedance_chart, page};
 
@@ -35,7 +36,7 @@ pub struct Ratio {
 pub struct BenchResult {
     /// Settings.
     pub pin: Pin,
-    /// SCHED_FIFO priority asked for.
+    /// SCHED_FIFO priority asked for (the default resolved).
     pub priority: u32,
     /// Wait strategy.
     pub wait: Wait,
@@ -45,6 +46,8 @@ pub struct BenchResult {
     pub seconds: f64,
     /// Ticks of lockstep and compute.
     pub ticks: u64,
+    /// The host's limit at 2 kHz: the timer's miss share the stack is judged against.
+    pub host_limit: Option<HostLimit>,
     /// What the baselines' threads/processes were granted: (priority, cpu, mlockall).
     pub baseline_granted: (u32, Option<usize>, bool),
     /// The table.
@@ -123,17 +126,25 @@ pub struct Scale {
     pub plant_compute_us: Option<Percentiles>,
     /// Real time at this T, where measured.
     pub realtime: Option<EarlyWake>,
+    /// The host's limit at this T, where measured apart from the 2 kHz one.
+    pub host_limit: Option<HostLimit>,
 }
 
 impl Scale {
     /// The line of the runs at `period_us`; `realtime`: the early wake-up used and the run,
     /// `None` when real time was not measured at this T.
-    pub fn of(period_us: u32, lockstep: Option<&Summary>, realtime: Option<(u32, Option<&Summary>)>) -> Self {
+    pub fn of(
+        period_us: u32,
+        lockstep: Option<&Summary>,
+        realtime: Option<(u32, Option<&Summary>)>,
+        host_limit: Option<HostLimit>,
+    ) -> Self {
         Self {
             period_us,
             lockstep_us_per_tick: lockstep.and_then(|s| s.timing.ticks_per_s).map(|t| 1e6 / t),
             plant_compute_us: lockstep.and_then(|s| s.timing.plant_compute_us),
             realtime: realtime.map(|(w, r)| EarlyWake::of(w, period_us as u64 * 1000, r)),
+            host_limit,
         }
     }
 }
@@ -198,6 +209,12 @@ pub fn print_result(r: &BenchResult) {
         if let Some(e) = &l.realtime {
             print_wake_line(&format!("T {:>4} w {:>3}", l.period_us, e.wake_early_us), e);
         }
+    }
+    println!();
+    println!("the host's limit (the bare timer woken early; a wake-up later than the budget leaves no time for the round trip):");
+    let limits = r.host_limit.iter().chain(r.scale.iter().filter_map(|l| l.host_limit.as_ref()));
+    for h in limits {
+        println!("  {}", h.line());
     }
     println!();
     println!("{:<50}{:>12}{:>10}", "ratio / figure", "measured", "target");
@@ -315,7 +332,11 @@ pub fn write_files(out: &Path, r: &BenchResult, timer: &[f64], rtt: &[f64], rt_d
             body += &wake_row(format!("T {} µs, w {} µs", l.period_us, e.wake_early_us), e);
         }
     }
-    body += "</table><table><tr><th>ratio / figure</th><th>measured</th><th>target</th><th></th></tr>";
+    body += "</table><h2>The host's limit</h2><p>The bare timer woken early as the plant is: a wake-up later than the budget (τ_io − the IPC round trip p50) leaves no time for the command; the stack's deadline misses are judged against this share.</p><ul>";
+    for h in r.host_limit.iter().chain(r.scale.iter().filter_map(|l| l.host_limit.as_ref())) {
+        body += &format!("<li>{}</li>", esc(&h.line()));
+    }
+    body += "</ul><table><tr><th>ratio / figure</th><th>measured</th><th>target</th><th></th></tr>";
     for q in &r.ratios {
         body += &format!(
             "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",

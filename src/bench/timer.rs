@@ -3,16 +3,14 @@
 use hil_runtime::{apply_realtime, monotonic_ns, MonotonicClock, Pacer, RtRequest};
 use hil_scenario::Scenario;
 
-use super::PERIOD_NS;
-
-/// A bare loop on absolute deadlines of T: each wake-up's lateness in µs, and what the thread
-/// was granted.
+/// A bare loop on absolute deadlines of `period_ns`: each wake-up's lateness in µs, and what
+/// the thread was granted.
 /// `early_ns` > 0: woken that much early and spinning to t_k, as the clock owner does with
 /// `timing.wake_early_us` (the same [`Pacer`]).
-pub fn timer_baseline(n: u64, rt: RtRequest, early_ns: u64) -> (Vec<f64>, (u32, Option<usize>, bool)) {
+pub fn timer_baseline(n: u64, rt: RtRequest, early_ns: u64, period_ns: u64) -> (Vec<f64>, (u32, Option<usize>, bool)) {
     std::thread::spawn(move || {
         let g = apply_realtime("bench timer", rt);
-        let pacer = Pacer::new(monotonic_ns() + 20_000_000, PERIOD_NS).with_early_wake(early_ns);
+        let pacer = Pacer::new(monotonic_ns() + 20_000_000, period_ns).with_early_wake(early_ns);
         let mut late = Vec::with_capacity(n as usize);
         for k in 0..n {
             let (d, woke) = pacer.wait_for(&mut MonotonicClock, k);

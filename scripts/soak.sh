@@ -91,7 +91,7 @@ wakes = sum(h["wakes"] for h in hl)
 late = sum(h["late_wakes"] for h in hl)
 share = late / wakes
 for w, h in zip(("before", "after"), hl):
-    print(f"host limit {w}: budget {h['budget_us']:.1} µs (τ_io − IPC p50 {h['ipc_rtt_p50_us']:.1} µs), "
+    print(f"host limit {w}: budget {h['budget_us']:.1f} µs (τ_io − IPC p50 {h['ipc_rtt_p50_us']:.1f} µs), "
           f"timer late {h['late_wakes']}/{h['wakes']} ({100 * h['timer_miss_share']:.3f} %)")
 stack = t["deadline_misses"] / max(s["ticks"], 1)
 print(f"deadline misses {100 * stack:.3f} % against the timer's {100 * share:.3f} %: "

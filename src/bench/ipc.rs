@@ -190,8 +190,13 @@ fn peer_loop(a: &PeerArgs) -> anyhow::Result<()> {
             // the same bounded spin-then-block as the controller's
             Some(due) if spin > 0 => {
                 let open = due.saturating_sub(spin);
-                let now = monotonic_ns();
-                if now < open {
+                // a wake-up before the window without a sample (the notification of the one
+                // already answered) blocks again, as the controller's window does
+                loop {
+                    let now = monotonic_ns();
+                    if now >= open || sub.has_samples() {
+                        break;
+                    }
                     waker.wait(Duration::from_nanos(open - now));
                 }
                 while !sub.has_samples() && monotonic_ns() < open + 2 * spin {

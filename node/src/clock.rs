@@ -55,7 +55,7 @@ struct IpcOwner<'n> {
     /// Real time: the logger's `hil/monitor` snapshots are its sign of life (read, never
     /// waited for). (In lockstep a stalled logger slows the run down by design.)
     logger_life: Option<Inbox<hil_interfaces::monitor::Monitor>>,
-    /// Spinning lockstep: poll for command k for up to `timing.spin_us`, then block.
+    /// How long to poll for command k before blocking ([`command_spin_ns`]).
     spin_ns: Option<u64>,
     usage_start: (Option<u64>, Option<u64>),
 }
@@ -243,7 +243,6 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         m.warm();
     }
     let t = &settings.timing;
-    let lockstep = settings.mode == Mode::Lockstep;
     let mut ports = IpcOwner {
         node,
         commands,
@@ -255,7 +254,7 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         controller,
         followers,
         logger_life,
-        spin_ns: (lockstep && t.lockstep_wait == WaitStrategy::Spin).then_some(t.spin_us as u64 * 1000),
+        spin_ns: command_spin_ns(settings.mode, t),
         usage_start: (None, None),
     };
 
@@ -274,6 +273,17 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
     Ok(outcome.reason)
 }
 
+/// How long the plant polls for command k before it blocks on the listener: spinning lockstep
+/// up to `timing.spin_us`; in real time with a spinning controller up to τ_io, i.e. until the
+/// command is due — a spinning pair, where the plant's own wake-up (tens of µs on a VM) would
+/// otherwise eat τ_io (20 µs at 10 kHz); else not at all.
+pub fn command_spin_ns(mode: Mode, t: &crate::TimingParams) -> Option<u64> {
+    match mode {
+        Mode::Lockstep => (t.lockstep_wait == WaitStrategy::Spin).then_some(t.spin_us as u64 * 1000),
+        Mode::Realtime => (t.controller_wait == WaitStrategy::Spin).then_some(t.io_delay_us as u64 * 1000),
+    }
+}
+
 /// Command k: until `due`, or until a stop signal. Older commands are late answers to ticks
 /// already counted as missed: dropped. `spin_ns`: first poll the subscriber for that long
 /// (yielding the CPU every [`SPIN_POLLS_PER_YIELD`] polls), then block on the listener.
@@ -285,7 +295,7 @@ fn await_command(
     due: u64,
     spin_ns: Option<u64>,
 ) -> Result<Awaited, Error> {
-    let spin_until = spin_ns.map_or(0, |s| monotonic_ns() + s);
+    let spin_until = spin_ns.map_or(0, |s| (monotonic_ns() + s).min(due));
     let mut spinner = Spinner::default();
     loop {
         while let Some(c) = commands.next()? {
@@ -307,5 +317,22 @@ fn await_command(
             return Ok(Awaited::Missed);
         }
         waker.wait(Duration::from_nanos((due - now).min(100_000_000)));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_plant_polls_for_the_command_only_beside_a_spinning_peer() {
+        let mut t = crate::TimingParams::default();
+        assert_eq!(command_spin_ns(Mode::Realtime, &t), None);
+        assert_eq!(command_spin_ns(Mode::Lockstep, &t), None);
+        t.controller_wait = WaitStrategy::Spin;
+        assert_eq!(command_spin_ns(Mode::Realtime, &t), Some(t.io_delay_us as u64 * 1000));
+        assert_eq!(command_spin_ns(Mode::Lockstep, &t), None, "lockstep follows lockstep_wait");
+        t.lockstep_wait = WaitStrategy::Spin;
+        assert_eq!(command_spin_ns(Mode::Lockstep, &t), Some(t.spin_us as u64 * 1000));
     }
 }

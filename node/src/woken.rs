@@ -272,13 +272,30 @@ impl WokenLoop {
         let run = &self.run;
         match task.wait_plan(run) {
             WaitPlan::SpinWindow { open_ns, close_ns } if run.running.is_some() => {
-                let now = clock.now_ns();
-                let mut w =
-                    if now < open_ns { ports.wait(Duration::from_nanos(open_ns - now)) } else { Wakes::default() };
+                let mut w = Wakes::default();
+                // Block until the window opens. A wake-up before it that brings nothing
+                // (the notification of a sample the last window already took: the spin
+                // sees a sample before its notification is posted) blocks again: spinning
+                // from there would poll the whole period, at SCHED_FIFO a CPU held for
+                // good, and RT throttling then stops the loop for tens of ms.
+                loop {
+                    let now = clock.now_ns();
+                    if now >= open_ns || task.sample_waiting() {
+                        break;
+                    }
+                    let got = ports.wait(Duration::from_nanos(open_ns - now).min(poll));
+                    w.merge(got);
+                    if got.without(WakeReason::Tick).any() || ports.stopping() || clock.now_ns() - now >= poll_ns(poll)
+                    {
+                        // the run's news, or the loop's own time-outs to judge: not the sample
+                        return (w, false);
+                    }
+                }
                 while !task.sample_waiting() && clock.now_ns() < close_ns {
                     clock.spin_pause();
                 }
-                w.merge(ports.poll());
+                // the window closed without the sample (a late plant): block until it comes
+                w.merge(if task.sample_waiting() { ports.poll() } else { ports.wait(poll) });
                 (w, false)
             }
             // a wake-up read after the last answer (the run's end, say) is handled first
@@ -313,6 +330,11 @@ impl WokenLoop {
             _ => (ports.wait(poll), false),
         }
     }
+}
+
+/// `poll` in ns (the longest block of one turn).
+fn poll_ns(poll: Duration) -> u64 {
+    poll.as_nanos().min(u64::MAX as u128) as u64
 }
 
 /// A woken service's iceoryx2 ports: its listener, and its subscriptions to the run status
@@ -587,8 +609,55 @@ mod tests {
         task.plan = WaitPlan::SpinWindow { open_ns: t + MS, close_ns: t + MS + 200_000 };
         let polled = ports.polled;
         assert_eq!(woken.turn(&mut ports, &mut c, &mut task).unwrap(), None);
-        assert_eq!(clock.0.get(), t + MS + 200_000, "blocked to the opening, spun to the close");
-        assert_eq!(ports.polled, polled + 1, "then the listener is read once");
+        let poll = 50 * MS / 4;
+        assert_eq!(clock.0.get(), t + MS + 200_000 + poll, "blocked to the opening, spun to the close, then blocked");
+        assert_eq!(ports.polled, polled, "the listener is blocked on, not polled");
+        // a sample there at the close: the listener is read once, nothing blocked on
+        task.waiting = true;
+        let (t, polled) = (clock.0.get(), ports.polled);
+        task.plan = WaitPlan::SpinWindow { open_ns: t, close_ns: t + 200_000 };
+        woken.turn(&mut ports, &mut c, &mut task).unwrap();
+        assert_eq!((clock.0.get(), ports.polled), (t, polled + 1));
+    }
+
+    #[test]
+    fn a_stale_notification_before_the_window_blocks_again_instead_of_spinning_the_period() {
+        // the plant ticks every 0.5 ms, but each notification is of a sample already taken
+        let clock = Shared::default();
+        let mut ports = Script::ticking(&clock, 100 * MS);
+        let mut c = clock.clone();
+        let s = settings(Mode::Realtime);
+        let mut woken = WokenLoop::new(ServiceId::Controller, &s, "test", 0);
+        let mut task = Spinner { plan: WaitPlan::Block, waiting: false, ticks: 0 };
+        woken.turn(&mut ports, &mut c, &mut task).unwrap();
+        let t = clock.0.get();
+        // the window opens 1.2 ms on: two stale wake-ups come before it
+        task.plan = WaitPlan::SpinWindow { open_ns: t + 1_200_000, close_ns: t + 1_300_000 };
+        let spun = Rc::new(Cell::new(0u64));
+        let mut counting = Counting { clock: clock.clone(), spun: spun.clone() };
+        woken.turn(&mut ports, &mut counting, &mut task).unwrap();
+        // 100 µs of window at 100 ns a pause; spinning from the first stale wake-up would be 1.1 ms
+        assert!(spun.get() <= 1_001, "{} pauses", spun.get());
+        assert!(clock.0.get() >= t + 1_300_000, "the window was spun to its close");
+    }
+
+    /// The shared clock, counting the pauses of a spin.
+    struct Counting {
+        clock: Shared,
+        spun: Rc<Cell<u64>>,
+    }
+
+    impl Clock for Counting {
+        fn now_ns(&mut self) -> u64 {
+            self.clock.now_ns()
+        }
+        fn sleep_until_ns(&mut self, d: u64) {
+            self.clock.sleep_until_ns(d)
+        }
+        fn spin_pause(&mut self) {
+            self.spun.set(self.spun.get() + 1);
+            self.clock.spin_pause()
+        }
     }
 
     #[test]

@@ -198,7 +198,10 @@ pub fn launch_with(
     quiet: bool,
     external: Option<&'static str>,
 ) -> anyhow::Result<Outcome> {
-    let mut placed = place_loop_pair(s);
+    // the host's defaults ("auto") chosen once, recorded in scenario.toml as numbers
+    let (resolved, warnings) = hil_scenario::resolve_auto(s);
+    let auto_line = hil_scenario::describe_auto(s, &resolved);
+    let mut placed = place_loop_pair(&resolved);
     // the emulated device: asked for (`plant.io.emulate`, the default) at a loopback address
     let emulated = placed.plant.io.udp_mut().filter(|u| u.emulated());
     let emulate = emulated.is_some();
@@ -227,8 +230,15 @@ pub fn launch_with(
             s.ticks(),
             out.display()
         );
+        if let Some(line) = &auto_line {
+            eprintln!("hil: {line}");
+        }
         None
     };
+    // (quiet runs are a caller's batch: `hil compare`, `hil bench`; the caller says it once)
+    for w in warnings.iter().filter(|_| !quiet) {
+        eprintln!("hil: warning: {w}");
+    }
 
     let out_str = out.to_string_lossy().to_string();
     // one iceoryx2 root for every process of the run, chosen here once
@@ -328,13 +338,81 @@ pub fn launch_with(
             eprintln!("hil: {name} {}", describe_exit(name, *s));
         }
     }
-    // a child that died is named by the launcher; else what the logger saw, if anything
+    // a child that died is named by the launcher; else what the logger saw, if anything;
+    // else, for an overrun, the late stage from the record's stamps
     let named = ended.failure.is_some();
-    let failure = ended.failure.or_else(|| summary.as_ref().and_then(|s| s.failure.clone()));
+    let overrun = summary.as_ref().filter(|s| s.end_reason == hil_interfaces::EndReason::Overrun.key());
+    let failure = ended
+        .failure
+        .or_else(|| summary.as_ref().and_then(|s| s.failure.clone()))
+        .or_else(|| overrun.and_then(|_| overrun_failure(out, s.timing.io_delay_us)));
     // a failure the launcher named (a child stopped at the end, then ended cleanly) fails
     // the run even where every exit status was clean
     let ok = all_ok && summary.is_some() && !named;
     Ok(Outcome { ok, summary, failure, outsider_missing: ended.outsider_missing })
+}
+
+/// `failure` of an overrun (`end_reason` `overrun`): the streak of misses at the end of
+/// `ticks.csv`, and the late stage named from its last miss's stamps by the plant's rule
+/// ([`hil_node::overrun_cause`]), now with the controller's stamps that the record kept
+/// (the plant drops a late command unread).
+fn overrun_failure(out: &Path, tau_us: u32) -> Option<Failure> {
+    let text = std::fs::read_to_string(out.join("ticks.csv")).ok()?;
+    let header: Vec<&str> = text.lines().next()?.split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name);
+    let (miss, wake, woke, compute, tick) = (
+        col("deadline_miss")?,
+        col("wake_lateness_us")?,
+        col("stage_sensor_to_controller_us")?,
+        col("controller_compute_us")?,
+        col("tick")?,
+    );
+    // newest first; the header is the last line read backwards, and is no miss
+    let rows: Vec<Vec<&str>> = text.lines().rev().map(|l| l.split(',').collect()).collect();
+    let num = |r: &Vec<&str>, c: usize| r.get(c).and_then(|v| v.parse::<f64>().ok());
+    let streak: Vec<&Vec<&str>> = rows.iter().take_while(|r| r.get(miss) == Some(&"1")).collect();
+    let last = streak.first()?;
+    // the latest answer the controller gave within the streak, however late
+    let answer = streak.iter().find(|r| num(r, woke).is_some());
+    let us = |v: f64| (v.max(0.0) * 1000.0) as u64;
+    let plant_late_ns = num(last, wake).map_or(0, us);
+    let m = hil_node::MissStamps {
+        tau_ns: tau_us as u64 * 1000,
+        plant_wake_late_ns: plant_late_ns,
+        plant_publish_late_ns: plant_late_ns,
+        controller: answer.map(|r| hil_node::ControllerStamps {
+            tick: num(r, tick).unwrap_or(0.0) as u64,
+            woke_after_sensor_ns: num(r, woke).map_or(0, us),
+            compute_ns: num(r, compute).map_or(0, us),
+        }),
+    };
+    Some(describe_overrun(streak.len(), num(last, tick).unwrap_or(0.0) as u64, &m))
+}
+
+/// The text of an overrun's `failure`, e.g. "20 deadline misses in a row, every process
+/// alive: the controller late — woke 310 µs after sensor 1234, compute 2 µs".
+fn describe_overrun(misses: usize, last_tick: u64, m: &hil_node::MissStamps) -> Failure {
+    use hil_interfaces::FaultDetail;
+    let cause = hil_node::overrun_cause(m);
+    let us = |ns: u64| format!("{:.0} µs", ns as f64 / 1000.0);
+    let controller = match m.controller {
+        Some(c) => format!(
+            "the controller woke {} after sensor {} and computed {}",
+            us(c.woke_after_sensor_ns),
+            c.tick,
+            us(c.compute_ns)
+        ),
+        None => "no answer of the controller's came within the streak".to_string(),
+    };
+    let plant = format!("the plant woke {} after t_k (tick {last_tick})", us(m.plant_wake_late_ns));
+    let (process, stage) = match cause {
+        FaultDetail::ControllerLate => ("controller", format!("the controller late — {controller}; {plant}")),
+        FaultDetail::PlantLate => {
+            ("plant", format!("the plant late — {plant}, of τ_io = {}; {controller}", us(m.tau_ns)))
+        }
+        _ => ("host", format!("every stage late, the host stalled — {plant}; {controller}")),
+    };
+    Failure { process: process.into(), how: format!("{misses} deadline misses in a row, every process alive: {stage}") }
 }
 
 /// The launcher's look-out for an external service: a subscriber of `hil/ready` in the
@@ -440,5 +518,37 @@ fn record_failure(out: &Path, f: &Failure) {
         if let Err(e) = hil_logger::write_atomically(&path, (text + "\n").as_bytes()) {
             eprintln!("hil: cannot add the failure to {}: {e}", path.display());
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_overruns_failure_names_the_late_stage_with_its_numbers() {
+        let dir = std::env::temp_dir().join(format!("hil-overrun-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let header = "tick,deadline_miss,wake_lateness_us,stage_sensor_to_controller_us,controller_compute_us";
+        let rows = ["1232,0,0.1,5.0,0.1", "1233,1,0.1,,", "1234,1,0.2,310.4,2.0", "1235,1,0.1,,"];
+        std::fs::write(dir.join("ticks.csv"), format!("{header}\n{}\n", rows.join("\n"))).unwrap();
+        let f = overrun_failure(&dir, 100).unwrap();
+        assert_eq!(f.process, "controller");
+        assert!(
+            f.how.starts_with("3 deadline misses in a row, every process alive: the controller late")
+                && f.how.contains("woke 310 µs after sensor 1234")
+                && f.how.contains("computed 2 µs"),
+            "{}",
+            f.how
+        );
+        // the plant's own wake-up 80 µs late, the controller quick once it had the sample
+        let rows = ["1,1,80.0,3.0,1.0", "2,1,80.0,,"];
+        std::fs::write(dir.join("ticks.csv"), format!("{header}\n{}\n", rows.join("\n"))).unwrap();
+        let f = overrun_failure(&dir, 100).unwrap();
+        assert!(f.process == "plant" && f.how.contains("the plant late — the plant woke 80 µs"), "{}", f.how);
+        // nothing missed at the end: no overrun to describe
+        std::fs::write(dir.join("ticks.csv"), format!("{header}\n1,0,0.1,3.0,1.0\n")).unwrap();
+        assert_eq!(overrun_failure(&dir, 100), None);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

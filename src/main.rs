@@ -273,12 +273,16 @@ fn main() -> ExitCode {
         }
         Command::Fit(a) => exit::code(Some("fit"), fit::run(&a)),
         Command::CheckGains { scenario, delta, all, json } => check_gains(&scenario, delta, all, json),
-        Command::Scenario { scenario } => match scenario.load_or_report() {
+        // as written: "auto" stays "auto" (a run chooses it, and records the choice)
+        Command::Scenario { scenario } => match scenario.load() {
             Ok(s) => {
                 print!("{}", s.to_toml());
                 ExitCode::SUCCESS
             }
-            Err(code) => code,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitStatus::Invalid.into()
+            }
         },
         Command::Target(a) => exit::code(None, target::run(&a)),
         Command::Clean(a) => clean::run(&a),

@@ -445,8 +445,9 @@ pub const EVENT_MAX_NOTIFIERS: usize = 8;
 /// The version of this contract: the payloads, service names, QoS and event settings of this
 /// crate and `interfaces/README.md`. Raised whenever a peer built against the previous one
 /// could not take part in a run. Version 1 was the contract before it was versioned (its
-/// event services admitted 4 notifiers, and its services carry no [`CONTRACT_ATTRIBUTE`]).
-pub const CONTRACT_VERSION: u32 = 2;
+/// event services admitted 4 notifiers, and its services carry no [`CONTRACT_ATTRIBUTE`]);
+/// version 2 had no end reason `overrun` and no fault details 55–57.
+pub const CONTRACT_VERSION: u32 = 3;
 
 /// The iceoryx2 service attribute every service of a run is created with, its value
 /// [`CONTRACT_VERSION`] in decimal. Every process opens every service requiring it, so a peer
@@ -1199,14 +1200,14 @@ mod tests {
         assert!(!text.contains('\n'), "one line: {text}");
         assert!(
             text.contains("contract version 1 (no hil.contract_version attribute)")
-                && text.contains("this build speaks contract version 2")
-                && text.contains("hil.contract_version = \"2\""),
+                && text.contains("this build speaks contract version 3")
+                && text.contains("hil.contract_version = \"3\""),
             "both versions and the attribute named: {text}"
         );
         assert!(!text.contains("DoesNotSupportRequestedAmountOfNotifiers"), "{text}");
         // same settings, another version: refused too
-        let e = old(Some("3"), EVENT_MAX_NOTIFIERS, names::WAKE_PLANT);
-        assert!(Chain(&e).to_string().contains("created by a peer of contract version 3,"), "{e}");
+        let e = old(Some("4"), EVENT_MAX_NOTIFIERS, names::WAKE_PLANT);
+        assert!(Chain(&e).to_string().contains("created by a peer of contract version 4,"), "{e}");
         // this build's version: admitted
         let domain = test_domain("contract_ok");
         let a = Domain::open(&domain, "a", true).unwrap();

@@ -231,11 +231,20 @@ pub enum FaultDetail {
     DeviceWrite = 53,
     /// The I/O backend was read or written outside its active state (a harness error).
     IoNotActive = 54,
+    /// `timing.max_consecutive_misses` in a row with every process alive (real time), the
+    /// plant on time: the controller answered late (woke late, or computed long).
+    ControllerLate = 55,
+    /// As [`FaultDetail::ControllerLate`], but the plant itself published its samples so
+    /// late that the controller's answers, on time for it, missed the deadline.
+    PlantLate = 56,
+    /// As [`FaultDetail::ControllerLate`], with the plant late too: every stage late
+    /// together, the host stalled (a VM's steal, another program at higher priority).
+    HostStalled = 57,
 }
 
 impl FaultDetail {
     /// Every detail, for look-ups.
-    pub const ALL: [FaultDetail; 19] = [
+    pub const ALL: [FaultDetail; 22] = [
         FaultDetail::None,
         FaultDetail::SensorNonFinite,
         FaultDetail::Position,
@@ -255,6 +264,9 @@ impl FaultDetail {
         FaultDetail::NoReading,
         FaultDetail::DeviceWrite,
         FaultDetail::IoNotActive,
+        FaultDetail::ControllerLate,
+        FaultDetail::PlantLate,
+        FaultDetail::HostStalled,
     ];
 
     /// A sentence naming the fault (and the scenario key of a limit).
@@ -281,6 +293,15 @@ impl FaultDetail {
             FaultDetail::NoReading => "no reading from the device for timing.max_consecutive_misses ticks in a row",
             FaultDetail::DeviceWrite => "the I/O backend failed to write the valve command",
             FaultDetail::IoNotActive => "the I/O backend was read or written outside its active state",
+            FaultDetail::ControllerLate => {
+                "timing.max_consecutive_misses in a row with every process alive: the controller late"
+            }
+            FaultDetail::PlantLate => {
+                "timing.max_consecutive_misses in a row with every process alive: the plant's samples late"
+            }
+            FaultDetail::HostStalled => {
+                "timing.max_consecutive_misses in a row with every process alive: every stage late, the host stalled"
+            }
         }
     }
 
@@ -304,6 +325,8 @@ impl FaultDetail {
             }
             // the device is there and says it is broken: not a lost peer
             FaultDetail::DeviceFault | FaultDetail::DeviceWrite | FaultDetail::IoNotActive => EndReason::DeviceFault,
+            // everyone is there, just not in time: not a lost peer
+            FaultDetail::ControllerLate | FaultDetail::PlantLate | FaultDetail::HostStalled => EndReason::Overrun,
         }
     }
 
@@ -408,8 +431,9 @@ pub enum EndReason {
     Completed = 1,
     /// Interrupted by the user (SIGINT/SIGTERM).
     Interrupted = 2,
-    /// Too many consecutive deadline misses (real time) or the watchdog expired (lockstep),
-    /// or (real time) the logger silent for `logger.stall_ms`.
+    /// Too many consecutive deadline misses (real time) with a peer's process gone, stopped
+    /// or unknown, or the watchdog expired (lockstep), or (real time) the logger silent for
+    /// `logger.stall_ms`.
     DeadPeer = 3,
     /// A non-finite value in a reading, the plant state or the command.
     NonFinite = 4,
@@ -420,11 +444,14 @@ pub enum EndReason {
     /// The I/O device reported its own fault (`DEVICE_FAULT`), or the backend failed to
     /// write to it.
     DeviceFault = 7,
+    /// Real time: `timing.max_consecutive_misses` deadline misses in a row with every
+    /// process alive and running; the fault detail names the late stage.
+    Overrun = 8,
 }
 
 impl EndReason {
     /// Every reason, in wire order.
-    pub const ALL: [EndReason; 8] = [
+    pub const ALL: [EndReason; 9] = [
         EndReason::None,
         EndReason::Completed,
         EndReason::Interrupted,
@@ -433,6 +460,7 @@ impl EndReason {
         EndReason::Envelope,
         EndReason::InvalidInput,
         EndReason::DeviceFault,
+        EndReason::Overrun,
     ];
 
     /// The key written to `summary.json` (`end_reason`).
@@ -446,6 +474,7 @@ impl EndReason {
             EndReason::Envelope => "envelope",
             EndReason::InvalidInput => "invalid_input",
             EndReason::DeviceFault => "device_fault",
+            EndReason::Overrun => "overrun",
         }
     }
 
@@ -460,6 +489,7 @@ impl EndReason {
             EndReason::Envelope => "safety envelope breached",
             EndReason::InvalidInput => "invalid input from a peer",
             EndReason::DeviceFault => "the I/O device reported a fault, or a write to it failed",
+            EndReason::Overrun => "deadline misses in a row with every process alive",
         }
     }
 

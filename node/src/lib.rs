@@ -110,11 +110,12 @@ pub fn rt_request(id: ServiceId, r: &RealtimeParams, mode: Mode) -> RtRequest {
     // in lockstep the trajectory and logger run when the loop's processes block, never
     // in their place
     let background = mode == Mode::Lockstep && matches!(id, ServiceId::Trajectory | ServiceId::Logger);
+    let fifo = r.fifo_priority();
     let (priority, cpu, lock_memory) = match id {
-        ServiceId::Plant => (r.priority, r.cpu_plant, r.lock_memory),
-        ServiceId::Controller => (r.priority, r.cpu_controller, r.lock_memory),
-        ServiceId::Trajectory => (r.priority.saturating_sub(1), r.cpu_trajectory, r.lock_memory),
-        ServiceId::Logger => (r.priority.saturating_sub(1), r.cpu_logger, false),
+        ServiceId::Plant => (fifo, r.cpu_plant, r.lock_memory),
+        ServiceId::Controller => (fifo, r.cpu_controller, r.lock_memory),
+        ServiceId::Trajectory => (fifo.saturating_sub(1), r.cpu_trajectory, r.lock_memory),
+        ServiceId::Logger => (fifo.saturating_sub(1), r.cpu_logger, false),
     };
     RtRequest { priority, cpu: usize::try_from(cpu).ok(), lock_memory, background }
 }

@@ -17,8 +17,8 @@ use hil_interfaces::{
 use hil_runtime::{Clock, Pacer};
 
 use crate::{
-    lockstep_silence_is_death, Arrival, ClockTask, Error, FollowerSchedule, Followers, Liveness, LoggerWatch, Mode,
-    RunSettings,
+    lockstep_silence_is_death, overrun_cause, Arrival, ClockTask, Error, FollowerSchedule, Followers, Liveness,
+    LoggerWatch, MissStamps, Mode, RunSettings,
 };
 
 /// How the loop waits for command k.
@@ -230,6 +230,8 @@ pub struct OwnerLoop {
     logger_watch: LoggerWatch,
     done: u64,
     logger_lost: bool,
+    /// Real time: the stamps of the last miss counted towards the limit.
+    last_miss: MissStamps,
 }
 
 impl OwnerLoop {
@@ -263,6 +265,7 @@ impl OwnerLoop {
             logger_watch: LoggerWatch::new(settings.logger_stall_ms),
             done: 0,
             logger_lost: false,
+            last_miss: MissStamps::default(),
         }
     }
 
@@ -382,7 +385,16 @@ impl OwnerLoop {
                 match awaited {
                     Awaited::Command { command, received_ns } => (Arrival::Command(command), received_ns, compute),
                     Awaited::Missed => {
-                        (Arrival::Missed { plant_late: !self.lockstep && published >= due_ns }, 0, compute)
+                        let plant_late = !self.lockstep && published >= due_ns;
+                        if !plant_late {
+                            self.last_miss = MissStamps {
+                                tau_ns: self.tau_ns,
+                                plant_wake_late_ns: wake.saturating_sub(deadline),
+                                plant_publish_late_ns: published.saturating_sub(deadline),
+                                controller: None,
+                            };
+                        }
+                        (Arrival::Missed { plant_late }, 0, compute)
                     }
                     Awaited::FromTheFuture(tick) => {
                         ports.event(LoopEvent::FromTheFuture { tick: k, command_tick: tick });
@@ -396,8 +408,9 @@ impl OwnerLoop {
         ports.wake_followers(due);
         let arrival = self.overrides(arrival, ports, clock)?;
         let c1 = clock.now_ns();
-        let r = task.complete(&arrival);
+        let mut r = task.complete(&arrival);
         compute += clock.now_ns() - c1;
+        self.name_an_overrun(&arrival, &mut r, ports);
         let telemetry = Telemetry {
             tick: r.state.tick,
             service: ServiceId::Plant as u32,
@@ -423,6 +436,23 @@ impl OwnerLoop {
             return Ok(Step::End(end));
         }
         Ok(Step::Next)
+    }
+
+    /// Real time: the task ends the run as a dead peer on `timing.max_consecutive_misses`
+    /// in a row; with every peer's process alive and running that is not what happened.
+    /// The run then ends as [`EndReason::Overrun`], the fault detail naming the late stage
+    /// from the stamps of the last miss ([`overrun_cause`]). A gone, stopped or unknown peer
+    /// stays a dead peer.
+    fn name_an_overrun<P: OwnerPorts>(&self, arrival: &Arrival, r: &mut crate::TickResult, ports: &P) {
+        let dead_peer = r.end == Some(EndReason::DeadPeer) && r.state.fault_detail == FaultDetail::DeadPeer as u32;
+        if self.lockstep || !dead_peer || !matches!(arrival, Arrival::Missed { .. }) {
+            return;
+        }
+        if ports.peer_liveness() == Liveness::Alive {
+            let cause = overrun_cause(&self.last_miss);
+            r.state.fault_detail = cause as u32;
+            r.end = Some(cause.end_reason());
+        }
     }
 
     /// Lockstep: command k, waited for up to the watchdog at a time. When it has run out,
@@ -684,6 +714,36 @@ mod tests {
         assert_eq!(task.completed(), vec![Arrival::Missed { plant_late: true }; 3]);
         assert_eq!((out.reason, out.misses), (EndReason::Completed, 3));
         assert!(ports.states().iter().all(|st| st.status & plant_status::PLANT_LATE != 0));
+    }
+
+    #[test]
+    fn the_miss_limit_with_every_peer_alive_is_an_overrun_naming_the_late_stage_else_a_dead_peer() {
+        let late = |_: &SensorSample| Reply::Command { u_v: 1.0, after_ns: TAU_NS + 1 };
+        for (peers, wake_late_ns, reason, detail) in [
+            (Liveness::Alive, 0, EndReason::Overrun, FaultDetail::ControllerLate),
+            // the plant's own wake-up used more than half of τ_io, and no answer came either
+            (Liveness::Alive, TAU_NS / 2 + 1_000, EndReason::Overrun, FaultDetail::HostStalled),
+            (Liveness::Gone, 0, EndReason::DeadPeer, FaultDetail::DeadPeer),
+            (Liveness::Stopped, 0, EndReason::DeadPeer, FaultDetail::DeadPeer),
+            (Liveness::Unknown, 0, EndReason::DeadPeer, FaultDetail::DeadPeer),
+        ] {
+            let s = settings(Mode::Realtime, 5);
+            let mut task = Recorder { end_on_miss: true, ..Default::default() };
+            let mut clock = FakeClock::at(0).with_lateness(wake_late_ns);
+            let mut ports = MemoryPorts::new(late);
+            ports.peers = peers;
+            let out = run(&s, &mut ports, &mut clock, &mut task);
+            assert_eq!((out.reason, out.ticks), (reason, 1), "{peers:?}");
+            assert_eq!(ports.end_reason(), Some(reason), "{peers:?}");
+            assert_eq!(ports.states()[0].fault_detail, detail as u32, "{peers:?}");
+        }
+        // lockstep: the watchdog's verdict stays a dead peer
+        let s = settings(Mode::Lockstep, 5);
+        let mut task = Recorder { end_on_miss: true, ..Default::default() };
+        let mut ports = MemoryPorts::new(|_: &SensorSample| Reply::Silent);
+        ports.peers = Liveness::Gone;
+        let out = run(&s, &mut ports, &mut FakeClock::at(0), &mut task);
+        assert_eq!(out.reason, EndReason::DeadPeer);
     }
 
     #[test]

@@ -50,7 +50,9 @@ pub struct TimingParams {
     pub start_delay_ms: u32,
     /// Real time: how the controller waits for sensor sample k: `block` on its iceoryx2
     /// listener, or `spin` — block until `spin_us` before the sample is due, then poll for at
-    /// most 2·`spin_us`, then block again. Never an unbounded spin. (Lockstep: see
+    /// most 2·`spin_us`, then block again. Never an unbounded spin. `auto` (the default):
+    /// `spin` when T ≤ [`AUTO_SPIN_PERIOD_US`] (a blocking wake-up's latency is then a large
+    /// share of τ_io), else `block`; the launcher records the choice. (Lockstep: see
     /// `lockstep_wait`.)
     pub controller_wait: WaitStrategy,
     /// Half-width of the spin window of `controller_wait = "spin"` (real time); the longest
@@ -81,7 +83,33 @@ pub enum WaitStrategy {
     Block,
     /// Bounded spin around the expected arrival, then block.
     Spin,
+    /// `timing.controller_wait` only: chosen from T when the run starts ([`TimingParams::controller_wait`]).
+    Auto,
 }
+
+impl WaitStrategy {
+    /// Lower-case name as in the TOML.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            WaitStrategy::Block => "block",
+            WaitStrategy::Spin => "spin",
+            WaitStrategy::Auto => "auto",
+        }
+    }
+}
+
+/// `timing.controller_wait = "auto"` spins at this period and below: at T = 100 µs a
+/// blocking controller missed 16.7 % of its deadlines in `hil bench` (τ_io = 20 µs).
+pub const AUTO_SPIN_PERIOD_US: u32 = 200;
+
+/// `realtime.priority = "auto"` as the field holds it until the run resolves it (a plain
+/// number keeps every reader of the field simple; it never reaches the OS: see
+/// [`RealtimeParams::fifo_priority`]).
+pub const PRIORITY_AUTO: u32 = u32::MAX;
+
+/// The SCHED_FIFO priority `realtime.priority = "auto"` gives the loop pair where the host
+/// permits it (real time only).
+pub const AUTO_FIFO_PRIORITY: u32 = 80;
 
 impl Default for TimingParams {
     fn default() -> Self {
@@ -94,7 +122,7 @@ impl Default for TimingParams {
             plant_silence_ms: 50,
             startup_timeout_ms: 10000,
             start_delay_ms: 50,
-            controller_wait: WaitStrategy::Block,
+            controller_wait: WaitStrategy::Auto,
             spin_us: 50,
             wake_early_us: 150,
             lockstep_lead_ticks: 512,
@@ -123,7 +151,11 @@ impl TimingParams {
 #[serde(default, deny_unknown_fields)]
 pub struct RealtimeParams {
     /// SCHED_FIFO priority 1–99 for the plant and controller (the trajectory and logger
-    /// get one less); 0 leaves the default scheduler.
+    /// get one less); 0 leaves the default scheduler. `"auto"` (the default,
+    /// [`PRIORITY_AUTO`]): [`AUTO_FIFO_PRIORITY`] in real time where the host permits
+    /// SCHED_FIFO, else 0 with one warning; 0 in lockstep (it has no deadlines, and FIFO
+    /// there only starves the rest of the host). The launcher records the number it chose.
+    #[serde(with = "priority_serde")]
     pub priority: u32,
     /// `mlockall(MCL_CURRENT | MCL_FUTURE)` in every service.
     pub lock_memory: bool,
@@ -139,7 +171,56 @@ pub struct RealtimeParams {
 
 impl Default for RealtimeParams {
     fn default() -> Self {
-        Self { priority: 0, lock_memory: false, cpu_plant: -1, cpu_controller: -1, cpu_trajectory: -1, cpu_logger: -1 }
+        Self {
+            priority: PRIORITY_AUTO,
+            lock_memory: false,
+            cpu_plant: -1,
+            cpu_controller: -1,
+            cpu_trajectory: -1,
+            cpu_logger: -1,
+        }
+    }
+}
+
+impl RealtimeParams {
+    /// The SCHED_FIFO priority to ask the OS for: the number, or 0 while still `"auto"`
+    /// (resolved by the launcher, or by a service started by hand, before any process asks).
+    pub fn fifo_priority(&self) -> u32 {
+        if self.priority == PRIORITY_AUTO {
+            0
+        } else {
+            self.priority
+        }
+    }
+}
+
+/// `realtime.priority`: an integer, or the string `"auto"` ([`PRIORITY_AUTO`]).
+mod priority_serde {
+    use super::PRIORITY_AUTO;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &u32, s: S) -> Result<S::Ok, S::Error> {
+        if *v == PRIORITY_AUTO {
+            s.serialize_str("auto")
+        } else {
+            s.serialize_u32(*v)
+        }
+    }
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Raw {
+        Number(i64),
+        Word(String),
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u32, D::Error> {
+        let bad = || serde::de::Error::custom("expected an integer 0 ..= 99 (0 = no SCHED_FIFO) or \"auto\"");
+        match Raw::deserialize(d).map_err(|_| bad())? {
+            Raw::Number(n) => u32::try_from(n).ok().filter(|&n| n != PRIORITY_AUTO).ok_or_else(bad),
+            Raw::Word(w) if w == "auto" => Ok(PRIORITY_AUTO),
+            Raw::Word(_) => Err(bad()),
+        }
     }
 }
 

@@ -94,3 +94,82 @@ impl LoggerWatch {
         Arrival::PeerLost(FaultDetail::LoggerSilent)
     }
 }
+
+/// The stamps of the last miss of a streak that reached `timing.max_consecutive_misses`
+/// with every process alive, for [`overrun_cause`] (real time; ns after t_k unless said).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct MissStamps {
+    /// τ_io: the budget of the tick.
+    pub tau_ns: u64,
+    /// The plant's wake-up.
+    pub plant_wake_late_ns: u64,
+    /// Sensor k published.
+    pub plant_publish_late_ns: u64,
+    /// The controller's answer to that sensor sample, where it was seen at all (the
+    /// plant drops a late command unread; the record keeps it).
+    pub controller: Option<ControllerStamps>,
+}
+
+/// The controller's side of a missed tick, from its command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ControllerStamps {
+    /// Tick of the command.
+    pub tick: u64,
+    /// It woke this long after sensor k was published (`sensor_received_mono_ns` −
+    /// the sample's `published_mono_ns`).
+    pub woke_after_sensor_ns: u64,
+    /// Its control law took this long (`compute_ns`).
+    pub compute_ns: u64,
+}
+
+/// Why a streak of misses with every process alive happened (pure): a stage that used half
+/// of τ_io or more is late. The plant late (it published the sample after half the budget)
+/// with the controller on time once it had it: [`FaultDetail::PlantLate`]; the plant late
+/// and the controller late too, or not heard from at all: every stage late together,
+/// [`FaultDetail::HostStalled`]; the plant on time: [`FaultDetail::ControllerLate`].
+pub fn overrun_cause(m: &MissStamps) -> FaultDetail {
+    let late = |ns: u64| ns.saturating_mul(2) >= m.tau_ns;
+    let controller_late = m.controller.map(|c| late(c.woke_after_sensor_ns.saturating_add(c.compute_ns)));
+    match (late(m.plant_publish_late_ns), controller_late) {
+        (false, _) => FaultDetail::ControllerLate,
+        (true, Some(false)) => FaultDetail::PlantLate,
+        (true, _) => FaultDetail::HostStalled,
+    }
+}
+
+#[cfg(test)]
+mod overrun_tests {
+    use super::*;
+
+    const US: u64 = 1000;
+
+    fn stamps(publish_us: u64, controller: Option<(u64, u64)>) -> MissStamps {
+        MissStamps {
+            tau_ns: 100 * US,
+            plant_wake_late_ns: publish_us.saturating_sub(2) * US,
+            plant_publish_late_ns: publish_us * US,
+            controller: controller.map(|(woke, compute)| ControllerStamps {
+                tick: 7,
+                woke_after_sensor_ns: woke * US,
+                compute_ns: compute * US,
+            }),
+        }
+    }
+
+    #[test]
+    fn the_late_stage_is_named_from_the_stamps() {
+        // the plant on time: the controller, whatever it says of itself or if never heard
+        assert_eq!(overrun_cause(&stamps(2, Some((310, 2)))), FaultDetail::ControllerLate);
+        assert_eq!(overrun_cause(&stamps(2, Some((5, 120)))), FaultDetail::ControllerLate, "computed long");
+        assert_eq!(overrun_cause(&stamps(49, None)), FaultDetail::ControllerLate);
+        // the plant used half the budget, the controller was quick once it had the sample
+        assert_eq!(overrun_cause(&stamps(50, Some((5, 2)))), FaultDetail::PlantLate);
+        assert_eq!(overrun_cause(&stamps(95, Some((40, 2)))), FaultDetail::PlantLate);
+        // both late, or the controller not heard from: the host
+        assert_eq!(overrun_cause(&stamps(60, Some((48, 2)))), FaultDetail::HostStalled);
+        assert_eq!(overrun_cause(&stamps(400, None)), FaultDetail::HostStalled);
+        for d in [FaultDetail::ControllerLate, FaultDetail::PlantLate, FaultDetail::HostStalled] {
+            assert_eq!(d.end_reason(), hil_interfaces::EndReason::Overrun);
+        }
+    }
+}

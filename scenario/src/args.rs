@@ -35,10 +35,17 @@ impl ScenarioArgs {
 
     /// As [`ScenarioArgs::load`] for a command line: a refused scenario is printed as
     /// `error: …` and becomes exit code 2.
+    /// Its `"auto"` values are resolved here ([`crate::resolve_auto`]: a service started by
+    /// hand chooses as the launcher would; a launched one reads the launcher's numbers).
     pub fn load_or_report(&self) -> Result<Scenario, ExitCode> {
-        self.load().map_err(|e| {
+        let s = self.load().map_err(|e| {
             eprintln!("error: {e}");
-            hil_node::ExitStatus::Invalid.into()
-        })
+            hil_node::ExitStatus::Invalid
+        })?;
+        let (s, warnings) = crate::resolve_auto(&s);
+        for w in warnings {
+            eprintln!("warning: {w}");
+        }
+        Ok(s)
     }
 }

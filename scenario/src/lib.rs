@@ -15,15 +15,20 @@ use serde::{Deserialize, Serialize};
 mod args;
 pub mod controller;
 pub mod device;
+mod host;
 pub mod plant;
 pub mod safety;
 pub mod trajectory;
 
 pub use args::ScenarioArgs;
 use controller::ControllerParams;
+pub use host::{describe_auto, fifo_permitted, resolve_auto, resolve_with};
 // The timing contract's and the OS settings' blocks belong to the loop that obeys them
 // (`hil-node`); the scenario file carries them as `[run].mode`, `[timing]`, `[realtime]`.
-pub use hil_node::{Mode, RealtimeParams, RunSettings, TimingParams, WaitStrategy};
+pub use hil_node::{
+    Mode, RealtimeParams, RunSettings, TimingParams, WaitStrategy, AUTO_FIFO_PRIORITY, AUTO_SPIN_PERIOD_US,
+    PRIORITY_AUTO,
+};
 use plant::{PlantParams, SensorParams, UncertaintyParams};
 pub use safety::SafetyParams;
 use trajectory::TrajectoryParams;
@@ -315,6 +320,54 @@ impl Scenario {
         }
     }
 
+    /// A spinning waiter at SCHED_FIFO pinned to a CPU with a peer it can starve: the
+    /// `[timing]` key and the refusal, naming the working alternatives. Real time: the
+    /// controller's window never yields, so it holds off any peer pinned beside it — the
+    /// plant whose sample it waits for (equal priority: not preempted) for up to
+    /// 2·`spin_us` a tick, the trajectory and logger (one below) likewise. Lockstep: the
+    /// plant and controller yield to each other every few polls (equal priority, so a
+    /// yield hands over the CPU), but a trajectory or logger beside them, one below, runs
+    /// only once its full buffers block the loop. RT throttling (`sched_rt_runtime_us`)
+    /// only cuts such a spinner off for tens of ms, which ends a real-time run. Unpinned
+    /// spinners are fine: the launcher leaves them to the scheduler, which moves a woken
+    /// peer to another CPU. Only concrete values are judged (`"auto"` resolves around this).
+    pub fn spin_starves_a_peer(&self) -> Option<(&'static str, String)> {
+        let r = &self.realtime;
+        if r.priority == PRIORITY_AUTO || r.priority == 0 {
+            return None;
+        }
+        let pins = [
+            ("plant", r.cpu_plant),
+            ("controller", r.cpu_controller),
+            ("trajectory", r.cpu_trajectory),
+            ("logger", r.cpu_logger),
+        ];
+        // the peers a spinner of this mode can starve: every other one in real time, the
+        // followers (one priority below, never yielded to) in lockstep
+        let (key, spinners, starved): (&str, &[(&str, i32)], &[&str]) = match self.run.mode {
+            Mode::Realtime if self.timing.controller_wait == WaitStrategy::Spin => {
+                ("controller_wait", &[("controller", r.cpu_controller)], &["plant", "trajectory", "logger"])
+            }
+            Mode::Lockstep if self.timing.lockstep_wait == WaitStrategy::Spin => (
+                "lockstep_wait",
+                &[("plant", r.cpu_plant), ("controller", r.cpu_controller)],
+                &["trajectory", "logger"],
+            ),
+            _ => return None,
+        };
+        let beside = |cpu: i32| {
+            (cpu >= 0).then(|| pins.iter().find(|(n, c)| starved.contains(n) && *c == cpu).map(|(n, _)| *n)).flatten()
+        };
+        let (who, cpu, peer) = spinners.iter().find_map(|&(who, cpu)| beside(cpu).map(|p| (who, cpu, p)))?;
+        Some((
+            key,
+            format!(
+                "\"spin\" with realtime.priority = {} is refused while the {who} (realtime.cpu_{who} = {cpu}) shares                  its CPU with the {peer} (realtime.cpu_{peer} = {cpu}): a SCHED_FIFO spin there holds that CPU from a                  peer of equal or lower priority. Use timing.{key} = \"block\", realtime.priority = 0, or leave the                  {who} unpinned (realtime.cpu_{who} = -1) or on a CPU of its own",
+                r.priority
+            ),
+        ))
+    }
+
     /// Every range and consistency check.
     pub fn validate(&self) -> Result<(), Vec<RangeError>> {
         let mut all = Vec::new();
@@ -364,11 +417,22 @@ impl Scenario {
         int(&mut e, "wake_early_us", t.wake_early_us, 0, t.period_us / 2, "µs (at most half of timing.period_us)");
         let max_lead = hil_interfaces::MAX_LOCKSTEP_LEAD as u32;
         int(&mut e, "lockstep_lead_ticks", t.lockstep_lead_ticks, 1, max_lead, "ticks");
+        if t.lockstep_wait == WaitStrategy::Auto {
+            e.push(RangeError {
+                key: "lockstep_wait".into(),
+                message: "\"auto\" is not a choice here: allowed \"block\" or \"spin\"".into(),
+            });
+        }
+        if let Some((key, message)) = self.spin_starves_a_peer() {
+            e.push(RangeError { key: key.into(), message });
+        }
         section("timing", e);
 
         let r = &self.realtime;
         let mut e = Vec::new();
-        int(&mut e, "priority", r.priority, 0, 99, "(0 = no SCHED_FIFO)");
+        if r.priority != PRIORITY_AUTO {
+            int(&mut e, "priority", r.priority, 0, 99, "(0 = no SCHED_FIFO), or \"auto\"");
+        }
         let ncpu = std::thread::available_parallelism().map(|n| n.get() as i32).unwrap_or(1);
         for (k, v) in [
             ("cpu_plant", r.cpu_plant),

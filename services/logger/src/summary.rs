@@ -168,7 +168,7 @@ pub struct Summary {
     /// Ticks the scenario asked for.
     pub ticks_planned: u64,
     /// Why the run ended: an `EndReason` key (`completed`, `interrupted`, `dead_peer`,
-    /// `non_finite`, `envelope`, `invalid_input`, `device_fault`), or `unknown`.
+    /// `non_finite`, `envelope`, `invalid_input`, `device_fault`, `overrun`), or `unknown`.
     pub end_reason: String,
     /// Valve voltage the plant announced it holds after the run (0 V: the safe state);
     /// absent when the plant never announced its end.
@@ -182,7 +182,8 @@ pub struct Summary {
     /// What each service was granted and what its tick loop cost.
     pub services: Vec<ServiceReport>,
     /// The process that failed and how, when the run did not end as planned: the logger's
-    /// own observation (a silent plant), replaced by the launcher's when it saw a child die.
+    /// own observation (a silent plant), replaced by the launcher's when it saw a child die;
+    /// for an `overrun`, the late stage (`controller`, `plant` or `host`) with its stamps.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub failure: Option<Failure>,
 }

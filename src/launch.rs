@@ -353,9 +353,9 @@ pub fn launch_with(
 }
 
 /// `failure` of an overrun (`end_reason` `overrun`): the streak of misses at the end of
-/// `ticks.csv`, and the late stage named from its last miss's stamps by the plant's rule
-/// ([`hil_node::overrun_cause`]), now with the controller's stamps that the record kept
-/// (the plant drops a late command unread).
+/// `ticks.csv`, and the late stage named by the plant's rule ([`hil_node::overrun_cause`])
+/// from the plant's stamps of the last miss and the controller's median answer in the
+/// streak, which the record kept (the plant drops a late command unread).
 fn overrun_failure(out: &Path, tau_us: u32) -> Option<Failure> {
     let text = std::fs::read_to_string(out.join("ticks.csv")).ok()?;
     let header: Vec<&str> = text.lines().next()?.split(',').collect();
@@ -372,8 +372,11 @@ fn overrun_failure(out: &Path, tau_us: u32) -> Option<Failure> {
     let num = |r: &Vec<&str>, c: usize| r.get(c).and_then(|v| v.parse::<f64>().ok());
     let streak: Vec<&Vec<&str>> = rows.iter().take_while(|r| r.get(miss) == Some(&"1")).collect();
     let last = streak.first()?;
-    // the latest answer the controller gave within the streak, however late
-    let answer = streak.iter().find(|r| num(r, woke).is_some());
+    // the controller's typical answer within the streak, however late: the median wake-up
+    // (the last tick's answer is often the run's end, not the streak's rule)
+    let mut answers: Vec<&&Vec<&str>> = streak.iter().filter(|r| num(r, woke).is_some()).collect();
+    answers.sort_by(|a, b| num(a, woke).partial_cmp(&num(b, woke)).unwrap_or(std::cmp::Ordering::Equal));
+    let answer = answers.get(answers.len() / 2);
     let us = |v: f64| (v.max(0.0) * 1000.0) as u64;
     let plant_late_ns = num(last, wake).map_or(0, us);
     let m = hil_node::MissStamps {
@@ -530,12 +533,19 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("hil-overrun-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let header = "tick,deadline_miss,wake_lateness_us,stage_sensor_to_controller_us,controller_compute_us";
-        let rows = ["1232,0,0.1,5.0,0.1", "1233,1,0.1,,", "1234,1,0.2,310.4,2.0", "1235,1,0.1,,"];
+        let rows = [
+            "1231,0,0.1,5.0,0.1",
+            "1232,1,0.1,290.0,1.0",
+            "1233,1,0.1,,",
+            "1234,1,0.2,310.4,2.0",
+            "1235,1,0.1,909.0,5.0",
+            "1236,1,0.1,,",
+        ];
         std::fs::write(dir.join("ticks.csv"), format!("{header}\n{}\n", rows.join("\n"))).unwrap();
         let f = overrun_failure(&dir, 100).unwrap();
         assert_eq!(f.process, "controller");
         assert!(
-            f.how.starts_with("3 deadline misses in a row, every process alive: the controller late")
+            f.how.starts_with("5 deadline misses in a row, every process alive: the controller late")
                 && f.how.contains("woke 310 µs after sensor 1234")
                 && f.how.contains("computed 2 µs"),
             "{}",

@@ -287,9 +287,14 @@ fn host_limit_2khz(b: &Bench, timer: &TimerStage, ipc: &IpcStage) -> Option<host
     host::HostLimit::of(t.period_us, t.io_delay_us, b.w_default, &timer.lateness_early, p50)
 }
 
-/// The scenario `s` as the launcher runs it: its automatic settings resolved for this host.
+/// The scenario `s` as the launcher runs it: its automatic settings resolved for this host
+/// (`hil_scenario::resolve_auto`), the warnings printed.
 pub fn resolved(s: &Scenario) -> Scenario {
-    s.clone()
+    let (r, warnings) = hil_scenario::resolve_auto(s);
+    for w in warnings {
+        eprintln!("hil: warning: {w}");
+    }
+    r
 }
 
 /// Stage 2: the IPC ping-pong.
@@ -471,7 +476,9 @@ fn scale_stage(b: &Bench, rt: &RealtimeStage, ls: &LockstepStage) -> anyhow::Res
             let mut s = s.clone();
             s.timing.period_us = period_us;
             s.timing.io_delay_us = period_us / 5;
-            s.timing.spin_us = s.timing.spin_us.min(period_us / 2);
+            // a window of ±T/4 at most: wider, a spinning controller holds its CPU for the
+            // whole period at 10 kHz (`timing.spin_us` ≤ T/2 is all the scenario checks)
+            s.timing.spin_us = s.timing.spin_us.min(period_us / 4);
             s.timing.wake_early_us = s.timing.wake_early_us.min(period_us / 2);
             s.run.duration_s = s.run.duration_s * period_us as f64 * 1000.0 / PERIOD_NS as f64;
             s

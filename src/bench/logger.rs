@@ -1,15 +1,15 @@
 //! The logger's cost per tick: the samples of simulated ticks (plant, controller and
 //! trajectory telemetry included, as a run delivers them) pushed through the logger
-//! process's writers — join, statistics and `ticks.csv` in this thread, `run.mcap` in its
-//! own ([`McapThread`]) — timed in CPU (both threads) and in wall time. In lockstep the
-//! logger has to keep up with the loop on the same cores, so this is what the recording
-//! costs the loop's tick rate; it is measured with `run.mcap` off and in each encoding.
+//! process's writer — join, statistics, `ticks.csv` and `run.mcap`, one thread as in the
+//! logger — timed in CPU (the whole process) and in wall time. In lockstep the logger has to
+//! keep up with the loop on the same cores, so this is what the recording costs the loop's
+//! tick rate; it is measured with `run.mcap` off and in each encoding.
 use std::path::Path;
 
 use anyhow::Context;
 use hil_interfaces::{RunStatus, ServiceId, Telemetry};
 use hil_logger::{McapEncoding, Sample};
-use hil_logger_node::{McapItem, McapThread, TickWriter};
+use hil_logger_node::TickWriter;
 use hil_runtime::monotonic_ns;
 use hil_scenario::{Mode, Scenario};
 
@@ -91,36 +91,22 @@ pub fn writer_cost(ticks: u64, dir: &Path, mcap: Option<McapEncoding>) -> anyhow
         ticks,
         ..Default::default()
     };
-    let thread = McapThread::start(dir, &s).context("run.mcap")?;
-    let to_mcap = thread.as_ref().map(McapThread::sender);
-    let mut w = TickWriter::create(dir, &s, to_mcap.clone()).context("logger writer")?;
+    let mut w = TickWriter::create(dir, &s).context("logger writer")?;
     let (start, cpu) = (monotonic_ns(), process_cpu_ns());
-    // what the receiver does: every sample to both writers
-    let push = |w: &mut TickWriter, x: Sample| -> anyhow::Result<()> {
-        if let Some(m) = &to_mcap {
-            if let Some(item) = McapItem::of_sample(x) {
-                m.send(item).map_err(|_| anyhow::anyhow!("run.mcap thread gone"))?;
-            }
-        }
-        w.push(x)?;
-        Ok(())
-    };
-    push(&mut w, Sample::Status(status(1)))?;
+    w.push(Sample::Status(status(1)), monotonic_ns())?;
     for (k, tick) in samples.into_iter().enumerate() {
+        // the receiver stamps what it drains with the time of its wake-up, one per tick
+        let received = monotonic_ns();
         for x in tick {
-            push(&mut w, x)?;
+            w.push(x, received)?;
         }
         // the writer flushes every `logger.flush_ms` (100 ms ≈ 10 000 ticks at this rate)
         if k % 10_000 == 9_999 {
             w.flush()?;
         }
     }
-    push(&mut w, Sample::Status(status(2)))?;
-    drop(to_mcap);
+    w.push(Sample::Status(status(2)), monotonic_ns())?;
     w.finish()?;
-    if let Some(t) = thread {
-        t.finish().map_err(|e| anyhow::anyhow!("{}", hil_interfaces::Chain(&e)))?;
-    }
     let per_tick = |ns: u64| ns as f64 * 1e-3 / ticks as f64;
     Ok(WriterCost { cpu_us: per_tick(process_cpu_ns() - cpu), wall_us: per_tick(monotonic_ns() - start) })
 }

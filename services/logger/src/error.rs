@@ -21,7 +21,7 @@ pub enum RecordError {
     Flush(#[from] std::io::Error),
     /// The MCAP recording could not be written.
     #[error("run.mcap")]
-    Mcap(#[from] mcap::McapError),
+    Mcap(#[source] std::io::Error),
 }
 
 impl RecordError {
@@ -29,10 +29,10 @@ impl RecordError {
     /// `EDQUOT`): the record is cut short by the disk, not by the logger.
     pub fn is_disk_full(&self) -> bool {
         match self {
-            RecordError::Create { source, .. } | RecordError::Flush(source) => disk_full(source),
+            RecordError::Create { source, .. } | RecordError::Flush(source) | RecordError::Mcap(source) => {
+                disk_full(source)
+            }
             RecordError::Csv(e) => matches!(e.kind(), csv::ErrorKind::Io(io) if disk_full(io)),
-            RecordError::Mcap(mcap::McapError::Io(io)) => disk_full(io),
-            RecordError::Mcap(_) => false,
         }
     }
 }

@@ -19,8 +19,6 @@ use std::path::Path;
 use hil_interfaces::{
     Command, EndReason, PlantState, RunPhase, RunStatus, SensorSample, ServiceId, Setpoint, Telemetry,
 };
-use mcap::records::MessageHeader;
-use mcap::write::NoSeek;
 
 use crate::error::RecordError;
 use crate::join::Sample;
@@ -42,135 +40,147 @@ pub const CHANNELS: [&str; 7] = [
 
 pub use hil_scenario::McapEncoding;
 
-/// The value of a message field.
-#[derive(Debug, Clone, Copy)]
-enum Val {
-    U(u64),
-    F(f64),
-    B(bool),
-    S(&'static str),
+/// The type of a message field.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Ty {
+    U,
+    F,
+    B,
+    S,
 }
 
-type Field = (&'static str, Val, &'static str);
+/// Where a payload's field list goes: a schema, a CDR or a JSON message. One list per
+/// payload ([`Payload::fields`]) makes all three, so they always carry the same fields; the
+/// encoders are generic, so a message compiles to plain stores, no list built per message.
+trait Fields {
+    fn u(&mut self, name: &'static str, v: u64, desc: &'static str);
+    fn f(&mut self, name: &'static str, v: f64, desc: &'static str);
+    fn b(&mut self, name: &'static str, v: bool, desc: &'static str);
+    fn s(&mut self, name: &'static str, v: &'static str, desc: &'static str);
+}
+
+/// A payload of `run.mcap`: its fields in message order.
+trait Payload {
+    fn fields(&self, o: &mut impl Fields);
+}
 
 // Booleans and strings come last in every payload: CDR aligns each number to its size, so
 // a byte in between would cost seven bytes of padding.
 
-fn sensor(x: &SensorSample) -> [Field; 9] {
-    use Val::*;
-    [
-        ("tick", U(x.tick), "tick index k"),
-        ("sample_time_ns", U(x.sample_time_ns), "time of validity k·T [ns of run time]"),
-        ("position_m", F(x.position_m), "measured piston position x_p [m]"),
-        ("p1_pa", F(x.p1_pa), "measured pressure of chamber 1 [Pa]"),
-        ("p2_pa", F(x.p2_pa), "measured pressure of chamber 2 [Pa]"),
-        ("velocity_m_per_s", F(x.velocity_m_per_s), "measured velocity [m/s], valid only with velocity_valid"),
-        ("status", U(x.status as u64), "status bits (interfaces/README.md)"),
-        ("published_mono_ns", U(x.published_mono_ns), "CLOCK_MONOTONIC publish time [ns]"),
-        (
+impl Payload for SensorSample {
+    fn fields(&self, o: &mut impl Fields) {
+        let x = self;
+        o.u("tick", x.tick, "tick index k");
+        o.u("sample_time_ns", x.sample_time_ns, "time of validity k·T [ns of run time]");
+        o.f("position_m", x.position_m, "measured piston position x_p [m]");
+        o.f("p1_pa", x.p1_pa, "measured pressure of chamber 1 [Pa]");
+        o.f("p2_pa", x.p2_pa, "measured pressure of chamber 2 [Pa]");
+        o.f("velocity_m_per_s", x.velocity_m_per_s, "measured velocity [m/s], valid only with velocity_valid");
+        o.u("status", x.status as u64, "status bits (interfaces/README.md)");
+        o.u("published_mono_ns", x.published_mono_ns, "CLOCK_MONOTONIC publish time [ns]");
+        o.b(
             "velocity_valid",
-            B(x.status & hil_interfaces::sensor_status::VELOCITY_VALID != 0),
+            x.status & hil_interfaces::sensor_status::VELOCITY_VALID != 0,
             "status bit 0: the velocity is measured",
-        ),
-    ]
+        );
+    }
 }
 
-fn setpoint(x: &Setpoint) -> [Field; 9] {
-    use Val::*;
-    [
-        ("tick", U(x.tick), "tick index k"),
-        ("sample_time_ns", U(x.sample_time_ns), "time of validity k·T [ns of run time]"),
-        ("position_m", F(x.position_m), "desired position x_d [m]"),
-        ("velocity_m_per_s", F(x.velocity_m_per_s), "desired velocity [m/s]"),
-        ("acceleration_m_per_s2", F(x.acceleration_m_per_s2), "desired acceleration [m/s²]"),
-        ("jerk_m_per_s3", F(x.jerk_m_per_s3), "desired jerk [m/s³]"),
-        ("status", U(x.status as u64), "status bits"),
-        ("published_mono_ns", U(x.published_mono_ns), "CLOCK_MONOTONIC publish time [ns]"),
-        ("finished", B(x.status & hil_interfaces::setpoint_status::FINISHED != 0), "last setpoint of the profile"),
-    ]
+impl Payload for Setpoint {
+    fn fields(&self, o: &mut impl Fields) {
+        let x = self;
+        o.u("tick", x.tick, "tick index k");
+        o.u("sample_time_ns", x.sample_time_ns, "time of validity k·T [ns of run time]");
+        o.f("position_m", x.position_m, "desired position x_d [m]");
+        o.f("velocity_m_per_s", x.velocity_m_per_s, "desired velocity [m/s]");
+        o.f("acceleration_m_per_s2", x.acceleration_m_per_s2, "desired acceleration [m/s²]");
+        o.f("jerk_m_per_s3", x.jerk_m_per_s3, "desired jerk [m/s³]");
+        o.u("status", x.status as u64, "status bits");
+        o.u("published_mono_ns", x.published_mono_ns, "CLOCK_MONOTONIC publish time [ns]");
+        o.b("finished", x.status & hil_interfaces::setpoint_status::FINISHED != 0, "last setpoint of the profile");
+    }
 }
 
-fn command(x: &Command) -> [Field; 8] {
-    use Val::*;
-    [
-        ("tick", U(x.tick), "tick k of the sensor sample answered"),
-        ("valve_voltage_v", F(x.valve_voltage_v), "servo-valve voltage u [V]"),
-        ("status", U(x.status as u64), "status bits"),
-        ("compute_us", F(x.compute_ns as f64 / 1000.0), "control law time [µs]"),
-        ("compute_ns", U(x.compute_ns), "control law time [ns]"),
-        ("sensor_received_mono_ns", U(x.sensor_received_mono_ns), "when the controller woke for sensor k [ns]"),
-        ("published_mono_ns", U(x.published_mono_ns), "CLOCK_MONOTONIC publish time [ns]"),
-        ("saturated", B(x.status & hil_interfaces::command_status::SATURATED != 0), "u was clipped to the valve range"),
-    ]
+impl Payload for Command {
+    fn fields(&self, o: &mut impl Fields) {
+        let x = self;
+        o.u("tick", x.tick, "tick k of the sensor sample answered");
+        o.f("valve_voltage_v", x.valve_voltage_v, "servo-valve voltage u [V]");
+        o.u("status", x.status as u64, "status bits");
+        o.f("compute_us", x.compute_ns as f64 / 1000.0, "control law time [µs]");
+        o.u("compute_ns", x.compute_ns, "control law time [ns]");
+        o.u("sensor_received_mono_ns", x.sensor_received_mono_ns, "when the controller woke for sensor k [ns]");
+        o.u("published_mono_ns", x.published_mono_ns, "CLOCK_MONOTONIC publish time [ns]");
+        o.b("saturated", x.status & hil_interfaces::command_status::SATURATED != 0, "u was clipped to the valve range");
+    }
 }
 
-fn plant_state(x: &PlantState) -> [Field; 9] {
-    use Val::*;
-    [
-        ("tick", U(x.tick), "tick index k"),
-        ("sample_time_ns", U(x.sample_time_ns), "k·T [ns of run time]"),
-        ("position_m", F(x.position_m), "true piston position [m]"),
-        ("velocity_m_per_s", F(x.velocity_m_per_s), "true piston velocity [m/s]"),
-        ("p1_pa", F(x.p1_pa), "true P1 [Pa]"),
-        ("p2_pa", F(x.p2_pa), "true P2 [Pa]"),
-        ("applied_voltage_v", F(x.applied_voltage_v), "voltage acting over [t_k + τ_io, t_k+1) [V]"),
-        ("status", U(x.status as u64), "status bits"),
-        (
+impl Payload for PlantState {
+    fn fields(&self, o: &mut impl Fields) {
+        let x = self;
+        o.u("tick", x.tick, "tick index k");
+        o.u("sample_time_ns", x.sample_time_ns, "k·T [ns of run time]");
+        o.f("position_m", x.position_m, "true piston position [m]");
+        o.f("velocity_m_per_s", x.velocity_m_per_s, "true piston velocity [m/s]");
+        o.f("p1_pa", x.p1_pa, "true P1 [Pa]");
+        o.f("p2_pa", x.p2_pa, "true P2 [Pa]");
+        o.f("applied_voltage_v", x.applied_voltage_v, "voltage acting over [t_k + τ_io, t_k+1) [V]");
+        o.u("status", x.status as u64, "status bits");
+        o.b(
             "deadline_miss",
-            B(x.status & hil_interfaces::plant_status::DEADLINE_MISS != 0),
+            x.status & hil_interfaces::plant_status::DEADLINE_MISS != 0,
             "command k missed t_k + τ_io",
-        ),
-    ]
+        );
+    }
 }
 
-fn telemetry(x: &Telemetry) -> [Field; 12] {
-    use Val::*;
-    let late = x.wake_mono_ns as i64 - x.deadline_mono_ns as i64;
-    [
-        ("tick", U(x.tick), "tick index k"),
-        ("service_id", U(x.service as u64), "sender's wire id"),
-        ("status", U(x.status as u64), "sender's status bits"),
-        ("deadline_mono_ns", U(x.deadline_mono_ns), "plant in real time: t_k; else 0"),
-        ("wake_mono_ns", U(x.wake_mono_ns), "when the service woke for this tick"),
-        ("peer_mono_ns", U(x.peer_mono_ns), "plant: command k arrived (0: missed); controller: sensor k's stamp"),
-        ("done_mono_ns", U(x.done_mono_ns), "when the service finished the tick"),
-        ("compute_us", F(x.compute_ns as f64 / 1000.0), "pure computation time [µs]"),
-        ("compute_ns", U(x.compute_ns), "pure computation time [ns]"),
-        ("misses_total", U(x.misses_total), "plant: misses so far; controller: ticks skipped so far"),
-        (
+impl Payload for Telemetry {
+    fn fields(&self, o: &mut impl Fields) {
+        let x = self;
+        let late = x.wake_mono_ns as i64 - x.deadline_mono_ns as i64;
+        o.u("tick", x.tick, "tick index k");
+        o.u("service_id", x.service as u64, "sender's wire id");
+        o.u("status", x.status as u64, "sender's status bits");
+        o.u("deadline_mono_ns", x.deadline_mono_ns, "plant in real time: t_k; else 0");
+        o.u("wake_mono_ns", x.wake_mono_ns, "when the service woke for this tick");
+        o.u("peer_mono_ns", x.peer_mono_ns, "plant: command k arrived (0: missed); controller: sensor k's stamp");
+        o.u("done_mono_ns", x.done_mono_ns, "when the service finished the tick");
+        o.f("compute_us", x.compute_ns as f64 / 1000.0, "pure computation time [µs]");
+        o.u("compute_ns", x.compute_ns, "pure computation time [ns]");
+        o.u("misses_total", x.misses_total, "plant: misses so far; controller: ticks skipped so far");
+        o.f(
             "wake_lateness_us",
-            F(if x.deadline_mono_ns != 0 { late as f64 / 1000.0 } else { f64::NAN }),
+            if x.deadline_mono_ns != 0 { late as f64 / 1000.0 } else { f64::NAN },
             "wake-up after the deadline [µs]; NaN (CDR) or null (JSON) without one",
-        ),
-        ("service", S(ServiceId::from_wire(x.service).map_or("unknown", ServiceId::name)), "sender"),
-    ]
+        );
+        o.s("service", ServiceId::from_wire(x.service).map_or("unknown", ServiceId::name), "sender");
+    }
 }
 
-fn run_status(x: &RunStatus) -> [Field; 9] {
-    use Val::*;
-    let phase = match x.phase() {
-        Some(RunPhase::Running) => "running",
-        Some(RunPhase::Finished) => "finished",
-        None => "unknown",
-    };
-    [
-        ("phase_id", U(x.phase as u64), "wire value"),
-        ("reason_id", U(x.reason as u64), "wire value"),
-        ("t0_mono_ns", U(x.t0_mono_ns), "CLOCK_MONOTONIC time of tick 0"),
-        ("period_ns", U(x.period_ns), "T"),
-        ("ticks", U(x.ticks), "running: ticks planned; finished: ticks run"),
-        ("deadline_misses", U(x.deadline_misses), "misses so far"),
-        ("valve_voltage_v", F(x.valve_voltage_v), "voltage the plant holds from now on"),
-        ("phase", S(phase), "running or finished"),
-        ("reason", S(EndReason::from_wire(x.reason).map_or("unknown", EndReason::key)), "why the run ended"),
-    ]
+impl Payload for RunStatus {
+    fn fields(&self, o: &mut impl Fields) {
+        let x = self;
+        let phase = match x.phase() {
+            Some(RunPhase::Running) => "running",
+            Some(RunPhase::Finished) => "finished",
+            None => "unknown",
+        };
+        o.u("phase_id", x.phase as u64, "wire value");
+        o.u("reason_id", x.reason as u64, "wire value");
+        o.u("t0_mono_ns", x.t0_mono_ns, "CLOCK_MONOTONIC time of tick 0");
+        o.u("period_ns", x.period_ns, "T");
+        o.u("ticks", x.ticks, "running: ticks planned; finished: ticks run");
+        o.u("deadline_misses", x.deadline_misses, "misses so far");
+        o.f("valve_voltage_v", x.valve_voltage_v, "voltage the plant holds from now on");
+        o.s("phase", phase, "running or finished");
+        o.s("reason", EndReason::from_wire(x.reason).map_or("unknown", EndReason::key), "why the run ended");
+    }
 }
 
 /// `/hil/ticks`: what the logger derives from the join of a tick — the tracking error, the
 /// lateness and the loop latency with its stages. The raw values of `ticks.csv`'s row are
 /// on their own channels already (and repeating them would cost every tick's recording a
-/// fifth more), so they are not repeated here. Small and `Copy`, so a row reaches a
-/// recording thread without an allocation.
+/// fifth more), so they are not repeated here. Small and `Copy`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TickFigures {
     tick: u64,
@@ -198,101 +208,173 @@ impl From<&TicksRow> for TickFigures {
     }
 }
 
-fn ticks_row(r: &TickFigures) -> [Field; 8] {
-    use Val::*;
-    let o = |v: Option<f64>| F(v.unwrap_or(f64::NAN));
-    [
-        ("tick", U(r.tick), "tick index k"),
-        ("z1_m", o(r.z1_m), "tracking error z1 = x − x_d [m], measured position"),
-        ("wake_lateness_us", o(r.wake_lateness_us), "plant woke after t_k [µs], real time only"),
-        ("loop_latency_us", o(r.loop_latency_us), "sensor k published → command k received [µs]"),
-        ("period_error_us", o(r.period_error_us), "plant wake-to-wake period − T [µs], real time only"),
-        (
+impl Payload for TickFigures {
+    fn fields(&self, o: &mut impl Fields) {
+        let r = self;
+        let v = |v: Option<f64>| v.unwrap_or(f64::NAN);
+        o.u("tick", r.tick, "tick index k");
+        o.f("z1_m", v(r.z1_m), "tracking error z1 = x − x_d [m], measured position");
+        o.f("wake_lateness_us", v(r.wake_lateness_us), "plant woke after t_k [µs], real time only");
+        o.f("loop_latency_us", v(r.loop_latency_us), "sensor k published → command k received [µs]");
+        o.f("period_error_us", v(r.period_error_us), "plant wake-to-wake period − T [µs], real time only");
+        o.f(
             "stage_sensor_to_controller_us",
-            o(r.stage_sensor_to_controller_us),
+            v(r.stage_sensor_to_controller_us),
             "sensor k published → controller woke [µs]",
-        ),
-        ("stage_controller_us", o(r.stage_controller_us), "controller woke → command k published [µs]"),
-        ("stage_command_to_plant_us", o(r.stage_command_to_plant_us), "command k published → plant received it [µs]"),
-    ]
+        );
+        o.f("stage_controller_us", v(r.stage_controller_us), "controller woke → command k published [µs]");
+        o.f(
+            "stage_command_to_plant_us",
+            v(r.stage_command_to_plant_us),
+            "command k published → plant received it [µs]",
+        );
+    }
 }
 
-/// Plain CDR, little endian: the 4-byte encapsulation header (CDR_LE), then each field
-/// aligned to its own size counted from the end of the header, as ROS 2 writes a message
-/// (booleans one byte; strings a `uint32` length with the NUL, the bytes, the NUL).
-fn write_cdr(buf: &mut Vec<u8>, fields: &[Field]) {
-    fn put<const N: usize>(buf: &mut Vec<u8>, bytes: [u8; N]) {
-        let pad = (N - (buf.len() - 4) % N) % N;
-        buf.extend_from_slice(&[0; 8][..pad]);
-        buf.extend_from_slice(&bytes);
+/// A payload's field list itself: names, types, descriptions (for the schemas).
+#[derive(Default)]
+struct FieldList(Vec<(&'static str, Ty, &'static str)>);
+
+impl FieldList {
+    fn of(p: &impl Payload) -> Self {
+        let mut l = Self::default();
+        p.fields(&mut l);
+        l
     }
-    buf.clear();
-    buf.extend_from_slice(&[0x00, 0x01, 0x00, 0x00]);
-    for (_, v, _) in fields {
-        match *v {
-            Val::U(u) => put(buf, u.to_le_bytes()),
-            Val::F(f) => put(buf, f.to_le_bytes()),
-            Val::B(b) => buf.push(b as u8),
-            Val::S(s) => {
-                put(buf, (s.len() as u32 + 1).to_le_bytes());
-                buf.extend_from_slice(s.as_bytes());
-                buf.push(0);
-            }
+}
+
+impl Fields for FieldList {
+    fn u(&mut self, name: &'static str, _: u64, desc: &'static str) {
+        self.0.push((name, Ty::U, desc));
+    }
+    fn f(&mut self, name: &'static str, _: f64, desc: &'static str) {
+        self.0.push((name, Ty::F, desc));
+    }
+    fn b(&mut self, name: &'static str, _: bool, desc: &'static str) {
+        self.0.push((name, Ty::B, desc));
+    }
+    fn s(&mut self, name: &'static str, _: &'static str, desc: &'static str) {
+        self.0.push((name, Ty::S, desc));
+    }
+}
+
+/// Plain CDR, little endian, appended to a buffer: the 4-byte encapsulation header (CDR_LE),
+/// then each field aligned to its own size counted from the end of the header, as ROS 2
+/// writes a message (booleans one byte; strings a `uint32` length with the NUL, the bytes,
+/// the NUL).
+struct Cdr<'a> {
+    buf: &'a mut Vec<u8>,
+    /// Where the body (after the header) starts in `buf`.
+    body: usize,
+}
+
+impl<'a> Cdr<'a> {
+    fn start(buf: &'a mut Vec<u8>) -> Self {
+        buf.extend_from_slice(&[0x00, 0x01, 0x00, 0x00]);
+        let body = buf.len();
+        Self { buf, body }
+    }
+
+    #[inline(always)]
+    fn put<const N: usize>(&mut self, bytes: [u8; N]) {
+        let pad = (N - (self.buf.len() - self.body) % N) % N;
+        self.buf.extend_from_slice(&[0; 8][..pad]);
+        self.buf.extend_from_slice(&bytes);
+    }
+}
+
+impl Fields for Cdr<'_> {
+    #[inline(always)]
+    fn u(&mut self, _: &'static str, v: u64, _: &'static str) {
+        self.put(v.to_le_bytes());
+    }
+    #[inline(always)]
+    fn f(&mut self, _: &'static str, v: f64, _: &'static str) {
+        self.put(v.to_le_bytes());
+    }
+    #[inline(always)]
+    fn b(&mut self, _: &'static str, v: bool, _: &'static str) {
+        self.buf.push(v as u8);
+    }
+    #[inline(always)]
+    fn s(&mut self, _: &'static str, v: &'static str, _: &'static str) {
+        self.put((v.len() as u32 + 1).to_le_bytes());
+        self.buf.extend_from_slice(v.as_bytes());
+        self.buf.push(0);
+    }
+}
+
+/// A JSON object appended to a buffer, numbers as serde_json writes them (the shortest
+/// text that reads back to the same bits; NaN → null).
+struct Json<'a> {
+    buf: &'a mut Vec<u8>,
+    first: bool,
+}
+
+impl<'a> Json<'a> {
+    fn start(buf: &'a mut Vec<u8>) -> Self {
+        buf.push(b'{');
+        Self { buf, first: true }
+    }
+
+    fn key(&mut self, name: &str) {
+        if !std::mem::take(&mut self.first) {
+            self.buf.push(b',');
         }
+        self.buf.push(b'"');
+        self.buf.extend_from_slice(name.as_bytes());
+        self.buf.extend_from_slice(b"\":");
+    }
+
+    fn end(self) {
+        self.buf.push(b'}');
+    }
+}
+
+impl Fields for Json<'_> {
+    fn u(&mut self, name: &'static str, v: u64, _: &'static str) {
+        self.key(name);
+        self.buf.extend_from_slice(itoa::Buffer::new().format(v).as_bytes());
+    }
+    fn f(&mut self, name: &'static str, v: f64, _: &'static str) {
+        self.key(name);
+        let _ = serde_json::to_writer(&mut *self.buf, &v);
+    }
+    fn b(&mut self, name: &'static str, v: bool, _: &'static str) {
+        self.key(name);
+        self.buf.extend_from_slice(if v { b"true" } else { b"false" });
+    }
+    fn s(&mut self, name: &'static str, v: &'static str, _: &'static str) {
+        self.key(name);
+        let _ = serde_json::to_writer(&mut *self.buf, v);
     }
 }
 
 /// The `ros2msg` definition of a payload: one field a line, its description as a comment.
-fn msg_schema(description: &str, fields: &[Field]) -> String {
+fn msg_schema(description: &str, fields: &FieldList) -> String {
     let mut text = format!("# {description}\n");
-    for (name, v, desc) in fields {
-        let ty = match v {
-            Val::U(_) => "uint64",
-            Val::F(_) => "float64",
-            Val::B(_) => "bool",
-            Val::S(_) => "string",
+    for (name, ty, desc) in &fields.0 {
+        let ty = match ty {
+            Ty::U => "uint64",
+            Ty::F => "float64",
+            Ty::B => "bool",
+            Ty::S => "string",
         };
         text += &format!("{ty} {name} # {desc}\n");
     }
     text
 }
 
-fn write_json(buf: &mut Vec<u8>, fields: &[Field]) {
-    buf.clear();
-    buf.push(b'{');
-    for (i, (name, v, _)) in fields.iter().enumerate() {
-        if i > 0 {
-            buf.push(b',');
-        }
-        buf.push(b'"');
-        buf.extend_from_slice(name.as_bytes());
-        buf.extend_from_slice(b"\":");
-        match *v {
-            Val::U(u) => {
-                let _ = write!(buf, "{u}");
-            }
-            // serde_json writes the shortest text that reads back to the same bits; NaN → null
-            Val::F(f) => {
-                let _ = serde_json::to_writer(&mut *buf, &f);
-            }
-            Val::B(b) => buf.extend_from_slice(if b { b"true" } else { b"false" }),
-            Val::S(s) => {
-                let _ = serde_json::to_writer(&mut *buf, s);
-            }
-        }
-    }
-    buf.push(b'}');
-}
-
-fn json_schema(title: &str, description: &str, fields: &[Field]) -> String {
+fn json_schema(title: &str, description: &str, fields: &FieldList) -> String {
     let props: serde_json::Map<String, serde_json::Value> = fields
+        .0
         .iter()
-        .map(|(name, v, desc)| {
-            let ty = match v {
-                Val::U(_) => serde_json::json!("integer"),
-                Val::F(_) => serde_json::json!(["number", "null"]),
-                Val::B(_) => serde_json::json!("boolean"),
-                Val::S(_) => serde_json::json!("string"),
+        .map(|(name, ty, desc)| {
+            let ty = match ty {
+                Ty::U => serde_json::json!("integer"),
+                Ty::F => serde_json::json!(["number", "null"]),
+                Ty::B => serde_json::json!("boolean"),
+                Ty::S => serde_json::json!("string"),
             };
             (name.to_string(), serde_json::json!({ "type": ty, "description": desc }))
         })
@@ -307,13 +389,136 @@ fn json_schema(title: &str, description: &str, fields: &[Field]) -> String {
     .to_string()
 }
 
-/// Streams the samples of a run into an MCAP file.
+/// The MCAP format's record opcodes and magic (mcap.dev/spec).
+mod op {
+    pub const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+    pub const HEADER: u8 = 0x01;
+    pub const FOOTER: u8 = 0x02;
+    pub const SCHEMA: u8 = 0x03;
+    pub const CHANNEL: u8 = 0x04;
+    pub const MESSAGE: u8 = 0x05;
+    pub const CHUNK: u8 = 0x06;
+    pub const MESSAGE_INDEX: u8 = 0x07;
+    pub const CHUNK_INDEX: u8 = 0x08;
+    pub const STATISTICS: u8 = 0x0B;
+    pub const METADATA: u8 = 0x0C;
+    pub const METADATA_INDEX: u8 = 0x0D;
+    pub const SUMMARY_OFFSET: u8 = 0x0E;
+    pub const DATA_END: u8 = 0x0F;
+}
+
+/// Little-endian record fields appended to a buffer.
+trait Put {
+    fn u16(&mut self, v: u16);
+    fn u32(&mut self, v: u32);
+    fn u64(&mut self, v: u64);
+    /// A string: its `uint32` byte length, then the bytes.
+    fn str(&mut self, s: &str);
+    /// One record: the opcode, its `uint64` length, then what `body` appends.
+    fn record(&mut self, opcode: u8, body: impl FnOnce(&mut Self));
+}
+
+impl Put for Vec<u8> {
+    fn u16(&mut self, v: u16) {
+        self.extend_from_slice(&v.to_le_bytes());
+    }
+    fn u32(&mut self, v: u32) {
+        self.extend_from_slice(&v.to_le_bytes());
+    }
+    fn u64(&mut self, v: u64) {
+        self.extend_from_slice(&v.to_le_bytes());
+    }
+    fn str(&mut self, s: &str) {
+        self.u32(s.len() as u32);
+        self.extend_from_slice(s.as_bytes());
+    }
+    fn record(&mut self, opcode: u8, body: impl FnOnce(&mut Self)) {
+        let at = self.len();
+        self.push(opcode);
+        self.u64(0);
+        body(self);
+        let len = (self.len() - at - 9) as u64;
+        self[at + 1..at + 9].copy_from_slice(&len.to_le_bytes());
+    }
+}
+
+/// A map field: its `uint32` byte length, then the entries `each` appends.
+fn put_map(buf: &mut Vec<u8>, each: impl FnOnce(&mut Vec<u8>)) {
+    let at = buf.len();
+    buf.u32(0);
+    each(buf);
+    let len = (buf.len() - at - 4) as u32;
+    buf[at..at + 4].copy_from_slice(&len.to_le_bytes());
+}
+
+/// The file as written so far: every byte goes through [`Out::emit`], which keeps the
+/// offset of the next record and the CRC of the data section.
+struct Out<W: Write> {
+    w: W,
+    pos: u64,
+    crc: crc32fast::Hasher,
+}
+
+impl<W: Write> Out<W> {
+    fn emit(&mut self, bytes: &[u8]) -> Result<(), RecordError> {
+        self.w.write_all(bytes).map_err(RecordError::Mcap)?;
+        self.crc.update(bytes);
+        self.pos += bytes.len() as u64;
+        Ok(())
+    }
+}
+
+/// What the summary says of one chunk written (its Chunk Index record).
+struct ChunkIndex {
+    start_time: u64,
+    end_time: u64,
+    offset: u64,
+    length: u64,
+    /// (channel id, offset of its Message Index record).
+    message_indexes: Vec<(u16, u64)>,
+    message_index_length: u64,
+    compressed_size: u64,
+    uncompressed_size: u64,
+}
+
+/// Uncompressed bytes at which a chunk is finished between two flushes: it bounds the
+/// logger's memory (the chunk and its compressed copy), and a larger one compresses no
+/// better (zstd's window at level 1 is smaller).
+const CHUNK_BYTES: usize = 1 << 20;
+
+/// zstd's level of the chunks, each compressed in one call (the `mcap` crate's writer
+/// streams message by message, and the per-write overhead of that was most of its cost).
+/// Most of a message is float mantissas zstd cannot shrink, so the negative levels save
+/// little CPU for a larger file (−3: a tenth of the record's instructions for 12 % more
+/// bytes); level 1 keeps the size.
+const ZSTD_LEVEL: i32 = 1;
+
+/// Streams the samples of a run into an MCAP file. Messages are encoded straight into the
+/// current chunk's buffer (records as the MCAP spec lays them out); a chunk is compressed in
+/// one call and written whole when finished, with its message indexes after it, and the
+/// summary (schemas, channels, statistics, chunk and metadata indexes, summary offsets) at
+/// the end, so readers can seek in it as in any indexed MCAP file.
 pub struct McapRecorder<W: Write> {
-    writer: mcap::Writer<NoSeek<W>>,
+    out: Out<W>,
     encoding: McapEncoding,
     period_ns: u64,
     sequence: [u32; CHANNELS.len()],
-    buf: Vec<u8>,
+    counts: [u64; CHANNELS.len()],
+    /// The records of the current chunk, uncompressed.
+    chunk: Vec<u8>,
+    /// (log time, offset in `chunk`) of each of its messages, per channel.
+    index: [Vec<(u64, u64)>; CHANNELS.len()],
+    /// First and last log time of the current chunk, of the whole file.
+    chunk_span: Option<(u64, u64)>,
+    span: Option<(u64, u64)>,
+    chunks: Vec<ChunkIndex>,
+    zstd: zstd::bulk::Compressor<'static>,
+    packed: Vec<u8>,
+    scratch: Vec<u8>,
+    /// The Schema and Channel records (repeated in the summary), the Metadata Index record.
+    schemas: Vec<u8>,
+    channels: Vec<u8>,
+    metadata_index: Vec<u8>,
     messages: u64,
 }
 
@@ -340,43 +545,31 @@ impl<W: Write> McapRecorder<W> {
         period_ns: u64,
         metadata: BTreeMap<String, String>,
     ) -> Result<Self, RecordError> {
-        let mut writer = mcap::WriteOptions::new()
-            .profile("")
-            .library(concat!("hil-logger ", env!("CARGO_PKG_VERSION")))
-            .compression(Some(mcap::Compression::Zstd))
-            // zstd's fastest level; level 1, the negative levels and lz4 cost the same CPU per
-            // tick here (the per-write overhead of streaming compression dominates), and
-            // level 1 makes the smallest file
-            .compression_level(1)
-            // in this thread: zstd's worker threads cost more in hand-offs and cross-CPU
-            // wake-ups than they save (`hil bench`'s logger stage: 7.0 against 5.8 µs/tick)
-            .compression_threads(0)
-            // a chunk is finished at every flush; this only bounds one in memory
-            .chunk_size(Some(8 << 20))
-            // chunks are buffered and written whole, never patched in place afterwards
-            .disable_seeking(true)
-            .create(NoSeek::new(w))?;
-        let none = BTreeMap::new();
-        // (name, description, fields of a zero sample): the schema follows from the fields
         let row = TicksRow::of(&Default::default(), 1, true, None);
-        let payloads: [(&str, &str, &[Field]); CHANNELS.len()] = [
+        // (name, description, fields of a zero sample): the schema follows from the fields
+        let payloads: [(&str, &str, FieldList); CHANNELS.len()] = [
             (
                 "SensorSample",
                 "Sample of the sensors at t_k (plant → controller, trajectory, logger)",
-                &sensor(&SensorSample::bare(0, 0)),
+                FieldList::of(&SensorSample::bare(0, 0)),
             ),
-            ("Setpoint", "Desired motion at t_k (trajectory → controller, logger)", &setpoint(&zero_setpoint())),
-            ("Command", "Valve command answering sensor k (controller → plant, logger)", &command(&zero_command())),
-            ("PlantState", "The emulated plant's true state at t_k (plant → logger)", &plant_state(&zero_state())),
-            ("Telemetry", "Per-tick timing of one service (every service → logger)", &telemetry(&zero_telemetry())),
-            ("RunStatus", "Run lifecycle (plant → everyone)", &run_status(&zero_status())),
+            ("Setpoint", "Desired motion at t_k (trajectory → controller, logger)", FieldList::of(&zero_setpoint())),
+            (
+                "Command",
+                "Valve command answering sensor k (controller → plant, logger)",
+                FieldList::of(&zero_command()),
+            ),
+            ("PlantState", "The emulated plant's true state at t_k (plant → logger)", FieldList::of(&zero_state())),
+            ("Telemetry", "Per-tick timing of one service (every service → logger)", FieldList::of(&zero_telemetry())),
+            ("RunStatus", "Run lifecycle (plant → everyone)", FieldList::of(&zero_status())),
             (
                 "TicksRow",
                 "What the logger derives from one joined tick (a subset of ticks.csv)",
-                &ticks_row(&TickFigures::from(&row)),
+                FieldList::of(&TickFigures::from(&row)),
             ),
         ];
         let (message_encoding, schema_encoding) = encoding.names();
+        let (mut schemas, mut channels) = (Vec::new(), Vec::new());
         for (i, (name, description, fields)) in payloads.iter().enumerate() {
             let (name, data) = match encoding {
                 // ROS 2's type-name form package/msg/Type, which the decoders expect
@@ -387,71 +580,180 @@ impl<W: Write> McapRecorder<W> {
                     (title, data)
                 }
             };
-            let schema_id = writer.add_schema(&name, schema_encoding, data.as_bytes())?;
-            let id = writer.add_channel(schema_id, CHANNELS[i], message_encoding, &none)?;
-            debug_assert_eq!(id as usize, i + 1, "channel ids are 1… in CHANNELS order");
+            // schema i+1 for channel i+1
+            let id = i as u16 + 1;
+            schemas.record(op::SCHEMA, |b| {
+                b.u16(id);
+                b.str(&name);
+                b.str(schema_encoding);
+                b.str(&data);
+            });
+            channels.record(op::CHANNEL, |b| {
+                b.u16(id);
+                b.u16(id);
+                b.str(CHANNELS[i]);
+                b.str(message_encoding);
+                put_map(b, |_| {});
+            });
         }
-        writer.write_metadata(&mcap::records::Metadata { name: "hil".into(), metadata })?;
+        let mut out = Out { w, pos: 0, crc: crc32fast::Hasher::new() };
+        let mut head = op::MAGIC.to_vec();
+        head.record(op::HEADER, |b| {
+            b.str("");
+            b.str(concat!("hil-logger ", env!("CARGO_PKG_VERSION")));
+        });
+        // schemas and channels first, outside any chunk: a reader of a file cut short (a
+        // killed logger) meets them before any message
+        head.extend_from_slice(&schemas);
+        head.extend_from_slice(&channels);
+        let metadata_at = out.pos + head.len() as u64;
+        head.record(op::METADATA, |b| {
+            b.str("hil");
+            put_map(b, |b| {
+                for (k, v) in &metadata {
+                    b.str(k);
+                    b.str(v);
+                }
+            });
+        });
+        let metadata_length = out.pos + head.len() as u64 - metadata_at;
+        out.emit(&head)?;
+        let mut metadata_index = Vec::new();
+        metadata_index.record(op::METADATA_INDEX, |b| {
+            b.u64(metadata_at);
+            b.u64(metadata_length);
+            b.str("hil");
+        });
+        let zstd = zstd::bulk::Compressor::new(ZSTD_LEVEL).map_err(RecordError::Mcap)?;
         Ok(Self {
-            writer,
+            out,
             encoding,
             period_ns,
             sequence: [0; CHANNELS.len()],
-            buf: Vec::with_capacity(1024),
+            counts: [0; CHANNELS.len()],
+            chunk: Vec::with_capacity(1 << 16),
+            index: Default::default(),
+            chunk_span: None,
+            span: None,
+            chunks: Vec::new(),
+            zstd,
+            packed: Vec::new(),
+            scratch: Vec::new(),
+            schemas,
+            channels,
+            metadata_index,
             messages: 0,
         })
     }
 
-    fn encode(&mut self, fields: &[Field]) {
+    /// One Message record into the current chunk.
+    #[inline]
+    fn put(&mut self, channel: usize, log_time: u64, publish_time: u64, p: &impl Payload) -> Result<(), RecordError> {
+        self.sequence[channel] += 1;
+        self.counts[channel] += 1;
+        self.messages += 1;
+        let c = &mut self.chunk;
+        let at = c.len();
+        self.index[channel].push((log_time, at as u64));
+        // opcode, length (patched below), channel id, sequence, log time, publish time
+        let mut head = [0u8; 31];
+        head[0] = op::MESSAGE;
+        head[9..11].copy_from_slice(&(channel as u16 + 1).to_le_bytes());
+        head[11..15].copy_from_slice(&self.sequence[channel].to_le_bytes());
+        head[15..23].copy_from_slice(&log_time.to_le_bytes());
+        head[23..31].copy_from_slice(&publish_time.to_le_bytes());
+        c.extend_from_slice(&head);
         match self.encoding {
-            McapEncoding::Cdr => write_cdr(&mut self.buf, fields),
-            McapEncoding::Json => write_json(&mut self.buf, fields),
+            McapEncoding::Cdr => p.fields(&mut Cdr::start(c)),
+            McapEncoding::Json => {
+                let mut j = Json::start(c);
+                p.fields(&mut j);
+                j.end();
+            }
         }
+        let len = (c.len() - at - 9) as u64;
+        c[at + 1..at + 9].copy_from_slice(&len.to_le_bytes());
+        let widen =
+            |s: Option<(u64, u64)>| Some(s.map_or((log_time, log_time), |(a, b)| (a.min(log_time), b.max(log_time))));
+        self.chunk_span = widen(self.chunk_span);
+        self.span = widen(self.span);
+        if c.len() >= CHUNK_BYTES {
+            self.finish_chunk()?;
+        }
+        Ok(())
     }
 
-    fn put(&mut self, channel: usize, log_time: u64, publish_time: u64) -> Result<(), RecordError> {
-        self.sequence[channel] += 1;
-        let header =
-            MessageHeader { channel_id: channel as u16 + 1, sequence: self.sequence[channel], log_time, publish_time };
-        self.writer.write_to_known_channel(&header, &self.buf)?;
-        self.messages += 1;
+    /// Compresses the current chunk and writes it, then its message indexes.
+    fn finish_chunk(&mut self) -> Result<(), RecordError> {
+        if self.chunk.is_empty() {
+            return Ok(());
+        }
+        let uncompressed_crc = crc32fast::hash(&self.chunk);
+        self.packed.clear();
+        self.packed.reserve(zstd::zstd_safe::compress_bound(self.chunk.len()));
+        self.zstd.compress_to_buffer(&self.chunk, &mut self.packed).map_err(RecordError::Mcap)?;
+        let (start_time, end_time) = self.chunk_span.take().unwrap_or((0, 0));
+        let offset = self.out.pos;
+        let h = &mut self.scratch;
+        h.clear();
+        h.push(op::CHUNK);
+        h.u64(8 + 8 + 8 + 4 + 4 + 4 + 8 + self.packed.len() as u64);
+        h.u64(start_time);
+        h.u64(end_time);
+        h.u64(self.chunk.len() as u64);
+        h.u32(uncompressed_crc);
+        h.str("zstd");
+        h.u64(self.packed.len() as u64);
+        self.out.emit(h)?;
+        self.out.emit(&self.packed)?;
+        let length = self.out.pos - offset;
+        let index_at = self.out.pos;
+        h.clear();
+        let mut message_indexes = Vec::new();
+        for (i, entries) in self.index.iter_mut().enumerate().filter(|(_, e)| !e.is_empty()) {
+            let id = i as u16 + 1;
+            message_indexes.push((id, index_at + h.len() as u64));
+            h.record(op::MESSAGE_INDEX, |b| {
+                b.u16(id);
+                b.u32((entries.len() * 16) as u32);
+                for &(t, at) in entries.iter() {
+                    b.u64(t);
+                    b.u64(at);
+                }
+            });
+            entries.clear();
+        }
+        self.out.emit(h)?;
+        self.chunks.push(ChunkIndex {
+            start_time,
+            end_time,
+            offset,
+            length,
+            message_indexes,
+            message_index_length: self.out.pos - index_at,
+            compressed_size: self.packed.len() as u64,
+            uncompressed_size: self.chunk.len() as u64,
+        });
+        self.chunk.clear();
         Ok(())
     }
 
     /// Records one received sample; `now_mono_ns` is the publish time of payloads that carry
     /// no stamp of their own. Service infos are not recorded (they are in `summary.json`).
     pub fn write(&mut self, sample: &Sample, now_mono_ns: u64) -> Result<(), RecordError> {
-        let period_ns = self.period_ns;
-        let kt = move |tick: u64| tick.saturating_mul(period_ns);
-        let (channel, log_time, publish_time) = match sample {
-            Sample::Sensor(x) => {
-                self.encode(&sensor(x));
-                (0, kt(x.tick), x.published_mono_ns)
-            }
-            Sample::Setpoint(x) => {
-                self.encode(&setpoint(x));
-                (1, kt(x.tick), x.published_mono_ns)
-            }
-            Sample::Command(x) => {
-                self.encode(&command(x));
-                (2, kt(x.tick), x.published_mono_ns)
-            }
-            Sample::State(x) => {
-                self.encode(&plant_state(x));
-                (3, kt(x.tick), now_mono_ns)
-            }
-            Sample::Telemetry(x) => {
-                self.encode(&telemetry(x));
-                (4, kt(x.tick), x.done_mono_ns)
-            }
+        let kt = |tick: u64| tick.saturating_mul(self.period_ns);
+        match sample {
+            Sample::Sensor(x) => self.put(0, kt(x.tick), x.published_mono_ns, x),
+            Sample::Setpoint(x) => self.put(1, kt(x.tick), x.published_mono_ns, x),
+            Sample::Command(x) => self.put(2, kt(x.tick), x.published_mono_ns, x),
+            Sample::State(x) => self.put(3, kt(x.tick), now_mono_ns, x),
+            Sample::Telemetry(x) => self.put(4, kt(x.tick), x.done_mono_ns, x),
             Sample::Status(x) => {
-                self.encode(&run_status(x));
                 let at = if x.phase() == Some(RunPhase::Finished) { kt(x.ticks) } else { 0 };
-                (5, at, now_mono_ns)
+                self.put(5, at, now_mono_ns, x)
             }
-            Sample::Info(_) | Sample::PlantSilent { .. } => return Ok(()),
-        };
-        self.put(channel, log_time, publish_time)
+            Sample::Info(_) | Sample::PlantSilent { .. } => Ok(()),
+        }
     }
 
     /// Records one row of `ticks.csv` on `/hil/ticks`.
@@ -461,8 +763,7 @@ impl<W: Write> McapRecorder<W> {
 
     /// Records the `/hil/ticks` figures of one row.
     pub fn write_figures(&mut self, f: &TickFigures, now_mono_ns: u64) -> Result<(), RecordError> {
-        self.encode(&ticks_row(f));
-        self.put(6, f.tick.saturating_mul(self.period_ns), now_mono_ns)
+        self.put(6, f.tick.saturating_mul(self.period_ns), now_mono_ns, f)
     }
 
     /// Messages recorded so far.
@@ -472,14 +773,88 @@ impl<W: Write> McapRecorder<W> {
 
     /// Finishes the current chunk and pushes it to the file.
     pub fn flush(&mut self) -> Result<(), RecordError> {
-        Ok(self.writer.flush()?)
+        self.finish_chunk()?;
+        self.out.w.flush().map_err(RecordError::Mcap)
     }
 
-    /// Writes the index and the footer and returns the destination.
+    /// Writes the last chunk, the summary and the footer, and returns the destination.
     pub fn finish(mut self) -> Result<W, RecordError> {
-        self.writer.finish()?;
-        let mut w = self.writer.into_inner().into_inner();
-        w.flush()?;
+        self.finish_chunk()?;
+        let data_crc = self.out.crc.clone().finalize();
+        let mut end = Vec::new();
+        end.record(op::DATA_END, |b| b.u32(data_crc));
+        self.out.emit(&end)?;
+        let start = self.out.pos;
+        let mut s = Vec::new();
+        let mut groups: Vec<(u8, u64, u64)> = Vec::new();
+        let mut group = |s: &mut Vec<u8>, opcode: u8, put: &dyn Fn(&mut Vec<u8>)| {
+            let at = s.len();
+            put(s);
+            groups.push((opcode, start + at as u64, (s.len() - at) as u64));
+        };
+        group(&mut s, op::SCHEMA, &|s| s.extend_from_slice(&self.schemas));
+        group(&mut s, op::CHANNEL, &|s| s.extend_from_slice(&self.channels));
+        let (first, last) = self.span.unwrap_or((0, 0));
+        group(&mut s, op::STATISTICS, &|s| {
+            s.record(op::STATISTICS, |b| {
+                b.u64(self.messages);
+                b.u16(CHANNELS.len() as u16);
+                b.u32(CHANNELS.len() as u32);
+                b.u32(0);
+                b.u32(1);
+                b.u32(self.chunks.len() as u32);
+                b.u64(first);
+                b.u64(last);
+                put_map(b, |b| {
+                    for (i, &n) in self.counts.iter().enumerate().filter(|(_, n)| **n > 0) {
+                        b.u16(i as u16 + 1);
+                        b.u64(n);
+                    }
+                });
+            })
+        });
+        if !self.chunks.is_empty() {
+            group(&mut s, op::CHUNK_INDEX, &|s| {
+                for c in &self.chunks {
+                    s.record(op::CHUNK_INDEX, |b| {
+                        b.u64(c.start_time);
+                        b.u64(c.end_time);
+                        b.u64(c.offset);
+                        b.u64(c.length);
+                        put_map(b, |b| {
+                            for &(id, at) in &c.message_indexes {
+                                b.u16(id);
+                                b.u64(at);
+                            }
+                        });
+                        b.u64(c.message_index_length);
+                        b.str("zstd");
+                        b.u64(c.compressed_size);
+                        b.u64(c.uncompressed_size);
+                    });
+                }
+            });
+        }
+        group(&mut s, op::METADATA_INDEX, &|s| s.extend_from_slice(&self.metadata_index));
+        let offsets_at = start + s.len() as u64;
+        for (opcode, at, length) in groups {
+            s.record(op::SUMMARY_OFFSET, |b| {
+                b.push(opcode);
+                b.u64(at);
+                b.u64(length);
+            });
+        }
+        // the footer's CRC covers the summary and the footer up to the CRC itself
+        s.push(op::FOOTER);
+        s.u64(8 + 8 + 4);
+        s.u64(start);
+        s.u64(offsets_at);
+        let crc = crc32fast::hash(&s);
+        s.u32(crc);
+        s.extend_from_slice(op::MAGIC);
+        self.out.emit(&s)?;
+        let mut w = self.out.w;
+        w.flush().map_err(RecordError::Mcap)?;
         Ok(w)
     }
 }
@@ -788,23 +1163,106 @@ mod tests {
         csv.serialize(&row).unwrap();
         let text = String::from_utf8(csv.into_inner().unwrap()).unwrap();
         let mut header = text.lines().next().unwrap().split(',');
-        for (name, _, _) in ticks_row(&TickFigures::from(&row)) {
+        for (name, _, _) in FieldList::of(&TickFigures::from(&row)).0 {
             assert!(header.any(|h| h == name), "{name}: not a later column of ticks.csv");
         }
     }
 
     #[test]
     fn cdr_aligns_each_field_to_its_size_after_the_header() {
-        let mut buf = vec![];
-        write_cdr(
-            &mut buf,
-            &[("a", Val::B(true), ""), ("b", Val::U(2), ""), ("c", Val::S("ab"), ""), ("d", Val::F(1.0), "")],
-        );
-        let mut want = vec![0, 1, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0];
+        struct Mixed;
+        impl Payload for Mixed {
+            fn fields(&self, o: &mut impl Fields) {
+                o.b("a", true, "");
+                o.u("b", 2, "");
+                o.s("c", "ab", "");
+                o.f("d", 1.0, "");
+            }
+        }
+        // behind bytes of the chunk already there: alignment counts from the message's header
+        let mut buf = vec![9; 3];
+        Mixed.fields(&mut Cdr::start(&mut buf));
+        let mut want = vec![9, 9, 9, 0, 1, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0];
         want.extend_from_slice(&2u64.to_le_bytes());
         want.extend_from_slice(&[3, 0, 0, 0, b'a', b'b', 0, 0]);
         want.extend_from_slice(&1.0f64.to_le_bytes());
         // bool at 0; u64 at 8; string length at 16, bytes 20..23; f64 at 24
         assert_eq!(buf, want);
+    }
+
+    /// Every record of `bytes` through the crate's strictest reader: data-section, summary
+    /// and chunk CRCs checked, each record parsed.
+    fn validate(bytes: &[u8]) -> Vec<u8> {
+        use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+        let opts = LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_prevalidate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true)
+            .with_emit_chunks(true);
+        let mut r = LinearReader::new_with_options(opts);
+        let (mut fed, mut ops) = (0, vec![]);
+        while let Some(e) = r.next_event() {
+            match e.unwrap() {
+                LinearReadEvent::ReadRequest(n) => {
+                    let n = n.min(bytes.len() - fed);
+                    r.insert(n).copy_from_slice(&bytes[fed..fed + n]);
+                    r.notify_read(n);
+                    fed += n;
+                }
+                LinearReadEvent::Record { data, opcode } => {
+                    mcap::parse_record(opcode, data).unwrap();
+                    ops.push(opcode);
+                }
+            }
+        }
+        ops
+    }
+
+    #[test]
+    fn the_file_passes_every_check_of_the_mcap_reader_and_its_indexes_find_each_message() {
+        for enc in BOTH {
+            let out = Shared::default();
+            let mut r =
+                McapRecorder::new(out.clone(), enc, 500_000, BTreeMap::from([("a".into(), "b".into())])).unwrap();
+            let (samples, row) = one_of_each();
+            // three chunks: two flushes, the end
+            for k in 0..30u64 {
+                r.write(&sensor_at(k), 5).unwrap();
+                if k % 10 == 9 {
+                    for s in &samples {
+                        r.write(s, k).unwrap();
+                    }
+                    r.write_row(&row, k).unwrap();
+                    r.flush().unwrap();
+                }
+            }
+            r.finish().unwrap();
+            let bytes = out.0.borrow().clone();
+            let ops = validate(&bytes);
+            assert_eq!(ops.iter().filter(|&&o| o == op::CHUNK).count(), 3, "{enc:?}");
+            assert_eq!(ops.last(), Some(&op::FOOTER));
+            let summary = mcap::Summary::read(&bytes).unwrap().expect("indexed");
+            let stats = summary.stats.as_ref().unwrap();
+            assert_eq!((stats.message_count, stats.chunk_count, stats.metadata_count), (30 + 3 * 7, 3, 1));
+            assert_eq!(stats.channel_message_counts[&1], 30 + 3, "one_of_each has a sensor sample too");
+            assert_eq!((stats.message_start_time, stats.message_end_time), (0, 29 * 500_000));
+            assert_eq!(summary.channels.len(), CHANNELS.len());
+            let meta = mcap::read::metadata(&bytes, &summary.metadata_indexes[0]).unwrap();
+            assert_eq!((meta.name.as_str(), meta.metadata["a"].as_str()), ("hil", "b"));
+            let mut seen = 0;
+            for chunk in &summary.chunk_indexes {
+                for (channel, entries) in summary.read_message_indexes(&bytes, chunk).unwrap() {
+                    for e in entries {
+                        let m = summary.seek_message(&bytes, chunk, &e).unwrap();
+                        assert_eq!((m.channel.id, m.log_time), (channel.id, e.log_time));
+                        seen += 1;
+                    }
+                }
+            }
+            assert_eq!(seen, stats.message_count);
+            // the streaming reader agrees, message for message
+            assert_eq!(mcap::MessageStream::new(&bytes).unwrap().count() as u64, seen);
+        }
     }
 }

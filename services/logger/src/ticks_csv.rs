@@ -127,10 +127,27 @@ impl RowSink for Vec<TicksRow> {
     }
 }
 
-/// `ticks.csv`: a header, then one line per row as it is released. Rows wait in a buffer
-/// until [`RowSink::flush`], which the logger calls at least every `logger.flush_ms`.
+/// The header line of `ticks.csv`: the fields of [`TicksRow`] in order.
+const HEADER: &str = "tick,t_s,x_d_m,v_d_m_per_s,a_d_m_per_s2,j_d_m_per_s3,x_m,v_m_per_s,x_meas_m,v_meas_m_per_s,\
+p1_pa,p2_pa,p1_true_pa,p2_true_pa,u_v,u_applied_v,z1_m,deadline_miss,sensor_status,command_status,plant_status,\
+wake_lateness_us,loop_latency_us,controller_compute_us,period_error_us,stage_sensor_to_controller_us,\
+stage_controller_us,stage_command_to_plant_us,plant_compute_us\n";
+
+/// Bytes of rows gathered before they go to the destination in one write.
+const BATCH: usize = 1 << 16;
+
+/// `ticks.csv`: a header, then one line per row as it is released, exactly as the `csv`
+/// crate serialises a [`TicksRow`] (integers in decimal, floats in `ryu`'s shortest form
+/// that reads back to the same bits, `None` empty; no field ever needs quoting) but formatted
+/// straight into one reused buffer: serde's and the `csv` crate's machinery per field were
+/// most of the cost of a row. Rows wait in the buffer until [`RowSink::flush`], which the
+/// logger calls at least every `logger.flush_ms`.
 pub struct TicksCsv<W: Write> {
-    csv: csv::Writer<W>,
+    w: W,
+    buf: Vec<u8>,
+    /// The header goes out with the first row (as the `csv` crate writes it): a record
+    /// without rows stays empty.
+    header_due: bool,
 }
 
 impl TicksCsv<BufWriter<File>> {
@@ -145,20 +162,214 @@ impl TicksCsv<BufWriter<File>> {
 impl<W: Write> TicksCsv<W> {
     /// Rows written to `w`.
     pub fn new(w: W) -> Self {
-        Self { csv: csv::WriterBuilder::new().buffer_capacity(1 << 16).from_writer(w) }
+        Self { w, buf: Vec::with_capacity(BATCH + 1024), header_due: true }
     }
 
     /// Flushes and returns the destination.
-    pub fn into_inner(self) -> Result<W, RecordError> {
-        self.csv.into_inner().map_err(|e| RecordError::Flush(e.into_error()))
+    pub fn into_inner(mut self) -> Result<W, RecordError> {
+        self.flush()?;
+        Ok(self.w)
+    }
+}
+
+/// Appends the fields of a row, each followed by a comma.
+struct Line<'a> {
+    buf: &'a mut Vec<u8>,
+    ints: itoa::Buffer,
+    floats: ryu::Buffer,
+}
+
+impl Line<'_> {
+    #[inline(always)]
+    fn int(&mut self, v: u64) {
+        self.buf.extend_from_slice(self.ints.format(v).as_bytes());
+        self.buf.push(b',');
+    }
+    #[inline(always)]
+    fn float(&mut self, v: f64) {
+        if v.is_finite() {
+            // straight into the line, not through ryu's own buffer and a copy
+            self.buf.reserve(25);
+            let n = self.buf.len();
+            // SAFETY: ryu writes at most 24 bytes for a finite f64, and 25 are reserved
+            // past `n`; `set_len` covers exactly the bytes it wrote
+            unsafe {
+                let wrote = ryu::raw::format64(v, self.buf.as_mut_ptr().add(n));
+                self.buf.set_len(n + wrote);
+            }
+        } else {
+            self.buf.extend_from_slice(self.floats.format(v).as_bytes());
+        }
+        self.buf.push(b',');
+    }
+    #[inline(always)]
+    fn opt_float(&mut self, v: Option<f64>) {
+        match v {
+            Some(v) => self.float(v),
+            None => self.buf.push(b','),
+        }
+    }
+    #[inline(always)]
+    fn opt_int(&mut self, v: Option<u32>) {
+        match v {
+            Some(v) => self.int(v as u64),
+            None => self.buf.push(b','),
+        }
+    }
+}
+
+/// One line of `ticks.csv`. The row is taken apart field by field, so a field added to
+/// [`TicksRow`] cannot be forgotten here (nor, through the test against the `csv` crate,
+/// in [`HEADER`]).
+fn put_row(buf: &mut Vec<u8>, r: &TicksRow) {
+    let TicksRow {
+        tick,
+        t_s,
+        x_d_m,
+        v_d_m_per_s,
+        a_d_m_per_s2,
+        j_d_m_per_s3,
+        x_m,
+        v_m_per_s,
+        x_meas_m,
+        v_meas_m_per_s,
+        p1_pa,
+        p2_pa,
+        p1_true_pa,
+        p2_true_pa,
+        u_v,
+        u_applied_v,
+        z1_m,
+        deadline_miss,
+        sensor_status,
+        command_status,
+        plant_status,
+        wake_lateness_us,
+        loop_latency_us,
+        controller_compute_us,
+        period_error_us,
+        stage_sensor_to_controller_us,
+        stage_controller_us,
+        stage_command_to_plant_us,
+        plant_compute_us,
+    } = *r;
+    let mut l = Line { buf, ints: itoa::Buffer::new(), floats: ryu::Buffer::new() };
+    l.int(tick);
+    l.float(t_s);
+    for v in [
+        x_d_m,
+        v_d_m_per_s,
+        a_d_m_per_s2,
+        j_d_m_per_s3,
+        x_m,
+        v_m_per_s,
+        x_meas_m,
+        v_meas_m_per_s,
+        p1_pa,
+        p2_pa,
+        p1_true_pa,
+        p2_true_pa,
+        u_v,
+        u_applied_v,
+        z1_m,
+    ] {
+        l.opt_float(v);
+    }
+    l.int(deadline_miss as u64);
+    for v in [sensor_status, command_status, plant_status] {
+        l.opt_int(v);
+    }
+    for v in [
+        wake_lateness_us,
+        loop_latency_us,
+        controller_compute_us,
+        period_error_us,
+        stage_sensor_to_controller_us,
+        stage_controller_us,
+        stage_command_to_plant_us,
+        plant_compute_us,
+    ] {
+        l.opt_float(v);
+    }
+    // the last comma ends the line instead
+    if let Some(last) = l.buf.last_mut() {
+        *last = b'\n';
     }
 }
 
 impl<W: Write> RowSink for TicksCsv<W> {
     fn write(&mut self, row: &TicksRow) -> Result<(), RecordError> {
-        Ok(self.csv.serialize(row)?)
+        if std::mem::take(&mut self.header_due) {
+            self.buf.extend_from_slice(HEADER.as_bytes());
+        }
+        put_row(&mut self.buf, row);
+        if self.buf.len() >= BATCH {
+            self.w.write_all(&self.buf)?;
+            self.buf.clear();
+        }
+        Ok(())
     }
     fn flush(&mut self) -> Result<(), RecordError> {
-        Ok(self.csv.flush()?)
+        self.w.write_all(&self.buf)?;
+        self.buf.clear();
+        Ok(self.w.flush()?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Rows with every kind of value a field can hold: none, NaN, ±∞, −0, the extremes,
+    /// long and short floats, large integers.
+    fn odd_rows() -> Vec<TicksRow> {
+        let mut rows = vec![];
+        let floats = [
+            0.1,
+            -0.0,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            1e-300,
+            5e-324,
+            f64::MAX,
+            1.0 / 3.0,
+            1e16,
+            123456.0,
+        ];
+        for (i, &f) in floats.iter().enumerate() {
+            let mut r = TicksRow::of(&Default::default(), 500_000, i % 2 == 0, Some(3));
+            r.tick = u64::MAX - i as u64;
+            r.t_s = f;
+            r.x_d_m = Some(f * 2.0);
+            r.v_meas_m_per_s = (i % 3 != 0).then_some(-f);
+            r.p1_pa = Some(1e7 / (i as f64 + 3.0));
+            r.z1_m = Some(f);
+            r.deadline_miss = (i % 2) as u8;
+            r.sensor_status = (i % 2 == 0).then_some(u32::MAX);
+            r.command_status = Some(i as u32);
+            r.stage_controller_us = Some(0.7 + i as f64);
+            r.plant_compute_us = (i % 4 != 0).then_some(f);
+            rows.push(r);
+        }
+        rows
+    }
+
+    #[test]
+    fn rows_are_written_byte_for_byte_as_the_csv_crate_serialises_them() {
+        let rows = odd_rows();
+        let mut want = csv::Writer::from_writer(vec![]);
+        for r in &rows {
+            want.serialize(r).unwrap();
+        }
+        let want = want.into_inner().unwrap();
+        let mut got = TicksCsv::new(vec![]);
+        for r in &rows {
+            got.write(r).unwrap();
+        }
+        let got = got.into_inner().unwrap();
+        assert_eq!(String::from_utf8(got).unwrap(), String::from_utf8(want).unwrap());
+        // a record without rows is empty, as the csv crate leaves it
+        assert!(TicksCsv::new(vec![]).into_inner().unwrap().is_empty());
     }
 }

@@ -1,14 +1,14 @@
 //! The logger process. A receiver (the harness's woken loop) drains every topic of the run
-//! whenever the plant signals a tick and hands the samples over channels (unbounded in real
-//! time), so file writing never blocks it; a writer thread joins the samples by tick into
-//! `ticks.csv`, accounts for gaps per topic and, at the end, writes `summary.json` with the
-//! paper's tracking indices (eqs 31–33) and the timing percentiles; a third thread
-//! ([`McapThread`]) records every sample and row into `run.mcap`.
+//! whenever the plant signals a tick and hands the samples over a channel (unbounded in real
+//! time), so file writing never blocks it, in batches ([`BATCH`] samples or [`HAND_OFF`],
+//! whichever comes first: a hand-off per sample cost more CPU than recording it); a writer
+//! thread records every sample into `run.mcap`, joins them by tick into `ticks.csv` (and its
+//! rows into `run.mcap`'s `/hil/ticks`), accounts for gaps per topic and, at the end, writes
+//! `summary.json` with the paper's tracking indices (eqs 31–33) and the timing percentiles.
 //!
-//! The record is streamed: each writer flushes its file at least every `logger.flush_ms`
-//! and at the plant's end of run, so a killed logger loses at most the last interval (and,
-//! in real time, what the `run.mcap` thread had not taken yet: it needs about 1 % of a CPU
-//! at 2 kHz, so nothing in practice). Every
+//! The record is streamed: the writer flushes its files at least every `logger.flush_ms`
+//! and at the plant's end of run, so a killed logger loses at most the last interval and
+//! the batch not handed over yet. Every
 //! 100 ms (or flush) it also leaves a [`Monitor`] snapshot that the receiver publishes on
 //! `hil/monitor` (safe overflow, never waited for) for `hil run`'s progress line and
 //! `hil monitor`.
@@ -27,7 +27,20 @@ use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeA
 use hil_scenario::ScenarioArgs;
 
 pub use hil_logger::Sample;
-pub use record::{spec, McapItem, McapThread, Summary, TickWriter, MCAP_QUEUE};
+pub use record::{spec, Summary, TickWriter};
+
+/// Samples the receiver gathers before it hands them to the writer; in lockstep the queue
+/// between them holds [`QUEUE`] batches before the receiver waits (the data rule: a slow
+/// logger slows the run down, and the logger's memory stays flat however far the writer
+/// falls behind).
+pub const BATCH: usize = 256;
+/// Longest a received sample waits for its batch to be handed over.
+pub const HAND_OFF: Duration = Duration::from_millis(10);
+/// Batches queued for the writer in lockstep (in real time the queue is unbounded).
+pub const QUEUE: usize = 256;
+
+/// A batch of samples, each with the time it was received (CLOCK_MONOTONIC).
+type Batch = Vec<(Sample, u64)>;
 
 /// Command line of the logger process.
 #[derive(Debug, Clone, clap::Parser)]
@@ -47,14 +60,13 @@ pub fn main(args: Args) -> ExitCode {
     run_service("logger", args.scenario.load_or_report(), |s| {
         std::fs::create_dir_all(&args.out)
             .map_err(|e| Error::service(format!("cannot create {}", args.out.display()), e))?;
-        let mcap = McapThread::start(&args.out, s).map_err(record_error)?;
-        let to_mcap = mcap.as_ref().map(McapThread::sender);
-        let writer = TickWriter::create(&args.out, s, to_mcap.clone()).map_err(record_error)?;
+        let writer = TickWriter::create(&args.out, s).map_err(record_error)?;
         // real time: the receiver never blocks (a full subscriber would lose samples); lockstep:
-        // the data rule is "a slow logger slows the run down", so the queue is bounded and
-        // the logger's memory stays flat however far the writer falls behind
+        // the data rule is "a slow logger slows the run down", so the queue is bounded
         let (tx, rx) =
-            if s.run.mode == hil_scenario::Mode::Lockstep { bounded::<Sample>(1 << 16) } else { unbounded::<Sample>() };
+            if s.run.mode == hil_scenario::Mode::Lockstep { bounded::<Batch>(QUEUE) } else { unbounded::<Batch>() };
+        // the writer hands emptied batches back, so the receiver allocates none per tick
+        let (spare_tx, spare_rx) = bounded::<Batch>(QUEUE);
         let out = args.out.clone();
         let slot: Slot = Arc::default();
         let every = Duration::from_millis(s.logger.flush_ms.max(1) as u64);
@@ -64,19 +76,14 @@ pub fn main(args: Args) -> ExitCode {
             .name("hil-logger-writer".into())
             .spawn(move || {
                 place();
-                write_all(writer, rx, out, every, slot)
+                write_all(writer, rx, spare_tx, out, every, slot)
             })
             .map_err(|e| Error::service("cannot start the writer thread", e))?;
-        let received = receive(&args, s, tx, to_mcap, to_publish);
+        let received = receive(&args, s, tx, spare_rx, to_publish);
         let written = handle.join().map_err(|_| Error::Panicked("writer"))?;
-        let recorded = mcap.map(McapThread::finish).transpose();
         let ended = received?;
-        // a full disk first: it is the cause, whichever writer met it
-        match (written, recorded) {
-            (Err(e @ Error::DiskFull { .. }), _) | (_, Err(e @ Error::DiskFull { .. })) => return Err(e),
-            (Err(e), _) | (_, Err(e)) => return Err(e),
-            _ => {}
-        }
+        // the writer's error first (a full disk): it is why the receiver left
+        written?;
         Ok(if ended == Ended::Done { Exit::Clean } else { Exit::Fault })
     })
 }
@@ -99,7 +106,8 @@ const SNAPSHOT_EVERY: Duration = Duration::from_millis(100);
 
 fn write_all(
     mut writer: TickWriter,
-    rx: Receiver<Sample>,
+    rx: Receiver<Batch>,
+    spare: Sender<Batch>,
     out: PathBuf,
     every: Duration,
     slot: Slot,
@@ -109,9 +117,13 @@ fn write_all(
     let mut sequence = 0;
     loop {
         let end_of_run = match rx.recv_deadline(next_flush.min(next_snapshot)) {
-            Ok(sample) => {
-                let end = matches!(sample, Sample::Status(st) if st.phase() == Some(RunPhase::Finished));
-                writer.push(sample).map_err(record_error)?;
+            Ok(mut batch) => {
+                let mut end = false;
+                for (sample, received_ns) in batch.drain(..) {
+                    end |= matches!(sample, Sample::Status(st) if st.phase() == Some(RunPhase::Finished));
+                    writer.push(sample, received_ns).map_err(record_error)?;
+                }
+                let _ = spare.try_send(batch);
                 end
             }
             Err(RecvTimeoutError::Timeout) => false,
@@ -150,8 +162,8 @@ fn write_all(
 fn receive(
     args: &Args,
     s: &hil_scenario::Scenario,
-    tx: Sender<Sample>,
-    mcap: Option<Sender<McapItem>>,
+    tx: Sender<Batch>,
+    spare: Receiver<Batch>,
     slot: Slot,
 ) -> Result<Ended, Error> {
     let mut node = Node::join(ServiceId::Logger, &args.node.domain, &s.settings())?;
@@ -167,16 +179,22 @@ fn receive(
         slot,
         last_published: None,
         tx,
-        mcap,
+        batch: Vec::with_capacity(BATCH),
+        spare,
+        handed_ns: 0,
+        writer_gone: false,
         status_sent: (false, false),
         quiet_since: None,
         stop_at: None,
     };
     let waker = d.waker(ServiceId::Logger)?;
-    let ended = run_woken(&mut node, &waker, &mut task)?;
+    let ended = run_woken(&mut node, &waker, &mut task);
+    // what the last wake-ups gathered
+    task.hand_over();
+    let ended = ended?;
     if let Ended::PlantSilent { silence_ms } = ended {
         // the record says what the logger saw: the plant's own end never came
-        let _ = task.tx.send(Sample::PlantSilent { silence_ms });
+        let _ = task.tx.send(vec![(Sample::PlantSilent { silence_ms }, 0)]);
     }
     Ok(ended)
 }
@@ -191,14 +209,30 @@ struct Task {
     monitor: MonitorOutbox,
     slot: Slot,
     last_published: Option<Monitor>,
-    tx: Sender<Sample>,
-    mcap: Option<Sender<McapItem>>,
+    tx: Sender<Batch>,
+    /// Samples received and not handed over yet; emptied batches come back on `spare`.
+    batch: Batch,
+    spare: Receiver<Batch>,
+    /// When the last batch was handed over.
+    handed_ns: u64,
+    writer_gone: bool,
     status_sent: (bool, bool),
     quiet_since: Option<u64>,
     stop_at: Option<u64>,
 }
 
 impl Task {
+    /// Hands the samples gathered so far to the writer.
+    fn hand_over(&mut self) {
+        if self.batch.is_empty() {
+            return;
+        }
+        let fresh = self.spare.try_recv().unwrap_or_else(|_| Vec::with_capacity(BATCH));
+        if self.tx.send(std::mem::replace(&mut self.batch, fresh)).is_err() {
+            self.writer_gone = true;
+        }
+    }
+
     /// Publishes the writer's newest snapshot (never blocks: `try_lock`, safe overflow); at
     /// the end, the last one again with the plant's end of run.
     fn publish_monitor(&mut self, cx: &Cx, last: bool) {
@@ -226,33 +260,32 @@ impl Woken for Task {
     }
 
     fn on_wake(&mut self, cx: &Cx) -> Result<Flow, Error> {
-        let (tx, mcap) = (&self.tx, &self.mcap);
-        let writer_gone = std::cell::Cell::new(false);
-        let send = |x: Sample| {
-            if let Some(m) = mcap {
-                if let Some(item) = McapItem::of_sample(x) {
-                    let _ = m.send(item);
-                }
-            }
-            if tx.send(x).is_err() {
-                writer_gone.set(true);
-            }
-        };
-        let mut got = self.sensor.drain(|x| send(Sample::Sensor(x)))?;
-        got += self.setpoint.drain(|x| send(Sample::Setpoint(x)))?;
-        got += self.command.drain(|x| send(Sample::Command(x)))?;
-        got += self.state.drain(|x| send(Sample::State(x)))?;
-        got += self.telemetry.drain(|x| send(Sample::Telemetry(x)))?;
-        got += self.info.drain(|x| send(Sample::Info(x)))?;
+        // the wake-up is the receive time of what it drains
+        let (batch, now) = (&mut self.batch, cx.now_ns);
+        let mut got = self.sensor.drain(|x| batch.push((Sample::Sensor(x), now)))?;
+        got += self.setpoint.drain(|x| batch.push((Sample::Setpoint(x), now)))?;
+        got += self.command.drain(|x| batch.push((Sample::Command(x), now)))?;
+        got += self.state.drain(|x| batch.push((Sample::State(x), now)))?;
+        got += self.telemetry.drain(|x| batch.push((Sample::Telemetry(x), now)))?;
+        got += self.info.drain(|x| batch.push((Sample::Info(x), now)))?;
+        let mut status = false;
         if let (Some(st), false) = (cx.run.running, self.status_sent.0) {
             self.status_sent.0 = true;
-            send(Sample::Status(st));
+            batch.push((Sample::Status(st), now));
+            status = true;
         }
         if let (Some(st), false) = (cx.run.finished, self.status_sent.1) {
             self.status_sent.1 = true;
-            send(Sample::Status(st));
+            batch.push((Sample::Status(st), now));
+            status = true;
         }
-        if writer_gone.get() {
+        // the run's start and end at once (the progress line and the end of the record wait
+        // for them), everything else by the batch
+        if status || self.batch.len() >= BATCH || now.saturating_sub(self.handed_ns) >= HAND_OFF.as_nanos() as u64 {
+            self.hand_over();
+            self.handed_ns = now;
+        }
+        if self.writer_gone {
             // the writer stopped on an error (a full disk): the record cannot go on, so the
             // logger leaves at once and its exit code names the cause to the launcher
             tracing::error!("logger: ticks.csv cannot be written any more; leaving the run");
@@ -264,6 +297,7 @@ impl Woken for Task {
             let since = if got > 0 { cx.now_ns } else { *self.quiet_since.get_or_insert(cx.now_ns) };
             self.quiet_since = Some(since);
             if cx.now_ns - since > 100_000_000 {
+                self.hand_over();
                 self.publish_monitor(cx, true);
                 return Ok(Flow::Done);
             }

@@ -176,7 +176,32 @@ impl<W: Write> TicksCsv<W> {
 struct Line<'a> {
     buf: &'a mut Vec<u8>,
     ints: itoa::Buffer,
+    shortest: zmij::Buffer,
     floats: ryu::Buffer,
+}
+
+/// Appends `v` exactly as `ryu` formats it (the `csv` crate's form). Żmij finds the same
+/// shortest digits in half the instructions and lays them out as `ryu` does wherever
+/// `ryu` writes no exponent (1e-5 ≤ |v| < 1e16, and 0); elsewhere (an exponent: Żmij
+/// writes `e+16` for `ryu`'s `e16`, and the non-finite values) `ryu` itself writes it.
+#[inline(always)]
+fn put_float(buf: &mut Vec<u8>, shortest: &mut zmij::Buffer, floats: &mut ryu::Buffer, v: f64) {
+    let a = v.abs();
+    if a < 1e16 && (a >= 1e-5 || a == 0.0) {
+        buf.extend_from_slice(shortest.format_finite(v).as_bytes());
+    } else if v.is_finite() {
+        // straight into the line, not through ryu's own buffer and a copy
+        buf.reserve(25);
+        let n = buf.len();
+        // SAFETY: ryu writes at most 24 bytes for a finite f64, and 25 are reserved past
+        // `n`; `set_len` covers exactly the bytes it wrote
+        unsafe {
+            let wrote = ryu::raw::format64(v, buf.as_mut_ptr().add(n));
+            buf.set_len(n + wrote);
+        }
+    } else {
+        buf.extend_from_slice(floats.format(v).as_bytes());
+    }
 }
 
 impl Line<'_> {
@@ -187,19 +212,7 @@ impl Line<'_> {
     }
     #[inline(always)]
     fn float(&mut self, v: f64) {
-        if v.is_finite() {
-            // straight into the line, not through ryu's own buffer and a copy
-            self.buf.reserve(25);
-            let n = self.buf.len();
-            // SAFETY: ryu writes at most 24 bytes for a finite f64, and 25 are reserved
-            // past `n`; `set_len` covers exactly the bytes it wrote
-            unsafe {
-                let wrote = ryu::raw::format64(v, self.buf.as_mut_ptr().add(n));
-                self.buf.set_len(n + wrote);
-            }
-        } else {
-            self.buf.extend_from_slice(self.floats.format(v).as_bytes());
-        }
+        put_float(self.buf, &mut self.shortest, &mut self.floats, v);
         self.buf.push(b',');
     }
     #[inline(always)]
@@ -253,7 +266,7 @@ fn put_row(buf: &mut Vec<u8>, r: &TicksRow) {
         stage_command_to_plant_us,
         plant_compute_us,
     } = *r;
-    let mut l = Line { buf, ints: itoa::Buffer::new(), floats: ryu::Buffer::new() };
+    let mut l = Line { buf, ints: itoa::Buffer::new(), shortest: zmij::Buffer::new(), floats: ryu::Buffer::new() };
     l.int(tick);
     l.float(t_s);
     for v in [
@@ -353,6 +366,40 @@ mod tests {
             rows.push(r);
         }
         rows
+    }
+
+    #[test]
+    fn floats_are_written_as_ryu_writes_them() {
+        let (mut z, mut r) = (zmij::Buffer::new(), ryu::Buffer::new());
+        let check = |v: f64, z: &mut zmij::Buffer, r: &mut ryu::Buffer| {
+            let mut got = vec![];
+            put_float(&mut got, z, r, v);
+            assert_eq!(std::str::from_utf8(&got).unwrap(), ryu::Buffer::new().format(v), "{:#x}", v.to_bits());
+        };
+        // the edges of the fixed notation, each side of them, and the odd values
+        let edges = [1e-5, 1e16, 0.0, 1e-300, 5e-324, f64::MAX, f64::MIN_POSITIVE, f64::NAN, f64::INFINITY, 1.0];
+        for e in edges {
+            let mut v = e;
+            for _ in 0..64 {
+                for x in [v, -v, v.next_up(), v.next_down(), -v.next_up()] {
+                    check(x, &mut z, &mut r);
+                }
+                v = v.next_up();
+            }
+        }
+        // every exponent, random mantissas (a fixed xorshift: the test is the same each run)
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        for _ in 0..2_000_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            check(f64::from_bits(x), &mut z, &mut r);
+        }
+        // and the decimal values of a record: short and long, µs and Pa
+        for i in 0..200_000u64 {
+            check(i as f64 * 1e-3, &mut z, &mut r);
+            check(5e6 + i as f64 / 7.0, &mut z, &mut r);
+        }
     }
 
     #[test]

@@ -57,6 +57,8 @@ struct IpcOwner<'n> {
     logger_life: Option<Inbox<hil_interfaces::monitor::Monitor>>,
     /// How long to poll for command k before blocking ([`command_spin_ns`]).
     spin_ns: Option<u64>,
+    /// The latest command dropped as late ([`OwnerPorts::late_command`]).
+    late: Option<Command>,
     usage_start: (Option<u64>, Option<u64>),
 }
 
@@ -72,7 +74,11 @@ impl OwnerPorts for IpcOwner<'_> {
             CommandWait::Until { due_ns } => due_ns,
             CommandWait::Watchdog { watchdog_ns } => clock.now_ns() + watchdog_ns,
         };
-        await_command(self.node, &self.commands, &self.waker, k, due, self.spin_ns)
+        await_command(self.node, &self.commands, &self.waker, k, due, self.spin_ns, &mut self.late)
+    }
+
+    fn late_command(&mut self) -> Option<Command> {
+        self.late.take()
     }
 
     fn peer_liveness(&self) -> Liveness {
@@ -255,6 +261,7 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         followers,
         logger_life,
         spin_ns: command_spin_ns(settings.mode, t),
+        late: None,
         usage_start: (None, None),
     };
 
@@ -285,7 +292,7 @@ pub fn command_spin_ns(mode: Mode, t: &crate::TimingParams) -> Option<u64> {
 }
 
 /// Command k: until `due`, or until a stop signal. Older commands are late answers to ticks
-/// already counted as missed: dropped. `spin_ns`: first poll the subscriber for that long
+/// already counted as missed: dropped (the latest kept in `late`). `spin_ns`: first poll the subscriber for that long
 /// (yielding the CPU every [`SPIN_POLLS_PER_YIELD`] polls), then block on the listener.
 fn await_command(
     node: &Node,
@@ -294,6 +301,7 @@ fn await_command(
     k: u64,
     due: u64,
     spin_ns: Option<u64>,
+    late: &mut Option<Command>,
 ) -> Result<Awaited, Error> {
     let spin_until = spin_ns.map_or(0, |s| (monotonic_ns() + s).min(due));
     let mut spinner = Spinner::default();
@@ -302,7 +310,7 @@ fn await_command(
             match taken(c.tick, k) {
                 Taken::ThisTick => return Ok(Awaited::Command { command: c, received_ns: monotonic_ns() }),
                 Taken::FromTheFuture => return Ok(Awaited::FromTheFuture(c.tick)),
-                Taken::Late => {}
+                Taken::Late => *late = Some(c),
             }
         }
         if node.stopping() {

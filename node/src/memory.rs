@@ -72,6 +72,11 @@ pub struct MemoryPorts<R: FnMut(&SensorSample) -> Reply> {
     pub events: Vec<String>,
     /// Commands on their way: (arrival time, command).
     pending: Vec<(u64, Command)>,
+    /// The latest late command dropped, until [`OwnerPorts::late_command`] takes it.
+    late: Option<Command>,
+    /// Commands carry the stamps of a controller woken at once that computed until it
+    /// answered (`sensor_received_mono_ns`, `published_mono_ns`, `compute_ns`); else zeros.
+    pub stamp_commands: bool,
     /// The tick the controller was last asked about.
     asked: Option<u64>,
     stopped: bool,
@@ -92,6 +97,8 @@ impl<R: FnMut(&SensorSample) -> Reply> MemoryPorts<R> {
             peers: Liveness::Unknown,
             events: Vec::new(),
             pending: Vec::new(),
+            late: None,
+            stamp_commands: false,
             asked: None,
             stopped: false,
             tick: 0,
@@ -136,7 +143,14 @@ impl<R: FnMut(&SensorSample) -> Reply> OwnerPorts for MemoryPorts<R> {
             if let Some(Sent::Sensor(sample)) = self.sent.last().copied() {
                 let command = |tick, u_v| Command { tick, valve_voltage_v: u_v, ..Default::default() };
                 match (self.reply)(&sample) {
-                    Reply::Command { u_v, after_ns } => self.pending.push((now + after_ns, command(k, u_v))),
+                    Reply::Command { u_v, after_ns } => {
+                        let mut c = command(k, u_v);
+                        if self.stamp_commands {
+                            (c.sensor_received_mono_ns, c.published_mono_ns) = (now, now + after_ns);
+                            c.compute_ns = after_ns;
+                        }
+                        self.pending.push((now + after_ns, c))
+                    }
                     Reply::FromTheFuture(tick) => self.pending.push((now, command(tick, 0.0))),
                     Reply::Silent => {}
                     Reply::Stop => {
@@ -159,7 +173,10 @@ impl<R: FnMut(&SensorSample) -> Reply> OwnerPorts for MemoryPorts<R> {
             match taken(command.tick, k) {
                 Taken::ThisTick => return Ok(Awaited::Command { command, received_ns: at.max(now) }),
                 Taken::FromTheFuture => return Ok(Awaited::FromTheFuture(command.tick)),
-                Taken::Late => self.events.push(format!("dropped the late command {}", command.tick)),
+                Taken::Late => {
+                    self.late = Some(command);
+                    self.events.push(format!("dropped the late command {}", command.tick))
+                }
             }
         }
         clock.spin_until_ns(until);
@@ -168,6 +185,10 @@ impl<R: FnMut(&SensorSample) -> Reply> OwnerPorts for MemoryPorts<R> {
 
     fn peer_liveness(&self) -> Liveness {
         self.peers
+    }
+
+    fn late_command(&mut self) -> Option<Command> {
+        self.late.take()
     }
 
     fn event(&mut self, event: LoopEvent<'_>) {

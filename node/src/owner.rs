@@ -163,6 +163,12 @@ pub trait OwnerPorts {
     fn given_up(&self) -> Option<(ServiceId, Liveness)> {
         None
     }
+    /// Real time: the latest command that came after its tick had been counted as missed
+    /// (a late answer [`taken`] drops), handed out once: its stamps tell the controller's
+    /// share of a streak of misses. None by default.
+    fn late_command(&mut self) -> Option<Command> {
+        None
+    }
     /// Real time: whether the logger gave a sign of life since the last tick; `None` when
     /// it is not watched (lockstep, or a run without a logger).
     fn logger_heard(&mut self) -> Result<Option<bool>, Error> {
@@ -232,7 +238,12 @@ pub struct OwnerLoop {
     logger_lost: bool,
     /// Real time: the stamps of the last miss counted towards the limit.
     last_miss: MissStamps,
+    /// When sensor k was published, at `k % PUBLISHED_RING` (for a late command's stamps).
+    published_ns: [u64; PUBLISHED_RING],
 }
+
+/// How many ticks back a late command's sensor sample is remembered.
+const PUBLISHED_RING: usize = 64;
 
 impl OwnerLoop {
     /// The loop of a run with `settings`, set up at `now_ns`. `paced_by_device`: the task's
@@ -266,6 +277,7 @@ impl OwnerLoop {
             done: 0,
             logger_lost: false,
             last_miss: MissStamps::default(),
+            published_ns: [0; PUBLISHED_RING],
         }
     }
 
@@ -367,6 +379,7 @@ impl OwnerLoop {
                     (deadline, wake) = (published, published);
                 }
                 sample.published_mono_ns = published;
+                self.published_ns[k as usize % PUBLISHED_RING] = published;
                 // a send that fails at run time (a subscriber died inside a blocked lossless
                 // send) must not skip the safe state: it ends the run like a dead peer
                 if let Err(e) = ports.send_sensor(sample) {
@@ -410,7 +423,7 @@ impl OwnerLoop {
         let c1 = clock.now_ns();
         let mut r = task.complete(&arrival);
         compute += clock.now_ns() - c1;
-        self.name_an_overrun(&arrival, &mut r, ports);
+        self.name_an_overrun(k, &arrival, &mut r, ports);
         let telemetry = Telemetry {
             tick: r.state.tick,
             service: ServiceId::Plant as u32,
@@ -443,13 +456,24 @@ impl OwnerLoop {
     /// The run then ends as [`EndReason::Overrun`], the fault detail naming the late stage
     /// from the stamps of the last miss ([`overrun_cause`]). A gone, stopped or unknown peer
     /// stays a dead peer.
-    fn name_an_overrun<P: OwnerPorts>(&self, arrival: &Arrival, r: &mut crate::TickResult, ports: &P) {
+    /// The controller's stamps come from the latest late command of the streak, if one came.
+    fn name_an_overrun<P: OwnerPorts>(&self, k: u64, arrival: &Arrival, r: &mut crate::TickResult, ports: &mut P) {
+        let late = ports.late_command();
         let dead_peer = r.end == Some(EndReason::DeadPeer) && r.state.fault_detail == FaultDetail::DeadPeer as u32;
         if self.lockstep || !dead_peer || !matches!(arrival, Arrival::Missed { .. }) {
             return;
         }
         if ports.peer_liveness() == Liveness::Alive {
-            let cause = overrun_cause(&self.last_miss);
+            let mut stamps = self.last_miss;
+            if let Some(c) = late.filter(|c| k.saturating_sub(c.tick) < PUBLISHED_RING as u64) {
+                let sensor_at = self.published_ns[c.tick as usize % PUBLISHED_RING];
+                stamps.controller = Some(crate::ControllerStamps {
+                    tick: c.tick,
+                    woke_after_sensor_ns: c.sensor_received_mono_ns.saturating_sub(sensor_at),
+                    compute_ns: c.compute_ns,
+                });
+            }
+            let cause = overrun_cause(&stamps);
             r.state.fault_detail = cause as u32;
             r.end = Some(cause.end_reason());
         }
@@ -548,6 +572,8 @@ mod tests {
         calls: std::cell::RefCell<Vec<Call>>,
         no_reading: Vec<u64>,
         end_on_miss: bool,
+        /// With `end_on_miss`: the miss that ends the run (0 and 1: the first).
+        misses_to_end: u64,
         tick: u64,
         misses: u64,
     }
@@ -577,7 +603,8 @@ mod tests {
                 Arrival::Missed { plant_late } => {
                     self.misses += 1;
                     let late = if plant_late { plant_status::PLANT_LATE } else { 0 };
-                    (plant_status::DEADLINE_MISS | late, self.end_on_miss.then_some(FaultDetail::DeadPeer))
+                    let end = self.end_on_miss && self.misses >= self.misses_to_end;
+                    (plant_status::DEADLINE_MISS | late, end.then_some(FaultDetail::DeadPeer))
                 }
                 Arrival::Invalid(d) | Arrival::PeerLost(d) => (plant_status::FAULT, Some(d)),
             };
@@ -737,6 +764,16 @@ mod tests {
             assert_eq!(ports.end_reason(), Some(reason), "{peers:?}");
             assert_eq!(ports.states()[0].fault_detail, detail as u32, "{peers:?}");
         }
+        // the late answers of the streak show the controller quick once it had the sample
+        // (it woke at once and computed 0.45 τ_io): the plant's 0.6 τ_io wake-up is the cause
+        let s = settings(Mode::Realtime, 5);
+        let mut task = Recorder { end_on_miss: true, misses_to_end: 3, ..Default::default() };
+        let mut clock = FakeClock::at(0).with_lateness(TAU_NS * 6 / 10);
+        let mut ports = MemoryPorts::new(|_: &SensorSample| Reply::Command { u_v: 1.0, after_ns: TAU_NS * 45 / 100 });
+        (ports.peers, ports.stamp_commands) = (Liveness::Alive, true);
+        let out = run(&s, &mut ports, &mut clock, &mut task);
+        assert_eq!((out.reason, out.ticks), (EndReason::Overrun, 3));
+        assert_eq!(ports.states()[2].fault_detail, FaultDetail::PlantLate as u32);
         // lockstep: the watchdog's verdict stays a dead peer
         let s = settings(Mode::Lockstep, 5);
         let mut task = Recorder { end_on_miss: true, ..Default::default() };

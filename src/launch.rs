@@ -405,7 +405,10 @@ fn describe_overrun(misses: usize, last_tick: u64, m: &hil_node::MissStamps) -> 
             c.tick,
             us(c.compute_ns)
         ),
-        None => "no answer of the controller's came within the streak".to_string(),
+        // (the controller answers a sample only with the trajectory's setpoint for its tick)
+        None => "no answer of the controller's came within the streak (it waits for the trajectory's setpoint of \
+                 each tick: a late trajectory shows so)"
+            .to_string(),
     };
     let plant = format!("the plant woke {} after t_k (tick {last_tick})", us(m.plant_wake_late_ns));
     let (process, stage) = match cause {

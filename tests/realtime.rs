@@ -204,7 +204,7 @@ fn bench_measures_every_figure_beside_its_baseline() {
         );
     }
     assert!(v["compute_ticks_per_s"].as_f64().unwrap() > v["lockstep_ticks_per_s"].as_f64().unwrap());
-    assert_eq!(v["ratios"].as_array().unwrap().len(), 17);
+    assert_eq!(v["ratios"].as_array().unwrap().len(), 19);
     // the host's limit at 2 kHz (from the timer and IPC stages) and at 10 kHz (measured apart)
     for h in [&v["host_limit"], &v["scale"][2]["host_limit"]] {
         let (wakes, late) = (h["wakes"].as_u64().unwrap(), h["late_wakes"].as_u64().unwrap());

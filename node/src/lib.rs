@@ -101,7 +101,10 @@ pub enum Error {
 }
 
 /// The real-time request of a service: SCHED_FIFO `realtime.priority` for the loop's two
-/// processes (plant, controller), one less for the trajectory and logger; the CPU of
+/// processes (plant, controller), one less for the trajectory and two less for the logger
+/// (the controller waits for the trajectory's setpoints; a logger thread at the trajectory's
+/// priority, writing a chunk, held it off its CPU for 17 ms in a soak: SCHED_FIFO does not
+/// preempt an equal priority, so that stall became 20 misses in a row); the CPU of
 /// `realtime.cpu_<service>` (−1: none); `mlockall` for all but the logger, whose record
 /// buffers grow with the run; in lockstep the trajectory and logger in the background class
 /// (nice 19, not SCHED_IDLE: on a host whose cores other programs keep busy SCHED_IDLE gets
@@ -115,7 +118,7 @@ pub fn rt_request(id: ServiceId, r: &RealtimeParams, mode: Mode) -> RtRequest {
         ServiceId::Plant => (fifo, r.cpu_plant, r.lock_memory),
         ServiceId::Controller => (fifo, r.cpu_controller, r.lock_memory),
         ServiceId::Trajectory => (fifo.saturating_sub(1), r.cpu_trajectory, r.lock_memory),
-        ServiceId::Logger => (fifo.saturating_sub(1), r.cpu_logger, false),
+        ServiceId::Logger => (fifo.saturating_sub(2), r.cpu_logger, false),
     };
     RtRequest { priority, cpu: usize::try_from(cpu).ok(), lock_memory, background }
 }

@@ -94,8 +94,10 @@ pub fn describe_auto(original: &Scenario, resolved: &Scenario) -> Option<String>
             }
             0 => "default scheduler (realtime.priority = auto: SCHED_FIFO not available)".to_string(),
             p => format!(
-                "SCHED_FIFO {p} for plant and controller, {} for trajectory and logger (realtime.priority = auto)",
-                p - 1
+                "SCHED_FIFO {p} for plant and controller, {} for the trajectory, {} for the logger (realtime.priority = \
+                 auto)",
+                p - 1,
+                p.saturating_sub(2)
             ),
         });
     }

@@ -190,6 +190,11 @@ struct Targets {
     lockstep_vs_limit: Goal,
     /// Spinning lockstep ticks per second.
     spinning_ticks_per_s: Goal,
+    /// Spinning lockstep wall time per tick over (spinning IPC round trip p50 + compute).
+    spinning_vs_limit: Goal,
+    /// The logger's CPU per tick with the full record (ticks.csv + run.mcap in CDR) over the
+    /// compute per tick: the record costs less than the loop it records.
+    logger_vs_compute: Goal,
     /// Lockstep ticks per second over the compute limit's.
     lockstep_vs_compute: Goal,
     /// Deadline misses with a monitor attached minus without: a dashboard costs nothing.
@@ -213,6 +218,8 @@ const TARGETS: Targets = Targets {
     misses_vs_timer_fast: Goal::AtMost(2.0),
     lockstep_vs_limit: Goal::AtMost(1.3),
     spinning_ticks_per_s: Goal::AtLeast(100_000.0),
+    spinning_vs_limit: Goal::AtMost(2.0),
+    logger_vs_compute: Goal::AtMost(1.0),
     lockstep_vs_compute: Goal::AtLeast(0.25),
     monitor_extra_misses: Goal::AtMost(0.0),
     monitor_loop_p99: Goal::AtMost(1.2),
@@ -678,6 +685,16 @@ fn ratios(
             t.lockstep_vs_limit,
         ),
         ratio("spinning lockstep ticks per second", ticks_per_s(&ls.spinning), t.spinning_ticks_per_s),
+        ratio(
+            "spinning lockstep wall time per tick / (spinning IPC round trip p50 + compute per tick)",
+            ticks_per_s(&ls.spinning).zip(f.ipc_spin).map(|(t, i)| 1e6 / t / (i.p50 + 1e6 / compute_tps)),
+            t.spinning_vs_limit,
+        ),
+        ratio(
+            "logger CPU per tick, ticks.csv + run.mcap CDR / compute per tick",
+            f.logger_cpu(McapEncoding::Cdr).map(|c| c.p50 / (1e6 / compute_tps)),
+            t.logger_vs_compute,
+        ),
         // what the bridge adds per tick (one trigger → frame round trip and a command
         // datagram, through a third process) in bare UDP round trips
         // (no target: a figure to report, not a limit)
@@ -814,6 +831,8 @@ mod tests {
             TARGETS.misses_vs_timer_fast,
             TARGETS.lockstep_vs_limit,
             TARGETS.spinning_ticks_per_s,
+            TARGETS.spinning_vs_limit,
+            TARGETS.logger_vs_compute,
             TARGETS.lockstep_vs_compute,
             TARGETS.monitor_extra_misses,
             TARGETS.monitor_loop_p99,
@@ -824,7 +843,22 @@ mod tests {
         .map(Goal::text);
         assert_eq!(
             texts,
-            ["≤ 1.5", "≤ 0.005", "≤ 1.5", "≤ 2", "≤ 1.3", "≥ 100000", "≥ 0.25", "≤ 0", "≤ 1.2", "≥ 0.9", "> 0", "0"]
+            [
+                "≤ 1.5",
+                "≤ 0.005",
+                "≤ 1.5",
+                "≤ 2",
+                "≤ 1.3",
+                "≥ 100000",
+                "≤ 2",
+                "≤ 1",
+                "≥ 0.25",
+                "≤ 0",
+                "≤ 1.2",
+                "≥ 0.9",
+                "> 0",
+                "0"
+            ]
         );
         assert!(Goal::AtMost(1.5).met(1.5) && !Goal::AtMost(1.5).met(1.6));
         assert!(Goal::AtLeast(0.9).met(0.9) && !Goal::AtLeast(0.9).met(0.8));

@@ -17,6 +17,7 @@ mod jobs;
 mod launch;
 mod monitor;
 mod progress;
+mod replay;
 mod report;
 mod summarize;
 mod summary_table;
@@ -150,6 +151,9 @@ enum Command {
     Clean(clean::Args),
     /// Send a new target to the trajectory of a running Ruckig scenario.
     Target(target::Args),
+    /// Replay a record through the controller (open loop) or the whole loop in lockstep
+    /// (`--closed-loop`) and compare bit for bit; `--controller`/`--set`: a what-if.
+    Replay(replay::Args),
     /// DAQ-bridge commissioning.
     #[command(subcommand)]
     Bridge(BridgeCommand),
@@ -288,6 +292,7 @@ fn main() -> ExitCode {
             }
         },
         Command::Target(a) => exit::code(None, target::run(&a)),
+        Command::Replay(a) => exit::code(Some("replay"), replay::run(&a)),
         Command::Clean(a) => clean::run(&a),
         Command::Summarize { dir, force } => exit::code(Some("summarize"), summarize::run(&dir, force)),
         Command::Monitor(a) => exit::code(Some("monitor"), monitor::run(&a)),

@@ -76,7 +76,7 @@ impl Series {
 }
 
 /// Keeps the minimum and maximum of each of `buckets` equal slices, so peaks survive.
-fn decimate(points: Vec<(f64, f64)>, buckets: usize) -> Vec<(f64, f64)> {
+pub fn decimate(points: Vec<(f64, f64)>, buckets: usize) -> Vec<(f64, f64)> {
     if points.len() <= 2 * buckets {
         return points;
     }

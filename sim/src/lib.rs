@@ -8,7 +8,7 @@
 
 pub mod linear;
 
-use hil_controller::{ControllerCycle, ControllerParams};
+use hil_controller::{ControllerCycle, ControllerParams, InputLimits};
 use hil_interfaces::{Command, EndReason, PlantState, SensorSample, Setpoint, Telemetry};
 use hil_model::CylinderParams;
 use hil_node::{Awaited, CommandWait, Followers, OwnerLoop, OwnerPorts, RunSettings, Step};
@@ -195,6 +195,13 @@ impl Sim {
             clock: FakeClock::at(0),
             tick: 0,
         }
+    }
+
+    /// The controller refuses samples outside `limits` as the controller process does
+    /// (`hil replay --closed-loop` re-simulates a record with the process's limits).
+    pub fn with_input_limits(mut self, limits: InputLimits) -> Self {
+        self.peers.controller = self.peers.controller.with_input_limits(limits);
+        self
     }
 
     /// Runs tick k: sample, control, apply over the period — the processes' order, in the

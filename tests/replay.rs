@@ -1,0 +1,141 @@
+//! `hil replay`: records of the four processes fed back through the controller's core (open
+//! loop) and the whole loop (closed loop), compared bit for bit; what-ifs; refused records.
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use common::*;
+
+fn replay(dir: &Path, args: &[&str]) -> Output {
+    Command::new(HIL).arg("replay").arg(dir).args(args).output().expect("hil replay runs")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).to_string()
+}
+
+/// Exit code and stdout + stderr, for assertion messages.
+fn said(o: &Output) -> (Option<i32>, String) {
+    (o.status.code(), format!("{}{}", stdout(o), stderr(o)))
+}
+
+fn record(tag: &str, args: &[&str]) -> std::path::PathBuf {
+    let out = out_dir(tag);
+    let o = hil_run(&out, args);
+    assert!(out.join("ticks.csv").exists(), "{}", stderr(&o));
+    out
+}
+
+#[test]
+fn a_lockstep_record_replays_bit_for_bit_open_and_closed_loop_from_either_file() {
+    let out = record("ls", &["--mode", "lockstep", "--duration", "1"]);
+    for source in [&[][..], &["--from-csv"][..]] {
+        let o = replay(&out, source);
+        assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+        assert!(stdout(&o).starts_with("identical: 2000 commands of circ over ticks 0–1999"), "{:?}", said(&o));
+        let o = replay(&out, &[&["--closed-loop"][..], source].concat());
+        assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+        assert!(stdout(&o).starts_with("identical: 2000 ticks of the lockstep record"), "{:?}", said(&o));
+    }
+    assert!(!out.join("replay.html").exists(), "a determinism check writes nothing");
+
+    // one command changed in the last bit: named at its tick and field, exit 3, both loops
+    let text = std::fs::read_to_string(out.join("ticks.csv")).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let col = lines[0].split(',').position(|c| c == "u_v").unwrap();
+    let mut cells: Vec<String> = lines[1235].split(',').map(String::from).collect();
+    let u: f64 = cells[col].parse().unwrap();
+    cells[col] = f64::from_bits(u.to_bits() + 1).to_string();
+    lines[1235] = cells.join(",");
+    std::fs::write(out.join("ticks.csv"), lines.join("\n") + "\n").unwrap();
+    for extra in [&[][..], &["--closed-loop"][..]] {
+        let o = replay(&out, &[&["--from-csv"][..], extra].concat());
+        assert_eq!(o.status.code(), Some(3), "{:?}", said(&o));
+        assert!(stdout(&o).starts_with("differs: tick 1234 command.valve_voltage_v"), "{:?}", said(&o));
+    }
+    // run.mcap still holds the original
+    assert_eq!(replay(&out, &[]).status.code(), Some(0));
+}
+
+#[test]
+fn a_what_if_with_another_law_differs_and_says_where() {
+    let out = record("whatif", &["--mode", "lockstep", "--duration", "0.5"]);
+    let o = replay(&out, &["--controller", "pi"]);
+    assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+    let text = stdout(&o);
+    assert!(text.starts_with("what-if pi on the circ record (run.mcap): 1000 commands,"), "{text}");
+    let (_, after) = text.split_once("max |Δu| = ").unwrap();
+    let du: f64 = after.split(' ').next().unwrap().parse().unwrap();
+    assert!(du > 0.0, "{text}");
+    let html = std::fs::read_to_string(out.join("replay.html")).unwrap();
+    assert!(html.contains("<svg") && html.contains("what-if (pi)"), "the figures are written");
+    // the recorded law and gains as a what-if: nothing differs
+    let plot = out.join("same.html");
+    let o = replay(&out, &["--controller", "circ", "--plot", plot.to_str().unwrap()]);
+    assert!(stdout(&o).contains("1000 commands, 0 differ; max |Δu| = 0.000000 V"), "{:?}", said(&o));
+    assert!(plot.exists());
+    // a gain changed: differs, and refused when out of range, naming the key
+    let o = replay(&out, &["--set", "controller.circ.k1=1"]);
+    assert!(stdout(&o).contains("1000 commands, 1000 differ"), "{:?}", said(&o));
+    let o = replay(&out, &["--set", "controller.circ.nope=1"]);
+    assert_eq!(o.status.code(), Some(2), "{:?}", said(&o));
+    assert!(stderr(&o).contains("controller.circ.nope"), "{:?}", said(&o));
+}
+
+#[test]
+fn a_realtime_record_replays_open_loop_bit_for_bit_and_closed_loop_up_to_its_first_miss() {
+    let out = record("rt", &["--duration", "1"]);
+    for source in [&[][..], &["--from-csv"][..]] {
+        let o = replay(&out, source);
+        assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+        assert!(stdout(&o).starts_with("identical: "), "{:?}", said(&o));
+    }
+    let rows = ticks(&out);
+    let first_miss = rows.iter().find(|r| r["deadline_miss"] == "1").map(|r| r["tick"].clone());
+    let o = replay(&out, &["--closed-loop"]);
+    assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+    let text = stdout(&o);
+    match first_miss {
+        None => assert!(text.starts_with("identical: 2000 ticks of the realtime record"), "{text}"),
+        Some(k) => {
+            assert!(text.starts_with("identical up to the first deadline miss"), "{text}");
+            assert!(text.contains(&format!("diverges at tick {k} ")), "{text}");
+            assert!(text.contains(&format!("cause: deadline miss at tick {k}: ")), "{text}");
+        }
+    }
+}
+
+#[test]
+fn a_partial_record_or_one_without_run_mcap_is_refused_in_one_line() {
+    let out = record("bad", &["--mode", "lockstep", "--duration", "0.2", "--set", "logger.mcap=false"]);
+    let o = replay(&out, &[]);
+    assert_eq!(o.status.code(), Some(2), "{:?}", said(&o));
+    let err = stderr(&o);
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains("run.mcap") && err.contains("--from-csv"), "{err}");
+    assert_eq!(replay(&out, &["--from-csv"]).status.code(), Some(0));
+
+    // a torn last line (the logger killed mid-write)
+    let text = std::fs::read_to_string(out.join("ticks.csv")).unwrap();
+    std::fs::write(out.join("ticks.csv"), &text[..text.len() - 5]).unwrap();
+    let o = replay(&out, &["--from-csv", "--controller", "pi"]);
+    assert_eq!(o.status.code(), Some(2), "{:?}", said(&o));
+    let err = stderr(&o);
+    assert!(err.lines().count() == 1 && err.contains("torn"), "{err}");
+    assert!(!out.join("replay.html").exists(), "nothing written");
+
+    // a run.mcap without its index (the logger was killed)
+    let ok = record("cut", &["--mode", "lockstep", "--duration", "0.2"]);
+    let bytes = std::fs::read(ok.join("run.mcap")).unwrap();
+    std::fs::write(ok.join("run.mcap"), &bytes[..bytes.len() / 2]).unwrap();
+    let o = replay(&ok, &[]);
+    assert_eq!(o.status.code(), Some(2), "{:?}", said(&o));
+    assert!(stderr(&o).contains("hil summarize"), "{:?}", said(&o));
+
+    // not a run folder; a what-if in closed loop
+    let o = replay(&out.join("nothing"), &[]);
+    assert_eq!(o.status.code(), Some(2), "{:?}", said(&o));
+    let o = replay(&ok, &["--closed-loop", "--controller", "pi"]);
+    assert_eq!(o.status.code(), Some(2), "{:?}", said(&o));
+}

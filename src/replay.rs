@@ -552,12 +552,23 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
 }
 
+/// Why the loop of `s` cannot be re-simulated in process, if it cannot: the in-process
+/// plant is the emulated cylinder with SI readings, which a real rig, or a device whose
+/// counts the bridge calibrates, is not.
+fn not_resimulable(s: &Scenario) -> Option<&'static str> {
+    let udp = s.plant.io.udp()?;
+    if !udp.emulated() {
+        Some("this record's plant was a DAQ bridge to a device (plant.io = \"udp\"), which cannot be re-simulated")
+    } else if udp.encoding == hil_scenario::device::Encoding::Counts {
+        Some("this record's readings are the bridge's calibration of the device's counts (plant.io.encoding = \"counts\"), which the in-process plant does not model")
+    } else {
+        None
+    }
+}
+
 fn closed_loop_report(s: &Scenario, record: &[Recorded], source: &str) -> anyhow::Result<ExitCode> {
-    if s.plant.io.udp().is_some_and(|u| !u.emulated()) {
-        return Err(invalid(
-            "--closed-loop: this record's plant was a DAQ bridge to real hardware (plant.io = \"udp\"), \
-             which cannot be re-simulated; replay it open loop (without --closed-loop)",
-        ));
+    if let Some(why) = not_resimulable(s) {
+        return Err(invalid(format!("--closed-loop: {why}; replay it open loop (without --closed-loop)")));
     }
     let c = closed_loop(s, record);
     let mode = s.run.mode.as_str();

@@ -56,6 +56,14 @@ fn a_lockstep_record_replays_bit_for_bit_open_and_closed_loop_from_either_file()
     }
     // run.mcap still holds the original
     assert_eq!(replay(&out, &[]).status.code(), Some(0));
+
+    // a JSON-encoded run.mcap: its floats read back to the same bits
+    let json = record("json", &["--mode", "lockstep", "--duration", "1", "--set", "logger.mcap_encoding=json"]);
+    for extra in [&[][..], &["--closed-loop"][..]] {
+        let o = replay(&json, extra);
+        assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+        assert!(stdout(&o).starts_with("identical: 2000 "), "{:?}", said(&o));
+    }
 }
 
 #[test]
@@ -138,4 +146,24 @@ fn a_partial_record_or_one_without_run_mcap_is_refused_in_one_line() {
     assert_eq!(o.status.code(), Some(2), "{:?}", said(&o));
     let o = replay(&ok, &["--closed-loop", "--controller", "pi"]);
     assert_eq!(o.status.code(), Some(2), "{:?}", said(&o));
+}
+
+#[test]
+fn records_of_the_daq_bridge_replay_open_loop_and_in_closed_loop_when_the_plant_is_the_model() {
+    // counts calibrated by the bridge, as from a rig: the controller's inputs are in the record
+    let counts = record(
+        "udpc",
+        &["--mode", "lockstep", "--duration", "0.5", "--set", "plant.io=udp", "--set", "plant.io.encoding=counts"],
+    );
+    let o = replay(&counts, &[]);
+    assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+    assert!(stdout(&o).starts_with("identical: 1000 commands"), "{:?}", said(&o));
+    let o = replay(&counts, &["--closed-loop"]);
+    assert_eq!(o.status.code(), Some(2), "{:?}", said(&o));
+    assert!(stderr(&o).contains("plant.io.encoding"), "{:?}", said(&o));
+    // SI readings from the emulated device: the in-process plant's, bit for bit
+    let si = record("udps", &["--mode", "lockstep", "--duration", "0.5", "--set", "plant.io=udp"]);
+    let o = replay(&si, &["--closed-loop"]);
+    assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+    assert!(stdout(&o).starts_with("identical: 1000 ticks"), "{:?}", said(&o));
 }

@@ -271,6 +271,16 @@ mod tests {
     }
 
     #[test]
+    fn input_limits_refuse_a_sample_as_the_controller_process_does() {
+        let limits = hil_controller::InputLimits { position_m: (0.01, 0.02), pressure_pa: (-1e9, 1e9) };
+        let (_, free) = Sim::new(nominal(100e-6)).step_samples();
+        let (_, refused) = Sim::new(nominal(100e-6)).with_input_limits(limits).step_samples();
+        assert_eq!(free.command.status & hil_interfaces::command_status::FAULT_INPUT_RANGE, 0);
+        assert_eq!(refused.command.status, hil_interfaces::command_status::FAULT_INPUT_RANGE);
+        assert_eq!(refused.command.valve_voltage_v, 0.0);
+    }
+
+    #[test]
     fn circ_tracks_the_nominal_plant() {
         let me = max_error_last_two_periods(nominal(100e-6), 10.0);
         println!("CIRC nominal ideal τ=100 µs: ME = {:.6} mm", me * 1e3);

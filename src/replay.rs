@@ -244,6 +244,8 @@ pub struct ClosedLoop {
     pub difference: Option<Difference>,
     /// The record's first deadline miss, if any.
     pub first_miss: Option<u64>,
+    /// How the re-simulation ended at the last tick compared, if it ended there.
+    pub end: Option<hil_interfaces::EndReason>,
 }
 
 /// Re-simulates `s` in lockstep over the recorded ticks and compares tick by tick, up to the
@@ -253,20 +255,21 @@ pub fn closed_loop(s: &Scenario, record: &[Recorded]) -> ClosedLoop {
     lockstep.run.mode = Mode::Lockstep;
     let mut sim = Sim::new(SimConfig::from(&lockstep)).with_input_limits(hil_controller_node::input_limits(s));
     let first_miss = record.iter().position(Recorded::deadline_miss).map(|k| k as u64);
-    let mut ticks = 0;
+    let (mut ticks, mut end) = (0, None);
     for (k, r) in record.iter().enumerate() {
         let k = k as u64;
         let (tick, samples) = sim.step_samples();
         ticks += 1;
         if let Some(d) = compare_tick(k, r, &samples) {
-            return ClosedLoop { ticks, difference: Some(d), first_miss };
+            return ClosedLoop { ticks, difference: Some(d), first_miss, end: None };
         }
         if tick.end.is_some() && k + 1 < record.len() as u64 {
             let d = Difference { tick: k, field: "end of run".into(), recorded: None, replayed: Some(k as f64) };
-            return ClosedLoop { ticks, difference: Some(d), first_miss };
+            return ClosedLoop { ticks, difference: Some(d), first_miss, end: tick.end };
         }
+        end = tick.end;
     }
-    ClosedLoop { ticks, difference: None, first_miss }
+    ClosedLoop { ticks, difference: None, first_miss, end }
 }
 
 /// Why tick `k` of the record missed its deadline, in words.
@@ -523,7 +526,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         return Err(invalid(format!("{}: no ticks recorded", a.dir.join(source).display())));
     }
     if a.closed_loop {
-        closed_loop_report(&s, &record, source)
+        closed_loop_report(&a.dir, &s, &record, source)
     } else if what_if {
         what_if_report(a, &recorded, &s, &record, source)
     } else {
@@ -552,6 +555,13 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
 }
 
+/// The end reason of the record's `summary.json`, if it has one.
+fn recorded_end(dir: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(dir.join("summary.json")).ok()?;
+    let v: Value = serde_json::from_str(&text).ok()?;
+    v.get("end_reason")?.as_str().map(String::from)
+}
+
 /// Why the loop of `s` cannot be re-simulated in process, if it cannot: the in-process
 /// plant is the emulated cylinder with SI readings, which a real rig, or a device whose
 /// counts the bridge calibrates, is not.
@@ -566,7 +576,7 @@ fn not_resimulable(s: &Scenario) -> Option<&'static str> {
     }
 }
 
-fn closed_loop_report(s: &Scenario, record: &[Recorded], source: &str) -> anyhow::Result<ExitCode> {
+fn closed_loop_report(dir: &Path, s: &Scenario, record: &[Recorded], source: &str) -> anyhow::Result<ExitCode> {
     if let Some(why) = not_resimulable(s) {
         return Err(invalid(format!("--closed-loop: {why}; replay it open loop (without --closed-loop)")));
     }
@@ -574,8 +584,26 @@ fn closed_loop_report(s: &Scenario, record: &[Recorded], source: &str) -> anyhow
     let mode = s.run.mode.as_str();
     match (&c.difference, c.first_miss) {
         (None, _) => {
+            let last = c.ticks - 1;
+            let sim_end = c.end.map(|r| r.key());
+            // a run cut short by its user, or whose logger died, ends where its record does
+            let same_end = |r: &str| match r {
+                "interrupted" | "partial" => true,
+                // the scenario's last tick is the run's end, not a step of the loop
+                "completed" => sim_end.is_none() && c.ticks == s.ticks(),
+                r => sim_end == Some(r),
+            };
+            match recorded_end(dir) {
+                Some(r) if !same_end(&r) => {
+                    let resim = sim_end.map_or("goes on".to_string(), |e| format!("ends {e}"));
+                    println!("differs: tick {last} end of run: recorded {r}, the re-simulation {resim} ({mode} record, {source})");
+                    return Ok(ExitStatus::Fault.into());
+                }
+                _ => {}
+            }
+            let ended = sim_end.map_or(String::new(), |e| format!(", both ending {e} at tick {last}"));
             println!(
-                "identical: {} ticks of the {mode} record re-simulated in lockstep bit for bit ({source})",
+                "identical: {} ticks of the {mode} record re-simulated in lockstep bit for bit ({source}){ended}",
                 c.ticks
             );
             Ok(ExitCode::SUCCESS)

@@ -167,3 +167,25 @@ fn records_of_the_daq_bridge_replay_open_loop_and_in_closed_loop_when_the_plant_
     assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
     assert!(stdout(&o).starts_with("identical: 1000 ticks"), "{:?}", said(&o));
 }
+
+#[test]
+fn a_record_that_ended_on_a_fault_replays_to_the_same_end() {
+    let out = record("nan", &["--mode", "lockstep", "--duration", "1", "--set", "faults.sensor_nan_at_tick=700"]);
+    for source in [&[][..], &["--from-csv"][..]] {
+        let o = replay(&out, source);
+        assert!(o.status.code() == Some(0) && stdout(&o).starts_with("identical: 701 commands"), "{:?}", said(&o));
+        let o = replay(&out, &[&["--closed-loop"][..], source].concat());
+        assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+        assert!(
+            stdout(&o).contains("701 ticks") && stdout(&o).contains("both ending non_finite at tick 700"),
+            "{:?}",
+            said(&o)
+        );
+    }
+    // a record that says it ended otherwise is not the re-simulation
+    let text = std::fs::read_to_string(out.join("summary.json")).unwrap();
+    std::fs::write(out.join("summary.json"), text.replace("\"non_finite\"", "\"envelope\"")).unwrap();
+    let o = replay(&out, &["--closed-loop"]);
+    assert_eq!(o.status.code(), Some(3), "{:?}", said(&o));
+    assert!(stdout(&o).starts_with("differs: tick 700 end of run: recorded envelope"), "{:?}", said(&o));
+}

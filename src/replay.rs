@@ -530,6 +530,12 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     } else if what_if {
         what_if_report(a, &recorded, &s, &record, source)
     } else {
+        if let Some(n) = lost_inputs(&a.dir).filter(|n| *n > 0) {
+            return Err(invalid(format!(
+                "{}: the logger lost {n} sensor samples, setpoints or commands of this run, so which ticks the                  controller answered is not known and its commands cannot be checked bit for bit (a what-if,                  --controller or --set, still replays it)",
+                a.dir.join("summary.json").display()
+            )));
+        }
         let replayed = open_loop(&s, &record)?;
         let law = s.controller.kind.key();
         match compare_commands(&record, &replayed) {
@@ -553,6 +559,13 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             }
         }
     }
+}
+
+/// The sensor samples, setpoints and commands the logger lost (`summary.json`), if known.
+fn lost_inputs(dir: &Path) -> Option<u64> {
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).ok()?).ok()?;
+    let samples = v.get("samples")?;
+    Some(["sensor", "setpoint", "command"].iter().filter_map(|t| samples.get(t)?.get("lost")?.as_u64()).sum())
 }
 
 /// The end reason of the record's `summary.json`, if it has one.
@@ -629,6 +642,9 @@ fn what_if_report(
     source: &str,
 ) -> anyhow::Result<ExitCode> {
     let replayed = open_loop(s, record)?;
+    if let Some(n) = lost_inputs(&a.dir).filter(|n| *n > 0) {
+        eprintln!("warning: the logger lost {n} sensor samples, setpoints or commands of this run: the ticks around them replay approximately");
+    }
     let (law0, law) = (recorded.controller.kind.key(), s.controller.kind.key());
     let period_s = s.timing.period_s();
     let plot = a.plot.clone().unwrap_or_else(|| a.dir.join("replay.html"));

@@ -189,3 +189,18 @@ fn a_record_that_ended_on_a_fault_replays_to_the_same_end() {
     assert_eq!(o.status.code(), Some(3), "{:?}", said(&o));
     assert!(stdout(&o).starts_with("differs: tick 700 end of run: recorded envelope"), "{:?}", said(&o));
 }
+
+#[test]
+fn a_record_whose_logger_lost_commands_is_not_checked_bit_for_bit() {
+    let out = record("lost", &["--mode", "lockstep", "--duration", "0.2"]);
+    let text = std::fs::read_to_string(out.join("summary.json")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["samples"]["command"]["lost"] = 3.into();
+    std::fs::write(out.join("summary.json"), serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    let o = replay(&out, &[]);
+    assert_eq!(o.status.code(), Some(2), "{:?}", said(&o));
+    assert!(stderr(&o).contains("lost 3"), "{:?}", said(&o));
+    let o = replay(&out, &["--controller", "pi"]);
+    assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+    assert!(stderr(&o).contains("warning: the logger lost 3"), "{:?}", said(&o));
+}

@@ -629,6 +629,12 @@ fn closed_loop_report(dir: &Path, s: &Scenario, record: &[Recorded], source: &st
         }
         (Some(d), _) => {
             println!("differs: {d} ({mode} record re-simulated in lockstep, {source}; no deadline miss before it)");
+            if d.field.starts_with("setpoint.") {
+                println!(
+                    "note: a setpoint differs first: was the trajectory retargeted on line (`hil target`)? \
+                     The record does not hold such changes; its open-loop replay uses the recorded setpoints"
+                );
+            }
             Ok(ExitStatus::Fault.into())
         }
     }

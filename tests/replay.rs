@@ -204,3 +204,32 @@ fn a_record_whose_logger_lost_commands_is_not_checked_bit_for_bit() {
     assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
     assert!(stderr(&o).contains("warning: the logger lost 3"), "{:?}", said(&o));
 }
+
+#[test]
+fn a_run_retargeted_on_line_replays_open_loop_and_diverges_in_closed_loop_at_the_retarget() {
+    let out = out_dir("retarget");
+    let domain = unique_domain("retarget");
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/point-to-point.toml");
+    let mut run = Command::new(HIL)
+        .args(["run", "--scenario", scenario, "--mode", "lockstep", "--duration", "60", "--domain", &domain])
+        .arg("--out")
+        .arg(&out)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for_ticks(&domain, 2000, std::time::Duration::from_secs(60));
+    let o = Command::new(HIL).args(["target", "--domain", &domain, "0.005"]).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    let tick = text.rsplit("setpoint tick ").next().unwrap().trim().to_string();
+    assert!(run.wait().unwrap().success());
+    let o = replay(&out, &[]);
+    assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+    assert!(stdout(&o).starts_with("identical: 120000 commands"), "{:?}", said(&o));
+    let o = replay(&out, &["--closed-loop"]);
+    assert_eq!(o.status.code(), Some(3), "{:?}", said(&o));
+    assert!(stdout(&o).starts_with(&format!("differs: tick {tick} setpoint.position_m")), "{tick} {:?}", said(&o));
+    assert!(stdout(&o).contains("hil target"), "{:?}", said(&o));
+    remove_domain(&domain);
+}

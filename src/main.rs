@@ -12,6 +12,7 @@ mod compare;
 mod domains;
 mod exit;
 mod fit;
+mod freqresp;
 mod gains;
 mod jobs;
 mod launch;
@@ -101,6 +102,9 @@ enum Command {
     /// Fit plant options (any numeric scenario keys, within bounds) to target indices —
     /// Tables 2–4 by default — by running the loop in process; writes the fitted scenario.
     Fit(fit::Args),
+    /// Measure the frequency response of the closed loop and the plant (stepped sines or a
+    /// chirp through the processes), beside the linearised sampled loop's.
+    Freqresp(freqresp::Args),
     /// Check the gains: Theorem 1 (Λ of eq. 29, β of eq. 26) and the sampled-data loop,
     /// linearised from the law's own step.
     CheckGains {
@@ -255,7 +259,10 @@ fn main() -> ExitCode {
     hil_runtime::init_logging();
     let cli = Cli::parse();
     // what dead runs left behind goes first (never a live run's: see `hil clean`)
-    if matches!(cli.command, Command::Run { .. } | Command::Compare { .. } | Command::Bench(_) | Command::Fit(_)) {
+    if matches!(
+        cli.command,
+        Command::Run { .. } | Command::Compare { .. } | Command::Bench(_) | Command::Fit(_) | Command::Freqresp(_)
+    ) {
         clean::sweep();
     }
     match cli.command {
@@ -275,6 +282,7 @@ fn main() -> ExitCode {
             exit::code(None, compare::run(&scenario, &controllers, &durations, jobs, wait, out, force))
         }
         Command::Fit(a) => exit::code(Some("fit"), fit::run(&a)),
+        Command::Freqresp(a) => exit::code(Some("freqresp"), freqresp::run(&a)),
         Command::CheckGains { scenario, delta, all, json } => check_gains(&scenario, delta, all, json),
         // as written: "auto" stays "auto" (a run chooses it, and records the choice)
         Command::Scenario { scenario } => match scenario.load() {

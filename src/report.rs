@@ -616,6 +616,41 @@ pub fn write_run_report(dir: &Path, summary: &Summary, scenario_toml: &str) -> R
     .map_err(ReportError::Write)
 }
 
+/// A chart over a log-frequency axis (a Bode plot's half): `lines[i]` (the model) drawn as a
+/// line and `dots[i]` (the measurement) as circles, both in colour i.
+pub fn log_x_chart(
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    lines: &[Series],
+    dots: &[Series],
+) -> Result<String, ChartError> {
+    let all = lines.iter().chain(dots).flat_map(|s| s.points.iter()).filter(|p| p.0 > 0.0 && p.1.is_finite());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for &(x, y) in all {
+        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+    }
+    if !x0.is_finite() {
+        return Ok(format!("<p>{}: no data</p>", esc(title)));
+    }
+    let (x0, x1) = (x0 / 1.1, (x1 * 1.1).max(x0 * 2.0));
+    let pad = if y1 > y0 { 0.05 * (y1 - y0) } else { y0.abs().max(1.0) * 0.1 };
+    let axes = Axes { x: x_label, y: y_label, y_labels: None };
+    svg_chart(title, (x0..x1).log_scale(), (y0 - pad)..(y1 + pad), axes, |chart| {
+        for (i, s) in lines.iter().enumerate() {
+            draw_line(chart, &s.name, s.points.iter().copied(), COLORS[i % COLORS.len()])?;
+        }
+        for (i, s) in dots.iter().enumerate() {
+            let color = COLORS[i % COLORS.len()];
+            chart
+                .draw_series(s.points.iter().map(|&p| Circle::new(p, 3, color.filled())))?
+                .label(s.name.clone())
+                .legend(move |(x, y)| Circle::new((x + 9, y), 3, color.filled()));
+        }
+        Ok(())
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

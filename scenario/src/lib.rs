@@ -597,10 +597,18 @@ fn coerce_integers_to_floats(table: &mut toml::Table, defaults: &toml::Table) {
     // the trajectory's fields depend on its kind; its floats all end in a unit suffix
     if let Some(toml::Value::Table(t)) = table.get_mut("trajectory") {
         for (k, v) in t.iter_mut() {
-            if let toml::Value::Integer(i) = *v {
-                if k.ends_with("_m") || k.ends_with("_hz") || k.ends_with("_s") {
-                    *v = toml::Value::Float(i as f64);
+            let unit = k.ends_with("_m") || k.ends_with("_hz") || k.ends_with("_s") || k.ends_with("_periods");
+            let integer_key = k == "measure_periods";
+            match v {
+                toml::Value::Integer(i) if unit && !integer_key => *v = toml::Value::Float(*i as f64),
+                toml::Value::Array(a) if unit => {
+                    for x in a.iter_mut() {
+                        if let toml::Value::Integer(i) = *x {
+                            *x = toml::Value::Float(i as f64);
+                        }
+                    }
                 }
+                _ => {}
             }
         }
     }

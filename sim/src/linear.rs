@@ -396,14 +396,12 @@ fn plant_tick(spec: &LoopSpec) -> (DMatrix<f64>, DVector<f64>, DVector<f64>) {
     }
 }
 
-/// Exact Jacobian of one tick at mid-stroke for the linearised law `law`, in the order of
-/// [`loop_states`] (see the module docs for what it contains and its accuracy).
-pub fn jacobian(spec: &LoopSpec, law: &LinearLaw) -> DMatrix<f64> {
+/// The rows of the law over the loop's state: the velocity it reads, u_k, and each dynamic
+/// state's next value.
+fn law_rows(spec: &LoopSpec, law: &LinearLaw) -> (DVector<f64>, DVector<f64>, Vec<DVector<f64>>) {
     let states = loop_states(spec, law);
     let n = states.len();
     let at = |s: LoopState| states.iter().position(|&x| x == s);
-    let (phi, gamma_prev, gamma2) = plant_tick(spec);
-    let np = phi.nrows();
 
     // the velocity the law reads, as a row over the state
     let mut v_row = DVector::zeros(n);
@@ -429,7 +427,25 @@ pub fn jacobian(spec: &LoopSpec, law: &LinearLaw) -> DMatrix<f64> {
         }
         row
     };
-    let u_row = law_row(0);
+    let state_rows = (0..law.states.len()).map(|i| law_row(1 + i)).collect();
+    (v_row.clone(), law_row(0), state_rows)
+}
+
+/// The command's row over the loop's state (see [`jacobian`]).
+fn u_row(spec: &LoopSpec, law: &LinearLaw) -> DVector<f64> {
+    law_rows(spec, law).1
+}
+
+/// Exact Jacobian of one tick at mid-stroke for the linearised law `law`, in the order of
+/// [`loop_states`] (see the module docs for what it contains and its accuracy).
+pub fn jacobian(spec: &LoopSpec, law: &LinearLaw) -> DMatrix<f64> {
+    let states = loop_states(spec, law);
+    let n = states.len();
+    let at = |s: LoopState| states.iter().position(|&x| x == s);
+    let (phi, gamma_prev, gamma2) = plant_tick(spec);
+    let np = phi.nrows();
+    let (v_row, u_row, state_rows) = law_rows(spec, law);
+    let first_state = n - law.states.len();
 
     let mut j = DMatrix::zeros(n, n);
     // plant: p_(k+1) = Φ_2·(Φ_1·p_k + Γ_1·u_(k−1)) + Γ_2·u_k
@@ -451,10 +467,119 @@ pub fn jacobian(spec: &LoopSpec, law: &LinearLaw) -> DMatrix<f64> {
         j[(ixp, 0)] = 1.0;
         j.row_mut(ivf).copy_from(&v_row.transpose());
     }
-    for i in 0..law.states.len() {
-        j.row_mut(first_state + i).copy_from(&law_row(1 + i).transpose());
+    for (i, row) in state_rows.iter().enumerate() {
+        j.row_mut(first_state + i).copy_from(&row.transpose());
     }
     j
+}
+
+/// The law's sensitivity to the reference at the operating point, from its own step as
+/// [`LinearLaw::d`]: rows u_k and each dynamic state's next value (in the order of
+/// [`LinearLaw::states`]), columns x_d, ẋ_d, ẍ_d, x_d'''.
+pub fn reference_law(spec: &LoopSpec, p: &ControllerParams) -> Result<DMatrix<f64>, LinearisationError> {
+    p.visit(ReferenceColumns(spec))
+}
+
+struct ReferenceColumns<'a>(&'a LoopSpec);
+
+impl LawVisitor for ReferenceColumns<'_> {
+    type Output = Result<DMatrix<f64>, LinearisationError>;
+
+    fn visit<L: ControlLaw>(self, gains: &L::Gains) -> Self::Output {
+        let spec = self.0;
+        let law = L::new(gains, &spec.model, spec.period_s);
+        let dynamic: Vec<usize> = (0..L::STATES.len()).filter(|&i| L::STATES[i].role == StateRole::Dynamic).collect();
+        let mid = Dual64::from(0.5 * (spec.model.supply_pressure_pa + spec.model.return_pressure_pa));
+        let zero = Dual64::from(0.0);
+        let m = Measurement { position_m: zero, velocity_m_per_s: zero, p1_pa: mid, p2_pa: mid };
+        let rest =
+            Reference { position_m: zero, velocity_m_per_s: zero, acceleration_m_per_s2: zero, jerk_m_per_s3: zero };
+        // the same operating point as `Linearise`: run constants from a first tick at rest
+        let mut start = [zero; MAX_LAW_STATES];
+        law.step(&mut start, &m, &rest, true);
+        for &j in &dynamic {
+            start[j] = zero;
+        }
+        let pass = |d: usize| {
+            let e = |i: usize| Dual64::new(0.0, if i == d { 1.0 } else { 0.0 });
+            let r = Reference {
+                position_m: e(0),
+                velocity_m_per_s: e(1),
+                acceleration_m_per_s2: e(2),
+                jerk_m_per_s3: e(3),
+            };
+            let mut state = start;
+            let u = law.step(&mut state, &m, &r, false);
+            std::iter::once(u.eps).chain(dynamic.iter().map(|&i| state[i].eps)).collect::<Vec<f64>>()
+        };
+        let columns: Vec<Vec<f64>> = (0..4).map(pass).collect();
+        let d = DMatrix::from_fn(1 + dynamic.len(), 4, |r, c| columns[c][r]);
+        if d.iter().any(|v| !v.is_finite()) {
+            return Err(LinearisationError::NotFinite { law: L::KEY });
+        }
+        Ok(d)
+    }
+}
+
+/// The sampled loop's response at one frequency to x_d = e^(jωt), from the linearisation at
+/// mid-stroke (the reference enters through [`reference_law`] with ẋ_d = jω·x_d, …).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopResponse {
+    /// The frequency.
+    pub frequency_hz: f64,
+    /// T = X/X_d: the position sample k (ideal sensor) over x_d(t_k).
+    pub closed_loop: Complex<f64>,
+    /// E/X_d with E = z_1 = x − x_d: T − 1.
+    pub error: Complex<f64>,
+    /// U/X_d: command k over x_d(t_k).
+    pub effort: Complex<f64>,
+    /// G = X/U = T/(U/X_d): the plant as the loop sees it (valve, cylinder, τ_io, the hold).
+    pub plant: Complex<f64>,
+}
+
+/// [`LoopResponse`] at `frequency_hz` for the law `law` with reference sensitivity `dr`.
+pub fn frequency_response(spec: &LoopSpec, law: &LinearLaw, dr: &DMatrix<f64>, frequency_hz: f64) -> LoopResponse {
+    let states = loop_states(spec, law);
+    let n = states.len();
+    let at = |s: LoopState| states.iter().position(|&x| x == s);
+    let j = jacobian(spec, law);
+    let (_, _, gamma2) = plant_tick(spec);
+    let w = 2.0 * PI * frequency_hz;
+    let jw = Complex::new(0.0, w);
+    let r = [Complex::new(1.0, 0.0), jw, jw * jw, jw * jw * jw];
+    let row_r = |row: usize| (0..4).map(|c| r[c] * dr[(row, c)]).sum::<Complex<f64>>();
+    let u_r = row_r(0);
+    // input column b: z_(k+1) = J·z_k + b·x_d(t_k)
+    let mut b = DVector::<Complex<f64>>::zeros(n);
+    for i in 0..gamma2.len() {
+        b[i] = u_r * gamma2[i];
+    }
+    if let Some(iu) = at(LoopState::PreviousCommand) {
+        b[iu] = u_r;
+    }
+    let first_state = n - law.states.len();
+    for i in 0..law.states.len() {
+        b[first_state + i] = row_r(1 + i);
+    }
+    // (zI − J)·Z = b with z = e^(jωT), in balanced coordinates (entries span ~10¹³)
+    let (jb, d) = balancing(&j);
+    let z = Complex::from_polar(1.0, w * spec.period_s);
+    let m = DMatrix::<Complex<f64>>::from_fn(n, n, |r, c| {
+        let v = Complex::new(-jb[(r, c)], 0.0);
+        if r == c {
+            v + z
+        } else {
+            v
+        }
+    });
+    let bb = DVector::<Complex<f64>>::from_fn(n, |i, _| b[i] / d[i]);
+    let zb = m.lu().solve(&bb).unwrap_or_else(|| DVector::from_element(n, Complex::new(f64::NAN, f64::NAN)));
+    let zs = DVector::<Complex<f64>>::from_fn(n, |i, _| zb[i] * d[i]);
+    // u_k = (the law's row over the state) · Z + u_r
+    let u_row = u_row(spec, law);
+    let effort = (0..n).map(|c| zs[c] * u_row[c]).sum::<Complex<f64>>() + u_r;
+    let closed_loop = zs[0];
+    LoopResponse { frequency_hz, closed_loop, error: closed_loop - 1.0, effort, plant: closed_loop / effort }
 }
 
 /// Largest eigenvalue modulus of a square matrix.
@@ -466,11 +591,17 @@ pub fn spectral_radius(m: &DMatrix<f64>) -> f64 {
 /// have comparable norms (Parlett–Reinsch balancing, as LAPACK's gebal). The loop's
 /// entries span ~10¹³ (Pa against m and V); without it the eigenvalues lose ~10⁻⁵.
 pub fn balanced(m: &DMatrix<f64>) -> DMatrix<f64> {
+    balancing(m).0
+}
+
+/// [`balanced`], with the diagonal of D (M_balanced = D⁻¹·M·D).
+pub fn balancing(m: &DMatrix<f64>) -> (DMatrix<f64>, Vec<f64>) {
     let mut a = m.clone();
     let n = a.nrows();
+    let mut scale = vec![1.0; n];
     loop {
         let mut converged = true;
-        for i in 0..n {
+        for (i, d) in scale.iter_mut().enumerate() {
             let off = |v: f64, j: usize| if j == i { 0.0 } else { v.abs() };
             let mut c: f64 = a.column(i).iter().enumerate().map(|(j, v)| off(*v, j)).sum();
             let mut r: f64 = a.row(i).iter().enumerate().map(|(j, v)| off(*v, j)).sum();
@@ -493,10 +624,11 @@ pub fn balanced(m: &DMatrix<f64>) -> DMatrix<f64> {
                 converged = false;
                 a.column_mut(i).scale_mut(f);
                 a.row_mut(i).scale_mut(1.0 / f);
+                *d *= f;
             }
         }
         if converged {
-            return a;
+            return (a, scale);
         }
     }
 }

@@ -8,11 +8,13 @@
 pub mod arctan_sine;
 pub mod cycle;
 pub mod ruckig;
+pub mod sine;
 pub mod smoothing;
 
 pub use arctan_sine::*;
 pub use cycle::*;
 pub use ruckig::*;
+pub use sine::{Chirp, Sine, Sinestream};
 
 // The trajectory's parameters are declared once, in the scenario crate (`[trajectory]`).
 pub use hil_scenario::trajectory::*;
@@ -37,6 +39,12 @@ pub enum Generator {
     ArctanSine(ArctanSine, f64),
     /// See [`RuckigGenerator`]: sampled in order k = 0, 1, 2, …
     Ruckig(Box<RuckigGenerator>),
+    /// See [`Sine`]: random access, t = k·T.
+    Sine(Sine, f64),
+    /// See [`Sinestream`]: random access in k.
+    Sinestream(Sinestream),
+    /// See [`Chirp`]: random access, t = k·T.
+    Chirp(Chirp, f64),
 }
 
 impl Generator {
@@ -51,6 +59,9 @@ impl Generator {
                 g.set_position_limits(bounds.stroke_min_m, bounds.stroke_max_m);
                 Generator::Ruckig(Box::new(g))
             }
+            TrajectoryParams::Sine(s) => Generator::Sine(Sine::new(s), period_s),
+            TrajectoryParams::Sinestream(s) => Generator::Sinestream(Sinestream::new(s, period_s)),
+            TrajectoryParams::Chirp(c) => Generator::Chirp(Chirp::new(c), period_s),
         }
     }
 
@@ -59,6 +70,9 @@ impl Generator {
         match self {
             Generator::ArctanSine(a, period_s) => a.at(tick as f64 * *period_s),
             Generator::Ruckig(r) => r.next(tick),
+            Generator::Sine(s, period_s) => s.at(tick as f64 * *period_s),
+            Generator::Sinestream(s) => s.at(tick),
+            Generator::Chirp(c, period_s) => c.at(tick as f64 * *period_s),
         }
     }
 
@@ -66,7 +80,9 @@ impl Generator {
     /// current motion then continues unchanged.
     pub fn retarget(&mut self, request: &Retarget, bounds: &MotionBounds) -> Result<(), Refused> {
         match self {
-            Generator::ArctanSine(..) => Err(Refused::NotRuckig),
+            Generator::ArctanSine(..) | Generator::Sine(..) | Generator::Sinestream(_) | Generator::Chirp(..) => {
+                Err(Refused::NotRuckig)
+            }
             Generator::Ruckig(r) => r.retarget(request, bounds),
         }
     }

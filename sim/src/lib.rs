@@ -107,7 +107,7 @@ pub struct SimSamples {
     pub setpoint: Setpoint,
     /// Command k.
     pub command: Command,
-    /// The plant's true state at t_k+1.
+    /// The plant's true state at t_k (the instant of sensor sample k).
     pub state: PlantState,
 }
 

@@ -143,3 +143,18 @@ fn bad_input_is_refused_naming_the_option() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("trajectory.amplitude_m") && stderr(&o).contains("peak speed"), "{}", stderr(&o));
 }
+
+#[test]
+fn a_sweep_runs_through_the_daq_bridge() {
+    let out = out_dir("freqresp_udp");
+    let o = freqresp(&out, &["--points", "2", "--from", "2", "--to", "20", "--set", "plant.io=\"udp\""]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v = json(&out);
+    for p in v["points"].as_array().unwrap().iter().filter(|p| p["quantity"] == "closed_loop") {
+        assert_eq!(p["status"], "measured", "{p}");
+        assert!(p["diff_db"].as_f64().unwrap().abs() < 0.5, "{p}");
+    }
+    let scenario = std::fs::read_to_string(out.join("circ/part0/scenario.toml")).unwrap();
+    assert!(scenario.contains("udp"), "{scenario}");
+    let _ = std::fs::remove_dir_all(&out);
+}

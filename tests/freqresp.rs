@@ -7,7 +7,12 @@ use std::process::Command;
 
 use common::{out_dir, stderr, HIL};
 
+/// One sweep at a time: each runs `--jobs` process sets, and the real-time one must not
+/// share the two cores with three lockstep sweeps.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn freqresp(out: &std::path::Path, args: &[&str]) -> std::process::Output {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     Command::new(HIL).arg("freqresp").args(args).arg("--out").arg(out).output().expect("hil runs")
 }
 

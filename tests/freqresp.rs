@@ -112,7 +112,7 @@ fn a_real_time_sweep_and_two_controllers_complete() {
         // holds the previous command; a busy host may miss many)
         let run = common::summary(&out.join(p["run"].as_str().unwrap()));
         let misses = run["timing"]["deadline_misses"].as_f64().unwrap() / run["ticks"].as_f64().unwrap();
-        if misses < 0.001 {
+        if misses < 0.02 {
             assert!(p["diff_db"].as_f64().unwrap().abs() < 1.0, "{p}");
         } else {
             println!("{} misses {:.2} %: {p}", p["run"], 100.0 * misses);

@@ -21,6 +21,7 @@ mod report;
 mod summarize;
 mod summary_table;
 mod supervise;
+mod sweep;
 mod target;
 
 use std::path::PathBuf;
@@ -101,6 +102,9 @@ enum Command {
     /// Fit plant options (any numeric scenario keys, within bounds) to target indices —
     /// Tables 2–4 by default — by running the loop in process; writes the fitted scenario.
     Fit(fit::Args),
+    /// Robustness sweep: controllers × trajectories × axes over scenario keys (grids, random
+    /// draws, Latin hypercube), in process on every core, or emitted for Slurm/Kubernetes.
+    Sweep(sweep::Args),
     /// Check the gains: Theorem 1 (Λ of eq. 29, β of eq. 26) and the sampled-data loop,
     /// linearised from the law's own step.
     CheckGains {
@@ -275,6 +279,7 @@ fn main() -> ExitCode {
             exit::code(None, compare::run(&scenario, &controllers, &durations, jobs, wait, out, force))
         }
         Command::Fit(a) => exit::code(Some("fit"), fit::run(&a)),
+        Command::Sweep(a) => exit::code(Some("sweep"), sweep::run(&a)),
         Command::CheckGains { scenario, delta, all, json } => check_gains(&scenario, delta, all, json),
         // as written: "auto" stays "auto" (a run chooses it, and records the choice)
         Command::Scenario { scenario } => match scenario.load() {

@@ -100,6 +100,16 @@ impl Dist {
             Dist::Choice(v) => v[((u * v.len() as f64) as usize).min(v.len() - 1)],
         }
     }
+
+    /// The smallest and largest values a draw can take: every one must be a valid scenario
+    /// value, drawn or not.
+    pub fn extremes(&self) -> Vec<f64> {
+        match self {
+            Dist::Uniform { lo, hi } => vec![*lo, *hi],
+            Dist::Normal { min, max, .. } => vec![*min, *max],
+            Dist::Choice(v) => v.clone(),
+        }
+    }
 }
 
 fn bounds(lo: f64, hi: f64) -> Result<(), DrawError> {

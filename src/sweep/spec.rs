@@ -426,6 +426,19 @@ impl Plan {
             let column = if axis.scale { column } else { v_text.clone() };
             (column, format!("{}={v_text}", axis.key))
         };
+        // the bounds of every random axis, drawn or not, on the first cell
+        for (i, k) in kinds.iter().enumerate() {
+            if let Kind::Random(d) = k {
+                for e in d.extremes() {
+                    let mut sets = base_sets.clone();
+                    sets.extend(cell_sets(&controllers[0], &trajectories[0], s.duration_s));
+                    sets.push(value_of(i, e).1);
+                    Scenario::load_text(Some((&base_text, "sweep.base")), &sets).map_err(|err| {
+                        bad(format!("sweep.axis[{i}] (key '{}'): a draw may be {}: {err}", axes[i].key, num(e)))
+                    })?;
+                }
+            }
+        }
         let mut cases = Vec::new();
         for c in &controllers {
             for t in &trajectories {
@@ -673,6 +686,9 @@ log = true
         // a draw the scenario refuses: its range is named
         let e = refused(&axis("key = \"uncertainty.flow_gain_deviation\"\nuniform = [-0.2, 7.0]"));
         assert!(e.contains("uncertainty.flow_gain_deviation"), "{e}");
+        // a bound no draw of two happens to reach is refused all the same
+        let e = refused(&axis("key = \"uncertainty.flow_gain_deviation\"\nuniform = [-0.2, 1.000001]"));
+        assert!(e.contains("a draw may be 1.000001"), "{e}");
         let e = refused(&axis("key = \"plant.io\"\nvalues = [1]"));
         assert!(e.contains("plant.io") && e.contains("not a numeric"), "{e}");
         let e = refused("[sweep]\nbase = \"nominal\"\nsampels = 3\n");

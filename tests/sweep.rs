@@ -184,9 +184,13 @@ fn a_killed_sweep_resumes_without_losing_or_repeating_a_case() {
     assert!(stderr(&o).contains("5 case(s) done, 75 to run"), "{}", stderr(&o));
     assert_eq!(std::fs::read(cut.join("sweep.csv")).unwrap(), expected, "after a cut line");
     // another sweep's folder is refused
-    let other = write_file(&dir, "other.toml", &text.replace("seed = 7", "seed = 8"));
-    let o = sweep(&[other.to_str().unwrap(), "--out", cut.to_str().unwrap(), "--resume"]);
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    for other in [text.replace("seed = 7", "seed = 8"), text.replace("uniform = [-0.2, 0.2]", "uniform = [-0.1, 0.2]")]
+    {
+        let other = write_file(&dir, "other.toml", &other);
+        let o = sweep(&[other.to_str().unwrap(), "--out", cut.to_str().unwrap(), "--resume"]);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        assert!(stderr(&o).contains("holds another sweep"), "{}", stderr(&o));
+    }
 }
 
 #[test]

@@ -135,8 +135,12 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
                 out.display()
             )));
         }
-        if old != plan_json {
-            return Err(invalid(format!("--resume: {} holds another sweep (its plan.json differs)", out.display())));
+        let old_cases = std::fs::read_to_string(out.join("cases.jsonl")).unwrap_or_default();
+        if old != plan_json || old_cases != cases_jsonl(&plan) {
+            return Err(invalid(format!(
+                "--resume: {} holds another sweep (its plan.json or cases.jsonl differs)",
+                out.display()
+            )));
         }
     }
     std::fs::create_dir_all(&out).with_context(|| out.display().to_string())?;
@@ -178,13 +182,19 @@ fn plan_json(plan: &Plan) -> String {
     serde_json::to_string_pretty(plan).expect("a plan serialises") + "\n"
 }
 
-/// plan.json, cases.jsonl and base.toml of a plan into `dir`.
-fn write_plan(plan: &Plan, dir: &Path) -> anyhow::Result<()> {
+/// cases.jsonl's text: one case a line.
+fn cases_jsonl(plan: &Plan) -> String {
     let mut lines = String::new();
     for c in &plan.cases {
         lines += &serde_json::to_string(c).expect("a case serialises");
         lines.push('\n');
     }
+    lines
+}
+
+/// plan.json, cases.jsonl and base.toml of a plan into `dir`.
+fn write_plan(plan: &Plan, dir: &Path) -> anyhow::Result<()> {
+    let lines = cases_jsonl(plan);
     let w = |name: &str, bytes: &[u8]| {
         let p = dir.join(name);
         hil_logger::write_atomically(&p, bytes).with_context(|| p.display().to_string())

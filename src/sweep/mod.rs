@@ -230,7 +230,7 @@ struct Speed {
     ticks: u64,
     /// Wall time of all the cases (s).
     wall_s: f64,
-    /// Ticks per second of the first case, run alone on one thread.
+    /// Ticks per second of the first cases, run alone on one thread.
     single_rate: f64,
     /// Ticks and wall time of the cases after it, on the pool.
     pool_ticks: u64,
@@ -295,7 +295,7 @@ impl Speed {
 }
 
 /// Runs the cases `todo` of `plan`, appending each row to `csv` as it finishes, with a
-/// progress bar. The first case runs alone (the single-job tick rate of [`Speed`]).
+/// progress bar. The first cases run alone (the single-job tick rate of [`Speed`]).
 fn run_cases(
     plan: &Plan,
     scenarios: &[hil_scenario::Scenario],
@@ -327,13 +327,18 @@ fn run_cases(
         bar.inc(1);
         m.ticks
     };
+    // alone until 0.5 s of work or 2 % of the cases: one short case is too noisy a rate
     let t0 = Instant::now();
-    let first_ticks = one(&todo[0]);
+    let (mut first_ticks, mut alone) = (0, 0);
+    while alone < todo.len() && (alone == 0 || (t0.elapsed().as_secs_f64() < 0.5 && alone * 50 < todo.len())) {
+        first_ticks += one(&todo[alone]);
+        alone += 1;
+    }
     let first_s = t0.elapsed().as_secs_f64();
     busy_ns.store(0, Ordering::Relaxed);
     pool_ticks.store(0, Ordering::Relaxed);
     let t1 = Instant::now();
-    run_jobs(jobs, &todo[1..], None, one);
+    run_jobs(jobs, &todo[alone..], None, one);
     let pool_wall_s = t1.elapsed().as_secs_f64();
     bar.finish_and_clear();
     if let Some(e) = failed.into_inner().unwrap_or_else(|p| p.into_inner()) {

@@ -23,6 +23,7 @@ mod report;
 mod summarize;
 mod summary_table;
 mod supervise;
+mod sweep;
 mod target;
 
 use std::path::PathBuf;
@@ -106,6 +107,9 @@ enum Command {
     /// Measure the frequency response of the closed loop and the plant (stepped sines or a
     /// chirp through the processes), beside the linearised sampled loop's.
     Freqresp(freqresp::Args),
+    /// Robustness sweep: controllers × trajectories × axes over scenario keys (grids, random
+    /// draws, Latin hypercube), in process on every core, or emitted for Slurm/Kubernetes.
+    Sweep(sweep::Args),
     /// Check the gains: Theorem 1 (Λ of eq. 29, β of eq. 26) and the sampled-data loop,
     /// linearised from the law's own step.
     CheckGains {
@@ -265,7 +269,12 @@ fn main() -> ExitCode {
     // what dead runs left behind goes first (never a live run's: see `hil clean`)
     if matches!(
         cli.command,
-        Command::Run { .. } | Command::Compare { .. } | Command::Bench(_) | Command::Fit(_) | Command::Freqresp(_)
+        Command::Run { .. }
+            | Command::Compare { .. }
+            | Command::Bench(_)
+            | Command::Fit(_)
+            | Command::Freqresp(_)
+            | Command::Sweep(_)
     ) {
         clean::sweep();
     }
@@ -287,6 +296,7 @@ fn main() -> ExitCode {
         }
         Command::Fit(a) => exit::code(Some("fit"), fit::run(&a)),
         Command::Freqresp(a) => exit::code(Some("freqresp"), freqresp::run(&a)),
+        Command::Sweep(a) => exit::code(Some("sweep"), sweep::run(&a)),
         Command::CheckGains { scenario, delta, all, json } => check_gains(&scenario, delta, all, json),
         // as written: "auto" stays "auto" (a run chooses it, and records the choice)
         Command::Scenario { scenario } => match scenario.load() {

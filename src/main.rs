@@ -24,6 +24,7 @@ mod summarize;
 mod summary_table;
 mod supervise;
 mod target;
+mod tune;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -155,6 +156,8 @@ enum Command {
     Clean(clean::Args),
     /// Send a new target to the trajectory of a running Ruckig scenario.
     Target(target::Args),
+    /// Change the running law's gains of a live run, all keys at one tick.
+    Tune(tune::Args),
     /// Replay a record through the controller (open loop) or the whole loop in lockstep
     /// (`--closed-loop`) and compare bit for bit; `--controller`/`--set`: a what-if.
     Replay(replay::Args),
@@ -300,6 +303,7 @@ fn main() -> ExitCode {
             }
         },
         Command::Target(a) => exit::code(None, target::run(&a)),
+        Command::Tune(a) => exit::code(None, tune::run(&a)),
         Command::Replay(a) => exit::code(Some("replay"), replay::run(&a)),
         Command::Clean(a) => clean::run(&a),
         Command::Summarize { dir, force } => exit::code(Some("summarize"), summarize::run(&dir, force)),

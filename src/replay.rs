@@ -114,13 +114,17 @@ fn first_difference(tick: u64, topic: &str, fields: &[(&str, f64, f64)]) -> Opti
 /// The open-loop replay of `record` through a controller of scenario `s`: every tick whose
 /// command is recorded is answered again, from its recorded sample and setpoint, in tick
 /// order (a sample the controller skipped never reached its law, so it is not fed either).
-pub fn open_loop(s: &Scenario, record: &[Recorded]) -> anyhow::Result<Vec<(u64, Command)>> {
+pub fn open_loop(s: &Scenario, record: &[Recorded], tunes: &[Tune]) -> anyhow::Result<Vec<(u64, Command)>> {
     let mut cycle = ControllerCycle::new(&s.controller, &s.model, s.timing.period_s())
         .with_input_limits(hil_controller_node::input_limits(s));
     let mut out = Vec::with_capacity(record.len());
+    let mut due = Due::new(tunes);
     for (k, r) in record.iter().enumerate() {
         if r.command.is_none() {
             continue;
+        }
+        if let Some(p) = due.at(k as u64) {
+            cycle.retune(Some(k as u64), p).map_err(|e| anyhow::anyhow!("tick {k}: recorded change refused: {e:?}"))?;
         }
         let (Some(sample), Some(setpoint)) = (r.sensor, r.setpoint) else {
             let missing = if r.sensor.is_none() { "sensor sample" } else { "setpoint" };
@@ -250,14 +254,18 @@ pub struct ClosedLoop {
 
 /// Re-simulates `s` in lockstep over the recorded ticks and compares tick by tick, up to the
 /// first difference (after it the two loops are different runs).
-pub fn closed_loop(s: &Scenario, record: &[Recorded]) -> ClosedLoop {
+pub fn closed_loop(s: &Scenario, record: &[Recorded], tunes: &[Tune]) -> ClosedLoop {
     let mut lockstep = s.clone();
     lockstep.run.mode = Mode::Lockstep;
     let mut sim = Sim::new(SimConfig::from(&lockstep)).with_input_limits(hil_controller_node::input_limits(s));
     let first_miss = record.iter().position(Recorded::deadline_miss).map(|k| k as u64);
     let (mut ticks, mut end) = (0, None);
+    let mut due = Due::new(tunes);
     for (k, r) in record.iter().enumerate() {
         let k = k as u64;
+        if let Some(p) = due.at(k) {
+            sim.retune(Some(k), p).expect("one change per tick, the same law, ahead of the loop");
+        }
         let (tick, samples) = sim.step_samples();
         ticks += 1;
         if let Some(d) = compare_tick(k, r, &samples) {
@@ -296,6 +304,56 @@ pub fn miss_cause(k: u64, r: &Recorded, io_delay_us: f64) -> String {
             k.saturating_sub(1)
         )
     }
+}
+
+/// A recorded parameter change: from `tick` on, the controller ran with `params`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tune {
+    /// The first tick computed with `params`.
+    pub tick: u64,
+    /// The whole parameters from then on.
+    pub params: hil_controller::ControllerParams,
+}
+
+/// The recorded changes in tick order, taken one by one as their tick comes.
+struct Due<'a> {
+    tunes: &'a [Tune],
+}
+
+impl<'a> Due<'a> {
+    fn new(tunes: &'a [Tune]) -> Self {
+        Self { tunes }
+    }
+
+    /// The newest change due by tick `k` and not yet taken (the parameters are cumulative,
+    /// so of several due at once the last holds).
+    fn at(&mut self, k: u64) -> Option<hil_controller::ControllerParams> {
+        let n = self.tunes.iter().take_while(|t| t.tick <= k).count();
+        let p = self.tunes[..n].last().map(|t| t.params);
+        self.tunes = &self.tunes[n..];
+        p
+    }
+}
+
+/// The changes of the record's params.csv (none without one) as whole parameters from `s`'s
+/// on: what the controller applied, so a tuned record replays bit for bit.
+pub fn recorded_tunes(dir: &Path, s: &Scenario) -> anyhow::Result<Vec<Tune>> {
+    let path = dir.join(hil_logger::params::PARAMS_CSV);
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(invalid(format!("{}: {e}", path.display()))),
+    };
+    let changes = hil_logger::params::parse(&text).map_err(|e| invalid(format!("{}: {e}", path.display())))?;
+    let mut params = s.controller;
+    let mut out = Vec::new();
+    for (tick, entries) in hil_logger::params::by_tick(&changes) {
+        params = hil_controller::tune::tuned(&params, s.timing.period_s(), entries)
+            .map_err(|e| invalid(format!("{}: tick {tick}: {e}", path.display())))?
+            .0;
+        out.push(Tune { tick, params });
+    }
+    Ok(out)
 }
 
 // ---- reading a record ----
@@ -525,8 +583,17 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     if record.is_empty() {
         return Err(invalid(format!("{}: no ticks recorded", a.dir.join(source).display())));
     }
+    let tunes = recorded_tunes(&a.dir, &recorded)?;
+    if !tunes.is_empty() {
+        let ticks: Vec<String> = tunes.iter().map(|t| t.tick.to_string()).collect();
+        if what_if {
+            println!("note: the recorded parameter changes (ticks {}) are not applied to a what-if", ticks.join(", "));
+        } else {
+            println!("applying the recorded parameter changes at ticks {}", ticks.join(", "));
+        }
+    }
     if a.closed_loop {
-        closed_loop_report(&a.dir, &s, &record, source)
+        closed_loop_report(&a.dir, &s, &record, source, &tunes)
     } else if what_if {
         what_if_report(a, &recorded, &s, &record, source)
     } else {
@@ -536,7 +603,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
                 a.dir.join("summary.json").display()
             )));
         }
-        let replayed = open_loop(&s, &record)?;
+        let replayed = open_loop(&s, &record, &tunes)?;
         let law = s.controller.kind.key();
         match compare_commands(&record, &replayed) {
             None => {
@@ -589,11 +656,17 @@ fn not_resimulable(s: &Scenario) -> Option<&'static str> {
     }
 }
 
-fn closed_loop_report(dir: &Path, s: &Scenario, record: &[Recorded], source: &str) -> anyhow::Result<ExitCode> {
+fn closed_loop_report(
+    dir: &Path,
+    s: &Scenario,
+    record: &[Recorded],
+    source: &str,
+    tunes: &[Tune],
+) -> anyhow::Result<ExitCode> {
     if let Some(why) = not_resimulable(s) {
         return Err(invalid(format!("--closed-loop: {why}; replay it open loop (without --closed-loop)")));
     }
-    let c = closed_loop(s, record);
+    let c = closed_loop(s, record, tunes);
     let mode = s.run.mode.as_str();
     match (&c.difference, c.first_miss) {
         (None, _) => {
@@ -647,7 +720,7 @@ fn what_if_report(
     record: &[Recorded],
     source: &str,
 ) -> anyhow::Result<ExitCode> {
-    let replayed = open_loop(s, record)?;
+    let replayed = open_loop(s, record, &[])?;
     if let Some(n) = lost_inputs(&a.dir).filter(|n| *n > 0) {
         eprintln!("warning: the logger lost {n} sensor samples, setpoints or commands of this run: the ticks around them replay approximately");
     }
@@ -745,10 +818,39 @@ mod tests {
     fn the_in_process_loop_replays_open_loop_bit_for_bit() {
         let s = lockstep();
         let r = record(&s, 2000);
-        let replayed = open_loop(&s, &r).unwrap();
+        let replayed = open_loop(&s, &r, &[]).unwrap();
         assert_eq!(replayed.len(), 2000);
         assert_eq!(compare_commands(&r, &replayed), None);
-        assert_eq!(closed_loop(&s, &r).difference, None);
+        assert_eq!(closed_loop(&s, &r, &[]).difference, None);
+    }
+
+    #[test]
+    fn a_tuned_record_replays_bit_for_bit_with_its_changes_and_differs_without() {
+        let s = lockstep();
+        let mut p = s.controller;
+        p.circ.k1 *= 1.3;
+        p.circ.k3 *= 0.7;
+        let tunes = [Tune { tick: 700, params: p }];
+        let mut sim = Sim::new(SimConfig::from(&s));
+        sim.retune(Some(700), p).unwrap();
+        let r: Vec<Recorded> = (0..1500)
+            .map(|_| {
+                let (_, x) = sim.step_samples();
+                Recorded {
+                    sensor: Some(x.sensor),
+                    setpoint: Some(x.setpoint),
+                    command: Some(x.command),
+                    state: Some(x.state),
+                    ..Default::default()
+                }
+            })
+            .collect();
+        assert_eq!(sim.take_retuned(), Some(700));
+        assert_eq!(compare_commands(&r, &open_loop(&s, &r, &tunes).unwrap()), None);
+        assert_eq!(closed_loop(&s, &r, &tunes).difference, None);
+        let d = compare_commands(&r, &open_loop(&s, &r, &[]).unwrap()).expect("without the change it differs");
+        assert_eq!(d.tick, 700, "from the change's tick exactly");
+        assert_eq!(closed_loop(&s, &r, &[]).difference.unwrap().tick, 700);
     }
 
     #[test]
@@ -756,15 +858,15 @@ mod tests {
         let s = lockstep();
         let mut r = record(&s, 300);
         r[123].command.as_mut().unwrap().valve_voltage_v += 1e-12;
-        let replayed = open_loop(&s, &r).unwrap();
+        let replayed = open_loop(&s, &r, &[]).unwrap();
         let d = compare_commands(&r, &replayed).unwrap();
         assert_eq!((d.tick, d.field.as_str()), (123, "command.valve_voltage_v"));
-        let c = closed_loop(&s, &r);
+        let c = closed_loop(&s, &r, &[]);
         assert_eq!((c.ticks, c.difference.unwrap().tick), (124, 123));
         // a skipped tick (no command) is not fed: the law's state then differs later
         let mut r = record(&s, 300);
         r[50].command = None;
-        let d = compare_commands(&r, &open_loop(&s, &r).unwrap()).unwrap();
+        let d = compare_commands(&r, &open_loop(&s, &r, &[]).unwrap()).unwrap();
         assert!(d.tick > 50, "{d}");
     }
 
@@ -773,7 +875,7 @@ mod tests {
         let s = lockstep();
         let r = record(&s, 1000);
         let pi = Scenario::load_text(None, &["run.mode=\"lockstep\"".into(), "controller.kind=\"pi\"".into()]).unwrap();
-        let replayed = open_loop(&pi, &r).unwrap();
+        let replayed = open_loop(&pi, &r, &[]).unwrap();
         let ((k, du), rms) = largest_change(&r, &replayed).unwrap();
         let worst = replayed
             .iter()
@@ -787,7 +889,7 @@ mod tests {
         let s = lockstep();
         let mut r = record(&s, 10);
         r[4].setpoint = None;
-        let e = open_loop(&s, &r).unwrap_err().to_string();
+        let e = open_loop(&s, &r, &[]).unwrap_err().to_string();
         assert!(e.contains("tick 4") && e.contains("setpoint"), "{e}");
     }
 

@@ -73,3 +73,49 @@ fn per_tick_paths_allocate_nothing() {
         assert_eq!(allocations() - before, 0, "allocations in 10 000 ticks (ideal sensors: {ideal}, {trajectory:?})");
     }
 }
+
+/// A gain change every 100 ms (200 ticks at 2 kHz), scheduled and applied at a tick boundary,
+/// costs the loop no allocation: the changes alternate between two gain sets, every one
+/// takes effect, and the commands follow.
+#[test]
+fn a_tune_every_100_ms_allocates_nothing() {
+    the_counter_sees_allocations();
+    let base = ControllerParams::default();
+    let mut tuned = base;
+    tuned.circ.k1 *= 1.2;
+    tuned.circ.k2 *= 0.9;
+    let settings = hil_scenario::Scenario::default().settings();
+    let every = (0.1 / settings.timing.period_s()).round() as u64;
+    assert_eq!(every, 200);
+    let cfg = SimConfig {
+        model: CylinderParams::default(),
+        plant: PlantParams::default(),
+        uncertainty: UncertaintyParams::default(),
+        sensor: SensorParams::default(),
+        controller: base,
+        trajectory: TrajectoryParams::default(),
+        settings,
+        safety: hil_plant::SafetyParams::default(),
+        faults: Default::default(),
+    };
+    let mut sim = Sim::new(cfg.clone());
+    let mut plain = Sim::new(cfg);
+    for _ in 0..10 {
+        sim.step();
+        plain.step();
+    }
+    let (mut applied, mut differ) = (0, 0);
+    let before = allocations();
+    for k in 10..10_010u64 {
+        if k % every == 0 {
+            let p = if (k / every) % 2 == 1 { tuned } else { base };
+            sim.retune(None, p).unwrap();
+        }
+        let u = sim.step().u_v;
+        applied += sim.take_retuned().is_some() as u64;
+        differ += (u.to_bits() != plain.step().u_v.to_bits()) as u64;
+    }
+    assert_eq!(allocations() - before, 0, "allocations in 10 000 ticks with a tune every {every}");
+    assert_eq!(applied, 50, "every change took effect");
+    assert!(differ > 0, "the changes changed the commands");
+}

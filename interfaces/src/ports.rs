@@ -225,6 +225,10 @@ pub mod names {
     pub const TARGET: &str = "hil/target";
     /// [`super::TargetAck`], trajectory → the requesting tool.
     pub const TARGET_ACK: &str = "hil/target_ack";
+    /// [`super::TuneRequest`], any tool → controller.
+    pub const TUNE: &str = "hil/tune";
+    /// [`super::TuneAck`], controller → the requesting tool and the logger.
+    pub const TUNE_ACK: &str = "hil/tune_ack";
     /// Event service the plant waits on.
     pub const WAKE_PLANT: &str = "hil/wake/plant";
     /// Event service the controller waits on.
@@ -419,12 +423,16 @@ pub mod topic {
     pub const TARGET: TopicSpec<TargetRequest> = TopicSpec::new(control(names::TARGET, 4, 2, 16, 0));
     /// Target answers.
     pub const TARGET_ACK: TopicSpec<TargetAck> = TopicSpec::new(control(names::TARGET_ACK, 1, 4, 16, 0));
+    /// Parameter changes.
+    pub const TUNE: TopicSpec<TuneRequest> = TopicSpec::new(control(names::TUNE, 4, 2, 16, 0));
+    /// Parameter change answers (the tool and the logger).
+    pub const TUNE_ACK: TopicSpec<TuneAck> = TopicSpec::new(control(names::TUNE_ACK, 1, 4, 16, 0));
     /// End-of-loop reports.
     pub const SERVICE_INFO: TopicSpec<ServiceInfo> = TopicSpec::new(control(names::SERVICE_INFO, 4, 4, 16, 0));
 }
 
 /// The QoS table of every publish-subscribe service (the table of `interfaces/README.md`).
-pub const QOS: [PubSubQos; 10] = [
+pub const QOS: [PubSubQos; 12] = [
     topic::SENSOR.qos,
     topic::SETPOINT.qos,
     topic::COMMAND.qos,
@@ -434,6 +442,8 @@ pub const QOS: [PubSubQos; 10] = [
     topic::READY.qos,
     topic::TARGET.qos,
     topic::TARGET_ACK.qos,
+    topic::TUNE.qos,
+    topic::TUNE_ACK.qos,
     topic::SERVICE_INFO.qos,
 ];
 

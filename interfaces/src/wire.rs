@@ -683,6 +683,138 @@ impl TargetAck {
     }
 }
 
+/// Most parameters one [`TuneRequest`] changes (all at one tick).
+pub const TUNE_KEYS: usize = 8;
+/// Length of a key in a [`TuneRequest`] (`controller.circ.k1`, UTF-8, zero-padded).
+pub const TUNE_KEY_LEN: usize = 48;
+
+/// A change of controller parameters of a live run (`hil tune`), applied by the controller
+/// at one tick boundary, all keys together. Answered by a [`TuneAck`] with the same
+/// `request_id` once applied (or refused).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("hil::TuneRequest")]
+pub struct TuneRequest {
+    /// Chosen by the sender, echoed in the answer.
+    pub request_id: u64,
+    /// The tick from which the new values hold (0: the next tick the controller answers); a
+    /// tick already answered is refused.
+    pub at_tick: u64,
+    /// Entries of `keys` and `values` in use (1 ..= [`TUNE_KEYS`]).
+    pub count: u32,
+    /// Zero.
+    pub reserved: u32,
+    /// Full scenario keys.
+    pub keys: [[u8; TUNE_KEY_LEN]; TUNE_KEYS],
+    /// New values, one per key.
+    pub values: [f64; TUNE_KEYS],
+}
+
+/// A key as the wire carries it (cut at a character boundary to fit).
+pub fn tune_key(key: &str) -> [u8; TUNE_KEY_LEN] {
+    let mut end = key.len().min(TUNE_KEY_LEN);
+    while !key.is_char_boundary(end) {
+        end -= 1;
+    }
+    let mut buf = [0u8; TUNE_KEY_LEN];
+    buf[..end].copy_from_slice(&key.as_bytes()[..end]);
+    buf
+}
+
+/// The text of a wire key.
+pub fn tune_key_str(key: &[u8; TUNE_KEY_LEN]) -> &str {
+    let n = key.iter().position(|&b| b == 0).unwrap_or(TUNE_KEY_LEN);
+    core::str::from_utf8(&key[..n]).unwrap_or("")
+}
+
+impl Default for TuneRequest {
+    fn default() -> Self {
+        Self {
+            request_id: 0,
+            at_tick: 0,
+            count: 0,
+            reserved: 0,
+            keys: [[0; TUNE_KEY_LEN]; TUNE_KEYS],
+            values: [0.0; TUNE_KEYS],
+        }
+    }
+}
+
+impl TuneRequest {
+    /// The `(key, value)` pairs in use.
+    pub fn entries(&self) -> impl Iterator<Item = (&str, f64)> {
+        let n = (self.count as usize).min(TUNE_KEYS);
+        self.keys[..n].iter().map(tune_key_str).zip(self.values[..n].iter().copied())
+    }
+}
+
+/// The controller's answer to a [`TuneRequest`]: accepted with the tick from which the new
+/// values held and every key's old and new value, or refused with the reason. The logger
+/// records the accepted ones (`params.csv`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("hil::TuneAck")]
+pub struct TuneAck {
+    /// `request_id` of the request.
+    pub request_id: u64,
+    /// The first tick computed with the new values (accepted only).
+    pub effective_tick: u64,
+    /// 1 accepted, 0 refused.
+    pub accepted: u32,
+    /// Bytes of `reason` in use.
+    pub reason_len: u32,
+    /// Why it was refused (UTF-8, not terminated).
+    pub reason: [u8; TARGET_REASON_LEN],
+    /// Entries of `keys`, `old` and `new` in use.
+    pub count: u32,
+    /// Zero.
+    pub reserved: u32,
+    /// The keys, as requested.
+    pub keys: [[u8; TUNE_KEY_LEN]; TUNE_KEYS],
+    /// Each key's value before the change.
+    pub old: [f64; TUNE_KEYS],
+    /// Each key's value from `effective_tick` on.
+    pub new: [f64; TUNE_KEYS],
+}
+
+impl Default for TuneAck {
+    /// A refusal without a reason.
+    fn default() -> Self {
+        Self::refused(0, "")
+    }
+}
+
+impl TuneAck {
+    /// A refusal of request `request_id`, `reason` cut to fit.
+    pub fn refused(request_id: u64, reason: &str) -> Self {
+        let t = TargetAck::new(request_id, 0, false, reason);
+        Self {
+            request_id,
+            effective_tick: 0,
+            accepted: 0,
+            reason_len: t.reason_len,
+            reason: t.reason,
+            count: 0,
+            reserved: 0,
+            keys: [[0; TUNE_KEY_LEN]; TUNE_KEYS],
+            old: [0.0; TUNE_KEYS],
+            new: [0.0; TUNE_KEYS],
+        }
+    }
+
+    /// The reason as text.
+    pub fn reason(&self) -> &str {
+        let n = (self.reason_len as usize).min(TARGET_REASON_LEN);
+        core::str::from_utf8(&self.reason[..n]).unwrap_or("")
+    }
+
+    /// The `(key, old, new)` triples in use.
+    pub fn changes(&self) -> impl Iterator<Item = (&str, f64, f64)> {
+        let n = (self.count as usize).min(TUNE_KEYS);
+        (0..n).map(move |i| (tune_key_str(&self.keys[i]), self.old[i], self.new[i]))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -800,6 +932,17 @@ mod tests {
 
     #[test]
     fn target_layouts_match_the_written_contract() {
+        assert_eq!((size_of::<TuneRequest>(), align_of::<TuneRequest>()), (472, 8));
+        assert_eq!(offset_of!(TuneRequest, at_tick), 8);
+        assert_eq!(offset_of!(TuneRequest, count), 16);
+        assert_eq!(offset_of!(TuneRequest, keys), 24);
+        assert_eq!(offset_of!(TuneRequest, values), 408);
+        assert_eq!((size_of::<TuneAck>(), align_of::<TuneAck>()), (656, 8));
+        assert_eq!(offset_of!(TuneAck, reason), 24);
+        assert_eq!(offset_of!(TuneAck, count), 136);
+        assert_eq!(offset_of!(TuneAck, keys), 144);
+        assert_eq!(offset_of!(TuneAck, old), 528);
+        assert_eq!(offset_of!(TuneAck, new), 592);
         assert_eq!((size_of::<TargetRequest>(), align_of::<TargetRequest>()), (48, 8));
         assert_eq!(offset_of!(TargetRequest, request_id), 0);
         assert_eq!(offset_of!(TargetRequest, position_m), 8);

@@ -204,6 +204,17 @@ impl Sim {
         self
     }
 
+    /// Schedules a controller parameter change from tick `at` on, as `hil tune` does in a
+    /// process run ([`ControllerCycle::retune`]); allocation-free.
+    pub fn retune(&mut self, at: Option<u64>, params: ControllerParams) -> Result<(), hil_controller::RetuneRefused> {
+        self.peers.controller.retune(at, params)
+    }
+
+    /// The tick the last scheduled change took effect at, once.
+    pub fn take_retuned(&mut self) -> Option<u64> {
+        self.peers.controller.take_retuned()
+    }
+
     /// Runs tick k: sample, control, apply over the period — the processes' order, in the
     /// processes' loop ([`OwnerLoop::tick`]).
     pub fn step(&mut self) -> SimTick {

@@ -91,6 +91,26 @@ pub struct ControllerCycle {
     estimated: u64,
     limits: Option<InputLimits>,
     rejected: Option<InputFault>,
+    model: CylinderParams,
+    period_s: f64,
+    params: ControllerParams,
+    retune: Option<(u64, ControllerParams)>,
+    retuned: Option<u64>,
+    stepped: bool,
+}
+
+/// Why [`ControllerCycle::retune`] refused a change.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RetuneRefused {
+    /// Another change is waiting for its tick.
+    Pending,
+    /// The tick was answered already.
+    Past {
+        /// The first tick not yet answered.
+        next: u64,
+    },
+    /// The change selects another law (only the running law's gains are tunable).
+    OtherLaw,
 }
 
 impl ControllerCycle {
@@ -108,6 +128,69 @@ impl ControllerCycle {
             estimated: 0,
             limits: None,
             rejected: None,
+            model: *model,
+            period_s,
+            params: *params,
+            retune: None,
+            retuned: None,
+            stepped: false,
+        }
+    }
+
+    /// The parameters the law runs with now.
+    pub fn params(&self) -> &ControllerParams {
+        &self.params
+    }
+
+    /// The first tick not yet answered.
+    pub fn next_tick(&self) -> u64 {
+        self.pending.map_or(self.seen_upto, |(s, _)| s.tick)
+    }
+
+    /// Schedules `params` (the same law, new gains) from tick `at` on (`None`: the next tick
+    /// answered): applied as one at that tick boundary by [`Self::answer`], the law's state
+    /// carried over. Allocation-free, so a change never costs the tick anything.
+    pub fn retune(&mut self, at: Option<u64>, params: ControllerParams) -> Result<(), RetuneRefused> {
+        if params.kind != self.params.kind {
+            return Err(RetuneRefused::OtherLaw);
+        }
+        if self.retune.is_some() {
+            return Err(RetuneRefused::Pending);
+        }
+        let next = self.next_tick();
+        let at = at.unwrap_or(next);
+        if at < next {
+            return Err(RetuneRefused::Past { next });
+        }
+        self.retune = Some((at, params));
+        Ok(())
+    }
+
+    /// The tick a scheduled change took effect at, once (then forgotten).
+    pub fn take_retuned(&mut self) -> Option<u64> {
+        self.retuned.take()
+    }
+
+    /// Drops a change still waiting for its tick (the run ended first); its tick.
+    pub fn cancel_retune(&mut self) -> Option<u64> {
+        self.retune.take().map(|(at, _)| at)
+    }
+
+    /// Applies a scheduled change due at `tick`: the new law takes over the old one's state.
+    #[inline]
+    fn apply_due(&mut self, tick: u64) {
+        if let Some((at, params)) = self.retune {
+            if at <= tick {
+                let state = self.controller.state();
+                let started = self.stepped;
+                self.controller = Controller::new(&params, &self.model, self.period_s);
+                if started {
+                    self.controller.set_state(state);
+                }
+                self.params = params;
+                self.retune = None;
+                self.retuned = Some(tick);
+            }
         }
     }
 
@@ -152,6 +235,7 @@ impl ControllerCycle {
     pub fn answer(&mut self) -> Option<Command> {
         let (s, woke_ns) = self.pending?;
         let sp = self.ring[(s.tick as usize) % RING].filter(|sp| sp.tick == s.tick)?;
+        self.apply_due(s.tick);
         self.rejected = self.limits.and_then(|l| l.check(&s));
         if self.rejected.is_some() {
             // not fed to the law or the estimator: a refused sample leaves no trace in them
@@ -182,6 +266,7 @@ impl ControllerCycle {
             jerk_m_per_s3: sp.jerk_m_per_s3,
         };
         let out = self.controller.update(&m, &r);
+        self.stepped = true;
         let mut status = 0;
         if out.saturated {
             status |= command_status::SATURATED;
@@ -341,6 +426,46 @@ mod tests {
             }
         }
         assert_eq!(InputFault::P2.field(), "p2_pa");
+    }
+
+    /// Answers ticks `from..to` with a moving sensor (so the law's state matters).
+    fn drive(c: &mut ControllerCycle, from: u64, to: u64) -> Vec<u64> {
+        (from..to)
+            .map(|k| {
+                c.on_setpoint(setpoint(k));
+                c.on_sensor(sensor(k, 0), 0);
+                c.answer().unwrap().valve_voltage_v.to_bits()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_retune_lands_whole_at_its_tick_and_keeps_the_laws_state() {
+        let base = ControllerParams::default();
+        let mut tuned = base;
+        tuned.circ.k1 *= 1.5;
+        tuned.circ.k2 *= 0.8;
+        let mut c = cycle();
+        let mut plain = cycle();
+        assert_eq!(drive(&mut c, 0, 10), drive(&mut plain, 0, 10));
+        assert_eq!(c.next_tick(), 10);
+        assert_eq!(c.retune(Some(5), tuned), Err(RetuneRefused::Past { next: 10 }));
+        let other = ControllerParams { kind: crate::ControllerKind::REGISTERED[1], ..base };
+        assert_eq!(c.retune(None, other), Err(RetuneRefused::OtherLaw));
+        c.retune(Some(15), tuned).unwrap();
+        assert_eq!(c.retune(Some(16), tuned), Err(RetuneRefused::Pending));
+        assert_eq!(drive(&mut c, 10, 15), drive(&mut plain, 10, 15), "unchanged before its tick");
+        assert_eq!(c.take_retuned(), None);
+        // from tick 15 on: the new gains, continuing from the state the old law left
+        let mut expected = plain.clone();
+        expected.controller = Controller::new(&tuned, &CylinderParams::default(), 500e-6);
+        expected.controller.set_state(plain.controller.state());
+        let after = drive(&mut c, 15, 20);
+        assert_eq!(after, drive(&mut expected, 15, 20));
+        assert_ne!(after, drive(&mut plain, 15, 20), "the gains changed the command");
+        assert_eq!((c.take_retuned(), c.take_retuned()), (Some(15), None));
+        assert_eq!(*c.params(), tuned);
+        assert_eq!(c.cancel_retune(), None);
     }
 
     #[test]

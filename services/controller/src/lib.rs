@@ -5,6 +5,7 @@
 //! locks or allocation per tick.
 
 pub mod cycle;
+pub mod tune;
 pub mod velocity;
 
 pub use cycle::*;

@@ -9,6 +9,7 @@ mod error;
 mod join;
 mod live;
 mod mcap_out;
+pub mod params;
 mod rebuild;
 mod record;
 mod room;

@@ -4,7 +4,7 @@
 //! harness's ([`hil_node::run_woken`]).
 use std::process::ExitCode;
 
-use hil_controller::{controller_telemetry, spin_window, ControllerCycle, InputLimits};
+use hil_controller::{controller_telemetry, spin_window, ControllerCycle, InputLimits, RetuneRefused};
 use hil_interfaces::*;
 use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, RunWatch, WaitPlan, Woken};
 use hil_runtime::monotonic_ns;
@@ -41,9 +41,18 @@ pub fn main(args: Args) -> ExitCode {
             warned: false,
             usage_start: (None, None),
             limits: input_limits(s),
+            tunes: d.subscriber(&topic::TUNE, 16)?,
+            tune_acks: d.publisher(&topic::TUNE_ACK)?,
+            tuning: None,
+            period_s: s.timing.period_s(),
         };
         tracing::info!("controller: {:?}", s.controller.kind);
         let ended = run_woken(&mut node, &waker, &mut task)?;
+        if let (Some(at), Some(ack)) = (task.cycle.cancel_retune(), task.tuning.take()) {
+            let why = format!("the run ended before tick {at}");
+            tracing::warn!("controller: tune {} refused: {why}", ack.request_id);
+            let _ = task.tune_acks.publish(TuneAck::refused(ack.request_id, &why));
+        }
         // a sample still pending at the end was never answered: reported with the skipped
         if let Some((sample, woke)) = task.cycle.finish() {
             let tm = controller_telemetry(&sample, woke, monotonic_ns(), 0, 0, task.cycle.skipped());
@@ -90,6 +99,42 @@ struct Task {
     warned: bool,
     usage_start: (Option<u64>, Option<u64>),
     limits: InputLimits,
+    tunes: Inbox<TuneRequest>,
+    tune_acks: Outbox<TuneAck>,
+    /// The answer to the scheduled change, sent once it took effect.
+    tuning: Option<TuneAck>,
+    period_s: f64,
+}
+
+impl Task {
+    /// Schedules a requested change (validated off the tick) or answers its refusal.
+    fn on_tune(&mut self, req: &TuneRequest) {
+        let refuse = |why: String| {
+            tracing::warn!("controller: tune {} refused: {why}; the gains stay", req.request_id);
+            TuneAck::refused(req.request_id, &why)
+        };
+        let at = (req.at_tick != 0).then_some(req.at_tick);
+        let ack = match hil_controller::tune::tuned(self.cycle.params(), self.period_s, req.entries()) {
+            Err(why) => refuse(why),
+            Ok((params, changes)) => match self.cycle.retune(at, params) {
+                Err(RetuneRefused::Past { next }) => {
+                    refuse(format!("tick {} is answered already (next {next})", req.at_tick))
+                }
+                Err(RetuneRefused::Pending) => refuse("another change is waiting for its tick".into()),
+                Err(RetuneRefused::OtherLaw) => refuse("the law cannot change while running".into()),
+                Ok(()) => {
+                    let mut ack =
+                        TuneAck { accepted: 1, count: changes.len() as u32, ..TuneAck::refused(req.request_id, "") };
+                    for (i, c) in changes.iter().enumerate() {
+                        (ack.keys[i], ack.old[i], ack.new[i]) = (tune_key(&c.key), c.old, c.new);
+                    }
+                    self.tuning = Some(ack);
+                    return;
+                }
+            },
+        };
+        let _ = self.tune_acks.publish(ack);
+    }
 }
 
 /// The input range of the controller: the stroke ± 1 mm (the end stops are rigid; sensor
@@ -105,7 +150,15 @@ pub fn input_limits(s: &hil_scenario::Scenario) -> InputLimits {
 
 impl Woken for Task {
     fn warm(&self) {
-        warm_up(&[&self.sensors, &self.setpoints, &self.commands, &self.telemetry, &self.plant]);
+        warm_up(&[
+            &self.sensors,
+            &self.setpoints,
+            &self.commands,
+            &self.telemetry,
+            &self.plant,
+            &self.tunes,
+            &self.tune_acks,
+        ]);
     }
 
     fn wait_plan(&self, run: &RunWatch) -> WaitPlan {
@@ -129,6 +182,9 @@ impl Woken for Task {
             // rehearse the tick's path without data, and answer the plant
             self.cycle.rehearse();
             self.plant.notify();
+        }
+        while let Some(req) = self.tunes.next()? {
+            self.on_tune(&req);
         }
         let cycle = &mut self.cycle;
         self.setpoints.drain(|sp| cycle.on_setpoint(sp))?;
@@ -158,6 +214,13 @@ impl Woken for Task {
                 let tm = controller_telemetry(&sample, woke, monotonic_ns(), status, command.compute_ns, skipped);
                 let _ = self.telemetry.publish(tm);
                 self.next_tick = sample.tick + 1;
+                if let Some(tick) = self.cycle.take_retuned() {
+                    if let Some(mut ack) = self.tuning.take() {
+                        ack.effective_tick = tick;
+                        let _ = self.tune_acks.publish(ack);
+                        tracing::info!("controller: tune {} took effect at tick {tick}", ack.request_id);
+                    }
+                }
                 if self.cycle.answered() == 1 {
                     self.usage_start = hil_runtime::usage_snapshot();
                 }

@@ -186,6 +186,8 @@ fn receive(
         status_sent: (false, false),
         quiet_since: None,
         stop_at: None,
+        tune_acks: d.subscriber(&topic::TUNE_ACK, 16)?,
+        out: args.out.clone(),
     };
     let waker = d.waker(ServiceId::Logger)?;
     let ended = run_woken(&mut node, &waker, &mut task);
@@ -219,6 +221,8 @@ struct Task {
     status_sent: (bool, bool),
     quiet_since: Option<u64>,
     stop_at: Option<u64>,
+    tune_acks: Inbox<TuneAck>,
+    out: PathBuf,
 }
 
 impl Task {
@@ -268,6 +272,12 @@ impl Woken for Task {
         got += self.state.drain(|x| batch.push((Sample::State(x), now)))?;
         got += self.telemetry.drain(|x| batch.push((Sample::Telemetry(x), now)))?;
         got += self.info.drain(|x| batch.push((Sample::Info(x), now)))?;
+        // a parameter change is rare: written at once, off the tick join
+        while let Some(ack) = self.tune_acks.next()? {
+            if let Err(e) = hil_logger::params::append(&self.out, &ack) {
+                tracing::error!("logger: cannot record tune {} in params.csv: {e}", ack.request_id);
+            }
+        }
         let mut status = false;
         if let (Some(st), false) = (cx.run.running, self.status_sent.0) {
             self.status_sent.0 = true;

@@ -1,0 +1,175 @@
+//! `hil tune --domain D KEY=VALUE …`: changes the running law's gains of a live run. The
+//! request is checked here, before it is sent: the keys as a scenario `--set` is, on the
+//! run's own scenario.toml with the changes it already took (its `params.csv`), and the
+//! sampled-loop gain check with the new values (refused if unstable, unless `--force`). The
+//! controller then applies all keys at one tick boundary and answers with that tick.
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Context};
+use hil_interfaces::monitor::{PHASE_FINISHED, PHASE_WAITING};
+use hil_interfaces::*;
+use hil_scenario::Scenario;
+
+use crate::exit::{invalid, ExitStatus};
+
+/// Command line of `hil tune`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// Domain of the running scenario.
+    #[arg(long)]
+    pub domain: String,
+    /// `controller.<law>.<key>=VALUE` (or `<law>.<key>=VALUE`), all applied at one tick.
+    #[arg(required = true, value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// The tick from which the new values hold (default: the next tick the controller
+    /// answers); refused if the run has passed it.
+    #[arg(long)]
+    pub at_tick: Option<u64>,
+    /// Send the change even if the gain check predicts the loop unstable.
+    #[arg(long)]
+    pub force: bool,
+    /// The run's scenario.toml (default: the one the domain's logger was started with).
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// How long to wait for the controller's answer, in ms (in lockstep, the run must reach
+    /// the tick first).
+    #[arg(long, default_value_t = 10_000)]
+    pub timeout_ms: u64,
+}
+
+/// Checks, sends and reports: exit 0 accepted, 2 refused here (bad key or value, unstable,
+/// unknown or finished domain), 3 refused by the controller, 1 no answer.
+pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
+    let entries = parse_entries(&a.set)?;
+    if entries.len() > TUNE_KEYS {
+        return Err(invalid(format!("at most {TUNE_KEYS} keys per change, got {}", entries.len())));
+    }
+    let (logger_pid, planned) = live_logger(&a.domain)?;
+    if let Some(k) = a.at_tick.filter(|k| *k >= planned) {
+        return Err(invalid(format!("--at-tick {k}: the run ends before it (ticks 0–{})", planned.saturating_sub(1))));
+    }
+    let file = match &a.scenario {
+        Some(f) => f.clone(),
+        None => scenario_of(logger_pid)
+            .ok_or_else(|| anyhow!("cannot find the scenario of domain '{}': give --scenario FILE", a.domain))?,
+    };
+    let new = checked(&file, &entries, a.force)?;
+    println!("{}", new.1);
+    let ack = send(a, &entries)?;
+    if ack.accepted == 1 {
+        let what: Vec<String> = ack.changes().map(|(k, o, n)| format!("{k} {o} → {n}")).collect();
+        println!("accepted: {} from tick {}", what.join(", "), ack.effective_tick);
+        Ok(ExitCode::SUCCESS)
+    } else {
+        eprintln!("refused: {}", ack.reason());
+        Ok(ExitStatus::Fault.into())
+    }
+}
+
+/// `KEY=VALUE` pairs with full keys (`controller.` prepended if missing).
+fn parse_entries(set: &[String]) -> anyhow::Result<Vec<(String, f64)>> {
+    set.iter()
+        .map(|s| {
+            let (k, v) = s.split_once('=').ok_or_else(|| invalid(format!("{s:?}: expected KEY=VALUE")))?;
+            let key =
+                if k.starts_with("controller.") { k.trim().to_string() } else { format!("controller.{}", k.trim()) };
+            let value: f64 = v.trim().parse().map_err(|_| invalid(format!("{key}: {v:?} is not a number")))?;
+            if key.len() > TUNE_KEY_LEN {
+                return Err(invalid(format!("{key}: longer than {TUNE_KEY_LEN} bytes")));
+            }
+            Ok((key, value))
+        })
+        .collect()
+}
+
+/// The pid of the domain's logger and the ticks the run plans, if it is live (not finished).
+fn live_logger(domain: &str) -> anyhow::Result<(u64, u64)> {
+    let state = crate::domains::inspect(domain, Duration::from_millis(3000));
+    let Some(state) = state.filter(|s| !s.alive.is_empty()) else {
+        return Err(invalid(format!(
+            "domain '{domain}': no run alive (unknown or finished; `hil domains` lists them)"
+        )));
+    };
+    match state.monitor {
+        Some(m) if m.phase == PHASE_FINISHED => Err(invalid(format!("domain '{domain}': the run has finished"))),
+        Some(m) if m.phase == PHASE_WAITING => {
+            Err(invalid(format!("domain '{domain}': the run has not started yet (waiting for tick 0)")))
+        }
+        Some(m) => Ok((m.logger_pid, m.ticks_planned)),
+        None => Err(invalid(format!("domain '{domain}': no logger snapshot (is the run starting?)"))),
+    }
+}
+
+/// The `--scenario` a process was started with (the launcher gives every process the run
+/// folder's scenario.toml).
+fn scenario_of(pid: u64) -> Option<PathBuf> {
+    let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+    let args: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
+    let i = args.iter().position(|a| *a == b"--scenario")?;
+    let p = PathBuf::from(String::from_utf8(args.get(i + 1)?.to_vec()).ok()?);
+    Some(if p.is_absolute() { p } else { std::fs::read_link(format!("/proc/{pid}/cwd")).ok()?.join(p) })
+}
+
+/// The run's scenario with the changes it took so far (its folder's params.csv) and these:
+/// refused with the key named, or if the gain check predicts the loop unstable (unless
+/// `force`). Returns the new scenario and the gain check's line.
+pub fn checked(file: &Path, entries: &[(String, f64)], force: bool) -> anyhow::Result<(Scenario, String)> {
+    let so_far = past_changes(file)?;
+    let base = Scenario::load(Some(file), &so_far).map_err(|e| anyhow!("{e}"))?;
+    let (params, _) = hil_controller::tune::tuned(
+        &base.controller,
+        base.timing.period_s(),
+        entries.iter().map(|(k, v)| (k.as_str(), *v)),
+    )
+    .map_err(invalid)?;
+    let new = Scenario { controller: params, ..base };
+    let keys: Vec<&str> = entries.iter().map(|(k, _)| k.as_str()).collect();
+    let line = crate::gains::preflight(&new, force).map_err(|e| match e {
+        crate::gains::Refused::Unstable(u) => invalid(format!(
+            "{}: the sampled loop with these gains is predicted unstable ({}); the run keeps its gains \
+             (lower them, or pass --force to send anyway)",
+            keys.join(", "),
+            u.check
+        )),
+        other => invalid(format!("{}: {other}", keys.join(", "))),
+    })?;
+    Ok((new, line))
+}
+
+/// Every change recorded beside `file` so far, as `--set` overrides in tick order.
+fn past_changes(file: &Path) -> anyhow::Result<Vec<String>> {
+    let path = file.with_file_name(hil_logger::params::PARAMS_CSV);
+    let Ok(text) = std::fs::read_to_string(&path) else { return Ok(Vec::new()) };
+    let changes = hil_logger::params::parse(&text).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    Ok(changes.iter().map(|c| format!("{}={:?}", c.key, c.new)).collect())
+}
+
+fn send(a: &Args, entries: &[(String, f64)]) -> anyhow::Result<TuneAck> {
+    let domain = Domain::open(&a.domain, "tune", false)?;
+    let ack_sub = domain.subscriber(&topic::TUNE_ACK, 16)?;
+    let publisher = domain.publisher(&topic::TUNE)?;
+    if pubsub_counts(&domain.topic(&topic::TUNE)?).1 == 0 {
+        anyhow::bail!("no controller is listening for parameter changes in domain '{}'", a.domain);
+    }
+    warm_up(&[&publisher, &ack_sub]);
+    let request_id =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(1, |d| d.as_nanos() as u64);
+    let mut req =
+        TuneRequest { request_id, at_tick: a.at_tick.unwrap_or(0), count: entries.len() as u32, ..Default::default() };
+    for (i, (k, v)) in entries.iter().enumerate() {
+        (req.keys[i], req.values[i]) = (tune_key(k), *v);
+    }
+    publisher.send(req).context("sending the change")?;
+    let until = Instant::now() + Duration::from_millis(a.timeout_ms);
+    while Instant::now() < until {
+        while let Some(ack) = ack_sub.next()? {
+            if ack.request_id == request_id {
+                return Ok(ack);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    Err(anyhow!("no answer from the controller in domain '{}' within {} ms", a.domain, a.timeout_ms))
+}

@@ -1,0 +1,121 @@
+//! `hil tune` on a live lockstep run: two keys at a chosen tick land there together (the
+//! command changes from exactly that tick, params.csv holds both), an unstable change and
+//! bad keys are refused with the run untouched, and the tuned record replays bit for bit.
+mod common;
+
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
+
+use common::*;
+
+fn tune(domain: &str, args: &[&str]) -> Output {
+    Command::new(HIL).args(["tune", "--domain", domain]).args(args).output().expect("hil tune runs")
+}
+
+fn said(o: &Output) -> (Option<i32>, String) {
+    (o.status.code(), format!("{}{}", String::from_utf8_lossy(&o.stdout), stderr(o)))
+}
+
+#[test]
+fn a_lockstep_run_tuned_at_a_chosen_tick_changes_there_and_replays_bit_for_bit() {
+    let out = out_dir("tune");
+    let domain = unique_domain("tune");
+    let mut run = Command::new(HIL)
+        .args(["run", "--mode", "lockstep", "--duration", "300", "--domain", &domain])
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for_ticks(&domain, 2000, Duration::from_secs(60));
+
+    // refused before anything is sent, the run going on: one line naming the key, exit 2
+    // (all at once: the run must not end first)
+    let cases = [
+        ("controller.circ.nope=1", "unknown key controller.circ.nope"),
+        ("controller.circ.k1=-5", "controller.circ.k1: -5 is out of range"),
+        ("controller.pi.kp=1", "a key of another law"),
+        ("controller.valve_limit_v=5", "not tunable"),
+        ("circ.k1=fast", "not a number"),
+        ("controller.circ.k1=20000", "predicted unstable"),
+    ];
+    let refused: Vec<Output> = std::thread::scope(|sc| {
+        let runs: Vec<_> = cases.iter().map(|(arg, _)| sc.spawn(|| tune(&domain, &[arg]))).collect();
+        runs.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    for ((arg, says), o) in cases.iter().zip(&refused) {
+        assert_eq!(o.status.code(), Some(2), "{arg}: {:?}", said(o));
+        assert!(stderr(o).contains(says), "{arg}: {:?}", said(o));
+        assert_eq!(stderr(o).trim().lines().count(), 1, "{arg}: {:?}", said(o));
+    }
+
+    // two keys at a tick well ahead (further on if a slow start let the run pass it)
+    let (mut at, mut ack) = (0, None);
+    for ahead in [60_000, 120_000, 240_000] {
+        at = monitor_ticks(&domain, Duration::from_secs(30)) + ahead;
+        let o = tune(&domain, &["--at-tick", &at.to_string(), "controller.circ.k1=2200", "circ.k2=700"]);
+        if o.status.code() == Some(3) && stderr(&o).contains("answered already") {
+            continue;
+        }
+        assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+        ack = Some(String::from_utf8_lossy(&o.stdout).to_string());
+        break;
+    }
+    let ack = ack.expect("the change was accepted");
+    assert!(ack.contains(&format!("from tick {at}")), "{ack}");
+    assert!(ack.contains("controller.circ.k1 1800 → 2200, controller.circ.k2 600 → 700"), "{ack}");
+    let none = unique_domain("none");
+    let o = tune(&none, &["controller.circ.k1=2000"]);
+    assert_eq!(o.status.code(), Some(2), "{:?}", said(&o));
+    assert!(stderr(&o).contains("no run alive"), "{:?}", said(&o));
+    remove_domain(&none);
+
+    assert!(run.wait().unwrap().success());
+
+    // a finished domain is refused
+    let o = tune(&domain, &["controller.circ.k1=2000"]);
+    assert_eq!(o.status.code(), Some(2), "{:?}", said(&o));
+
+    let params = std::fs::read_to_string(out.join("params.csv")).unwrap();
+    let rows: Vec<&str> = params.lines().collect();
+    assert_eq!(rows[0], "tick,key,old,new,who");
+    assert_eq!(rows.len(), 3, "only the accepted change: {params}");
+    assert!(rows[1].starts_with(&format!("{at},controller.circ.k1,1800,2200,tune/")), "{params}");
+    assert!(rows[2].starts_with(&format!("{at},controller.circ.k2,600,700,tune/")), "{params}");
+
+    // ticks.csv: the untuned loop's commands up to tick at − 1, the tuned loop's from `at`
+    let s = hil_scenario::Scenario::from_toml(&std::fs::read_to_string(out.join("scenario.toml")).unwrap()).unwrap();
+    let mut tuned = s.controller;
+    (tuned.circ.k1, tuned.circ.k2) = (2200.0, 700.0);
+    let limits = hil_controller_node::input_limits(&s);
+    let mut plain = hil_sim::Sim::new(hil_sim::SimConfig::from(&s)).with_input_limits(limits);
+    let mut sim = hil_sim::Sim::new(hil_sim::SimConfig::from(&s)).with_input_limits(limits);
+    sim.retune(Some(at), tuned).unwrap();
+    let recorded = ticks(&out);
+    assert_eq!(recorded.len() as u64, s.ticks());
+    let mut first_change = None;
+    for (k, row) in recorded.iter().enumerate() {
+        let u = f(row, "u_v").to_bits();
+        assert_eq!(u, sim.step().u_v.to_bits(), "tick {k}: the tuned loop, bit for bit");
+        if first_change.is_none() && u != plain.step().u_v.to_bits() {
+            first_change = Some(k as u64);
+        }
+    }
+    assert_eq!(first_change, Some(at), "the command changes from the tuned tick exactly");
+
+    // the tuned record replays bit for bit, open and closed loop
+    for extra in [&[][..], &["--closed-loop"][..]] {
+        let o = Command::new(HIL).arg("replay").arg(&out).args(extra).output().unwrap();
+        assert_eq!(o.status.code(), Some(0), "{extra:?}: {:?}", said(&o));
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert!(text.contains(&format!("applying the recorded parameter changes at ticks {at}")), "{text}");
+        assert!(text.contains(&format!("identical: {} ", s.ticks())), "{text}");
+    }
+    // without params.csv the same record differs, at the tuned tick
+    std::fs::rename(out.join("params.csv"), out.join("params.csv.away")).unwrap();
+    let o = Command::new(HIL).arg("replay").arg(&out).output().unwrap();
+    assert_eq!(o.status.code(), Some(3), "{:?}", said(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).starts_with(&format!("differs: tick {at} ")), "{:?}", said(&o));
+    remove_domain(&domain);
+}

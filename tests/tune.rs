@@ -119,3 +119,41 @@ fn a_lockstep_run_tuned_at_a_chosen_tick_changes_there_and_replays_bit_for_bit()
     assert!(String::from_utf8_lossy(&o.stdout).starts_with(&format!("differs: tick {at} ")), "{:?}", said(&o));
     remove_domain(&domain);
 }
+
+/// Real time: a change without `--at-tick` lands at the next tick the controller answers, the
+/// answer's tick is the one params.csv records, and the tuned record replays open loop bit
+/// for bit (without its params.csv it differs, not before that tick).
+#[test]
+fn a_realtime_run_is_tuned_at_the_tick_it_answers_and_its_record_replays_open_loop() {
+    let out = out_dir("tune_rt");
+    let domain = unique_domain("tune_rt");
+    let mut run = Command::new(HIL)
+        .args(["run", "--duration", "8", "--domain", &domain])
+        .args(rt_priority())
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for_ticks(&domain, 1000, Duration::from_secs(60));
+    let o = tune(&domain, &["controller.circ.k3=150"]);
+    assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+    let text = String::from_utf8_lossy(&o.stdout).to_string();
+    let at: u64 = text.rsplit("from tick ").next().unwrap().trim().parse().unwrap();
+    assert!(text.contains("controller.circ.k3 100 → 150"), "{text}");
+    assert!(run.wait().unwrap().success());
+    let params = std::fs::read_to_string(out.join("params.csv")).unwrap();
+    assert!(params.lines().nth(1).unwrap().starts_with(&format!("{at},controller.circ.k3,100,150,")), "{params}");
+    let replay = |dir: &std::path::Path| Command::new(HIL).arg("replay").arg(dir).output().unwrap();
+    let o = replay(&out);
+    assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("identical: "), "{:?}", said(&o));
+    std::fs::remove_file(out.join("params.csv")).unwrap();
+    let o = replay(&out);
+    assert_eq!(o.status.code(), Some(3), "{:?}", said(&o));
+    let text = String::from_utf8_lossy(&o.stdout).to_string();
+    let differs: u64 = text.strip_prefix("differs: tick ").and_then(|t| t.split(' ').next()).unwrap().parse().unwrap();
+    assert!(differs >= at, "{text}");
+    remove_domain(&domain);
+}

@@ -214,6 +214,18 @@ where
 
 /// A line chart as an SVG string.
 pub fn line_chart(title: &str, x_label: &str, y_label: &str, series: &[Series]) -> Result<String, ChartError> {
+    line_chart_marked(title, x_label, y_label, series, &[])
+}
+
+/// [`line_chart`] with a vertical grey line at each of `markers_x` (the run's parameter
+/// changes), so "before / after" reads off every figure.
+pub fn line_chart_marked(
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+    markers_x: &[f64],
+) -> Result<String, ChartError> {
     let all = series.iter().flat_map(|s| s.points.iter());
     let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
     for &(x, y) in all {
@@ -234,6 +246,13 @@ pub fn line_chart(title: &str, x_label: &str, y_label: &str, series: &[Series]) 
     svg_chart(title, x0..x1, y0..y1, axes, |chart| {
         for (i, s) in series.iter().enumerate() {
             draw_line(chart, &s.name, s.points.iter().copied(), COLORS[i % COLORS.len()])?;
+        }
+        for (i, &x) in markers_x.iter().enumerate() {
+            let grey = RGBColor(140, 140, 140);
+            let line = chart.draw_series(LineSeries::new([(x, y0), (x, y1)], grey.stroke_width(1)))?;
+            if i == 0 {
+                line.label("parameter change").legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], grey));
+            }
         }
         Ok(())
     })
@@ -299,7 +318,9 @@ figure{{margin:1em 0}}pre{{background:#f6f6f6;padding:8px;overflow:auto}}\
 }
 
 /// The figures of one run: position tracking, tracking error, control input, pressures.
-pub fn run_figures(rows: &[TickRow]) -> Result<String, ChartError> {
+pub fn run_figures(rows: &[TickRow], markers_x: &[f64]) -> Result<String, ChartError> {
+    let line_chart =
+        |title: &str, x: &str, y: &str, series: &[Series]| line_chart_marked(title, x, y, series, markers_x);
     let mut html = String::new();
     html += &line_chart(
         "Position tracking",
@@ -606,7 +627,16 @@ pub fn write_run_report(dir: &Path, summary: &Summary, scenario_toml: &str) -> R
         f(t.mu_mm),
         f(t.sigma_mm)
     );
-    body += &run_figures(&rows)?;
+    let changes = param_changes(dir);
+    let markers: Vec<f64> = changes.iter().filter_map(|(tick, _)| rows.get(*tick as usize).map(|r| r.t_s)).collect();
+    body += &run_figures(&rows, &markers)?;
+    if !changes.is_empty() {
+        body += "<h2>Parameter changes (params.csv)</h2><ul>";
+        for (tick, what) in &changes {
+            body += &format!("<li>tuned at tick {tick}: {}</li>", esc(what));
+        }
+        body += "</ul>";
+    }
     body += &timing_section(dir, summary)?;
     body += &format!("<h2>Scenario</h2><pre>{}</pre>", esc(scenario_toml));
     hil_logger::write_atomically(
@@ -614,6 +644,21 @@ pub fn write_run_report(dir: &Path, summary: &Summary, scenario_toml: &str) -> R
         page(&format!("HIL run: {}", summary.scenario), &body).as_bytes(),
     )
     .map_err(ReportError::Write)
+}
+
+/// The run's parameter changes (its params.csv, none without one): tick and "key old → new, …".
+fn param_changes(dir: &Path) -> Vec<(u64, String)> {
+    let Ok(text) = std::fs::read_to_string(dir.join(hil_logger::params::PARAMS_CSV)) else { return Vec::new() };
+    let Ok(changes) = hil_logger::params::parse(&text) else { return Vec::new() };
+    let mut out: Vec<(u64, String)> = Vec::new();
+    for c in &changes {
+        let one = format!("{} {} → {}", c.key, c.old, c.new);
+        match out.last_mut() {
+            Some((t, what)) if *t == c.tick => *what += &format!(", {one}"),
+            _ => out.push((c.tick, one)),
+        }
+    }
+    out
 }
 
 /// A chart over a log-frequency axis (a Bode plot's half): `lines[i]` (the model) drawn as a

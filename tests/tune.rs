@@ -104,6 +104,13 @@ fn a_lockstep_run_tuned_at_a_chosen_tick_changes_there_and_replays_bit_for_bit()
     }
     assert_eq!(first_change, Some(at), "the command changes from the tuned tick exactly");
 
+    // every figure of report.html marks the change, listed below them
+    let report = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(
+        report.contains(&format!("tuned at tick {at}: controller.circ.k1 1800 → 2200, controller.circ.k2 600 → 700"))
+    );
+    assert_eq!(report.matches("parameter change\n</text>").count(), 4, "a marker in each of the four run figures");
+
     // the tuned record replays bit for bit, open and closed loop
     for extra in [&[][..], &["--closed-loop"][..]] {
         let o = Command::new(HIL).arg("replay").arg(&out).args(extra).output().unwrap();

@@ -635,7 +635,17 @@ pub fn write_run_report(dir: &Path, summary: &Summary, scenario_toml: &str) -> R
         for (tick, what) in &changes {
             body += &format!("<li>tuned at tick {tick}: {}</li>", esc(what));
         }
-        body += "</ul>";
+        body += "</ul><table><tr><th>between changes</th><th>ME [mm]</th><th>μ [mm]</th><th>σ [mm]</th></tr>";
+        for (from, to, ix) in windows_between(&rows, &changes) {
+            let (me, mu, sigma) = ix.map_or((None, None, None), |i| (Some(i.me_mm), Some(i.mu_mm), Some(i.sigma_mm)));
+            body += &format!(
+                "<tr><td>ticks {from}–{to}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                f(me),
+                f(mu),
+                f(sigma)
+            );
+        }
+        body += "</table>";
     }
     body += &timing_section(dir, summary)?;
     body += &format!("<h2>Scenario</h2><pre>{}</pre>", esc(scenario_toml));
@@ -644,6 +654,27 @@ pub fn write_run_report(dir: &Path, summary: &Summary, scenario_toml: &str) -> R
         page(&format!("HIL run: {}", summary.scenario), &body).as_bytes(),
     )
     .map_err(ReportError::Write)
+}
+
+/// The tracking indices (eqs 31–33) over the ticks between changes: first tick, last tick,
+/// indices (`None` without a z1 in the window).
+pub fn windows_between(
+    rows: &[TickRow],
+    changes: &[(u64, String)],
+) -> Vec<(u64, u64, Option<hil_logger::TrackingIndices>)> {
+    let n = rows.len() as u64;
+    let mut bounds: Vec<u64> =
+        std::iter::once(0).chain(changes.iter().map(|c| c.0).filter(|&t| t > 0 && t < n)).collect();
+    bounds.dedup();
+    bounds
+        .iter()
+        .enumerate()
+        .map(|(i, &from)| {
+            let to = bounds.get(i + 1).copied().unwrap_or(n);
+            let z: Vec<f64> = rows[from as usize..to as usize].iter().filter_map(|r| r.z1_m).collect();
+            (from, to - 1, hil_logger::TrackingIndices::of(&z))
+        })
+        .collect()
 }
 
 /// The run's parameter changes (its params.csv, none without one): tick and "key old → new, …".

@@ -110,6 +110,20 @@ fn a_lockstep_run_tuned_at_a_chosen_tick_changes_there_and_replays_bit_for_bit()
         report.contains(&format!("tuned at tick {at}: controller.circ.k1 1800 → 2200, controller.circ.k2 600 → 700"))
     );
     assert_eq!(report.matches("parameter change\n</text>").count(), 4, "a marker in each of the four run figures");
+    // and the tracking indices before and after it, over ticks.csv's z1
+    let n = recorded.len();
+    for (from, to) in [(0, at as usize), (at as usize, n)] {
+        let z: Vec<f64> = recorded[from..to].iter().map(|r| f(r, "z1_m")).collect();
+        let ix = hil_logger::TrackingIndices::of(&z).unwrap();
+        let row = format!(
+            "<tr><td>ticks {from}–{}</td><td>{:.5}</td><td>{:.5}</td><td>{:.5}</td></tr>",
+            to - 1,
+            ix.me_mm,
+            ix.mu_mm,
+            ix.sigma_mm
+        );
+        assert!(report.contains(&row), "{row}");
+    }
 
     // the tuned record replays bit for bit, open and closed loop
     for extra in [&[][..], &["--closed-loop"][..]] {

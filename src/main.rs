@@ -25,6 +25,7 @@ mod summary_table;
 mod supervise;
 mod sweep;
 mod target;
+mod tune;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -159,6 +160,8 @@ enum Command {
     Clean(clean::Args),
     /// Send a new target to the trajectory of a running Ruckig scenario.
     Target(target::Args),
+    /// Change the running law's gains of a live run, all keys at one tick.
+    Tune(tune::Args),
     /// Replay a record through the controller (open loop) or the whole loop in lockstep
     /// (`--closed-loop`) and compare bit for bit; `--controller`/`--set`: a what-if.
     Replay(replay::Args),
@@ -310,6 +313,7 @@ fn main() -> ExitCode {
             }
         },
         Command::Target(a) => exit::code(None, target::run(&a)),
+        Command::Tune(a) => exit::code(None, tune::run(&a)),
         Command::Replay(a) => exit::code(Some("replay"), replay::run(&a)),
         Command::Clean(a) => clean::run(&a),
         Command::Summarize { dir, force } => exit::code(Some("summarize"), summarize::run(&dir, force)),

@@ -51,8 +51,7 @@ fn send(a: &Args, limits: Option<[f64; 3]>) -> anyhow::Result<TargetAck> {
         anyhow::bail!("no trajectory is listening for targets in domain '{}'", a.domain);
     }
     warm_up(&[&publisher, &ack_sub]);
-    let request_id =
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(1, |d| d.as_nanos() as u64);
+    let request_id = request_id();
     let [v, acc, j] = limits.unwrap_or([0.0; 3]);
     publisher.send(TargetRequest {
         request_id,
@@ -63,14 +62,31 @@ fn send(a: &Args, limits: Option<[f64; 3]>) -> anyhow::Result<TargetAck> {
         flags: if limits.is_some() { target_flags::LIMITS_VALID } else { 0 },
         ..Default::default()
     })?;
-    let until = Instant::now() + Duration::from_millis(a.timeout_ms);
+    await_answer(|| ack_sub.next(), |ack| ack.request_id == request_id, a.timeout_ms, &a.domain, "the trajectory")
+}
+
+/// A request id no other request of this host uses: the wall clock in ns.
+pub fn request_id() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(1, |d| d.as_nanos() as u64)
+}
+
+/// The first answer `next` yields that `is_ours`, waited for up to `timeout_ms`; the error
+/// names `who` (the service asked) and `domain`.
+pub fn await_answer<T>(
+    mut next: impl FnMut() -> Result<Option<T>, Error>,
+    is_ours: impl Fn(&T) -> bool,
+    timeout_ms: u64,
+    domain: &str,
+    who: &str,
+) -> anyhow::Result<T> {
+    let until = Instant::now() + Duration::from_millis(timeout_ms);
     while Instant::now() < until {
-        while let Some(ack) = ack_sub.next()? {
-            if ack.request_id == request_id {
+        while let Some(ack) = next()? {
+            if is_ours(&ack) {
                 return Ok(ack);
             }
         }
         std::thread::sleep(Duration::from_millis(2));
     }
-    Err(anyhow!("no answer from the trajectory in domain '{}' within {} ms", a.domain, a.timeout_ms))
+    Err(anyhow!("no answer from {who} in domain '{domain}' within {timeout_ms} ms"))
 }

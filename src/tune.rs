@@ -5,7 +5,7 @@
 //! controller then applies all keys at one tick boundary and answers with that tick.
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{anyhow, Context};
 use hil_interfaces::monitor::{PHASE_FINISHED, PHASE_WAITING};
@@ -154,22 +154,18 @@ fn send(a: &Args, entries: &[(String, f64)]) -> anyhow::Result<TuneAck> {
         anyhow::bail!("no controller is listening for parameter changes in domain '{}'", a.domain);
     }
     warm_up(&[&publisher, &ack_sub]);
-    let request_id =
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(1, |d| d.as_nanos() as u64);
+    let request_id = crate::target::request_id();
     let mut req =
         TuneRequest { request_id, at_tick: a.at_tick.unwrap_or(0), count: entries.len() as u32, ..Default::default() };
     for (i, (k, v)) in entries.iter().enumerate() {
         (req.keys[i], req.values[i]) = (tune_key(k), *v);
     }
     publisher.send(req).context("sending the change")?;
-    let until = Instant::now() + Duration::from_millis(a.timeout_ms);
-    while Instant::now() < until {
-        while let Some(ack) = ack_sub.next()? {
-            if ack.request_id == request_id {
-                return Ok(ack);
-            }
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    Err(anyhow!("no answer from the controller in domain '{}' within {} ms", a.domain, a.timeout_ms))
+    crate::target::await_answer(
+        || ack_sub.next(),
+        |ack| ack.request_id == request_id,
+        a.timeout_ms,
+        &a.domain,
+        "the controller",
+    )
 }

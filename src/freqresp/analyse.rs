@@ -161,16 +161,16 @@ pub fn chirp_point(
     let to = to.min(s.len());
     let dev = |v: &[f64]| v[from..to].iter().map(|x| x - offset_m).collect::<Vec<f64>>();
     let (xd, x, xn) = (dev(&s.x_d), dev(&s.x_meas), dev(&s.x_true));
-    let (u, e) = (s.u[from..to].to_vec(), s.z1[from..to].to_vec());
+    let (u, e) = (&s.u[from..to], &s.z1[from..to]);
     let t = |y: &[f64]| transfer(&xd, y, frequency_hz, period_s, 4);
     let est =
         |quantity, (value, coherence): (Complex<f64>, f64)| Estimate { quantity, value, coherence, distortion: None };
-    let (tx, tu) = (t(&x), t(&u));
+    let (tx, tu) = (t(&x), t(u));
     let (txn, c) = t(&xn);
     vec![
         est(Quantity::ClosedLoop, tx),
         est(Quantity::ClosedLoopTrue, (txn, c)),
-        est(Quantity::Error, t(&e)),
+        est(Quantity::Error, t(e)),
         est(Quantity::Effort, tu),
         est(Quantity::Plant, (tx.0 / tu.0, tx.1.min(tu.1))),
     ]

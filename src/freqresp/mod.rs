@@ -127,8 +127,8 @@ struct Limits {
 impl Limits {
     fn of(s: &Scenario, a: &Args) -> Self {
         let b = s.motion_bounds();
-        let offset = 0.0;
-        let stroke = (s.safety.position_max_m - offset).min(offset - s.safety.position_min_m);
+        // every sweep oscillates about mid-stroke (offset 0)
+        let stroke = s.safety.position_max_m.min(-s.safety.position_min_m);
         Limits {
             u_v: a.max_valve_fraction * s.plant.valve_limit_v,
             velocity_m_per_s: a.envelope_fraction * s.safety.max_velocity_m_per_s.min(b.valve_velocity_limit_m_per_s),
@@ -264,7 +264,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             if !d.ok {
                 run_failures += 1;
             }
-            evaluate(r, d, &mut points, &lim, a.excitation);
+            evaluate(r, d, &mut points, &lim);
         }
         if stopped {
             for p in points.iter_mut().filter(|p| p.measured.is_none() && p.unmeasured.is_none()) {
@@ -500,7 +500,7 @@ pub fn read_signals(dir: &Path) -> anyhow::Result<Signals> {
 /// The points of run `r` from its data: measured, rerun at half the amplitude (a limit
 /// reached, or the run ended inside its segment), or left for a rerun as they were (the run
 /// ended before their segment).
-fn evaluate(r: &Run, d: &RunData, points: &mut [Point], lim: &Limits, excitation: Excitation) {
+fn evaluate(r: &Run, d: &RunData, points: &mut [Point], lim: &Limits) {
     let period_s = r.scenario.timing.period_s();
     let n = d.signals.len() as u64;
     let halve = |p: &mut Point, why: String| {
@@ -511,8 +511,8 @@ fn evaluate(r: &Run, d: &RunData, points: &mut [Point], lim: &Limits, excitation
             p.amplitude_m /= 2.0;
         }
     };
-    match (&r.scenario.trajectory, excitation) {
-        (TrajectoryParams::Sinestream(sp), _) => {
+    match &r.scenario.trajectory {
+        TrajectoryParams::Sinestream(sp) => {
             for (seg, &pi) in sp.segments(period_s).iter().zip(&r.points) {
                 let p = &mut points[pi];
                 if seg.end_tick <= n {
@@ -543,7 +543,7 @@ fn evaluate(r: &Run, d: &RunData, points: &mut [Point], lim: &Limits, excitation
                 // a segment after the run's end is rerun as it was
             }
         }
-        (TrajectoryParams::Chirp(cp), _) => {
+        TrajectoryParams::Chirp(cp) => {
             let (from, to) = cp.window_ticks(period_s);
             let complete = to <= n;
             let pk = peaks(&d.signals, 0, n as usize, cp.offset_m);

@@ -42,30 +42,95 @@ pub struct Args {
 /// Checks, sends and reports: exit 0 accepted, 2 refused here (bad key or value, unstable,
 /// unknown or finished domain), 3 refused by the controller, 1 no answer.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
-    let entries = parse_entries(&a.set)?;
+    let change = Change {
+        entries: parse_entries(&a.set)?,
+        at_tick: a.at_tick,
+        force: a.force,
+        scenario: a.scenario.clone(),
+        timeout_ms: a.timeout_ms,
+    };
+    let (check, outcome) = request(&a.domain, &change)?;
+    println!("{check}");
+    match outcome {
+        Ok(ack) => {
+            println!("accepted: {} from tick {}", describe(&ack), ack.effective_tick);
+            Ok(ExitCode::SUCCESS)
+        }
+        Err(why) => {
+            eprintln!("refused: {why}");
+            Ok(ExitStatus::Fault.into())
+        }
+    }
+}
+
+/// One change of a live run: what `hil tune` (and the monitor's form) asks for.
+#[derive(Debug, Clone, Default)]
+pub struct Change {
+    /// Full keys and values, all applied at one tick.
+    pub entries: Vec<(String, f64)>,
+    /// The tick from which they hold (`None`: the next one).
+    pub at_tick: Option<u64>,
+    /// Send even if the gain check predicts the loop unstable.
+    pub force: bool,
+    /// The run's scenario.toml (`None`: the one the logger was started with).
+    pub scenario: Option<PathBuf>,
+    /// How long to wait for the answer.
+    pub timeout_ms: u64,
+}
+
+/// Which process a change goes to: the keys' first part.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Target {
+    /// `controller.*`: the law's gains.
+    Controller,
+    /// `trajectory.*`: the running profile's parameters.
+    Trajectory,
+}
+
+impl Target {
+    /// The process that takes every key of `entries`; `Err` when they name two.
+    pub fn of(entries: &[(String, f64)]) -> anyhow::Result<Target> {
+        let of = |k: &str| if k.starts_with("trajectory.") { Target::Trajectory } else { Target::Controller };
+        let first = entries.first().map_or(Target::Controller, |(k, _)| of(k));
+        match entries.iter().find(|(k, _)| of(k) != first) {
+            Some((k, _)) => Err(invalid(format!(
+                "{k}: one change goes to one process; send the controller.* and the trajectory.* keys as two changes"
+            ))),
+            None => Ok(first),
+        }
+    }
+}
+
+/// Checks `change` against domain `domain` (refusals here are errors naming the key, exit
+/// 2), sends it and waits for the answer: the check's line and `Ok(answer)` accepted or
+/// `Err(reason)` refused by the process.
+pub fn request(domain: &str, change: &Change) -> anyhow::Result<(String, Result<TuneAck, String>)> {
+    let entries = &change.entries;
+    if entries.is_empty() {
+        return Err(invalid("no KEY=VALUE given"));
+    }
     if entries.len() > TUNE_KEYS {
         return Err(invalid(format!("at most {TUNE_KEYS} keys per change, got {}", entries.len())));
     }
-    let (logger_pid, planned) = live_logger(&a.domain)?;
-    if let Some(k) = a.at_tick.filter(|k| *k >= planned) {
+    let target = Target::of(entries)?;
+    let (logger_pid, planned) = live_logger(domain)?;
+    if let Some(k) = change.at_tick.filter(|k| *k >= planned) {
         return Err(invalid(format!("--at-tick {k}: the run ends before it (ticks 0–{})", planned.saturating_sub(1))));
     }
-    let file = match &a.scenario {
+    let file = match &change.scenario {
         Some(f) => f.clone(),
         None => scenario_of(logger_pid)
-            .ok_or_else(|| anyhow!("cannot find the scenario of domain '{}': give --scenario FILE", a.domain))?,
+            .ok_or_else(|| anyhow!("cannot find the scenario of domain '{domain}': give --scenario FILE"))?,
     };
-    let new = checked(&file, &entries, a.force)?;
-    println!("{}", new.1);
-    let ack = send(a, &entries)?;
-    if ack.accepted == 1 {
-        let what: Vec<String> = ack.changes().map(|(k, o, n)| format!("{k} {o} → {n}")).collect();
-        println!("accepted: {} from tick {}", what.join(", "), ack.effective_tick);
-        Ok(ExitCode::SUCCESS)
-    } else {
-        eprintln!("refused: {}", ack.reason());
-        Ok(ExitStatus::Fault.into())
-    }
+    let (_, line) = checked(&file, entries, change.force)?;
+    let ack = send(domain, target, entries, change.at_tick, change.timeout_ms)?;
+    Ok((line, if ack.accepted == 1 { Ok(ack) } else { Err(ack.reason().to_string()) }))
+}
+
+/// `key old → new, …` of an accepted answer.
+pub fn describe(ack: &TuneAck) -> String {
+    let what: Vec<String> = ack.changes().map(|(k, o, n)| format!("{k} {o} → {n}")).collect();
+    what.join(", ")
 }
 
 /// `KEY=VALUE` pairs with full keys (`controller.` prepended if missing).
@@ -73,8 +138,12 @@ fn parse_entries(set: &[String]) -> anyhow::Result<Vec<(String, f64)>> {
     set.iter()
         .map(|s| {
             let (k, v) = s.split_once('=').ok_or_else(|| invalid(format!("{s:?}: expected KEY=VALUE")))?;
-            let key =
-                if k.starts_with("controller.") { k.trim().to_string() } else { format!("controller.{}", k.trim()) };
+            let k = k.trim();
+            let key = if k.starts_with("controller.") || k.starts_with("trajectory.") {
+                k.to_string()
+            } else {
+                format!("controller.{k}")
+            };
             let value: f64 = v.trim().parse().map_err(|_| invalid(format!("{key}: {v:?} is not a number")))?;
             if key.len() > TUNE_KEY_LEN {
                 return Err(invalid(format!("{key}: longer than {TUNE_KEY_LEN} bytes")));
@@ -146,26 +215,28 @@ fn past_changes(file: &Path) -> anyhow::Result<Vec<String>> {
     Ok(changes.iter().map(|c| format!("{}={:?}", c.key, c.new)).collect())
 }
 
-fn send(a: &Args, entries: &[(String, f64)]) -> anyhow::Result<TuneAck> {
-    let domain = Domain::open(&a.domain, "tune", false)?;
-    let ack_sub = domain.subscriber(&topic::TUNE_ACK, 16)?;
-    let publisher = domain.publisher(&topic::TUNE)?;
-    if pubsub_counts(&domain.topic(&topic::TUNE)?).1 == 0 {
-        anyhow::bail!("no controller is listening for parameter changes in domain '{}'", a.domain);
-    }
-    warm_up(&[&publisher, &ack_sub]);
-    let request_id = crate::target::request_id();
+fn send(
+    domain_name: &str,
+    target: Target,
+    entries: &[(String, f64)],
+    at_tick: Option<u64>,
+    timeout_ms: u64,
+) -> anyhow::Result<TuneAck> {
+    let (spec, who) = match target {
+        Target::Controller => (&rpc::TUNE_CONTROLLER, "the controller"),
+        Target::Trajectory => (&rpc::TUNE_TRAJECTORY, "the trajectory"),
+    };
+    let domain = Domain::open(domain_name, "tune", false)?;
+    let client = domain.client(spec)?;
     let mut req =
-        TuneRequest { request_id, at_tick: a.at_tick.unwrap_or(0), count: entries.len() as u32, ..Default::default() };
+        TuneRequest { request_id: crate::target::request_id(), at_tick: at_tick.unwrap_or(0), ..Default::default() };
+    req.count = entries.len() as u32;
     for (i, (k, v)) in entries.iter().enumerate() {
         (req.keys[i], req.values[i]) = (tune_key(k), *v);
     }
-    publisher.send(req).context("sending the change")?;
-    crate::target::await_answer(
-        || ack_sub.next(),
-        |ack| ack.request_id == request_id,
-        a.timeout_ms,
-        &a.domain,
-        "the controller",
-    )
+    let pending = client.ask(req).context("sending the change")?;
+    if pending.servers() == 0 {
+        anyhow::bail!("no {} is listening for parameter changes in domain '{domain_name}'", &who[4..]);
+    }
+    crate::target::await_answer(|| pending.answer(), |_| true, timeout_ms, domain_name, who)
 }

@@ -391,7 +391,7 @@ fn a_peer_of_another_contract_version_is_refused_in_one_line() {
         assert_eq!(lines.len(), 1, "{service}: one line\n{e}");
         assert!(
             lines[0].contains("contract version 1 (no hil.contract_version attribute)")
-                && lines[0].contains("this build speaks contract version 3")
+                && lines[0].contains("this build speaks contract version 4")
                 && lines[0].contains("hil.contract_version = \"3\""),
             "{service}: both versions and the attribute named: {}",
             lines[0]

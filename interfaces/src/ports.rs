@@ -16,7 +16,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
-use iceoryx2::service::port_factory::{event, publish_subscribe};
+use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
 
 use crate::wire::*;
 
@@ -225,10 +225,13 @@ pub mod names {
     pub const TARGET: &str = "hil/target";
     /// [`super::TargetAck`], trajectory → the requesting tool.
     pub const TARGET_ACK: &str = "hil/target_ack";
-    /// [`super::TuneRequest`], any tool → controller.
-    pub const TUNE: &str = "hil/tune";
-    /// [`super::TuneAck`], controller → the requesting tool and the logger.
-    pub const TUNE_ACK: &str = "hil/tune_ack";
+    /// Request-response [`super::TuneRequest`] → [`super::TuneAck`], any tool → controller.
+    pub const TUNE_CONTROLLER: &str = "hil/tune/controller";
+    /// Request-response [`super::TuneRequest`] → [`super::TuneAck`], any tool → trajectory.
+    pub const TUNE_TRAJECTORY: &str = "hil/tune/trajectory";
+    /// [`super::TuneAck`] of every accepted change, controller and trajectory → logger,
+    /// monitor (with history: a monitor started late still sees the run's changes).
+    pub const PARAMS: &str = "hil/params";
     /// Event service the plant waits on.
     pub const WAKE_PLANT: &str = "hil/wake/plant";
     /// Event service the controller waits on.
@@ -423,16 +426,41 @@ pub mod topic {
     pub const TARGET: TopicSpec<TargetRequest> = TopicSpec::new(control(names::TARGET, 4, 2, 16, 0));
     /// Target answers.
     pub const TARGET_ACK: TopicSpec<TargetAck> = TopicSpec::new(control(names::TARGET_ACK, 1, 4, 16, 0));
-    /// Parameter changes.
-    pub const TUNE: TopicSpec<TuneRequest> = TopicSpec::new(control(names::TUNE, 4, 2, 16, 0));
-    /// Parameter change answers (the tool and the logger).
-    pub const TUNE_ACK: TopicSpec<TuneAck> = TopicSpec::new(control(names::TUNE_ACK, 1, 4, 16, 0));
+    /// Accepted parameter changes, as applied (the record's `params.csv`, `/hil/params`).
+    pub const PARAMS: TopicSpec<TuneAck> = TopicSpec::new(control(names::PARAMS, 2, 4, 16, PARAMS_HISTORY));
     /// End-of-loop reports.
     pub const SERVICE_INFO: TopicSpec<ServiceInfo> = TopicSpec::new(control(names::SERVICE_INFO, 4, 4, 16, 0));
 }
 
+/// Accepted changes `hil/params` keeps for a late subscriber (a monitor started mid-run).
+pub const PARAMS_HISTORY: usize = 16;
+
+/// A request-response service: its name, limits and payload types, declared once.
+pub struct RpcSpec<Q, A> {
+    /// Service name within the domain.
+    pub name: &'static str,
+    /// Most clients (tools asking at once).
+    pub max_clients: usize,
+    payload: PhantomData<fn() -> (Q, A)>,
+}
+
+impl<Q, A> RpcSpec<Q, A> {
+    const fn new(name: &'static str, max_clients: usize) -> Self {
+        Self { name, max_clients, payload: PhantomData }
+    }
+}
+
+/// Every request-response service of a run: one server each, one answer per request.
+pub mod rpc {
+    use super::*;
+    /// `hil tune` → the controller: the law's gains.
+    pub const TUNE_CONTROLLER: RpcSpec<TuneRequest, TuneAck> = RpcSpec::new(names::TUNE_CONTROLLER, 4);
+    /// `hil tune` → the trajectory: the running profile's parameters.
+    pub const TUNE_TRAJECTORY: RpcSpec<TuneRequest, TuneAck> = RpcSpec::new(names::TUNE_TRAJECTORY, 4);
+}
+
 /// The QoS table of every publish-subscribe service (the table of `interfaces/README.md`).
-pub const QOS: [PubSubQos; 12] = [
+pub const QOS: [PubSubQos; 11] = [
     topic::SENSOR.qos,
     topic::SETPOINT.qos,
     topic::COMMAND.qos,
@@ -442,8 +470,7 @@ pub const QOS: [PubSubQos; 12] = [
     topic::READY.qos,
     topic::TARGET.qos,
     topic::TARGET_ACK.qos,
-    topic::TUNE.qos,
-    topic::TUNE_ACK.qos,
+    topic::PARAMS.qos,
     topic::SERVICE_INFO.qos,
 ];
 
@@ -456,8 +483,10 @@ pub const EVENT_MAX_NOTIFIERS: usize = 8;
 /// crate and `interfaces/README.md`. Raised whenever a peer built against the previous one
 /// could not take part in a run. Version 1 was the contract before it was versioned (its
 /// event services admitted 4 notifiers, and its services carry no [`CONTRACT_ATTRIBUTE`]);
-/// version 2 had no end reason `overrun` and no fault details 55–57.
-pub const CONTRACT_VERSION: u32 = 3;
+/// version 2 had no end reason `overrun` and no fault details 55–57; version 3 carried
+/// parameter changes on publish-subscribe `hil/tune` and `hil/tune_ack`, where version 4 has
+/// the request-response services [`rpc`] and the record topic `hil/params`.
+pub const CONTRACT_VERSION: u32 = 4;
 
 /// The iceoryx2 service attribute every service of a run is created with, its value
 /// [`CONTRACT_VERSION`] in decimal. Every process opens every service requiring it, so a peer
@@ -827,6 +856,63 @@ impl Domain {
         Ok(())
     }
 
+    /// Opens (or creates) the request-response service of `spec`.
+    fn rpc<Q: Debug + Copy + ZeroCopySend + 'static, A: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        spec: &RpcSpec<Q, A>,
+    ) -> Result<request_response::PortFactory<ipc::Service, Q, (), A, ()>, Error> {
+        use iceoryx2::service::builder::request_response::{
+            RequestResponseCreateError as C, RequestResponseOpenError as O, RequestResponseOpenOrCreateError as E,
+        };
+        let service_name = self.service_name(spec.name)?;
+        let racing = |e: &E| {
+            matches!(
+                e,
+                E::SystemInFlux
+                    | E::RequestResponseOpenError(O::DoesNotExist)
+                    | E::RequestResponseCreateError(C::IsBeingCreatedByAnotherInstance | C::AlreadyExists)
+            )
+        };
+        retry_creation_races(racing, || {
+            self.node
+                .service_builder(&service_name)
+                .request_response::<Q, A>()
+                .max_servers(1)
+                .max_clients(spec.max_clients)
+                .max_active_requests_per_client(2)
+                .max_response_buffer_size(2)
+                .enable_safe_overflow_for_requests(true)
+                .enable_safe_overflow_for_responses(true)
+                .open_or_create_with_attributes(&contract_verifier())
+        })
+        .map_err(|e| {
+            self.contract_error(spec.name, MessagingPattern::RequestResponse).unwrap_or_else(|| Error::OpenService {
+                service: spec.name,
+                domain: self.name.clone(),
+                cause: Iceoryx2Error::new(e),
+                hint: "",
+            })
+        })
+    }
+
+    /// The one server of `spec` (the process that answers its requests).
+    pub fn server<Q: Debug + Copy + ZeroCopySend + 'static, A: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        spec: &RpcSpec<Q, A>,
+    ) -> Result<Requests<Q, A>, Error> {
+        let server = self.rpc(spec)?.server_builder().create().map_err(|e| Error::port("server", spec.name, e))?;
+        Ok(Requests { server, service: spec.name })
+    }
+
+    /// A client of `spec` (a tool that asks).
+    pub fn client<Q: Debug + Copy + ZeroCopySend + 'static, A: Debug + Copy + ZeroCopySend + 'static>(
+        &self,
+        spec: &RpcSpec<Q, A>,
+    ) -> Result<Asker<Q, A>, Error> {
+        let client = self.rpc(spec)?.client_builder().create().map_err(|e| Error::port("client", spec.name, e))?;
+        Ok(Asker { client, service: spec.name })
+    }
+
     /// Opens (or creates) the wake-up event service of `service`.
     pub fn event(&self, service: ServiceId) -> Result<EventService, Error> {
         use iceoryx2::service::builder::event::{
@@ -1045,6 +1131,95 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Warm for Inbox<T> {
     }
 }
 
+/// The server side of a request-response service: requests arrive here and are answered
+/// once each, whenever the server is ready ([`Request::answer`]); receiving does not block.
+pub struct Requests<Q: Debug + Copy + ZeroCopySend + 'static, A: Debug + Copy + ZeroCopySend + 'static> {
+    server: iceoryx2::port::server::Server<ipc::Service, Q, (), A, ()>,
+    service: &'static str,
+}
+
+impl<Q: Debug + Copy + ZeroCopySend + 'static, A: Debug + Copy + ZeroCopySend + 'static> Requests<Q, A> {
+    /// The next request, if any; hold it until it is answered.
+    pub fn next(&self) -> Result<Option<Request<Q, A>>, Error> {
+        match self.server.receive() {
+            Ok(r) => Ok(r.map(|active| Request { active, service: self.service })),
+            Err(e) => Err(Error::Transfer { op: "receive", service: self.service, cause: Iceoryx2Error::new(e) }),
+        }
+    }
+}
+
+impl<Q: Debug + Copy + ZeroCopySend + 'static, A: Debug + Copy + ZeroCopySend + 'static> Warm for Requests<Q, A> {
+    fn warm(&self) {
+        let _ = self.server.update_connections();
+    }
+}
+
+/// One received request, answered (once) when the server has decided.
+pub struct Request<Q: Debug + Copy + ZeroCopySend + 'static, A: Debug + Copy + ZeroCopySend + 'static> {
+    active: iceoryx2::active_request::ActiveRequest<ipc::Service, Q, (), A, ()>,
+    service: &'static str,
+}
+
+impl<Q: Debug + Copy + ZeroCopySend + 'static, A: Debug + Copy + ZeroCopySend + 'static> Request<Q, A> {
+    /// The request.
+    pub fn payload(&self) -> &Q {
+        self.active.payload()
+    }
+    /// Whether the asker still waits for the answer.
+    pub fn is_connected(&self) -> bool {
+        self.active.is_connected()
+    }
+    /// Sends the answer and ends the request.
+    pub fn answer(self, a: A) -> Result<(), Error> {
+        self.active.send_copy(a).map_err(|e| Error::Transfer {
+            op: "answer",
+            service: self.service,
+            cause: Iceoryx2Error::new(e),
+        })
+    }
+}
+
+/// The client side of a request-response service.
+pub struct Asker<Q: Debug + Copy + ZeroCopySend + 'static, A: Debug + Copy + ZeroCopySend + 'static> {
+    client: iceoryx2::port::client::Client<ipc::Service, Q, (), A, ()>,
+    service: &'static str,
+}
+
+impl<Q: Debug + Copy + ZeroCopySend + 'static, A: Debug + Copy + ZeroCopySend + 'static> Asker<Q, A> {
+    /// Sends `q`; its answer arrives on the returned [`Pending`].
+    pub fn ask(&self, q: Q) -> Result<Pending<Q, A>, Error> {
+        let _ = self.client.update_connections();
+        match self.client.send_copy(q) {
+            Ok(pending) => Ok(Pending { pending, service: self.service }),
+            Err(e) => Err(Error::Transfer { op: "send", service: self.service, cause: Iceoryx2Error::new(e) }),
+        }
+    }
+}
+
+/// A request sent and not yet answered.
+pub struct Pending<Q: Debug + Copy + ZeroCopySend + 'static, A: Debug + Copy + ZeroCopySend + 'static> {
+    pending: iceoryx2::pending_response::PendingResponse<ipc::Service, Q, (), A, ()>,
+    service: &'static str,
+}
+
+impl<Q: Debug + Copy + ZeroCopySend + 'static, A: Debug + Copy + ZeroCopySend + 'static> Pending<Q, A> {
+    /// The answer, if it has come.
+    pub fn answer(&self) -> Result<Option<A>, Error> {
+        match self.pending.receive() {
+            Ok(r) => Ok(r.map(|r| *r)),
+            Err(e) => Err(Error::Transfer { op: "receive", service: self.service, cause: Iceoryx2Error::new(e) }),
+        }
+    }
+    /// How many servers received the request (0: nobody answers this service).
+    pub fn servers(&self) -> usize {
+        self.pending.number_of_server_connections()
+    }
+    /// Whether the server still holds the request (it ended without answering if not).
+    pub fn is_connected(&self) -> bool {
+        self.pending.is_connected()
+    }
+}
+
 /// Warms every port of a process (see [`Warm`]).
 pub fn warm_up(ports: &[&dyn Warm]) {
     for p in ports {
@@ -1210,14 +1385,14 @@ mod tests {
         assert!(!text.contains('\n'), "one line: {text}");
         assert!(
             text.contains("contract version 1 (no hil.contract_version attribute)")
-                && text.contains("this build speaks contract version 3")
-                && text.contains("hil.contract_version = \"3\""),
+                && text.contains(&format!("this build speaks contract version {CONTRACT_VERSION}"))
+                && text.contains(&format!("hil.contract_version = \"{CONTRACT_VERSION}\"")),
             "both versions and the attribute named: {text}"
         );
         assert!(!text.contains("DoesNotSupportRequestedAmountOfNotifiers"), "{text}");
         // same settings, another version: refused too
-        let e = old(Some("4"), EVENT_MAX_NOTIFIERS, names::WAKE_PLANT);
-        assert!(Chain(&e).to_string().contains("created by a peer of contract version 4,"), "{e}");
+        let e = old(Some("99"), EVENT_MAX_NOTIFIERS, names::WAKE_PLANT);
+        assert!(Chain(&e).to_string().contains("created by a peer of contract version 99,"), "{e}");
         // this build's version: admitted
         let domain = test_domain("contract_ok");
         let a = Domain::open(&domain, "a", true).unwrap();

@@ -41,17 +41,17 @@ pub fn main(args: Args) -> ExitCode {
             warned: false,
             usage_start: (None, None),
             limits: input_limits(s),
-            tunes: d.subscriber(&topic::TUNE, 16)?,
-            tune_acks: d.publisher(&topic::TUNE_ACK)?,
+            tunes: d.server(&rpc::TUNE_CONTROLLER)?,
+            params: d.publisher(&topic::PARAMS)?,
             tuning: None,
             period_s: s.timing.period_s(),
         };
         tracing::info!("controller: {:?}", s.controller.kind);
         let ended = run_woken(&mut node, &waker, &mut task)?;
-        if let (Some(at), Some(ack)) = (task.cycle.cancel_retune(), task.tuning.take()) {
+        if let (Some(at), Some((ack, request))) = (task.cycle.cancel_retune(), task.tuning.take()) {
             let why = format!("the run ended before tick {at}");
             tracing::warn!("controller: tune {} refused: {why}", ack.request_id);
-            let _ = task.tune_acks.publish(TuneAck::refused(ack.request_id, &why));
+            let _ = request.answer(TuneAck::refused(ack.request_id, &why));
         }
         // a sample still pending at the end was never answered: reported with the skipped
         if let Some((sample, woke)) = task.cycle.finish() {
@@ -99,16 +99,17 @@ struct Task {
     warned: bool,
     usage_start: (Option<u64>, Option<u64>),
     limits: InputLimits,
-    tunes: Inbox<TuneRequest>,
-    tune_acks: Outbox<TuneAck>,
-    /// The answer to the scheduled change, sent once it took effect.
-    tuning: Option<TuneAck>,
+    tunes: Requests<TuneRequest, TuneAck>,
+    params: Outbox<TuneAck>,
+    /// The answer to the scheduled change and its request, answered once it took effect.
+    tuning: Option<(TuneAck, Request<TuneRequest, TuneAck>)>,
     period_s: f64,
 }
 
 impl Task {
     /// Schedules a requested change (validated off the tick) or answers its refusal.
-    fn on_tune(&mut self, req: &TuneRequest) {
+    fn on_tune(&mut self, request: Request<TuneRequest, TuneAck>) {
+        let req = *request.payload();
         let refuse = |why: String| {
             tracing::warn!("controller: tune {} refused: {why}; the gains stay", req.request_id);
             TuneAck::refused(req.request_id, &why)
@@ -128,12 +129,12 @@ impl Task {
                     for (i, c) in changes.iter().enumerate() {
                         (ack.keys[i], ack.old[i], ack.new[i]) = (tune_key(&c.key), c.old, c.new);
                     }
-                    self.tuning = Some(ack);
+                    self.tuning = Some((ack, request));
                     return;
                 }
             },
         };
-        let _ = self.tune_acks.publish(ack);
+        let _ = request.answer(ack);
     }
 }
 
@@ -157,7 +158,7 @@ impl Woken for Task {
             &self.telemetry,
             &self.plant,
             &self.tunes,
-            &self.tune_acks,
+            &self.params,
         ]);
     }
 
@@ -183,8 +184,8 @@ impl Woken for Task {
             self.cycle.rehearse();
             self.plant.notify();
         }
-        while let Some(req) = self.tunes.next()? {
-            self.on_tune(&req);
+        while let Some(request) = self.tunes.next()? {
+            self.on_tune(request);
         }
         let cycle = &mut self.cycle;
         self.setpoints.drain(|sp| cycle.on_setpoint(sp))?;
@@ -215,9 +216,10 @@ impl Woken for Task {
                 let _ = self.telemetry.publish(tm);
                 self.next_tick = sample.tick + 1;
                 if let Some(tick) = self.cycle.take_retuned() {
-                    if let Some(mut ack) = self.tuning.take() {
+                    if let Some((mut ack, request)) = self.tuning.take() {
                         ack.effective_tick = tick;
-                        let _ = self.tune_acks.publish(ack);
+                        let _ = self.params.publish(ack);
+                        let _ = request.answer(ack);
                         tracing::info!("controller: tune {} took effect at tick {tick}", ack.request_id);
                     }
                 }

@@ -186,7 +186,7 @@ fn receive(
         status_sent: (false, false),
         quiet_since: None,
         stop_at: None,
-        tune_acks: d.subscriber(&topic::TUNE_ACK, 16)?,
+        tune_acks: d.subscriber(&topic::PARAMS, 16)?,
         out: args.out.clone(),
     };
     let waker = d.waker(ServiceId::Logger)?;

@@ -627,22 +627,25 @@ pub fn write_run_report(dir: &Path, summary: &Summary, scenario_toml: &str) -> R
         f(t.mu_mm),
         f(t.sigma_mm)
     );
-    let changes = param_changes(dir);
+    let changes = param_changes(summary);
     let markers: Vec<f64> = changes.iter().filter_map(|(tick, _)| rows.get(*tick as usize).map(|r| r.t_s)).collect();
     body += &run_figures(&rows, &markers)?;
-    if !changes.is_empty() {
+    if let Some(tuning) = &summary.tuning {
         body += "<h2>Parameter changes (params.csv)</h2><ul>";
         for (tick, what) in &changes {
             body += &format!("<li>tuned at tick {tick}: {}</li>", esc(what));
         }
         body += "</ul><table><tr><th>between changes</th><th>ME [mm]</th><th>μ [mm]</th><th>σ [mm]</th></tr>";
-        for (from, to, ix) in windows_between(&rows, &changes) {
-            let (me, mu, sigma) = ix.map_or((None, None, None), |i| (Some(i.me_mm), Some(i.mu_mm), Some(i.sigma_mm)));
+        for st in &tuning.stretches {
+            let ix = st.indices;
+            let late = if st.late { " (the change's answer came late: from here)" } else { "" };
             body += &format!(
-                "<tr><td>ticks {from}–{to}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-                f(me),
-                f(mu),
-                f(sigma)
+                "<tr><td>ticks {}–{}{late}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                st.from_tick,
+                st.to_tick,
+                f(ix.map(|i| i.me_mm)),
+                f(ix.map(|i| i.mu_mm)),
+                f(ix.map(|i| i.sigma_mm))
             );
         }
         body += "</table>";
@@ -656,40 +659,17 @@ pub fn write_run_report(dir: &Path, summary: &Summary, scenario_toml: &str) -> R
     .map_err(ReportError::Write)
 }
 
-/// The tracking indices (eqs 31–33) over the ticks between changes: first tick, last tick,
-/// indices (`None` without a z1 in the window).
-pub fn windows_between(
-    rows: &[TickRow],
-    changes: &[(u64, String)],
-) -> Vec<(u64, u64, Option<hil_logger::TrackingIndices>)> {
-    let n = rows.len() as u64;
-    let mut bounds: Vec<u64> =
-        std::iter::once(0).chain(changes.iter().map(|c| c.0).filter(|&t| t > 0 && t < n)).collect();
-    bounds.dedup();
-    bounds
+/// The run's parameter changes (its summary's `tuning`, the same as its params.csv): tick
+/// and "key old → new, …".
+fn param_changes(summary: &Summary) -> Vec<(u64, String)> {
+    let Some(t) = &summary.tuning else { return Vec::new() };
+    t.changes
         .iter()
-        .enumerate()
-        .map(|(i, &from)| {
-            let to = bounds.get(i + 1).copied().unwrap_or(n);
-            let z: Vec<f64> = rows[from as usize..to as usize].iter().filter_map(|r| r.z1_m).collect();
-            (from, to - 1, hil_logger::TrackingIndices::of(&z))
+        .map(|c| {
+            let what: Vec<String> = c.keys.iter().map(|k| format!("{} {} → {}", k.key, k.old, k.new)).collect();
+            (c.tick, what.join(", "))
         })
         .collect()
-}
-
-/// The run's parameter changes (its params.csv, none without one): tick and "key old → new, …".
-fn param_changes(dir: &Path) -> Vec<(u64, String)> {
-    let Ok(text) = std::fs::read_to_string(dir.join(hil_logger::params::PARAMS_CSV)) else { return Vec::new() };
-    let Ok(changes) = hil_logger::params::parse(&text) else { return Vec::new() };
-    let mut out: Vec<(u64, String)> = Vec::new();
-    for c in &changes {
-        let one = format!("{} {} → {}", c.key, c.old, c.new);
-        match out.last_mut() {
-            Some((t, what)) if *t == c.tick => *what += &format!(", {one}"),
-            _ => out.push((c.tick, one)),
-        }
-    }
-    out
 }
 
 /// A chart over a log-frequency axis (a Bode plot's half): `lines[i]` (the model) drawn as a

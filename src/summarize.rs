@@ -30,7 +30,11 @@ pub fn rebuild(dir: &Path) -> anyhow::Result<Summary> {
     let s = scenario_of(dir)?;
     let path = dir.join(TICKS_CSV);
     let file = File::open(&path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut summary = hil_logger::rebuild(BufReader::new(file), &hil_logger_node::spec(&s), |_| {})
+    let changes = match std::fs::read_to_string(dir.join(hil_logger::params::PARAMS_CSV)) {
+        Ok(text) => hil_logger::params::parse(&text).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?,
+        Err(_) => Vec::new(),
+    };
+    let mut summary = hil_logger::rebuild(BufReader::new(file), &hil_logger_node::spec(&s), &changes, |_| {})
         .with_context(|| format!("cannot read {}", path.display()))?;
     // what the launcher knew of an earlier rebuild (who failed, the valve's last act) stays
     if let Some(before) = std::fs::read_to_string(dir.join("summary.json"))

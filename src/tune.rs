@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{anyhow, Context};
-use hil_interfaces::monitor::{PHASE_FINISHED, PHASE_WAITING};
+use hil_interfaces::monitor::PHASE_FINISHED;
 use hil_interfaces::*;
 use hil_scenario::Scenario;
 
@@ -113,16 +113,19 @@ pub fn request(domain: &str, change: &Change) -> anyhow::Result<(String, Result<
         return Err(invalid(format!("at most {TUNE_KEYS} keys per change, got {}", entries.len())));
     }
     let target = Target::of(entries)?;
-    let (logger_pid, planned) = live_logger(domain)?;
+    let live = live_run(domain)?;
+    let file = match (&change.scenario, live.scenario) {
+        (Some(f), _) => f.clone(),
+        (None, Some(f)) => f,
+        (None, None) => {
+            return Err(anyhow!("cannot find the scenario of domain '{domain}': give --scenario FILE"));
+        }
+    };
+    let (scenario, line) = checked(&file, entries, change.force)?;
+    let planned = live.ticks_planned.unwrap_or_else(|| scenario.ticks());
     if let Some(k) = change.at_tick.filter(|k| *k >= planned) {
         return Err(invalid(format!("--at-tick {k}: the run ends before it (ticks 0–{})", planned.saturating_sub(1))));
     }
-    let file = match &change.scenario {
-        Some(f) => f.clone(),
-        None => scenario_of(logger_pid)
-            .ok_or_else(|| anyhow!("cannot find the scenario of domain '{domain}': give --scenario FILE"))?,
-    };
-    let (_, line) = checked(&file, entries, change.force)?;
     let ack = send(domain, target, entries, change.at_tick, change.timeout_ms)?;
     Ok((line, if ack.accepted == 1 { Ok(ack) } else { Err(ack.reason().to_string()) }))
 }
@@ -153,8 +156,18 @@ fn parse_entries(set: &[String]) -> anyhow::Result<Vec<(String, f64)>> {
         .collect()
 }
 
-/// The pid of the domain's logger and the ticks the run plans, if it is live (not finished).
-fn live_logger(domain: &str) -> anyhow::Result<(u64, u64)> {
+/// What `hil tune` knows of a live run before it asks: its scenario file (if found) and the
+/// ticks it plans (if the logger's snapshot said).
+struct Live {
+    scenario: Option<PathBuf>,
+    ticks_planned: Option<u64>,
+}
+
+/// The run of `domain` if it is live (not finished). The logger's `hil/monitor` snapshot
+/// names the phase, the planned ticks and the logger (whose `--scenario` is the run's); a
+/// busy host can delay the snapshot for seconds, so without one the processes' own command
+/// lines name the scenario, and the process asked refuses a change it cannot take.
+fn live_run(domain: &str) -> anyhow::Result<Live> {
     let state = crate::domains::inspect(domain, Duration::from_millis(3000));
     let Some(state) = state.filter(|s| !s.alive.is_empty()) else {
         return Err(invalid(format!(
@@ -163,12 +176,20 @@ fn live_logger(domain: &str) -> anyhow::Result<(u64, u64)> {
     };
     match state.monitor {
         Some(m) if m.phase == PHASE_FINISHED => Err(invalid(format!("domain '{domain}': the run has finished"))),
-        Some(m) if m.phase == PHASE_WAITING => {
-            Err(invalid(format!("domain '{domain}': the run has not started yet (waiting for tick 0)")))
-        }
-        Some(m) => Ok((m.logger_pid, m.ticks_planned)),
-        None => Err(invalid(format!("domain '{domain}': no logger snapshot (is the run starting?)"))),
+        Some(m) => Ok(Live { scenario: scenario_of(m.logger_pid), ticks_planned: Some(m.ticks_planned) }),
+        None => Ok(Live { scenario: scenario_of_domain(domain), ticks_planned: None }),
     }
+}
+
+/// The `--scenario` of a process of this user started with `--domain domain`.
+fn scenario_of_domain(domain: &str) -> Option<PathBuf> {
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+        let pid: u64 = e.file_name().to_str()?.parse().ok()?;
+        let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+        let args: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
+        let i = args.iter().position(|a| *a == b"--domain")?;
+        (args.get(i + 1)? == &domain.as_bytes()).then(|| scenario_of(pid)).flatten()
+    })
 }
 
 /// The `--scenario` a process was started with (the launcher gives every process the run
@@ -236,7 +257,10 @@ fn send(
     }
     let pending = client.ask(req).context("sending the change")?;
     if pending.servers() == 0 {
-        anyhow::bail!("no {} is listening for parameter changes in domain '{domain_name}'", &who[4..]);
+        return Err(invalid(format!(
+            "domain '{domain_name}': no {} is listening for parameter changes (has the run ended?)",
+            &who[4..]
+        )));
     }
     crate::target::await_answer(|| pending.answer(), |_| true, timeout_ms, domain_name, who)
 }

@@ -84,8 +84,29 @@ fn a_lockstep_run_tuned_at_a_chosen_tick_changes_there_and_replays_bit_for_bit()
     assert!(rows[1].starts_with(&format!("{at},controller.circ.k1,1800,2200,tune/")), "{params}");
     assert!(rows[2].starts_with(&format!("{at},controller.circ.k2,600,700,tune/")), "{params}");
 
-    // ticks.csv: the untuned loop's commands up to tick at − 1, the tuned loop's from `at`
+    // run.mcap: /hil/params holds both keys at the tick (log time at·T)
     let s = hil_scenario::Scenario::from_toml(&std::fs::read_to_string(out.join("scenario.toml")).unwrap()).unwrap();
+    let bytes = std::fs::read(out.join("run.mcap")).unwrap();
+    let mut recorded_changes = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic == "/hil/params" {
+            let schema = &m.channel.schema.as_ref().unwrap().data;
+            let v = hil_logger::read_message(&m.channel.message_encoding, schema, &m.data).unwrap();
+            let key = v["key"].as_str().unwrap().to_string();
+            recorded_changes.push((m.log_time, v["tick"].as_u64().unwrap(), key, v["old"].as_f64(), v["new"].as_f64()));
+        }
+    }
+    let at_ns = at * s.timing.period_ns();
+    assert_eq!(
+        recorded_changes,
+        [
+            (at_ns, at, "controller.circ.k1".to_string(), Some(1800.0), Some(2200.0)),
+            (at_ns, at, "controller.circ.k2".to_string(), Some(600.0), Some(700.0))
+        ]
+    );
+
+    // ticks.csv: the untuned loop's commands up to tick at − 1, the tuned loop's from `at`
     let mut tuned = s.controller;
     (tuned.circ.k1, tuned.circ.k2) = (2200.0, 700.0);
     let limits = hil_controller_node::input_limits(&s);
@@ -123,6 +144,22 @@ fn a_lockstep_run_tuned_at_a_chosen_tick_changes_there_and_replays_bit_for_bit()
             ix.sigma_mm
         );
         assert!(report.contains(&row), "{row}");
+    }
+
+    // summary.json: the change, and the indices over the stretches before and after it
+    let summary: hil_logger::Summary =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let tuning = summary.tuning.expect("a tuned run's summary has its tuning");
+    assert_eq!(tuning.changes.len(), 1);
+    assert_eq!((tuning.changes[0].tick, tuning.changes[0].keys.len()), (at, 2));
+    assert_eq!(tuning.changes[0].keys[1].key, "controller.circ.k2");
+    let spans: Vec<(u64, u64, bool)> = tuning.stretches.iter().map(|s| (s.from_tick, s.to_tick, s.late)).collect();
+    assert_eq!(spans, [(0, at - 1, false), (at, n as u64 - 1, false)]);
+    for (st, (from, to)) in tuning.stretches.iter().zip([(0, at as usize), (at as usize, n)]) {
+        let z: Vec<f64> = recorded[from..to].iter().map(|r| f(r, "z1_m")).collect();
+        let (want, got) = (hil_logger::TrackingIndices::of(&z).unwrap(), st.indices.unwrap());
+        assert_eq!((got.me_mm, got.mu_mm, got.samples), (want.me_mm, want.mu_mm, want.samples));
+        assert!((got.sigma_mm - want.sigma_mm).abs() <= 1e-12 * want.sigma_mm, "{got:?} {want:?}");
     }
 
     // the tuned record replays bit for bit, open and closed loop

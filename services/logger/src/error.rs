@@ -22,6 +22,9 @@ pub enum RecordError {
     /// The MCAP recording could not be written.
     #[error("run.mcap")]
     Mcap(#[source] std::io::Error),
+    /// A parameter change could not be recorded.
+    #[error("params.csv")]
+    Params(#[source] std::io::Error),
 }
 
 impl RecordError {
@@ -29,9 +32,10 @@ impl RecordError {
     /// `EDQUOT`): the record is cut short by the disk, not by the logger.
     pub fn is_disk_full(&self) -> bool {
         match self {
-            RecordError::Create { source, .. } | RecordError::Flush(source) | RecordError::Mcap(source) => {
-                disk_full(source)
-            }
+            RecordError::Create { source, .. }
+            | RecordError::Flush(source)
+            | RecordError::Mcap(source)
+            | RecordError::Params(source) => disk_full(source),
             RecordError::Csv(e) => matches!(e.kind(), csv::ErrorKind::Io(io) if disk_full(io)),
         }
     }

@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 
 use hil_interfaces::{
-    plant_status, Command, PlantState, RunStatus, SensorSample, ServiceId, ServiceInfo, Setpoint, Telemetry,
+    plant_status, Command, PlantState, RunStatus, SensorSample, ServiceId, ServiceInfo, Setpoint, Telemetry, TuneAck,
 };
 
 use crate::stats::SequenceTracker;
@@ -28,6 +28,8 @@ pub enum Sample {
     Status(RunStatus),
     /// A service's end-of-loop report.
     Info(ServiceInfo),
+    /// An accepted parameter change, as the process that applied it answered it.
+    Params(TuneAck),
     /// The logger itself took the plant for dead: no tick for `silence_ms`.
     PlantSilent {
         /// How long the plant had been silent.
@@ -103,7 +105,7 @@ impl Tick {
             Sample::Command(x) => self.command = Some(x),
             Sample::State(x) => self.state = Some(x),
             Sample::Telemetry(x) => self.plant_tm = Some(x),
-            Sample::Status(_) | Sample::Info(_) | Sample::PlantSilent { .. } => {}
+            Sample::Status(_) | Sample::Info(_) | Sample::Params(_) | Sample::PlantSilent { .. } => {}
         }
     }
 

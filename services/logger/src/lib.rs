@@ -17,6 +17,7 @@ mod run_stats;
 mod stats;
 mod summary;
 mod ticks_csv;
+pub mod tuning;
 
 pub use error::{disk_full, write_atomically, RecordError};
 pub use join::{Join, Sample, Tick, TickTopic, MAX_PENDING_ROWS};

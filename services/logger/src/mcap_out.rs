@@ -1,7 +1,8 @@
 //! `run.mcap`: every sample of a run in the format Foxglove and PlotJuggler open.
 //!
 //! One channel per topic (`/hil/sensor`, `/hil/setpoint`, `/hil/command`,
-//! `/hil/plant_state`, `/hil/telemetry`, `/hil/run_status`) plus `/hil/ticks`, what the
+//! `/hil/plant_state`, `/hil/telemetry`, `/hil/run_status`, `/hil/params`: one message per
+//! key of every accepted parameter change, at its tick) plus `/hil/ticks`, what the
 //! logger derives from each joined tick (tracking error, lateness and latency ready to plot). Messages are CDR with a
 //! `ros2msg` schema per channel (the binary encoding ROS 2 records and both viewers decode),
 //! or JSON with a JSON schema (`logger.mcap_encoding`); both are written from one field
@@ -28,7 +29,7 @@ use crate::ticks_csv::TicksRow;
 pub const RUN_MCAP: &str = "run.mcap";
 
 /// The channels of `run.mcap`, in channel-id order (ids 1…).
-pub const CHANNELS: [&str; 7] = [
+pub const CHANNELS: [&str; 8] = [
     "/hil/sensor",
     "/hil/setpoint",
     "/hil/command",
@@ -36,6 +37,7 @@ pub const CHANNELS: [&str; 7] = [
     "/hil/telemetry",
     "/hil/run_status",
     "/hil/ticks",
+    "/hil/params",
 ];
 
 pub use hil_scenario::McapEncoding;
@@ -56,7 +58,7 @@ trait Fields {
     fn u(&mut self, name: &'static str, v: u64, desc: &'static str);
     fn f(&mut self, name: &'static str, v: f64, desc: &'static str);
     fn b(&mut self, name: &'static str, v: bool, desc: &'static str);
-    fn s(&mut self, name: &'static str, v: &'static str, desc: &'static str);
+    fn s(&mut self, name: &'static str, v: &str, desc: &'static str);
 }
 
 /// A payload of `run.mcap`: its fields in message order.
@@ -231,6 +233,26 @@ impl Payload for TickFigures {
     }
 }
 
+/// `/hil/params`: one key of an accepted parameter change (`hil tune`), the same row as
+/// `params.csv`'s.
+struct ParamMessage<'a> {
+    tick: u64,
+    key: &'a str,
+    old: f64,
+    new: f64,
+    request_id: u64,
+}
+
+impl Payload for ParamMessage<'_> {
+    fn fields(&self, o: &mut impl Fields) {
+        o.u("tick", self.tick, "the first tick computed with the new value");
+        o.s("key", self.key, "scenario key (controller.circ.k1)");
+        o.f("old", self.old, "value before");
+        o.f("new", self.new, "value from tick on");
+        o.u("request_id", self.request_id, "the change's request (who in params.csv: tune/<request_id>)");
+    }
+}
+
 /// A payload's field list itself: names, types, descriptions (for the schemas).
 #[derive(Default)]
 struct FieldList(Vec<(&'static str, Ty, &'static str)>);
@@ -253,7 +275,7 @@ impl Fields for FieldList {
     fn b(&mut self, name: &'static str, _: bool, desc: &'static str) {
         self.0.push((name, Ty::B, desc));
     }
-    fn s(&mut self, name: &'static str, _: &'static str, desc: &'static str) {
+    fn s(&mut self, name: &'static str, _: &str, desc: &'static str) {
         self.0.push((name, Ty::S, desc));
     }
 }
@@ -297,7 +319,7 @@ impl Fields for Cdr<'_> {
         self.buf.push(v as u8);
     }
     #[inline(always)]
-    fn s(&mut self, _: &'static str, v: &'static str, _: &'static str) {
+    fn s(&mut self, _: &'static str, v: &str, _: &'static str) {
         self.put((v.len() as u32 + 1).to_le_bytes());
         self.buf.extend_from_slice(v.as_bytes());
         self.buf.push(0);
@@ -344,7 +366,7 @@ impl Fields for Json<'_> {
         self.key(name);
         self.buf.extend_from_slice(if v { b"true" } else { b"false" });
     }
-    fn s(&mut self, name: &'static str, v: &'static str, _: &'static str) {
+    fn s(&mut self, name: &'static str, v: &str, _: &'static str) {
         self.key(name);
         let _ = serde_json::to_writer(&mut *self.buf, v);
     }
@@ -567,6 +589,11 @@ impl<W: Write> McapRecorder<W> {
                 "What the logger derives from one joined tick (a subset of ticks.csv)",
                 FieldList::of(&TickFigures::from(&row)),
             ),
+            (
+                "ParamChange",
+                "One key of an accepted run-time parameter change (a row of params.csv)",
+                FieldList::of(&ParamMessage { tick: 0, key: "", old: 0.0, new: 0.0, request_id: 0 }),
+            ),
         ];
         let (message_encoding, schema_encoding) = encoding.names();
         let (mut schemas, mut channels) = (Vec::new(), Vec::new());
@@ -751,6 +778,13 @@ impl<W: Write> McapRecorder<W> {
             Sample::Status(x) => {
                 let at = if x.phase() == Some(RunPhase::Finished) { kt(x.ticks) } else { 0 };
                 self.put(5, at, now_mono_ns, x)
+            }
+            Sample::Params(ack) => {
+                for (key, old, new) in ack.changes() {
+                    let m = ParamMessage { tick: ack.effective_tick, key, old, new, request_id: ack.request_id };
+                    self.put(7, ack.effective_tick.saturating_mul(self.period_ns), now_mono_ns, &m)?;
+                }
+                Ok(())
             }
             Sample::Info(_) | Sample::PlantSilent { .. } => Ok(()),
         }
@@ -1068,6 +1102,14 @@ mod tests {
         }
     }
 
+    /// An accepted change of one key (a key string of its own, a value 0.1 + 0.2).
+    fn params_ack() -> hil_interfaces::TuneAck {
+        let mut a =
+            hil_interfaces::TuneAck { accepted: 1, effective_tick: 9, request_id: 5, count: 1, ..Default::default() };
+        (a.keys[0], a.old[0], a.new[0]) = (hil_interfaces::tune_key("controller.circ.k1"), 1800.0, 0.1 + 0.2);
+        a
+    }
+
     /// Samples with every kind of field, odd values (NaN, −0, a string, 1e-300) among them.
     fn one_of_each() -> (Vec<Sample>, TicksRow) {
         let tm = Telemetry { tick: 7, service: ServiceId::Controller as u32, compute_ns: 1234, ..zero_telemetry() };
@@ -1078,6 +1120,7 @@ mod tests {
             Sample::State(PlantState { p1_pa: 1.0e7 / 3.0, status: 1, ..zero_state() }),
             Sample::Telemetry(tm),
             Sample::Status(RunStatus { phase: 2, reason: 4, valve_voltage_v: -0.0, ..zero_status() }),
+            Sample::Params(params_ack()),
         ];
         let mut row = TicksRow::of(&Default::default(), 500_000, false, None);
         row.z1_m = Some(0.012345678901234567);
@@ -1154,6 +1197,12 @@ mod tests {
         }
         let sp = by("/hil/setpoint");
         assert_eq!((sp["finished"].as_bool(), by("/hil/command")["saturated"].as_bool()), (Some(true), Some(true)));
+        let p = by("/hil/params");
+        assert_eq!(
+            (p["tick"].as_u64(), p["key"].as_str(), p["request_id"].as_u64()),
+            (Some(9), Some("controller.circ.k1"), Some(5))
+        );
+        assert_eq!(p["new"].as_f64().unwrap().to_bits(), (0.1f64 + 0.2).to_bits());
     }
 
     #[test]
@@ -1244,7 +1293,7 @@ mod tests {
             assert_eq!(ops.last(), Some(&op::FOOTER));
             let summary = mcap::Summary::read(&bytes).unwrap().expect("indexed");
             let stats = summary.stats.as_ref().unwrap();
-            assert_eq!((stats.message_count, stats.chunk_count, stats.metadata_count), (30 + 3 * 7, 3, 1));
+            assert_eq!((stats.message_count, stats.chunk_count, stats.metadata_count), (30 + 3 * 8, 3, 1));
             assert_eq!(stats.channel_message_counts[&1], 30 + 3, "one_of_each has a sensor sample too");
             assert_eq!((stats.message_start_time, stats.message_end_time), (0, 29 * 500_000));
             assert_eq!(summary.channels.len(), CHANNELS.len());

@@ -3,10 +3,12 @@
 use std::io::Read;
 
 use crate::error::RecordError;
+use crate::params::ParamChange;
 use crate::run_stats::RunStats;
 use crate::stats::SequenceTracker;
 use crate::summary::{RecordSpec, SampleCounts, Summary, TopicCounts};
 use crate::ticks_csv::TicksRow;
+use crate::tuning::Tuning;
 
 /// `end_reason` of a summary rebuilt from the rows on disk: the record may end before the
 /// run did, and how the run ended is not known.
@@ -17,9 +19,17 @@ pub const PARTIAL: &str = "partial";
 /// rate, the services' reports and the final valve voltage are not in the rows and stay
 /// empty). `end_reason` is [`PARTIAL`], `ticks` the rows read. A torn last line (the process
 /// died in the middle of writing it) is ignored; `rows` is called with each row read.
-pub fn rebuild<R: Read>(csv: R, spec: &RecordSpec, mut rows: impl FnMut(&TicksRow)) -> Result<Summary, RecordError> {
+/// `changes` are the run's `params.csv` (its `tuning`).
+pub fn rebuild<R: Read>(
+    csv: R,
+    spec: &RecordSpec,
+    changes: &[ParamChange],
+    mut rows: impl FnMut(&TicksRow),
+) -> Result<Summary, RecordError> {
     let mut reader = csv::ReaderBuilder::new().from_reader(CompleteLines::new(csv));
     let mut stats = RunStats::new(spec);
+    let mut tuning = Tuning::default();
+    tuning.add_recorded(changes);
     // per topic: sensor, setpoint, command, plant state, plant telemetry
     let mut seq = [SequenceTracker::default(); 5];
     let mut ticks = 0u64;
@@ -38,6 +48,7 @@ pub fn rebuild<R: Read>(csv: R, spec: &RecordSpec, mut rows: impl FnMut(&TicksRo
             }
         }
         stats.add_row(&row);
+        tuning.add_row(row.tick, row.z1_m);
         rows(&row);
         ticks = row.tick + 1;
     }
@@ -67,6 +78,7 @@ pub fn rebuild<R: Read>(csv: R, spec: &RecordSpec, mut rows: impl FnMut(&TicksRo
             plant_telemetry: c(&seq[4]),
         },
         services: Vec::new(),
+        tuning: tuning.finish(),
     })
 }
 

@@ -11,6 +11,7 @@ use crate::summary::{end_reason_name, Failure, SampleCounts, ServiceReport, Summ
 // the record's inputs live with the summary they describe (so neither module needs this one)
 pub use crate::summary::{LoggerProcess, RecordSpec};
 use crate::ticks_csv::{RowSink, TicksRow};
+use crate::tuning::Tuning;
 
 /// Joins samples into rows, writes them to `S` and accumulates the statistics.
 pub struct Record<S: RowSink> {
@@ -25,6 +26,7 @@ pub struct Record<S: RowSink> {
     last_wake: Option<u64>,
     last_row: Option<TicksRow>,
     plant_silent_ms: Option<u64>,
+    tuning: Tuning,
 }
 
 impl<S: RowSink> Record<S> {
@@ -42,6 +44,7 @@ impl<S: RowSink> Record<S> {
             last_wake: None,
             last_row: None,
             plant_silent_ms: None,
+            tuning: Tuning::default(),
         }
     }
 
@@ -56,6 +59,7 @@ impl<S: RowSink> Record<S> {
                 Sample::Info(x) => self.infos.push(x),
                 Sample::Status(x) if x.phase() == Some(RunPhase::Finished) => self.finished = Some(x),
                 Sample::PlantSilent { silence_ms } => self.plant_silent_ms = Some(silence_ms),
+                Sample::Params(ack) => self.tuning.add_change(&ack),
                 _ => {}
             }
         }
@@ -70,6 +74,7 @@ impl<S: RowSink> Record<S> {
             }
             self.stats.add_row(&row);
             self.stats.add_wall(&t);
+            self.tuning.add_row(row.tick, row.z1_m);
             self.sink.write(&row)?;
             self.rows += 1;
             self.last_row = Some(row);
@@ -163,6 +168,7 @@ impl<S: RowSink> Record<S> {
             timing: self.stats.timing(ticks),
             samples: self.sample_counts(),
             services,
+            tuning: self.tuning.finish(),
         };
         Ok((summary, self.sink))
     }
@@ -546,7 +552,7 @@ stage_sensor_to_controller_us,stage_controller_us,stage_command_to_plant_us,plan
         let (live, csv) = run(spec(50, true), TicksCsv::new(Vec::new()), samples);
         let bytes = csv.into_inner().unwrap();
         let mut rows = 0;
-        let rebuilt = crate::rebuild(&bytes[..], &spec(50, true), |_| rows += 1).unwrap();
+        let rebuilt = crate::rebuild(&bytes[..], &spec(50, true), &[], |_| rows += 1).unwrap();
         assert_eq!(rows, 50);
         assert_eq!(rebuilt.end_reason, crate::PARTIAL);
         assert_eq!((rebuilt.ticks, rebuilt.ticks_planned), (live.ticks, live.ticks_planned));
@@ -560,7 +566,7 @@ stage_sensor_to_controller_us,stage_controller_us,stage_command_to_plant_us,plan
         assert_eq!(rebuilt.samples.command.lost, live.samples.command.lost + live.samples.commands_not_sent);
         // a torn last line (killed while writing) is ignored
         let cut = &bytes[..bytes.len() - 9];
-        let torn = crate::rebuild(cut, &spec(50, true), |_| {}).unwrap();
+        let torn = crate::rebuild(cut, &spec(50, true), &[], |_| {}).unwrap();
         assert_eq!(torn.ticks, 49);
     }
 

@@ -47,8 +47,13 @@ pub struct Tracking {
 }
 
 impl Tracking {
-    /// Feeds one tracking error z_1(i) in metres.
+    /// Feeds one tracking error z_1(i) in metres. A non-finite one (a NaN sensor sample,
+    /// which ends the run) is no measurement of the tracking and is left out, so the indices
+    /// stay numbers.
     pub fn push(&mut self, z_m: f64) {
+        if !z_m.is_finite() {
+            return;
+        }
         let a = z_m.abs();
         self.samples += 1;
         self.max = self.max.max(a);

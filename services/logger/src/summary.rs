@@ -186,6 +186,10 @@ pub struct Summary {
     /// for an `overrun`, the late stage (`controller`, `plant` or `host`) with its stamps.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub failure: Option<Failure>,
+    /// The run-time parameter changes (`hil tune`) and the tracking indices between them;
+    /// absent for a run never tuned.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tuning: Option<crate::tuning::TuningSummary>,
 }
 
 /// One service's end-of-run report.

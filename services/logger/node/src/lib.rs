@@ -186,8 +186,7 @@ fn receive(
         status_sent: (false, false),
         quiet_since: None,
         stop_at: None,
-        tune_acks: d.subscriber(&topic::PARAMS, 16)?,
-        out: args.out.clone(),
+        params: d.subscriber(&topic::PARAMS, PARAMS_HISTORY)?,
     };
     let waker = d.waker(ServiceId::Logger)?;
     let ended = run_woken(&mut node, &waker, &mut task);
@@ -221,8 +220,7 @@ struct Task {
     status_sent: (bool, bool),
     quiet_since: Option<u64>,
     stop_at: Option<u64>,
-    tune_acks: Inbox<TuneAck>,
-    out: PathBuf,
+    params: Inbox<TuneAck>,
 }
 
 impl Task {
@@ -272,13 +270,10 @@ impl Woken for Task {
         got += self.state.drain(|x| batch.push((Sample::State(x), now)))?;
         got += self.telemetry.drain(|x| batch.push((Sample::Telemetry(x), now)))?;
         got += self.info.drain(|x| batch.push((Sample::Info(x), now)))?;
-        // a parameter change is rare: written at once, off the tick join
-        while let Some(ack) = self.tune_acks.next()? {
-            if let Err(e) = hil_logger::params::append(&self.out, &ack) {
-                tracing::error!("logger: cannot record tune {} in params.csv: {e}", ack.request_id);
-            }
-        }
-        let mut status = false;
+        // a parameter change is rare: handed to the writer at once (params.csv, run.mcap)
+        let changes = self.params.drain(|x| batch.push((Sample::Params(x), now)))?;
+        got += changes;
+        let mut status = changes > 0;
         if let (Some(st), false) = (cx.run.running, self.status_sent.0) {
             self.status_sent.0 = true;
             batch.push((Sample::Status(st), now));
@@ -289,8 +284,8 @@ impl Woken for Task {
             batch.push((Sample::Status(st), now));
             status = true;
         }
-        // the run's start and end at once (the progress line and the end of the record wait
-        // for them), everything else by the batch
+        // the run's start and end and a change at once (the progress line, the end of the
+        // record and the next `hil tune` wait for them), everything else by the batch
         if status || self.batch.len() >= BATCH || now.saturating_sub(self.handed_ns) >= HAND_OFF.as_nanos() as u64 {
             self.hand_over();
             self.handed_ns = now;

@@ -76,7 +76,7 @@ impl RowSink for Files {
 /// for `summary.json`. Both files are written by the one thread that joins the samples: a
 /// second thread for `run.mcap` cost a channel hand-off per sample and row, more than the
 /// encoding itself once chunks are compressed whole.
-pub struct TickWriter(Record<Files>);
+pub struct TickWriter(Record<Files>, std::path::PathBuf);
 
 impl TickWriter {
     /// Creates `ticks.csv` in `dir`, and `run.mcap` with `logger.mcap`.
@@ -95,12 +95,16 @@ impl TickWriter {
         } else {
             None
         };
-        Ok(Self(Record::new(spec(s), Files { csv, mcap, live: Live::default() })))
+        Ok(Self(Record::new(spec(s), Files { csv, mcap, live: Live::default() }), dir.to_path_buf()))
     }
 
     /// Takes one sample, received at `received_ns` (CLOCK_MONOTONIC: the publish time in
     /// `run.mcap` of the payloads without a stamp of their own, plant state and run status).
     pub fn push(&mut self, sample: Sample, received_ns: u64) -> Result<(), RecordError> {
+        if let Sample::Params(ack) = &sample {
+            // at once and whole: the next `hil tune` checks against the changes so far
+            hil_logger::params::append(&self.1, ack).map_err(RecordError::Params)?;
+        }
         if let Some(m) = &mut self.0.sink_mut().mcap {
             m.write(&sample, received_ns)?;
         }

@@ -12,7 +12,7 @@ use crate::stats::SequenceTracker;
 pub const MAX_PENDING_ROWS: usize = 65_536;
 
 /// One received sample of any topic the logger subscribes to.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub enum Sample {
     /// Sensor sample.
     Sensor(SensorSample),
@@ -29,7 +29,7 @@ pub enum Sample {
     /// A service's end-of-loop report.
     Info(ServiceInfo),
     /// An accepted parameter change, as the process that applied it answered it.
-    Params(TuneAck),
+    Params(Box<TuneAck>),
     /// The logger itself took the plant for dead: no tick for `silence_ms`.
     PlantSilent {
         /// How long the plant had been silent.

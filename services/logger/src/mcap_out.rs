@@ -1120,7 +1120,7 @@ mod tests {
             Sample::State(PlantState { p1_pa: 1.0e7 / 3.0, status: 1, ..zero_state() }),
             Sample::Telemetry(tm),
             Sample::Status(RunStatus { phase: 2, reason: 4, valve_voltage_v: -0.0, ..zero_status() }),
-            Sample::Params(params_ack()),
+            Sample::Params(Box::new(params_ack())),
         ];
         let mut row = TicksRow::of(&Default::default(), 500_000, false, None);
         row.z1_m = Some(0.012345678901234567);

@@ -271,7 +271,7 @@ impl Woken for Task {
         got += self.telemetry.drain(|x| batch.push((Sample::Telemetry(x), now)))?;
         got += self.info.drain(|x| batch.push((Sample::Info(x), now)))?;
         // a parameter change is rare: handed to the writer at once (params.csv, run.mcap)
-        let changes = self.params.drain(|x| batch.push((Sample::Params(x), now)))?;
+        let changes = self.params.drain(|x| batch.push((Sample::Params(Box::new(x)), now)))?;
         got += changes;
         let mut status = changes > 0;
         if let (Some(st), false) = (cx.run.running, self.status_sent.0) {

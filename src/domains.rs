@@ -7,8 +7,9 @@ use std::time::{Duration, Instant};
 use hil_interfaces::monitor::{host_domains, list_nodes, monitor_reader, Monitor, PHASE_FINISHED, PHASE_WAITING};
 use hil_interfaces::{Domain, EndReason};
 
-/// Names of the nodes of observers (this command, the progress line, the monitor).
-pub const OBSERVERS: [&str; 3] = ["domains", "progress", "monitor"];
+/// Names of the nodes of observers (this command, the progress line, the monitor, `hil
+/// tune`, `hil target`): they do not make a domain a run.
+pub const OBSERVERS: [&str; 5] = ["domains", "progress", "monitor", "tune", "target"];
 
 /// What is known of one domain.
 pub struct DomainState {

@@ -74,9 +74,10 @@ fn per_tick_paths_allocate_nothing() {
     }
 }
 
-/// A gain change every 100 ms (200 ticks at 2 kHz), scheduled and applied at a tick boundary,
-/// costs the loop no allocation: the changes alternate between two gain sets, every one
-/// takes effect, and the commands follow.
+/// A gain change every 100 ms (200 ticks at 2 kHz), decoded from its wire request as the
+/// controller process decodes it, scheduled and applied at a tick boundary, costs the loop no
+/// allocation: the changes alternate between two gain sets, every one takes effect, and the
+/// commands follow.
 #[test]
 fn a_tune_every_100_ms_allocates_nothing() {
     the_counter_sees_allocations();
@@ -104,12 +105,23 @@ fn a_tune_every_100_ms_allocates_nothing() {
         sim.step();
         plain.step();
     }
-    let (mut applied, mut differ) = (0, 0);
+    let request = |p: &ControllerParams| {
+        let mut r = hil_interfaces::TuneRequest { request_id: 1, count: 2, ..Default::default() };
+        (r.keys[0], r.values[0]) = (hil_interfaces::tune_key("controller.circ.k1"), p.circ.k1);
+        (r.keys[1], r.values[1]) = (hil_interfaces::tune_key("controller.circ.k2"), p.circ.k2);
+        r
+    };
+    let (to_tuned, to_base) = (request(&tuned), request(&base));
+    let period_s = settings.timing.period_s();
+    let (mut applied, mut differ, mut current) = (0, 0, base);
     let before = allocations();
     for k in 10..10_010u64 {
         if k % every == 0 {
-            let p = if (k / every) % 2 == 1 { tuned } else { base };
+            let req = if (k / every) % 2 == 1 { &to_tuned } else { &to_base };
+            let (p, ack) = hil_controller::tune::apply(&current, period_s, req).unwrap();
+            assert_eq!((ack.count, ack.accepted, ack.old[0]), (2, 1, current.circ.k1));
             sim.retune(None, p).unwrap();
+            current = p;
         }
         let u = sim.step().u_v;
         applied += sim.take_retuned().is_some() as u64;
@@ -117,5 +129,6 @@ fn a_tune_every_100_ms_allocates_nothing() {
     }
     assert_eq!(allocations() - before, 0, "allocations in 10 000 ticks with a tune every {every}");
     assert_eq!(applied, 50, "every change took effect");
+    assert_eq!(current, base, "an even number of changes");
     assert!(differ > 0, "the changes changed the commands");
 }

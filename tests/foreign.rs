@@ -391,8 +391,9 @@ fn a_peer_of_another_contract_version_is_refused_in_one_line() {
         assert_eq!(lines.len(), 1, "{service}: one line\n{e}");
         assert!(
             lines[0].contains("contract version 1 (no hil.contract_version attribute)")
-                && lines[0].contains("this build speaks contract version 4")
-                && lines[0].contains("hil.contract_version = \"3\""),
+                && lines[0]
+                    .contains(&format!("this build speaks contract version {}", hil_interfaces::CONTRACT_VERSION))
+                && lines[0].contains(&format!("hil.contract_version = \"{}\"", hil_interfaces::CONTRACT_VERSION)),
             "{service}: both versions and the attribute named: {}",
             lines[0]
         );

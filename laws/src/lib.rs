@@ -23,6 +23,7 @@ pub use hil_model::Real;
 
 #[macro_use]
 mod registry;
+pub mod fields;
 
 // ANCHOR: registry
 // The registry: one line per gains block, `module::{Law, …}`. The module is the law's file

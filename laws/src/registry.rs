@@ -136,6 +136,30 @@ macro_rules! registry {
                 q
             }
 
+            /// The running law's gain `field` (a key of `[controller.<section>]`), if any.
+            pub fn gain(&self, field: &str) -> Option<f64> {
+                match self.kind {
+                    $( ControllerKind::$first $( | ControllerKind::$rest )* => $crate::fields::get(&self.$m, field), )+
+                }
+            }
+
+            /// The parameters with the running law's gain `field` set to `value`, without
+            /// allocating; `None` if the law has no such gain.
+            pub fn with_gain(&self, field: &str, value: f64) -> Option<Self> {
+                let mut q = *self;
+                match self.kind {
+                    $( ControllerKind::$first $( | ControllerKind::$rest )* => q.$m = $crate::fields::set(&self.$m, field, value)?, )+
+                }
+                Some(q)
+            }
+
+            /// Each gain of the running law, in its block's order.
+            pub fn each_gain(&self, f: impl FnMut(&'static str, f64)) {
+                match self.kind {
+                    $( ControllerKind::$first $( | ControllerKind::$rest )* => $crate::fields::each(&self.$m, f), )+
+                }
+            }
+
             /// Runs `v` with the selected law's type and gains.
             pub fn visit<V: $crate::LawVisitor>(&self, v: V) -> V::Output {
                 match self.kind {

@@ -259,6 +259,25 @@ impl Bench<'_> {
         Ok(crate::launch::launch(s, &self.out.join(dir), &crate::launch::fresh_domain(), true)?.summary)
     }
 
+    /// Runs `s` into `out/dir` while the law's gains change every 100 ms (k₁ and k₂ ±5 %,
+    /// alternating; the request `hil tune` sends, without its checks): its summary and the
+    /// changes that took effect.
+    fn launch_tuned(&self, s: &Scenario, dir: &str) -> anyhow::Result<(Option<Summary>, u64)> {
+        let domain = crate::launch::fresh_domain();
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let base = s.controller;
+        let tuner = {
+            let (domain, stop) = (domain.clone(), stop.clone());
+            std::thread::spawn(move || tune_every_100_ms(&domain, &base, &stop))
+        };
+        let summary = crate::launch::launch(s, &self.out.join(dir), &domain, true);
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let applied = tuner.join().unwrap_or(0);
+        // what the launcher could not remove while the tuner was still in the domain
+        let _ = hil_interfaces::cleanup::remove(&domain);
+        Ok((summary?.summary, applied))
+    }
+
     /// Runs `s` into `out/dir` with a headless monitor attached: its summary and the
     /// snapshots the monitor read.
     fn launch_monitored(&self, s: &Scenario, dir: &str) -> anyhow::Result<(Option<Summary>, u64)> {
@@ -267,6 +286,52 @@ impl Bench<'_> {
         let summary = crate::launch::launch(s, &self.out.join(dir), &domain, true)?.summary;
         Ok((summary, reader.detach()))
     }
+}
+
+/// Until `stop`: a change of the running law's first two gains every 100 ms (±5 % of
+/// `base`'s, alternating), each waited for; the number that took effect.
+fn tune_every_100_ms(
+    domain: &str,
+    base: &hil_controller::ControllerParams,
+    stop: &std::sync::atomic::AtomicBool,
+) -> u64 {
+    use hil_interfaces::{rpc, tune_key, Domain, TuneRequest};
+    use std::sync::atomic::Ordering::Relaxed;
+    let mut keys = Vec::new();
+    base.each_gain(|k, v| keys.push((format!("controller.{}.{k}", base.kind.section()), v)));
+    let (Some(d), true) = (Domain::open(domain, "tune", false).ok(), keys.len() >= 2) else { return 0 };
+    let Ok(client) = d.client(&rpc::TUNE_CONTROLLER) else { return 0 };
+    let mut applied = 0;
+    let mut n = 0u64;
+    while !stop.load(Relaxed) {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        let scale = if n % 2 == 0 { 1.05 } else { 1.0 };
+        let mut req = TuneRequest { request_id: n + 1, count: 2, ..Default::default() };
+        for (i, (k, v)) in keys.iter().take(2).enumerate() {
+            (req.keys[i], req.values[i]) = (tune_key(k), v * scale);
+        }
+        let Ok(pending) = client.ask(req) else { continue };
+        match (pending.servers(), n) {
+            // the controller has left: the run is ending, and its domain must be left to
+            // the launcher's clean-up
+            (0, 1..) => break,
+            (0, 0) => continue,
+            _ => {}
+        }
+        n += 1;
+        let until = std::time::Instant::now() + std::time::Duration::from_millis(100);
+        while std::time::Instant::now() < until && !stop.load(Relaxed) {
+            match pending.answer() {
+                Ok(Some(ack)) => {
+                    applied += ack.accepted as u64;
+                    break;
+                }
+                Ok(None) => std::thread::sleep(std::time::Duration::from_millis(1)),
+                Err(_) => break,
+            }
+        }
+    }
+    applied
 }
 
 /// Stage 1: the bare timer, woken at t_k and `w_default` early.
@@ -371,6 +436,10 @@ struct RealtimeStage {
     monitored: Option<Summary>,
     /// Snapshots that monitor read.
     snapshots: u64,
+    /// The same run with the gains changed every 100 ms.
+    tuned: Option<Summary>,
+    /// Changes that took effect in it.
+    tunes: u64,
     /// The runs with each early wake-up.
     early_wake: Vec<EarlyWake>,
 }
@@ -387,6 +456,10 @@ fn realtime_stage(b: &Bench, base: &Scenario) -> anyhow::Result<RealtimeStage> {
     eprintln!("[3/7] stack, real time, monitor attached");
     let (monitored, snapshots) = b.launch_monitored(&rt, "realtime-monitored")?;
 
+    // the same run tuned every 100 ms (`hil tune`'s request): the loop must not notice
+    eprintln!("[3/7] stack, real time, gains changed every 100 ms");
+    let (tuned, tunes) = b.launch_tuned(&rt, "realtime-tuned")?;
+
     // the clock owner's early wake-up: w = 0, 50, 150 µs (the default's run is the one above)
     let mut early_wake = Vec::new();
     for w in EARLY_WAKES_US {
@@ -400,7 +473,7 @@ fn realtime_stage(b: &Bench, base: &Scenario) -> anyhow::Result<RealtimeStage> {
         };
         early_wake.push(EarlyWake::of(w, PERIOD_NS, sum.as_ref()));
     }
-    Ok(RealtimeStage { scenario: rt, summary, monitored, snapshots, early_wake })
+    Ok(RealtimeStage { scenario: rt, summary, monitored, snapshots, tuned, tunes, early_wake })
 }
 
 /// Stage 4: the stack in lockstep.
@@ -730,6 +803,25 @@ fn ratios(
             "monitor snapshots read (real time + lockstep)",
             Some((rt.snapshots + ls.snapshots) as f64),
             t.monitor_snapshots,
+        ),
+        ratio(
+            "loop latency p99 with the gains changed every 100 ms / without",
+            rt.tuned.as_ref().and_then(|s| s.timing.loop_latency_us).zip(f.rt_loop).map(|(m, s)| m.p99 / s.p99),
+            t.monitor_loop_p99,
+        ),
+        ratio(
+            "deadline misses with the gains changed every 100 ms − without",
+            rt.tuned
+                .as_ref()
+                .zip(rt.summary.as_ref())
+                .map(|(m, s)| m.timing.deadline_misses as f64 - s.timing.deadline_misses as f64),
+            t.monitor_extra_misses,
+        ),
+        ratio("gain changes that took effect, every 100 ms", Some(rt.tunes as f64), t.monitor_snapshots),
+        ratio(
+            "controller heap allocations per tick with the gains changed every 100 ms",
+            rt.tuned.as_ref().and_then(|s| s.services.iter().find(|s| s.service == "controller")?.allocations_per_tick),
+            t.allocations_per_tick,
         ),
         ratio("plant heap allocations per tick", allocs("plant"), t.allocations_per_tick),
         ratio("controller heap allocations per tick", allocs("controller"), t.allocations_per_tick),

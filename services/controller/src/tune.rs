@@ -2,6 +2,8 @@
 //! law's gains (`controller.<its section>.<key>`) may change, each named key must exist and
 //! the result passes the scenario's range checks. Run once per request, off the tick: the
 //! tick only swaps in the result ([`crate::ControllerCycle::retune`]).
+use hil_interfaces::{tune_key, TuneAck, TuneRequest, TUNE_KEYS};
+
 use crate::{ControllerKind, ControllerParams};
 
 /// One accepted key: its full name, old and new value.
@@ -22,52 +24,85 @@ pub fn tuned<'a>(
     period_s: f64,
     entries: impl IntoIterator<Item = (&'a str, f64)>,
 ) -> Result<(ControllerParams, Vec<Change>), String> {
-    let section = params.kind.section();
-    let mut table = toml::Value::try_from(params).map_err(|e| e.to_string())?;
-    let mut changes: Vec<Change> = Vec::new();
+    let mut changes = Vec::new();
+    let new = apply_entries(params, period_s, entries, |key, old, new| {
+        changes.push(Change { key: key.to_string(), old, new })
+    })?;
+    Ok((new, changes))
+}
+
+/// The controller's decoding of a request: the new parameters and the answer with each key's
+/// old and new value (`effective_tick` left for the tick it lands at). Allocates nothing when
+/// the change is accepted (the loop's allocation count stays as without tuning); a refusal's
+/// reason is formatted.
+pub fn apply(
+    params: &ControllerParams,
+    period_s: f64,
+    req: &TuneRequest,
+) -> Result<(ControllerParams, TuneAck), String> {
+    let mut ack = TuneAck { accepted: 1, ..TuneAck::refused(req.request_id, "") };
+    let mut n = 0;
+    let new = apply_entries(params, period_s, req.entries(), |key, old, new| {
+        (ack.keys[n], ack.old[n], ack.new[n]) = (tune_key(key), old, new);
+        n += 1;
+    })?;
+    ack.count = n as u32;
+    Ok((new, ack))
+}
+
+/// `params` with `entries` applied, `each(key, old, new)` called per key; no allocation
+/// unless refused.
+fn apply_entries<'a>(
+    params: &ControllerParams,
+    period_s: f64,
+    entries: impl IntoIterator<Item = (&'a str, f64)>,
+    mut each: impl FnMut(&'a str, f64, f64),
+) -> Result<ControllerParams, String> {
+    let mut new = *params;
+    let mut seen: [&str; TUNE_KEYS] = [""; TUNE_KEYS];
+    let mut n = 0;
     for (key, value) in entries {
         let field = gain_field(params.kind, key)?;
-        let block = table.get_mut(section).and_then(|b| b.as_table_mut()).ok_or("no gains block")?;
-        let old = match block.get(field) {
-            Some(toml::Value::Float(v)) => *v,
-            _ => {
-                let keys: Vec<String> = block
-                    .iter()
-                    .filter(|(_, v)| v.is_float())
-                    .map(|(k, _)| format!("controller.{section}.{k}"))
-                    .collect();
-                return Err(format!(
-                    "unknown key {key}: the tunable keys of {} are {}",
-                    params.kind.key(),
-                    keys.join(", ")
-                ));
-            }
+        let Some(old) = params.gain(field) else {
+            let section = params.kind.section();
+            let mut keys = Vec::new();
+            params.each_gain(|k, _| keys.push(format!("controller.{section}.{k}")));
+            return Err(format!(
+                "unknown key {key}: the tunable keys of {} are {}",
+                params.kind.key(),
+                keys.join(", ")
+            ));
         };
-        if changes.iter().any(|c| c.key == key) {
+        if seen[..n].contains(&key) {
             return Err(format!("{key}: given twice"));
         }
-        block.insert(field.to_string(), toml::Value::Float(value));
-        changes.push(Change { key: key.to_string(), old, new: value });
+        if n == TUNE_KEYS {
+            return Err(format!("at most {TUNE_KEYS} keys per change"));
+        }
+        new = new.with_gain(field, value).ok_or_else(|| format!("{key}: not a gain"))?;
+        seen[n] = key;
+        n += 1;
+        each(key, old, value);
     }
-    if changes.is_empty() {
+    if n == 0 {
         return Err("no KEY=VALUE given".into());
     }
-    let new: ControllerParams = table.try_into().map_err(|e: toml::de::Error| e.message().to_string())?;
     let mut errors = Vec::new();
     new.validate(period_s, &mut errors);
     if let Some(e) = errors.first() {
         return Err(format!("controller.{}: {}", e.key, e.message));
     }
-    Ok((new, changes))
+    Ok(new)
 }
 
 /// The field of `key` in the gains block of `kind`, or why it is not tunable.
 fn gain_field(kind: ControllerKind, key: &str) -> Result<&str, String> {
     let section = kind.section();
-    let own = format!("controller.{section}.");
-    if let Some(field) = key.strip_prefix(own.as_str()) {
+    let field = key.strip_prefix("controller.").and_then(|k| k.strip_prefix(section)).and_then(|k| k.strip_prefix('.'));
+    if let Some(field) = field {
         return Ok(field);
     }
+    let own = format!("controller.{section}.");
     let rest = key.strip_prefix("controller.").unwrap_or("");
     let other = ControllerKind::REGISTERED.iter().find(|k| rest.starts_with(&format!("{}.", k.section())));
     Err(match other {

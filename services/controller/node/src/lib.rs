@@ -115,20 +115,15 @@ impl Task {
             TuneAck::refused(req.request_id, &why)
         };
         let at = (req.at_tick != 0).then_some(req.at_tick);
-        let ack = match hil_controller::tune::tuned(self.cycle.params(), self.period_s, req.entries()) {
+        let ack = match hil_controller::tune::apply(self.cycle.params(), self.period_s, &req) {
             Err(why) => refuse(why),
-            Ok((params, changes)) => match self.cycle.retune(at, params) {
+            Ok((params, ack)) => match self.cycle.retune(at, params) {
                 Err(RetuneRefused::Past { next }) => {
                     refuse(format!("tick {} is answered already (next {next})", req.at_tick))
                 }
                 Err(RetuneRefused::Pending) => refuse("another change is waiting for its tick".into()),
                 Err(RetuneRefused::OtherLaw) => refuse("the law cannot change while running".into()),
                 Ok(()) => {
-                    let mut ack =
-                        TuneAck { accepted: 1, count: changes.len() as u32, ..TuneAck::refused(req.request_id, "") };
-                    for (i, c) in changes.iter().enumerate() {
-                        (ack.keys[i], ack.old[i], ack.new[i]) = (tune_key(&c.key), c.old, c.new);
-                    }
                     self.tuning = Some((ack, request));
                     return;
                 }

@@ -207,6 +207,10 @@ struct Targets {
     monitor_snapshots: Goal,
     /// Heap allocations per tick of the loop's services (plant, controller, trajectory).
     allocations_per_tick: Goal,
+    /// The controller's extra heap allocations per run-time gain change: the two samples it
+    /// sends (the answer and `hil/params`), each iceoryx2's one handle per publish; the
+    /// decoding and the swap allocate none (`tests/allocation.rs`).
+    allocations_per_change: Goal,
 }
 
 /// The goals [`ratios`] judges against.
@@ -226,6 +230,7 @@ const TARGETS: Targets = Targets {
     monitor_lockstep_rate: Goal::AtLeast(0.9),
     monitor_snapshots: Goal::Above(0.0),
     allocations_per_tick: Goal::Exactly(0.0),
+    allocations_per_change: Goal::AtMost(2.0),
 };
 
 /// A ratio against its goal.
@@ -332,6 +337,17 @@ fn tune_every_100_ms(
         }
     }
     applied
+}
+
+/// The controller's heap allocations in the tuned run beyond the untuned run's rate, per
+/// change that took effect.
+fn extra_allocations_per_change(rt: &RealtimeStage) -> Option<f64> {
+    let controller = |s: &Option<Summary>| {
+        let c = s.as_ref()?.services.iter().find(|s| s.service == "controller")?;
+        Some((c.allocations_per_tick?, c.loop_ticks as f64))
+    };
+    let ((tuned, ticks), (plain, _)) = (controller(&rt.tuned)?, controller(&rt.summary)?);
+    (rt.tunes > 0).then(|| (tuned - plain) * ticks / rt.tunes as f64)
 }
 
 /// Stage 1: the bare timer, woken at t_k and `w_default` early.
@@ -819,9 +835,9 @@ fn ratios(
         ),
         ratio("gain changes that took effect, every 100 ms", Some(rt.tunes as f64), t.monitor_snapshots),
         ratio(
-            "controller heap allocations per tick with the gains changed every 100 ms",
-            rt.tuned.as_ref().and_then(|s| s.services.iter().find(|s| s.service == "controller")?.allocations_per_tick),
-            t.allocations_per_tick,
+            "controller heap allocations per change (tuned run − untuned, per tick × ticks)",
+            extra_allocations_per_change(rt),
+            t.allocations_per_change,
         ),
         ratio("plant heap allocations per tick", allocs("plant"), t.allocations_per_tick),
         ratio("controller heap allocations per tick", allocs("controller"), t.allocations_per_tick),

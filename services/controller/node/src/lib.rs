@@ -215,7 +215,7 @@ impl Woken for Task {
                         ack.effective_tick = tick;
                         let _ = self.params.publish(ack);
                         let _ = request.answer(ack);
-                        tracing::info!("controller: tune {} took effect at tick {tick}", ack.request_id);
+                        tracing::debug!("controller: tune {} took effect at tick {tick}", ack.request_id);
                     }
                 }
                 if self.cycle.answered() == 1 {

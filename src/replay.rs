@@ -12,7 +12,9 @@
 //! `--closed-loop` re-simulates the recorded scenario in lockstep in process ([`Sim`], the
 //! loop the processes run) and compares every sample of every tick: a lockstep record is
 //! the same bits; a real-time one the same up to its first deadline miss (where the held
-//! command makes the plant diverge), which is named with its cause.
+//! command makes the plant diverge), which is named with its cause. The record's params.csv
+//! changes are applied at their ticks: `controller.*` to the controller (both ways),
+//! `trajectory.*` to the re-simulated trajectory (open loop reads the recorded setpoints).
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -253,8 +255,10 @@ pub struct ClosedLoop {
 }
 
 /// Re-simulates `s` in lockstep over the recorded ticks and compares tick by tick, up to the
-/// first difference (after it the two loops are different runs).
-pub fn closed_loop(s: &Scenario, record: &[Recorded], tunes: &[Tune]) -> ClosedLoop {
+/// first difference (after it the two loops are different runs), with the recorded
+/// controller changes `tunes` and trajectory changes `moves` (checked by
+/// [`recorded_trajectory_tunes`], so the simulated trajectory takes each at its tick).
+pub fn closed_loop(s: &Scenario, record: &[Recorded], tunes: &[Tune], moves: &[TrajectoryTune]) -> ClosedLoop {
     let mut lockstep = s.clone();
     lockstep.run.mode = Mode::Lockstep;
     let mut sim = Sim::new(SimConfig::from(&lockstep)).with_input_limits(hil_controller_node::input_limits(s));
@@ -265,6 +269,9 @@ pub fn closed_loop(s: &Scenario, record: &[Recorded], tunes: &[Tune]) -> ClosedL
         let k = k as u64;
         if let Some(p) = due.at(k) {
             sim.retune(Some(k), p).expect("one change per tick, the same law, ahead of the loop");
+        }
+        for m in moves.iter().filter(|m| m.tick == k) {
+            sim.retune_trajectory(&m.params, k).expect("checked in order by recorded_trajectory_tunes");
         }
         let (tick, samples) = sim.step_samples();
         ticks += 1;
@@ -335,16 +342,58 @@ impl<'a> Due<'a> {
     }
 }
 
-/// The changes of the record's params.csv (none without one) as whole parameters from `s`'s
-/// on: what the controller applied, so a tuned record replays bit for bit.
-pub fn recorded_tunes(dir: &Path, s: &Scenario) -> anyhow::Result<Vec<Tune>> {
+/// A recorded trajectory change: from `tick` on, the profile changed to `params` (over its
+/// blend, [`hil_trajectory::Generator::retune`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrajectoryTune {
+    /// The first tick of the change.
+    pub tick: u64,
+    /// The whole trajectory parameters from then on.
+    pub params: hil_trajectory::TrajectoryParams,
+}
+
+/// The record's params.csv rows (none without one), and its path.
+fn recorded_changes(dir: &Path) -> anyhow::Result<(PathBuf, Vec<hil_logger::params::ParamChange>)> {
     let path = dir.join(hil_logger::params::PARAMS_CSV);
     let text = match std::fs::read_to_string(&path) {
         Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((path, Vec::new())),
         Err(e) => return Err(invalid(format!("{}: {e}", path.display()))),
     };
     let changes = hil_logger::params::parse(&text).map_err(|e| invalid(format!("{}: {e}", path.display())))?;
+    Ok((path, changes))
+}
+
+/// Whether a params.csv key is the trajectory's.
+fn is_trajectory_key(key: &str) -> bool {
+    key.starts_with("trajectory.")
+}
+
+/// The `trajectory.*` changes of the record's params.csv as whole parameters from `s`'s on,
+/// each checked as the trajectory process checked it (the keys, the values, a change after
+/// the previous one's blend): what it applied, so a tuned record re-simulates bit for bit.
+pub fn recorded_trajectory_tunes(dir: &Path, s: &Scenario) -> anyhow::Result<Vec<TrajectoryTune>> {
+    let (path, changes) = recorded_changes(dir)?;
+    let changes: Vec<_> = changes.into_iter().filter(|c| is_trajectory_key(&c.key)).collect();
+    let (bounds, period_s) = (s.motion_bounds(), s.timing.period_s());
+    let mut generator = hil_trajectory::Generator::new(&s.trajectory, period_s, &bounds);
+    let mut params = s.trajectory.clone();
+    let mut out = Vec::new();
+    for (tick, entries) in hil_logger::params::by_tick(&changes) {
+        let bad = |e: String| invalid(format!("{}: tick {tick}: {e}", path.display()));
+        params = hil_trajectory::tune::tuned(&params, &bounds, period_s, entries).map_err(bad)?.0;
+        generator.retune(&params, tick).map_err(|e| bad(e.to_string()))?;
+        out.push(TrajectoryTune { tick, params: params.clone() });
+    }
+    Ok(out)
+}
+
+/// The `controller.*` changes of the record's params.csv (none without one) as whole
+/// parameters from `s`'s on: what the controller applied, so a tuned record replays bit
+/// for bit.
+pub fn recorded_tunes(dir: &Path, s: &Scenario) -> anyhow::Result<Vec<Tune>> {
+    let (path, changes) = recorded_changes(dir)?;
+    let changes: Vec<_> = changes.into_iter().filter(|c| !is_trajectory_key(&c.key)).collect();
     let mut params = s.controller;
     let mut out = Vec::new();
     for (tick, entries) in hil_logger::params::by_tick(&changes) {
@@ -584,8 +633,12 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         return Err(invalid(format!("{}: no ticks recorded", a.dir.join(source).display())));
     }
     let tunes = recorded_tunes(&a.dir, &recorded)?;
-    if !tunes.is_empty() {
-        let ticks: Vec<String> = tunes.iter().map(|t| t.tick.to_string()).collect();
+    let moves = recorded_trajectory_tunes(&a.dir, &recorded)?;
+    if !tunes.is_empty() || !moves.is_empty() {
+        let mut at: Vec<u64> = tunes.iter().map(|t| t.tick).chain(moves.iter().map(|m| m.tick)).collect();
+        at.sort_unstable();
+        at.dedup();
+        let ticks: Vec<String> = at.iter().map(u64::to_string).collect();
         if what_if {
             println!("note: the recorded parameter changes (ticks {}) are not applied to a what-if", ticks.join(", "));
         } else {
@@ -593,7 +646,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         }
     }
     if a.closed_loop {
-        closed_loop_report(&a.dir, &s, &record, source, &tunes)
+        closed_loop_report(&a.dir, &s, &record, source, &tunes, &moves)
     } else if what_if {
         what_if_report(a, &recorded, &s, &record, source)
     } else {
@@ -662,11 +715,12 @@ fn closed_loop_report(
     record: &[Recorded],
     source: &str,
     tunes: &[Tune],
+    moves: &[TrajectoryTune],
 ) -> anyhow::Result<ExitCode> {
     if let Some(why) = not_resimulable(s) {
         return Err(invalid(format!("--closed-loop: {why}; replay it open loop (without --closed-loop)")));
     }
-    let c = closed_loop(s, record, tunes);
+    let c = closed_loop(s, record, tunes, moves);
     let mode = s.run.mode.as_str();
     match (&c.difference, c.first_miss) {
         (None, _) => {
@@ -705,7 +759,7 @@ fn closed_loop_report(
             if d.field.starts_with("setpoint.") {
                 println!(
                     "note: a setpoint differs first: was the trajectory retargeted on line (`hil target`)? \
-                     The record does not hold such changes; its open-loop replay uses the recorded setpoints"
+                     The record does not hold retargets; its open-loop replay uses the recorded setpoints"
                 );
             }
             Ok(ExitStatus::Fault.into())
@@ -821,7 +875,7 @@ mod tests {
         let replayed = open_loop(&s, &r, &[]).unwrap();
         assert_eq!(replayed.len(), 2000);
         assert_eq!(compare_commands(&r, &replayed), None);
-        assert_eq!(closed_loop(&s, &r, &[]).difference, None);
+        assert_eq!(closed_loop(&s, &r, &[], &[]).difference, None);
     }
 
     #[test]
@@ -847,10 +901,59 @@ mod tests {
             .collect();
         assert_eq!(sim.take_retuned(), Some(700));
         assert_eq!(compare_commands(&r, &open_loop(&s, &r, &tunes).unwrap()), None);
-        assert_eq!(closed_loop(&s, &r, &tunes).difference, None);
+        assert_eq!(closed_loop(&s, &r, &tunes, &[]).difference, None);
         let d = compare_commands(&r, &open_loop(&s, &r, &[]).unwrap()).expect("without the change it differs");
         assert_eq!(d.tick, 700, "from the change's tick exactly");
-        assert_eq!(closed_loop(&s, &r, &[]).difference.unwrap().tick, 700);
+        assert_eq!(closed_loop(&s, &r, &[], &[]).difference.unwrap().tick, 700);
+    }
+
+    #[test]
+    fn a_trajectory_tuned_record_re_simulates_bit_for_bit_with_its_change_and_differs_without() {
+        let s = lockstep();
+        let dir = std::env::temp_dir().join(format!("hil-replay-traj-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(
+            dir.join(hil_logger::params::PARAMS_CSV),
+            "tick,key,old,new,who\n900,trajectory.amplitude_m,0.02,0.015,tune/1\n\
+             900,trajectory.frequency_hz,0.5,1,tune/1\n100,controller.circ.k1,1800,2000,tune/2\n",
+        )
+        .unwrap();
+        let moves = recorded_trajectory_tunes(&dir, &s).unwrap();
+        let want = hil_trajectory::TrajectoryParams::ArctanSine { amplitude_m: 0.015, frequency_hz: 1.0 };
+        assert_eq!(moves, [TrajectoryTune { tick: 900, params: want.clone() }]);
+        let tunes = recorded_tunes(&dir, &s).unwrap();
+        assert_eq!(tunes.iter().map(|t| (t.tick, t.params.circ.k1)).collect::<Vec<_>>(), [(100, 2000.0)]);
+        let mut sim = Sim::new(SimConfig::from(&s));
+        sim.retune(Some(100), tunes[0].params).unwrap();
+        let r: Vec<Recorded> = (0..1500)
+            .map(|k| {
+                if k == 900 {
+                    sim.retune_trajectory(&want, 900).unwrap();
+                }
+                let (_, x) = sim.step_samples();
+                Recorded {
+                    sensor: Some(x.sensor),
+                    setpoint: Some(x.setpoint),
+                    command: Some(x.command),
+                    state: Some(x.state),
+                    ..Default::default()
+                }
+            })
+            .collect();
+        assert_eq!(closed_loop(&s, &r, &tunes, &moves).difference, None);
+        let d = closed_loop(&s, &r, &tunes, &[]).difference.expect("without the change it differs");
+        // the blend's first point is the old profile up to rounding: a setpoint field differs there
+        assert_eq!(d.tick, 900, "from the change's tick exactly: {d}");
+        assert!(d.field.starts_with("setpoint."), "{d}");
+        // a change refused by the trajectory is refused here, naming the line's tick and key
+        std::fs::write(
+            dir.join(hil_logger::params::PARAMS_CSV),
+            "tick,key,old,new,who\n900,trajectory.amplitude_m,0.02,0.5,tune/1\n",
+        )
+        .unwrap();
+        let e = recorded_trajectory_tunes(&dir, &s).unwrap_err().to_string();
+        assert!(e.contains("tick 900: trajectory.amplitude_m: 0.5 is out of range"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
@@ -861,7 +964,7 @@ mod tests {
         let replayed = open_loop(&s, &r, &[]).unwrap();
         let d = compare_commands(&r, &replayed).unwrap();
         assert_eq!((d.tick, d.field.as_str()), (123, "command.valve_voltage_v"));
-        let c = closed_loop(&s, &r, &[]);
+        let c = closed_loop(&s, &r, &[], &[]);
         assert_eq!((c.ticks, c.difference.unwrap().tick), (124, 123));
         // a skipped tick (no command) is not fed: the law's state then differs later
         let mut r = record(&s, 300);

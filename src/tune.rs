@@ -182,11 +182,14 @@ fn scenario_of(pid: u64) -> Option<PathBuf> {
 }
 
 /// The run's scenario with the changes it took so far (its folder's params.csv) and these:
-/// refused with the key named, or if the gain check predicts the loop unstable (unless
-/// `force`). Returns the new scenario and the gain check's line.
+/// refused with the key named, or (controller gains) if the gain check predicts the loop
+/// unstable (unless `force`). Returns the new scenario and the check's line.
 pub fn checked(file: &Path, entries: &[(String, f64)], force: bool) -> anyhow::Result<(Scenario, String)> {
     let so_far = past_changes(file)?;
     let base = Scenario::load(Some(file), &so_far).map_err(|e| anyhow!("{e}"))?;
+    if Target::of(entries)? == Target::Trajectory {
+        return checked_trajectory(base, entries);
+    }
     let (params, _) = hil_controller::tune::tuned(
         &base.controller,
         base.timing.period_s(),
@@ -205,6 +208,26 @@ pub fn checked(file: &Path, entries: &[(String, f64)], force: bool) -> anyhow::R
         other => invalid(format!("{}: {other}", keys.join(", "))),
     })?;
     Ok((new, line))
+}
+
+/// A trajectory change checked as the trajectory process will (the running profile's keys,
+/// the scenario's range checks on the new values), and its line: the profile before and
+/// after, and the blend it takes (one period of the lower frequency).
+fn checked_trajectory(base: Scenario, entries: &[(String, f64)]) -> anyhow::Result<(Scenario, String)> {
+    let (bounds, period_s) = (base.motion_bounds(), base.timing.period_s());
+    let (params, changes) =
+        hil_trajectory::tune::tuned(&base.trajectory, &bounds, period_s, entries.iter().map(|(k, v)| (k.as_str(), *v)))
+            .map_err(invalid)?;
+    let what: Vec<String> = changes.iter().map(|c| format!("{} {} → {}", c.key, c.old, c.new)).collect();
+    let mut g = hil_trajectory::Generator::new(&base.trajectory, period_s, &bounds);
+    let blend = g.retune(&params, 0).map_err(|e| invalid(format!("{}: {e}", changes[0].key)))?;
+    let line = format!(
+        "trajectory check: {} ({}) passes the scenario's range checks; blended over {blend} ticks ({:.3} s)",
+        hil_trajectory::tune::kind(&params),
+        what.join(", "),
+        blend as f64 * period_s
+    );
+    Ok((Scenario { trajectory: params, ..base }, line))
 }
 
 /// Every change recorded beside `file` so far, as `--set` overrides in tick order.

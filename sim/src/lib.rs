@@ -210,6 +210,13 @@ impl Sim {
         self.peers.controller.retune(at, params)
     }
 
+    /// Changes the running trajectory (an arctan-sine or sine) to `p` from tick `from` on, as
+    /// `hil tune trajectory.*` does in a process run ([`Generator::retune`]): call it before
+    /// stepping tick `from`. The tick from which the new profile holds exactly.
+    pub fn retune_trajectory(&mut self, p: &TrajectoryParams, from: u64) -> Result<u64, hil_trajectory::RetuneRefused> {
+        self.peers.generator.retune(p, from)
+    }
+
     /// The tick the last scheduled change took effect at, once.
     pub fn take_retuned(&mut self) -> Option<u64> {
         self.peers.controller.take_retuned()

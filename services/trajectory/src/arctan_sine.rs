@@ -7,6 +7,7 @@ use crate::SetpointState;
 /// Analytic x_d, ẋ_d, ẍ_d, x_d''' of the arctan-sine family.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArctanSine {
+    amplitude_m: f64,
     gain: f64,
     omega: f64,
 }
@@ -14,7 +15,21 @@ pub struct ArctanSine {
 impl ArctanSine {
     /// Amplitude `amplitude_m`, frequency `frequency_hz`.
     pub fn new(amplitude_m: f64, frequency_hz: f64) -> Self {
-        Self { gain: amplitude_m / core::f64::consts::FRAC_PI_4, omega: 2.0 * core::f64::consts::PI * frequency_hz }
+        Self {
+            amplitude_m,
+            gain: amplitude_m / core::f64::consts::FRAC_PI_4,
+            omega: 2.0 * core::f64::consts::PI * frequency_hz,
+        }
+    }
+
+    /// a.
+    pub fn amplitude_m(&self) -> f64 {
+        self.amplitude_m
+    }
+
+    /// ω = 2πf.
+    pub fn omega(&self) -> f64 {
+        self.omega
     }
 
     /// The setpoint at time `t_s` (t ≥ 0).

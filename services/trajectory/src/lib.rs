@@ -6,12 +6,15 @@
 //! `smoothing_s` into a jerk-continuous setpoint ([`smoothing`]), see [`ruckig`].
 
 pub mod arctan_sine;
+pub mod blend;
 pub mod cycle;
 pub mod ruckig;
 pub mod sine;
 pub mod smoothing;
+pub mod tune;
 
 pub use arctan_sine::*;
+pub use blend::Blend;
 pub use cycle::*;
 pub use ruckig::*;
 pub use sine::{Chirp, Sine, Sinestream};
@@ -45,6 +48,29 @@ pub enum Generator {
     Sinestream(Sinestream),
     /// See [`Chirp`]: random access, t = k·T.
     Chirp(Chirp, f64),
+    /// An arctan-sine or sine changed while running ([`Generator::retune`]): random access.
+    Blend(Blend),
+}
+
+/// Why [`Generator::retune`] refused a change (the profile then runs on unchanged).
+#[derive(Debug, Clone, PartialEq)]
+pub enum RetuneRefused {
+    /// The profile cannot change while running; the reason.
+    NotTunable(&'static str),
+    /// The change names another kind of profile.
+    OtherKind,
+    /// An earlier change is still blending until this tick.
+    Blending(u64),
+}
+
+impl std::fmt::Display for RetuneRefused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RetuneRefused::NotTunable(why) => f.write_str(why),
+            RetuneRefused::OtherKind => f.write_str("the kind of profile cannot change while running"),
+            RetuneRefused::Blending(k) => write!(f, "the previous change blends until tick {k}"),
+        }
+    }
 }
 
 impl Generator {
@@ -73,6 +99,69 @@ impl Generator {
             Generator::Sine(s, period_s) => s.at(tick as f64 * *period_s),
             Generator::Sinestream(s) => s.at(tick),
             Generator::Chirp(c, period_s) => c.at(tick as f64 * *period_s),
+            Generator::Blend(b) => b.at(tick),
+        }
+    }
+
+    /// Changes the running arctan-sine or sine to `p` (same kind, validated) from tick
+    /// `from` on, C³ over a blend ([`blend`]); the tick from which the new profile holds
+    /// exactly. Ticks before `from` stay as they were; a tick of an earlier change's blend
+    /// must have been sampled already (the caller keeps `from` at or after
+    /// [`Generator::settled_tick`] and every earlier tick published). Allocation-free.
+    pub fn retune(&mut self, p: &TrajectoryParams, from: u64) -> Result<u64, RetuneRefused> {
+        use blend::{Before, Shape, Wave};
+        let wave = |offset_m: f64, amplitude_m: f64, frequency_hz: f64| Wave {
+            offset_m,
+            amplitude_m,
+            omega: 2.0 * core::f64::consts::PI * frequency_hz,
+            phase: 0.0,
+        };
+        let new = match p {
+            TrajectoryParams::ArctanSine { amplitude_m, frequency_hz } => wave(0.0, *amplitude_m, *frequency_hz),
+            TrajectoryParams::Sine(s) => wave(s.offset_m, s.amplitude_m, s.frequency_hz),
+            _ => return Err(RetuneRefused::OtherKind),
+        };
+        let (shape, before, old, period_s) = match self {
+            Generator::ArctanSine(a, t) => {
+                let old = Wave { omega: a.omega(), ..wave(0.0, a.amplitude_m(), 0.0) };
+                (Shape::ArctanSine, Before::ArctanSine(*a), old, *t)
+            }
+            Generator::Sine(s, t) => {
+                let q = s.params();
+                let shape = Shape::Sine { onset_s: q.onset_periods / q.frequency_hz };
+                (shape, Before::Sine(*s), wave(q.offset_m, q.amplitude_m, q.frequency_hz), *t)
+            }
+            Generator::Blend(b) => {
+                if from < b.settled_tick() {
+                    return Err(RetuneRefused::Blending(b.settled_tick()));
+                }
+                (b.shape(), Before::Wave(b.new_wave()), b.new_wave(), b.period_s())
+            }
+            Generator::Ruckig(_) => {
+                return Err(RetuneRefused::NotTunable(
+                    "a ruckig trajectory changes its target and limits with `hil target POSITION_M [--limits V,A,J]`",
+                ))
+            }
+            Generator::Sinestream(_) | Generator::Chirp(..) => return Err(RetuneRefused::NotTunable(
+                "a sinestream or chirp cannot change while running: its plan is the frequency response's measurement",
+            )),
+        };
+        if matches!((shape, p), (Shape::ArctanSine, TrajectoryParams::Sine(_)))
+            || matches!((shape, p), (Shape::Sine { .. }, TrajectoryParams::ArctanSine { .. }))
+        {
+            return Err(RetuneRefused::OtherKind);
+        }
+        let b = Blend::new(shape, before, old, new, from, period_s);
+        *self = Generator::Blend(b);
+        Ok(b.settled_tick())
+    }
+
+    /// The first tick at which a new change may start: after the last change's blend (0
+    /// without one).
+    pub fn settled_tick(&self) -> u64 {
+        match self {
+            Generator::Blend(b) => b.settled_tick(),
+            _ => 0,
         }
     }
 
@@ -80,9 +169,11 @@ impl Generator {
     /// current motion then continues unchanged.
     pub fn retarget(&mut self, request: &Retarget, bounds: &MotionBounds) -> Result<(), Refused> {
         match self {
-            Generator::ArctanSine(..) | Generator::Sine(..) | Generator::Sinestream(_) | Generator::Chirp(..) => {
-                Err(Refused::NotRuckig)
-            }
+            Generator::ArctanSine(..)
+            | Generator::Sine(..)
+            | Generator::Sinestream(_)
+            | Generator::Chirp(..)
+            | Generator::Blend(_) => Err(Refused::NotRuckig),
             Generator::Ruckig(r) => r.retarget(request, bounds),
         }
     }

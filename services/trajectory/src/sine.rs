@@ -26,7 +26,7 @@ pub fn smoothstep7(s: f64) -> [f64; 4] {
 }
 
 /// The ramp up over [t0, t0 + len] in time t: w and its time derivatives.
-fn ramp_up(t: f64, t0: f64, len: f64) -> [f64; 4] {
+pub(crate) fn ramp_up(t: f64, t0: f64, len: f64) -> [f64; 4] {
     let [w, w1, w2, w3] = smoothstep7((t - t0) / len);
     [w, w1 / len, w2 / (len * len), w3 / (len * len * len)]
 }
@@ -38,7 +38,7 @@ fn ramp_down(t: f64, t0: f64, len: f64) -> [f64; 4] {
 }
 
 /// The product of two functions given with three derivatives each (Leibniz).
-fn product(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+pub(crate) fn product(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
     [
         a[0] * b[0],
         a[1] * b[0] + a[0] * b[1],
@@ -53,7 +53,7 @@ fn sine(a: f64, omega: f64, tau: f64) -> [f64; 4] {
     [a * s, a * omega * c, -a * omega * omega * s, -a * omega * omega * omega * c]
 }
 
-fn state(x: [f64; 4]) -> SetpointState {
+pub(crate) fn state(x: [f64; 4]) -> SetpointState {
     SetpointState { position_m: x[0], velocity_m_per_s: x[1], acceleration_m_per_s2: x[2], jerk_m_per_s3: x[3] }
 }
 
@@ -71,6 +71,11 @@ impl Sine {
     /// The profile of `p`.
     pub fn new(p: &SineParams) -> Self {
         Self { p: *p }
+    }
+
+    /// Its parameters.
+    pub fn params(&self) -> &SineParams {
+        &self.p
     }
 
     /// The setpoint at time `t_s` ≥ 0.

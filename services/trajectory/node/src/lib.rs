@@ -1,13 +1,15 @@
 //! The trajectory process: keeps setpoints k … k + lead published ahead of the plant's
-//! tick k ([`SetpointPlan`]), and answers on-line target requests. Every setpoint is the
-//! generator at exactly t = k·T, whatever the wall time.
+//! tick k ([`SetpointPlan`]), and answers on-line target requests and parameter changes
+//! (`hil tune trajectory.*`). Every setpoint is the generator at exactly t = k·T, whatever
+//! the wall time; a change holds from a tick not yet published, so it never depends on when
+//! it arrived, only on the tick it names.
 use std::process::ExitCode;
 
 use hil_interfaces::*;
 use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, Woken};
 use hil_runtime::monotonic_ns;
 use hil_scenario::ScenarioArgs;
-use hil_trajectory::{batch_telemetry, retarget, Generator, MotionBounds, SetpointPlan};
+use hil_trajectory::{batch_telemetry, retarget, Generator, MotionBounds, SetpointPlan, TrajectoryParams};
 
 /// Command line of the trajectory process.
 #[derive(Debug, Clone, clap::Parser)]
@@ -41,9 +43,20 @@ pub fn main(args: Args) -> ExitCode {
                 .notifying(d.notifier(ServiceId::Controller, WakeReason::Setpoint)?),
             batches: 0,
             usage_start: (None, None),
+            tunes: d.server(&rpc::TUNE_TRAJECTORY)?,
+            params: d.publisher(&topic::PARAMS)?,
+            tuning: None,
+            profile: s.trajectory.clone(),
+            period_s: s.timing.period_s(),
+            ticks: s.ticks(),
         };
         let waker = d.waker(ServiceId::Trajectory)?;
         let ended = run_woken(&mut node, &waker, &mut task)?;
+        if let Some((at, ack, request)) = task.tuning.take() {
+            let why = format!("the run ended before tick {at}");
+            tracing::warn!("trajectory: tune {} refused: {why}", ack.request_id);
+            let _ = request.answer(TuneAck::refused(ack.request_id, &why));
+        }
         // loop ticks: the setpoints generated after the first batch
         let first_batch = lead + 1;
         node.report(task.plan.next_tick().saturating_sub(first_batch), task.usage_start);
@@ -64,11 +77,85 @@ struct Task {
     telemetry: Outbox<Telemetry>,
     batches: u64,
     usage_start: (Option<u64>, Option<u64>),
+    tunes: Requests<TuneRequest, TuneAck>,
+    params: Outbox<TuneAck>,
+    /// The tick a scheduled change holds from, its answer and its request, answered once
+    /// that setpoint is published.
+    tuning: Option<(u64, TuneAck, Request<TuneRequest, TuneAck>)>,
+    /// The profile's parameters now (with the accepted changes).
+    profile: TrajectoryParams,
+    period_s: f64,
+    ticks: u64,
+}
+
+impl Task {
+    /// Schedules a requested change (validated here, once per request, off the tick) from
+    /// `max(at_tick, first setpoint not yet generated)`, or answers its refusal.
+    fn on_tune(&mut self, request: Request<TuneRequest, TuneAck>) {
+        let req = *request.payload();
+        let next = self.plan.next_tick();
+        let from = req.at_tick.max(next);
+        let refused = if self.tuning.is_some() {
+            Some("another change is waiting for its tick".to_string())
+        } else if req.at_tick != 0 && req.at_tick < next {
+            Some(format!("tick {} is published already (next {next})", req.at_tick))
+        } else if from >= self.ticks {
+            Some(format!("the run ends before tick {from} (ticks 0–{})", self.ticks.saturating_sub(1)))
+        } else if next < self.generator.settled_tick() {
+            Some(format!("the previous change blends until tick {}", self.generator.settled_tick()))
+        } else {
+            None
+        };
+        let outcome = match refused {
+            Some(why) => Err(why),
+            None => hil_trajectory::tune::tuned(&self.profile, &self.bounds, self.period_s, req.entries()).and_then(
+                |(p, changes)| {
+                    self.generator.retune(&p, from).map_err(|e| e.to_string())?;
+                    self.profile = p;
+                    Ok(changes)
+                },
+            ),
+        };
+        match outcome {
+            Err(why) => {
+                tracing::warn!("trajectory: tune {} refused: {why}; the profile runs on", req.request_id);
+                let _ = request.answer(TuneAck::refused(req.request_id, &why));
+            }
+            Ok(changes) => {
+                let mut ack = TuneAck {
+                    accepted: 1,
+                    count: changes.len() as u32,
+                    effective_tick: from,
+                    ..TuneAck::refused(req.request_id, "")
+                };
+                for (i, c) in changes.iter().enumerate() {
+                    (ack.keys[i], ack.old[i], ack.new[i]) = (tune_key(&c.key), c.old, c.new);
+                }
+                tracing::info!(
+                    "trajectory: tune {} from tick {from}, the new profile exact from tick {}",
+                    req.request_id,
+                    self.generator.settled_tick()
+                );
+                self.tuning = Some((from, ack, request));
+            }
+        }
+    }
+
+    /// Answers the scheduled change once its first setpoint is published, and records it.
+    fn answer_tuned(&mut self) {
+        if self.tuning.as_ref().is_some_and(|(at, _, _)| self.plan.next_tick() > *at) {
+            if let Some((_, ack, request)) = self.tuning.take() {
+                let _ = self.params.publish(ack);
+                let _ = request.answer(ack);
+                tracing::info!("trajectory: tune {} took effect at tick {}", ack.request_id, ack.effective_tick);
+            }
+        }
+    }
 }
 
 impl Woken for Task {
     fn warm(&self) {
-        warm_up(&[&self.sensors, &self.setpoints, &self.telemetry]);
+        warm_up(&[&self.sensors, &self.setpoints, &self.telemetry, &self.tunes, &self.params]);
     }
 
     fn on_wake(&mut self, cx: &Cx) -> Result<Flow, Error> {
@@ -92,6 +179,9 @@ impl Woken for Task {
             }
             let _ = self.acks.publish(ack);
         }
+        while let Some(request) = self.tunes.next()? {
+            self.on_tune(request);
+        }
         let plan = &mut self.plan;
         self.sensors.drain(|s| plan.on_tick(s.tick))?;
         let due = self.plan.take_due();
@@ -110,6 +200,7 @@ impl Woken for Task {
                 self.usage_start = hil_runtime::usage_snapshot();
             }
             let _ = self.telemetry.publish(batch_telemetry(first, cx.now_ns, compute_ns, monotonic_ns()));
+            self.answer_tuned();
         }
         Ok(if cx.over() { Flow::Done } else { Flow::Continue })
     }

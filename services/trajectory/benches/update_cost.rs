@@ -24,9 +24,17 @@ fn point_to_point(dwell_s: f64, smoothing_s: f64) -> TrajectoryParams {
 
 /// ns per sample, best of `rounds` rounds of `n` ticks.
 fn ns_per_sample(p: &TrajectoryParams, n: u64, rounds: usize) -> f64 {
+    ns_per_retuned_sample(p, None, n, rounds)
+}
+
+/// [`ns_per_sample`] of `p` changed to `to` at tick 0 (`hil tune`), if given.
+fn ns_per_retuned_sample(p: &TrajectoryParams, to: Option<&TrajectoryParams>, n: u64, rounds: usize) -> f64 {
     (0..rounds)
         .map(|_| {
             let mut g = Generator::new(p, T, &BOUNDS);
+            if let Some(to) = to {
+                g.retune(to, 0).expect("an arctan-sine takes an arctan-sine");
+            }
             let t0 = Instant::now();
             let mut acc = 0.0;
             for k in 0..n {
@@ -60,11 +68,18 @@ fn main() {
     let smoothed = ns_per_sample(&point_to_point(0.0, DEFAULT_SMOOTHING_S), n, 5);
     let smoothed_max = ns_per_sample(&point_to_point(0.0, MAX_SMOOTHING_S), n, 5);
     let replan = ns_per_replan(2000);
+    let arctan_of = |a: f64, f: f64| TrajectoryParams::ArctanSine { amplitude_m: a, frequency_hz: f };
+    // 0.5 → 0.004 Hz blends over 250 s: every tick of the 200 s is in the blend
+    let blending = ns_per_retuned_sample(&TrajectoryParams::default(), Some(&arctan_of(0.015, 0.004)), n, 5);
+    // 0.5 → 1 Hz blends over 2 s, then the new profile
+    let settled = ns_per_retuned_sample(&TrajectoryParams::default(), Some(&arctan_of(0.015, 1.0)), n, 5);
     println!("setpoint generation, ns per tick (best of 5 × {n} ticks):");
     println!("  arctan-sine (baseline)          {arctan:8.1}");
     println!("  ruckig, moving all the time     {moving:8.1}   ({:.1} × baseline)", moving / arctan);
     println!("  ruckig, moves with 0.5 s dwells {dwelling:8.1}   ({:.1} × baseline)", dwelling / arctan);
     println!("  ruckig, the update that replans {replan:8.1}   ({:.1} × baseline)", replan / arctan);
+    println!("  arctan-sine tuned, in the blend {blending:8.1}   ({:.1} × baseline)", blending / arctan);
+    println!("  arctan-sine tuned, after it     {settled:8.1}   ({:.1} × baseline)", settled / arctan);
     println!("  ruckig moving, smoothed 4 ms    {smoothed:8.1}   ({:.1} × baseline)", smoothed / arctan);
     println!("  ruckig moving, smoothed 0.1 s   {smoothed_max:8.1}   ({:.1} × baseline)", smoothed_max / arctan);
     println!(

@@ -240,3 +240,47 @@ fn send(
     }
     crate::target::await_answer(|| pending.answer(), |_| true, timeout_ms, domain_name, who)
 }
+
+/// `KEY=VALUE` arguments as `hil tune` reads them (full keys), for the monitor's form.
+pub fn entries_of(set: &[String]) -> anyhow::Result<Vec<(String, f64)>> {
+    parse_entries(set)
+}
+
+/// The running law's tunable keys (full) and their values now, as `hil tune` checks a change
+/// against them: the scenario the domain's logger `logger_pid` was started with and the
+/// changes recorded beside it (its `params.csv`). For the monitor's hint.
+pub fn gains_now(logger_pid: u64) -> anyhow::Result<Vec<(String, f64)>> {
+    let file = scenario_of(logger_pid).ok_or_else(|| anyhow!("cannot find the run's scenario"))?;
+    let s = Scenario::load(Some(&file), &past_changes(&file)?).map_err(|e| anyhow!("{e}"))?;
+    let section = s.controller.kind.section();
+    let table = toml::Value::try_from(s.controller)?;
+    let block = table.get(section).and_then(|b| b.as_table()).ok_or_else(|| anyhow!("no gains block {section}"))?;
+    Ok(block.iter().filter_map(|(k, v)| Some((format!("controller.{section}.{k}"), v.as_float()?))).collect())
+}
+
+/// The changes the domain's run has recorded so far (the `params.csv` beside the scenario
+/// of its logger `logger_pid`), as the answers that announced them, in tick order: what a
+/// monitor attached after them shows, since `hil/params` hands its history to a new
+/// subscriber only when the next change is published.
+pub fn recorded_changes(logger_pid: u64) -> anyhow::Result<Vec<TuneAck>> {
+    let file = scenario_of(logger_pid).ok_or_else(|| anyhow!("cannot find the run's scenario"))?;
+    let path = file.with_file_name(hil_logger::params::PARAMS_CSV);
+    let Ok(text) = std::fs::read_to_string(&path) else { return Ok(Vec::new()) };
+    let rows = hil_logger::params::parse(&text).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    let mut acks: Vec<TuneAck> = Vec::new();
+    for r in rows {
+        let id = r.who.strip_prefix("tune/").and_then(|s| s.parse().ok()).unwrap_or(0);
+        let same = acks.last_mut().filter(|a| (a.effective_tick, a.request_id) == (r.tick, id));
+        let ack = match same {
+            Some(a) if (a.count as usize) < TUNE_KEYS => a,
+            _ => {
+                acks.push(TuneAck { request_id: id, effective_tick: r.tick, accepted: 1, ..TuneAck::default() });
+                acks.last_mut().expect("just pushed")
+            }
+        };
+        let i = ack.count as usize;
+        (ack.keys[i], ack.old[i], ack.new[i]) = (tune_key(&r.key), r.old, r.new);
+        ack.count += 1;
+    }
+    Ok(acks)
+}

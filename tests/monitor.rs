@@ -1,5 +1,6 @@
-//! The live views of a run under tmux: `hil monitor` attached to a running domain, `hil run`'s
-//! progress line on a terminal, and `hil domains`.
+//! The live views of a run under tmux: `hil monitor` attached to a running domain (and
+//! tuning it from its form and nudge keys), `hil run`'s progress line on a terminal, and
+//! `hil domains`.
 mod common;
 
 use std::process::{Command, Stdio};
@@ -53,6 +54,16 @@ impl Tmux {
 }
 
 impl Tmux {
+    /// Types `text` as it is (no key names).
+    fn type_text(&self, text: &str) {
+        let o = tmux().args(["send-keys", "-t", &self.0, "-l", text]).output().unwrap();
+        assert!(o.status.success(), "tmux: {}", stderr(&o));
+    }
+    /// Presses the named keys (`Enter`, `BSpace`, `Down`, `t`).
+    fn press(&self, keys: &[&str]) {
+        let o = tmux().args(["send-keys", "-t", &self.0]).args(keys).output().unwrap();
+        assert!(o.status.success(), "tmux: {}", stderr(&o));
+    }
     fn close(&self) {
         let _ = tmux().args(["kill-session", "-t", &self.0]).output();
     }
@@ -135,6 +146,96 @@ fn the_monitor_shows_a_running_domain_whose_figures_change_and_its_end() {
     let left = gone_within(&domain, Duration::from_secs(15));
     assert!(left.is_some(), "the monitor still runs 15 s after the end of its run");
     println!("the monitor left {:.1} s after the end was first seen", left.unwrap().as_secs_f64());
+}
+
+/// The monitor's form and nudge keys tune a live real-time run as `hil tune` does: a bad
+/// line and an unstable gain are refused with the reason on screen, keys typed into the form
+/// stay text, an accepted change shows its tick, a marker in every plot and a line in the
+/// list, and lands in params.csv; a monitor attached later lists the changes made before.
+#[test]
+fn the_monitor_tunes_a_live_run_from_its_form_and_marks_each_change() {
+    if !have_tmux() {
+        return;
+    }
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let domain = unique_domain("montune");
+    let out = out_dir("montune");
+    let mut run = Command::new(HIL)
+        .args(["run", "--domain", &domain, "--duration", "30", "--set", "timing.max_consecutive_misses=100000"])
+        .args(rt_priority())
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let cmd = format!("{HIL} monitor --domain {domain} --refresh-ms 100 --exit-after-end 0");
+    let tmux = Tmux::start(&domain, &cmd);
+    let screen = tmux.wait_for("circ.k1                1800", Duration::from_secs(30));
+    assert!(screen.contains("RUNNING") && screen.contains("changes: 0"), "{screen}");
+
+    // the form takes q as text (the monitor stays), Backspace removes it, the hint shows the gains
+    tmux.press(&["t"]);
+    tmux.type_text("q");
+    tmux.wait_for("> q█", Duration::from_secs(5));
+    tmux.press(&["BSpace"]);
+    let form = tmux.wait_for("> █", Duration::from_secs(5));
+    assert!(form.contains("now: circ.beta=80000 circ.k1=1800 circ.k2=600 circ.k3=100 circ.kr=1000"), "{form}");
+    // refused in the form, and refused by the gain check, the reason on screen
+    tmux.type_text("circ.k1=fast");
+    tmux.press(&["Enter"]);
+    tmux.wait_for("refused: controller.circ.k1: \"fast\" is not a number", Duration::from_secs(5));
+    tmux.press(&["t"]);
+    tmux.type_text("circ.k1=20000");
+    tmux.press(&["Enter"]);
+    tmux.wait_for("predicted unstable", Duration::from_secs(30));
+
+    // two keys at once, accepted
+    tmux.press(&["t"]);
+    tmux.type_text("circ.k1=2200 circ.k2=700");
+    tmux.press(&["Enter"]);
+    let screen = tmux.wait_for("accepted from tick", Duration::from_secs(30));
+    let at = number_after(&screen, "accepted from tick").unwrap();
+    assert!(screen.contains(&format!("accepted from tick {at}: circ.k1 1800 → 2200, circ.k2 600 → 700")), "{screen}");
+    let listed = format!("▲ tick {at} circ.k1 1800 → 2200, circ.k2 600 → 700");
+    let screen = tmux.wait_for(&listed, Duration::from_secs(10));
+    assert!(screen.contains("changes: 1") && screen.contains("circ.k1                2200"), "{screen}");
+    // a marker under each of the three plots once a snapshot past the tick has come
+    let t = Instant::now();
+    let marked = |s: &str| s.lines().any(|l| l.matches('▲').count() == 3 && !l.contains("tick"));
+    let mut screen = tmux.capture();
+    while !marked(&screen) {
+        assert!(t.elapsed() < Duration::from_secs(10), "no marker row with three markers:\n{screen}");
+        std::thread::sleep(Duration::from_millis(100));
+        screen = tmux.capture();
+    }
+
+    // a nudge: the second gain (circ.k1) × 1.1, the same path
+    tmux.press(&["Down", "+"]);
+    // (the answer's line; the list may show the change a frame before it)
+    let screen = tmux.wait_for(": circ.k1 2200 → 2420", Duration::from_secs(30));
+    let nudged = number_after(&screen, "accepted from tick").unwrap();
+    assert!(nudged > at, "{screen}");
+
+    // attached after both: it lists them from the run's record
+    let late = Tmux::start(&format!("{domain}late"), &cmd);
+    let screen = late.wait_for("changes: 2", Duration::from_secs(30));
+    assert!(screen.contains(&listed) && screen.contains(&format!("▲ tick {nudged} circ.k1 2200 → 2420")), "{screen}");
+    late.close();
+
+    assert!(run.wait().unwrap().success());
+    let params = std::fs::read_to_string(out.join("params.csv")).unwrap();
+    let rows: Vec<&str> = params.lines().collect();
+    assert_eq!(rows.len(), 4, "the three accepted keys: {params}");
+    for (row, (tick, key, old, new)) in
+        rows[1..].iter().zip([(at, "k1", 1800, 2200), (at, "k2", 600, 700), (nudged, "k1", 2200, 2420)])
+    {
+        assert!(row.starts_with(&format!("{tick},controller.circ.{key},{old},{new},tune/")), "{params}");
+    }
+    tmux.wait_for("END OF RUN", Duration::from_secs(10));
+    tmux.close();
+    assert!(gone_within(&domain, Duration::from_secs(5)).is_some(), "{:?}", pids_of(&domain, None));
+    remove_domain(&domain);
 }
 
 /// A monitor whose terminal closes (the tmux pane killed: SIGHUP, then a hung-up

@@ -474,12 +474,13 @@ impl View {
     fn draw_tuning(&self, f: &mut Frame, area: Rect) {
         let [gains, changes] = Layout::horizontal([Constraint::Percentage(38), Constraint::Percentage(62)]).areas(area);
         let t = &self.tune;
+        let w = t.gains.iter().map(|(k, _)| short(k).chars().count()).max().unwrap_or(0);
         let mut lines: Vec<Line> = t
             .gains
             .iter()
             .enumerate()
             .map(|(i, (k, v))| {
-                let text = format!("{} {:<22} {v}", if i == t.selected { "▸" } else { " " }, short(k));
+                let text = format!("{} {:<w$}  {v}", if i == t.selected { "▸" } else { " " }, short(k));
                 if i == t.selected {
                     Line::styled(text, Style::default().add_modifier(Modifier::BOLD))
                 } else {

@@ -267,6 +267,11 @@ pub fn recorded_changes(logger_pid: u64) -> anyhow::Result<Vec<TuneAck>> {
     let path = file.with_file_name(hil_logger::params::PARAMS_CSV);
     let Ok(text) = std::fs::read_to_string(&path) else { return Ok(Vec::new()) };
     let rows = hil_logger::params::parse(&text).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    Ok(acks_of(&rows))
+}
+
+/// `params.csv` rows as the answers they were written from: one per tick and request.
+fn acks_of(rows: &[hil_logger::params::ParamChange]) -> Vec<TuneAck> {
     let mut acks: Vec<TuneAck> = Vec::new();
     for r in rows {
         let id = r.who.strip_prefix("tune/").and_then(|s| s.parse().ok()).unwrap_or(0);
@@ -282,5 +287,29 @@ pub fn recorded_changes(logger_pid: u64) -> anyhow::Result<Vec<TuneAck>> {
         (ack.keys[i], ack.old[i], ack.new[i]) = (tune_key(&r.key), r.old, r.new);
         ack.count += 1;
     }
-    Ok(acks)
+    acks
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn recorded_rows_become_one_answer_per_change() {
+        let text = "tick,key,old,new,who\n\
+            48213,controller.circ.k1,1800,2200,tune/17\n\
+            48213,controller.circ.k2,600,700,tune/17\n\
+            50000,controller.circ.k1,2200,2420,tune/18\n";
+        let acks = acks_of(&hil_logger::params::parse(text).unwrap());
+        let seen: Vec<String> =
+            acks.iter().map(|a| format!("{} {}: {}", a.effective_tick, a.request_id, describe(a))).collect();
+        assert_eq!(
+            seen,
+            [
+                "48213 17: controller.circ.k1 1800 → 2200, controller.circ.k2 600 → 700",
+                "50000 18: controller.circ.k1 2200 → 2420"
+            ]
+        );
+        assert!(acks.iter().all(|a| a.accepted == 1));
+    }
 }

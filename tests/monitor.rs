@@ -41,10 +41,14 @@ impl Tmux {
     }
     /// Waits until the pane shows `what`; returns the screen.
     fn wait_for(&self, what: &str, timeout: Duration) -> String {
+        self.wait_until(what, |s| s.contains(what), timeout)
+    }
+    /// Waits until the screen is `ok` (`what` describes it); returns the screen.
+    fn wait_until(&self, what: &str, ok: impl Fn(&str) -> bool, timeout: Duration) -> String {
         let t = Instant::now();
         loop {
             let s = self.capture();
-            if s.contains(what) {
+            if ok(&s) {
                 return s;
             }
             assert!(t.elapsed() < timeout, "'{what}' never appeared; the screen:\n{s}");
@@ -171,7 +175,9 @@ fn the_monitor_tunes_a_live_run_from_its_form_and_marks_each_change() {
         .unwrap();
     let cmd = format!("{HIL} monitor --domain {domain} --refresh-ms 100 --exit-after-end 0");
     let tmux = Tmux::start(&domain, &cmd);
-    let screen = tmux.wait_for("circ.k1                1800", Duration::from_secs(30));
+    // the gains panel: the key, then its value
+    let gain = |s: &str, v: u64| number_after(s, "  circ.k1 ") == Some(v);
+    let screen = tmux.wait_until("circ.k1 1800", |s| gain(s, 1800), Duration::from_secs(30));
     assert!(screen.contains("RUNNING") && screen.contains("changes: 0"), "{screen}");
 
     // the form takes q as text (the monitor stays), Backspace removes it, the hint shows the gains
@@ -199,16 +205,10 @@ fn the_monitor_tunes_a_live_run_from_its_form_and_marks_each_change() {
     assert!(screen.contains(&format!("accepted from tick {at}: circ.k1 1800 → 2200, circ.k2 600 → 700")), "{screen}");
     let listed = format!("▲ tick {at} circ.k1 1800 → 2200, circ.k2 600 → 700");
     let screen = tmux.wait_for(&listed, Duration::from_secs(10));
-    assert!(screen.contains("changes: 1") && screen.contains("circ.k1                2200"), "{screen}");
+    assert!(screen.contains("changes: 1") && gain(&screen, 2200), "{screen}");
     // a marker under each of the three plots once a snapshot past the tick has come
-    let t = Instant::now();
     let marked = |s: &str| s.lines().any(|l| l.matches('▲').count() == 3 && !l.contains("tick"));
-    let mut screen = tmux.capture();
-    while !marked(&screen) {
-        assert!(t.elapsed() < Duration::from_secs(10), "no marker row with three markers:\n{screen}");
-        std::thread::sleep(Duration::from_millis(100));
-        screen = tmux.capture();
-    }
+    tmux.wait_until("a marker row with three markers", marked, Duration::from_secs(10));
 
     // a nudge: the second gain (circ.k1) × 1.1, the same path
     tmux.press(&["Down", "+"]);

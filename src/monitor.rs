@@ -252,7 +252,8 @@ impl View {
             // the form takes every key: q, +, - and the rest are text here
             match k.code {
                 KeyCode::Esc => self.tune.form = None,
-                KeyCode::Enter => {
+                // one change at a time: the line waits in the form for the previous answer
+                KeyCode::Enter if self.tune.pending.is_none() => {
                     let line = std::mem::take(line);
                     self.tune.form = None;
                     self.submit(&line);
@@ -290,10 +291,9 @@ impl View {
         false
     }
 
-    /// The form's line sent, or why not.
+    /// The form's line sent, or why not; nothing while a change is in flight (one at a time).
     fn submit(&mut self, line: &str) {
         if self.tune.pending.is_some() {
-            self.tune.outcome = Some(("one change at a time: the previous one is not answered yet".into(), Color::Red));
             return;
         }
         match parse_form(line) {
@@ -338,13 +338,8 @@ impl View {
 
     fn draw(&self, f: &mut Frame, leaving_in: Option<f64>) {
         let t = &self.tune;
-        let form_rows = if t.form.is_some() {
-            4
-        } else if t.pending.is_some() || t.outcome.is_some() {
-            3
-        } else {
-            0
-        };
+        // two lines: the form and its hint, or an outcome (a refusal's reason may wrap)
+        let form_rows = if t.form.is_some() || t.pending.is_some() || t.outcome.is_some() { 4 } else { 0 };
         let [head, gauge, body, tuning, spark, form, foot] = Layout::vertical([
             Constraint::Length(3),
             Constraint::Length(3),
@@ -521,7 +516,11 @@ impl View {
             let hint: Vec<String> = t.gains.iter().map(|(k, v)| format!("{}={v}", short(k))).collect();
             let hint = if hint.is_empty() { "controller.<law>.<key>=VALUE".to_string() } else { hint.join(" ") };
             (
-                " tune: KEY=VALUE [KEY=VALUE …] [@TICK] [--force] ",
+                if t.pending.is_some() {
+                    " tune: waiting for the previous change's answer (one at a time) "
+                } else {
+                    " tune: KEY=VALUE [KEY=VALUE …] [@TICK] [--force] "
+                },
                 vec![
                     Line::from(vec![
                         Span::raw(format!("> {line}")),
@@ -532,7 +531,8 @@ impl View {
             )
         } else if let Some((what, since, _)) = &t.pending {
             let s = since.elapsed().as_secs_f64();
-            (" tune ", vec![Line::styled(format!("sending {what} … {s:.1} s"), Style::default().fg(Color::Yellow))])
+            let text = format!("sending {what} … {s:.1} s (one change at a time)");
+            (" tune ", vec![Line::styled(text, Style::default().fg(Color::Yellow))])
         } else if let Some((text, color)) = &t.outcome {
             (" tune ", vec![Line::styled(text.clone(), Style::default().fg(*color))])
         } else {
@@ -898,6 +898,15 @@ mod tests {
         assert!(v.tune.pending.is_none());
         let (text, color) = v.tune.outcome.clone().unwrap();
         assert_eq!((text.as_str(), color), ("refused: \"k1\": expected KEY=VALUE", Color::Red));
+        // one change at a time: while one is in flight, Enter keeps the line in the form
+        let (_tx, rx) = mpsc::channel();
+        v.tune.pending = Some(("circ.k1=2000".into(), Instant::now(), rx));
+        v.key(key(KeyCode::Char('t')), false);
+        v.key(key(KeyCode::Char('x')), false);
+        v.key(key(KeyCode::Enter), false);
+        assert_eq!(v.tune.form.as_deref(), Some("x"));
+        v.key(key(KeyCode::Esc), false);
+        v.tune.pending = None;
         // without the form: s steps, + with no gains known says so, q leaves
         v.key(key(KeyCode::Char('s')), false);
         assert_eq!(v.tune.step, 1);

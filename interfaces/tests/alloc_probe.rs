@@ -1,7 +1,8 @@
 //! Which iceoryx2 operations allocate. The stack relies on waits and notifications being
 //! allocation-free; iceoryx2 0.10 allocates one reference-counted handle per loaned
 //! sample (`ChunkMutSharedState`), which is why the services report one allocation per
-//! published sample. This guards both facts.
+//! published sample (and a request received and answered costs about 2.4). This guards
+//! these facts.
 use std::time::Duration;
 
 use hil_interfaces::*;
@@ -69,6 +70,25 @@ fn probe() {
         }),
         0.0
     );
+    // request-response, the controller's side of a run-time change: receive and answer
+    let server = d.server(&rpc::TUNE_CONTROLLER).unwrap();
+    let client = d.client(&rpc::TUNE_CONTROLLER).unwrap();
+    let (mut served, mut total) = (0u64, 0u64);
+    for _ in 0..200 {
+        let pending = client.ask(TuneRequest::default()).unwrap();
+        let b = allocated();
+        if let Some(r) = server.next().unwrap() {
+            r.answer(TuneAck::default()).unwrap();
+            served += 1;
+        }
+        total += allocated() - b;
+        let _ = pending.answer();
+    }
+    let per = total as f64 / served as f64;
+    println!("receive + answer a request: {per:.2} allocations per request ({served} served)");
+    // (about 2.4: one handle per sample each way, and now and then a connection update)
+    assert!(served > 0 && per <= 3.0, "{per}");
+    drop((server, client));
     drop((sub, publ, l, n, d));
     hil_interfaces::cleanup::remove(&domain).unwrap();
     assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());

@@ -207,9 +207,10 @@ struct Targets {
     monitor_snapshots: Goal,
     /// Heap allocations per tick of the loop's services (plant, controller, trajectory).
     allocations_per_tick: Goal,
-    /// The controller's extra heap allocations per run-time gain change: the two samples it
-    /// sends (the answer and `hil/params`), each iceoryx2's one handle per publish; the
-    /// decoding and the swap allocate none (`tests/allocation.rs`).
+    /// The controller's extra heap allocations per run-time gain change: iceoryx2's for the
+    /// request received and answered (≤ 3, `interfaces/tests/alloc_probe.rs`) and for the
+    /// `hil/params` sample (1); the decoding and the swap allocate none
+    /// (`tests/allocation.rs`).
     allocations_per_change: Goal,
 }
 
@@ -230,7 +231,7 @@ const TARGETS: Targets = Targets {
     monitor_lockstep_rate: Goal::AtLeast(0.9),
     monitor_snapshots: Goal::Above(0.0),
     allocations_per_tick: Goal::Exactly(0.0),
-    allocations_per_change: Goal::AtMost(2.0),
+    allocations_per_change: Goal::AtMost(4.0),
 };
 
 /// A ratio against its goal.

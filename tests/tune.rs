@@ -8,14 +8,6 @@ use std::time::Duration;
 
 use common::*;
 
-fn tune(domain: &str, args: &[&str]) -> Output {
-    Command::new(HIL).args(["tune", "--domain", domain]).args(args).output().expect("hil tune runs")
-}
-
-fn said(o: &Output) -> (Option<i32>, String) {
-    (o.status.code(), format!("{}{}", String::from_utf8_lossy(&o.stdout), stderr(o)))
-}
-
 #[test]
 fn a_lockstep_run_tuned_at_a_chosen_tick_changes_there_and_replays_bit_for_bit() {
     let out = out_dir("tune");

@@ -10,14 +10,6 @@ use std::time::Duration;
 
 use common::*;
 
-fn tune(domain: &str, args: &[&str]) -> Output {
-    Command::new(HIL).args(["tune", "--domain", domain]).args(args).output().expect("hil tune runs")
-}
-
-fn said(o: &Output) -> (Option<i32>, String) {
-    (o.status.code(), format!("{}{}", String::from_utf8_lossy(&o.stdout), stderr(o)))
-}
-
 fn setpoint(row: &std::collections::HashMap<String, String>) -> [f64; 4] {
     [f(row, "x_d_m"), f(row, "v_d_m_per_s"), f(row, "a_d_m_per_s2"), f(row, "j_d_m_per_s3")]
 }

@@ -311,7 +311,7 @@ fn tune_every_100_ms(
     let mut n = 0u64;
     while !stop.load(Relaxed) {
         std::thread::sleep(std::time::Duration::from_millis(100));
-        let scale = if n % 2 == 0 { 1.05 } else { 1.0 };
+        let scale = if n.is_multiple_of(2) { 1.05 } else { 1.0 };
         let mut req = TuneRequest { request_id: n + 1, count: 2, ..Default::default() };
         for (i, (k, v)) in keys.iter().take(2).enumerate() {
             (req.keys[i], req.values[i]) = (tune_key(k), v * scale);

@@ -110,6 +110,16 @@ pub fn f(row: &HashMap<String, String>, col: &str) -> f64 {
     row[col].parse().unwrap_or_else(|_| panic!("column {col} = '{}'", row[col]))
 }
 
+/// `hil tune --domain domain ARGS…`, run to its end.
+pub fn tune(domain: &str, args: &[&str]) -> Output {
+    std::process::Command::new(HIL).args(["tune", "--domain", domain]).args(args).output().expect("hil tune runs")
+}
+
+/// A finished command's exit code and everything it printed (for an assertion's message).
+pub fn said(o: &Output) -> (Option<i32>, String) {
+    (o.status.code(), format!("{}{}", String::from_utf8_lossy(&o.stdout), stderr(o)))
+}
+
 pub fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).to_string()
 }

@@ -271,7 +271,20 @@ pub fn closed_loop(s: &Scenario, record: &[Recorded], tunes: &[Tune], moves: &[T
             sim.retune(Some(k), p).expect("one change per tick, the same law, ahead of the loop");
         }
         for m in moves.iter().filter(|m| m.tick == k) {
-            sim.retune_trajectory(&m.params, k).expect("checked in order by recorded_trajectory_tunes");
+            match &m.change {
+                TrajectoryChange::Retune(p) => {
+                    sim.retune_trajectory(p, k).expect("checked in order by recorded_trajectory_tunes");
+                }
+                TrajectoryChange::Retarget(r) => {
+                    // the limits are checked against the motion of this tick: the record's
+                    // was accepted, so a refusal here means the motions differ already
+                    if let Err(why) = sim.retarget_trajectory(r, k) {
+                        let field = format!("trajectory.target_m (the recorded retarget is refused here: {why})");
+                        let d = Difference { tick: k, field, recorded: Some(r.position_m), replayed: None };
+                        return ClosedLoop { ticks, difference: Some(d), first_miss, end: None };
+                    }
+                }
+            }
         }
         let (tick, samples) = sim.step_samples();
         ticks += 1;
@@ -342,14 +355,24 @@ impl<'a> Due<'a> {
     }
 }
 
-/// A recorded trajectory change: from `tick` on, the profile changed to `params` (over its
-/// blend, [`hil_trajectory::Generator::retune`]).
+/// A recorded trajectory change from `tick` on.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrajectoryTune {
     /// The first tick of the change.
     pub tick: u64,
-    /// The whole trajectory parameters from then on.
-    pub params: hil_trajectory::TrajectoryParams,
+    /// What changed.
+    pub change: TrajectoryChange,
+}
+
+/// What a recorded trajectory change did.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TrajectoryChange {
+    /// An arctan-sine or sine: the whole parameters from then on, over the change's blend
+    /// ([`hil_trajectory::Generator::retune`]).
+    Retune(hil_trajectory::TrajectoryParams),
+    /// A Ruckig profile moved to a new target (and limits) from the motion at that tick
+    /// ([`hil_trajectory::Generator::retarget`]).
+    Retarget(hil_trajectory::Retarget),
 }
 
 /// The record's params.csv rows (none without one), and its path.
@@ -369,21 +392,37 @@ fn is_trajectory_key(key: &str) -> bool {
     key.starts_with("trajectory.")
 }
 
-/// The `trajectory.*` changes of the record's params.csv as whole parameters from `s`'s on,
-/// each checked as the trajectory process checked it (the keys, the values, a change after
-/// the previous one's blend): what it applied, so a tuned record re-simulates bit for bit.
+/// The `trajectory.*` changes of the record's params.csv, each checked as the trajectory
+/// process checked it (the keys, the values, a change after the previous one's blend): an
+/// arctan-sine's or sine's as whole parameters from `s`'s on, a Ruckig profile's as the
+/// retargets (the limits a row leaves out kept from the motion before). What it applied, so
+/// a tuned or retargeted record re-simulates bit for bit.
 pub fn recorded_trajectory_tunes(dir: &Path, s: &Scenario) -> anyhow::Result<Vec<TrajectoryTune>> {
     let (path, changes) = recorded_changes(dir)?;
     let changes: Vec<_> = changes.into_iter().filter(|c| is_trajectory_key(&c.key)).collect();
     let (bounds, period_s) = (s.motion_bounds(), s.timing.period_s());
     let mut generator = hil_trajectory::Generator::new(&s.trajectory, period_s, &bounds);
     let mut params = s.trajectory.clone();
+    let mut limits = match &s.trajectory {
+        hil_trajectory::TrajectoryParams::Ruckig(r) => Some(r.limits()),
+        _ => None,
+    };
     let mut out = Vec::new();
     for (tick, entries) in hil_logger::params::by_tick(&changes) {
         let bad = |e: String| invalid(format!("{}: tick {tick}: {e}", path.display()));
-        params = hil_trajectory::tune::tuned(&params, &bounds, period_s, entries).map_err(bad)?.0;
-        generator.retune(&params, tick).map_err(|e| bad(e.to_string()))?;
-        out.push(TrajectoryTune { tick, params: params.clone() });
+        let change = match limits.as_mut() {
+            Some(now) => {
+                let r = hil_trajectory::tune::retargeted(*now, &bounds, entries).map_err(bad)?;
+                *now = r.limits.unwrap_or(*now);
+                TrajectoryChange::Retarget(r)
+            }
+            None => {
+                params = hil_trajectory::tune::tuned(&params, &bounds, period_s, entries).map_err(bad)?.0;
+                generator.retune(&params, tick).map_err(|e| bad(e.to_string()))?;
+                TrajectoryChange::Retune(params.clone())
+            }
+        };
+        out.push(TrajectoryTune { tick, change });
     }
     Ok(out)
 }
@@ -758,8 +797,10 @@ fn closed_loop_report(
             println!("differs: {d} ({mode} record re-simulated in lockstep, {source}; no deadline miss before it)");
             if d.field.starts_with("setpoint.") {
                 println!(
-                    "note: a setpoint differs first: was the trajectory retargeted on line (`hil target`)? \
-                     The record does not hold retargets; its open-loop replay uses the recorded setpoints"
+                    "note: a setpoint differs first: the re-simulated trajectory is the scenario's with the \
+                     changes of params.csv; a change missing from it (a record from before contract 5, whose \
+                     `hil target` retargets were not recorded) shows here; the open-loop replay uses the \
+                     recorded setpoints"
                 );
             }
             Ok(ExitStatus::Fault.into())
@@ -920,7 +961,7 @@ mod tests {
         .unwrap();
         let moves = recorded_trajectory_tunes(&dir, &s).unwrap();
         let want = hil_trajectory::TrajectoryParams::ArctanSine { amplitude_m: 0.015, frequency_hz: 1.0 };
-        assert_eq!(moves, [TrajectoryTune { tick: 900, params: want.clone() }]);
+        assert_eq!(moves, [TrajectoryTune { tick: 900, change: TrajectoryChange::Retune(want.clone()) }]);
         let tunes = recorded_tunes(&dir, &s).unwrap();
         assert_eq!(tunes.iter().map(|t| (t.tick, t.params.circ.k1)).collect::<Vec<_>>(), [(100, 2000.0)]);
         let mut sim = Sim::new(SimConfig::from(&s));
@@ -953,6 +994,57 @@ mod tests {
         .unwrap();
         let e = recorded_trajectory_tunes(&dir, &s).unwrap_err().to_string();
         assert!(e.contains("tick 900: trajectory.amplitude_m: 0.5 is out of range"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_retargeted_ruckig_record_re_simulates_bit_for_bit_with_its_retargets() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/point-to-point.toml");
+        let s = Scenario::load(Some(Path::new(path)), &["run.mode=\"lockstep\"".into()]).unwrap();
+        let dir = std::env::temp_dir().join(format!("hil-replay-retarget-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // mid-move to the first waypoint, then new limits (j_max kept at the scenario's 50)
+        std::fs::write(
+            dir.join(hil_logger::params::PARAMS_CSV),
+            "tick,key,old,new,who\n300,trajectory.target_m,0.02,0.005,tune/1\n\
+             2500,trajectory.target_m,0.005,-0.01,tune/2\n2500,trajectory.max_velocity_m_per_s,0.1,0.05,tune/2\n",
+        )
+        .unwrap();
+        let moves = recorded_trajectory_tunes(&dir, &s).unwrap();
+        let to = |position_m, limits| hil_trajectory::Retarget { position_m, limits };
+        let want = [(300, to(0.005, None)), (2500, to(-0.01, Some([0.05, 1.0, 50.0])))];
+        let want: Vec<TrajectoryTune> =
+            want.into_iter().map(|(tick, r)| TrajectoryTune { tick, change: TrajectoryChange::Retarget(r) }).collect();
+        assert_eq!(moves, want);
+        let mut sim = Sim::new(SimConfig::from(&s));
+        let r: Vec<Recorded> = (0..6000u64)
+            .map(|k| {
+                if let Some(TrajectoryChange::Retarget(r)) = moves.iter().find(|m| m.tick == k).map(|m| &m.change) {
+                    sim.retarget_trajectory(r, k).unwrap();
+                }
+                let (_, x) = sim.step_samples();
+                Recorded {
+                    sensor: Some(x.sensor),
+                    setpoint: Some(x.setpoint),
+                    command: Some(x.command),
+                    state: Some(x.state),
+                    ..Default::default()
+                }
+            })
+            .collect();
+        assert_eq!(r.last().unwrap().setpoint.unwrap().position_m, -0.01, "at the second target");
+        assert_eq!(closed_loop(&s, &r, &[], &moves).difference, None);
+        let d = closed_loop(&s, &r, &[], &[]).difference.expect("without the retargets it differs");
+        assert_eq!(d.tick, 300, "from the first retarget's tick exactly: {d}");
+        assert!(d.field.starts_with("setpoint."), "{d}");
+        // a retarget out of the stroke is refused as the trajectory refuses it
+        std::fs::write(
+            dir.join(hil_logger::params::PARAMS_CSV),
+            "tick,key,old,new,who\n300,trajectory.target_m,0.02,0.5,tune/1\n",
+        )
+        .unwrap();
+        let e = recorded_trajectory_tunes(&dir, &s).unwrap_err().to_string();
+        assert!(e.contains("tick 300: trajectory.target_m: 0.5 is out of range"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -1,9 +1,10 @@
-//! `hil target --domain NAME POSITION_M [--limits V,A,J]`: on-line retargeting.
+//! `hil target --domain NAME POSITION_M [--limits V,A,J]`: on-line retargeting of a Ruckig
+//! profile, a front for `hil tune trajectory.target_m=…` (one path, one record).
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use anyhow::anyhow;
-use hil_interfaces::*;
+use hil_interfaces::Error;
 
 use crate::exit::{invalid, ExitStatus};
 
@@ -24,45 +25,35 @@ pub struct Args {
     pub timeout_ms: u64,
 }
 
-/// Sends the request and reports the answer: exit 0 accepted, 3 refused, 2 malformed
-/// limits, 1 no answer.
+/// Sends the retarget as `hil tune trajectory.target_m=POSITION_M [limits]` does (checked
+/// here, applied by the trajectory from a setpoint tick it names, recorded in `params.csv`
+/// and `/hil/params` like every change) and reports the answer: exit 0 accepted, 2 refused
+/// here (malformed `--limits`, a value out of range, no live run), 3 refused by the
+/// trajectory (the new limits cannot hold from the motion then), 1 no answer.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
-    let limits = match a.limits.as_deref() {
-        None => None,
-        Some([v, acc, j]) => Some([*v, *acc, *j]),
+    let mut entries = vec![("trajectory.target_m".to_string(), a.position_m)];
+    match a.limits.as_deref() {
+        None => {}
+        Some([v, acc, j]) => entries.extend(
+            ["max_velocity_m_per_s", "max_acceleration_m_per_s2", "max_jerk_m_per_s3"]
+                .into_iter()
+                .map(|k| format!("trajectory.{k}"))
+                .zip([*v, *acc, *j]),
+        ),
         Some(other) => return Err(invalid(format!("--limits: expected V,A,J (three numbers), got {other:?}"))),
-    };
-    let ack = send(a, limits)?;
-    if ack.accepted == 1 {
-        println!("accepted: moving to {} m from setpoint tick {}", a.position_m, ack.effective_tick);
-        Ok(ExitCode::SUCCESS)
-    } else {
-        eprintln!("refused: {}", ack.reason());
-        Ok(ExitStatus::Fault.into())
     }
-}
-
-fn send(a: &Args, limits: Option<[f64; 3]>) -> anyhow::Result<TargetAck> {
-    let domain = Domain::open(&a.domain, "target", false)?;
-    let ack_sub = domain.subscriber(&topic::TARGET_ACK, 16)?;
-    let publisher =
-        domain.publisher(&topic::TARGET)?.notifying(domain.notifier(ServiceId::Trajectory, WakeReason::Target)?);
-    if pubsub_counts(&domain.topic(&topic::TARGET)?).1 == 0 {
-        anyhow::bail!("no trajectory is listening for targets in domain '{}'", a.domain);
+    let change = crate::tune::Change { entries, timeout_ms: a.timeout_ms, ..Default::default() };
+    let (_, outcome) = crate::tune::request(&a.domain, &change)?;
+    match outcome {
+        Ok(ack) => {
+            println!("accepted: moving to {} m from setpoint tick {}", a.position_m, ack.effective_tick);
+            Ok(ExitCode::SUCCESS)
+        }
+        Err(why) => {
+            eprintln!("refused: {why}");
+            Ok(ExitStatus::Fault.into())
+        }
     }
-    warm_up(&[&publisher, &ack_sub]);
-    let request_id = request_id();
-    let [v, acc, j] = limits.unwrap_or([0.0; 3]);
-    publisher.send(TargetRequest {
-        request_id,
-        position_m: a.position_m,
-        max_velocity_m_per_s: v,
-        max_acceleration_m_per_s2: acc,
-        max_jerk_m_per_s3: j,
-        flags: if limits.is_some() { target_flags::LIMITS_VALID } else { 0 },
-        ..Default::default()
-    })?;
-    await_answer(|| ack_sub.next(), |ack| ack.request_id == request_id, a.timeout_ms, &a.domain, "the trajectory")
 }
 
 /// A request id no other request of this host uses: the wall clock in ns.

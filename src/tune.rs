@@ -236,6 +236,21 @@ pub fn checked(file: &Path, entries: &[(String, f64)], force: bool) -> anyhow::R
 /// after, and the blend it takes (one period of the lower frequency).
 fn checked_trajectory(base: Scenario, entries: &[(String, f64)]) -> anyhow::Result<(Scenario, String)> {
     let (bounds, period_s) = (base.motion_bounds(), base.timing.period_s());
+    if let hil_trajectory::TrajectoryParams::Ruckig(r) = &base.trajectory {
+        let entries = entries.iter().map(|(k, v)| (k.as_str(), *v));
+        let to = hil_trajectory::tune::retargeted(r.limits(), &bounds, entries).map_err(invalid)?;
+        let limits =
+            to.limits.map_or(String::new(), |[v, a, j]| format!(" with v_max {v} m/s, a_max {a} m/s², j_max {j} m/s³"));
+        let line = format!(
+            "trajectory check: ruckig retarget to {} m{limits} passes the range checks (the trajectory \
+             checks the limits against the motion at its tick; the waypoints after it are dropped)",
+            to.position_m
+        );
+        let mut new = r.clone();
+        [new.max_velocity_m_per_s, new.max_acceleration_m_per_s2, new.max_jerk_m_per_s3] =
+            to.limits.unwrap_or(r.limits());
+        return Ok((Scenario { trajectory: hil_trajectory::TrajectoryParams::Ruckig(new), ..base }, line));
+    }
     let (params, changes) =
         hil_trajectory::tune::tuned(&base.trajectory, &bounds, period_s, entries.iter().map(|(k, v)| (k.as_str(), *v)))
             .map_err(invalid)?;
@@ -251,12 +266,18 @@ fn checked_trajectory(base: Scenario, entries: &[(String, f64)]) -> anyhow::Resu
     Ok((Scenario { trajectory: params, ..base }, line))
 }
 
-/// Every change recorded beside `file` so far, as `--set` overrides in tick order.
+/// Every change recorded beside `file` so far, as `--set` overrides in tick order. A Ruckig
+/// retarget's target is no scenario key and is left out; its limits are the scenario's, so
+/// the next retarget's check starts from the limits the motion has now.
 fn past_changes(file: &Path) -> anyhow::Result<Vec<String>> {
     let path = file.with_file_name(hil_logger::params::PARAMS_CSV);
     let Ok(text) = std::fs::read_to_string(&path) else { return Ok(Vec::new()) };
     let changes = hil_logger::params::parse(&text).map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    Ok(changes.iter().map(|c| format!("{}={:?}", c.key, c.new)).collect())
+    Ok(changes
+        .iter()
+        .filter(|c| !hil_trajectory::tune::is_target_key(&c.key))
+        .map(|c| format!("{}={:?}", c.key, c.new))
+        .collect())
 }
 
 fn send(
@@ -279,6 +300,10 @@ fn send(
         (req.keys[i], req.values[i]) = (tune_key(k), *v);
     }
     let pending = client.ask(req).context("sending the change")?;
+    if target == Target::Trajectory {
+        // woken now, the trajectory answers before its next batch is due
+        domain.notifier(ServiceId::Trajectory, WakeReason::Target)?.notify();
+    }
     if pending.servers() == 0 {
         return Err(invalid(format!(
             "domain '{domain_name}': no {} is listening for parameter changes (has the run ended?)",

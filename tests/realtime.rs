@@ -129,17 +129,20 @@ fn retargeting_a_running_ruckig_scenario_across_processes() {
         .unwrap();
     std::thread::sleep(Duration::from_millis(1000));
     let target = |args: &[&str]| Command::new(HIL).args(["target", "--domain", &domain]).args(args).output().unwrap();
-    // refused: outside the stroke, and a zero limit; the motion continues
+    // refused before it is sent: outside the stroke, and a zero limit; the motion continues
     let o = target(&["0.1"]);
-    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("trajectory.target_m: 0.1 is out of range"), "{}", stderr(&o));
     assert!(stderr(&o).contains("stroke"), "{}", stderr(&o));
     let o = target(&["0.01", "--limits", "0,1,1"]);
-    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
-    assert!(stderr(&o).contains("max_velocity_m_per_s"), "{}", stderr(&o));
-    // accepted
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("trajectory.max_velocity_m_per_s: 0 is out of range"), "{}", stderr(&o));
+    // accepted, from the setpoint tick it names
     let o = target(&["0.015"]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(String::from_utf8_lossy(&o.stdout).contains("accepted"));
+    let said = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(said.contains("accepted"), "{said}");
+    let at: u64 = said.rsplit("setpoint tick ").next().unwrap().trim().parse().unwrap();
     let status = run.wait().unwrap();
     assert!(status.success(), "{status}");
     let rows = ticks(&out);
@@ -159,9 +162,21 @@ fn retargeting_a_running_ruckig_scenario_across_processes() {
     }
     // the first waypoint was reached before the retarget
     assert!(rows.iter().any(|r| f(r, "x_d_m") == 0.02));
-    // no trajectory listening: a clear error
+    // recorded at its tick, and the real-time record re-simulates with it: bit for bit, or
+    // up to its first deadline miss
+    let csv = std::fs::read_to_string(out.join("params.csv")).unwrap();
+    let row: Vec<&str> = csv.lines().nth(1).expect("one change recorded").split(',').collect();
+    assert_eq!((row[0], row[1], row[3]), (at.to_string().as_str(), "trajectory.target_m", "0.015"), "{csv}");
+    assert_eq!(csv.lines().count(), 2, "{csv}");
+    let o = Command::new(HIL).args(["replay", "--closed-loop"]).arg(&out).output().unwrap();
+    let text = String::from_utf8_lossy(&o.stdout).to_string();
+    assert_eq!(o.status.code(), Some(0), "{text}{}", stderr(&o));
+    assert!(text.contains(&format!("applying the recorded parameter changes at ticks {at}")), "{text}");
+    assert!(text.contains("identical"), "{text}");
+    // no run listening: a clear error
     let o = target(&["0.01"]);
-    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("no run alive"), "{}", stderr(&o));
 }
 
 #[test]
@@ -204,7 +219,12 @@ fn bench_measures_every_figure_beside_its_baseline() {
         );
     }
     assert!(v["compute_ticks_per_s"].as_f64().unwrap() > v["lockstep_ticks_per_s"].as_f64().unwrap());
-    assert_eq!(v["ratios"].as_array().unwrap().len(), 19);
+    assert_eq!(v["ratios"].as_array().unwrap().len(), 23);
+    // the tuned real-time stage: its gain changes took effect and are judged per change
+    let ratio = |name: &str| v["ratios"].as_array().unwrap().iter().find(|r| r["name"] == name).cloned();
+    let changes = ratio("gain changes that took effect, every 100 ms").expect("the tuned stage's ratio");
+    assert!(changes["value"].as_f64().unwrap() >= 1.0, "{changes}");
+    assert!(ratio("controller heap allocations per change (tuned run − untuned, per tick × ticks)").is_some());
     // the host's limit at 2 kHz (from the timer and IPC stages) and at 10 kHz (measured apart)
     for h in [&v["host_limit"], &v["scale"][2]["host_limit"]] {
         let (wakes, late) = (h["wakes"].as_u64().unwrap(), h["late_wakes"].as_u64().unwrap());

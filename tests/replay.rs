@@ -205,8 +205,10 @@ fn a_record_whose_logger_lost_commands_is_not_checked_bit_for_bit() {
     assert!(stderr(&o).contains("warning: the logger lost 3"), "{:?}", said(&o));
 }
 
+/// A Ruckig run retargeted on line (`hil target`, twice: a target, then a target with new
+/// limits) holds both retargets in its record and re-simulates bit for bit with them.
 #[test]
-fn a_run_retargeted_on_line_replays_open_loop_and_diverges_in_closed_loop_at_the_retarget() {
+fn a_run_retargeted_on_line_records_its_retargets_and_replays_bit_for_bit_open_and_closed_loop() {
     let out = out_dir("retarget");
     let domain = unique_domain("retarget");
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/point-to-point.toml");
@@ -219,17 +221,44 @@ fn a_run_retargeted_on_line_replays_open_loop_and_diverges_in_closed_loop_at_the
         .spawn()
         .unwrap();
     wait_for_ticks(&domain, 2000, std::time::Duration::from_secs(60));
-    let o = Command::new(HIL).args(["target", "--domain", &domain, "0.005"]).output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
-    let text = stdout(&o);
-    let tick = text.rsplit("setpoint tick ").next().unwrap().trim().to_string();
+    let target = |args: &[&str]| Command::new(HIL).args(["target", "--domain", &domain]).args(args).output().unwrap();
+    let tick_of = |o: &Output| -> u64 {
+        assert!(o.status.success(), "{:?}", said(o));
+        stdout(o).rsplit("setpoint tick ").next().unwrap().trim().parse().unwrap()
+    };
+    let first = tick_of(&target(&["0.005"]));
+    let second = tick_of(&target(&["-0.01", "--limits", "0.05,0.5,20"]));
+    assert!(second > first, "{first} {second}");
     assert!(run.wait().unwrap().success());
+    // recorded: params.csv rows with the old values of the motion then
+    let csv = std::fs::read_to_string(out.join("params.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    let row = |i: usize| rows[i][..4].join(",");
+    assert_eq!(rows.len(), 5, "{csv}");
+    // the first retarget's old target: the waypoint the program was moving to or holding then
+    let waypoint =
+        ["0.02", "-0.01", "0"].into_iter().find(|w| row(0) == format!("{first},trajectory.target_m,{w},0.005"));
+    assert!(waypoint.is_some(), "{csv}");
+    assert_eq!(row(1), format!("{second},trajectory.target_m,0.005,-0.01"), "{csv}");
+    assert_eq!(row(2), format!("{second},trajectory.max_velocity_m_per_s,0.1,0.05"), "{csv}");
+    assert_eq!(row(3), format!("{second},trajectory.max_acceleration_m_per_s2,1,0.5"), "{csv}");
+    assert_eq!(row(4), format!("{second},trajectory.max_jerk_m_per_s3,50,20"), "{csv}");
+    // the setpoint changes course at the first retarget's tick and ends at the second target
+    let t = ticks(&out);
+    let x = |k: u64| f(&t[k as usize], "x_d_m");
+    assert_eq!(f(t.last().unwrap(), "x_d_m"), -0.01);
     let o = replay(&out, &[]);
     assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
-    assert!(stdout(&o).starts_with("identical: 120000 commands"), "{:?}", said(&o));
+    assert!(stdout(&o).contains(&format!("applying the recorded parameter changes at ticks {first}, {second}")));
+    assert!(stdout(&o).contains("identical: 120000 commands"), "{:?}", said(&o));
+    let o = replay(&out, &["--closed-loop"]);
+    assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+    assert!(stdout(&o).contains("identical: 120000 ticks"), "{:?}", said(&o));
+    // without the record of the retargets the re-simulation parts at the first one's tick
+    std::fs::remove_file(out.join("params.csv")).unwrap();
     let o = replay(&out, &["--closed-loop"]);
     assert_eq!(o.status.code(), Some(3), "{:?}", said(&o));
-    assert!(stdout(&o).starts_with(&format!("differs: tick {tick} setpoint.position_m")), "{tick} {:?}", said(&o));
-    assert!(stdout(&o).contains("hil target"), "{:?}", said(&o));
+    assert!(stdout(&o).starts_with(&format!("differs: tick {first} setpoint.")), "{first} {:?}", said(&o));
+    assert!(x(first) != x(first - 1) || x(first + 1) != x(first), "moving at the retarget");
     remove_domain(&domain);
 }

@@ -57,7 +57,7 @@ for t, size in [(SensorSample, 64), (Command, 48), (PlantState, 64), (Telemetry,
                 (Ready, 16), (ServiceInfo, 72)]:
     assert ctypes.sizeof(t) == size and ctypes.alignment(t) == 8, t
 
-CONTRACT_VERSION, CONTRACT_ATTRIBUTE = 4, "hil.contract_version"  # interfaces/README.md, "Contract version"
+CONTRACT_VERSION, CONTRACT_ATTRIBUTE = 5, "hil.contract_version"  # interfaces/README.md, "Contract version"
 PLANT, CONTROLLER, TRAJECTORY, LOGGER = 1, 2, 3, 4
 TICK, RUN_STATUS, COMMAND, PREROLL, READY = 1, 2, 4, 5, 7  # WakeReason event ids
 RUNNING, FINISHED = 1, 2

@@ -221,10 +221,6 @@ pub mod names {
     pub const SERVICE_INFO: &str = "hil/service_info";
     /// [`super::Ready`], every service → the plant, once its ports exist (start-up barrier).
     pub const READY: &str = "hil/ready";
-    /// [`super::TargetRequest`], any tool → trajectory.
-    pub const TARGET: &str = "hil/target";
-    /// [`super::TargetAck`], trajectory → the requesting tool.
-    pub const TARGET_ACK: &str = "hil/target_ack";
     /// Request-response [`super::TuneRequest`] → [`super::TuneAck`], any tool → controller.
     pub const TUNE_CONTROLLER: &str = "hil/tune/controller";
     /// Request-response [`super::TuneRequest`] → [`super::TuneAck`], any tool → trajectory.
@@ -259,7 +255,8 @@ pub enum WakeReason {
     /// A pre-roll slot before tick 0 (plant → everyone, and the controller's answer back).
     /// Nothing is published; it keeps the wake-up path warm so tick 0 is as fast as any.
     Preroll = 5,
-    /// A target request was published (any tool → trajectory).
+    /// A change of the trajectory was asked for on `hil/tune/trajectory` (any tool →
+    /// trajectory: `hil tune trajectory.*`, `hil target`), so it answers before its next batch.
     Target = 6,
     /// A service announced [`Ready`] (any service → plant).
     Ready = 7,
@@ -422,10 +419,6 @@ pub mod topic {
     pub const RUN_STATUS: TopicSpec<RunStatus> = TopicSpec::new(control(names::RUN_STATUS, 1, 8, 4, 4));
     /// Start-up barrier: one sample per service, kept as history.
     pub const READY: TopicSpec<Ready> = TopicSpec::new(control(names::READY, 4, 8, 4, 1));
-    /// Target requests.
-    pub const TARGET: TopicSpec<TargetRequest> = TopicSpec::new(control(names::TARGET, 4, 2, 16, 0));
-    /// Target answers.
-    pub const TARGET_ACK: TopicSpec<TargetAck> = TopicSpec::new(control(names::TARGET_ACK, 1, 4, 16, 0));
     /// Accepted parameter changes, as applied (the record's `params.csv`, `/hil/params`).
     pub const PARAMS: TopicSpec<TuneAck> = TopicSpec::new(control(names::PARAMS, 2, 4, 16, PARAMS_HISTORY));
     /// End-of-loop reports.
@@ -455,12 +448,13 @@ pub mod rpc {
     use super::*;
     /// `hil tune` → the controller: the law's gains.
     pub const TUNE_CONTROLLER: RpcSpec<TuneRequest, TuneAck> = RpcSpec::new(names::TUNE_CONTROLLER, 4);
-    /// `hil tune` → the trajectory: the running profile's parameters.
+    /// `hil tune` → the trajectory: the running profile's parameters (a Ruckig profile's
+    /// target and limits: `hil target`).
     pub const TUNE_TRAJECTORY: RpcSpec<TuneRequest, TuneAck> = RpcSpec::new(names::TUNE_TRAJECTORY, 4);
 }
 
 /// The QoS table of every publish-subscribe service (the table of `interfaces/README.md`).
-pub const QOS: [PubSubQos; 11] = [
+pub const QOS: [PubSubQos; 9] = [
     topic::SENSOR.qos,
     topic::SETPOINT.qos,
     topic::COMMAND.qos,
@@ -468,8 +462,6 @@ pub const QOS: [PubSubQos; 11] = [
     topic::TELEMETRY.qos,
     topic::RUN_STATUS.qos,
     topic::READY.qos,
-    topic::TARGET.qos,
-    topic::TARGET_ACK.qos,
     topic::PARAMS.qos,
     topic::SERVICE_INFO.qos,
 ];
@@ -485,8 +477,11 @@ pub const EVENT_MAX_NOTIFIERS: usize = 8;
 /// event services admitted 4 notifiers, and its services carry no [`CONTRACT_ATTRIBUTE`]);
 /// version 2 had no end reason `overrun` and no fault details 55–57; version 3 carried
 /// parameter changes on publish-subscribe `hil/tune` and `hil/tune_ack`, where version 4 has
-/// the request-response services [`rpc`] and the record topic `hil/params`.
-pub const CONTRACT_VERSION: u32 = 4;
+/// the request-response services [`rpc`] and the record topic `hil/params`; version 4 also
+/// had publish-subscribe `hil/target` and `hil/target_ack` for Ruckig retargets, which
+/// version 5 takes on [`rpc::TUNE_TRAJECTORY`] as `trajectory.target_m` (recorded like every
+/// change).
+pub const CONTRACT_VERSION: u32 = 5;
 
 /// The iceoryx2 service attribute every service of a run is created with, its value
 /// [`CONTRACT_VERSION`] in decimal. Every process opens every service requiring it, so a peer

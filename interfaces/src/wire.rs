@@ -609,79 +609,8 @@ impl Default for ServiceInfo {
     }
 }
 
-/// Bits of [`TargetRequest::flags`].
-pub mod target_flags {
-    /// The three limits of the request replace the current ones.
-    pub const LIMITS_VALID: u32 = 1 << 0;
-}
-
-/// An on-line change of the trajectory's target (Ruckig trajectories only), from any tool
-/// (`hil target`). Answered by a [`TargetAck`] with the same `request_id`.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("hil::TargetRequest")]
-pub struct TargetRequest {
-    /// Chosen by the sender, echoed in the answer.
-    pub request_id: u64,
-    /// New target position, reached at rest.
-    pub position_m: f64,
-    /// New v_max (with `LIMITS_VALID`).
-    pub max_velocity_m_per_s: f64,
-    /// New a_max (with `LIMITS_VALID`).
-    pub max_acceleration_m_per_s2: f64,
-    /// New j_max (with `LIMITS_VALID`).
-    pub max_jerk_m_per_s3: f64,
-    /// [`target_flags`] bits.
-    pub flags: u32,
-    /// Zero.
-    pub reserved: u32,
-}
-
-/// Length of [`TargetAck::reason`].
-pub const TARGET_REASON_LEN: usize = 112;
-
-/// The trajectory's answer to a [`TargetRequest`].
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("hil::TargetAck")]
-pub struct TargetAck {
-    /// `request_id` of the request.
-    pub request_id: u64,
-    /// First setpoint tick generated towards the new target (accepted only).
-    pub effective_tick: u64,
-    /// 1 accepted, 0 refused.
-    pub accepted: u32,
-    /// Bytes of `reason` in use.
-    pub reason_len: u32,
-    /// Why it was refused (UTF-8, not terminated).
-    pub reason: [u8; TARGET_REASON_LEN],
-}
-
-impl Default for TargetAck {
-    /// A refusal without a reason (arrays this long have no derived `Default`).
-    fn default() -> Self {
-        Self::new(0, 0, false, "")
-    }
-}
-
-impl TargetAck {
-    /// An answer with `reason` cut to fit (at a character boundary).
-    pub fn new(request_id: u64, effective_tick: u64, accepted: bool, reason: &str) -> Self {
-        let mut end = reason.len().min(TARGET_REASON_LEN);
-        while !reason.is_char_boundary(end) {
-            end -= 1;
-        }
-        let mut buf = [0u8; TARGET_REASON_LEN];
-        buf[..end].copy_from_slice(&reason.as_bytes()[..end]);
-        Self { request_id, effective_tick, accepted: accepted as u32, reason_len: end as u32, reason: buf }
-    }
-
-    /// The reason as text.
-    pub fn reason(&self) -> &str {
-        let n = (self.reason_len as usize).min(TARGET_REASON_LEN);
-        core::str::from_utf8(&self.reason[..n]).unwrap_or("")
-    }
-}
+/// Length of [`TuneAck::reason`].
+pub const TUNE_REASON_LEN: usize = 112;
 
 /// Most parameters one [`TuneRequest`] changes (all at one tick).
 pub const TUNE_KEYS: usize = 8;
@@ -764,7 +693,7 @@ pub struct TuneAck {
     /// Bytes of `reason` in use.
     pub reason_len: u32,
     /// Why it was refused (UTF-8, not terminated).
-    pub reason: [u8; TARGET_REASON_LEN],
+    pub reason: [u8; TUNE_REASON_LEN],
     /// Entries of `keys`, `old` and `new` in use.
     pub count: u32,
     /// Zero.
@@ -787,13 +716,18 @@ impl Default for TuneAck {
 impl TuneAck {
     /// A refusal of request `request_id`, `reason` cut to fit.
     pub fn refused(request_id: u64, reason: &str) -> Self {
-        let t = TargetAck::new(request_id, 0, false, reason);
+        let mut end = reason.len().min(TUNE_REASON_LEN);
+        while !reason.is_char_boundary(end) {
+            end -= 1;
+        }
+        let mut buf = [0u8; TUNE_REASON_LEN];
+        buf[..end].copy_from_slice(&reason.as_bytes()[..end]);
         Self {
             request_id,
             effective_tick: 0,
             accepted: 0,
-            reason_len: t.reason_len,
-            reason: t.reason,
+            reason_len: end as u32,
+            reason: buf,
             count: 0,
             reserved: 0,
             keys: [[0; TUNE_KEY_LEN]; TUNE_KEYS],
@@ -804,7 +738,7 @@ impl TuneAck {
 
     /// The reason as text.
     pub fn reason(&self) -> &str {
-        let n = (self.reason_len as usize).min(TARGET_REASON_LEN);
+        let n = (self.reason_len as usize).min(TUNE_REASON_LEN);
         core::str::from_utf8(&self.reason[..n]).unwrap_or("")
     }
 
@@ -931,7 +865,7 @@ mod tests {
     }
 
     #[test]
-    fn target_layouts_match_the_written_contract() {
+    fn tune_layouts_match_the_written_contract() {
         assert_eq!((size_of::<TuneRequest>(), align_of::<TuneRequest>()), (472, 8));
         assert_eq!(offset_of!(TuneRequest, at_tick), 8);
         assert_eq!(offset_of!(TuneRequest, count), 16);
@@ -943,21 +877,7 @@ mod tests {
         assert_eq!(offset_of!(TuneAck, keys), 144);
         assert_eq!(offset_of!(TuneAck, old), 528);
         assert_eq!(offset_of!(TuneAck, new), 592);
-        assert_eq!((size_of::<TargetRequest>(), align_of::<TargetRequest>()), (48, 8));
-        assert_eq!(offset_of!(TargetRequest, request_id), 0);
-        assert_eq!(offset_of!(TargetRequest, position_m), 8);
-        assert_eq!(offset_of!(TargetRequest, max_velocity_m_per_s), 16);
-        assert_eq!(offset_of!(TargetRequest, max_acceleration_m_per_s2), 24);
-        assert_eq!(offset_of!(TargetRequest, max_jerk_m_per_s3), 32);
-        assert_eq!(offset_of!(TargetRequest, flags), 40);
-        assert_eq!(offset_of!(TargetRequest, reserved), 44);
-        assert_eq!((size_of::<TargetAck>(), align_of::<TargetAck>()), (136, 8));
-        assert_eq!(offset_of!(TargetAck, request_id), 0);
-        assert_eq!(offset_of!(TargetAck, effective_tick), 8);
-        assert_eq!(offset_of!(TargetAck, accepted), 16);
-        assert_eq!(offset_of!(TargetAck, reason_len), 20);
-        assert_eq!(offset_of!(TargetAck, reason), 24);
-        let a = TargetAck::new(7, 0, false, &"é".repeat(100));
+        let a = TuneAck::refused(7, &"é".repeat(100));
         assert_eq!(a.reason().chars().count(), 56, "cut at a character boundary");
     }
 
@@ -971,8 +891,6 @@ mod tests {
             assert_eq!(PlantState::type_name(), "hil::PlantState");
             assert_eq!(Telemetry::type_name(), "hil::Telemetry");
             assert_eq!(RunStatus::type_name(), "hil::RunStatus");
-            assert_eq!(TargetRequest::type_name(), "hil::TargetRequest");
-            assert_eq!(TargetAck::type_name(), "hil::TargetAck");
             assert_eq!(Ready::type_name(), "hil::Ready");
         }
     }

@@ -169,6 +169,7 @@ pub struct Sim {
     owner: OwnerLoop,
     clock: FakeClock,
     tick: u64,
+    bounds: hil_trajectory::MotionBounds,
 }
 
 impl Sim {
@@ -194,6 +195,7 @@ impl Sim {
             owner: OwnerLoop::new(&cfg.settings, false, 0),
             clock: FakeClock::at(0),
             tick: 0,
+            bounds,
         }
     }
 
@@ -215,6 +217,19 @@ impl Sim {
     /// stepping tick `from`. The tick from which the new profile holds exactly.
     pub fn retune_trajectory(&mut self, p: &TrajectoryParams, from: u64) -> Result<u64, hil_trajectory::RetuneRefused> {
         self.peers.generator.retune(p, from)
+    }
+
+    /// Retargets the running Ruckig trajectory from tick `from` on, as `hil tune
+    /// trajectory.target_m` (or `hil target`) does in a process run
+    /// ([`Generator::retarget`]); `Err` (the limits cannot hold from the motion then) leaves
+    /// the motion unchanged. Call it before stepping tick `from`.
+    pub fn retarget_trajectory(
+        &mut self,
+        r: &hil_trajectory::Retarget,
+        from: u64,
+    ) -> Result<(), hil_trajectory::Refused> {
+        debug_assert_eq!(from, self.tick, "a retarget holds from the next tick stepped");
+        self.peers.generator.retarget(r, &self.bounds)
     }
 
     /// The tick the last scheduled change took effect at, once.

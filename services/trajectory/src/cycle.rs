@@ -5,9 +5,9 @@
 //! run's start it publishes 0 … lead. Every setpoint is the generator at exactly t = k·T.
 use core::ops::Range;
 
-use hil_interfaces::{setpoint_status, target_flags, ServiceId, Setpoint, TargetAck, TargetRequest, Telemetry};
+use hil_interfaces::{setpoint_status, ServiceId, Setpoint, Telemetry};
 
-use crate::{Generator, MotionBounds, Retarget, SetpointState};
+use crate::SetpointState;
 
 /// The publishing plan.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -56,20 +56,6 @@ impl SetpointPlan {
             reserved: 0,
             published_mono_ns: 0,
         }
-    }
-}
-
-/// Applies an on-line target request to `generator` from tick `from`, and the answer to it.
-/// A refused request leaves the current motion unchanged.
-pub fn retarget(generator: &mut Generator, req: &TargetRequest, bounds: &MotionBounds, from: u64) -> TargetAck {
-    let limits = (req.flags & target_flags::LIMITS_VALID != 0).then_some([
-        req.max_velocity_m_per_s,
-        req.max_acceleration_m_per_s2,
-        req.max_jerk_m_per_s3,
-    ]);
-    match generator.retarget(&Retarget { position_m: req.position_m, limits }, bounds) {
-        Ok(()) => TargetAck::new(req.request_id, from, true, ""),
-        Err(why) => TargetAck::new(req.request_id, 0, false, &why.to_string()),
     }
 }
 

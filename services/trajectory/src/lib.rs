@@ -165,8 +165,17 @@ impl Generator {
         }
     }
 
-    /// Applies an on-line retarget (Ruckig only); `Err` says why it was refused, and the
-    /// current motion then continues unchanged.
+    /// A Ruckig generator's target and limits now ([`RuckigGenerator::aim_now`]); `None`
+    /// for the other kinds.
+    pub fn aim_now(&self) -> Option<(f64, [f64; 3])> {
+        match self {
+            Generator::Ruckig(r) => Some(r.aim_now()),
+            _ => None,
+        }
+    }
+
+    /// Applies an on-line retarget (Ruckig only) from the tick after the last one sampled;
+    /// `Err` says why it was refused, and the current motion then continues unchanged.
     pub fn retarget(&mut self, request: &Retarget, bounds: &MotionBounds) -> Result<(), Refused> {
         match self {
             Generator::ArctanSine(..)

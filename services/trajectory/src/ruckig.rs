@@ -68,6 +68,26 @@ impl std::fmt::Display for Refused {
 
 impl std::error::Error for Refused {}
 
+/// The range checks of a retarget, which need no state: the position inside the stroke, the
+/// limits above zero and v_max within the valve's peak speed. (Whether new limits can hold
+/// from the current motion on is checked by [`RuckigGenerator::retarget`], at its tick.)
+pub fn check_retarget(r: &Retarget, b: &MotionBounds) -> Result<(), Refused> {
+    match retarget_errors(r, b, "position_m").first() {
+        Some(e) => Err(Refused::OutOfRange { key: format!("target {}", e.key), message: e.message.clone() }),
+        None => Ok(()),
+    }
+}
+
+/// The range errors of [`check_retarget`], the position's named `position_key`.
+pub fn retarget_errors(r: &Retarget, b: &MotionBounds, position_key: &str) -> Vec<hil_model::RangeError> {
+    let mut errors = Vec::new();
+    check_range(&mut errors, position_key, r.position_m, b.stroke_min_m, b.stroke_max_m, "m (inside the stroke)");
+    if let Some(l) = r.limits {
+        check_limits(&mut errors, "", l, b.valve_velocity_limit_m_per_s);
+    }
+    errors
+}
+
 /// An on-line change of target (and optionally of limits).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Retarget {
@@ -116,6 +136,8 @@ pub struct RuckigGenerator {
     sent: SetpointState,
     smoothing: Option<Smoothing>,
     next_tick: u64,
+    /// The position the generator moves to now (the current waypoint's, or the retarget's).
+    target_m: f64,
 }
 
 impl core::fmt::Debug for RuckigGenerator {
@@ -160,7 +182,14 @@ impl RuckigGenerator {
                 planned: false,
             }),
             next_tick: 0,
+            target_m: p.waypoints.first().map_or(p.start_position_m, |w| w.position_m),
         }
+    }
+
+    /// The target and the limits v_max, a_max, j_max the generator moves with now: the old
+    /// values of a retarget.
+    pub fn aim_now(&self) -> (f64, [f64; 3]) {
+        (self.target_m, [self.input.max_velocity[0], self.input.max_acceleration[0], self.input.max_jerk[0]])
     }
 
     /// The last generated setpoint.
@@ -179,6 +208,7 @@ impl RuckigGenerator {
         self.input.current_velocity[0] = self.raw.velocity_m_per_s;
         self.input.current_acceleration[0] = self.raw.acceleration_m_per_s2;
         self.input.target_position[0] = target;
+        self.target_m = target;
         self.input.target_velocity[0] = v;
         self.input.target_acceleration[0] = a;
     }
@@ -407,14 +437,7 @@ impl RuckigGenerator {
 
     /// Validates and applies a retarget from the current raw state (that of the last tick).
     pub fn retarget(&mut self, r: &Retarget, b: &MotionBounds) -> Result<(), Refused> {
-        let mut errors = Vec::new();
-        check_range(&mut errors, "position_m", r.position_m, b.stroke_min_m, b.stroke_max_m, "m (inside the stroke)");
-        if let Some(l) = r.limits {
-            check_limits(&mut errors, "", l, b.valve_velocity_limit_m_per_s);
-        }
-        if let Some(e) = errors.first() {
-            return Err(Refused::OutOfRange { key: format!("target {}", e.key), message: e.message.clone() });
-        }
+        check_retarget(r, b)?;
         if let Some(l) = r.limits {
             // The new limits must hold from this tick on: |a| within a_max, and the velocity
             // reached while the acceleration is brought to zero at j_max, v + a·|a|/(2·j_max),

@@ -3,7 +3,25 @@
 //! `[trajectory]`, and the result passes the scenario's own range checks (the stroke, the
 //! sample rate, the valve's peak speed). Run once per request, off the tick: the tick only
 //! samples the blend ([`crate::Generator::retune`]).
-use crate::{MotionBounds, TrajectoryParams};
+//!
+//! A Ruckig profile has no amplitude to blend: it changes by moving to a new target
+//! ([`retargeted`], [`crate::Generator::retarget`]), `trajectory.target_m` and optionally its
+//! limits, as `hil target` asks. The waypoints after the retarget are dropped (the profile
+//! holds the new target at rest); a change of limits alone is not one, since it would
+//! need a target to aim at.
+use crate::{retarget_errors, MotionBounds, Retarget, TrajectoryParams};
+
+/// The keys of a Ruckig retarget (without the `trajectory.` prefix): the target, then the
+/// limits, named as the scenario's `[trajectory]` names them.
+pub const RETARGET_KEYS: [&str; 4] =
+    ["target_m", "max_velocity_m_per_s", "max_acceleration_m_per_s2", "max_jerk_m_per_s3"];
+
+/// Whether `key` (full) is the target of a Ruckig retarget: not a scenario key, so the
+/// record's later readers (`hil tune`'s check, `hil replay`) take it as a retarget rather
+/// than a `--set`.
+pub fn is_target_key(key: &str) -> bool {
+    key == "trajectory.target_m"
+}
 
 /// One accepted key: its full name, old and new value (the controller's twin, without a
 /// dependency on it).
@@ -22,9 +40,7 @@ pub fn tunable_keys(p: &TrajectoryParams) -> Result<&'static [&'static str], Str
     match p {
         TrajectoryParams::ArctanSine { .. } => Ok(&["amplitude_m", "frequency_hz"]),
         TrajectoryParams::Sine(_) => Ok(&["amplitude_m", "frequency_hz", "offset_m"]),
-        TrajectoryParams::Ruckig(_) => Err("trajectory.kind = \"ruckig\": its target and limits change on line with \
-             `hil target --domain D POSITION_M [--limits V,A,J]`, not with hil tune"
-            .into()),
+        TrajectoryParams::Ruckig(_) => Ok(&RETARGET_KEYS),
         TrajectoryParams::Sinestream(_) | TrajectoryParams::Chirp(_) => Err(format!(
             "trajectory.kind = \"{}\" cannot change while running: its plan is the frequency response's \
              measurement (`hil freqresp`); change the scenario and run it again",
@@ -53,6 +69,11 @@ pub fn tuned<'a>(
     entries: impl IntoIterator<Item = (&'a str, f64)>,
 ) -> Result<(TrajectoryParams, Vec<Change>), String> {
     let keys = tunable_keys(params)?;
+    if matches!(params, TrajectoryParams::Ruckig(_)) {
+        return Err(
+            "trajectory.kind = \"ruckig\" changes by a retarget (tune::retargeted), not by new parameters".into()
+        );
+    }
     let mut new = params.clone();
     let mut changes: Vec<Change> = Vec::new();
     for (key, value) in entries {
@@ -80,6 +101,54 @@ pub fn tuned<'a>(
         return Err(format!("trajectory.{}: {}", e.key, e.message));
     }
     Ok((new, changes))
+}
+
+/// A Ruckig retarget from `entries` (full keys): `trajectory.target_m`, required, and any of
+/// the limits, the others kept at `limits_now` (v_max, a_max, j_max of the motion now);
+/// range-checked as the trajectory checks it. `Err` names the key and what is allowed.
+pub fn retargeted<'a>(
+    limits_now: [f64; 3],
+    bounds: &MotionBounds,
+    entries: impl IntoIterator<Item = (&'a str, f64)>,
+) -> Result<Retarget, String> {
+    let (mut target, mut limits, mut seen) = (None, limits_now, [false; 4]);
+    for (key, value) in entries {
+        let field = key.strip_prefix("trajectory.").unwrap_or("");
+        let Some(i) = RETARGET_KEYS.iter().position(|k| *k == field) else {
+            let list: Vec<String> = RETARGET_KEYS.iter().map(|k| format!("trajectory.{k}")).collect();
+            return Err(format!(
+                "unknown key {key}: the tunable keys of trajectory.kind = \"ruckig\" are {} (a retarget)",
+                list.join(", ")
+            ));
+        };
+        if std::mem::replace(&mut seen[i], true) {
+            return Err(format!("{key}: given twice"));
+        }
+        match i {
+            0 => target = Some(value),
+            _ => limits[i - 1] = value,
+        }
+    }
+    let Some(position_m) = target else {
+        return Err("trajectory.target_m: required: a ruckig profile changes by moving to a new target \
+                    (with new limits if given); give the target, e.g. the current one, with the limits"
+            .into());
+    };
+    let r = Retarget { position_m, limits: seen[1..].contains(&true).then_some(limits) };
+    match retarget_errors(&r, bounds, "target_m").first() {
+        Some(e) => Err(format!("trajectory.{}: {}", e.key, e.message)),
+        None => Ok(r),
+    }
+}
+
+/// The value retarget key `key` (full) had in the motion `now` (target, limits), as
+/// [`crate::RuckigGenerator::aim_now`] gives it: a retarget's old values.
+pub fn retarget_old(key: &str, now: (f64, [f64; 3])) -> Option<f64> {
+    let field = key.strip_prefix("trajectory.")?;
+    match RETARGET_KEYS.iter().position(|k| *k == field)? {
+        0 => Some(now.0),
+        i => Some(now.1[i - 1]),
+    }
 }
 
 /// The value of tunable `field` in `p`.
@@ -166,7 +235,56 @@ mod tests {
             }],
             smoothing_s: 0.004,
         });
-        assert!(tuned(&ruckig, &B, T, [("trajectory.max_velocity_m_per_s", 0.1)]).unwrap_err().contains("hil target"));
+        assert!(tuned(&ruckig, &B, T, [("trajectory.max_velocity_m_per_s", 0.1)]).unwrap_err().contains("retarget"));
+    }
+
+    #[test]
+    fn a_ruckig_profile_changes_by_a_retarget_with_its_old_values_from_the_motion() {
+        const L: [f64; 3] = [0.1, 1.0, 50.0];
+        let r = retargeted(L, &B, [("trajectory.target_m", 0.015)]).unwrap();
+        assert_eq!(r, Retarget { position_m: 0.015, limits: None });
+        let r = retargeted(L, &B, [("trajectory.max_jerk_m_per_s3", 20.0), ("trajectory.target_m", -0.01)]).unwrap();
+        assert_eq!(r, Retarget { position_m: -0.01, limits: Some([0.1, 1.0, 20.0]) }, "the other limits kept");
+        let err = |e: &[(&str, f64)]| retargeted(L, &B, e.iter().copied()).unwrap_err();
+        assert!(err(&[("trajectory.max_velocity_m_per_s", 0.05)]).starts_with("trajectory.target_m: required"));
+        assert_eq!(
+            err(&[("trajectory.target_m", 0.1)]),
+            "trajectory.target_m: 0.1 is out of range: allowed -0.04 ..= 0.04 m (inside the stroke)"
+        );
+        assert!(err(&[("trajectory.target_m", 0.0), ("trajectory.max_velocity_m_per_s", 0.0)])
+            .starts_with("trajectory.max_velocity_m_per_s: 0 is out of range"));
+        assert!(err(&[("trajectory.amplitude_m", 0.01)]).starts_with(
+            "unknown key trajectory.amplitude_m: the tunable keys of trajectory.kind = \"ruckig\" are trajectory.target_m, "
+        ));
+        assert!(err(&[("trajectory.target_m", 0.0), ("trajectory.target_m", 0.01)]).contains("given twice"));
+        // the old values: the generator's aim now (the first waypoint before the move starts)
+        let ruckig = crate::RuckigParams {
+            start_position_m: 0.0,
+            max_velocity_m_per_s: 0.1,
+            max_acceleration_m_per_s2: 1.0,
+            max_jerk_m_per_s3: 50.0,
+            waypoints: vec![crate::Waypoint {
+                position_m: 0.01,
+                velocity_m_per_s: 0.0,
+                acceleration_m_per_s2: 0.0,
+                dwell_s: 0.0,
+            }],
+            smoothing_s: 0.004,
+        };
+        let mut g = crate::RuckigGenerator::new(&ruckig, T);
+        assert_eq!(g.aim_now(), (0.01, L));
+        for k in 0..100 {
+            g.next(k);
+        }
+        let r =
+            retargeted(g.aim_now().1, &B, [("trajectory.target_m", -0.02), ("trajectory.max_velocity_m_per_s", 0.2)])
+                .unwrap();
+        let before = g.aim_now();
+        g.retarget(&r, &B).unwrap();
+        assert_eq!(retarget_old("trajectory.target_m", before), Some(0.01));
+        assert_eq!(retarget_old("trajectory.max_velocity_m_per_s", before), Some(0.1));
+        assert_eq!(g.aim_now(), (-0.02, [0.2, 1.0, 50.0]));
+        assert_eq!(retarget_old("trajectory.amplitude_m", before), None);
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! The trajectory process: keeps setpoints k … k + lead published ahead of the plant's
-//! tick k ([`SetpointPlan`]), and answers on-line target requests and parameter changes
-//! (`hil tune trajectory.*`). Every setpoint is the generator at exactly t = k·T, whatever
+//! tick k ([`SetpointPlan`]), and answers on-line changes (`hil tune trajectory.*`: a new
+//! amplitude or frequency, or a Ruckig profile's new target and limits, `hil target`). Every setpoint is the generator at exactly t = k·T, whatever
 //! the wall time; a change holds from a tick not yet published, so it never depends on when
 //! it arrived, only on the tick it names.
 use std::process::ExitCode;
@@ -9,7 +9,7 @@ use hil_interfaces::*;
 use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, Woken};
 use hil_runtime::monotonic_ns;
 use hil_scenario::ScenarioArgs;
-use hil_trajectory::{batch_telemetry, retarget, Generator, MotionBounds, SetpointPlan, TrajectoryParams};
+use hil_trajectory::{batch_telemetry, Generator, MotionBounds, Retarget, SetpointPlan, TrajectoryParams};
 
 /// Command line of the trajectory process.
 #[derive(Debug, Clone, clap::Parser)]
@@ -33,8 +33,6 @@ pub fn main(args: Args) -> ExitCode {
             bounds,
             plan: SetpointPlan::new(lead, s.ticks()),
             period_ns: s.timing.period_ns(),
-            targets: d.subscriber(&topic::TARGET, 16)?,
-            acks: d.publisher(&topic::TARGET_ACK)?,
             // woken every lead/2 ticks in lockstep, where a full buffer would hold the plant up
             sensors: d.subscriber(&topic::SENSOR, 2 * lead as usize + LOOP_BUFFER)?,
             telemetry: d.publisher(&topic::TELEMETRY)?,
@@ -52,10 +50,10 @@ pub fn main(args: Args) -> ExitCode {
         };
         let waker = d.waker(ServiceId::Trajectory)?;
         let ended = run_woken(&mut node, &waker, &mut task)?;
-        if let Some((at, ack, request)) = task.tuning.take() {
-            let why = format!("the run ended before tick {at}");
-            tracing::warn!("trajectory: tune {} refused: {why}", ack.request_id);
-            let _ = request.answer(TuneAck::refused(ack.request_id, &why));
+        if let Some(s) = task.tuning.take() {
+            let why = format!("the run ended before tick {}", s.at);
+            tracing::warn!("trajectory: tune {} refused: {why}", s.ack.request_id);
+            let _ = s.request.answer(TuneAck::refused(s.ack.request_id, &why));
         }
         // loop ticks: the setpoints generated after the first batch
         let first_batch = lead + 1;
@@ -70,8 +68,6 @@ struct Task {
     bounds: MotionBounds,
     plan: SetpointPlan,
     period_ns: u64,
-    targets: Inbox<TargetRequest>,
-    acks: Outbox<TargetAck>,
     sensors: Inbox<SensorSample>,
     setpoints: Outbox<Setpoint>,
     telemetry: Outbox<Telemetry>,
@@ -79,13 +75,24 @@ struct Task {
     usage_start: (Option<u64>, Option<u64>),
     tunes: Requests<TuneRequest, TuneAck>,
     params: Outbox<TuneAck>,
-    /// The tick a scheduled change holds from, its answer and its request, answered once
-    /// that setpoint is published.
-    tuning: Option<(u64, TuneAck, Request<TuneRequest, TuneAck>)>,
+    /// The change scheduled, answered once its first setpoint is published.
+    tuning: Option<Scheduled>,
     /// The profile's parameters now (with the accepted changes).
     profile: TrajectoryParams,
     period_s: f64,
     ticks: u64,
+}
+
+/// An accepted change waiting for its tick.
+struct Scheduled {
+    /// The first setpoint tick of the change.
+    at: u64,
+    /// The answer (for a retarget, its old values are filled in at `at`).
+    ack: TuneAck,
+    request: Request<TuneRequest, TuneAck>,
+    /// A Ruckig retarget, applied just before setpoint `at` is generated (the blends of the
+    /// other kinds are scheduled at once).
+    retarget: Option<Retarget>,
 }
 
 impl Task {
@@ -106,28 +113,34 @@ impl Task {
         } else {
             None
         };
-        let outcome = match refused {
-            Some(why) => Err(why),
-            None => hil_trajectory::tune::tuned(&self.profile, &self.bounds, self.period_s, req.entries()).and_then(
-                |(p, changes)| {
+        if let Some(why) = refused {
+            return self.refuse(request, &why);
+        }
+        let entries = req.entries();
+        let mut ack = TuneAck { accepted: 1, effective_tick: from, ..TuneAck::refused(req.request_id, "") };
+        let retarget = match self.generator.aim_now() {
+            // a Ruckig retarget: range-checked now, applied (and its old values read) at `from`
+            Some((_, limits)) => match hil_trajectory::tune::retargeted(limits, &self.bounds, entries) {
+                Ok(r) => {
+                    for (i, (key, value)) in req.entries().enumerate() {
+                        (ack.keys[i], ack.new[i]) = (tune_key(key), value);
+                    }
+                    ack.count = req.count.min(TUNE_KEYS as u32);
+                    Some(r)
+                }
+                Err(why) => return self.refuse(request, &why),
+            },
+            None => {
+                let tuned = hil_trajectory::tune::tuned(&self.profile, &self.bounds, self.period_s, entries);
+                let changes = match tuned.and_then(|(p, changes)| {
                     self.generator.retune(&p, from).map_err(|e| e.to_string())?;
                     self.profile = p;
                     Ok(changes)
-                },
-            ),
-        };
-        match outcome {
-            Err(why) => {
-                tracing::warn!("trajectory: tune {} refused: {why}; the profile runs on", req.request_id);
-                let _ = request.answer(TuneAck::refused(req.request_id, &why));
-            }
-            Ok(changes) => {
-                let mut ack = TuneAck {
-                    accepted: 1,
-                    count: changes.len() as u32,
-                    effective_tick: from,
-                    ..TuneAck::refused(req.request_id, "")
+                }) {
+                    Ok(changes) => changes,
+                    Err(why) => return self.refuse(request, &why),
                 };
+                ack.count = changes.len() as u32;
                 for (i, c) in changes.iter().enumerate() {
                     (ack.keys[i], ack.old[i], ack.new[i]) = (tune_key(&c.key), c.old, c.new);
                 }
@@ -136,15 +149,44 @@ impl Task {
                     req.request_id,
                     self.generator.settled_tick()
                 );
-                self.tuning = Some((from, ack, request));
+                None
+            }
+        };
+        self.tuning = Some(Scheduled { at: from, ack, request, retarget });
+    }
+
+    fn refuse(&mut self, request: Request<TuneRequest, TuneAck>, why: &str) {
+        let id = request.payload().request_id;
+        tracing::warn!("trajectory: tune {id} refused: {why}; the profile runs on");
+        let _ = request.answer(TuneAck::refused(id, why));
+    }
+
+    /// Applies the scheduled retarget just before setpoint `k` is generated, if it is due:
+    /// the answer's old values are the motion's aim then. Refused when the new limits cannot
+    /// hold from the motion of that tick (the motion then continues unchanged).
+    fn retarget_at(&mut self, k: u64) {
+        let Some(s) = self.tuning.as_mut().filter(|s| s.at == k && s.retarget.is_some()) else { return };
+        let r = s.retarget.take().expect("just checked");
+        let before = self.generator.aim_now().expect("a retarget is scheduled for a Ruckig profile only");
+        match self.generator.retarget(&r, &self.bounds) {
+            Ok(()) => {
+                for i in 0..s.ack.count as usize {
+                    let key = tune_key_str(&s.ack.keys[i]);
+                    s.ack.old[i] = hil_trajectory::tune::retarget_old(key, before).unwrap_or(f64::NAN);
+                }
+                tracing::info!("trajectory: retarget {} to {} m from tick {k}", s.ack.request_id, r.position_m);
+            }
+            Err(why) => {
+                let s = self.tuning.take().expect("just matched");
+                self.refuse(s.request, &format!("at tick {k}: {why}"));
             }
         }
     }
 
     /// Answers the scheduled change once its first setpoint is published, and records it.
     fn answer_tuned(&mut self) {
-        if self.tuning.as_ref().is_some_and(|(at, _, _)| self.plan.next_tick() > *at) {
-            if let Some((_, ack, request)) = self.tuning.take() {
+        if self.tuning.as_ref().is_some_and(|s| self.plan.next_tick() > s.at) {
+            if let Some(Scheduled { ack, request, .. }) = self.tuning.take() {
                 let _ = self.params.publish(ack);
                 let _ = request.answer(ack);
                 tracing::info!("trajectory: tune {} took effect at tick {}", ack.request_id, ack.effective_tick);
@@ -162,23 +204,6 @@ impl Woken for Task {
         if cx.run.running.is_some() {
             self.plan.on_running();
         }
-        while let Some(req) = self.targets.next()? {
-            let ack = retarget(&mut self.generator, &req, &self.bounds, self.plan.next_tick());
-            match ack.accepted {
-                1 => tracing::info!(
-                    "trajectory: retarget {} to {} m from tick {}",
-                    req.request_id,
-                    req.position_m,
-                    ack.effective_tick
-                ),
-                _ => tracing::warn!(
-                    "trajectory: retarget {} refused: {}; the motion continues",
-                    req.request_id,
-                    ack.reason()
-                ),
-            }
-            let _ = self.acks.publish(ack);
-        }
         while let Some(request) = self.tunes.next()? {
             self.on_tune(request);
         }
@@ -188,6 +213,7 @@ impl Woken for Task {
         if !due.is_empty() {
             let (first, c0) = (due.start, monotonic_ns());
             for k in due {
+                self.retarget_at(k);
                 let x = self.generator.sample(k);
                 let mut sp = self.plan.setpoint(k, &x, self.period_ns);
                 sp.published_mono_ns = monotonic_ns();

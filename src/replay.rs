@@ -890,9 +890,14 @@ mod tests {
     use super::*;
 
     fn record(s: &Scenario, ticks: usize) -> Vec<Recorded> {
-        let mut sim = Sim::new(SimConfig::from(s));
-        (0..ticks)
-            .map(|_| {
+        record_with(&mut Sim::new(SimConfig::from(s)), ticks, |_, _| {})
+    }
+
+    /// `ticks` ticks of `sim` as a record, `before(sim, k)` called before each tick k.
+    fn record_with(sim: &mut Sim, ticks: usize, mut before: impl FnMut(&mut Sim, u64)) -> Vec<Recorded> {
+        (0..ticks as u64)
+            .map(|k| {
+                before(sim, k);
                 let (_, x) = sim.step_samples();
                 Recorded {
                     sensor: Some(x.sensor),
@@ -928,18 +933,7 @@ mod tests {
         let tunes = [Tune { tick: 700, params: p }];
         let mut sim = Sim::new(SimConfig::from(&s));
         sim.retune(Some(700), p).unwrap();
-        let r: Vec<Recorded> = (0..1500)
-            .map(|_| {
-                let (_, x) = sim.step_samples();
-                Recorded {
-                    sensor: Some(x.sensor),
-                    setpoint: Some(x.setpoint),
-                    command: Some(x.command),
-                    state: Some(x.state),
-                    ..Default::default()
-                }
-            })
-            .collect();
+        let r = record_with(&mut sim, 1500, |_, _| {});
         assert_eq!(sim.take_retuned(), Some(700));
         assert_eq!(compare_commands(&r, &open_loop(&s, &r, &tunes).unwrap()), None);
         assert_eq!(closed_loop(&s, &r, &tunes, &[]).difference, None);
@@ -966,21 +960,11 @@ mod tests {
         assert_eq!(tunes.iter().map(|t| (t.tick, t.params.circ.k1)).collect::<Vec<_>>(), [(100, 2000.0)]);
         let mut sim = Sim::new(SimConfig::from(&s));
         sim.retune(Some(100), tunes[0].params).unwrap();
-        let r: Vec<Recorded> = (0..1500)
-            .map(|k| {
-                if k == 900 {
-                    sim.retune_trajectory(&want, 900).unwrap();
-                }
-                let (_, x) = sim.step_samples();
-                Recorded {
-                    sensor: Some(x.sensor),
-                    setpoint: Some(x.setpoint),
-                    command: Some(x.command),
-                    state: Some(x.state),
-                    ..Default::default()
-                }
-            })
-            .collect();
+        let r = record_with(&mut sim, 1500, |sim, k| {
+            if k == 900 {
+                sim.retune_trajectory(&want, 900).unwrap();
+            }
+        });
         assert_eq!(closed_loop(&s, &r, &tunes, &moves).difference, None);
         let d = closed_loop(&s, &r, &tunes, &[]).difference.expect("without the change it differs");
         // the blend's first point is the old profile up to rounding: a setpoint field differs there
@@ -1017,21 +1001,11 @@ mod tests {
             want.into_iter().map(|(tick, r)| TrajectoryTune { tick, change: TrajectoryChange::Retarget(r) }).collect();
         assert_eq!(moves, want);
         let mut sim = Sim::new(SimConfig::from(&s));
-        let r: Vec<Recorded> = (0..6000u64)
-            .map(|k| {
-                if let Some(TrajectoryChange::Retarget(r)) = moves.iter().find(|m| m.tick == k).map(|m| &m.change) {
-                    sim.retarget_trajectory(r, k).unwrap();
-                }
-                let (_, x) = sim.step_samples();
-                Recorded {
-                    sensor: Some(x.sensor),
-                    setpoint: Some(x.setpoint),
-                    command: Some(x.command),
-                    state: Some(x.state),
-                    ..Default::default()
-                }
-            })
-            .collect();
+        let r = record_with(&mut sim, 6000, |sim, k| {
+            if let Some(TrajectoryChange::Retarget(r)) = moves.iter().find(|m| m.tick == k).map(|m| &m.change) {
+                sim.retarget_trajectory(r, k).unwrap();
+            }
+        });
         assert_eq!(r.last().unwrap().setpoint.unwrap().position_m, -0.01, "at the second target");
         assert_eq!(closed_loop(&s, &r, &[], &moves).difference, None);
         let d = closed_loop(&s, &r, &[], &[]).difference.expect("without the retargets it differs");

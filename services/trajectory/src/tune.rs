@@ -222,19 +222,7 @@ mod tests {
         });
         let e = tuned(&chirp, &B, T, [("trajectory.amplitude_m", 0.002)]).unwrap_err();
         assert!(e.starts_with("trajectory.kind = \"chirp\" cannot change while running"), "{e}");
-        let ruckig = TrajectoryParams::Ruckig(crate::RuckigParams {
-            start_position_m: 0.0,
-            max_velocity_m_per_s: 0.1,
-            max_acceleration_m_per_s2: 1.0,
-            max_jerk_m_per_s3: 50.0,
-            waypoints: vec![crate::Waypoint {
-                position_m: 0.01,
-                velocity_m_per_s: 0.0,
-                acceleration_m_per_s2: 0.0,
-                dwell_s: 0.0,
-            }],
-            smoothing_s: 0.004,
-        });
+        let ruckig = TrajectoryParams::Ruckig(one_move());
         assert!(tuned(&ruckig, &B, T, [("trajectory.max_velocity_m_per_s", 0.1)]).unwrap_err().contains("retarget"));
     }
 
@@ -258,19 +246,7 @@ mod tests {
         ));
         assert!(err(&[("trajectory.target_m", 0.0), ("trajectory.target_m", 0.01)]).contains("given twice"));
         // the old values: the generator's aim now (the first waypoint before the move starts)
-        let ruckig = crate::RuckigParams {
-            start_position_m: 0.0,
-            max_velocity_m_per_s: 0.1,
-            max_acceleration_m_per_s2: 1.0,
-            max_jerk_m_per_s3: 50.0,
-            waypoints: vec![crate::Waypoint {
-                position_m: 0.01,
-                velocity_m_per_s: 0.0,
-                acceleration_m_per_s2: 0.0,
-                dwell_s: 0.0,
-            }],
-            smoothing_s: 0.004,
-        };
+        let ruckig = one_move();
         let mut g = crate::RuckigGenerator::new(&ruckig, T);
         assert_eq!(g.aim_now(), (0.01, L));
         for k in 0..100 {
@@ -308,6 +284,23 @@ mod tests {
         assert_eq!(g.retune(&sine, 20_000), Err(crate::RetuneRefused::OtherKind));
         let mut c = crate::Generator::new(&ruckig_free_chirp(), T, &B);
         assert!(matches!(c.retune(&p, 10), Err(crate::RetuneRefused::NotTunable(_))));
+    }
+
+    /// A Ruckig move to 10 mm at v_max 0.1 m/s, a_max 1 m/s², j_max 50 m/s³.
+    fn one_move() -> crate::RuckigParams {
+        crate::RuckigParams {
+            start_position_m: 0.0,
+            max_velocity_m_per_s: 0.1,
+            max_acceleration_m_per_s2: 1.0,
+            max_jerk_m_per_s3: 50.0,
+            waypoints: vec![crate::Waypoint {
+                position_m: 0.01,
+                velocity_m_per_s: 0.0,
+                acceleration_m_per_s2: 0.0,
+                dwell_s: 0.0,
+            }],
+            smoothing_s: 0.004,
+        }
     }
 
     fn ruckig_free_chirp() -> TrajectoryParams {

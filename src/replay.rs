@@ -1011,6 +1011,17 @@ mod tests {
         let d = closed_loop(&s, &r, &[], &[]).difference.expect("without the retargets it differs");
         assert_eq!(d.tick, 300, "from the first retarget's tick exactly: {d}");
         assert!(d.field.starts_with("setpoint."), "{d}");
+        // a recorded retarget the re-simulated motion cannot take (a v_max below its speed at
+        // tick 2700, mid-move to the second target at 0.05 m/s) is where the two part
+        let mut refused = moves.clone();
+        let slower = TrajectoryChange::Retarget(to(0.0, Some([0.01, 1.0, 50.0])));
+        refused.push(TrajectoryTune { tick: 2700, change: slower });
+        let d = closed_loop(&s, &r, &[], &refused).difference.expect("refused at its tick");
+        assert_eq!(d.tick, 2700, "{d}");
+        assert!(
+            d.field.starts_with("trajectory.target_m (the recorded retarget is refused here: max_velocity_m_per_s"),
+            "{d}"
+        );
         // a retarget out of the stroke is refused as the trajectory refuses it
         std::fs::write(
             dir.join(hil_logger::params::PARAMS_CSV),

@@ -20,6 +20,9 @@ pub struct Args {
     /// New limits v_max, a_max, j_max in m/s, m/s², m/s³ (default: keep the current ones).
     #[arg(long, value_delimiter = ',', value_name = "V,A,J")]
     pub limits: Option<Vec<f64>>,
+    /// The run's scenario.toml (default: the one the domain's logger was started with).
+    #[arg(long)]
+    pub scenario: Option<std::path::PathBuf>,
     /// How long to wait for the trajectory's answer, in ms.
     #[arg(long, default_value_t = 2000)]
     pub timeout_ms: u64,
@@ -42,7 +45,8 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         ),
         Some(other) => return Err(invalid(format!("--limits: expected V,A,J (three numbers), got {other:?}"))),
     }
-    let change = crate::tune::Change { entries, timeout_ms: a.timeout_ms, ..Default::default() };
+    let change =
+        crate::tune::Change { entries, timeout_ms: a.timeout_ms, scenario: a.scenario.clone(), ..Default::default() };
     let (_, outcome) = crate::tune::request(&a.domain, &change)?;
     match outcome {
         Ok(ack) => {

@@ -40,7 +40,8 @@ pub struct Args {
 }
 
 /// Checks, sends and reports: exit 0 accepted, 2 refused here (bad key or value, unstable,
-/// unknown or finished domain), 3 refused by the controller, 1 no answer.
+/// unknown or finished domain), 3 refused by the process asked (controller or trajectory),
+/// 1 no answer.
 pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     let change = Change {
         entries: parse_entries(&a.set)?,
@@ -118,7 +119,7 @@ pub fn request(domain: &str, change: &Change) -> anyhow::Result<(String, Result<
         (Some(f), _) => f.clone(),
         (None, Some(f)) => f,
         (None, None) => {
-            return Err(anyhow!("cannot find the scenario of domain '{domain}': give --scenario FILE"));
+            return Err(invalid(format!("cannot find the scenario of domain '{domain}': give --scenario FILE")));
         }
     };
     let (scenario, line) = checked(&file, entries, change.force)?;
@@ -126,7 +127,13 @@ pub fn request(domain: &str, change: &Change) -> anyhow::Result<(String, Result<
     if let Some(k) = change.at_tick.filter(|k| *k >= planned) {
         return Err(invalid(format!("--at-tick {k}: the run ends before it (ticks 0–{})", planned.saturating_sub(1))));
     }
-    let ack = send(domain, target, entries, change.at_tick, change.timeout_ms)?;
+    // a tick ahead: the wait covers the run's way there at real-time pace (lockstep is faster)
+    let ahead = match (change.at_tick, live.tick) {
+        (Some(at), Some(now)) => at.saturating_sub(now) as f64 * scenario.timing.period_s(),
+        _ => 0.0,
+    };
+    let timeout_ms = change.timeout_ms.saturating_add((ahead * 1e3).ceil() as u64);
+    let ack = send(domain, target, entries, change.at_tick, timeout_ms)?;
     Ok((line, if ack.accepted == 1 { Ok(ack) } else { Err(ack.reason().to_string()) }))
 }
 
@@ -161,6 +168,8 @@ fn parse_entries(set: &[String]) -> anyhow::Result<Vec<(String, f64)>> {
 struct Live {
     scenario: Option<PathBuf>,
     ticks_planned: Option<u64>,
+    /// The logger's newest tick.
+    tick: Option<u64>,
 }
 
 /// The run of `domain` if it is live (not finished). The logger's `hil/monitor` snapshot
@@ -176,8 +185,10 @@ fn live_run(domain: &str) -> anyhow::Result<Live> {
     };
     match state.monitor {
         Some(m) if m.phase == PHASE_FINISHED => Err(invalid(format!("domain '{domain}': the run has finished"))),
-        Some(m) => Ok(Live { scenario: scenario_of(m.logger_pid), ticks_planned: Some(m.ticks_planned) }),
-        None => Ok(Live { scenario: scenario_of_domain(domain), ticks_planned: None }),
+        Some(m) => {
+            Ok(Live { scenario: scenario_of(m.logger_pid), ticks_planned: Some(m.ticks_planned), tick: Some(m.ticks) })
+        }
+        None => Ok(Live { scenario: scenario_of_domain(domain), ticks_planned: None, tick: None }),
     }
 }
 
@@ -206,10 +217,10 @@ fn scenario_of(pid: u64) -> Option<PathBuf> {
 /// refused with the key named, or (controller gains) if the gain check predicts the loop
 /// unstable (unless `force`). Returns the new scenario and the check's line.
 pub fn checked(file: &Path, entries: &[(String, f64)], force: bool) -> anyhow::Result<(Scenario, String)> {
-    let so_far = past_changes(file)?;
-    let base = Scenario::load(Some(file), &so_far).map_err(|e| anyhow!("{e}"))?;
+    let past = past_changes(file)?;
+    let base = Scenario::load(Some(file), &past.sets).map_err(|e| anyhow!("{e}"))?;
     if Target::of(entries)? == Target::Trajectory {
-        return checked_trajectory(base, entries);
+        return checked_trajectory(base, &past.retargets, entries);
     }
     let (params, _) = hil_controller::tune::tuned(
         &base.controller,
@@ -234,11 +245,23 @@ pub fn checked(file: &Path, entries: &[(String, f64)], force: bool) -> anyhow::R
 /// A trajectory change checked as the trajectory process will (the running profile's keys,
 /// the scenario's range checks on the new values), and its line: the profile before and
 /// after, and the blend it takes (one period of the lower frequency).
-fn checked_trajectory(base: Scenario, entries: &[(String, f64)]) -> anyhow::Result<(Scenario, String)> {
+fn checked_trajectory(
+    base: Scenario,
+    retargets: &[hil_logger::params::ParamChange],
+    entries: &[(String, f64)],
+) -> anyhow::Result<(Scenario, String)> {
     let (bounds, period_s) = (base.motion_bounds(), base.timing.period_s());
     if let hil_trajectory::TrajectoryParams::Ruckig(r) = &base.trajectory {
+        // the limits the motion has now: the scenario's, as the past retargets left them
+        let mut now = r.limits();
+        for c in retargets {
+            let field = c.key.strip_prefix("trajectory.").unwrap_or("");
+            if let Some(i) = hil_trajectory::tune::RETARGET_KEYS[1..].iter().position(|k| *k == field) {
+                now[i] = c.new;
+            }
+        }
         let entries = entries.iter().map(|(k, v)| (k.as_str(), *v));
-        let to = hil_trajectory::tune::retargeted(r.limits(), &bounds, entries).map_err(invalid)?;
+        let to = hil_trajectory::tune::retargeted(now, &bounds, entries).map_err(invalid)?;
         let limits =
             to.limits.map_or(String::new(), |[v, a, j]| format!(" with v_max {v} m/s, a_max {a} m/s², j_max {j} m/s³"));
         let line = format!(
@@ -247,8 +270,7 @@ fn checked_trajectory(base: Scenario, entries: &[(String, f64)]) -> anyhow::Resu
             to.position_m
         );
         let mut new = r.clone();
-        [new.max_velocity_m_per_s, new.max_acceleration_m_per_s2, new.max_jerk_m_per_s3] =
-            to.limits.unwrap_or(r.limits());
+        [new.max_velocity_m_per_s, new.max_acceleration_m_per_s2, new.max_jerk_m_per_s3] = to.limits.unwrap_or(now);
         return Ok((Scenario { trajectory: hil_trajectory::TrajectoryParams::Ruckig(new), ..base }, line));
     }
     let (params, changes) =
@@ -266,18 +288,33 @@ fn checked_trajectory(base: Scenario, entries: &[(String, f64)]) -> anyhow::Resu
     Ok((Scenario { trajectory: params, ..base }, line))
 }
 
-/// Every change recorded beside `file` so far, as `--set` overrides in tick order. A Ruckig
-/// retarget's target is no scenario key and is left out; its limits are the scenario's, so
-/// the next retarget's check starts from the limits the motion has now.
-fn past_changes(file: &Path) -> anyhow::Result<Vec<String>> {
+/// The changes a run recorded so far (its params.csv), split as `hil tune` reads them back.
+#[derive(Debug, Default, PartialEq)]
+struct Past {
+    /// Every change but the retargets, as `--set` overrides in tick order.
+    sets: Vec<String>,
+    /// The rows of the Ruckig retargets, in tick order: a target and the limits of one move,
+    /// not scenario keys (a lower v_max as a `--set` would refuse the scenario's own
+    /// waypoints), so they are kept apart.
+    retargets: Vec<hil_logger::params::ParamChange>,
+}
+
+/// The changes recorded beside `file` so far (none without a params.csv).
+fn past_changes(file: &Path) -> anyhow::Result<Past> {
     let path = file.with_file_name(hil_logger::params::PARAMS_CSV);
-    let Ok(text) = std::fs::read_to_string(&path) else { return Ok(Vec::new()) };
+    let Ok(text) = std::fs::read_to_string(&path) else { return Ok(Past::default()) };
     let changes = hil_logger::params::parse(&text).map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    Ok(changes
-        .iter()
-        .filter(|c| !hil_trajectory::tune::is_target_key(&c.key))
-        .map(|c| format!("{}={:?}", c.key, c.new))
-        .collect())
+    Ok(split_past(changes))
+}
+
+/// `changes` split: a row belongs to a retarget when its request (tick and who) set
+/// `trajectory.target_m`.
+fn split_past(changes: Vec<hil_logger::params::ParamChange>) -> Past {
+    let retarget = |c: &hil_logger::params::ParamChange| {
+        changes.iter().any(|t| t.tick == c.tick && t.who == c.who && hil_trajectory::tune::is_target_key(&t.key))
+    };
+    let (retargets, sets): (Vec<_>, Vec<_>) = changes.iter().cloned().partition(|c| retarget(c));
+    Past { sets: sets.iter().map(|c| format!("{}={:?}", c.key, c.new)).collect(), retargets }
 }
 
 fn send(
@@ -310,7 +347,12 @@ fn send(
             &who[4..]
         )));
     }
-    crate::target::await_answer(|| pending.answer(), |_| true, timeout_ms, domain_name, who)
+    crate::target::await_answer(|| pending.answer(), |_| true, timeout_ms, domain_name, who).map_err(
+        |e| match at_tick {
+            Some(k) => anyhow!("{e}; a change for tick {k} may still take effect then: the run's params.csv says"),
+            None => e,
+        },
+    )
 }
 
 /// `KEY=VALUE` arguments as `hil tune` reads them (full keys), for the monitor's form.
@@ -323,7 +365,7 @@ pub fn entries_of(set: &[String]) -> anyhow::Result<Vec<(String, f64)>> {
 /// changes recorded beside it (its `params.csv`). For the monitor's hint.
 pub fn gains_now(logger_pid: u64) -> anyhow::Result<Vec<(String, f64)>> {
     let file = scenario_of(logger_pid).ok_or_else(|| anyhow!("cannot find the run's scenario"))?;
-    let s = Scenario::load(Some(&file), &past_changes(&file)?).map_err(|e| anyhow!("{e}"))?;
+    let s = Scenario::load(Some(&file), &past_changes(&file)?.sets).map_err(|e| anyhow!("{e}"))?;
     let section = s.controller.kind.section();
     let table = toml::Value::try_from(s.controller)?;
     let block = table.get(section).and_then(|b| b.as_table()).ok_or_else(|| anyhow!("no gains block {section}"))?;
@@ -365,6 +407,19 @@ fn acks_of(rows: &[hil_logger::params::ParamChange]) -> Vec<TuneAck> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_retargets_rows_are_kept_apart_from_the_scenario_overrides() {
+        let text = "tick,key,old,new,who\n\
+            100,controller.circ.k1,1800,2000,tune/1\n\
+            900,trajectory.target_m,0.02,0,tune/2\n\
+            900,trajectory.max_velocity_m_per_s,0.1,0.04,tune/2\n\
+            900,controller.circ.k2,600,700,tune/3\n";
+        let past = split_past(hil_logger::params::parse(text).unwrap());
+        assert_eq!(past.sets, ["controller.circ.k1=2000.0", "controller.circ.k2=700.0"]);
+        let kept: Vec<&str> = past.retargets.iter().map(|c| c.key.as_str()).collect();
+        assert_eq!(kept, ["trajectory.target_m", "trajectory.max_velocity_m_per_s"]);
+    }
 
     #[test]
     fn recorded_rows_become_one_answer_per_change() {

@@ -205,15 +205,16 @@ fn a_record_whose_logger_lost_commands_is_not_checked_bit_for_bit() {
     assert!(stderr(&o).contains("warning: the logger lost 3"), "{:?}", said(&o));
 }
 
-/// A Ruckig run retargeted on line (`hil target`, twice: a target, then a target with new
-/// limits) holds both retargets in its record and re-simulates bit for bit with them.
+/// A Ruckig run retargeted on line — `hil target`, then `hil tune` at a tick ahead with a
+/// new v_max, then a v_max below the motion that the trajectory refuses at its tick — holds
+/// the two accepted retargets in its record and re-simulates bit for bit with them.
 #[test]
 fn a_run_retargeted_on_line_records_its_retargets_and_replays_bit_for_bit_open_and_closed_loop() {
     let out = out_dir("retarget");
     let domain = unique_domain("retarget");
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/point-to-point.toml");
     let mut run = Command::new(HIL)
-        .args(["run", "--scenario", scenario, "--mode", "lockstep", "--duration", "60", "--domain", &domain])
+        .args(["run", "--scenario", scenario, "--mode", "lockstep", "--duration", "120", "--domain", &domain])
         .arg("--out")
         .arg(&out)
         .stdout(std::process::Stdio::null())
@@ -221,44 +222,59 @@ fn a_run_retargeted_on_line_records_its_retargets_and_replays_bit_for_bit_open_a
         .spawn()
         .unwrap();
     wait_for_ticks(&domain, 2000, std::time::Duration::from_secs(60));
-    let target = |args: &[&str]| Command::new(HIL).args(["target", "--domain", &domain]).args(args).output().unwrap();
-    let tick_of = |o: &Output| -> u64 {
-        assert!(o.status.success(), "{:?}", said(o));
-        stdout(o).rsplit("setpoint tick ").next().unwrap().trim().parse().unwrap()
+    let o = Command::new(HIL).args(["target", "--domain", &domain, "0.005"]).output().unwrap();
+    assert!(o.status.success(), "{:?}", said(&o));
+    let first: u64 = stdout(&o).rsplit("setpoint tick ").next().unwrap().trim().parse().unwrap();
+    // `hil tune --at-tick` at least `min` and before `max`, further ahead if the run passed it
+    let ahead = |min: u64, max: u64, keys: &[&str]| -> (u64, Output) {
+        for margin in [15_000, 30_000, 60_000] {
+            let at = min.max(monitor_ticks(&domain, std::time::Duration::from_secs(30)) + margin);
+            assert!(at < max, "the run outpaced the test: tick {at} is not before {max}");
+            let at_s = at.to_string();
+            let o = tune(&domain, &[&["--at-tick", at_s.as_str()], keys].concat());
+            if !(o.status.code() == Some(3) && stderr(&o).contains("published already")) {
+                return (at, o);
+            }
+        }
+        panic!("the run outpaced every tick asked for");
     };
-    let first = tick_of(&target(&["0.005"]));
-    let second = tick_of(&target(&["-0.01", "--limits", "0.05,0.5,20"]));
-    assert!(second > first, "{first} {second}");
+    // from rest (the first move of 25 mm at most is over in 2000 ticks): 35 mm at 1 mm/s, 35 s
+    let slow = ["trajectory.target_m=-0.03", "trajectory.max_velocity_m_per_s=0.001"];
+    let (second, o) = ahead(first + 4000, 200_000, &slow);
+    assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+    assert!(stdout(&o).contains(&format!("from tick {second}")), "{:?}", said(&o));
+    // mid-move at 1 mm/s, a v_max of 0.5 mm/s cannot hold: refused at its tick, not recorded
+    let slower = ["trajectory.target_m=-0.03", "trajectory.max_velocity_m_per_s=0.0005"];
+    let (third, o) = ahead(second + 2000, second + 60_000, &slower);
+    assert_eq!(o.status.code(), Some(3), "{:?}", said(&o));
+    let why = "refused: trajectory.max_velocity_m_per_s: 0.0005 is below the motion (v -0.0010, peak -0.0010 m/s)";
+    assert!(stderr(&o).starts_with(why) && stderr(&o).contains(&format!("at tick {third}")), "{:?}", said(&o));
     assert!(run.wait().unwrap().success());
     // recorded: params.csv rows with the old values of the motion then
     let csv = std::fs::read_to_string(out.join("params.csv")).unwrap();
-    let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
-    let row = |i: usize| rows[i][..4].join(",");
-    assert_eq!(rows.len(), 5, "{csv}");
+    let rows: Vec<String> = csv.lines().skip(1).map(|l| l.split(',').take(4).collect::<Vec<_>>().join(",")).collect();
+    assert_eq!(rows.len(), 3, "{csv}");
     // the first retarget's old target: the waypoint the program was moving to or holding then
     let waypoint =
-        ["0.02", "-0.01", "0"].into_iter().find(|w| row(0) == format!("{first},trajectory.target_m,{w},0.005"));
+        ["0.02", "-0.01", "0"].into_iter().find(|w| rows[0] == format!("{first},trajectory.target_m,{w},0.005"));
     assert!(waypoint.is_some(), "{csv}");
-    assert_eq!(row(1), format!("{second},trajectory.target_m,0.005,-0.01"), "{csv}");
-    assert_eq!(row(2), format!("{second},trajectory.max_velocity_m_per_s,0.1,0.05"), "{csv}");
-    assert_eq!(row(3), format!("{second},trajectory.max_acceleration_m_per_s2,1,0.5"), "{csv}");
-    assert_eq!(row(4), format!("{second},trajectory.max_jerk_m_per_s3,50,20"), "{csv}");
-    // the setpoint changes course at the first retarget's tick and ends at the second target
+    assert_eq!(rows[1], format!("{second},trajectory.target_m,0.005,-0.03"), "{csv}");
+    assert_eq!(rows[2], format!("{second},trajectory.max_velocity_m_per_s,0.1,0.001"), "{csv}");
+    assert_eq!(summary(&out)["tuning"]["changes"].as_array().unwrap().len(), 2);
     let t = ticks(&out);
-    let x = |k: u64| f(&t[k as usize], "x_d_m");
-    assert_eq!(f(t.last().unwrap(), "x_d_m"), -0.01);
+    let v_max = t[second as usize..].iter().map(|r| f(r, "v_d_m_per_s").abs()).fold(0.0, f64::max);
+    assert!(v_max <= 0.001 * (1.0 + 1e-9), "{v_max}");
     let o = replay(&out, &[]);
     assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
     assert!(stdout(&o).contains(&format!("applying the recorded parameter changes at ticks {first}, {second}")));
-    assert!(stdout(&o).contains("identical: 120000 commands"), "{:?}", said(&o));
+    assert!(stdout(&o).contains("identical: 240000 commands"), "{:?}", said(&o));
     let o = replay(&out, &["--closed-loop"]);
     assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
-    assert!(stdout(&o).contains("identical: 120000 ticks"), "{:?}", said(&o));
+    assert!(stdout(&o).contains("identical: 240000 ticks"), "{:?}", said(&o));
     // without the record of the retargets the re-simulation parts at the first one's tick
     std::fs::remove_file(out.join("params.csv")).unwrap();
     let o = replay(&out, &["--closed-loop"]);
     assert_eq!(o.status.code(), Some(3), "{:?}", said(&o));
     assert!(stdout(&o).starts_with(&format!("differs: tick {first} setpoint.")), "{first} {:?}", said(&o));
-    assert!(x(first) != x(first - 1) || x(first + 1) != x(first), "moving at the retarget");
     remove_domain(&domain);
 }

@@ -139,7 +139,7 @@ impl Generator {
             }
             Generator::Ruckig(_) => {
                 return Err(RetuneRefused::NotTunable(
-                    "a ruckig trajectory changes its target and limits with `hil target POSITION_M [--limits V,A,J]`",
+                    "a ruckig trajectory changes by a retarget (trajectory.target_m, `hil target`), not a blend",
                 ))
             }
             Generator::Sinestream(_) | Generator::Chirp(..) => return Err(RetuneRefused::NotTunable(

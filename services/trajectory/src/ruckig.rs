@@ -44,6 +44,10 @@ pub enum Refused {
     },
     /// The new limits cannot hold from this tick on.
     BelowTheMotion {
+        /// The limit that cannot (`max_acceleration_m_per_s2` or `max_velocity_m_per_s`).
+        key: &'static str,
+        /// Its new value.
+        limit: f64,
         /// The current velocity.
         v: f64,
         /// The current acceleration.
@@ -58,10 +62,13 @@ impl std::fmt::Display for Refused {
         match self {
             Refused::NotRuckig => write!(f, "retargeting needs trajectory.kind = \"ruckig\""),
             Refused::OutOfRange { key, message } => write!(f, "{key}: {message}"),
-            Refused::BelowTheMotion { v, acc, v_peak } => write!(
-                f,
-                "new limits below the current motion (v = {v:.4} m/s, a = {acc:.4} m/s², velocity peak under the new jerk limit {v_peak:.4} m/s)"
-            ),
+            // short: the reason travels in 112 bytes with the key's prefix and the tick
+            Refused::BelowTheMotion { key, limit, acc, .. } if key.starts_with("max_acc") => {
+                write!(f, "{key}: {limit} is below the motion (a {acc:.4} m/s²)")
+            }
+            Refused::BelowTheMotion { key, limit, v, v_peak, .. } => {
+                write!(f, "{key}: {limit} is below the motion (v {v:.4}, peak {v_peak:.4} m/s)")
+            }
         }
     }
 }
@@ -444,8 +451,11 @@ impl RuckigGenerator {
             // within v_max. Otherwise no profile can stay inside them.
             let (v, acc) = (self.raw.velocity_m_per_s, self.raw.acceleration_m_per_s2);
             let v_peak = v + acc * acc.abs() / (2.0 * l[2]);
-            if acc.abs() > l[1] || v.abs() > l[0] || v_peak.abs() > l[0] {
-                return Err(Refused::BelowTheMotion { v, acc, v_peak });
+            if acc.abs() > l[1] {
+                return Err(Refused::BelowTheMotion { key: "max_acceleration_m_per_s2", limit: l[1], v, acc, v_peak });
+            }
+            if v.abs() > l[0] || v_peak.abs() > l[0] {
+                return Err(Refused::BelowTheMotion { key: "max_velocity_m_per_s", limit: l[0], v, acc, v_peak });
             }
             self.input.max_velocity[0] = l[0];
             self.input.max_acceleration[0] = l[1];
@@ -550,16 +560,22 @@ mod tests {
         let mut g = RuckigGenerator::new(&p, T);
         let mut s = run(&mut g, 0, 100);
         let slow = [0.08, 1.0, 20.0];
-        assert!(g
+        let err = g
             .retarget(&Retarget { position_m: -0.02, limits: Some([0.05, 1.0, 20.0]) }, &BOUNDS)
             .unwrap_err()
-            .to_string()
-            .contains("peak"));
-        let err = g
+            .to_string();
+        assert!(err.starts_with("max_velocity_m_per_s: 0.05 is below the motion (v "), "{err}");
+        assert!(err.contains("peak"), "{err}");
+        let err2 = g
             .retarget(&Retarget { position_m: -0.02, limits: Some([0.001, 0.5, 20.0]) }, &BOUNDS)
             .unwrap_err()
             .to_string();
-        assert!(err.contains("below the current motion"), "{err}");
+        assert!(err2.starts_with("max_acceleration_m_per_s2: 0.5 is below the motion (a "), "{err2}");
+        for e in [err, err2] {
+            // as the trajectory answers it: within the answer's 112 bytes
+            let answer = format!("trajectory.{e} at tick 123456789");
+            assert!(answer.len() <= hil_interfaces::TUNE_REASON_LEN, "{} bytes: {answer}", answer.len());
+        }
         g.retarget(&Retarget { position_m: -0.02, limits: Some(slow) }, &BOUNDS).unwrap();
         s.extend(run(&mut g, 100, 6000));
         assert_continuous_and_limited(&s[100..], slow);

@@ -80,11 +80,12 @@ pub fn tuned<'a>(
         let field = key.strip_prefix("trajectory.").unwrap_or("");
         let Some(slot) = keys.contains(&field).then(|| field_of(&mut new, field)).flatten() else {
             let list: Vec<String> = keys.iter().map(|k| format!("trajectory.{k}")).collect();
-            return Err(format!(
-                "unknown key {key}: the tunable keys of trajectory.kind = \"{}\" are {}",
-                kind(params),
-                list.join(", ")
-            ));
+            let (kind, list) = (kind(params), list.join(", "));
+            return Err(if is_target_key(key) {
+                format!("{key}: a retarget (`hil target`) needs trajectory.kind = \"ruckig\"; this run's \"{kind}\" tunes {list}")
+            } else {
+                format!("unknown key {key}: the tunable keys of trajectory.kind = \"{kind}\" are {list}")
+            });
         };
         if changes.iter().any(|c| c.key == key) {
             return Err(format!("{key}: given twice"));
@@ -130,8 +131,8 @@ pub fn retargeted<'a>(
         }
     }
     let Some(position_m) = target else {
-        return Err("trajectory.target_m: required: a ruckig profile changes by moving to a new target \
-                    (with new limits if given); give the target, e.g. the current one, with the limits"
+        return Err("trajectory.target_m: required: a ruckig profile changes by a retarget, one move at the \
+                    given limits to a target held at rest (the rest of the program is dropped)"
             .into());
     };
     let r = Retarget { position_m, limits: seen[1..].contains(&true).then_some(limits) };
@@ -191,6 +192,9 @@ mod tests {
         );
         assert!(err(&p, &[("trajectory.frequency_hz", f64::NAN)]).starts_with("trajectory.frequency_hz: NaN"));
         assert!(err(&p, &[("trajectory.amplitude_m", 0.01), ("trajectory.amplitude_m", 0.02)]).contains("given twice"));
+        assert!(err(&p, &[("trajectory.target_m", 0.01)]).starts_with(
+            "trajectory.target_m: a retarget (`hil target`) needs trajectory.kind = \"ruckig\"; this run's \"arctan_sine\""
+        ));
         assert!(err(&p, &[]).contains("no KEY=VALUE"));
     }
 

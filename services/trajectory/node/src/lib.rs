@@ -178,7 +178,7 @@ impl Task {
             }
             Err(why) => {
                 let s = self.tuning.take().expect("just matched");
-                self.refuse(s.request, &format!("at tick {k}: {why}"));
+                self.refuse(s.request, &format!("trajectory.{why} at tick {k}"));
             }
         }
     }

@@ -218,7 +218,7 @@ fn scenario_of(pid: u64) -> Option<PathBuf> {
 /// unstable (unless `force`). Returns the new scenario and the check's line.
 pub fn checked(file: &Path, entries: &[(String, f64)], force: bool) -> anyhow::Result<(Scenario, String)> {
     let past = past_changes(file)?;
-    let base = Scenario::load(Some(file), &past.sets).map_err(|e| anyhow!("{e}"))?;
+    let base = Scenario::load(Some(file), &past.sets).map_err(|e| invalid(e.to_string()))?;
     if Target::of(entries)? == Target::Trajectory {
         return checked_trajectory(base, &past.retargets, entries);
     }
@@ -303,7 +303,7 @@ struct Past {
 fn past_changes(file: &Path) -> anyhow::Result<Past> {
     let path = file.with_file_name(hil_logger::params::PARAMS_CSV);
     let Ok(text) = std::fs::read_to_string(&path) else { return Ok(Past::default()) };
-    let changes = hil_logger::params::parse(&text).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    let changes = hil_logger::params::parse(&text).map_err(|e| invalid(format!("{}: {e}", path.display())))?;
     Ok(split_past(changes))
 }
 

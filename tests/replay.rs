@@ -247,8 +247,10 @@ fn a_run_retargeted_on_line_records_its_retargets_and_replays_bit_for_bit_open_a
     let slower = ["trajectory.target_m=-0.03", "trajectory.max_velocity_m_per_s=0.0005"];
     let (third, o) = ahead(second + 2000, second + 60_000, &slower);
     assert_eq!(o.status.code(), Some(3), "{:?}", said(&o));
-    let why = "refused: trajectory.max_velocity_m_per_s: 0.0005 is below the motion (v -0.0010, peak -0.0010 m/s)";
-    assert!(stderr(&o).starts_with(why) && stderr(&o).contains(&format!("at tick {third}")), "{:?}", said(&o));
+    let why = format!(
+        "refused: at tick {third}: trajectory.max_velocity_m_per_s: 0.0005 is below the motion (v -0.0010, peak -0.0010 m/s)"
+    );
+    assert_eq!(stderr(&o).trim(), why, "{:?}", said(&o));
     assert!(run.wait().unwrap().success());
     // recorded: params.csv rows with the old values of the motion then
     let csv = std::fs::read_to_string(out.join("params.csv")).unwrap();

@@ -42,6 +42,14 @@ pub enum Refused {
         /// The value and the allowed range.
         message: String,
     },
+    /// No move from the motion now reaches the target inside the stroke (at the new limits):
+    /// e.g. a_max too low to stop before the end stop.
+    NoMove {
+        /// The target.
+        position_m: f64,
+        /// The current velocity.
+        v: f64,
+    },
     /// The new limits cannot hold from this tick on.
     BelowTheMotion {
         /// The limit that cannot (`max_acceleration_m_per_s2` or `max_velocity_m_per_s`).
@@ -63,6 +71,9 @@ impl std::fmt::Display for Refused {
             Refused::NotRuckig => write!(f, "retargeting needs trajectory.kind = \"ruckig\""),
             Refused::OutOfRange { key, message } => write!(f, "{key}: {message}"),
             // short: the reason travels in 112 bytes with the key's prefix and the tick
+            Refused::NoMove { position_m, v } => {
+                write!(f, "target_m: {position_m} cannot be reached inside the stroke from v {v:.4} m/s")
+            }
             Refused::BelowTheMotion { key, limit, acc, .. } if key.starts_with("max_acc") => {
                 write!(f, "{key}: {limit} is below the motion (a {acc:.4} m/s²)")
             }
@@ -133,6 +144,8 @@ pub struct RuckigGenerator {
     otg: Ruckig<1, ThrowErrorHandler>,
     input: InputParameter<1>,
     output: OutputParameter<1>,
+    /// Where a retarget's move is tried before it is taken (allocated once, here).
+    trial: Trajectory<1>,
     waypoints: Vec<Waypoint>,
     retarget: Option<Retarget>,
     period_s: f64,
@@ -177,6 +190,7 @@ impl RuckigGenerator {
             otg: Ruckig::new(None, period_s),
             input,
             output: OutputParameter::new(None),
+            trial: Trajectory::new(None),
             waypoints: p.waypoints.clone(),
             retarget: None,
             period_s,
@@ -457,6 +471,22 @@ impl RuckigGenerator {
             if v.abs() > l[0] || v_peak.abs() > l[0] {
                 return Err(Refused::BelowTheMotion { key: "max_velocity_m_per_s", limit: l[0], v, acc, v_peak });
             }
+        }
+        // the move is tried before it is taken: Ruckig finds none when it would leave the
+        // stroke (a_max too low to stop in time, a fast move retargeted behind the end stop),
+        // and the generator would then hold still at once rather than move wrongly
+        let mut trial = self.input.clone();
+        if let Some(l) = r.limits {
+            [trial.max_velocity[0], trial.max_acceleration[0], trial.max_jerk[0]] = l;
+        }
+        trial.current_position[0] = self.raw.position_m;
+        trial.current_velocity[0] = self.raw.velocity_m_per_s;
+        trial.current_acceleration[0] = self.raw.acceleration_m_per_s2;
+        (trial.target_position[0], trial.target_velocity[0], trial.target_acceleration[0]) = (r.position_m, 0.0, 0.0);
+        if self.otg.calculate(&trial, &mut self.trial).is_err() {
+            return Err(Refused::NoMove { position_m: r.position_m, v: self.raw.velocity_m_per_s });
+        }
+        if let Some(l) = r.limits {
             self.input.max_velocity[0] = l[0];
             self.input.max_acceleration[0] = l[1];
             self.input.max_jerk[0] = l[2];
@@ -571,9 +601,20 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err2.starts_with("max_acceleration_m_per_s2: 0.5 is below the motion (a "), "{err2}");
-        for e in [err, err2] {
+        // no stop inside the stroke at a_max 0.001 from full speed: refused, the motion goes on
+        let mut fast = RuckigGenerator::new(&p, T);
+        fast.set_position_limits(BOUNDS.stroke_min_m, BOUNDS.stroke_max_m);
+        let at_speed = run(&mut fast, 0, 300);
+        let v = at_speed.last().unwrap().velocity_m_per_s;
+        let slow_stop = Retarget { position_m: 0.03, limits: Some([0.1, 0.001, 50.0]) };
+        let err3 = fast.retarget(&slow_stop, &BOUNDS).unwrap_err();
+        assert!(matches!(err3, Refused::NoMove { .. }), "{err3} at v {v}");
+        let err3 = err3.to_string();
+        assert!(err3.starts_with("target_m: 0.03 cannot be reached inside the stroke"), "{err3}");
+        assert!(run(&mut fast, 300, 3000).iter().any(|x| x.position_m == 0.02), "the program went on");
+        for e in [err, err2, err3] {
             // as the trajectory answers it: within the answer's 112 bytes
-            let answer = format!("trajectory.{e} at tick 123456789");
+            let answer = format!("at tick 123456789: trajectory.{e}");
             assert!(answer.len() <= hil_interfaces::TUNE_REASON_LEN, "{} bytes: {answer}", answer.len());
         }
         g.retarget(&Retarget { position_m: -0.02, limits: Some(slow) }, &BOUNDS).unwrap();

@@ -178,7 +178,8 @@ impl Task {
             }
             Err(why) => {
                 let s = self.tuning.take().expect("just matched");
-                self.refuse(s.request, &format!("trajectory.{why} at tick {k}"));
+                // the tick first: a long value cuts the reason's tail, not the tick
+                self.refuse(s.request, &format!("at tick {k}: trajectory.{why}"));
             }
         }
     }

@@ -25,6 +25,11 @@ pub struct DomainState {
 
 /// State of one domain; `wait` is how long to wait for the logger's next snapshot.
 pub fn inspect(name: &str, wait: Duration) -> Option<DomainState> {
+    // nothing of the domain in shared memory: no run, and joining it would leave its
+    // node-management file behind (a typo'd domain name must not litter /dev/shm)
+    if hil_interfaces::cleanup::inspect(name).files.is_empty() {
+        return None;
+    }
     let d = Domain::open(name, "domains", false).ok()?;
     let nodes = list_nodes(&d)?;
     let keep = |alive: bool| -> Vec<String> {

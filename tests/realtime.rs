@@ -177,6 +177,8 @@ fn retargeting_a_running_ruckig_scenario_across_processes() {
     let o = target(&["0.01"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("no run alive"), "{}", stderr(&o));
+    let left = hil_interfaces::cleanup::inspect(&domain).files;
+    assert!(left.is_empty(), "the run and the tools asking it leave nothing behind: {left:?}");
 }
 
 #[test]

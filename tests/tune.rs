@@ -61,7 +61,8 @@ fn a_lockstep_run_tuned_at_a_chosen_tick_changes_there_and_replays_bit_for_bit()
     let o = tune(&none, &["controller.circ.k1=2000"]);
     assert_eq!(o.status.code(), Some(2), "{:?}", said(&o));
     assert!(stderr(&o).contains("no run alive"), "{:?}", said(&o));
-    remove_domain(&none);
+    let left = hil_interfaces::cleanup::inspect(&none).files;
+    assert!(left.is_empty(), "asking an unknown domain leaves nothing behind: {left:?}");
 
     assert!(run.wait().unwrap().success());
 

@@ -817,6 +817,7 @@ mod tests {
             format!("{e:#}")
         };
         assert_eq!(err("circ.k1=fast"), "controller.circ.k1: \"fast\" is not a number");
+        assert!(err("controller.kind=pi").starts_with("controller.kind: not tunable while running"));
         assert_eq!(err("circ.k1"), "\"circ.k1\": expected KEY=VALUE");
         assert!(err("circ.k1=1 @soon").starts_with("@soon: expected @TICK"), "{}", err("circ.k1=1 @soon"));
         assert_eq!(err("circ.k1=1 @5 @6"), "@6: one @TICK per change");

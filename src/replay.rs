@@ -387,6 +387,18 @@ fn recorded_changes(dir: &Path) -> anyhow::Result<(PathBuf, Vec<hil_logger::para
     Ok((path, changes))
 }
 
+/// After a difference: a record without params.csv applies no on-line change, so a run
+/// tuned or retargeted whose params.csv is gone differs at the change's tick.
+fn note_no_params(dir: &Path) {
+    if !dir.join(hil_logger::params::PARAMS_CSV).exists() {
+        println!(
+            "note: {} has no {}: if the run was changed while it ran (hil tune, hil target), those changes are not applied",
+            dir.display(),
+            hil_logger::params::PARAMS_CSV
+        );
+    }
+}
+
 /// Whether a params.csv key is the trajectory's.
 fn is_trajectory_key(key: &str) -> bool {
     key.starts_with("trajectory.")
@@ -714,6 +726,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
             }
             Some(d) => {
                 println!("differs: {d} ({law}, open loop from {source})");
+                note_no_params(&a.dir);
                 Ok(ExitStatus::Fault.into())
             }
         }
@@ -795,6 +808,7 @@ fn closed_loop_report(
         }
         (Some(d), _) => {
             println!("differs: {d} ({mode} record re-simulated in lockstep, {source}; no deadline miss before it)");
+            note_no_params(dir);
             if d.field.starts_with("setpoint.") {
                 println!(
                     "note: a setpoint differs first: the re-simulated trajectory is the scenario's with the \

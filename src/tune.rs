@@ -154,7 +154,15 @@ fn parse_entries(set: &[String]) -> anyhow::Result<Vec<(String, f64)>> {
             } else {
                 format!("controller.{k}")
             };
-            let value: f64 = v.trim().parse().map_err(|_| invalid(format!("{key}: {v:?} is not a number")))?;
+            let value: f64 = v.trim().parse().map_err(|_| {
+                invalid(if key.ends_with(".kind") {
+                    format!(
+                        "{key}: not tunable while running (the law or profile changes with a new run: hil run --set)"
+                    )
+                } else {
+                    format!("{key}: {v:?} is not a number")
+                })
+            })?;
             if key.len() > TUNE_KEY_LEN {
                 return Err(invalid(format!("{key}: longer than {TUNE_KEY_LEN} bytes")));
             }

@@ -278,5 +278,6 @@ fn a_run_retargeted_on_line_records_its_retargets_and_replays_bit_for_bit_open_a
     let o = replay(&out, &["--closed-loop"]);
     assert_eq!(o.status.code(), Some(3), "{:?}", said(&o));
     assert!(stdout(&o).starts_with(&format!("differs: tick {first} setpoint.")), "{first} {:?}", said(&o));
+    assert!(stdout(&o).contains("has no params.csv: if the run was changed while it ran"), "{:?}", said(&o));
     remove_domain(&domain);
 }

@@ -49,6 +49,8 @@ pub enum Refused {
         position_m: f64,
         /// The current velocity.
         v: f64,
+        /// The a_max of the move.
+        a_max: f64,
     },
     /// The new limits cannot hold from this tick on.
     BelowTheMotion {
@@ -71,8 +73,8 @@ impl std::fmt::Display for Refused {
             Refused::NotRuckig => write!(f, "retargeting needs trajectory.kind = \"ruckig\""),
             Refused::OutOfRange { key, message } => write!(f, "{key}: {message}"),
             // short: the reason travels in 112 bytes with the key's prefix and the tick
-            Refused::NoMove { position_m, v } => {
-                write!(f, "target_m: {position_m} cannot be reached inside the stroke from v {v:.4} m/s")
+            Refused::NoMove { position_m, v, a_max } => {
+                write!(f, "target_m: {position_m}: no stop inside the stroke from v {v:.4} m/s at a_max {a_max}")
             }
             Refused::BelowTheMotion { key, limit, acc, .. } if key.starts_with("max_acc") => {
                 write!(f, "{key}: {limit} is below the motion (a {acc:.4} m/s²)")
@@ -484,7 +486,8 @@ impl RuckigGenerator {
         trial.current_acceleration[0] = self.raw.acceleration_m_per_s2;
         (trial.target_position[0], trial.target_velocity[0], trial.target_acceleration[0]) = (r.position_m, 0.0, 0.0);
         if self.otg.calculate(&trial, &mut self.trial).is_err() {
-            return Err(Refused::NoMove { position_m: r.position_m, v: self.raw.velocity_m_per_s });
+            let (position_m, v, a_max) = (r.position_m, self.raw.velocity_m_per_s, trial.max_acceleration[0]);
+            return Err(Refused::NoMove { position_m, v, a_max });
         }
         if let Some(l) = r.limits {
             self.input.max_velocity[0] = l[0];
@@ -610,7 +613,10 @@ mod tests {
         let err3 = fast.retarget(&slow_stop, &BOUNDS).unwrap_err();
         assert!(matches!(err3, Refused::NoMove { .. }), "{err3} at v {v}");
         let err3 = err3.to_string();
-        assert!(err3.starts_with("target_m: 0.03 cannot be reached inside the stroke"), "{err3}");
+        assert!(
+            err3.starts_with("target_m: 0.03: no stop inside the stroke from v ") && err3.ends_with("at a_max 0.001"),
+            "{err3}"
+        );
         assert!(run(&mut fast, 300, 3000).iter().any(|x| x.position_m == 0.02), "the program went on");
         for e in [err, err2, err3] {
             // as the trajectory answers it: within the answer's 112 bytes

@@ -213,15 +213,7 @@ fn a_run_retargeted_on_line_records_its_retargets_and_replays_bit_for_bit_open_a
     let out = out_dir("retarget");
     let domain = unique_domain("retarget");
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/point-to-point.toml");
-    let mut run = Command::new(HIL)
-        .args(["run", "--scenario", scenario, "--mode", "lockstep", "--duration", "120", "--domain", &domain])
-        .arg("--out")
-        .arg(&out)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    wait_for_ticks(&domain, 2000, std::time::Duration::from_secs(60));
+    let mut run = spawn_lockstep(&domain, &out, 120, &["--scenario", scenario]);
     let o = Command::new(HIL).args(["target", "--domain", &domain, "0.005"]).output().unwrap();
     assert!(o.status.success(), "{:?}", said(&o));
     let first: u64 = stdout(&o).rsplit("setpoint tick ").next().unwrap().trim().parse().unwrap();

@@ -12,15 +12,7 @@ use common::*;
 fn a_lockstep_run_tuned_at_a_chosen_tick_changes_there_and_replays_bit_for_bit() {
     let out = out_dir("tune");
     let domain = unique_domain("tune");
-    let mut run = Command::new(HIL)
-        .args(["run", "--mode", "lockstep", "--duration", "300", "--domain", &domain])
-        .arg("--out")
-        .arg(&out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    wait_for_ticks(&domain, 2000, Duration::from_secs(60));
+    let mut run = spawn_lockstep(&domain, &out, 300, &[]);
 
     // refused before anything is sent, the run going on: one line naming the key, exit 2
     // (all at once: the run must not end first)

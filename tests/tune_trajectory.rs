@@ -5,7 +5,7 @@
 //! a profile that cannot change (a sinestream) are refused.
 mod common;
 
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Output};
 use std::time::Duration;
 
 use common::*;
@@ -18,15 +18,7 @@ fn setpoint(row: &std::collections::HashMap<String, String>) -> [f64; 4] {
 fn a_lockstep_arctan_sine_tuned_at_a_chosen_tick_blends_there_and_re_simulates_bit_for_bit() {
     let out = out_dir("tune_traj");
     let domain = unique_domain("tune_traj");
-    let mut run = Command::new(HIL)
-        .args(["run", "--mode", "lockstep", "--duration", "300", "--domain", &domain])
-        .arg("--out")
-        .arg(&out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    wait_for_ticks(&domain, 2000, Duration::from_secs(60));
+    let mut run = spawn_lockstep(&domain, &out, 300, &[]);
 
     // refused before anything is sent: one line naming the key, exit 2
     let cases: [(&[&str], &str); 5] = [
@@ -146,17 +138,8 @@ fn a_lockstep_arctan_sine_tuned_at_a_chosen_tick_blends_there_and_re_simulates_b
 fn a_sinestream_run_refuses_a_change_with_the_reason() {
     let out = out_dir("tune_traj_ss");
     let domain = unique_domain("tune_traj_ss");
-    let mut run = Command::new(HIL)
-        .args(["run", "--mode", "lockstep", "--duration", "120", "--domain", &domain])
-        .args(["--set", "trajectory.kind=\"sinestream\"", "--set", "trajectory.amplitude_m=0.001"])
-        .args(["--set", "trajectory.frequencies_hz=[0.1]"])
-        .arg("--out")
-        .arg(&out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    wait_for_ticks(&domain, 2000, Duration::from_secs(60));
+    let sets = ["trajectory.kind=\"sinestream\"", "trajectory.amplitude_m=0.001", "trajectory.frequencies_hz=[0.1]"];
+    let mut run = spawn_lockstep(&domain, &out, 120, &sets.map(|k| ["--set", k]).concat());
     let o = tune(&domain, &["trajectory.amplitude_m=0.002"]);
     assert_eq!(o.status.code(), Some(2), "{:?}", said(&o));
     assert!(

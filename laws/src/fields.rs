@@ -2,7 +2,7 @@
 //! parameter change (`hil tune`) is decoded by the controller process between ticks, and the
 //! loop's allocation count must not move with it. Both directions go through the block's own
 //! serde derive (so the names are the scenario's keys and nothing is listed twice): reading
-//! serialises the block into a finder that keeps one field; replacing deserialises the block
+//! serialises the block into a lister that hands over each field; replacing deserialises the block
 //! from a map that serves the derive's own field list, each value the old one but the named.
 use core::fmt::Display;
 
@@ -15,7 +15,11 @@ use crate::GainsBlock;
 /// The value of the `f64` field `name` of `block`; `None` if it has none of that name.
 pub fn get<G: Serialize>(block: &G, name: &str) -> Option<f64> {
     let mut found = None;
-    block.serialize(Finder { name, found: &mut found }).ok()?;
+    each(block, |key, v| {
+        if key == name {
+            found = Some(v);
+        }
+    });
     found
 }
 
@@ -145,40 +149,6 @@ impl ser::Serializer for Grab<'_> {
     }
     fn serialize_struct(self, _: &'static str, _: usize) -> Result<Self::SerializeStruct, Fail> {
         Err(Fail)
-    }
-}
-
-/// Walks a block's fields and keeps the one named.
-struct Finder<'a, 'n> {
-    name: &'n str,
-    found: &'a mut Option<f64>,
-}
-
-impl<'a, 'n> ser::Serializer for Finder<'a, 'n> {
-    type Ok = ();
-    type Error = Fail;
-    type SerializeStruct = Self;
-    refuse_all_but_struct!();
-    fn serialize_f64(self, _: f64) -> Result<(), Fail> {
-        Err(Fail)
-    }
-    fn serialize_struct(self, _: &'static str, _: usize) -> Result<Self, Fail> {
-        Ok(self)
-    }
-}
-
-impl SerializeStruct for Finder<'_, '_> {
-    type Ok = ();
-    type Error = Fail;
-    fn serialize_field<T: ?Sized + Serialize>(&mut self, key: &'static str, value: &T) -> Result<(), Fail> {
-        if key == self.name {
-            // a field of another type is not one of the block's gains: not found
-            let _ = value.serialize(Grab(self.found));
-        }
-        Ok(())
-    }
-    fn end(self) -> Result<(), Fail> {
-        Ok(())
     }
 }
 

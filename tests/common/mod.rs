@@ -189,6 +189,22 @@ pub fn in_process_me_m(toml: &str) -> f64 {
     me
 }
 
+/// `hil run --mode lockstep --duration SECONDS --domain domain --out out EXTRA…` started in
+/// the background (output discarded), once its logger is past tick 2000: a run to change live.
+pub fn spawn_lockstep(domain: &str, out: &Path, seconds: u32, extra: &[&str]) -> std::process::Child {
+    let run = std::process::Command::new(HIL)
+        .args(["run", "--mode", "lockstep", "--duration", &seconds.to_string(), "--domain", domain])
+        .args(extra)
+        .arg("--out")
+        .arg(out)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("hil run starts");
+    wait_for_ticks(domain, 2000, std::time::Duration::from_secs(60));
+    run
+}
+
 /// Removes what a test's domain left in shared memory and checks nothing of it is left.
 pub fn remove_domain(domain: &str) {
     if let Err(e) = hil_interfaces::cleanup::remove(domain) {

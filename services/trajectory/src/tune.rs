@@ -214,17 +214,7 @@ mod tests {
         assert!(e.contains("allowed amplitude at most"), "{e}");
         let e = tuned(&s, &B, T, [("trajectory.frequency_hz", 500.0)]).unwrap_err();
         assert!(e.starts_with("trajectory.frequency_hz: 500 is out of range"), "{e}");
-        let chirp = TrajectoryParams::Chirp(ChirpParams {
-            offset_m: 0.0,
-            amplitude_m: 0.001,
-            from_hz: 1.0,
-            to_hz: 20.0,
-            sweep_s: 4.0,
-            onset_periods: 2.0,
-            lead_s: 0.0,
-            tail_s: 0.5,
-        });
-        let e = tuned(&chirp, &B, T, [("trajectory.amplitude_m", 0.002)]).unwrap_err();
+        let e = tuned(&chirp(), &B, T, [("trajectory.amplitude_m", 0.002)]).unwrap_err();
         assert!(e.starts_with("trajectory.kind = \"chirp\" cannot change while running"), "{e}");
         let ruckig = TrajectoryParams::Ruckig(one_move());
         assert!(tuned(&ruckig, &B, T, [("trajectory.max_velocity_m_per_s", 0.1)]).unwrap_err().contains("retarget"));
@@ -286,7 +276,7 @@ mod tests {
             onset_periods: 2.0,
         });
         assert_eq!(g.retune(&sine, 20_000), Err(crate::RetuneRefused::OtherKind));
-        let mut c = crate::Generator::new(&ruckig_free_chirp(), T, &B);
+        let mut c = crate::Generator::new(&chirp(), T, &B);
         assert!(matches!(c.retune(&p, 10), Err(crate::RetuneRefused::NotTunable(_))));
     }
 
@@ -307,7 +297,7 @@ mod tests {
         }
     }
 
-    fn ruckig_free_chirp() -> TrajectoryParams {
+    fn chirp() -> TrajectoryParams {
         TrajectoryParams::Chirp(ChirpParams {
             offset_m: 0.0,
             amplitude_m: 0.001,

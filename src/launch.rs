@@ -129,27 +129,49 @@ pub fn check_room(out: &Path, need: u64, force: bool) -> anyhow::Result<()> {
 /// scenario pins either of them, both go on one CPU — the next of the allowed CPUs for
 /// every run this process starts, so parallel runs (`hil compare`) spread — and the
 /// effective placement is what `scenario.toml` records. The trajectory and logger stay
-/// unpinned. Left to the scheduler: every spinning wait (`timing.lockstep_wait` or
-/// `timing.controller_wait` = "spin"), where a spinner would hold the CPU its peer needs.
+/// unpinned.
+///
+/// A spinning pair is the opposite case: each polls while the other computes, so on one
+/// CPU a spinner would hold the CPU its peer needs. Spinning lockstep
+/// (`timing.lockstep_wait = "spin"`) puts them on two CPUs, the next two: left to the
+/// scheduler they were moved onto one CPU for hundreds of ticks at a time, each then
+/// handing over only at its yield (13 µs a stage instead of 0.5–1.7 µs); 85 000 ticks/s
+/// unpinned against 136 000 – 145 000 apart on the same host. A spinning controller in
+/// real time stays with the scheduler: at SCHED_FIFO its wake-ups already go to the CPU
+/// that runs the lower priority.
 pub fn place_loop_pair(s: &Scenario) -> Scenario {
     use hil_scenario::{Mode, WaitStrategy};
     static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(usize::MAX);
     let mut s = s.clone();
+    let r = &s.realtime;
+    let cpus = allowed_cpus();
+    if r.cpu_plant != -1 || r.cpu_controller != -1 || cpus.len() < 2 {
+        return s;
+    }
     let spinning = match s.run.mode {
         Mode::Lockstep => s.timing.lockstep_wait == WaitStrategy::Spin,
         Mode::Realtime => s.timing.controller_wait == WaitStrategy::Spin,
     };
-    let r = &mut s.realtime;
-    let cpus = allowed_cpus();
-    if spinning || r.cpu_plant != -1 || r.cpu_controller != -1 || cpus.len() < 2 {
+    if spinning && s.run.mode == Mode::Realtime {
         return s;
     }
     // the first run starts at a CPU picked by the pid, so separate launchers spread too
     let _ = NEXT.compare_exchange(usize::MAX, std::process::id() as usize, Ordering::SeqCst, Ordering::SeqCst);
-    let cpu = cpus[NEXT.fetch_add(1, Ordering::SeqCst) % cpus.len()];
-    r.cpu_plant = cpu as i32;
-    r.cpu_controller = cpu as i32;
+    let (plant, controller) = pair_cpus(&cpus, NEXT.fetch_add(1, Ordering::SeqCst), spinning);
+    s.realtime.cpu_plant = plant as i32;
+    s.realtime.cpu_controller = controller as i32;
     s
+}
+
+/// The CPUs of the loop pair of the `n`-th run among `cpus` (at least one): one CPU for
+/// both, or the next two for a spinning pair.
+fn pair_cpus(cpus: &[usize], n: usize, apart: bool) -> (usize, usize) {
+    let at = |i: usize| cpus[i % cpus.len()];
+    if apart {
+        (at(n.wrapping_mul(2)), at(n.wrapping_mul(2).wrapping_add(1)))
+    } else {
+        (at(n), at(n))
+    }
 }
 
 /// The CPUs this process may run on.
@@ -530,6 +552,41 @@ fn record_failure(out: &Path, f: &Failure) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_blocking_pair_shares_a_cpu_and_a_spinning_pair_gets_two() {
+        let cpus = [0, 1, 2];
+        assert_eq!((0..4).map(|n| pair_cpus(&cpus, n, false)).collect::<Vec<_>>(), [(0, 0), (1, 1), (2, 2), (0, 0)]);
+        assert_eq!((0..3).map(|n| pair_cpus(&cpus, n, true)).collect::<Vec<_>>(), [(0, 1), (2, 0), (1, 2)]);
+        assert!((0..8).all(|n| {
+            let (p, c) = pair_cpus(&[4, 7], n, true);
+            p != c
+        }));
+    }
+
+    #[test]
+    fn spinning_lockstep_puts_the_pair_apart_and_a_spinning_controller_in_real_time_is_left_alone() {
+        use hil_scenario::{Mode, WaitStrategy};
+        if allowed_cpus().len() < 2 {
+            return;
+        }
+        let mut s = Scenario::default();
+        s.run.mode = Mode::Lockstep;
+        let r = place_loop_pair(&s).realtime;
+        assert!(r.cpu_plant >= 0 && r.cpu_plant == r.cpu_controller, "{r:?}");
+        s.timing.lockstep_wait = WaitStrategy::Spin;
+        let r = place_loop_pair(&s).realtime;
+        assert!(r.cpu_plant >= 0 && r.cpu_controller >= 0 && r.cpu_plant != r.cpu_controller, "{r:?}");
+        assert_eq!((r.cpu_trajectory, r.cpu_logger), (-1, -1), "the followers stay unpinned");
+        s.run.mode = Mode::Realtime;
+        s.timing.controller_wait = WaitStrategy::Spin;
+        let r = place_loop_pair(&s).realtime;
+        assert_eq!((r.cpu_plant, r.cpu_controller), (-1, -1));
+        // a pinning of the scenario's own is kept
+        s.run.mode = Mode::Lockstep;
+        s.realtime.cpu_controller = 0;
+        assert_eq!(place_loop_pair(&s).realtime.cpu_plant, -1);
+    }
 
     #[test]
     fn an_overruns_failure_names_the_late_stage_with_its_numbers() {

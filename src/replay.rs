@@ -546,7 +546,7 @@ fn decode(topic: &str, v: &Value) -> anyhow::Result<Decoded> {
             p2_pa: num(v, "p2_pa")?,
             velocity_m_per_s: num(v, "velocity_m_per_s")?,
             status: uint(v, "status")? as u32,
-            reserved: 0,
+            spin_us: 0,
             published_mono_ns: uint(v, "published_mono_ns")?,
         }),
         "/hil/setpoint" => Decoded::Setpoint(Setpoint {
@@ -564,7 +564,7 @@ fn decode(topic: &str, v: &Value) -> anyhow::Result<Decoded> {
             tick,
             valve_voltage_v: num(v, "valve_voltage_v")?,
             status: uint(v, "status")? as u32,
-            reserved: 0,
+            spin_us: 0,
             compute_ns: uint(v, "compute_ns")?,
             sensor_received_mono_ns: uint(v, "sensor_received_mono_ns")?,
             published_mono_ns: uint(v, "published_mono_ns")?,

@@ -87,10 +87,27 @@ pub struct SensorSample {
     pub velocity_m_per_s: f64,
     /// [`sensor_status`] bits.
     pub status: u32,
-    /// Zero.
-    pub reserved: u32,
+    /// How long after `published_mono_ns` the plant polls for command k without waiting
+    /// for a notification, µs; 0: it may be blocked. A controller answering before then
+    /// need not notify ([`still_polling`]). Timing only.
+    pub spin_us: u32,
     /// CLOCK_MONOTONIC time at which the sample was published (timing only).
     pub published_mono_ns: u64,
+}
+
+/// Margin of [`still_polling`]: a sender skips the notification only this long before
+/// the peer's poll ends (clock reads of two CPUs, the sample's way into shared memory).
+pub const SPIN_HINT_MARGIN_NS: u64 = 5_000;
+
+/// Whether the sender of a sample published at `published_mono_ns`, which said it polls
+/// `spin_us` for the answer (`SensorSample::spin_us`, `Command::spin_us`), still polls at
+/// `now_ns` with [`SPIN_HINT_MARGIN_NS`] to spare: an answer published before `now_ns` is
+/// then found by its poll, and a notification would only cost both sides a system call.
+/// The poller looks once more after its poll ends, before it blocks, so an answer sent
+/// without a notification is never waited for.
+#[inline]
+pub fn still_polling(published_mono_ns: u64, spin_us: u32, now_ns: u64) -> bool {
+    spin_us != 0 && now_ns.saturating_add(SPIN_HINT_MARGIN_NS) < published_mono_ns.saturating_add(spin_us as u64 * 1000)
 }
 
 impl SensorSample {
@@ -105,7 +122,7 @@ impl SensorSample {
             p2_pa: 0.0,
             velocity_m_per_s: 0.0,
             status: 0,
-            reserved: 0,
+            spin_us: 0,
             published_mono_ns,
         }
     }
@@ -147,8 +164,9 @@ pub struct Command {
     pub valve_voltage_v: f64,
     /// [`command_status`] bits.
     pub status: u32,
-    /// Zero.
-    pub reserved: u32,
+    /// How long after `published_mono_ns` the controller polls for sensor k+1 without
+    /// waiting for a notification, µs; 0: it may be blocked ([`still_polling`]). Timing only.
+    pub spin_us: u32,
     /// Time the control law took for this tick (timing only).
     pub compute_ns: u64,
     /// CLOCK_MONOTONIC time at which the controller woke for sensor sample k (timing only).
@@ -755,6 +773,17 @@ mod tests {
     use core::mem::{align_of, offset_of, size_of};
     use iceoryx2::prelude::ZeroCopySend;
 
+    #[test]
+    fn a_sender_skips_the_notification_only_well_inside_the_peers_poll() {
+        let published = 1_000_000;
+        assert!(still_polling(published, 50, published + 2_000));
+        assert!(still_polling(published, 50, published + 44_999));
+        assert!(!still_polling(published, 50, published + 45_000), "the margin before the poll's end");
+        assert!(!still_polling(published, 50, published + 90_000));
+        assert!(!still_polling(published, 0, published), "0: the peer may be blocked");
+        assert!(!still_polling(u64::MAX - 10, 50, u64::MAX - 5), "no overflow");
+    }
+
     /// These numbers are the tables of `interfaces/README.md`; change both together.
     #[test]
     fn layouts_match_the_written_contract() {
@@ -766,7 +795,7 @@ mod tests {
         assert_eq!(offset_of!(SensorSample, p2_pa), 32);
         assert_eq!(offset_of!(SensorSample, velocity_m_per_s), 40);
         assert_eq!(offset_of!(SensorSample, status), 48);
-        assert_eq!(offset_of!(SensorSample, reserved), 52);
+        assert_eq!(offset_of!(SensorSample, spin_us), 52);
         assert_eq!(offset_of!(SensorSample, published_mono_ns), 56);
 
         assert_eq!((size_of::<Setpoint>(), align_of::<Setpoint>()), (64, 8));
@@ -784,7 +813,7 @@ mod tests {
         assert_eq!(offset_of!(Command, tick), 0);
         assert_eq!(offset_of!(Command, valve_voltage_v), 8);
         assert_eq!(offset_of!(Command, status), 16);
-        assert_eq!(offset_of!(Command, reserved), 20);
+        assert_eq!(offset_of!(Command, spin_us), 20);
         assert_eq!(offset_of!(Command, compute_ns), 24);
         assert_eq!(offset_of!(Command, sensor_received_mono_ns), 32);
         assert_eq!(offset_of!(Command, published_mono_ns), 40);

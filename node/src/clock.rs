@@ -57,15 +57,26 @@ struct IpcOwner<'n> {
     logger_life: Option<Inbox<hil_interfaces::monitor::Monitor>>,
     /// How long to poll for command k before blocking ([`command_spin_ns`]).
     spin_ns: Option<u64>,
+    /// What sensor k says of that poll (`SensorSample::spin_us`): spinning lockstep only,
+    /// where the poll starts after the publish and lasts `spin_ns` (in real time it ends at
+    /// t_k + τ_io, which the sample does not know).
+    spin_hint_us: u32,
+    /// (publish time, `spin_us`) of the last command taken: whether the controller still
+    /// polls when sensor k+1 goes out ([`still_polling`]).
+    controller_polls: (u64, u32),
     /// The latest command dropped as late ([`OwnerPorts::late_command`]).
     late: Option<Command>,
     usage_start: (Option<u64>, Option<u64>),
 }
 
 impl OwnerPorts for IpcOwner<'_> {
-    fn send_sensor(&mut self, sample: SensorSample) -> Result<(), Error> {
+    fn send_sensor(&mut self, mut sample: SensorSample) -> Result<(), Error> {
+        sample.spin_us = self.spin_hint_us;
         self.sensor.publish(sample)?;
-        self.controller.notify();
+        let (published, spin_us) = std::mem::take(&mut self.controller_polls);
+        if !still_polling(published, spin_us, monotonic_ns()) {
+            self.controller.notify();
+        }
         Ok(())
     }
 
@@ -74,7 +85,11 @@ impl OwnerPorts for IpcOwner<'_> {
             CommandWait::Until { due_ns } => due_ns,
             CommandWait::Watchdog { watchdog_ns } => clock.now_ns() + watchdog_ns,
         };
-        await_command(self.node, &self.commands, &self.waker, k, due, self.spin_ns, &mut self.late)
+        let awaited = await_command(self.node, &self.commands, &self.waker, k, due, self.spin_ns, &mut self.late)?;
+        if let Awaited::Command { command, .. } = &awaited {
+            self.controller_polls = (command.published_mono_ns, command.spin_us);
+        }
+        Ok(awaited)
     }
 
     fn late_command(&mut self) -> Option<Command> {
@@ -261,6 +276,12 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         followers,
         logger_life,
         spin_ns: command_spin_ns(settings.mode, t),
+        spin_hint_us: if settings.mode == Mode::Lockstep {
+            command_spin_ns(settings.mode, t).map_or(0, |_| t.spin_us)
+        } else {
+            0
+        },
+        controller_polls: (0, 0),
         late: None,
         usage_start: (None, None),
     };
@@ -305,6 +326,9 @@ fn await_command(
 ) -> Result<Awaited, Error> {
     let spin_until = spin_ns.map_or(0, |s| (monotonic_ns() + s).min(due));
     let mut spinner = Spinner::default();
+    // one more look once the poll is over, before blocking: a controller that answered while
+    // it still saw the poll open sent no notification (`still_polling`)
+    let mut looked_after_poll = spin_ns.is_none();
     loop {
         while let Some(c) = commands.next()? {
             match taken(c.tick, k) {
@@ -319,6 +343,9 @@ fn await_command(
         let now = monotonic_ns();
         if now < spin_until {
             spinner.pause();
+            continue;
+        }
+        if !std::mem::replace(&mut looked_after_poll, true) {
             continue;
         }
         if now >= due {

@@ -2,13 +2,22 @@
 //! (which works ahead) and the logger (which only records). Pure: the caller passes the tick
 //! and the time.
 //!
-//! In real time both are woken after every tick: the lead is a few ticks and the logger's
-//! figures are live. In lockstep every wake-up costs the loop a system call and, on a small
-//! host, a core it needs for its own round trip, so the trajectory is woken only when the
-//! setpoints it published last run under half its lead, and the logger every
-//! [`LOCKSTEP_LOG_BATCH`] ticks or [`LOCKSTEP_LOG_GAP_NS`], whichever comes first
-//! (back-pressure keeps it lossless if it still falls behind).
+//! Every wake-up costs a follower a few µs of CPU beside its work (the system calls of the
+//! wait, the drain of its subscribers), so neither is woken after every tick. The
+//! trajectory is woken when the setpoints it published last run under half its lead, in
+//! both modes. In real time the logger is woken once per [`REALTIME_LOG_GAP_NS`] (whole
+//! ticks): its figures stay live, and at T = 100 µs the two followers' wake-ups no longer
+//! take the share of the CPUs that, beside a spinning loop pair at SCHED_FIFO, tripped the
+//! kernel's RT throttling (a FIFO process stopped for up to 50 ms: a run ended as overrun).
+//! In lockstep, where every wake-up also costs the loop a core it needs for its own round
+//! trip, the logger is woken every [`LOCKSTEP_LOG_BATCH`] ticks or [`LOCKSTEP_LOG_GAP_NS`],
+//! whichever comes first (back-pressure keeps it lossless if it still falls behind).
 use hil_interfaces::{LOCKSTEP_LOG_BATCH, LOCKSTEP_LOG_GAP_NS};
+
+/// Real time: the logger is woken at least this often, in whole ticks (every 2 ticks at
+/// 2 kHz, every 10 at 10 kHz); far inside its buffers ([`hil_interfaces::LOG_TICK_BUFFER`]
+/// samples per topic) and its hand-off and flush intervals.
+pub const REALTIME_LOG_GAP_NS: u64 = 1_000_000;
 
 /// Whom to wake after a tick.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -30,9 +39,20 @@ pub struct FollowerSchedule {
 }
 
 impl FollowerSchedule {
-    /// Both woken after every tick (real time).
+    /// Both woken after every tick.
     pub fn every_tick() -> Self {
         Self { trajectory_every: 1, logger_every: 1, logger_gap_ns: 0, trajectory_last: None, logger_last: None }
+    }
+
+    /// Real time at period `period_ns`, with a trajectory lead of `lead_ticks`.
+    pub fn realtime(lead_ticks: u64, period_ns: u64) -> Self {
+        Self {
+            trajectory_every: (lead_ticks / 2).max(1),
+            logger_every: (REALTIME_LOG_GAP_NS / period_ns.max(1)).max(1),
+            // real-time ticks are T apart: the tick count alone keeps the gap
+            logger_gap_ns: u64::MAX,
+            ..Self::every_tick()
+        }
     }
 
     /// Lockstep with a trajectory lead of `lead_ticks`.
@@ -67,11 +87,36 @@ mod tests {
     use super::*;
 
     #[test]
-    fn real_time_wakes_both_after_every_tick() {
+    fn every_tick_wakes_both_after_every_tick() {
         let mut s = FollowerSchedule::every_tick();
         for k in 0..100 {
             assert_eq!(s.after_tick(k, k * 500_000), Followers { trajectory: true, logger: true });
         }
+    }
+
+    #[test]
+    fn real_time_wakes_the_trajectory_at_half_its_lead_and_the_logger_once_a_millisecond() {
+        let woken = |lead: u64, period_ns: u64| {
+            let mut s = FollowerSchedule::realtime(lead, period_ns);
+            let (mut trajectory, mut logger) = (vec![], vec![]);
+            for k in 0..40 {
+                let f = s.after_tick(k, k * period_ns);
+                if f.trajectory {
+                    trajectory.push(k);
+                }
+                if f.logger {
+                    logger.push(k);
+                }
+            }
+            (trajectory, logger)
+        };
+        // 10 kHz, the default lead of 4
+        let (trajectory, logger) = woken(4, 100_000);
+        assert_eq!(trajectory, (0..40).step_by(2).collect::<Vec<_>>());
+        assert_eq!(logger, vec![0, 10, 20, 30]);
+        // 2 kHz: every other tick; a lead of 1 and a period past a millisecond: every tick
+        assert_eq!(woken(4, 500_000).1, (0..40).step_by(2).collect::<Vec<_>>());
+        assert_eq!(woken(1, 2_000_000), ((0..40).collect::<Vec<_>>(), (0..40).collect::<Vec<_>>()));
     }
 
     #[test]

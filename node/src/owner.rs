@@ -271,7 +271,7 @@ impl OwnerLoop {
             schedule: if lockstep {
                 FollowerSchedule::lockstep(t.lockstep_lead_ticks as u64)
             } else {
-                FollowerSchedule::every_tick()
+                FollowerSchedule::realtime(t.setpoint_lead_ticks as u64, period_ns)
             },
             logger_watch: LoggerWatch::new(settings.logger_stall_ms),
             done: 0,

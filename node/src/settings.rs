@@ -35,8 +35,10 @@ pub struct TimingParams {
     pub io_delay_us: u32,
     /// Ticks the trajectory publishes ahead of the plant's tick.
     pub setpoint_lead_ticks: u32,
-    /// Real time: this many consecutive deadline misses mean a dead peer (valve to 0 V,
-    /// run aborted).
+    /// Real time: this many consecutive deadline misses end the run at 0 V (a dead peer, or
+    /// an overrun with every process alive). `"auto"` (the default, [`MISSES_AUTO`]): as
+    /// many as span [`AUTO_MISS_HOLD_US`] ([`TimingParams::misses_limit`]).
+    #[serde(with = "misses_serde")]
     pub max_consecutive_misses: u32,
     /// Lockstep: longest wait for command k before the peer is declared dead; also how long
     /// the other services wait for a tick before they take the plant for dead.
@@ -52,8 +54,8 @@ pub struct TimingParams {
     /// listener, or `spin` — block until `spin_us` before the sample is due, then poll for at
     /// most 2·`spin_us`, then block again. Never an unbounded spin. `auto` (the default):
     /// `spin` when T ≤ [`AUTO_SPIN_PERIOD_US`] (a blocking wake-up's latency is then a large
-    /// share of τ_io), else `block`; the launcher records the choice. (Lockstep: see
-    /// `lockstep_wait`.)
+    /// share of τ_io), with `spin_us` at most T/4, else `block`; the launcher records the
+    /// choice. (Lockstep: see `lockstep_wait`.)
     pub controller_wait: WaitStrategy,
     /// Half-width of the spin window of `controller_wait = "spin"` (real time); the longest
     /// poll before blocking with `lockstep_wait = "spin"`.
@@ -102,6 +104,28 @@ impl WaitStrategy {
 /// blocking controller missed 16.7 % of its deadlines in `hil bench` (τ_io = 20 µs).
 pub const AUTO_SPIN_PERIOD_US: u32 = 200;
 
+/// `timing.max_consecutive_misses = "auto"` as the field holds it ([`TimingParams::misses_limit`]
+/// reads it).
+pub const MISSES_AUTO: u32 = u32::MAX;
+
+/// How long the valve may hold a stale command with `timing.max_consecutive_misses =
+/// "auto"`: 10 ms, 20 ticks at 2 kHz (the limit before it depended on T) and 100 at 10 kHz.
+/// A limit in ticks made the same host stall of 2 ms end a 10 kHz run as an overrun that a
+/// 2 kHz run rides out; what the valve's holding risks is a matter of time, not of ticks.
+pub const AUTO_MISS_HOLD_US: u32 = 10_000;
+
+impl TimingParams {
+    /// Consecutive misses that end a real-time run: the number, or for `"auto"` the ticks
+    /// that span [`AUTO_MISS_HOLD_US`] (at least 1).
+    pub fn misses_limit(&self) -> u32 {
+        if self.max_consecutive_misses == MISSES_AUTO {
+            AUTO_MISS_HOLD_US.div_ceil(self.period_us.max(1)).max(1)
+        } else {
+            self.max_consecutive_misses
+        }
+    }
+}
+
 /// `realtime.priority = "auto"` as the field holds it until the run resolves it (a plain
 /// number keeps every reader of the field simple; it never reaches the OS: see
 /// [`RealtimeParams::fifo_priority`]).
@@ -117,7 +141,7 @@ impl Default for TimingParams {
             period_us: 500,
             io_delay_us: 100,
             setpoint_lead_ticks: 4,
-            max_consecutive_misses: 20,
+            max_consecutive_misses: MISSES_AUTO,
             watchdog_ms: 2000,
             plant_silence_ms: 50,
             startup_timeout_ms: 10000,
@@ -194,13 +218,15 @@ impl RealtimeParams {
     }
 }
 
-/// `realtime.priority`: an integer, or the string `"auto"` ([`PRIORITY_AUTO`]).
-mod priority_serde {
-    use super::PRIORITY_AUTO;
+/// A `u32` key that may also be the string `"auto"`, held as `u32::MAX`
+/// ([`PRIORITY_AUTO`], [`MISSES_AUTO`]).
+mod number_or_auto {
     use serde::{Deserialize, Deserializer, Serializer};
 
+    const AUTO: u32 = u32::MAX;
+
     pub fn serialize<S: Serializer>(v: &u32, s: S) -> Result<S::Ok, S::Error> {
-        if *v == PRIORITY_AUTO {
+        if *v == AUTO {
             s.serialize_str("auto")
         } else {
             s.serialize_u32(*v)
@@ -214,13 +240,32 @@ mod priority_serde {
         Word(String),
     }
 
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u32, D::Error> {
-        let bad = || serde::de::Error::custom("expected an integer 0 ..= 99 (0 = no SCHED_FIFO) or \"auto\"");
+    /// The value, or an error saying `expected` (the allowed numbers).
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D, expected: &str) -> Result<u32, D::Error> {
+        let bad = || serde::de::Error::custom(format!("expected {expected} or \"auto\""));
         match Raw::deserialize(d).map_err(|_| bad())? {
-            Raw::Number(n) => u32::try_from(n).ok().filter(|&n| n != PRIORITY_AUTO).ok_or_else(bad),
-            Raw::Word(w) if w == "auto" => Ok(PRIORITY_AUTO),
+            Raw::Number(n) => u32::try_from(n).ok().filter(|&n| n != AUTO).ok_or_else(bad),
+            Raw::Word(w) if w == "auto" => Ok(AUTO),
             Raw::Word(_) => Err(bad()),
         }
+    }
+}
+
+/// `realtime.priority`: an integer, or the string `"auto"` ([`PRIORITY_AUTO`]).
+mod priority_serde {
+    pub use super::number_or_auto::serialize;
+
+    pub fn deserialize<'de, D: serde::Deserializer<'de>>(d: D) -> Result<u32, D::Error> {
+        super::number_or_auto::deserialize(d, "an integer 0 ..= 99 (0 = no SCHED_FIFO)")
+    }
+}
+
+/// `timing.max_consecutive_misses`: an integer, or the string `"auto"` ([`MISSES_AUTO`]).
+mod misses_serde {
+    pub use super::number_or_auto::serialize;
+
+    pub fn deserialize<'de, D: serde::Deserializer<'de>>(d: D) -> Result<u32, D::Error> {
+        super::number_or_auto::deserialize(d, "an integer 1 ..= 100000 (ticks)")
     }
 }
 

@@ -317,6 +317,13 @@ impl WokenLoop {
                         return (w, false);
                     }
                     if clock.now_ns() >= until_ns {
+                        // one more look first: a peer that answered while it still saw the
+                        // poll open sent no notification (`hil_interfaces::still_polling`)
+                        if task.sample_waiting() {
+                            let mut w = Wakes::default();
+                            w.insert(WakeReason::Tick);
+                            return (w, true);
+                        }
                         // nothing within the spin: block as usual
                         return (ports.wait(poll), false);
                     }
@@ -573,11 +580,14 @@ mod tests {
         assert!(clock.0.get() > 1000 * MS && clock.0.get() <= 1003 * MS, "{} ns", clock.0.get());
     }
 
-    /// A task that waits by `plan` and whose sample is there when `waiting`.
+    /// A task that waits by `plan` and whose sample is there when `waiting`, or from the
+    /// time `arrives` names on its clock (sent with no notification: its sender saw the
+    /// poll still open, `hil_interfaces::still_polling`).
     struct Spinner {
         plan: WaitPlan,
         waiting: bool,
         ticks: u32,
+        arrives: Option<(Shared, u64)>,
     }
 
     impl Woken for Spinner {
@@ -590,7 +600,7 @@ mod tests {
             self.plan
         }
         fn sample_waiting(&self) -> bool {
-            self.waiting
+            self.waiting || self.arrives.as_ref().is_some_and(|(clock, at)| clock.0.get() >= *at)
         }
     }
 
@@ -601,7 +611,7 @@ mod tests {
         let mut c = clock.clone();
         let s = settings(Mode::Realtime);
         let mut woken = WokenLoop::new(ServiceId::Controller, &s, "test", 0);
-        let mut task = Spinner { plan: WaitPlan::Block, waiting: false, ticks: 0 };
+        let mut task = Spinner { plan: WaitPlan::Block, waiting: false, ticks: 0, arrives: None };
         // before RUNNING the plan is not used: a short wait, then RUNNING is seen
         woken.turn(&mut ports, &mut c, &mut task).unwrap();
         assert!(woken.run_watch().running.is_some());
@@ -628,7 +638,7 @@ mod tests {
         let mut c = clock.clone();
         let s = settings(Mode::Realtime);
         let mut woken = WokenLoop::new(ServiceId::Controller, &s, "test", 0);
-        let mut task = Spinner { plan: WaitPlan::Block, waiting: false, ticks: 0 };
+        let mut task = Spinner { plan: WaitPlan::Block, waiting: false, ticks: 0, arrives: None };
         woken.turn(&mut ports, &mut c, &mut task).unwrap();
         let t = clock.0.get();
         // the window opens 1.2 ms on: two stale wake-ups come before it
@@ -667,7 +677,7 @@ mod tests {
         let mut c = clock.clone();
         let s = settings(Mode::Lockstep);
         let mut woken = WokenLoop::new(ServiceId::Controller, &s, "test", 0);
-        let mut task = Spinner { plan: WaitPlan::Block, waiting: true, ticks: 0 };
+        let mut task = Spinner { plan: WaitPlan::Block, waiting: true, ticks: 0, arrives: None };
         woken.turn(&mut ports, &mut c, &mut task).unwrap();
         let (t, polled) = (clock.0.get(), ports.polled);
         task.plan = WaitPlan::Poll { until_ns: t + MS };
@@ -681,5 +691,24 @@ mod tests {
         task.plan = WaitPlan::Poll { until_ns: t + 100_000 };
         woken.turn(&mut ports, &mut c, &mut task).unwrap();
         assert!(clock.0.get() > t + 100_000, "spun to until_ns, then blocked");
+    }
+
+    #[test]
+    fn a_sample_that_comes_as_the_poll_ends_is_looked_for_once_more_before_blocking() {
+        let clock = Shared::default();
+        let mut ports = Script::ticking(&clock, 0);
+        let mut c = clock.clone();
+        let s = settings(Mode::Lockstep);
+        let mut woken = WokenLoop::new(ServiceId::Controller, &s, "test", 0);
+        let mut task = Spinner { plan: WaitPlan::Block, waiting: false, ticks: 0, arrives: None };
+        woken.turn(&mut ports, &mut c, &mut task).unwrap();
+        // the poll looks at the clock every 64 pauses of 100 ns: it ends at the 64th, and the
+        // sample lands between the look at the 63rd and that clock read
+        let t = clock.0.get();
+        task.plan = WaitPlan::Poll { until_ns: t + 6_400 };
+        task.arrives = Some((clock.clone(), t + 6_350));
+        woken.turn(&mut ports, &mut c, &mut task).unwrap();
+        assert_eq!(task.ticks, 1, "taken, not left to a notification that never comes");
+        assert_eq!(clock.0.get(), t + 6_400, "nothing blocked on");
     }
 }

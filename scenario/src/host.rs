@@ -30,7 +30,7 @@ pub fn fifo_permitted(priority: u32) -> Result<(), String> {
 ///   rest of the host); real time [`AUTO_FIFO_PRIORITY`] where permitted, else 0 with one
 ///   warning naming why and how to allow it.
 /// * `timing.controller_wait = "auto"`: `spin` at T ≤ [`AUTO_SPIN_PERIOD_US`] in real time,
-///   else `block`.
+///   within ±[`auto_spin_us`] of the sample, else `block`.
 /// * Never a combination [`Scenario::validate`] refuses ([`Scenario::spin_starves_a_peer`]):
 ///   there an automatic spin blocks instead, and an automatic priority under an explicit
 ///   spin stays 0 (each with a warning).
@@ -42,6 +42,9 @@ pub fn resolve_with(s: &Scenario, fifo: impl FnOnce() -> Result<(), String>) -> 
     if auto_wait {
         let spin = realtime && s.timing.period_us <= AUTO_SPIN_PERIOD_US;
         r.timing.controller_wait = if spin { WaitStrategy::Spin } else { WaitStrategy::Block };
+        if spin {
+            r.timing.spin_us = auto_spin_us(s.timing.spin_us, s.timing.period_us);
+        }
     }
     if s.realtime.priority == PRIORITY_AUTO {
         r.realtime.priority = 0;
@@ -77,6 +80,17 @@ pub fn resolve_with(s: &Scenario, fifo: impl FnOnce() -> Result<(), String>) -> 
     (r, warnings)
 }
 
+/// The half-width of an automatic spin window: `timing.spin_us`, at most T/4. A window of
+/// ±T/2 is the whole period: at T = 100 µs and `spin_us` = 50 the controller's thread took
+/// 65 % of a CPU at SCHED_FIFO against 40 % at ±25 µs, and 5 of 7 five-second runs
+/// completed against 7 of 7 (the others ended as overruns, one CPU stalled for
+/// milliseconds). ±T/4 still opens 25 µs before t_k, which covers the controller's own
+/// wake-up (p99 38.6 µs late at SCHED_FIFO on the development VM, against a window opened
+/// before t_k and the plant's sample due after it).
+pub fn auto_spin_us(spin_us: u32, period_us: u32) -> u32 {
+    spin_us.min(period_us / 4).max(1)
+}
+
 /// [`resolve_with`] on this host: the scenario with its `"auto"` values chosen, and the
 /// warnings to print once (what `hil run` records, and what `hil bench` baselines use).
 pub fn resolve_auto(s: &Scenario) -> (Scenario, Vec<String>) {
@@ -105,8 +119,8 @@ pub fn describe_auto(original: &Scenario, resolved: &Scenario) -> Option<String>
         parts.push(format!(
             "the controller {} (timing.controller_wait = auto, T = {} µs)",
             match resolved.timing.controller_wait {
-                WaitStrategy::Spin => "spins for its sample",
-                _ => "blocks for its sample",
+                WaitStrategy::Spin => format!("spins for its sample (±{} µs)", resolved.timing.spin_us),
+                _ => "blocks for its sample".to_string(),
             },
             resolved.timing.period_us
         ));
@@ -162,6 +176,30 @@ mod tests {
         }
         let (r, _) = resolve_with(&load(&["timing.controller_wait=spin"]), granted);
         assert_eq!(r.timing.controller_wait, WaitStrategy::Spin, "an explicit choice is kept");
+    }
+
+    #[test]
+    fn an_automatic_spin_window_is_at_most_a_quarter_period_either_side() {
+        let at = |t: u32, spin: u32, wait: &str| {
+            let s = load(&[
+                &format!("timing.period_us={t}"),
+                &format!("timing.io_delay_us={}", t / 5),
+                &format!("timing.wake_early_us={}", t / 2),
+                &format!("timing.spin_us={spin}"),
+                &format!("timing.controller_wait={wait}"),
+            ]);
+            let (r, _) = resolve_with(&s, granted);
+            assert!(r.validate().is_ok());
+            (r.timing.controller_wait, r.timing.spin_us, describe_auto(&s, &r))
+        };
+        let (wait, spin_us, line) = at(100, 50, "auto");
+        assert_eq!((wait, spin_us), (WaitStrategy::Spin, 25));
+        assert!(line.unwrap().contains("spins for its sample (±25 µs)"));
+        assert_eq!(at(200, 50, "auto").1, 50, "±50 µs is a quarter of 200 µs");
+        assert_eq!(at(100, 10, "auto").1, 10, "a narrower window is kept");
+        assert_eq!(at(100, 50, "spin").1, 50, "an explicit spin is used as written");
+        assert_eq!(at(500, 50, "auto").1, 50, "a blocking wait keeps the key as it was");
+        assert_eq!(auto_spin_us(50, 2), 1, "never a window of 0");
     }
 
     #[test]

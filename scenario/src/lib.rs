@@ -22,7 +22,7 @@ pub mod trajectory;
 
 pub use args::ScenarioArgs;
 use controller::ControllerParams;
-pub use host::{describe_auto, fifo_permitted, resolve_auto, resolve_with};
+pub use host::{auto_spin_us, describe_auto, fifo_permitted, resolve_auto, resolve_with};
 // The timing contract's and the OS settings' blocks belong to the loop that obeys them
 // (`hil-node`); the scenario file carries them as `[run].mode`, `[timing]`, `[realtime]`.
 pub use hil_node::{
@@ -408,7 +408,9 @@ impl Scenario {
             });
         }
         int(&mut e, "setpoint_lead_ticks", t.setpoint_lead_ticks, 1, hil_interfaces::MAX_SETPOINT_LEAD as u32, "ticks");
-        int(&mut e, "max_consecutive_misses", t.max_consecutive_misses, 1, 100_000, "ticks");
+        if t.max_consecutive_misses != hil_node::MISSES_AUTO {
+            int(&mut e, "max_consecutive_misses", t.max_consecutive_misses, 1, 100_000, "ticks");
+        }
         int(&mut e, "watchdog_ms", t.watchdog_ms, 10, 600_000, "ms");
         int(&mut e, "plant_silence_ms", t.plant_silence_ms, 5, 600_000, "ms");
         int(&mut e, "startup_timeout_ms", t.startup_timeout_ms, 100, 600_000, "ms");
@@ -629,6 +631,36 @@ mod tests {
         assert_eq!(Scenario::from_toml(&s.to_toml()).unwrap(), s);
         assert_eq!(s.ticks(), 20000);
         assert_eq!(s.window_s(), 4.0);
+    }
+
+    #[test]
+    fn the_miss_limit_is_ten_milliseconds_of_ticks_unless_a_number_is_given() {
+        let limit = |o: &[&str]| load(o).unwrap().timing.misses_limit();
+        assert_eq!(limit(&[]), 20, "2 kHz: the limit of before");
+        assert_eq!(limit(&["timing.period_us=100", "timing.io_delay_us=20", "timing.wake_early_us=50"]), 100);
+        assert_eq!(limit(&["timing.period_us=3000", "controller.velocity.filter_cutoff_hz=10"]), 4, "rounded up");
+        assert_eq!(
+            limit(&["timing.period_us=20000", "timing.wake_early_us=0", "controller.velocity.filter_cutoff_hz=10"]),
+            1
+        );
+        assert_eq!(
+            limit(&[
+                "timing.period_us=100",
+                "timing.io_delay_us=20",
+                "timing.wake_early_us=50",
+                "timing.max_consecutive_misses=20"
+            ]),
+            20
+        );
+        let auto = load(&["timing.max_consecutive_misses=auto"]).unwrap();
+        assert_eq!(auto, Scenario::default());
+        assert!(auto.to_toml().contains("max_consecutive_misses = \"auto\""));
+        for bad in ["timing.max_consecutive_misses=0", "timing.max_consecutive_misses=100001"] {
+            let e = load(&[bad]).unwrap_err().to_string();
+            assert!(e.contains("timing.max_consecutive_misses") && e.contains("1 ..= 100000"), "{e}");
+        }
+        let e = load(&["timing.max_consecutive_misses=often"]).unwrap_err().to_string();
+        assert!(e.contains("max_consecutive_misses") && e.contains("\"auto\""), "{e}");
     }
 
     #[test]

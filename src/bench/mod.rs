@@ -573,9 +573,9 @@ fn scale_stage(b: &Bench, rt: &RealtimeStage, ls: &LockstepStage) -> anyhow::Res
             let mut s = s.clone();
             s.timing.period_us = period_us;
             s.timing.io_delay_us = period_us / 5;
-            // a window of ±T/4 at most: wider, a spinning controller holds its CPU for the
-            // whole period at 10 kHz (`timing.spin_us` ≤ T/2 is all the scenario checks)
-            s.timing.spin_us = s.timing.spin_us.min(period_us / 4);
+            // a window of ±T/4 at most, as an automatic spin has it (with `--wait spin` too):
+            // wider, a spinning controller holds its CPU for the whole period at 10 kHz
+            s.timing.spin_us = hil_scenario::auto_spin_us(s.timing.spin_us, period_us);
             s.timing.wake_early_us = s.timing.wake_early_us.min(period_us / 2);
             s.run.duration_s = s.run.duration_s * period_us as f64 * 1000.0 / PERIOD_NS as f64;
             s

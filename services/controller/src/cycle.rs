@@ -245,7 +245,7 @@ impl ControllerCycle {
                 tick: s.tick,
                 valve_voltage_v: 0.0,
                 status: command_status::FAULT_INPUT_RANGE,
-                reserved: 0,
+                spin_us: 0,
                 compute_ns: 0,
                 sensor_received_mono_ns: woke_ns,
                 published_mono_ns: 0,
@@ -280,7 +280,7 @@ impl ControllerCycle {
             tick: s.tick,
             valve_voltage_v: out.valve_voltage_v,
             status,
-            reserved: 0,
+            spin_us: 0,
             compute_ns: 0,
             sensor_received_mono_ns: woke_ns,
             published_mono_ns: 0,
@@ -370,7 +370,7 @@ mod tests {
             p2_pa: 5e6,
             velocity_m_per_s: 0.01,
             status,
-            reserved: 0,
+            spin_us: 0,
             published_mono_ns: 0,
         }
     }

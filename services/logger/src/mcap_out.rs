@@ -23,6 +23,7 @@ use hil_interfaces::{
 
 use crate::error::RecordError;
 use crate::join::Sample;
+use crate::pieces::Pieces;
 use crate::ticks_csv::TicksRow;
 
 /// File name of the recording.
@@ -510,10 +511,11 @@ const CHUNK_BYTES: usize = 1 << 20;
 
 /// zstd's level of the chunks, each compressed in one call (the `mcap` crate's writer
 /// streams message by message, and the per-write overhead of that was most of its cost).
-/// Most of a message is float mantissas zstd cannot shrink, so the negative levels save
-/// little CPU for a larger file (−3: a tenth of the record's instructions for 12 % more
-/// bytes); level 1 keeps the size.
-const ZSTD_LEVEL: i32 = 1;
+/// Most of a message is float mantissas zstd cannot shrink: level −1 compresses a chunk
+/// of a default run 1.2× as fast as level 1 (566 against 466 MB/s) into 3 % more bytes,
+/// and took 5 % off the logger's CPU per tick (4.08 against 4.30 µs, `hil bench`'s writer,
+/// alternating runs); −3 saves more CPU for a 17 % larger file.
+const ZSTD_LEVEL: i32 = -1;
 
 /// Streams the samples of a run into an MCAP file. Messages are encoded straight into the
 /// current chunk's buffer (records as the MCAP spec lays them out); a chunk is compressed in
@@ -544,7 +546,7 @@ pub struct McapRecorder<W: Write> {
     messages: u64,
 }
 
-impl McapRecorder<BufWriter<File>> {
+impl McapRecorder<BufWriter<Pieces<File>>> {
     /// Creates `run.mcap` in `dir`.
     pub fn create(
         dir: &Path,
@@ -554,7 +556,7 @@ impl McapRecorder<BufWriter<File>> {
     ) -> Result<Self, RecordError> {
         let path = dir.join(RUN_MCAP);
         let file = File::create(&path).map_err(|source| RecordError::Create { path, source })?;
-        Self::new(BufWriter::with_capacity(1 << 16, file), encoding, period_ns, metadata)
+        Self::new(BufWriter::with_capacity(1 << 16, Pieces(file)), encoding, period_ns, metadata)
     }
 }
 
@@ -911,7 +913,7 @@ fn zero_command() -> Command {
         tick: 0,
         valve_voltage_v: 0.0,
         status: 0,
-        reserved: 0,
+        spin_us: 0,
         compute_ns: 0,
         sensor_received_mono_ns: 0,
         published_mono_ns: 0,

@@ -229,7 +229,7 @@ mod tests {
             p2_pa: 5e6,
             velocity_m_per_s: 0.0,
             status: 0,
-            reserved: 0,
+            spin_us: 0,
             published_mono_ns: 1000 + tick,
         })
     }
@@ -251,7 +251,7 @@ mod tests {
             tick,
             valve_voltage_v: tick as f64,
             status: 0,
-            reserved: 0,
+            spin_us: 0,
             compute_ns: 100,
             sensor_received_mono_ns: 1100 + tick,
             published_mono_ns: 1200 + tick,

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::RecordError;
 use crate::join::Tick;
+use crate::pieces::Pieces;
 
 /// File name of the per-tick record.
 pub const TICKS_CSV: &str = "ticks.csv";
@@ -150,12 +151,12 @@ pub struct TicksCsv<W: Write> {
     header_due: bool,
 }
 
-impl TicksCsv<BufWriter<File>> {
+impl TicksCsv<BufWriter<Pieces<File>>> {
     /// Creates `ticks.csv` in `dir`.
     pub fn create(dir: &Path) -> Result<Self, RecordError> {
         let path = dir.join(TICKS_CSV);
         let file = File::create(&path).map_err(|source| RecordError::Create { path, source })?;
-        Ok(Self::new(BufWriter::with_capacity(1 << 16, file)))
+        Ok(Self::new(BufWriter::with_capacity(1 << 16, Pieces(file))))
     }
 }
 

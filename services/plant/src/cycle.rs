@@ -112,7 +112,7 @@ impl CycleConfig {
             period_s: settings.timing.period_s(),
             io_delay_s: settings.timing.io_delay_s(),
             lockstep: settings.mode == hil_node::Mode::Lockstep,
-            max_consecutive_misses: settings.timing.max_consecutive_misses,
+            max_consecutive_misses: settings.timing.misses_limit(),
             sensor_nan_at_tick: faults.sensor_nan_at_tick,
             safety,
         }
@@ -259,7 +259,7 @@ impl<Io: PlantIo + Emulation> PlantCycle<Io> {
             p2_pa: r.p2_pa,
             velocity_m_per_s: r.velocity_m_per_s.unwrap_or(0.0),
             status,
-            reserved: 0,
+            spin_us: 0,
             published_mono_ns: 0,
         };
         // a non-finite reading goes to the controller (which answers 0 V, flagged) and ends
@@ -397,7 +397,7 @@ mod tests {
             tick: k,
             valve_voltage_v: u,
             status,
-            reserved: 0,
+            spin_us: 0,
             compute_ns: 0,
             sensor_received_mono_ns: 0,
             published_mono_ns: 0,

@@ -192,7 +192,16 @@ impl Woken for Task {
             if let Some(mut command) = self.cycle.answer() {
                 command.compute_ns = monotonic_ns() - c0;
                 command.published_mono_ns = monotonic_ns();
-                self.commands.send(command)?;
+                // the poll for sensor k+1 starts after this publish and lasts `spin_ns`
+                command.spin_us = match self.wait {
+                    Wait::Poll { spin_ns } => (spin_ns / 1000) as u32,
+                    _ => 0,
+                };
+                self.commands.publish(command)?;
+                // a plant that still polls for this command finds it without being woken
+                if !still_polling(sample.published_mono_ns, sample.spin_us, monotonic_ns()) {
+                    self.commands.send_notifications();
+                }
                 if command.status & command_status::FAULT_NON_FINITE != 0 {
                     tracing::error!("controller: non-finite input or output at tick {}: commanding 0 V", sample.tick);
                 }

@@ -8,7 +8,7 @@ use std::path::Path;
 
 use hil_interfaces::monitor::{Monitor, PHASE_FINISHED, PHASE_RUNNING, PHASE_WAITING};
 use hil_logger::{
-    Live, LoggerProcess, McapRecorder, Record, RecordError, RecordSpec, RowSink, Sample, TicksCsv, TicksRow,
+    Live, LoggerProcess, McapRecorder, Pieces, Record, RecordError, RecordSpec, RowSink, Sample, TicksCsv, TicksRow,
 };
 use hil_runtime::monotonic_ns;
 use hil_scenario::{Mode, Scenario};
@@ -48,8 +48,8 @@ pub fn thread_placement(s: &Scenario) -> impl FnOnce() + Send + 'static {
 
 /// Where the rows go: `ticks.csv`, `run.mcap` (`/hil/ticks`) and the live figures.
 pub struct Files {
-    csv: TicksCsv<BufWriter<File>>,
-    mcap: Option<McapRecorder<BufWriter<File>>>,
+    csv: TicksCsv<BufWriter<Pieces<File>>>,
+    mcap: Option<McapRecorder<BufWriter<Pieces<File>>>>,
     live: Live,
 }
 

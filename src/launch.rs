@@ -152,7 +152,10 @@ pub fn place_loop_pair(s: &Scenario) -> Scenario {
         Mode::Lockstep => s.timing.lockstep_wait == WaitStrategy::Spin,
         Mode::Realtime => s.timing.controller_wait == WaitStrategy::Spin,
     };
-    if spinning && s.run.mode == Mode::Realtime {
+    // a spinning pair apart takes both CPUs of a small host: only where no follower is
+    // pinned (a spinner beside a pinned follower is what `Scenario::validate` refuses)
+    let followers_pinned = r.cpu_trajectory != -1 || r.cpu_logger != -1;
+    if spinning && (s.run.mode == Mode::Realtime || followers_pinned) {
         return s;
     }
     // the first run starts at a CPU picked by the pid, so separate launchers spread too
@@ -582,8 +585,14 @@ mod tests {
         s.timing.controller_wait = WaitStrategy::Spin;
         let r = place_loop_pair(&s).realtime;
         assert_eq!((r.cpu_plant, r.cpu_controller), (-1, -1));
-        // a pinning of the scenario's own is kept
+        // a pinning of the scenario's own is kept, and a pinned follower keeps a spinning
+        // pair unpinned
         s.run.mode = Mode::Lockstep;
+        s.realtime.cpu_trajectory = 0;
+        let r = place_loop_pair(&s).realtime;
+        assert_eq!((r.cpu_plant, r.cpu_controller), (-1, -1));
+        assert!(place_loop_pair(&s).validate().is_ok());
+        s.realtime.cpu_trajectory = -1;
         s.realtime.cpu_controller = 0;
         assert_eq!(place_loop_pair(&s).realtime.cpu_plant, -1);
     }

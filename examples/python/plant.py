@@ -80,10 +80,9 @@ class Scenario:
         self.duration_s = float(duration if duration is not None else g("run", "duration_s", 10.0))
         self.period_ns = int(g("timing", "period_us", 500)) * 1000
         self.io_delay_ns = int(g("timing", "io_delay_us", 100)) * 1000
-        # "auto" (the default): the ticks that span 10 ms, at least 1 (interfaces/README.md)
+        # "auto" (the default): the ticks that span 10 ms, never fewer than 20 (interfaces/README.md)
         misses = g("timing", "max_consecutive_misses", "auto")
-        self.max_consecutive = -(-10_000_000 // self.period_ns) if misses == "auto" else int(misses)
-        self.max_consecutive = max(1, self.max_consecutive)
+        self.max_consecutive = max(20, -(-10_000_000 // self.period_ns)) if misses == "auto" else int(misses)
         self.watchdog_ns = int(g("timing", "watchdog_ms", 2000)) * 1_000_000
         self.startup_timeout_ns = int(g("timing", "startup_timeout_ms", 10000)) * 1_000_000
         self.start_delay_ns = int(g("timing", "start_delay_ms", 50)) * 1_000_000

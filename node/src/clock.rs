@@ -345,7 +345,8 @@ fn await_command(
             spinner.pause();
             continue;
         }
-        if !std::mem::replace(&mut looked_after_poll, true) {
+        // (past `due` a command is late however it came: real time's poll ends there)
+        if now < due && !std::mem::replace(&mut looked_after_poll, true) {
             continue;
         }
         if now >= due {

@@ -44,11 +44,14 @@ impl FollowerSchedule {
         Self { trajectory_every: 1, logger_every: 1, logger_gap_ns: 0, trajectory_last: None, logger_last: None }
     }
 
-    /// Real time at period `period_ns`, with a trajectory lead of `lead_ticks`.
+    /// Real time at period `period_ns`, with a trajectory lead of `lead_ticks`. Neither is
+    /// woken less often than every [`REALTIME_LOG_GAP_NS`]: at slow periods (T ≥ 1 ms) both
+    /// after every tick, as their judges of the plant's silence expect.
     pub fn realtime(lead_ticks: u64, period_ns: u64) -> Self {
+        let per_gap = (REALTIME_LOG_GAP_NS / period_ns.max(1)).max(1);
         Self {
-            trajectory_every: (lead_ticks / 2).max(1),
-            logger_every: (REALTIME_LOG_GAP_NS / period_ns.max(1)).max(1),
+            trajectory_every: (lead_ticks / 2).clamp(1, per_gap),
+            logger_every: per_gap,
             // real-time ticks are T apart: the tick count alone keeps the gap
             logger_gap_ns: u64::MAX,
             ..Self::every_tick()
@@ -117,6 +120,8 @@ mod tests {
         // 2 kHz: every other tick; a lead of 1 and a period past a millisecond: every tick
         assert_eq!(woken(4, 500_000).1, (0..40).step_by(2).collect::<Vec<_>>());
         assert_eq!(woken(1, 2_000_000), ((0..40).collect::<Vec<_>>(), (0..40).collect::<Vec<_>>()));
+        assert_eq!(woken(16, 2_000_000).0, (0..40).collect::<Vec<_>>(), "slow: every tick, whatever the lead");
+        assert_eq!(woken(16, 250_000).0, (0..40).step_by(4).collect::<Vec<_>>(), "at most a millisecond apart");
     }
 
     #[test]

@@ -37,7 +37,8 @@ pub struct TimingParams {
     pub setpoint_lead_ticks: u32,
     /// Real time: this many consecutive deadline misses end the run at 0 V (a dead peer, or
     /// an overrun with every process alive). `"auto"` (the default, [`MISSES_AUTO`]): as
-    /// many as span [`AUTO_MISS_HOLD_US`] ([`TimingParams::misses_limit`]).
+    /// many as span [`AUTO_MISS_HOLD_US`], at least [`AUTO_MISSES_AT_LEAST`]
+    /// ([`TimingParams::misses_limit`]).
     #[serde(with = "misses_serde")]
     pub max_consecutive_misses: u32,
     /// Lockstep: longest wait for command k before the peer is declared dead; also how long
@@ -109,17 +110,22 @@ pub const AUTO_SPIN_PERIOD_US: u32 = 200;
 pub const MISSES_AUTO: u32 = u32::MAX;
 
 /// How long the valve may hold a stale command with `timing.max_consecutive_misses =
-/// "auto"`: 10 ms, 20 ticks at 2 kHz (the limit before it depended on T) and 100 at 10 kHz.
-/// A limit in ticks made the same host stall of 2 ms end a 10 kHz run as an overrun that a
-/// 2 kHz run rides out; what the valve's holding risks is a matter of time, not of ticks.
+/// "auto"`: 10 ms, 20 ticks at 2 kHz and 100 at 10 kHz, never fewer than
+/// [`AUTO_MISSES_AT_LEAST`]. A limit in ticks made the same host stall of 2 ms end a 10 kHz
+/// run as an overrun that a 2 kHz run rides out; what the valve's holding risks is a
+/// matter of time.
 pub const AUTO_MISS_HOLD_US: u32 = 10_000;
+
+/// The fewest consecutive misses `"auto"` allows: the limit of every period before it
+/// depended on T, so a slow loop (T ≥ 500 µs) keeps it.
+pub const AUTO_MISSES_AT_LEAST: u32 = 20;
 
 impl TimingParams {
     /// Consecutive misses that end a real-time run: the number, or for `"auto"` the ticks
-    /// that span [`AUTO_MISS_HOLD_US`] (at least 1).
+    /// that span [`AUTO_MISS_HOLD_US`], at least [`AUTO_MISSES_AT_LEAST`].
     pub fn misses_limit(&self) -> u32 {
         if self.max_consecutive_misses == MISSES_AUTO {
-            AUTO_MISS_HOLD_US.div_ceil(self.period_us.max(1)).max(1)
+            AUTO_MISS_HOLD_US.div_ceil(self.period_us.max(1)).max(AUTO_MISSES_AT_LEAST)
         } else {
             self.max_consecutive_misses
         }

@@ -634,14 +634,19 @@ mod tests {
     }
 
     #[test]
-    fn the_miss_limit_is_ten_milliseconds_of_ticks_unless_a_number_is_given() {
+    fn the_miss_limit_is_ten_milliseconds_of_ticks_and_at_least_20_unless_a_number_is_given() {
         let limit = |o: &[&str]| load(o).unwrap().timing.misses_limit();
         assert_eq!(limit(&[]), 20, "2 kHz: the limit of before");
         assert_eq!(limit(&["timing.period_us=100", "timing.io_delay_us=20", "timing.wake_early_us=50"]), 100);
-        assert_eq!(limit(&["timing.period_us=3000", "controller.velocity.filter_cutoff_hz=10"]), 4, "rounded up");
         assert_eq!(
-            limit(&["timing.period_us=20000", "timing.wake_early_us=0", "controller.velocity.filter_cutoff_hz=10"]),
-            1
+            limit(&["timing.period_us=150", "timing.io_delay_us=30", "timing.wake_early_us=50"]),
+            67,
+            "rounded up"
+        );
+        assert_eq!(
+            limit(&["timing.period_us=3000", "controller.velocity.filter_cutoff_hz=10"]),
+            20,
+            "never fewer than 20"
         );
         assert_eq!(
             limit(&[

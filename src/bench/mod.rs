@@ -404,9 +404,21 @@ fn ipc_stage(b: &Bench, cpus: &[Option<usize>; 4]) -> anyhow::Result<IpcStage> {
     let spinning = b.resolved.timing.controller_wait == WaitStrategy::Spin;
     let paced = ipc::Plan::paced(b.n, b.rt_plant, cpus[1], PERIOD_NS);
     let (rtt, unanswered) = ipc::ipc_baseline(host::like_the_loop(paced, &b.resolved))?;
-    let (rtt_spin, _) = ipc::ipc_baseline(ipc::Plan { n: a.ticks, busy: true, ..paced })?;
-    // unpinned, the launcher puts plant and controller on one CPU (`launch::place_loop_pair`)
-    // unless a wait spins: the same placement for the baseline the loop is judged against
+    // spinning back to back, placed as the launcher places spinning lockstep's pair (two
+    // CPUs, `launch::place_loop_pair`), which is judged against it
+    let mut spin_lockstep = b.resolved.clone();
+    (spin_lockstep.run.mode, spin_lockstep.timing.lockstep_wait) = (Mode::Lockstep, WaitStrategy::Spin);
+    let apart = crate::launch::place_loop_pair(&spin_lockstep).realtime;
+    let cpu = |c: i32| usize::try_from(c).ok();
+    let busy = match (cpu(apart.cpu_plant), cpu(apart.cpu_controller)) {
+        (Some(p), Some(c)) if a.pin == Pin::None => {
+            ipc::Plan::paced(b.n, RtRequest { cpu: Some(p), ..b.rt_plant }, Some(c), PERIOD_NS)
+        }
+        _ => paced,
+    };
+    let (rtt_spin, _) = ipc::ipc_baseline(ipc::Plan { n: a.ticks, busy: true, ..busy })?;
+    // unpinned, the launcher puts a blocking pair on one CPU (`launch::place_loop_pair`):
+    // the same placement for the baseline the loop is judged against
     let pair_cpu = crate::launch::allowed_cpus().first().copied().filter(|_| a.pin == Pin::None);
     let rtt_pair = match pair_cpu {
         Some(c) if !spinning => {

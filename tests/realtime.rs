@@ -274,18 +274,21 @@ fn bench_measures_every_figure_beside_its_baseline() {
 fn host_limit_measures_the_timer_against_the_round_trip_of_the_scenario() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let run = |extra: &[&str]| Command::new(HIL).arg("host-limit").args(extra).output().unwrap();
-    let o = run(&[
-        "--seconds",
-        "0.3",
-        "--json",
-        "--set",
-        "timing.period_us=250",
-        "--set",
-        "timing.io_delay_us=50",
-        "--set",
-        "timing.wake_early_us=100",
-    ]);
+    let child = Command::new(HIL)
+        .arg("host-limit")
+        .args(["--seconds", "0.3", "--json", "--set", "timing.period_us=250"])
+        .args(["--set", "timing.io_delay_us=50", "--set", "timing.wake_early_us=100"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // its IPC baseline's domain is named for its pid (`launch::fresh_domain`)
+    let prefix = format!("run{}x", child.id());
+    let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
+    let left: Vec<String> =
+        hil_interfaces::cleanup::scan().into_iter().map(|d| d.domain).filter(|d| d.starts_with(&prefix)).collect();
+    assert!(left.is_empty(), "the baseline's peer and services leave nothing behind: {left:?}");
     let h: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!((h["period_us"].as_u64(), h["io_delay_us"].as_u64()), (Some(250), Some(50)));
     assert_eq!(h["wakes"], 1200, "0.3 s at 4 kHz");

@@ -82,10 +82,16 @@ pub fn ipc_baseline(plan: Plan) -> anyhow::Result<(Vec<f64>, u64)> {
         .stdout(Stdio::null())
         .spawn()
         .context("cannot start the IPC peer")?;
-    let result = std::thread::spawn(move || ping(&domain, plan)).join().map_err(|_| anyhow!("ping thread panicked"))?;
+    let ping_domain = domain.clone();
+    let result =
+        std::thread::spawn(move || ping(&ping_domain, plan)).join().map_err(|_| anyhow!("ping thread panicked"));
     let _ = peer.kill();
     let _ = peer.wait();
-    result
+    // the killed peer's node and the services are left in shared memory: removed, as a run's
+    if let Err(e) = hil_interfaces::cleanup::remove(&domain) {
+        eprintln!("hil: {e}");
+    }
+    result?
 }
 
 fn ping(domain: &str, plan: Plan) -> anyhow::Result<(Vec<f64>, u64)> {

@@ -230,24 +230,105 @@ pub fn checked(file: &Path, entries: &[(String, f64)], force: bool) -> anyhow::R
     if Target::of(entries)? == Target::Trajectory {
         return checked_trajectory(base, &past.retargets, entries);
     }
-    let (params, _) = hil_controller::tune::tuned(
+    let (params, changes) = hil_controller::tune::tuned(
         &base.controller,
         base.timing.period_s(),
         entries.iter().map(|(k, v)| (k.as_str(), *v)),
     )
     .map_err(invalid)?;
-    let new = Scenario { controller: params, ..base };
+    let new = Scenario { controller: params, ..base.clone() };
     let keys: Vec<&str> = entries.iter().map(|(k, _)| k.as_str()).collect();
     let line = crate::gains::preflight(&new, force).map_err(|e| match e {
         crate::gains::Refused::Unstable(u) => invalid(format!(
-            "{}: the sampled loop with these gains is predicted unstable ({}); the run keeps its gains \
-             (lower them, or pass --force to send anyway)",
+            "{}: predicted unstable, the run keeps its gains; {} (or pass --force to send anyway); {}",
             keys.join(", "),
+            stable_reach(&base, &changes).describe(&changes),
             u.check
         )),
         other => invalid(format!("{}: {other}", keys.join(", "))),
     })?;
     Ok((new, line))
+}
+
+/// How far a refused change can go: every changed key moved on the straight line from its
+/// running value toward the requested one, `t` of the way (0 the gains running now, 1 the
+/// request).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Reach {
+    /// Predicted stable up to `t` of the way (and, on the scan's steps, everywhere before).
+    Until(f64),
+    /// The gains running now are predicted unstable already (a run started with `--force`).
+    NowUnstable,
+}
+
+/// Steps of the scan from the running gains to the request; the first unstable step is then
+/// bisected. Stability need not be monotone along the line, so a plain bisection could land
+/// beyond an unstable stretch; the scan makes "stable up to" hold at each of its steps.
+const REACH_STEPS: u32 = 32;
+const REACH_BISECTIONS: u32 = 16;
+
+/// The changes at `t` of the way, applied to `base`'s law.
+fn part_way(base: &Scenario, changes: &[hil_controller::tune::Change], t: f64) -> Option<Scenario> {
+    let entries = changes.iter().map(|c| (c.key.as_str(), c.old + t * (c.new - c.old)));
+    let (controller, _) = hil_controller::tune::tuned(&base.controller, base.timing.period_s(), entries).ok()?;
+    Some(Scenario { controller, ..base.clone() })
+}
+
+/// The check's verdict at `t` of the way (a point it cannot judge counts as unstable).
+fn stable_at(base: &Scenario, changes: &[hil_controller::tune::Change], t: f64) -> bool {
+    part_way(base, changes, t).and_then(|s| crate::gains::check_scenario(&s, None).ok()).is_some_and(|c| c.stable)
+}
+
+/// How far toward `changes` the gain check predicts the loop of `base` stable.
+pub fn stable_reach(base: &Scenario, changes: &[hil_controller::tune::Change]) -> Reach {
+    if !stable_at(base, changes, 0.0) {
+        return Reach::NowUnstable;
+    }
+    let step = 1.0 / f64::from(REACH_STEPS);
+    let first_unstable = (1..=REACH_STEPS).map(|i| f64::from(i) * step).find(|&t| !stable_at(base, changes, t));
+    let Some(mut hi) = first_unstable else { return Reach::Until(1.0) };
+    let mut lo = hi - step;
+    for _ in 0..REACH_BISECTIONS {
+        let mid = 0.5 * (lo + hi);
+        if stable_at(base, changes, mid) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Reach::Until(lo)
+}
+
+impl Reach {
+    /// "stable from 1800 up to 6260" (the one key changed), or for several
+    /// keys the share of the way and each key's value there. Values are rounded toward the
+    /// running ones (3 significant digits), so the figure shown is on the stable side.
+    pub fn describe(self, changes: &[hil_controller::tune::Change]) -> String {
+        let t = match self {
+            Reach::NowUnstable => return "the gains running now are predicted unstable too".into(),
+            Reach::Until(t) => t,
+        };
+        let at = |c: &hil_controller::tune::Change| toward(c.old + t * (c.new - c.old), c.old);
+        match changes {
+            [c] => format!("stable from {} up to {}", c.old, at(c)),
+            _ => format!(
+                "moved together, stable up to {:.0} % of the way: {}",
+                (100.0 * t).floor(),
+                changes.iter().map(|c| format!("{} {} → {}", c.key, c.old, at(c))).collect::<Vec<_>>().join(", ")
+            ),
+        }
+    }
+}
+
+/// `v` to 3 significant digits, rounded toward `from`.
+fn toward(v: f64, from: f64) -> f64 {
+    if v == 0.0 || !v.is_finite() {
+        return v;
+    }
+    let scale = 10f64.powi(2 - v.abs().log10().floor() as i32);
+    let r = if v > from { (v * scale).floor() } else { (v * scale).ceil() } / scale;
+    // the division can leave 13399.999…: the shortest form of the rounded figure
+    format!("{r:.prec$}", prec = (scale.log10().max(0.0)) as usize).parse().unwrap_or(r)
 }
 
 /// A trajectory change checked as the trajectory process will (the running profile's keys,
@@ -446,5 +527,68 @@ mod tests {
             ]
         );
         assert!(acks.iter().all(|a| a.accepted == 1));
+    }
+
+    fn changes_of(base: &Scenario, entries: &[(&str, f64)]) -> Vec<hil_controller::tune::Change> {
+        let period_s = base.timing.period_s();
+        hil_controller::tune::tuned(&base.controller, period_s, entries.iter().copied()).unwrap().1
+    }
+
+    #[test]
+    fn a_refused_gain_is_answered_with_the_last_value_the_check_finds_stable() {
+        let base = Scenario::default();
+        let changes = changes_of(&base, &[("controller.circ.k1", 20_000.0)]);
+        let Reach::Until(t) = stable_reach(&base, &changes) else { panic!("the default gains are stable") };
+        assert!(t > 0.0 && t < 1.0, "{t}");
+        // the boundary: stable just before it, unstable just past it
+        assert!(stable_at(&base, &changes, t));
+        assert!(!stable_at(&base, &changes, t + 2.0 / f64::from(REACH_STEPS << REACH_BISECTIONS)));
+        let said = stable_reach(&base, &changes).describe(&changes);
+        let shown: f64 = said.rsplit(' ').next().unwrap().parse().unwrap();
+        let k1 = changes[0].old + t * (changes[0].new - changes[0].old);
+        assert!(shown <= k1 && shown > 0.99 * k1, "{said} against {k1}");
+        assert!(said.starts_with("stable from 1800 up to "), "{said}");
+        assert!(stable_at(&base, &changes_of(&base, &[("controller.circ.k1", shown)]), 1.0), "{said}");
+    }
+
+    #[test]
+    fn several_keys_are_moved_together_and_a_stable_request_reaches_all_the_way() {
+        let base = Scenario::default();
+        let both = changes_of(&base, &[("controller.circ.k1", 20_000.0), ("controller.circ.k2", 6000.0)]);
+        let reach = stable_reach(&base, &both);
+        let said = reach.describe(&both);
+        assert!(matches!(reach, Reach::Until(t) if t < 1.0), "{said}");
+        assert!(said.contains("% of the way: controller.circ.k1 1800 → "), "{said}");
+        assert!(said.contains(", controller.circ.k2 600 → "), "{said}");
+        // the figures docs/src/tuning.md gives for the default scenario
+        let k1 = changes_of(&base, &[("controller.circ.k1", 20_000.0)]);
+        assert_eq!(stable_reach(&base, &k1).describe(&k1), "stable from 1800 up to 6260");
+        assert_eq!(
+            said,
+            "moved together, stable up to 15 % of the way: \
+             controller.circ.k1 1800 → 4620, controller.circ.k2 600 → 1430"
+        );
+        let mild = changes_of(&base, &[("controller.circ.k1", 2000.0)]);
+        assert_eq!(stable_reach(&base, &mild), Reach::Until(1.0));
+    }
+
+    #[test]
+    fn gains_running_unstable_already_are_said_so() {
+        let mut base = Scenario::default();
+        base.controller =
+            hil_controller::tune::tuned(&base.controller, base.timing.period_s(), [("controller.circ.k1", 20_000.0)])
+                .unwrap()
+                .0;
+        let changes = changes_of(&base, &[("controller.circ.k1", 30_000.0)]);
+        assert_eq!(stable_reach(&base, &changes), Reach::NowUnstable);
+        assert_eq!(Reach::NowUnstable.describe(&changes), "the gains running now are predicted unstable too");
+    }
+
+    #[test]
+    fn figures_are_rounded_toward_the_running_value() {
+        assert_eq!(toward(13_456.7, 1800.0), 13_400.0);
+        assert_eq!(toward(1_234.5, 20_000.0), 1_240.0);
+        assert_eq!(toward(0.012_345, 0.0), 0.0123);
+        assert_eq!(toward(-0.012_345, 0.0), -0.0123);
     }
 }

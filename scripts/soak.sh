@@ -35,7 +35,7 @@ rss_kb() { awk '/^VmRSS:/ {print $2}' "/proc/$1/status" 2>/dev/null || true; }
 declare -A PID FIRST LAST
 sleep 2
 for s in plant controller trajectory logger; do
-    PID[$s]=$(pgrep -f "hil $s --domain $DOMAIN " | head -1 || true)
+    PID[$s]=$(pgrep -f " $s --domain $DOMAIN " | head -1 || true)
     [ -n "${PID[$s]}" ] || { echo "soak: no $s process in $DOMAIN" >&2; }
 done
 # RSS after the start (the logger's record buffers grow from here), then every EVERY s

@@ -276,11 +276,7 @@ pub fn run_clock_owner(node: &mut Node, task: &mut impl ClockTask, peers: &[Serv
         followers,
         logger_life,
         spin_ns: command_spin_ns(settings.mode, t),
-        spin_hint_us: if settings.mode == Mode::Lockstep {
-            command_spin_ns(settings.mode, t).map_or(0, |_| t.spin_us)
-        } else {
-            0
-        },
+        spin_hint_us: sensor_spin_hint_us(settings.mode, t),
         controller_polls: (0, 0),
         late: None,
         usage_start: (None, None),
@@ -309,6 +305,18 @@ pub fn command_spin_ns(mode: Mode, t: &crate::TimingParams) -> Option<u64> {
     match mode {
         Mode::Lockstep => (t.lockstep_wait == WaitStrategy::Spin).then_some(t.spin_us as u64 * 1000),
         Mode::Realtime => (t.controller_wait == WaitStrategy::Spin).then_some(t.io_delay_us as u64 * 1000),
+    }
+}
+
+/// What the plant writes in `SensorSample::spin_us`: `timing.spin_us` in spinning lockstep,
+/// where its poll for the command starts at the publish and lasts that long; 0 elsewhere (in
+/// real time the poll ends at t_k + τ_io, which the sample does not carry), so the controller
+/// always notifies.
+pub fn sensor_spin_hint_us(mode: Mode, t: &crate::TimingParams) -> u32 {
+    if mode == Mode::Lockstep && t.lockstep_wait == WaitStrategy::Spin {
+        t.spin_us
+    } else {
+        0
     }
 }
 
@@ -370,5 +378,16 @@ mod tests {
         assert_eq!(command_spin_ns(Mode::Lockstep, &t), None, "lockstep follows lockstep_wait");
         t.lockstep_wait = WaitStrategy::Spin;
         assert_eq!(command_spin_ns(Mode::Lockstep, &t), Some(t.spin_us as u64 * 1000));
+    }
+
+    #[test]
+    fn the_sensor_says_how_long_the_plant_polls_only_in_spinning_lockstep() {
+        let mut t = crate::TimingParams::default();
+        t.controller_wait = WaitStrategy::Spin;
+        assert_eq!(sensor_spin_hint_us(Mode::Realtime, &t), 0, "a real-time poll ends at the due time");
+        assert_eq!(sensor_spin_hint_us(Mode::Lockstep, &t), 0);
+        t.lockstep_wait = WaitStrategy::Spin;
+        assert_eq!(sensor_spin_hint_us(Mode::Lockstep, &t), t.spin_us);
+        assert_eq!(sensor_spin_hint_us(Mode::Realtime, &t), 0);
     }
 }

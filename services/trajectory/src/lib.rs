@@ -174,6 +174,14 @@ impl Generator {
         }
     }
 
+    /// A Ruckig move given up for want of a profile: (tick, target) ([`RuckigGenerator::gave_up`]).
+    pub fn gave_up(&self) -> Option<(u64, f64)> {
+        match self {
+            Generator::Ruckig(r) => r.gave_up(),
+            _ => None,
+        }
+    }
+
     /// Applies an on-line retarget (Ruckig only) from the tick after the last one sampled;
     /// `Err` says why it was refused, and the current motion then continues unchanged.
     pub fn retarget(&mut self, request: &Retarget, bounds: &MotionBounds) -> Result<(), Refused> {

@@ -160,6 +160,8 @@ pub struct RuckigGenerator {
     next_tick: u64,
     /// The position the generator moves to now (the current waypoint's, or the retarget's).
     target_m: f64,
+    /// (tick, target) of a move Ruckig found no profile for: the generator holds from there.
+    gave_up: Option<(u64, f64)>,
 }
 
 impl core::fmt::Debug for RuckigGenerator {
@@ -206,6 +208,7 @@ impl RuckigGenerator {
             }),
             next_tick: 0,
             target_m: p.waypoints.first().map_or(p.start_position_m, |w| w.position_m),
+            gave_up: None,
         }
     }
 
@@ -252,6 +255,21 @@ impl RuckigGenerator {
         self.raw.jerk_m_per_s3 = 0.0;
     }
 
+    /// No profile to the target: holds where it is for the rest of the run, and says so in
+    /// [`Self::aim_now`] (a retarget's "old" target is where it holds, not the one it gave up).
+    fn give_up(&mut self, tick: u64) {
+        self.hold();
+        self.phase = Phase::Done;
+        self.gave_up = Some((tick, self.target_m));
+        self.target_m = self.raw.position_m;
+    }
+
+    /// (tick, target) of the move given up for want of a profile, if one was: from that tick
+    /// the generator holds still at [`Self::aim_now`]'s position.
+    pub fn gave_up(&self) -> Option<(u64, f64)> {
+        self.gave_up
+    }
+
     /// Setpoint of tick `tick` (which must be the next one).
     pub fn next(&mut self, tick: u64) -> SetpointState {
         debug_assert_eq!(tick, self.next_tick, "a Ruckig generator is sampled at consecutive ticks");
@@ -288,9 +306,9 @@ impl RuckigGenerator {
                     }
                 }
                 Err(_) => {
-                    // cannot happen for validated inputs; hold still rather than move wrongly
-                    self.hold();
-                    self.phase = Phase::Done;
+                    // no profile (a target the position limits exclude): hold still rather
+                    // than move wrongly
+                    self.give_up(tick);
                 }
             }
         }
@@ -345,8 +363,7 @@ impl RuckigGenerator {
                             // no profile (e.g. one that would leave the stroke): hold still
                             // rather than move wrongly; x_d and ẋ_d stay continuous, ẍ_d and
                             // x_d''' step once by the raw v/τ_s and a/τ_s
-                            self.hold();
-                            self.phase = Phase::Done;
+                            self.give_up(tick);
                             break;
                         }
                         s.planned = true;
@@ -678,5 +695,18 @@ mod tests {
         let mut h = RuckigGenerator::new(&preset(), T);
         run(&mut h, 0, 10);
         assert_eq!(run(&mut g, 10, 500), run(&mut h, 10, 500));
+    }
+
+    #[test]
+    fn a_target_without_a_profile_is_given_up_where_the_generator_holds() {
+        for smoothing_s in [0.0, DEFAULT_SMOOTHING_S] {
+            let mut g = RuckigGenerator::new(&RuckigParams { smoothing_s, ..preset() }, T);
+            // the first waypoint (20 mm) outside the position limits: Ruckig has no profile
+            g.set_position_limits(-0.005, 0.005);
+            let s: Vec<SetpointState> = (0..100).map(|k| g.next(k)).collect();
+            assert!(s.iter().all(|x| x.position_m == 0.0 && x.velocity_m_per_s == 0.0), "{smoothing_s}: {:?}", s[99]);
+            assert_eq!(g.aim_now(), (0.0, [0.1, 1.0, 50.0]), "smoothing {smoothing_s} s");
+            assert_eq!(g.gave_up(), Some((1, 0.02)), "smoothing {smoothing_s} s");
+        }
     }
 }

@@ -40,6 +40,7 @@ pub fn main(args: Args) -> ExitCode {
                 .publisher(&topic::SETPOINT)?
                 .notifying(d.notifier(ServiceId::Controller, WakeReason::Setpoint)?),
             batches: 0,
+            told_given_up: false,
             usage_start: (None, None),
             tunes: d.server(&rpc::TUNE_TRAJECTORY)?,
             params: d.publisher(&topic::PARAMS)?,
@@ -72,6 +73,8 @@ struct Task {
     setpoints: Outbox<Setpoint>,
     telemetry: Outbox<Telemetry>,
     batches: u64,
+    /// Whether the log has been told of a move given up.
+    told_given_up: bool,
     usage_start: (Option<u64>, Option<u64>),
     tunes: Requests<TuneRequest, TuneAck>,
     params: Outbox<TuneAck>,
@@ -184,6 +187,19 @@ impl Task {
         }
     }
 
+    /// Says once, as it happens, that a Ruckig move had no profile and the setpoint holds
+    /// (a run that stops short of its waypoints is no surprise in the log).
+    fn tell_given_up(&mut self) {
+        if let (false, Some((k, target_m))) = (self.told_given_up, self.generator.gave_up()) {
+            self.told_given_up = true;
+            let at_m = self.generator.aim_now().map_or(f64::NAN, |(x, _)| x);
+            tracing::warn!(
+                "trajectory: no jerk-limited profile to {target_m} m inside the stroke from tick {k}: \
+                 the setpoint holds at {at_m} m for the rest of the run"
+            );
+        }
+    }
+
     /// Answers the scheduled change once its first setpoint is published, and records it.
     fn answer_tuned(&mut self) {
         if self.tuning.as_ref().is_some_and(|s| self.plan.next_tick() > s.at) {
@@ -228,6 +244,7 @@ impl Woken for Task {
             }
             let _ = self.telemetry.publish(batch_telemetry(first, cx.now_ns, compute_ns, monotonic_ns()));
             self.answer_tuned();
+            self.tell_given_up();
         }
         Ok(if cx.over() { Flow::Done } else { Flow::Continue })
     }

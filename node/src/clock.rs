@@ -382,8 +382,7 @@ mod tests {
 
     #[test]
     fn the_sensor_says_how_long_the_plant_polls_only_in_spinning_lockstep() {
-        let mut t = crate::TimingParams::default();
-        t.controller_wait = WaitStrategy::Spin;
+        let mut t = crate::TimingParams { controller_wait: WaitStrategy::Spin, ..Default::default() };
         assert_eq!(sensor_spin_hint_us(Mode::Realtime, &t), 0, "a real-time poll ends at the due time");
         assert_eq!(sensor_spin_hint_us(Mode::Lockstep, &t), 0);
         t.lockstep_wait = WaitStrategy::Spin;

@@ -27,7 +27,7 @@ pub fn one_line(c: &GainCheck) -> String {
     };
     let limit = match c.modes.first() {
         Some(m) => format!(
-            ", slowest mode |z| {:.6} ({} Hz, ζ {}: {})",
+            ", largest |z| {:.6} ({} Hz, ζ {}: {})",
             m.magnitude,
             or_dash(m.frequency_hz, |f| format!("{f:.3}")),
             or_dash(m.damping_ratio, |z| format!("{z:.3}")),

@@ -242,7 +242,7 @@ pub fn checked(file: &Path, entries: &[(String, f64)], force: bool) -> anyhow::R
         crate::gains::Refused::Unstable(u) => invalid(format!(
             "{}: predicted unstable, the run keeps its gains; {} (or pass --force to send anyway); {}",
             keys.join(", "),
-            stable_reach(&base, &changes).describe(&changes),
+            how_far(&base, &changes),
             u.check
         )),
         other => invalid(format!("{}: {other}", keys.join(", "))),
@@ -255,15 +255,38 @@ pub fn checked(file: &Path, entries: &[(String, f64)], force: bool) -> anyhow::R
 /// request).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Reach {
-    /// Predicted stable up to `t` of the way (and, on the scan's steps, everywhere before).
+    /// The criterion holds up to `t` of the way (and, on the scan's steps, everywhere before).
     Until(f64),
-    /// The gains running now are predicted unstable already (a run started with `--force`).
-    NowUnstable,
+    /// It does not hold for the gains running now.
+    NotNow,
 }
 
-/// Steps of the scan from the running gains to the request; the first unstable step is then
-/// bisected. Stability need not be monotone along the line, so a plain bisection could land
-/// beyond an unstable stretch; the scan makes "stable up to" hold at each of its steps.
+/// What a point on the way must satisfy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Criterion {
+    /// Predicted stable: the edge, where the loop has an almost undamped mode.
+    Stable,
+    /// Predicted stable with every feedback gain × [`MARGIN_GAIN_SCALE`] too: the value to
+    /// suggest, since the edge of stability is no place to run a valve.
+    Margin,
+}
+
+/// The gain margin the suggested value keeps: 2, i.e. 6 dB, as a servo loop is commonly
+/// tuned (`hil check-gains`' "all feedback gains × s stay stable for s in […]").
+pub const MARGIN_GAIN_SCALE: f64 = 2.0;
+
+impl Criterion {
+    fn holds(self, c: &hil_sim::linear::GainCheck) -> bool {
+        match self {
+            Criterion::Stable => c.stable,
+            Criterion::Margin => c.stable && c.stable_scale_max.is_some_and(|s| s >= MARGIN_GAIN_SCALE),
+        }
+    }
+}
+
+/// Steps of the scan from the running gains to the request; the first step that fails is
+/// then bisected. Stability need not be monotone along the line, so a plain bisection could
+/// land beyond a failing stretch; the scan makes "up to" hold at each of its steps.
 const REACH_STEPS: u32 = 32;
 const REACH_BISECTIONS: u32 = 16;
 
@@ -274,23 +297,27 @@ fn part_way(base: &Scenario, changes: &[hil_controller::tune::Change], t: f64) -
     Some(Scenario { controller, ..base.clone() })
 }
 
-/// The check's verdict at `t` of the way (a point it cannot judge counts as unstable).
-fn stable_at(base: &Scenario, changes: &[hil_controller::tune::Change], t: f64) -> bool {
-    part_way(base, changes, t).and_then(|s| crate::gains::check_scenario(&s, None).ok()).is_some_and(|c| c.stable)
+/// Whether `criterion` holds at `t` of the way (a point the check cannot judge fails).
+fn holds_at(base: &Scenario, changes: &[hil_controller::tune::Change], t: f64, criterion: Criterion) -> bool {
+    part_way(base, changes, t)
+        .and_then(|s| crate::gains::check_scenario(&s, None).ok())
+        .is_some_and(|c| criterion.holds(&c))
 }
 
-/// How far toward `changes` the gain check predicts the loop of `base` stable.
-pub fn stable_reach(base: &Scenario, changes: &[hil_controller::tune::Change]) -> Reach {
-    if !stable_at(base, changes, 0.0) {
-        return Reach::NowUnstable;
+/// How far toward `changes` `criterion` holds for the loop of `base`.
+pub fn reach(base: &Scenario, changes: &[hil_controller::tune::Change], criterion: Criterion) -> Reach {
+    let holds = |t: f64| holds_at(base, changes, t, criterion);
+    if !holds(0.0) {
+        return Reach::NotNow;
     }
     let step = 1.0 / f64::from(REACH_STEPS);
-    let first_unstable = (1..=REACH_STEPS).map(|i| f64::from(i) * step).find(|&t| !stable_at(base, changes, t));
-    let Some(mut hi) = first_unstable else { return Reach::Until(1.0) };
+    let Some(mut hi) = (1..=REACH_STEPS).map(|i| f64::from(i) * step).find(|&t| !holds(t)) else {
+        return Reach::Until(1.0);
+    };
     let mut lo = hi - step;
     for _ in 0..REACH_BISECTIONS {
         let mid = 0.5 * (lo + hi);
-        if stable_at(base, changes, mid) {
+        if holds(mid) {
             lo = mid;
         } else {
             hi = mid;
@@ -299,24 +326,41 @@ pub fn stable_reach(base: &Scenario, changes: &[hil_controller::tune::Change]) -
     Reach::Until(lo)
 }
 
-impl Reach {
-    /// "stable from 1800 up to 6260" (the one key changed), or for several
-    /// keys the share of the way and each key's value there. Values are rounded toward the
-    /// running ones (3 significant digits), so the figure shown is on the stable side.
-    pub fn describe(self, changes: &[hil_controller::tune::Change]) -> String {
-        let t = match self {
-            Reach::NowUnstable => return "the gains running now are predicted unstable too".into(),
-            Reach::Until(t) => t,
-        };
-        let at = |c: &hil_controller::tune::Change| toward(c.old + t * (c.new - c.old), c.old);
+/// What a refusal says of how far the change can go: the value that keeps a 6 dB gain margin
+/// first (the one to send), then the edge of stability. Values are rounded toward the running
+/// ones (3 significant digits), so a figure shown is on the safe side of the point found.
+pub fn how_far(base: &Scenario, changes: &[hil_controller::tune::Change]) -> String {
+    let at = |t: f64| {
+        let values: Vec<f64> = changes.iter().map(|c| toward(c.old + t * (c.new - c.old), c.old)).collect();
         match changes {
-            [c] => format!("stable from {} up to {}", c.old, at(c)),
+            [_] => format!("{}", values[0]),
             _ => format!(
-                "moved together, stable up to {:.0} % of the way: {}",
+                "{:.0} % of the way ({})",
                 (100.0 * t).floor(),
-                changes.iter().map(|c| format!("{} {} → {}", c.key, c.old, at(c))).collect::<Vec<_>>().join(", ")
+                changes
+                    .iter()
+                    .zip(&values)
+                    .map(|(c, v)| format!("{} {} → {v}", c.key, c.old))
+                    .collect::<Vec<_>>()
+                    .join(", ")
             ),
         }
+    };
+    let edge = match reach(base, changes, Criterion::Stable) {
+        Reach::NotNow => return "the gains running now are predicted unstable too".into(),
+        Reach::Until(t) => at(t),
+    };
+    let from = match changes {
+        [c] => format!("from {}, ", c.old),
+        _ => "moved together, ".into(),
+    };
+    match reach(base, changes, Criterion::Margin) {
+        Reach::Until(t) => {
+            format!("{from}up to {} keeps a 6 dB gain margin, and {edge} is the edge of stability", at(t))
+        }
+        Reach::NotNow => format!(
+            "{from}{edge} is the edge of stability, and the gains running now have less than a 6 dB gain margin already"
+        ),
     }
 }
 
@@ -535,53 +579,70 @@ mod tests {
     }
 
     #[test]
-    fn a_refused_gain_is_answered_with_the_last_value_the_check_finds_stable() {
+    fn a_refused_gain_is_answered_with_the_value_that_keeps_a_margin_and_the_edge() {
         let base = Scenario::default();
         let changes = changes_of(&base, &[("controller.circ.k1", 20_000.0)]);
-        let Reach::Until(t) = stable_reach(&base, &changes) else { panic!("the default gains are stable") };
-        assert!(t > 0.0 && t < 1.0, "{t}");
-        // the boundary: stable just before it, unstable just past it
-        assert!(stable_at(&base, &changes, t));
-        assert!(!stable_at(&base, &changes, t + 2.0 / f64::from(REACH_STEPS << REACH_BISECTIONS)));
-        let said = stable_reach(&base, &changes).describe(&changes);
-        let shown: f64 = said.rsplit(' ').next().unwrap().parse().unwrap();
-        let k1 = changes[0].old + t * (changes[0].new - changes[0].old);
-        assert!(shown <= k1 && shown > 0.99 * k1, "{said} against {k1}");
-        assert!(said.starts_with("stable from 1800 up to "), "{said}");
-        assert!(stable_at(&base, &changes_of(&base, &[("controller.circ.k1", shown)]), 1.0), "{said}");
+        let Reach::Until(edge) = reach(&base, &changes, Criterion::Stable) else {
+            panic!("the default gains are stable")
+        };
+        let Reach::Until(margin) = reach(&base, &changes, Criterion::Margin) else { panic!("the default has 7.5 dB") };
+        assert!(0.0 < margin && margin < edge && edge < 1.0, "{margin} {edge}");
+        // each a boundary: holds just before it, fails just past it
+        let past = 2.0 / f64::from(REACH_STEPS << REACH_BISECTIONS);
+        for (t, c) in [(edge, Criterion::Stable), (margin, Criterion::Margin)] {
+            assert!(holds_at(&base, &changes, t, c) && !holds_at(&base, &changes, t + past, c), "{c:?} at {t}");
+        }
+        // the check at the values said: the margin's keeps gains × 2 stable, the edge's barely
+        let said = how_far(&base, &changes);
+        assert_eq!(said, "from 1800, up to 2470 keeps a 6 dB gain margin, and 6260 is the edge of stability");
+        let check = |k1: f64| {
+            let entries = [("controller.circ.k1", k1)];
+            let controller = hil_controller::tune::tuned(&base.controller, base.timing.period_s(), entries).unwrap().0;
+            crate::gains::check_scenario(&Scenario { controller, ..base.clone() }, None).unwrap()
+        };
+        assert!(check(2470.0).stable_scale_max.unwrap() >= MARGIN_GAIN_SCALE);
+        let at_edge = check(6260.0);
+        assert!(at_edge.stable && at_edge.stable_scale_max.unwrap() < 1.01, "{:?}", at_edge.stable_scale_max);
+        // what docs/src/tuning.md says of the edge: an almost undamped mode at 1 kHz
+        let undamped =
+            at_edge.modes.iter().find(|m| m.damping_ratio.is_some_and(|z| z < 0.01)).expect("a mode, ζ < 0.01");
+        assert!((undamped.frequency_hz.unwrap() - 1000.0).abs() < 5.0, "{:?}", undamped.frequency_hz);
     }
 
     #[test]
     fn several_keys_are_moved_together_and_a_stable_request_reaches_all_the_way() {
         let base = Scenario::default();
         let both = changes_of(&base, &[("controller.circ.k1", 20_000.0), ("controller.circ.k2", 6000.0)]);
-        let reach = stable_reach(&base, &both);
-        let said = reach.describe(&both);
-        assert!(matches!(reach, Reach::Until(t) if t < 1.0), "{said}");
-        assert!(said.contains("% of the way: controller.circ.k1 1800 → "), "{said}");
-        assert!(said.contains(", controller.circ.k2 600 → "), "{said}");
         // the figures docs/src/tuning.md gives for the default scenario
-        let k1 = changes_of(&base, &[("controller.circ.k1", 20_000.0)]);
-        assert_eq!(stable_reach(&base, &k1).describe(&k1), "stable from 1800 up to 6260");
         assert_eq!(
-            said,
-            "moved together, stable up to 15 % of the way: \
-             controller.circ.k1 1800 → 4620, controller.circ.k2 600 → 1430"
+            how_far(&base, &both),
+            "moved together, up to 2 % of the way (controller.circ.k1 1800 → 2180, controller.circ.k2 600 → 713) \
+             keeps a 6 dB gain margin, and 15 % of the way (controller.circ.k1 1800 → 4620, controller.circ.k2 600 → 1430) \
+             is the edge of stability"
         );
         let mild = changes_of(&base, &[("controller.circ.k1", 2000.0)]);
-        assert_eq!(stable_reach(&base, &mild), Reach::Until(1.0));
+        assert_eq!(reach(&base, &mild, Criterion::Stable), Reach::Until(1.0));
+        assert_eq!(reach(&base, &mild, Criterion::Margin), Reach::Until(1.0));
     }
 
     #[test]
-    fn gains_running_unstable_already_are_said_so() {
+    fn gains_running_unstable_or_without_margin_already_are_said_so() {
         let mut base = Scenario::default();
+        let period_s = base.timing.period_s();
         base.controller =
-            hil_controller::tune::tuned(&base.controller, base.timing.period_s(), [("controller.circ.k1", 20_000.0)])
-                .unwrap()
-                .0;
+            hil_controller::tune::tuned(&base.controller, period_s, [("controller.circ.k1", 20_000.0)]).unwrap().0;
         let changes = changes_of(&base, &[("controller.circ.k1", 30_000.0)]);
-        assert_eq!(stable_reach(&base, &changes), Reach::NowUnstable);
-        assert_eq!(Reach::NowUnstable.describe(&changes), "the gains running now are predicted unstable too");
+        assert_eq!(reach(&base, &changes, Criterion::Stable), Reach::NotNow);
+        assert_eq!(how_far(&base, &changes), "the gains running now are predicted unstable too");
+        base.controller =
+            hil_controller::tune::tuned(&base.controller, period_s, [("controller.circ.k1", 5000.0)]).unwrap().0;
+        let said = how_far(&base, &changes_of(&base, &[("controller.circ.k1", 30_000.0)]));
+        assert!(
+            said.ends_with(
+                "is the edge of stability, and the gains running now have less than a 6 dB gain margin already"
+            ),
+            "{said}"
+        );
     }
 
     #[test]

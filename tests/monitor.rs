@@ -194,7 +194,10 @@ fn the_monitor_tunes_a_live_run_from_its_form_and_marks_each_change() {
     tmux.press(&["t"]);
     tmux.type_text("circ.k1=20000");
     tmux.press(&["Enter"]);
-    tmux.wait_for("predicted unstable, the run keeps its gains; stable from 1800 up to", Duration::from_secs(30));
+    tmux.wait_for(
+        "predicted unstable, the run keeps its gains; from 1800, up to 2470 keeps a",
+        Duration::from_secs(30),
+    );
 
     // two keys at once, accepted
     tmux.press(&["t"]);

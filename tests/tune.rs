@@ -22,7 +22,7 @@ fn a_lockstep_run_tuned_at_a_chosen_tick_changes_there_and_replays_bit_for_bit()
         ("controller.pi.kp=1", "a key of another law"),
         ("controller.valve_limit_v=5", "not tunable"),
         ("circ.k1=fast", "not a number"),
-        ("controller.circ.k1=20000", "predicted unstable, the run keeps its gains; stable from 1800 up to "),
+        ("controller.circ.k1=20000", "predicted unstable, the run keeps its gains; from 1800, up to 2470 keeps a 6 dB gain margin, and 6260 is the edge"),
     ];
     let refused: Vec<Output> = std::thread::scope(|sc| {
         let runs: Vec<_> = cases.iter().map(|(arg, _)| sc.spawn(|| tune(&domain, &[arg]))).collect();

@@ -401,6 +401,7 @@ pub fn run(
     check_options(args, durations)?;
     let base = base_scenario(args, wait)?;
     let out = out.unwrap_or_else(|| PathBuf::from("runs").join(format!("compare-{}", crate::launch::fresh_domain())));
+    crate::launch::refuse_a_record_in(&out, &["compare.json"], "a comparison")?;
     let runs = plan_runs(&base, controllers, durations, &out, force)?;
     let need = runs.iter().map(|r| crate::launch::record_bytes(&r.scenario)).fold(0u64, u64::saturating_add);
     crate::launch::check_room(&out, need, force)?;

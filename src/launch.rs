@@ -34,11 +34,61 @@ pub fn fresh_domain() -> String {
     format!("run{}x{:x}n{}", std::process::id(), nanos % (1u128 << 48), N.fetch_add(1, Ordering::SeqCst))
 }
 
-fn default_out(s: &Scenario) -> PathBuf {
+/// `runs/<time>-<scenario>-<mode>`, created here and so this run's alone: two runs started in
+/// the same second get `…-2`, `…-3` (a folder shared by two loggers is two records spliced).
+fn claim_default_out(s: &Scenario) -> anyhow::Result<PathBuf> {
     let secs = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
     let safe: String =
         s.name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect();
-    PathBuf::from("runs").join(format!("{secs}-{safe}-{}", s.run.mode.as_str()))
+    claim_in(Path::new("runs"), &format!("{secs}-{safe}-{}", s.run.mode.as_str()))
+}
+
+/// `runs/base`, or the first free of `runs/base-2`, `runs/base-3`…, created.
+fn claim_in(runs: &Path, base: &str) -> anyhow::Result<PathBuf> {
+    std::fs::create_dir_all(runs).with_context(|| format!("cannot create {}", runs.display()))?;
+    for n in 1u32.. {
+        let dir = runs.join(if n == 1 { base.to_string() } else { format!("{base}-{n}") });
+        match std::fs::create_dir(&dir) {
+            Ok(()) => return Ok(dir),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => return Err(e).with_context(|| format!("cannot create {}", dir.display())),
+        }
+    }
+    unreachable!("a free name among 2³² of them")
+}
+
+/// The files of a run's record: a run into a folder holding any of them would overwrite that
+/// record, and mix what it does not rewrite (a params.csv of changes it never took, which a
+/// later `hil tune` and `hil replay` would read as this run's) into the new one.
+pub const RUN_RECORD_FILES: [&str; 5] = ["summary.json", "ticks.csv", "run.mcap", "params.csv", "scenario.toml"];
+
+/// Refuses an output folder that holds a record already (any of `files`), naming them: what
+/// is recorded is never lost to a mistyped `--out`.
+pub fn refuse_a_record_in(dir: &Path, files: &[&str], what: &str) -> anyhow::Result<()> {
+    let found: Vec<&str> = files.iter().copied().filter(|f| dir.join(f).exists()).collect();
+    if found.is_empty() {
+        return Ok(());
+    }
+    Err(invalid(format!(
+        "--out {}: holds {what} already ({}); a new one would overwrite it: choose another --out, or remove that folder",
+        dir.display(),
+        found.join(", ")
+    )))
+}
+
+/// Refuses a domain that a live run (or a tool attached to one) uses: the new run's services
+/// could not join its ports, and would fail as a fault after its logger had emptied `--out`.
+fn refuse_a_live_domain(domain: &str) -> anyhow::Result<()> {
+    let r = hil_interfaces::cleanup::inspect(domain);
+    if r.alive_nodes + r.inaccessible_nodes == 0 {
+        return Ok(());
+    }
+    Err(invalid(format!(
+        "--domain {domain}: in use by a live run ({} live nodes{}; `hil domains` lists it): choose another, or leave \
+         --domain out for a fresh one",
+        r.alive_nodes,
+        if r.inaccessible_nodes > 0 { format!(", {} unreadable", r.inaccessible_nodes) } else { String::new() }
+    )))
 }
 
 /// `hil run`: 0 completed, 2 refused before start, 3 the run failed, 1 it could not be run
@@ -55,8 +105,24 @@ pub fn run(
     eprintln!("hil: {check}");
     let domain = domain.unwrap_or_else(fresh_domain);
     hil_interfaces::validate_domain(&domain).map_err(|e| invalid(e.to_string()))?;
-    let out = out.unwrap_or_else(|| default_out(&scenario));
-    check_room(&out, record_bytes(&scenario), force)?;
+    if external.is_none() {
+        // (an outsider may have joined the domain before the launcher: it is awaited there)
+        refuse_a_live_domain(&domain)?;
+    }
+    let claimed = out.is_none();
+    let out = match out {
+        Some(dir) => {
+            refuse_a_record_in(&dir, &RUN_RECORD_FILES, "a run's record")?;
+            dir
+        }
+        None => claim_default_out(&scenario)?,
+    };
+    if let Err(e) = check_room(&out, record_bytes(&scenario), force) {
+        if claimed {
+            let _ = std::fs::remove_dir(&out);
+        }
+        return Err(e);
+    }
     let outcome = launch_with(&scenario, &out, &domain, false, external)?;
     if outcome.outsider_missing {
         return Ok(ExitStatus::Error.into());
@@ -555,6 +621,32 @@ fn record_failure(out: &Path, f: &Failure) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn runs_started_in_the_same_second_claim_a_folder_each() {
+        let runs = std::env::temp_dir().join(fresh_domain());
+        let got: Vec<PathBuf> = (0..3).map(|_| claim_in(&runs, "1797949382-nominal-lockstep").unwrap()).collect();
+        let names: Vec<String> = got.iter().map(|d| d.file_name().unwrap().to_string_lossy().into()).collect();
+        assert_eq!(
+            names,
+            ["1797949382-nominal-lockstep", "1797949382-nominal-lockstep-2", "1797949382-nominal-lockstep-3"]
+        );
+        assert!(got.iter().all(|d| d.is_dir()));
+        std::fs::remove_dir_all(&runs).unwrap();
+    }
+
+    #[test]
+    fn an_output_folder_with_a_record_is_refused_naming_its_files() {
+        let dir = std::env::temp_dir().join(fresh_domain());
+        assert!(refuse_a_record_in(&dir, &RUN_RECORD_FILES, "a run's record").is_ok(), "a folder not there yet");
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("notes.txt"), "mine").unwrap();
+        assert!(refuse_a_record_in(&dir, &RUN_RECORD_FILES, "a run's record").is_ok(), "other files are no record");
+        std::fs::write(dir.join("params.csv"), "tick,key,old,new,who\n").unwrap();
+        let e = refuse_a_record_in(&dir, &RUN_RECORD_FILES, "a run's record").unwrap_err().to_string();
+        assert!(e.ends_with("holds a run's record already (params.csv); a new one would overwrite it: choose another --out, or remove that folder"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn a_blocking_pair_shares_a_cpu_and_a_spinning_pair_gets_two() {

@@ -59,7 +59,8 @@ enum Command {
     Run {
         #[command(flatten)]
         scenario: ScenarioArgs,
-        /// Output folder (default: runs/<time>-<scenario>-<mode>).
+        /// Output folder (default: runs/<time>-<scenario>-<mode>, one per run); refused if it
+        /// holds a record already.
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
         /// iceoryx2 domain to use (default: a fresh one per run).

@@ -234,6 +234,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(format!("freqresp-{}", crate::launch::fresh_domain())));
+    crate::launch::refuse_a_record_in(&out, &["freqresp.json", "freqresp.csv"], "a frequency response")?;
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
     let jobs = a.jobs.unwrap_or(cpus).clamp(1, 16);
     eprintln!(

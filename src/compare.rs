@@ -418,6 +418,17 @@ pub fn run(
         out.display()
     );
     let results = run_all(&runs, jobs);
+    if hil_runtime::shutdown_flag().load(std::sync::atomic::Ordering::SeqCst) {
+        // tables of the cells that ran would rank controllers on what was left out: none
+        let done = results.iter().flatten().count();
+        eprintln!(
+            "hil: comparison stopped, {done} of {} runs started (those running then were interrupted): no tables \
+             written; each run's record is in its folder under {}",
+            runs.len(),
+            out.display()
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
 
     let mut failures = 0;
     let tables = (0..PROFILES.len()).map(|pi| table(pi, durations, &runs, &results, &mut failures)).collect();

@@ -110,3 +110,38 @@ fn nothing_recorded_is_overwritten_and_no_run_goes_into_a_live_domain() {
     }
     let _ = std::fs::remove_dir_all(&cwd);
 }
+
+#[test]
+fn a_comparison_stopped_by_the_user_exits_0_and_ranks_nothing() {
+    let out = out_dir("compare_stop");
+    let mut child = Command::new(HIL)
+        .args(["compare", "--durations", "4,2,10", "--jobs", "1", "--out"])
+        .arg(&out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // once the first run has finished
+    let first_done = || {
+        std::fs::read_dir(&out).into_iter().flatten().flatten().any(|profile| {
+            std::fs::read_dir(profile.path())
+                .into_iter()
+                .flatten()
+                .flatten()
+                .any(|r| r.path().join("summary.json").exists())
+        })
+    };
+    let t = std::time::Instant::now();
+    while !first_done() && child.try_wait().unwrap().is_none() {
+        assert!(t.elapsed() < std::time::Duration::from_secs(120), "no run finished");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    // SAFETY: kill(2) on this test's child
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+    assert!(stderr(&o).contains("hil: comparison stopped, "), "{:?}", said(&o));
+    assert!(!out.join("compare.json").exists() && !out.join("report.html").exists(), "no tables of a part");
+    assert!(!String::from_utf8_lossy(&o.stdout).contains("Table"), "{:?}", said(&o));
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -1,4 +1,4 @@
-//! `hil sweep`: the rows streamed, refusals before any run, resume after a kill, `--verify`
+//! `hil sweep`: the rows streamed, refusals before any run, resume after a kill or a stop, `--verify`
 //! through the processes, shards gathered into the local run's bytes, the job manifests,
 //! and the report's figures for a 1-D, a 2-D and a Monte Carlo sweep.
 mod common;
@@ -166,6 +166,29 @@ fn a_killed_sweep_resumes_without_losing_or_repeating_a_case() {
     let _ = child.wait();
     ok(&sweep(&[file.to_str().unwrap(), "--out", killed.to_str().unwrap(), "--resume"]));
     assert_eq!(std::fs::read(&csv).unwrap(), expected, "after a kill");
+
+    // stopped by SIGINT (Ctrl-C): no further case, exit 0, how far it got; --resume goes on
+    let stopped = dir.join("stopped");
+    let mut child = Command::new(HIL)
+        .args(["sweep", file.to_str().unwrap(), "--out", stopped.to_str().unwrap(), "--jobs", "1"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let csv = stopped.join("sweep.csv");
+    while std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count()) < 6 && child.try_wait().unwrap().is_none() {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    // SAFETY: kill(2) on this test's child
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let rows_then = read(&csv).lines().count() - 1;
+    assert!(rows_then < 80, "stopped before the end: {rows_then} rows");
+    assert!(stderr(&o).contains(&format!("hil: sweep stopped: {rows_then} case(s) in ")), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--resume runs the rest"), "{}", stderr(&o));
+    assert!(!stopped.join("sweep.json").exists(), "no aggregates of a part");
+    ok(&sweep(&[file.to_str().unwrap(), "--out", stopped.to_str().unwrap(), "--resume"]));
+    assert_eq!(std::fs::read(&csv).unwrap(), expected, "after a stop");
 
     // the worst a kill leaves: rows out of order and a cut last line
     let cut = dir.join("cut");

@@ -155,6 +155,9 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
         eprintln!("hil: resuming: {} case(s) done, {} to run", done.len(), todo.len());
     }
     let speed = run_cases(&plan, &scenarios, &todo, &csv, jobs)?;
+    if stopped() {
+        return say_stopped(&csv, &plan, "the same command with --resume runs the rest");
+    }
     let rows = table::in_case_order(table::read(&csv, &plan, false)?, 0..plan.cases.len())?;
     let agg = finish(&plan, &rows, &out)?;
     page::print_summary(&plan, &agg);
@@ -327,10 +330,15 @@ fn run_cases(
         bar.inc(1);
         m.ticks
     };
+    // SIGINT or SIGTERM: no further case is started, those running finish into the table
+    let stop = hil_runtime::shutdown_flag();
     // alone until 0.5 s of work or 2 % of the cases: one short case is too noisy a rate
     let t0 = Instant::now();
     let (mut first_ticks, mut alone) = (0, 0);
-    while alone < todo.len() && (alone == 0 || (t0.elapsed().as_secs_f64() < 0.5 && alone * 50 < todo.len())) {
+    while alone < todo.len()
+        && !stopped()
+        && (alone == 0 || (t0.elapsed().as_secs_f64() < 0.5 && alone * 50 < todo.len()))
+    {
         first_ticks += one(&todo[alone]);
         alone += 1;
     }
@@ -338,7 +346,7 @@ fn run_cases(
     busy_ns.store(0, Ordering::Relaxed);
     pool_ticks.store(0, Ordering::Relaxed);
     let t1 = Instant::now();
-    run_jobs(jobs, &todo[alone..], None, one);
+    run_jobs(jobs, &todo[alone..], Some(&stop), one);
     let pool_wall_s = t1.elapsed().as_secs_f64();
     bar.finish_and_clear();
     if let Some(e) = failed.into_inner().unwrap_or_else(|p| p.into_inner()) {
@@ -355,6 +363,18 @@ fn run_cases(
         pool_busy_s: busy_ns.into_inner() as f64 * 1e-9,
         jobs,
     }))
+}
+
+/// Whether the user stopped the sweep (SIGINT or SIGTERM, once [`run_cases`] has begun).
+fn stopped() -> bool {
+    hil_runtime::shutdown_flag().load(Ordering::SeqCst)
+}
+
+/// What a stopped sweep says: how far it got, and how to go on.
+fn say_stopped(csv: &Path, plan: &Plan, resume: &str) -> anyhow::Result<ExitCode> {
+    let done = table::read(csv, plan, true).map_or(0, |rows| rows.len());
+    eprintln!("hil: sweep stopped: {done} case(s) in {}; {resume}", csv.display());
+    Ok(ExitCode::SUCCESS)
 }
 
 /// sweep.csv in case order, sweep.json and report.html of the complete rows, into `dir`.
@@ -388,6 +408,9 @@ fn shard(a: &Args, manifest: &Path, jobs: usize) -> anyhow::Result<ExitCode> {
         owned[c] = plan.scenario(&plan.cases[c])?;
     }
     let speed = run_cases(&plan, &owned, &todo, &csv, jobs)?;
+    if stopped() {
+        return say_stopped(&csv, &plan, "the same command runs the rest of this shard");
+    }
     let rows = table::in_case_order(table::read(&csv, &plan, false)?, mine.into_iter())?;
     table::write_sorted(&csv, &plan, &rows)?;
     if let Some(s) = speed {

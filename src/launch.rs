@@ -243,6 +243,26 @@ fn pair_cpus(cpus: &[usize], n: usize, apart: bool) -> (usize, usize) {
     }
 }
 
+/// Refuses a `realtime.cpu_*` this host does not let the run use (the scenario's own check
+/// allows any CPU number, for a scenario written for another host): pinned there, the service
+/// would run unpinned with a warning, and the run be timed as it was not set up.
+fn check_cpus(s: &Scenario, allowed: &[usize]) -> Result<(), String> {
+    let r = &s.realtime;
+    let keys = [
+        ("cpu_plant", r.cpu_plant),
+        ("cpu_controller", r.cpu_controller),
+        ("cpu_trajectory", r.cpu_trajectory),
+        ("cpu_logger", r.cpu_logger),
+    ];
+    match keys.iter().find(|(_, v)| *v >= 0 && allowed.binary_search(&(*v as usize)).is_err() && !allowed.is_empty()) {
+        None => Ok(()),
+        Some((key, v)) => Err(format!(
+            "realtime.{key}: CPU {v} is not one this host lets the run use: allowed -1 (not pinned) or {}",
+            allowed.iter().map(|c| c.to_string()).collect::<Vec<_>>().join(", ")
+        )),
+    }
+}
+
 /// The CPUs this process may run on.
 pub fn allowed_cpus() -> Vec<usize> {
     // SAFETY: cpu_set_t is plain data that sched_getaffinity fills.
@@ -289,6 +309,7 @@ pub fn launch_with(
     quiet: bool,
     external: Option<&'static str>,
 ) -> anyhow::Result<Outcome> {
+    check_cpus(s, &allowed_cpus()).map_err(invalid)?;
     // the host's defaults ("auto") chosen once, recorded in scenario.toml as numbers
     let (resolved, warnings) = hil_scenario::resolve_auto(s);
     let auto_line = hil_scenario::describe_auto(s, &resolved);
@@ -621,6 +642,23 @@ fn record_failure(out: &Path, f: &Failure) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_cpu_the_host_does_not_offer_is_refused_naming_the_key_and_the_cpus() {
+        let mut s = Scenario::default();
+        assert_eq!(check_cpus(&s, &[0, 1]), Ok(()));
+        s.realtime.cpu_logger = 1;
+        assert_eq!(check_cpus(&s, &[0, 1]), Ok(()));
+        s.realtime.cpu_controller = 99;
+        assert_eq!(
+            check_cpus(&s, &[0, 1]),
+            Err("realtime.cpu_controller: CPU 99 is not one this host lets the run use: allowed -1 (not pinned) or 0, 1"
+                .into())
+        );
+        // a CPU outside this process's affinity (a cpuset) is refused as well
+        s.realtime.cpu_controller = 0;
+        assert!(check_cpus(&s, &[2, 3]).unwrap_err().starts_with("realtime.cpu_controller: CPU 0 "));
+    }
 
     #[test]
     fn runs_started_in_the_same_second_claim_a_folder_each() {

@@ -76,18 +76,18 @@ pub fn refuse_a_record_in(dir: &Path, files: &[&str], what: &str) -> anyhow::Res
     )))
 }
 
-/// Refuses a domain that a live run (or a tool attached to one) uses: the new run's services
-/// could not join its ports, and would fail as a fault after its logger had emptied `--out`.
+/// Refuses a domain where services of a run are alive: the new run's services could not join
+/// its ports, and would fail as a fault after its logger had emptied `--out`. A tool attached
+/// to the domain (a monitor waiting for the run) is no run.
 fn refuse_a_live_domain(domain: &str) -> anyhow::Result<()> {
-    let r = hil_interfaces::cleanup::inspect(domain);
-    if r.alive_nodes + r.inaccessible_nodes == 0 {
+    let live = hil_interfaces::cleanup::live_services(domain);
+    if live.is_empty() {
         return Ok(());
     }
     Err(invalid(format!(
-        "--domain {domain}: in use by a live run ({} live nodes{}; `hil domains` lists it): choose another, or leave \
+        "--domain {domain}: in use by a live run (its {} alive; `hil domains` lists it): choose another, or leave \
          --domain out for a fresh one",
-        r.alive_nodes,
-        if r.inaccessible_nodes > 0 { format!(", {} unreadable", r.inaccessible_nodes) } else { String::new() }
+        live.join(", ")
     )))
 }
 
@@ -414,8 +414,20 @@ pub fn launch_with(
     }
     drop(reserve);
     let summary_path = out.join("summary.json");
+    // a plant that exited by itself (0 or 3) announced FINISHED at 0 V first (an announcement
+    // that fails is exit 1): its last act is known where the logger did not see it
+    let plant_orderly = ended.statuses.iter().any(|(n, st)| *n == "plant" && crate::supervise::orderly(*st));
+    let logger_left = ended.statuses.iter().any(|(n, st)| *n == "logger" && crate::supervise::stopped_by_signal(*st));
     let summary = match std::fs::read_to_string(&summary_path) {
         Ok(text) => match serde_json::from_str::<Summary>(&text) {
+            // a logger stopped on a signal wrote its summary before the plant's end
+            Ok(mut summary) if logger_left && plant_orderly && summary.final_valve_voltage_v.is_none() => {
+                summary.final_valve_voltage_v = Some(0.0);
+                if let Ok(text) = serde_json::to_string_pretty(&summary) {
+                    let _ = hil_logger::write_atomically(&summary_path, (text + "\n").as_bytes());
+                }
+                Some(summary)
+            }
             Ok(summary) => Some(summary),
             Err(e) => {
                 eprintln!("hil: {} does not read back: {e}", summary_path.display());
@@ -426,10 +438,6 @@ pub fn launch_with(
         Err(_) => match crate::summarize::rebuild(out) {
             Ok(mut summary) => {
                 eprintln!("hil: the logger wrote no summary; rebuilt it from ticks.csv ({} rows)", summary.ticks);
-                // a plant that exited by itself (0 or 3) announced FINISHED at 0 V first
-                // (an announcement that fails is exit 1): its last act is known
-                let plant_orderly =
-                    ended.statuses.iter().any(|(n, st)| *n == "plant" && crate::supervise::orderly(*st));
                 if plant_orderly {
                     summary.final_valve_voltage_v = Some(0.0);
                     if let Ok(text) = serde_json::to_string_pretty(&summary) {
@@ -444,9 +452,12 @@ pub fn launch_with(
             }
         },
     };
-    let all_ok = ended.statuses.iter().all(|(_, s)| s.success());
+    // (a service that left on a stop signal is either named as the failure below, or
+    // followed the launcher's own stop)
+    let fine = |s: &std::process::ExitStatus| s.success() || crate::supervise::stopped_by_signal(*s);
+    let all_ok = ended.statuses.iter().all(|(_, s)| fine(s));
     if !all_ok && !quiet {
-        for (name, s) in ended.statuses.iter().filter(|(_, s)| !s.success()) {
+        for (name, s) in ended.statuses.iter().filter(|(_, s)| !fine(s)) {
             eprintln!("hil: {name} {}", describe_exit(name, *s));
         }
     }

@@ -71,8 +71,16 @@ pub fn describe_exit(name: &str, status: ExitStatus) -> String {
         {
             format!("could not write its record: disk full (exited with code {c})")
         }
+        Some(c) if hil_runtime::ExitStatus::from_code(c) == Some(hil_runtime::ExitStatus::Stopped) => {
+            format!("stopped on a signal (SIGINT, SIGTERM or SIGHUP) before the end of the run (exited with code {c})")
+        }
         _ => describe(status),
     }
+}
+
+/// Whether a service left on a stop signal before the run's end (exit 5).
+pub fn stopped_by_signal(status: ExitStatus) -> bool {
+    status.code().and_then(hil_runtime::ExitStatus::from_code) == Some(hil_runtime::ExitStatus::Stopped)
 }
 
 /// Whether an exit status is a service's own, orderly end (0: clean, 3: it ended the run
@@ -421,7 +429,10 @@ impl Group {
             }
             for (name, status) in ended {
                 let now = Instant::now();
-                if !orderly(status) && failure.is_none() && !interrupted {
+                // a service that left on the launcher's own SIGTERM (the end of the run, or a
+                // fault already named) is following it, not failing
+                let followed = (terminated || stop.load(Ordering::SeqCst)) && stopped_by_signal(status);
+                if !orderly(status) && !followed && failure.is_none() && !interrupted {
                     // a service that gave up waiting for an outsider that never joined
                     // (its own start-up time-out, as long as the launcher's): the outsider
                     // (an early exit 1 is the service's own: e.g. a peer of another contract)

@@ -91,6 +91,17 @@ fn nothing_recorded_is_overwritten_and_no_run_goes_into_a_live_domain() {
     let summary = std::fs::read_to_string(live_out.join("summary.json")).unwrap();
     assert!(summary.contains("\"interrupted\""), "the live run went on until stopped: {summary}");
 
+    // a tool attached first (a monitor, a watcher waiting for the run) is no run
+    let watched = unique_domain("watched");
+    let watcher = hil_interfaces::Domain::open(&watched, "watcher", false).unwrap();
+    let o = Command::new(HIL)
+        .args(["run", "--mode", "lockstep", "--duration", "0.5", "--domain", &watched, "--out"])
+        .arg(out_dir("watched"))
+        .output()
+        .unwrap();
+    drop(watcher);
+    assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+
     // two runs started together without --out: two folders, each a whole record
     let cwd = out_dir("cwd");
     std::fs::create_dir_all(&cwd).unwrap();

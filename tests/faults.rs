@@ -1,5 +1,5 @@
-//! The fault matrix: every service × {SIGKILL, SIGSTOP} × {real time, lockstep}, at a
-//! seeded random moment of a run started by `hil run`. Each case checks that the launcher
+//! The fault matrix: every service × {SIGKILL, SIGSTOP} × {real time, lockstep}, and SIGTERM
+//! to a service other than the plant (it leaves the run: exit 5), at a seeded random moment of a run started by `hil run`. Each case checks that the launcher
 //! exits with 3 naming the process and how it failed, that no process and nothing of the
 //! domain is left, that the valve ended at 0 V wherever the plant lived, that the record
 //! holds the run up to the fault, and that a new run works right after.
@@ -56,7 +56,11 @@ fn case(victim: &str, signal: i32, mode: &str, seed: u64) -> bool {
     // (the launcher's end-of-run limits count time without progress: on a busy host a
     // starved logger still writing the record holds it longer)
     assert!(took < Duration::from_secs(60), "{tag}: took {took:?}");
-    let how = if signal == libc::SIGKILL { "SIGKILL" } else { "stopped" };
+    let how = match signal {
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "stopped on a signal (SIGINT, SIGTERM or SIGHUP) before the end of the run",
+        _ => "stopped",
+    };
     assert!(
         stderr.contains(&format!("the {victim} process")) && stderr.contains(how),
         "{tag}: cause not named\n{stderr}"
@@ -119,8 +123,15 @@ fn matrix(mode: &str) {
     let base = seed();
     println!("fault matrix {mode}: HIL_FAULT_SEED={base}");
     for (i, victim) in ["plant", "controller", "trajectory", "logger"].into_iter().enumerate() {
-        for (j, signal) in [libc::SIGKILL, libc::SIGSTOP].into_iter().enumerate() {
-            let seed = base.wrapping_add((i * 2 + j) as u64 * 1000);
+        // SIGTERM stops the plant cleanly (the run's end, `sigterm_and_sighup_are_clean_stops`);
+        // any other service it takes out of the run, which must then name it
+        let signals: &[i32] = if victim == "plant" {
+            &[libc::SIGKILL, libc::SIGSTOP]
+        } else {
+            &[libc::SIGKILL, libc::SIGSTOP, libc::SIGTERM]
+        };
+        for (j, &signal) in signals.iter().enumerate() {
+            let seed = base.wrapping_add((i * 3 + j) as u64 * 1000);
             assert!(
                 (0..3).any(|r| case(victim, signal, mode, seed + r)),
                 "{victim} {signal} {mode}: three runs ended early"

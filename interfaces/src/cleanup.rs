@@ -95,6 +95,25 @@ fn domain_config(domain: &str) -> Option<Config> {
     Some(config)
 }
 
+/// The services of a run (plant, controller, trajectory, logger) whose nodes in `domain` are
+/// alive: a run in progress there. A tool attached (`hil monitor`, a watcher waiting for a
+/// run to start) is not one.
+pub fn live_services(domain: &str) -> Vec<&'static str> {
+    let mut out = Vec::new();
+    if let Some(config) = domain_config(domain) {
+        let _ = Node::<ipc::Service>::list(&config, |state| {
+            if let NodeState::Alive(v) = state {
+                let name = v.details().as_ref().map(|d| d.name().to_string()).unwrap_or_default();
+                if let Some(s) = crate::ServiceId::ALL.iter().find(|s| s.name() == name) {
+                    out.push(s.name());
+                }
+            }
+            CallbackProgression::Continue
+        });
+    }
+    out
+}
+
 /// The nodes of `domain` as (alive, dead, inaccessible).
 fn node_counts(config: &Config) -> (usize, usize, usize) {
     let (mut alive, mut dead, mut inaccessible) = (0, 0, 0);

@@ -18,6 +18,8 @@ pub enum Exit {
     Clean,
     /// The run ended by a fault or a dead peer: 3.
     Fault,
+    /// A stop signal ended the service before the run's end: 5.
+    Stopped,
 }
 
 /// The shape of every service's `main`: with the scenario loaded (`loaded`: refused, its
@@ -35,6 +37,7 @@ pub fn run_service<S>(
     match body(&s) {
         Ok(Exit::Clean) => ExitStatus::Clean.into(),
         Ok(Exit::Fault) => ExitStatus::Fault.into(),
+        Ok(Exit::Stopped) => ExitStatus::Stopped.into(),
         Err(e) => {
             eprintln!("error: {service}: {}", hil_interfaces::Chain(&e));
             if matches!(e, crate::Error::DiskFull { .. }) { ExitStatus::DiskFull } else { ExitStatus::Error }.into()

@@ -12,7 +12,7 @@
 //! * the loop's own parameter blocks, [`Mode`], [`TimingParams`], [`RealtimeParams`], and
 //!   what a process needs of a scenario, [`RunSettings`];
 //! * [`NodeArgs`] and [`run_service`], the one shape of a service's `main` (exit statuses:
-//!   `hil_runtime::ExitStatus` — 0 clean, 1 error, 2 refused input, 3 a fault, 4 disk full);
+//!   `hil_runtime::ExitStatus` — 0 clean, 1 error, 2 refused input, 3 a fault, 4 disk full, 5 stopped by a signal before the run's end);
 //! * [`Node`]: the process's membership in a run — its domain, settings, real-time request
 //!   (one rule for all services, [`rt_request`]) and its end-of-loop report;
 //! * the lifecycle: an explicit start-up barrier (every service announces [`Ready`] once

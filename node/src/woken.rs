@@ -108,11 +108,25 @@ pub enum Flow {
 pub enum Ended {
     /// The task was done (normally: after the plant's FINISHED).
     Done,
+    /// A stop signal ended it before the plant's FINISHED: it leaves the run, which goes on
+    /// without it until a peer misses it.
+    Stopped,
     /// The plant published no tick for `silence_ms` while the run was on: it is dead.
     PlantSilent {
         /// How long it was silent.
         silence_ms: u64,
     },
+}
+
+impl Ended {
+    /// The service's exit for this end: 0 done, 5 stopped by a signal, 3 the plant dead.
+    pub fn exit(self) -> crate::Exit {
+        match self {
+            Ended::Done => crate::Exit::Clean,
+            Ended::Stopped => crate::Exit::Stopped,
+            Ended::PlantSilent { .. } => crate::Exit::Fault,
+        }
+    }
 }
 
 /// A service woken by others: the harness owns its loop ([`run_woken`]).
@@ -222,7 +236,8 @@ impl WokenLoop {
         let heard = wakes.contains(WakeReason::Tick) || wakes.contains(WakeReason::Preroll);
         let cx = Cx { now_ns: now, wakes, run: &self.run, stopping: ports.stopping() };
         if task.on_wake(&cx)? == Flow::Done {
-            return Ok(Some(Ended::Done));
+            let stopped = cx.stopping && self.run.finished.is_none();
+            return Ok(Some(if stopped { Ended::Stopped } else { Ended::Done }));
         }
         let stopping = cx.stopping;
         if answered_from_spin {

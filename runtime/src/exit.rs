@@ -8,6 +8,7 @@
 //! | 2    | [`ExitStatus::Invalid`]   | refused input: fix the option or the scenario           |
 //! | 3    | [`ExitStatus::Fault`]     | the run ended on a fault that was detected and reported |
 //! | 4    | [`ExitStatus::DiskFull`]  | the logger's disk (or quota) filled up                  |
+//! | 5    | [`ExitStatus::Stopped`]   | a service stopped by a signal before the run's end      |
 
 /// How a process of the stack ended, as its exit code.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -27,12 +28,22 @@ pub enum ExitStatus {
     Fault = 3,
     /// 4: the logger could not write its record because the disk (or the quota) is full.
     DiskFull = 4,
+    /// 5: a service other than the plant left on SIGINT, SIGTERM or SIGHUP before the plant
+    /// announced the end of the run: the run ends without it (its peers name it). The plant's
+    /// own stop is the run's end, 0; the launcher's `hil run` never exits 5.
+    Stopped = 5,
 }
 
 impl ExitStatus {
     /// Every status, in the order of their codes.
-    pub const ALL: [ExitStatus; 5] =
-        [ExitStatus::Clean, ExitStatus::Error, ExitStatus::Invalid, ExitStatus::Fault, ExitStatus::DiskFull];
+    pub const ALL: [ExitStatus; 6] = [
+        ExitStatus::Clean,
+        ExitStatus::Error,
+        ExitStatus::Invalid,
+        ExitStatus::Fault,
+        ExitStatus::DiskFull,
+        ExitStatus::Stopped,
+    ];
 
     /// The exit code.
     pub const fn code(self) -> u8 {
@@ -59,7 +70,7 @@ mod tests {
     #[test]
     fn the_codes_are_those_documented() {
         let codes: Vec<u8> = ExitStatus::ALL.iter().map(|s| s.code()).collect();
-        assert_eq!(codes, [0, 1, 2, 3, 4]);
+        assert_eq!(codes, [0, 1, 2, 3, 4, 5]);
         assert_eq!(ExitStatus::DiskFull.code(), 4);
     }
 
@@ -68,7 +79,7 @@ mod tests {
         for s in ExitStatus::ALL {
             assert_eq!(ExitStatus::from_code(i32::from(s.code())), Some(s));
         }
-        for unused in [-1, 5, 101, 137, 255, 256] {
+        for unused in [-1, 6, 101, 137, 255, 256] {
             assert_eq!(ExitStatus::from_code(unused), None, "{unused}");
         }
     }

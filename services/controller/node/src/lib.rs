@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use hil_controller::{controller_telemetry, spin_window, ControllerCycle, InputLimits, RetuneRefused};
 use hil_interfaces::*;
-use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, RunWatch, WaitPlan, Woken};
+use hil_node::{run_service, run_woken, Cx, Error, Flow, Node, NodeArgs, RunWatch, WaitPlan, Woken};
 use hil_runtime::monotonic_ns;
 use hil_scenario::ScenarioArgs;
 use hil_scenario::{Mode, WaitStrategy};
@@ -60,7 +60,7 @@ pub fn main(args: Args) -> ExitCode {
         }
         node.report(task.cycle.answered().saturating_sub(1), task.usage_start);
         tracing::info!("controller: answered {} ticks, skipped {}", task.cycle.answered(), task.cycle.skipped());
-        Ok(if ended == Ended::Done { Exit::Clean } else { Exit::Fault })
+        Ok(ended.exit())
     })
 }
 

@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 use crossbeam::channel::{bounded, unbounded, Receiver, RecvTimeoutError, Sender};
 use hil_interfaces::monitor::{Monitor, MonitorOutbox, PHASE_FINISHED};
 use hil_interfaces::*;
-use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, Woken};
+use hil_node::{run_service, run_woken, Cx, Ended, Error, Flow, Node, NodeArgs, Woken};
 use hil_scenario::ScenarioArgs;
 
 pub use hil_logger::Sample;
@@ -84,7 +84,7 @@ pub fn main(args: Args) -> ExitCode {
         let ended = received?;
         // the writer's error first (a full disk): it is why the receiver left
         written?;
-        Ok(if ended == Ended::Done { Exit::Clean } else { Exit::Fault })
+        Ok(ended.exit())
     })
 }
 

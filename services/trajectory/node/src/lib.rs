@@ -6,7 +6,7 @@
 use std::process::ExitCode;
 
 use hil_interfaces::*;
-use hil_node::{run_service, run_woken, Cx, Ended, Error, Exit, Flow, Node, NodeArgs, Woken};
+use hil_node::{run_service, run_woken, Cx, Error, Flow, Node, NodeArgs, Woken};
 use hil_runtime::monotonic_ns;
 use hil_scenario::ScenarioArgs;
 use hil_trajectory::{batch_telemetry, Generator, MotionBounds, Retarget, SetpointPlan, TrajectoryParams};
@@ -60,7 +60,7 @@ pub fn main(args: Args) -> ExitCode {
         let first_batch = lead + 1;
         node.report(task.plan.next_tick().saturating_sub(first_batch), task.usage_start);
         tracing::info!("trajectory: published {} setpoints", task.plan.next_tick());
-        Ok(if ended == Ended::Done { Exit::Clean } else { Exit::Fault })
+        Ok(ended.exit())
     })
 }
 

@@ -703,7 +703,8 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     } else {
         if let Some(n) = lost_inputs(&a.dir).filter(|n| *n > 0) {
             return Err(invalid(format!(
-                "{}: the logger lost {n} sensor samples, setpoints or commands of this run, so which ticks the                  controller answered is not known and its commands cannot be checked bit for bit (a what-if,                  --controller or --set, still replays it)",
+                "{}: the logger lost {n} sensor samples, setpoints or commands of this run, so which ticks the controller answered is not known and its commands cannot be \
+                 checked bit for bit (a what-if, --controller or --set, still replays it)",
                 a.dir.join("summary.json").display()
             )));
         }

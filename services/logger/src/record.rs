@@ -132,10 +132,12 @@ impl<S: RowSink> Record<S> {
     pub fn finish(mut self, logger: LoggerProcess) -> Result<(Summary, S), RecordError> {
         // the plant's own count; without its end of run, the newest plant tick
         let ticks = self.finished.map_or(self.join.newest(TickTopic::PlantState).map_or(0, |t| t + 1), |f| f.ticks);
-        // Interrupted: every service got the stop signal at once, and the controller may
-        // leave a few ticks before the plant notices it; the commands missing after its last
-        // one were never sent, not lost in transport
-        if self.finished.is_some_and(|f| f.reason == EndReason::Interrupted as u32) {
+        // A run that did not complete: interrupted (every service got the stop signal at
+        // once, and the controller may leave a few ticks before the plant notices it), a dead
+        // or stopped controller the plant held the command for until its limit, a fault, a
+        // plant gone: the commands missing after the controller's last one were never sent,
+        // not lost in transport (a replay then checks the ticks it answered)
+        if self.finished.is_none_or(|f| f.reason != EndReason::Completed as u32) {
             let answered = self.join.newest(TickTopic::Command).map_or(0, |t| t + 1);
             self.controller_skipped += ticks.saturating_sub(answered);
         }
@@ -359,7 +361,7 @@ mod tests {
     }
 
     #[test]
-    fn commands_after_the_controllers_last_one_in_an_interrupted_run_were_not_sent() {
+    fn commands_after_the_controllers_last_one_in_a_run_that_did_not_complete_were_not_sent() {
         let mut order = vec![setpoint(0), setpoint(1), setpoint(2), setpoint(3)];
         for k in 0..4 {
             order.push(sensor(k));
@@ -381,6 +383,10 @@ mod tests {
         };
         let (s, _) =
             run(spec(4, false), TicksCsv::new(Vec::new()), [&order[..], &[stop(EndReason::Interrupted)]].concat());
+        assert_eq!((s.samples.lost, s.samples.commands_not_sent), (0, 2));
+        // a dead controller (the plant held its command to the limit, then ended the run)
+        let (s, _) =
+            run(spec(4, false), TicksCsv::new(Vec::new()), [&order[..], &[stop(EndReason::DeadPeer)]].concat());
         assert_eq!((s.samples.lost, s.samples.commands_not_sent), (0, 2));
         // in a completed run the same gap is a loss
         let (s, _) =

@@ -438,6 +438,7 @@ pub fn print_table(targets: &[Target], ours: &[Option<[f64; 3]>]) {
 
 /// Options of `hil fit`.
 #[derive(Debug, clap::Args)]
+#[command(mut_arg("scenario", |a| a.help("Scenario TOML file (default: the built-in `realistic` preset)")))]
 pub struct Args {
     #[command(flatten)]
     pub scenario: ScenarioArgs,

@@ -77,6 +77,7 @@ enum Command {
         external: Option<External>,
     },
     /// Rerun the paper's comparison: 5 controllers × 3 trajectories, Tables 2–4 side by side.
+    #[command(mut_arg("scenario", |a| a.help("Scenario TOML file (default: the built-in `realistic` preset)")))]
     Compare {
         #[command(flatten)]
         scenario: ScenarioArgs,

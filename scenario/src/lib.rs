@@ -634,6 +634,16 @@ mod tests {
     }
 
     #[test]
+    fn scenarios_nominal_toml_writes_out_every_key_of_the_defaults() {
+        let text = include_str!("../../scenarios/nominal.toml");
+        assert_eq!(Scenario::from_toml(text).unwrap(), Scenario::default());
+        // every key written out: the file's table is the defaults' own, key for key
+        let file: toml::Table = text.parse().unwrap();
+        let defaults: toml::Table = Scenario::default().to_toml().parse().unwrap();
+        assert_eq!(file, defaults);
+    }
+
+    #[test]
     fn the_miss_limit_is_ten_milliseconds_of_ticks_and_at_least_20_unless_a_number_is_given() {
         let limit = |o: &[&str]| load(o).unwrap().timing.misses_limit();
         assert_eq!(limit(&[]), 20, "2 kHz: the limit of before");

@@ -332,6 +332,29 @@ fn paper_gains_are_stable_without_and_with_the_io_delay() {
     assert!(m.z_im == 0.0 && (m.s_re_per_s.unwrap() - slow).abs() < 0.5, "{m:?}");
 }
 
+/// docs/src/controllers.md's RFC and RFC-I rows on the nominal plant: RFC, without the
+/// integral, is limited by the lightly damped hydraulic pair; RFC-I by its slow integral.
+#[test]
+fn rfc_and_rfc_integral_have_the_radii_and_limits_the_docs_give() {
+    for (kind, rho0, rho100) in
+        [(ControllerKind::Rfc, 0.97069, 0.97647), (ControllerKind::RfcIntegral, 0.99443, 0.99443)]
+    {
+        let c0 = check(&spec(kind, 0.0), None).unwrap();
+        let c100 = check(&spec(kind, 100e-6), None).unwrap();
+        assert!((c0.spectral_radius - rho0).abs() < 1e-5, "{kind:?}: {}", c0.spectral_radius);
+        assert!((c100.spectral_radius - rho100).abs() < 1e-5, "{kind:?}: {}", c100.spectral_radius);
+        assert!((c0.stable_scale_max.unwrap() / 1.36 - 1.0).abs() < 0.01, "{kind:?}");
+        assert!((c100.stable_scale_max.unwrap() / 1.26 - 1.0).abs() < 0.01, "{kind:?}");
+        let m = &c100.modes[0];
+        if kind == ControllerKind::Rfc {
+            let (f, zeta) = (m.frequency_hz.unwrap(), m.damping_ratio.unwrap());
+            assert!((f - 173.0).abs() < 1.0 && (zeta - 0.044).abs() < 0.001, "{m:?}");
+        } else {
+            assert!(m.z_im == 0.0 && (m.s_re_per_s.unwrap() + 11.2).abs() < 0.1, "{m:?}");
+        }
+    }
+}
+
 #[test]
 fn known_unstable_loops_are_refused() {
     for (name, s) in [

@@ -75,6 +75,12 @@ fn nothing_recorded_is_overwritten_and_no_run_goes_into_a_live_domain() {
     let (domain, live_out) = (unique_domain("live"), out_dir("live"));
     let mut live = spawn_lockstep(&domain, &live_out, 300, &[]);
     wait_for_ticks(&domain, 0, std::time::Duration::from_secs(60));
+    // (meanwhile: every shared-memory object of the live run is its user's alone)
+    for f in hil_interfaces::cleanup::inspect(&domain).files.iter().filter(|f| f.starts_with("/dev/shm")) {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(f).map_or(0, |m| m.permissions().mode() & 0o777);
+        assert_eq!(mode, 0o600, "{}: {mode:o}", f.display());
+    }
     let second = out_dir("second");
     let o = Command::new(HIL)
         .args(["run", "--mode", "lockstep", "--duration", "1", "--domain", &domain, "--out"])

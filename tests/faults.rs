@@ -337,3 +337,32 @@ fn a_stopped_controller_is_ended_right_after_the_plant_ends_the_run() {
     assert!(pids_of(&domain, None).is_empty(), "processes left: {:?}", pids_of(&domain, None));
     assert!(hil_interfaces::cleanup::inspect(&domain).files.is_empty());
 }
+
+/// The launcher itself killed: its services end the run (the plant at 0 V) and the last of
+/// them to leave takes the domain's shared memory with it.
+#[test]
+fn a_killed_launcher_leaves_no_process_and_no_shared_memory() {
+    let (domain, out) = (unique_domain("klaunch"), out_dir("klaunch"));
+    let mut launcher = Command::new(HIL)
+        .args(["run", "--domain", &domain, "--out"])
+        .arg(&out)
+        .args(["--mode", "lockstep", "--duration", "600"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for_ticks(&domain, 10, Duration::from_secs(60));
+    launcher.kill().unwrap();
+    let _ = launcher.wait();
+    let t = Instant::now();
+    loop {
+        let (pids, files) = (pids_of(&domain, None), hil_interfaces::cleanup::inspect(&domain).files);
+        if pids.is_empty() && files.is_empty() {
+            break;
+        }
+        assert!(t.elapsed() < Duration::from_secs(30), "left: processes {pids:?}, files {files:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let s = summary(&out);
+    assert_eq!(s["final_valve_voltage_v"], 0.0, "the plant's last act is 0 V");
+}

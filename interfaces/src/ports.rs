@@ -589,6 +589,25 @@ pub fn domain_prefix(domain: &str) -> String {
     format!("hil_{domain}_")
 }
 
+/// iceoryx2 creates the domain's node-id counter (`/dev/shm/hil_<domain>_…global_mgmt`, 16
+/// bytes) mode 0666, while every other object of a run is 0600: another user could write it
+/// and make node ids collide. It is made 0600 as soon as a node of the domain exists (a
+/// file of another user's is left as it is: chmod refuses).
+fn keep_mgmt_files_private(domain: &str) {
+    use std::os::unix::fs::PermissionsExt;
+    let prefix = domain_prefix(domain);
+    for e in std::fs::read_dir("/dev/shm").into_iter().flatten().flatten() {
+        let name = e.file_name();
+        let name = name.to_string_lossy();
+        if name.starts_with(&prefix) && name.ends_with(".global_mgmt") {
+            let private = e.metadata().is_ok_and(|m| m.permissions().mode() & 0o077 == 0);
+            if !private {
+                let _ = std::fs::set_permissions(e.path(), std::fs::Permissions::from_mode(0o600));
+            }
+        }
+    }
+}
+
 /// A process's membership in one run's domain: its iceoryx2 node plus the QoS rules.
 pub struct Domain {
     node: Node<ipc::Service>,
@@ -713,6 +732,7 @@ impl Domain {
                 Err(e) => return Err(fail(Iceoryx2Error::new(e))),
             }
         };
+        keep_mgmt_files_private(domain);
         Ok(Self { node, lossless, name: domain.to_string(), stall: None })
     }
 

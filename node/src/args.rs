@@ -27,6 +27,7 @@ pub enum Exit {
 /// exit 1 (4 for a full disk).
 pub fn run_service<S>(
     service: &str,
+    domain: &str,
     loaded: Result<S, ExitCode>,
     body: impl FnOnce(&S) -> Result<Exit, crate::Error>,
 ) -> ExitCode {
@@ -34,7 +35,13 @@ pub fn run_service<S>(
         Ok(s) => s,
         Err(code) => return code,
     };
-    match body(&s) {
+    let ended = body(&s);
+    // the last process of the domain to leave takes what is left of it in shared memory
+    // (iceoryx2 leaves its own few files): a run whose launcher was killed leaves nothing
+    // either; while any node of the domain lives (the launcher's, a peer's) this is refused
+    // and left to the last one
+    let _ = hil_interfaces::cleanup::remove(domain);
+    match ended {
         Ok(Exit::Clean) => ExitStatus::Clean.into(),
         Ok(Exit::Fault) => ExitStatus::Fault.into(),
         Ok(Exit::Stopped) => ExitStatus::Stopped.into(),

@@ -23,7 +23,7 @@ pub struct Args {
 
 /// Entry point shared by `hil-controller` and `hil controller`.
 pub fn main(args: Args) -> ExitCode {
-    run_service("controller", args.scenario.load_or_report(), |s| {
+    run_service("controller", &args.node.domain, args.scenario.load_or_report(), |s| {
         let mut node = Node::join(ServiceId::Controller, &args.node.domain, &s.settings())?;
         let d = &node.domain;
         let waker = d.waker(ServiceId::Controller)?;

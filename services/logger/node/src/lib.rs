@@ -57,7 +57,7 @@ pub struct Args {
 
 /// Entry point shared by `hil-logger` and `hil logger`.
 pub fn main(args: Args) -> ExitCode {
-    run_service("logger", args.scenario.load_or_report(), |s| {
+    run_service("logger", &args.node.domain, args.scenario.load_or_report(), |s| {
         std::fs::create_dir_all(&args.out)
             .map_err(|e| Error::service(format!("cannot create {}", args.out.display()), e))?;
         let writer = TickWriter::create(&args.out, s).map_err(record_error)?;

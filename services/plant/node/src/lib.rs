@@ -27,7 +27,7 @@ pub struct Args {
 
 /// Entry point shared by `hil-plant` and `hil plant`.
 pub fn main(args: Args) -> ExitCode {
-    run_service("plant", args.scenario.load_or_report(), |s| {
+    run_service("plant", &args.node.domain, args.scenario.load_or_report(), |s| {
         let mut node = Node::join(ServiceId::Plant, &args.node.domain, &s.settings())?;
         let mut peers = vec![ServiceId::Controller, ServiceId::Trajectory];
         if !args.no_logger {

@@ -23,7 +23,7 @@ pub struct Args {
 
 /// Entry point shared by `hil-trajectory` and `hil trajectory`.
 pub fn main(args: Args) -> ExitCode {
-    run_service("trajectory", args.scenario.load_or_report(), |s| {
+    run_service("trajectory", &args.node.domain, args.scenario.load_or_report(), |s| {
         let mut node = Node::join(ServiceId::Trajectory, &args.node.domain, &s.settings())?;
         let d = &node.domain;
         let bounds = s.motion_bounds();

@@ -213,6 +213,17 @@ fn check_options(args: &ScenarioArgs, durations: &[f64]) -> anyhow::Result<()> {
     if durations.len() != 3 || durations.iter().any(|d| !d.is_finite() || *d <= 0.0) {
         return Err(invalid(format!("--durations: expected three positive run lengths in s, got {durations:?}")));
     }
+    // the indices are taken over the profile's last periods, which a run must hold
+    for (p, &d) in PROFILES.iter().zip(durations) {
+        let window_s = p.window_periods / p.frequency_hz;
+        if d < window_s {
+            return Err(invalid(format!(
+                "--durations: {d} s for {} ({}) is out of range: allowed at least {window_s} s, its window of {} \
+                 periods over which the indices are taken",
+                p.key, p.table, p.window_periods
+            )));
+        }
+    }
     Ok(())
 }
 

@@ -99,6 +99,16 @@ pub fn run(all: bool) -> anyhow::Result<ExitCode> {
         }
         println!("{:<40} {:<28} {:>16} {:>8}  {}", s.name, state_of(&s), ticks, misses, procs);
     }
+    if all {
+        // what runs left in shared memory without a service of theirs (`hil clean` lists the
+        // same): shown without joining, which would leave one more file behind
+        let listed = host_domains();
+        for d in hil_interfaces::cleanup::scan().into_iter().filter(|d| !listed.contains(&d.domain)) {
+            shown += 1;
+            let state = format!("stale ({} files left)", d.files.len());
+            println!("{:<40} {:<28} {:>16} {:>8}  (none)", d.domain, state, "-", "-");
+        }
+    }
     if shown == 0 {
         println!("(no run alive on this host{})", if all { "" } else { "; --all also lists stale domains" });
     }

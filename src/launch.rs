@@ -109,10 +109,12 @@ pub fn run(
         // (an outsider may have joined the domain before the launcher: it is awaited there)
         refuse_a_live_domain(&domain)?;
     }
-    let claimed = out.is_none();
+    let claimed = out.as_ref().is_none_or(|dir| !dir.exists());
     let out = match out {
         Some(dir) => {
             refuse_a_record_in(&dir, &RUN_RECORD_FILES, "a run's record")?;
+            // created now: a folder that cannot be is said so, not measured for free space
+            std::fs::create_dir_all(&dir).with_context(|| format!("cannot create --out {}", dir.display()))?;
             dir
         }
         None => claim_default_out(&scenario)?,

@@ -107,6 +107,9 @@ fn nothing_recorded_is_overwritten_and_no_run_goes_into_a_live_domain() {
         .unwrap();
     drop(watcher);
     assert_eq!(o.status.code(), Some(0), "{:?}", said(&o));
+    // (the watcher outlived the run's own clean-up: what is left is this test's to remove)
+    hil_interfaces::cleanup::remove(&watched).unwrap();
+    assert!(hil_interfaces::cleanup::inspect(&watched).files.is_empty());
 
     // two runs started together without --out: two folders, each a whole record
     let cwd = out_dir("cwd");

@@ -23,6 +23,17 @@ pub struct ScenarioArgs {
 impl ScenarioArgs {
     /// Loads and validates the scenario these arguments select.
     pub fn load(&self) -> Result<Scenario, ScenarioError> {
+        // both: the option would replace the --set before its value is checked
+        for (option, given, key) in
+            [("--mode", self.mode.is_some(), "run.mode"), ("--duration", self.duration.is_some(), "run.duration_s")]
+        {
+            if given && self.set.iter().any(|s| s.split('=').next().is_some_and(|k| k.trim() == key)) {
+                return Err(ScenarioError::Parse {
+                    key: key.into(),
+                    message: format!("given twice, as {option} and as --set {key}=…: give one"),
+                });
+            }
+        }
         let mut sets = self.set.clone();
         if let Some(m) = &self.mode {
             sets.push(format!("run.mode=\"{m}\""));
@@ -47,5 +58,24 @@ impl ScenarioArgs {
             eprintln!("warning: {w}");
         }
         Ok(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_key_given_as_an_option_and_as_a_set_is_refused() {
+        let args = |mode: Option<&str>, set: &[&str]| ScenarioArgs {
+            scenario: None,
+            mode: mode.map(String::from),
+            duration: None,
+            set: set.iter().map(|s| s.to_string()).collect(),
+        };
+        let e = args(Some("lockstep"), &["run.mode=x"]).load().unwrap_err().to_string();
+        assert_eq!(e, "scenario key 'run.mode': given twice, as --mode and as --set run.mode=…: give one");
+        assert!(args(Some("lockstep"), &["run.duration_s=2"]).load().is_ok());
+        assert!(args(None, &["run.mode=\"lockstep\""]).load().is_ok());
     }
 }

@@ -300,7 +300,16 @@ fn check_args(a: &Args) -> anyhow::Result<()> {
     if !(a.to.is_finite() && a.to >= a.from) {
         return Err(bad("--to", a.to, "at least --from"));
     }
-    if !(1..=400).contains(&a.points) || (a.points == 1 && a.to != a.from) {
+    if a.jobs.is_some_and(|j| !(1..=16).contains(&j)) {
+        return Err(invalid(format!("--jobs: {} is out of range: allowed 1 ..= 16", a.jobs.unwrap_or(0))));
+    }
+    if a.points == 1 && a.to != a.from {
+        return Err(invalid(format!(
+            "--points: 1 measures one frequency: give --to equal to --from ({} Hz), or 2 ..= 400 points",
+            a.from
+        )));
+    }
+    if !(1..=400).contains(&a.points) {
         return Err(invalid(format!("--points: {} is out of range: allowed 1 (with --to = --from) ..= 400", a.points)));
     }
     if !(a.amplitude_mm.is_finite() && a.amplitude_mm > 0.0 && a.amplitude_mm <= 100.0) {

@@ -56,7 +56,8 @@ pub struct Figures {
     pub dc_gain_db: Option<f64>,
     /// Where |G|·2πf (the plant's velocity response) peaks: its resonance, if inside the band.
     pub plant_resonance_hz: Option<f64>,
-    /// |U/X_d| at the bandwidth (or at the top of the band): the effort of tracking that fast.
+    /// |U/X_d| at the bandwidth (null when the bandwidth is outside the band): the effort of
+    /// tracking that fast.
     pub effort_db_at_bandwidth: Option<f64>,
     /// The same from the model.
     pub model_bandwidth_hz: Option<f64>,
@@ -136,8 +137,9 @@ fn figures(t: &[(f64, f64, f64)], u: &[(f64, f64)], g: &[(f64, f64)]) -> Curves 
     let pk = peak(&gains);
     let dc = gains.first().map(|p| p.1);
     let res = resonance(g);
-    let at = bw.or(gains.last().map(|p| p.0));
-    let effort = at.and_then(|f| {
+    // at the bandwidth only: with the bandwidth outside the band, so is the figure (null, as
+    // every figure of the band's edge; the top of the band is no bandwidth)
+    let effort = bw.and_then(|f| {
         let lf = f.ln();
         u.windows(2)
             .find(|w| w[0].0.ln() <= lf && lf <= w[1].0.ln())
@@ -427,4 +429,23 @@ Hydraulic natural frequency of the true plant at mid-stroke: <b>{:.1} Hz</b>.</p
     body += "</table>";
     body += &format!("<h2>Base scenario</h2><pre>{}</pre>", esc(&r.base_scenario));
     Ok(page("Frequency response", &body))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_effort_is_given_at_the_bandwidth_only() {
+        let u = [(1.0, 10.0), (10.0, 20.0), (100.0, 30.0)];
+        let g = [(1.0, 0.0), (10.0, 0.0), (100.0, 0.0)];
+        let falling = [(1.0, 0.0, 0.0), (10.0, -1.0, -10.0), (100.0, -6.0, -80.0)];
+        let c = figures(&falling, &u, &g);
+        let (bw, effort) = (c.bandwidth.unwrap(), c.effort.unwrap());
+        assert!(10.0 < bw && bw < 100.0 && 20.0 < effort && effort < 30.0, "{bw} {effort}");
+        // |T| never 3 dB down inside the band: no bandwidth, so no effort at it
+        let flat = [(1.0, 0.0, 0.0), (10.0, -0.5, -10.0), (100.0, -1.0, -40.0)];
+        let c = figures(&flat, &u, &g);
+        assert_eq!((c.bandwidth, c.effort), (None, None));
+    }
 }

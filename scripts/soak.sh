@@ -22,6 +22,10 @@ EVERY=${EVERY:-5}
 HOST_SECS=${HOST_SECS:-$(( SECS / 20 > 10 ? SECS / 20 : 10 ))}
 [ "${1:-}" = "--" ] && shift
 [ -x "$HIL" ] || { echo "soak: no hil binary at $HIL (cargo build --release)" >&2; exit 2; }
+# hil run refuses a folder holding a record: said before the host's limit is measured
+for f in summary.json ticks.csv run.mcap params.csv scenario.toml; do
+    [ -e "$OUT/$f" ] && { echo "soak: $OUT holds a run's record already ($f): choose another OUT" >&2; exit 2; }
+done
 
 echo "soak: the host's limit before the run (${HOST_SECS} s)"
 "$HIL" host-limit --seconds "$HOST_SECS" --json "$@" >"$OUT/host-limit-before.json"

@@ -414,6 +414,10 @@ pub fn run(
     let out = out.unwrap_or_else(|| PathBuf::from("runs").join(format!("compare-{}", crate::launch::fresh_domain())));
     crate::launch::refuse_a_record_in(&out, &["compare.json"], "a comparison")?;
     let runs = plan_runs(&base, controllers, durations, &out, force)?;
+    // a stopped comparison's runs, for one
+    for r in &runs {
+        crate::launch::refuse_a_record_in(&r.dir, &crate::launch::RUN_RECORD_FILES, "a run's record")?;
+    }
     let need = runs.iter().map(|r| crate::launch::record_bytes(&r.scenario)).fold(0u64, u64::saturating_add);
     crate::launch::check_room(&out, need, force)?;
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());

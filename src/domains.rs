@@ -105,7 +105,11 @@ pub fn run(all: bool) -> anyhow::Result<ExitCode> {
         let listed = host_domains();
         for d in hil_interfaces::cleanup::scan().into_iter().filter(|d| !listed.contains(&d.domain)) {
             shown += 1;
-            let state = format!("stale ({} files left)", d.files.len());
+            let state = if d.alive_nodes > 0 {
+                format!("in use ({} nodes, no service)", d.alive_nodes)
+            } else {
+                format!("stale ({} files left)", d.files.len())
+            };
             println!("{:<40} {:<28} {:>16} {:>8}  (none)", d.domain, state, "-", "-");
         }
     }

@@ -79,8 +79,9 @@ pub fn refuse_a_record_in(dir: &Path, files: &[&str], what: &str) -> anyhow::Res
 /// Refuses a domain where services of a run are alive: the new run's services could not join
 /// its ports, and would fail as a fault after its logger had emptied `--out`. A tool attached
 /// to the domain (a monitor waiting for the run) is no run.
-fn refuse_a_live_domain(domain: &str) -> anyhow::Result<()> {
-    let live = hil_interfaces::cleanup::live_services(domain);
+fn refuse_a_live_domain(domain: &str, external: Option<&str>) -> anyhow::Result<()> {
+    let mut live = hil_interfaces::cleanup::live_services(domain);
+    live.retain(|s| Some(*s) != external);
     if live.is_empty() {
         return Ok(());
     }
@@ -105,14 +106,15 @@ pub fn run(
     eprintln!("hil: {check}");
     let domain = domain.unwrap_or_else(fresh_domain);
     hil_interfaces::validate_domain(&domain).map_err(|e| invalid(e.to_string()))?;
-    if external.is_none() {
-        // (an outsider may have joined the domain before the launcher: it is awaited there)
-        refuse_a_live_domain(&domain)?;
-    }
+    // (an outsider may have joined the domain before the launcher: it is awaited there)
+    refuse_a_live_domain(&domain, external)?;
+    check_cpus(&scenario, &allowed_cpus()).map_err(invalid)?;
     let claimed = out.as_ref().is_none_or(|dir| !dir.exists());
     let out = match out {
         Some(dir) => {
-            refuse_a_record_in(&dir, &RUN_RECORD_FILES, "a run's record")?;
+            // an outside logger started first has opened its files in the folder already
+            let files: &[&str] = if external == Some("logger") { &[] } else { &RUN_RECORD_FILES };
+            refuse_a_record_in(&dir, files, "a run's record")?;
             // created now: a folder that cannot be is said so, not measured for free space
             std::fs::create_dir_all(&dir).with_context(|| format!("cannot create --out {}", dir.display()))?;
             dir

@@ -371,6 +371,8 @@ fn toward(v: f64, from: f64) -> f64 {
     }
     let scale = 10f64.powi(2 - v.abs().log10().floor() as i32);
     let r = if v > from { (v * scale).floor() } else { (v * scale).ceil() } / scale;
+    // never past the running value: between it and the point found
+    let r = if v > from { r.max(from) } else { r.min(from) };
     // the division can leave 13399.999…: the shortest form of the rounded figure
     format!("{r:.prec$}", prec = (scale.log10().max(0.0)) as usize).parse().unwrap_or(r)
 }
@@ -651,5 +653,6 @@ mod tests {
         assert_eq!(toward(1_234.5, 20_000.0), 1_240.0);
         assert_eq!(toward(0.012_345, 0.0), 0.0123);
         assert_eq!(toward(-0.012_345, 0.0), -0.0123);
+        assert_eq!(toward(1801.5, 1801.0), 1801.0, "not rounded past the running value");
     }
 }

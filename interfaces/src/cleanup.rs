@@ -202,18 +202,21 @@ pub fn remove(domain: &str) -> Result<usize, RemoveError> {
         CallbackProgression::Continue
     });
     let mut removed = 0;
+    let mut dirs = std::collections::BTreeSet::new();
+    let nodes = iceoryx2_root().join("nodes");
     for f in files_by_domain().remove(domain).unwrap_or_default() {
         if std::fs::remove_file(&f).is_ok() {
             removed += 1;
+            if let Some(d) = f.parent().filter(|d| d.starts_with(&nodes) && *d != nodes) {
+                dirs.insert(d.to_path_buf());
+            }
         }
     }
-    // node directories left empty
-    if let Ok(entries) = std::fs::read_dir(iceoryx2_root().join("nodes")) {
-        for e in entries.flatten() {
-            let p = e.path();
-            if p.is_dir() && std::fs::read_dir(&p).is_ok_and(|mut d| d.next().is_none()) {
-                let _ = std::fs::remove_dir(&p);
-            }
+    // the node directories this domain's files left empty (another run's, empty for a
+    // moment between iceoryx2's creating it and its first file, are not this one's to take)
+    for d in dirs {
+        if std::fs::read_dir(&d).is_ok_and(|mut e| e.next().is_none()) {
+            let _ = std::fs::remove_dir(&d);
         }
     }
     Ok(removed)

@@ -57,6 +57,7 @@ pub fn window_start_tick(s: &Scenario) -> u64 {
         period_us: s.timing.period_us,
         ticks_planned: s.ticks(),
         window_s: s.window_s(),
+        valve_limit_v: s.plant.valve_limit_v,
     }
     .window_start_tick()
 }

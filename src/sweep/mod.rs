@@ -23,7 +23,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 
-use crate::exit::invalid;
+use crate::exit::{invalid, ExitStatus};
 use crate::jobs::run_jobs;
 use spec::Plan;
 use table::Row;
@@ -156,7 +156,7 @@ pub fn run(a: &Args) -> anyhow::Result<ExitCode> {
     }
     let speed = run_cases(&plan, &scenarios, &todo, &csv, jobs)?;
     if stopped() {
-        return say_stopped(&csv, &plan, "the same command with --resume runs the rest");
+        return say_stopped(&csv, &plan, "the same command with --resume runs the rest", ExitStatus::Clean);
     }
     let rows = table::in_case_order(table::read(&csv, &plan, false)?, 0..plan.cases.len())?;
     let agg = finish(&plan, &rows, &out)?;
@@ -371,10 +371,12 @@ fn stopped() -> bool {
 }
 
 /// What a stopped sweep says: how far it got, and how to go on.
-fn say_stopped(csv: &Path, plan: &Plan, resume: &str) -> anyhow::Result<ExitCode> {
+/// `status`: 0 for a sweep the user stopped; a shard's stop (an eviction, a drain) is
+/// [`ExitStatus::Stopped`], so that its scheduler runs it again, which continues its part.
+fn say_stopped(csv: &Path, plan: &Plan, resume: &str, status: ExitStatus) -> anyhow::Result<ExitCode> {
     let done = table::read(csv, plan, true).map_or(0, |rows| rows.len());
     eprintln!("hil: sweep stopped: {done} case(s) in {}; {resume}", csv.display());
-    Ok(ExitCode::SUCCESS)
+    Ok(status.into())
 }
 
 /// sweep.csv in case order, sweep.json and report.html of the complete rows, into `dir`.
@@ -409,7 +411,7 @@ fn shard(a: &Args, manifest: &Path, jobs: usize) -> anyhow::Result<ExitCode> {
     }
     let speed = run_cases(&plan, &owned, &todo, &csv, jobs)?;
     if stopped() {
-        return say_stopped(&csv, &plan, "the same command runs the rest of this shard");
+        return say_stopped(&csv, &plan, "the same command runs the rest of this shard", ExitStatus::Stopped);
     }
     let rows = table::in_case_order(table::read(&csv, &plan, false)?, mine.into_iter())?;
     table::write_sorted(&csv, &plan, &rows)?;
@@ -462,6 +464,10 @@ fn verify(plan: &Plan, rows: &[Row], n: usize, out: &Path) -> anyhow::Result<Exi
     let base = out.join("base.toml");
     let mut mismatches = 0;
     for c in verify_cases(rows.len(), n, plan.seed) {
+        if stopped() {
+            println!("verify: stopped before case {c}; {mismatches} mismatch(es) so far");
+            return Ok(ExitCode::SUCCESS);
+        }
         let row = &rows[c];
         let dir = out.join("verify").join(format!("case-{c}"));
         let _ = std::fs::remove_dir_all(&dir);
@@ -473,6 +479,11 @@ fn verify(plan: &Plan, rows: &[Row], n: usize, out: &Path) -> anyhow::Result<Exi
         std::fs::create_dir_all(out.join("verify"))?;
         let log = std::fs::File::create(out.join("verify").join(format!("case-{c}.log")))?;
         let status = cmd.stdout(log.try_clone()?).stderr(log).status().context("cannot start hil run")?;
+        if stopped() {
+            // (Ctrl-C reached the run too: it ended interrupted, which is no difference)
+            println!("verify: stopped during case {c}; {mismatches} mismatch(es) before it");
+            return Ok(ExitCode::SUCCESS);
+        }
         let text = std::fs::read_to_string(dir.join("summary.json")).with_context(|| {
             format!("verify case {c}: hil run ({status}) wrote no summary.json in {}", dir.display())
         })?;

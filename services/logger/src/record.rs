@@ -218,6 +218,7 @@ mod tests {
             period_us: 500,
             ticks_planned: ticks,
             window_s: ticks as f64 * 500e-6 / 2.0,
+            valve_limit_v: 10.0,
         }
     }
     const ME: LoggerProcess = LoggerProcess { pid: 7, resident_bytes: Some(1 << 20) };
@@ -392,6 +393,23 @@ mod tests {
         let (s, _) =
             run(spec(4, false), TicksCsv::new(Vec::new()), [&order[..], &[stop(EndReason::Completed)]].concat());
         assert_eq!((s.samples.lost, s.samples.commands_not_sent), (2, 0));
+    }
+
+    #[test]
+    fn the_share_of_ticks_at_the_valve_limit_is_counted() {
+        let mut order = vec![setpoint(0), setpoint(1), setpoint(2), setpoint(3)];
+        for k in 0..4 {
+            order.push(sensor(k));
+            order.push(command(k));
+            let mut st = state(k, false);
+            if let Sample::State(x) = &mut st[0] {
+                // ±10 V (the limit) on ticks 1 and 3, 9.9 V on tick 2
+                x.applied_voltage_v = [0.0, 10.0, 9.9, -10.0][k as usize];
+            }
+            order.extend(st);
+        }
+        let (s, _) = run(spec(4, false), TicksCsv::new(Vec::new()), order);
+        assert_eq!(s.tracking.valve_saturated_share, Some(0.5));
     }
 
     #[test]

@@ -26,6 +26,10 @@ pub struct RunStats {
     plant_compute: LatencyStats,
     first_wake: Option<u64>,
     last_done: Option<u64>,
+    valve_limit_v: f64,
+    /// Ticks with an applied command, and those at the limit.
+    commanded: u64,
+    saturated: u64,
 }
 
 impl RunStats {
@@ -48,6 +52,9 @@ impl RunStats {
             plant_compute: LatencyStats::default(),
             first_wake: None,
             last_done: None,
+            valve_limit_v: spec.valve_limit_v,
+            commanded: 0,
+            saturated: 0,
         }
     }
 
@@ -57,6 +64,11 @@ impl RunStats {
     pub fn add_row(&mut self, r: &TicksRow) {
         self.plant_late += r.plant_status.is_some_and(|s| s & plant_status::PLANT_LATE != 0) as u64;
         self.misses.push(r.deadline_miss != 0);
+        if let Some(u) = r.u_applied_v {
+            self.commanded += 1;
+            // (the clamp returns the limit itself; a relative margin for one read back)
+            self.saturated += (u.abs() >= self.valve_limit_v * (1.0 - 1e-9)) as u64;
+        }
         if let Some(z) = r.z1_m {
             self.whole_run.push(z);
             if r.tick >= self.window_start_tick {
@@ -101,6 +113,7 @@ impl RunStats {
             sigma_mm: window.map(|w| w.sigma_mm),
             samples: window.map_or(0, |w| w.samples),
             whole_run: self.whole_run.indices(),
+            valve_saturated_share: (self.commanded > 0).then(|| self.saturated as f64 / self.commanded as f64),
         }
     }
 

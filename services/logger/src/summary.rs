@@ -18,6 +18,8 @@ pub struct RecordSpec {
     pub ticks_planned: u64,
     /// Window of the tracking indices: the last `window_s` of the planned run.
     pub window_s: f64,
+    /// The valve command's limit, ± V: the smaller of the controller's and the plant's.
+    pub valve_limit_v: f64,
 }
 
 impl RecordSpec {
@@ -97,6 +99,11 @@ pub struct TrackingSummary {
     pub samples: usize,
     /// The indices over the whole run.
     pub whole_run: Option<TrackingIndices>,
+    /// Share of the ticks whose applied command sat at the valve's limit (± `valve_limit_v`),
+    /// over the whole run: a loop that chatters between the limits (gains forced past the
+    /// gain check) completes with its indices, and this says what its valve went through.
+    #[serde(default)]
+    pub valve_saturated_share: Option<f64>,
 }
 
 /// `timing` of the summary (µs).

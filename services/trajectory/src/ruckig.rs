@@ -265,7 +265,7 @@ impl RuckigGenerator {
     }
 
     /// (tick, target) of the move given up for want of a profile, if one was: from that tick
-    /// the generator holds still at [`Self::aim_now`]'s position.
+    /// the generator holds still at [`Self::aim_now`]'s position, until a retarget.
     pub fn gave_up(&self) -> Option<(u64, f64)> {
         self.gave_up
     }
@@ -514,6 +514,8 @@ impl RuckigGenerator {
         self.retarget = Some(*r);
         self.aim(r.position_m, 0.0, 0.0);
         self.phase = Phase::Moving(RETARGET);
+        // a new move: a give-up before it is history
+        self.gave_up = None;
         // the raw state is that of tick next_tick − 1: the new move starts there
         self.begin_move_at(self.next_tick.saturating_sub(1) as f64 * self.period_s);
         Ok(())

@@ -23,6 +23,7 @@ pub fn spec(s: &Scenario) -> RecordSpec {
         period_us: s.timing.period_us,
         ticks_planned: s.ticks(),
         window_s: s.window_s(),
+        valve_limit_v: s.controller.valve_limit_v.min(s.plant.valve_limit_v),
     }
 }
 

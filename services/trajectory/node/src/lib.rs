@@ -40,7 +40,7 @@ pub fn main(args: Args) -> ExitCode {
                 .publisher(&topic::SETPOINT)?
                 .notifying(d.notifier(ServiceId::Controller, WakeReason::Setpoint)?),
             batches: 0,
-            told_given_up: false,
+            told_given_up: None,
             usage_start: (None, None),
             tunes: d.server(&rpc::TUNE_TRAJECTORY)?,
             params: d.publisher(&topic::PARAMS)?,
@@ -73,8 +73,8 @@ struct Task {
     setpoints: Outbox<Setpoint>,
     telemetry: Outbox<Telemetry>,
     batches: u64,
-    /// Whether the log has been told of a move given up.
-    told_given_up: bool,
+    /// The tick of the give-up the log was told of last.
+    told_given_up: Option<u64>,
     usage_start: (Option<u64>, Option<u64>),
     tunes: Requests<TuneRequest, TuneAck>,
     params: Outbox<TuneAck>,
@@ -190,12 +190,13 @@ impl Task {
     /// Says once, as it happens, that a Ruckig move had no profile and the setpoint holds
     /// (a run that stops short of its waypoints is no surprise in the log).
     fn tell_given_up(&mut self) {
-        if let (false, Some((k, target_m))) = (self.told_given_up, self.generator.gave_up()) {
-            self.told_given_up = true;
+        let given_up = self.generator.gave_up();
+        if let Some((k, target_m)) = given_up.filter(|(k, _)| self.told_given_up != Some(*k)) {
+            self.told_given_up = Some(k);
             let at_m = self.generator.aim_now().map_or(f64::NAN, |(x, _)| x);
             tracing::warn!(
                 "trajectory: no jerk-limited profile to {target_m} m inside the stroke from tick {k}: \
-                 the setpoint holds at {at_m} m for the rest of the run"
+                 the setpoint holds at {at_m} m until a retarget"
             );
         }
     }

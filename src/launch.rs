@@ -418,20 +418,8 @@ pub fn launch_with(
     }
     drop(reserve);
     let summary_path = out.join("summary.json");
-    // a plant that exited by itself (0 or 3) announced FINISHED at 0 V first (an announcement
-    // that fails is exit 1): its last act is known where the logger did not see it
-    let plant_orderly = ended.statuses.iter().any(|(n, st)| *n == "plant" && crate::supervise::orderly(*st));
-    let logger_left = ended.statuses.iter().any(|(n, st)| *n == "logger" && crate::supervise::stopped_by_signal(*st));
-    let summary = match std::fs::read_to_string(&summary_path) {
+    let mut summary = match std::fs::read_to_string(&summary_path) {
         Ok(text) => match serde_json::from_str::<Summary>(&text) {
-            // a logger stopped on a signal wrote its summary before the plant's end
-            Ok(mut summary) if logger_left && plant_orderly && summary.final_valve_voltage_v.is_none() => {
-                summary.final_valve_voltage_v = Some(0.0);
-                if let Ok(text) = serde_json::to_string_pretty(&summary) {
-                    let _ = hil_logger::write_atomically(&summary_path, (text + "\n").as_bytes());
-                }
-                Some(summary)
-            }
             Ok(summary) => Some(summary),
             Err(e) => {
                 eprintln!("hil: {} does not read back: {e}", summary_path.display());
@@ -440,14 +428,8 @@ pub fn launch_with(
         },
         // the logger is gone: summarise the rows it flushed (end_reason "partial")
         Err(_) => match crate::summarize::rebuild(out) {
-            Ok(mut summary) => {
+            Ok(summary) => {
                 eprintln!("hil: the logger wrote no summary; rebuilt it from ticks.csv ({} rows)", summary.ticks);
-                if plant_orderly {
-                    summary.final_valve_voltage_v = Some(0.0);
-                    if let Ok(text) = serde_json::to_string_pretty(&summary) {
-                        let _ = hil_logger::write_atomically(&summary_path, (text + "\n").as_bytes());
-                    }
-                }
                 Some(summary)
             }
             Err(e) => {
@@ -456,6 +438,16 @@ pub fn launch_with(
             }
         },
     };
+    // a plant that exited by itself (0 or 3) announced FINISHED at 0 V first (an announcement
+    // that fails is exit 1): its last act is known where the logger did not see it (a summary
+    // rebuilt from ticks.csv, or written by a logger stopped before the plant's end)
+    let plant_orderly = ended.statuses.iter().any(|(n, st)| *n == "plant" && crate::supervise::orderly(*st));
+    if let Some(v) = summary.as_mut().filter(|v| plant_orderly && v.final_valve_voltage_v.is_none()) {
+        v.final_valve_voltage_v = Some(0.0);
+        if let Ok(text) = serde_json::to_string_pretty(&*v) {
+            let _ = hil_logger::write_atomically(&summary_path, (text + "\n").as_bytes());
+        }
+    }
     // (a service that left on a stop signal is either named as the failure below, or
     // followed the launcher's own stop)
     let fine = |s: &std::process::ExitStatus| s.success() || crate::supervise::stopped_by_signal(*s);

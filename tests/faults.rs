@@ -343,15 +343,7 @@ fn a_stopped_controller_is_ended_right_after_the_plant_ends_the_run() {
 #[test]
 fn a_killed_launcher_leaves_no_process_and_no_shared_memory() {
     let (domain, out) = (unique_domain("klaunch"), out_dir("klaunch"));
-    let mut launcher = Command::new(HIL)
-        .args(["run", "--domain", &domain, "--out"])
-        .arg(&out)
-        .args(["--mode", "lockstep", "--duration", "600"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    wait_for_ticks(&domain, 10, Duration::from_secs(60));
+    let mut launcher = spawn_lockstep(&domain, &out, 600, &[]);
     launcher.kill().unwrap();
     let _ = launcher.wait();
     let t = Instant::now();

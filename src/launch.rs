@@ -103,7 +103,7 @@ pub fn run(
 ) -> anyhow::Result<ExitCode> {
     let scenario = args.load().map_err(|e| invalid(e.to_string()))?;
     let check = crate::gains::preflight(&scenario, force).map_err(|e| invalid(e.to_string()))?;
-    eprintln!("hil: {check}");
+    say!("hil: {check}");
     let domain = domain.unwrap_or_else(fresh_domain);
     hil_interfaces::validate_domain(&domain).map_err(|e| invalid(e.to_string()))?;
     // (an outsider may have joined the domain before the launcher: it is awaited there)
@@ -141,7 +141,7 @@ pub fn run(
         }
         match crate::report::write_run_report(&out, summary, &scenario.to_toml()) {
             Ok(()) => println!("report: {}", out.join("report.html").display()),
-            Err(e) => eprintln!("hil: cannot write report.html: {:#}", anyhow::Error::from(e)),
+            Err(e) => say!("hil: cannot write report.html: {:#}", anyhow::Error::from(e)),
         }
     }
     Ok(if outcome.ok { ExitCode::SUCCESS } else { ExitStatus::Fault.into() })
@@ -185,7 +185,7 @@ pub fn check_room(out: &Path, need: u64, force: bool) -> anyhow::Result<()> {
         mib(need)
     );
     if force {
-        eprintln!("hil: warning: {text}; running anyway (--force)");
+        say!("hil: warning: {text}; running anyway (--force)");
         return Ok(());
     }
     Err(invalid(format!("{text}; --force runs anyway")))
@@ -338,7 +338,7 @@ pub fn launch_with(
     let log = if quiet {
         Some(File::create(out.join("services.log")).context("services.log")?)
     } else {
-        eprintln!(
+        say!(
             "hil: running '{}' ({}, {} s, {} ticks) in domain {domain}, output {}",
             s.name,
             s.run.mode.as_str(),
@@ -347,13 +347,13 @@ pub fn launch_with(
             out.display()
         );
         if let Some(line) = &auto_line {
-            eprintln!("hil: {line}");
+            say!("hil: {line}");
         }
         None
     };
     // (quiet runs are a caller's batch: `hil compare`, `hil bench`; the caller says it once)
     for w in warnings.iter().filter(|_| !quiet) {
-        eprintln!("hil: warning: {w}");
+        say!("hil: warning: {w}");
     }
 
     let out_str = out.to_string_lossy().to_string();
@@ -368,7 +368,7 @@ pub fn launch_with(
     };
     if let (Some(w), false) = (&outsider, quiet) {
         let more = if w.name == "logger" { format!(" --out {}", out.display()) } else { String::new() };
-        eprintln!(
+        say!(
             "hil: waiting up to {} ms (timing.startup_timeout_ms) for the external {}: start it with --domain \
              {domain} --scenario {}{more}",
             s.timing.startup_timeout_ms,
@@ -414,7 +414,7 @@ pub fn launch_with(
     }
     // every process of the run is gone: what it left in shared memory goes too
     if let Err(e) = hil_interfaces::cleanup::remove(domain) {
-        eprintln!("hil: {e}");
+        say!("hil: {e}");
     }
     drop(reserve);
     let summary_path = out.join("summary.json");
@@ -422,18 +422,18 @@ pub fn launch_with(
         Ok(text) => match serde_json::from_str::<Summary>(&text) {
             Ok(summary) => Some(summary),
             Err(e) => {
-                eprintln!("hil: {} does not read back: {e}", summary_path.display());
+                say!("hil: {} does not read back: {e}", summary_path.display());
                 None
             }
         },
         // the logger is gone: summarise the rows it flushed (end_reason "partial")
         Err(_) => match crate::summarize::rebuild(out) {
             Ok(summary) => {
-                eprintln!("hil: the logger wrote no summary; rebuilt it from ticks.csv ({} rows)", summary.ticks);
+                say!("hil: the logger wrote no summary; rebuilt it from ticks.csv ({} rows)", summary.ticks);
                 Some(summary)
             }
             Err(e) => {
-                eprintln!("hil: no summary was written ({}): {e:#}", summary_path.display());
+                say!("hil: no summary was written ({}): {e:#}", summary_path.display());
                 None
             }
         },
@@ -454,7 +454,7 @@ pub fn launch_with(
     let all_ok = ended.statuses.iter().all(|(_, s)| fine(s));
     if !all_ok && !quiet {
         for (name, s) in ended.statuses.iter().filter(|(_, s)| !fine(s)) {
-            eprintln!("hil: {name} {}", describe_exit(name, *s));
+            say!("hil: {name} {}", describe_exit(name, *s));
         }
     }
     // a child that died is named by the launcher; else what the logger saw, if anything;
@@ -595,7 +595,7 @@ impl ReadyWatch {
             std::thread::sleep(Duration::from_millis(10));
         }
         if hil_node::process_liveness(pid) != hil_node::Liveness::Gone && !quiet {
-            eprintln!("hil: the external {} (pid {pid}) is still running", self.name);
+            say!("hil: the external {} (pid {pid}) is still running", self.name);
         }
     }
 }
@@ -641,7 +641,7 @@ fn record_failure(out: &Path, f: &Failure) {
     v["failure"] = serde_json::json!(f);
     if let Ok(text) = serde_json::to_string_pretty(&v) {
         if let Err(e) = hil_logger::write_atomically(&path, (text + "\n").as_bytes()) {
-            eprintln!("hil: cannot add the failure to {}: {e}", path.display());
+            say!("hil: cannot add the failure to {}: {e}", path.display());
         }
     }
 }

@@ -5,6 +5,17 @@
 //! trajectory|plant`, so a `cargo run` always has them built), waits for the run, and prints
 //! the summary the logger wrote. `hil scenario` prints the effective scenario as TOML.
 
+/// `eprintln!` in one write(2): the launcher's lines share a pipe with its services' logs,
+/// and an unbuffered `eprintln!` writes each piece of its format apart, so a service's line
+/// could land inside one of the launcher's (a line a user or a test looks for, cut in two).
+macro_rules! say {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let line = format!("{}\n", format_args!($($t)*));
+        let _ = std::io::stderr().write_all(line.as_bytes());
+    }};
+}
+
 mod bench;
 mod bridge_check;
 mod clean;

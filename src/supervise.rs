@@ -166,7 +166,7 @@ impl Outsider<'_> {
     fn missing(&self, quiet: bool) -> Failure {
         let how = format!("did not join the run within timing.startup_timeout_ms = {} ms", self.timeout_ms);
         if !quiet {
-            eprintln!("hil: the external {} {how}: stopping the run", self.name);
+            say!("hil: the external {} {how}: stopping the run", self.name);
         }
         Failure { process: self.name.into(), how }
     }
@@ -360,7 +360,7 @@ impl Group {
                                 how: "stopped (SIGSTOP?) and not responding".into(),
                             });
                             if !quiet {
-                                eprintln!("hil: the {name} process is stopped and not responding: stopping the run");
+                                say!("hil: the {name} process is stopped and not responding: stopping the run");
                             }
                         }
                         self.signal(libc::SIGTERM);
@@ -375,7 +375,7 @@ impl Group {
             if stop.load(Ordering::SeqCst) && !interrupted {
                 interrupted = true;
                 if !quiet {
-                    eprintln!("hil: interrupted, stopping the services (the plant's last act is 0 V)");
+                    say!("hil: interrupted, stopping the services (the plant's last act is 0 V)");
                 }
                 self.signal(libc::SIGTERM);
                 terminated = true;
@@ -392,7 +392,7 @@ impl Group {
                 if outsider_pid.is_none() && !outsider_missing {
                     outsider_pid = (o.find)();
                     if let (Some(pid), false) = (outsider_pid, quiet) {
-                        eprintln!("hil: the external {} joined (pid {pid})", o.name);
+                        say!("hil: the external {} joined (pid {pid})", o.name);
                     }
                     if outsider_pid.is_none() && Instant::now() >= o.deadline && !interrupted {
                         outsider_missing = true;
@@ -421,7 +421,7 @@ impl Group {
                         .stopped_child()
                         .map(|p| Failure { process: p.into(), how: "stopped (SIGSTOP?) and not responding".into() });
                     if let (Some(f), false) = (&failure, quiet) {
-                        eprintln!("hil: the {} process is {}: stopping the run", f.process, f.how);
+                        say!("hil: the {} process is {}: stopping the run", f.process, f.how);
                     }
                 }
                 let now = Instant::now();
@@ -451,7 +451,7 @@ impl Group {
                     }
                     failure = Some(Failure { process: name.into(), how: describe_exit(name, status) });
                     if !quiet {
-                        eprintln!("hil: the {name} process {}: stopping the run", describe_exit(name, status));
+                        say!("hil: the {name} process {}: stopping the run", describe_exit(name, status));
                     }
                     // a dead controller or trajectory is the plant's to detect (it names the
                     // dead peer and ends at 0 V); give it 3 s before asking it to stop
@@ -466,7 +466,7 @@ impl Group {
                             how: "stopped (SIGSTOP?) and not responding".into(),
                         });
                         if let (Some(f), false) = (&failure, quiet) {
-                            eprintln!("hil: the {} process is {}: stopping the run", f.process, f.how);
+                            say!("hil: the {} process is {}: stopping the run", f.process, f.how);
                         }
                     }
                     if name == clock_owner
@@ -524,7 +524,7 @@ impl Group {
         // a run quicker than the outsider checks (a short lockstep run) still says it joined
         if let Some(o) = outsider.as_mut().filter(|_| outsider_pid.is_none() && !outsider_missing) {
             if let (Some(pid), false) = ((o.find)(), quiet) {
-                eprintln!("hil: the external {} joined (pid {pid})", o.name);
+                say!("hil: the external {} joined (pid {pid})", o.name);
             }
         }
         let statuses = self.children.iter().map(|(n, _, s)| (*n, s.expect("reaped"))).collect();
